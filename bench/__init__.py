@@ -1,0 +1,1 @@
+"""The bench: fixed-rate loop, run state machine, config, MCAP logging, replay, reports, CLIs."""

@@ -1,0 +1,1 @@
+"""The CAN side: DBC message map, codecs, calibration, buses, rig I/O."""
