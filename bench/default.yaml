@@ -1,0 +1,42 @@
+# bench-run default: the simulated plant (sim-plant, a separate process) on the unixcan bus
+# (Unix domain sockets, no kernel CAN support needed, nothing leaves the machine), real time.
+# Every key is optional; unknown keys are errors. See bench/config.py for types and ranges.
+bus:
+  interface: unixcan
+  channel: dropbench
+  bitrate: 1000000
+plant:
+  process: true        # the plant in its own process: it does not steal the loop's time (GIL)
+  rig: null            # null = sim_plant's packaged default rig
+  model: linear
+  substeps: 10
+  seed: 0
+  perfect_sensors: false
+rig: null              # the controller's model of the rig (null = same as the plant's)
+calibration: null      # drivers' default calibration
+loop:
+  rate_hz: 1000
+  lockstep: false      # --lockstep: in-process plant on a virtual bus, simulated time
+  spin_us: 200
+  duration_s: 1.5      # logged after release
+  settle_s: 1.0
+realtime:
+  priority: 0          # SCHED_FIFO priority (0 = off); warned about when not permitted
+  cpus: []
+  mlockall: false
+  gc_freeze: true
+run:
+  controller: passive
+  actuator: semi-active
+  out_dir: runs
+  confirm_arm: false
+  real_rig: false
+preflight:
+  window_s: 0.2
+  max_drop_m: 0.76
+faults:
+  sensor_timeout_cycles: 3
+  overrun_budget: 5
+log:
+  queue_size: 50000
+  flush_ms: 50

@@ -1,0 +1,187 @@
+"""Fixed-rate loop on absolute deadlines, overrun accounting and timing statistics.
+
+Deadline k is `t0 + k * period` (the integer form of `next += period`: no accumulated float drift).
+A cycle that wakes a full period or more late skips the deadlines it missed (counted in `missed`)
+instead of running them back to back: a control law fed stale data in a burst is worse than one
+fed fresh data late.
+"""
+from __future__ import annotations
+
+import ctypes
+import ctypes.util
+import gc
+import math
+import os
+from dataclasses import dataclass, field
+from typing import Callable
+
+import numpy as np
+
+
+@dataclass
+class CycleInfo:
+    k: int  # deadline index (time = t0 + k * period): gaps in k are skipped deadlines
+    deadline: float  # scheduled time of this cycle, clock seconds
+    wake: float  # when the loop actually woke
+    skipped: int  # deadlines skipped just before this cycle
+    dt: float  # time since the previous executed cycle's deadline (period * (1 + skipped))
+
+    @property
+    def lateness(self) -> float:
+        return self.wake - self.deadline
+
+
+@dataclass
+class LoopStats:
+    rate_hz: float
+    cycles: int = 0
+    missed: int = 0  # deadlines skipped
+    overruns: int = 0  # cycles that finished after the next deadline
+    lateness_s: list = field(default_factory=list, repr=False)
+    compute_s: list = field(default_factory=list, repr=False)
+
+    def summary(self) -> dict:
+        """The `loop` object of bench-run --json (microseconds)."""
+        def pct(xs, q):
+            return float(np.percentile(xs, q) * 1e6) if xs else None
+
+        lat, comp = self.lateness_s, self.compute_s
+        return {
+            "rate_hz": self.rate_hz,
+            "cycles": self.cycles,
+            "missed": self.missed,
+            "overruns": self.overruns,
+            "lateness_p50_us": pct(lat, 50),
+            "lateness_p99_us": pct(lat, 99),
+            "lateness_max_us": float(max(lat) * 1e6) if lat else None,
+            "compute_p50_us": pct(comp, 50),
+            "compute_p99_us": pct(comp, 99),
+            "compute_max_us": float(max(comp) * 1e6) if comp else None,
+        }
+
+
+class FixedRateLoop:
+    """Runs `cycle(info) -> bool` at `rate_hz` on `clock` until it returns False.
+
+    The loop does no I/O itself; the cycle callback drains frames, computes and sends.
+    """
+
+    def __init__(self, clock, rate_hz: float):
+        if not (isinstance(rate_hz, (int, float)) and math.isfinite(rate_hz) and rate_hz > 0):
+            raise ValueError(f"rate_hz must be a positive number, got {rate_hz!r}")
+        self.clock = clock
+        self.rate_hz = float(rate_hz)
+        self.period = 1.0 / self.rate_hz
+        self.stats = LoopStats(rate_hz=self.rate_hz)
+        self._stop = False
+
+    def stop(self) -> None:
+        """Ask the loop to end after the current cycle (signal handlers use this)."""
+        self._stop = True
+
+    def run(self, cycle: Callable[[CycleInfo], bool], max_cycles: int | None = None) -> LoopStats:
+        clock, period, st = self.clock, self.period, self.stats
+        t0 = clock.now() + period
+        k = 0
+        prev_k = -1
+        while not self._stop and (max_cycles is None or st.cycles < max_cycles):
+            deadline = t0 + k * period
+            wake = clock.sleep_until(deadline)
+            skipped = 0
+            if wake - deadline >= period:
+                # Woke past later deadlines: run the most recent one, count the rest as missed.
+                k_now = int((wake - t0) / period)
+                skipped = k_now - k
+                k = k_now
+                deadline = t0 + k * period
+            st.missed += skipped
+            info = CycleInfo(k=k, deadline=deadline, wake=wake, skipped=skipped,
+                             dt=period * (k - prev_k) if prev_k >= 0 else period)
+            st.lateness_s.append(wake - deadline)
+            keep = cycle(info)
+            done = clock.now()
+            st.compute_s.append(done - wake)
+            st.cycles += 1
+            if done > deadline + period:
+                st.overruns += 1
+            prev_k = k
+            k += 1
+            if keep is False:
+                break
+        return st
+
+
+# --- real-time knobs: each is optional and only warned about when it cannot be applied ---------
+
+MCL_CURRENT, MCL_FUTURE = 1, 2
+
+
+@dataclass
+class RealtimeSettings:
+    priority: int = 0  # SCHED_FIFO priority, 0 = leave the default scheduler
+    cpus: tuple = ()  # CPU affinity, empty = any
+    mlockall: bool = False
+    gc_freeze: bool = True
+
+
+class RealtimeSession:
+    """Applies the real-time settings for the duration of a run and restores them after.
+
+    `warnings` lists one line per knob that could not be applied (the run goes on without it).
+    """
+
+    def __init__(self, settings: RealtimeSettings):
+        self.s = settings
+        self.warnings: list[str] = []
+        self._old_sched = None
+        self._old_affinity = None
+        self._gc_was_enabled = gc.isenabled()
+
+    def __enter__(self):
+        s = self.s
+        if s.cpus:
+            try:
+                self._old_affinity = os.sched_getaffinity(0)
+                os.sched_setaffinity(0, set(s.cpus))
+            except (OSError, AttributeError, ValueError) as e:
+                self.warnings.append(f"CPU affinity {list(s.cpus)} not applied: {e}")
+        if s.priority:
+            try:
+                self._old_sched = (os.sched_getscheduler(0), os.sched_getparam(0))
+                os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(s.priority))
+            except (OSError, AttributeError) as e:
+                self._old_sched = None
+                self.warnings.append(f"SCHED_FIFO priority {s.priority} not applied: {e} "
+                                     "(needs CAP_SYS_NICE or an rtprio limit)")
+        if s.mlockall:
+            try:
+                libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True)
+                if libc.mlockall(MCL_CURRENT | MCL_FUTURE) != 0:
+                    err = ctypes.get_errno()
+                    self.warnings.append(f"mlockall not applied: {os.strerror(err)} "
+                                         "(needs CAP_IPC_LOCK or a memlock limit)")
+            except (OSError, AttributeError) as e:
+                self.warnings.append(f"mlockall not applied: {e}")
+        if s.gc_freeze:
+            # A full collection now, then no collector pauses inside the loop.
+            gc.collect()
+            gc.freeze()
+            gc.disable()
+        return self
+
+    def __exit__(self, *exc):
+        if self.s.gc_freeze:
+            gc.unfreeze()
+            if self._gc_was_enabled:
+                gc.enable()
+        if self._old_sched is not None:
+            try:
+                os.sched_setscheduler(0, self._old_sched[0], self._old_sched[1])
+            except OSError:
+                pass
+        if self._old_affinity is not None:
+            try:
+                os.sched_setaffinity(0, self._old_affinity)
+            except OSError:
+                pass
+        return False
