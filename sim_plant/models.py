@@ -1,0 +1,368 @@
+"""Equations of motion of the drop rig (the paper's eqs 1-4), linear and nonlinear variants.
+
+Coordinates (docs/physics.md): Z up; each Z_i is the height of mass i above where it sits at the
+instant of first tyre contact with every spring at its free-fall length, so at release all three
+equal the drop height h and the rig falls rigidly. Derived quantities:
+
+- upper compression  dq = Zms - Zq      (kq, cq; force on mq upwards = kq dq + cq d(dq)/dt)
+- stroke             s  = Zmns - Zms    (0 at top-out, > 0 in compression), v_rel = ds/dt
+- tyre deflection    d  = -Zmns         (massless contact point P: force only while d > 0)
+
+State (plain floats, 9 entries): [Zq, Zms, Zmns, dZq, dZms, dZmns, y, dy, E_diss] with y the servo
+valve spool (0 open .. 1 closed) and E_diss the energy taken out by dampers, valve, end stop and the
+active actuator (an extra integrated state so the energy balance can be checked).
+
+Suspension force on ms (upwards; the reaction pushes mns down):
+    F_s = ks s + F_damper(s, v_rel) + F_valve(y, v_rel) + u + F_endstop(s, v_rel)
+"""
+from __future__ import annotations
+
+import csv
+import math
+from importlib import resources
+from pathlib import Path
+
+import numpy as np
+
+from .rig import Rig, RigError
+
+MODELS = ("linear", "nonlinear")
+ACTUATORS = ("passive", "semi-active", "active")
+N_STATE = 9
+
+
+class LinearDamperTyre:
+    """Paper's linear model: viscous damper (rates per direction), linear compression-only tyre."""
+
+    name = "linear"
+
+    def __init__(self, rig: Rig, xi_compression: float, xi_extension: float):
+        self.kp = rig.kp
+        self.c_comp = rig.cs(xi_compression)
+        self.c_ext = rig.cs(xi_extension)
+
+    def damper(self, s: float, v: float) -> float:
+        return self.c_comp * v if v > 0.0 else self.c_ext * v
+
+    def tire(self, d: float) -> float:
+        return self.kp * d if d > 0.0 else 0.0
+
+    def tire_energy(self, d: float) -> float:
+        return 0.5 * self.kp * d * d if d > 0.0 else 0.0
+
+
+def load_tire_table(path: str | Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """CSV: header `deflection_m,<p1>,<p2>,...` (pressures in bar), rows of force (N).
+
+    Returns (deflection[m], pressures[bar], force[n_defl, n_press]). Deflections start at 0 and
+    increase; forces start at 0 and increase with deflection (a tyre does not pull).
+    """
+    p = Path(path)
+    try:
+        rows = list(csv.reader(p.read_text().splitlines()))
+    except OSError as e:
+        raise RigError(f"{p}: cannot read tyre table: {e.strerror or e}") from None
+    try:
+        head = rows[0]
+        if head[0].strip() != "deflection_m" or len(head) < 2:
+            raise ValueError("header must be deflection_m,<pressure bar>,...")
+        pressures = np.array([float(h) for h in head[1:]])
+        data = np.array([[float(c) for c in r] for r in rows[1:] if r], dtype=float)
+    except (ValueError, IndexError) as e:
+        raise RigError(f"{p}: bad tyre table: {e}") from None
+    if data.ndim != 2 or data.shape[1] != len(pressures) + 1 or data.shape[0] < 2:
+        raise RigError(f"{p}: bad tyre table: need >= 2 rows of {len(pressures) + 1} columns")
+    defl, force = data[:, 0], data[:, 1:]
+    if defl[0] != 0.0 or np.any(np.diff(defl) <= 0):
+        raise RigError(f"{p}: bad tyre table: deflection must start at 0 and increase")
+    if np.any(force[0] != 0.0) or np.any(np.diff(force, axis=0) < 0):
+        raise RigError(f"{p}: bad tyre table: force must start at 0 and not decrease")
+    if np.any(np.diff(pressures) <= 0):
+        raise RigError(f"{p}: bad tyre table: pressures must increase")
+    return defl, pressures, force
+
+
+def _tire_table_path(rig: Rig) -> Path:
+    name = rig.nonlinear.tire_table
+    local = Path(rig.nonlinear_dir) / name
+    if rig.nonlinear_dir and local.is_file():
+        return local
+    return Path(str(resources.files("sim_plant") / "data" / name))
+
+
+class NonlinearDamperTyre:
+    """Multibody variant: tabulated tyre (per pressure, interpolated) and hydraulic damper.
+
+    Damper force per direction (c_low, k_high, the four tuning parameters):
+        bleed/orifice: |v| <= v_knee: c_low |v|; above: c_low v_knee + k_high (|v|^2 - v_knee^2)
+        blow-off:      above blowoff_force the relief opens: F = F_bo + blowoff_slope (F_raw - F_bo)
+                       ... scaled so the curve stays continuous and monotone
+        position term: * (1 + position_gain * s)        (damping that grows with rod position)
+        friction:      + friction_N * tanh(v / friction_v)
+    With k_high = 0, v_knee large, no blow-off, no friction, no position term and a linear tyre
+    table, this is the linear model (tests check it).
+    """
+
+    name = "nonlinear"
+
+    def __init__(self, rig: Rig, scale_compression: float = 1.0, scale_extension: float = 1.0):
+        nl = rig.nonlinear
+        defl, pressures, force = load_tire_table(_tire_table_path(rig))
+        p = nl.tire_pressure_bar
+        if not pressures[0] <= p <= pressures[-1]:
+            raise RigError(f"{rig.source}: nonlinear.tire_pressure_bar: {p:g} outside the table's "
+                           f"{pressures[0]:g}..{pressures[-1]:g} bar")
+        j = int(np.searchsorted(pressures, p, side="right")) - 1
+        j = min(j, len(pressures) - 2) if len(pressures) > 1 else 0
+        if len(pressures) == 1:
+            col = force[:, 0]
+        else:
+            w = (p - pressures[j]) / (pressures[j + 1] - pressures[j])
+            col = (1.0 - w) * force[:, j] + w * force[:, j + 1]
+        self.defl = [float(v) for v in defl]
+        self.force = [float(v) for v in col]
+        # Beyond the table: extrapolate with the last segment's stiffness.
+        self.k_end = (self.force[-1] - self.force[-2]) / (self.defl[-1] - self.defl[-2])
+        # Cumulative energy at each node (trapezoid = exact for piecewise-linear force).
+        e = [0.0]
+        for i in range(1, len(self.defl)):
+            e.append(e[-1] + 0.5 * (self.force[i] + self.force[i - 1])
+                     * (self.defl[i] - self.defl[i - 1]))
+        self.energy_nodes = e
+        self.cl_c = nl.c_low_compression * scale_compression
+        self.cl_e = nl.c_low_extension * scale_extension
+        self.kh_c = nl.k_high_compression * scale_compression
+        self.kh_e = nl.k_high_extension * scale_extension
+        self.v_knee = nl.v_knee
+        self.f_bo = nl.blowoff_force
+        self.bo_slope = nl.blowoff_slope
+        self.f_fric = nl.friction_N
+        self.v_fric = nl.friction_v
+        self.pos_gain = nl.position_gain
+
+    def _segment(self, d: float) -> int:
+        xs = self.defl
+        lo, hi = 0, len(xs) - 1
+        while hi - lo > 1:  # bisection on a short list beats numpy per call
+            mid = (lo + hi) >> 1
+            if xs[mid] <= d:
+                lo = mid
+            else:
+                hi = mid
+        return lo
+
+    def tire(self, d: float) -> float:
+        if d <= 0.0:
+            return 0.0
+        xs, fs = self.defl, self.force
+        if d >= xs[-1]:
+            return fs[-1] + self.k_end * (d - xs[-1])
+        i = self._segment(d)
+        return fs[i] + (fs[i + 1] - fs[i]) * (d - xs[i]) / (xs[i + 1] - xs[i])
+
+    def tire_energy(self, d: float) -> float:
+        if d <= 0.0:
+            return 0.0
+        xs = self.defl
+        if d >= xs[-1]:
+            i, x0 = len(xs) - 1, xs[-1]
+            f0 = self.force[-1]
+            return self.energy_nodes[-1] + (f0 + 0.5 * self.k_end * (d - x0)) * (d - x0)
+        i = self._segment(d)
+        f = self.tire(d)
+        return self.energy_nodes[i] + 0.5 * (self.force[i] + f) * (d - xs[i])
+
+    def damper(self, s: float, v: float) -> float:
+        a = v if v >= 0.0 else -v
+        if v > 0.0:
+            cl, kh = self.cl_c, self.kh_c
+        else:
+            cl, kh = self.cl_e, self.kh_e
+        vk = self.v_knee
+        if a <= vk:
+            f = cl * a
+        else:
+            f = cl * a + kh * (a * a - vk * vk) if vk > 0.0 else cl * a + kh * a * a
+        fb = self.f_bo
+        if fb > 0.0 and f > fb:
+            # Relief valve: the force above the relief setting grows only as slope * |v| would
+            # (continuous at F = F_bo, still monotone in |v|).
+            slope = (cl + 2.0 * kh * a) if a > vk else cl
+            f = fb + min(self.bo_slope, slope) * (f - fb) / max(slope, 1e-12)
+        if self.pos_gain != 0.0:
+            f *= max(0.0, 1.0 + self.pos_gain * s)
+        if v < 0.0:
+            f = -f
+        if self.f_fric > 0.0:
+            f += self.f_fric * math.tanh(v / self.v_fric)
+        return f
+
+
+def make_elements(rig: Rig, model: str, actuator: str):
+    """Damper + tyre laws of a model; the semi-active rig uses the valve's softer base setting."""
+    if model not in MODELS:
+        raise ValueError(f"model: unknown {model!r} (known: {', '.join(MODELS)})")
+    if actuator not in ACTUATORS:
+        raise ValueError(f"actuator: unknown {actuator!r} (known: {', '.join(ACTUATORS)})")
+    if actuator == "semi-active":
+        xc, xe = rig.valve.base_xi_compression, rig.valve.base_xi_extension
+    else:
+        xc, xe = rig.xi_compression, rig.xi_extension
+    if model == "linear":
+        return LinearDamperTyre(rig, xc, xe)
+    # The tuning parameters describe the nominal absorber; the softer base setting scales them.
+    sc = xc / rig.xi_compression if rig.xi_compression > 0 else 1.0
+    se = xe / rig.xi_extension if rig.xi_extension > 0 else 1.0
+    return NonlinearDamperTyre(rig, sc, se)
+
+
+class System:
+    """Right-hand side and outputs of the rig, on plain floats (fast for a 9-state system).
+
+    `deriv(x, i_eff, u)`: i_eff = valve current after dead band/hysteresis handling (mA, used only
+    with the semi-active actuator), u = active force (N, only with the active actuator). Returns the
+    9 derivatives as a tuple.
+    """
+
+    def __init__(self, rig: Rig, model: str = "linear", actuator: str = "passive"):
+        self.rig, self.model, self.actuator = rig, model, actuator
+        self.el = make_elements(rig, model, actuator)
+        self.deriv = self._build()
+
+    def _build(self):
+        r, el = self.rig, self.el
+        g, mq, ms, mns = r.g, r.mq, r.ms, r.mns
+        kq, cq, ks = r.kq, r.cq, r.ks
+        smax, kes, ces = r.stroke_max, r.endstop_k, r.endstop_c
+        damper, tire = el.damper, el.tire
+        semi = self.actuator == "semi-active"
+        active = self.actuator == "active"
+        vp = r.valve
+        Kv = vp.K
+        a_open, a_span = vp.area_open_m2, vp.area_open_m2 - vp.area_min_m2
+        inv_ao2 = 1.0 / (a_open * a_open)
+        wn = 2.0 * math.pi * vp.bandwidth_hz
+        wn2, zw2 = wn * wn, 2.0 * vp.damping * wn
+        i_db, i_span = vp.i_deadband_mA, vp.i_sat_mA - vp.i_deadband_mA
+        inv_mq, inv_ms, inv_mns = 1.0 / mq, 1.0 / ms, 1.0 / mns
+
+        def deriv(x, i_eff=0.0, u=0.0):
+            zq, zs, zn, vq, vs, vn, y, dy, _ = x
+            dq = zs - zq
+            dvq = vs - vq
+            fq = kq * dq + cq * dvq
+            s = zn - zs
+            vr = vn - vs
+            fd = damper(s, vr)
+            pdiss = fd * vr + cq * dvq * dvq
+            fsus = ks * s + fd
+            if semi:
+                yc = 0.0 if y < 0.0 else (1.0 if y > 1.0 else y)
+                if yc > 0.0 and vr != 0.0:
+                    a = a_open - yc * a_span
+                    fv = Kv * vr * (vr if vr > 0.0 else -vr) * (1.0 / (a * a) - inv_ao2)
+                    fsus += fv
+                    pdiss += fv * vr
+                if i_eff <= i_db:
+                    yss = 0.0
+                else:
+                    yss = (i_eff - i_db) / i_span
+                    if yss > 1.0:
+                        yss = 1.0
+                ddy = wn2 * (yss - y) - zw2 * dy
+            else:
+                ddy = 0.0
+            if active:
+                fsus += u
+                pdiss += u * vr
+            pen = s - smax
+            if pen > 0.0:
+                fes = kes * pen + ces * vr
+                if fes < 0.0:
+                    fes = 0.0  # a contact force never pulls
+                fsus += fes
+                pdiss += (fes - kes * pen) * vr
+            ft = tire(-zn)
+            return (vq, vs, vn,
+                    fq * inv_mq - g,
+                    (fsus - fq) * inv_ms - g,
+                    (ft - fsus) * inv_mns - g,
+                    dy, ddy, pdiss)
+
+        return deriv
+
+    def outputs(self, x, i_eff: float = 0.0, u: float = 0.0) -> dict:
+        """Forces and accelerations at state x (for truth, traces and energy)."""
+        r, el = self.rig, self.el
+        zq, zs, zn, vq, vs, vn, y, dy, ediss = x
+        d = self.deriv(x, i_eff, u)
+        s, vr = zn - zs, vn - vs
+        fd = el.damper(s, vr)
+        fv = 0.0
+        if self.actuator == "semi-active":
+            yc = min(1.0, max(0.0, y))
+            fv = valve_force(r.valve, yc, vr)
+        fa = u if self.actuator == "active" else 0.0
+        pen = s - r.stroke_max
+        fes = max(0.0, r.endstop_k * pen + r.endstop_c * vr) if pen > 0.0 else 0.0
+        ft = el.tire(-zn)
+        return {"acc": (d[3], d[4], d[5]), "stroke": s, "v_rel": vr,
+                "damper_force": fd + fv + fa, "valve_force": fv, "active_force": fa,
+                "endstop_force": fes, "endstop": pen > 0.0,
+                "suspension_force": r.ks * s + fd + fv + fa + fes,
+                "tyre_force": ft, "contact": zn < 0.0}
+
+    def energy(self, x) -> dict:
+        """Energy terms (J); potential reference Z = 0. total = kinetic + potential + dissipated."""
+        r, el = self.rig, self.el
+        zq, zs, zn, vq, vs, vn, y, dy, ediss = x
+        kin = 0.5 * (r.mq * vq * vq + r.ms * vs * vs + r.mns * vn * vn)
+        grav = r.g * (r.mq * zq + r.ms * zs + r.mns * zn)
+        s = zn - zs
+        pen = max(0.0, s - r.stroke_max)
+        spring = (0.5 * r.kq * (zs - zq) ** 2 + 0.5 * r.ks * s * s + el.tire_energy(-zn)
+                  + 0.5 * r.endstop_k * pen * pen)
+        return {"kinetic": kin, "gravity": grav, "spring": spring, "dissipated": ediss,
+                "total": kin + grav + spring + ediss}
+
+
+def valve_force(vp, y: float, v: float) -> float:
+    """Steady-state orifice law of docs/architecture.md: added force at spool y, speed v."""
+    a = vp.area_open_m2 - y * (vp.area_open_m2 - vp.area_min_m2)
+    return math.copysign(vp.K * v * v * (1.0 / (a * a) - 1.0 / vp.area_open_m2 ** 2), v) \
+        if v != 0.0 else 0.0
+
+
+def initial_state(drop_height: float) -> tuple:
+    """Rig hanging at the drop height, springs at their free-fall length, at rest."""
+    h = float(drop_height)
+    return (h, h, h, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+
+
+def rest_state(rig: Rig) -> tuple:
+    """Static equilibrium on the ground (linear springs): each spring deflected by m g / k."""
+    dd = rig.static_deflections()
+    zn = -dd["tire"]
+    zs = zn - dd["suspension"]
+    zq = zs - dd["upper"]
+    return (zq, zs, zn, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+
+
+def upper_state_matrix(rig: Rig) -> np.ndarray:
+    """Upper system (mq, kq, cq) on a fixed base: state [dq, d(dq)/dt]."""
+    return np.array([[0.0, 1.0], [-rig.kq / rig.mq, -rig.cq / rig.mq]])
+
+
+def contact_state_matrix(rig: Rig, xi_suspension: float | None = None) -> np.ndarray:
+    """Linear system in tyre contact (6x6, state [Zq, Zms, Zmns, dZq, dZms, dZmns]), one damping
+    rate for the suspension (default: compression)."""
+    cs = rig.cs(rig.xi_compression if xi_suspension is None else xi_suspension)
+    M = np.diag([rig.mq, rig.ms, rig.mns])
+    K = np.array([[rig.kq, -rig.kq, 0.0],
+                  [-rig.kq, rig.kq + rig.ks, -rig.ks],
+                  [0.0, -rig.ks, rig.ks + rig.kp]])
+    C = np.array([[rig.cq, -rig.cq, 0.0],
+                  [-rig.cq, rig.cq + cs, -cs],
+                  [0.0, -cs, cs]])
+    Minv = np.linalg.inv(M)
+    return np.block([[np.zeros((3, 3)), np.eye(3)], [-Minv @ K, -Minv @ C]])

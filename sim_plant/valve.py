@@ -1,0 +1,90 @@
+"""Actuator truth: the servo valve (semi-active) and the ideal active force actuator.
+
+The spool's second-order dynamics and the orifice force are integrated with the mechanics in
+`sim_plant.models.System` (states y, dy); this module holds the command, the per-tick current
+handling (driver limit, hysteresis) and the steady-state law of docs/architecture.md.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from .rig import Rig, ValveParams
+
+
+@dataclass(frozen=True)
+class ActuatorCommand:
+    """What the plant receives each control tick (held constant until the next: ZOH).
+
+    enable=False is the fail-safe: valve current 0 / active force 0 -> the passive damper alone.
+    force_N follows the damper sign convention: > 0 pushes ms up (and mns down).
+    """
+    current_mA: float = 0.0
+    force_N: float = 0.0
+    enable: bool = False
+
+
+FAILSAFE = ActuatorCommand()
+
+
+def y_steady(vp: ValveParams, i_mA: float) -> float:
+    """Steady-state spool position for a current: dead band, linear, saturation at i_sat."""
+    if i_mA <= vp.i_deadband_mA:
+        return 0.0
+    return min(1.0, (i_mA - vp.i_deadband_mA) / (vp.i_sat_mA - vp.i_deadband_mA))
+
+
+def orifice_area(vp: ValveParams, y: float) -> float:
+    return vp.area_open_m2 - y * (vp.area_open_m2 - vp.area_min_m2)
+
+
+def steady_force(vp: ValveParams, i_mA: float, v_rel: float) -> float:
+    """Added (dissipative) force once the spool has settled: sign(v) K v^2 (1/A^2 - 1/A_open^2)."""
+    if v_rel == 0.0:
+        return 0.0
+    a = orifice_area(vp, y_steady(vp, i_mA))
+    return math.copysign(vp.K * v_rel * v_rel * (1.0 / a ** 2 - 1.0 / vp.area_open_m2 ** 2), v_rel)
+
+
+class ServoValve:
+    """Per-tick current handling of the valve: fail-safe, driver limit, hysteresis (play operator).
+
+    The hysteresis is a backlash of total width `hysteresis_mA` between the commanded current and
+    the current the spool's magnetic circuit acts on: rising and falling commands settle at spool
+    positions `hysteresis_mA` apart.
+    """
+
+    def __init__(self, vp: ValveParams):
+        self.p = vp
+        self.i_eff = 0.0
+
+    def reset(self) -> None:
+        self.i_eff = 0.0
+
+    def command(self, cmd: ActuatorCommand) -> float:
+        """Effective current (mA) for the coming tick."""
+        p = self.p
+        i = cmd.current_mA if cmd.enable else 0.0
+        if not math.isfinite(i):
+            i = 0.0  # a garbage command is a lost command: fail safe
+        i = min(max(i, 0.0), p.i_max_mA)
+        half = 0.5 * p.hysteresis_mA
+        if i > self.i_eff + half:
+            self.i_eff = i - half
+        elif i < self.i_eff - half:
+            self.i_eff = i + half
+        if i == 0.0:
+            self.i_eff = 0.0  # de-energised: the spring returns the spool fully open
+        return max(self.i_eff, 0.0)
+
+
+class ActiveActuator:
+    """Ideal force actuator between ms and mns, saturated at +/- force_max (simulation only)."""
+
+    def __init__(self, rig: Rig):
+        self.f_max = rig.active_force_max
+
+    def command(self, cmd: ActuatorCommand) -> float:
+        if not cmd.enable or not math.isfinite(cmd.force_N):
+            return 0.0
+        return min(max(cmd.force_N, -self.f_max), self.f_max)
