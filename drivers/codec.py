@@ -1,0 +1,493 @@
+"""Fast encoders/decoders for the dropbench frames.
+
+The layout (ids, start bits, lengths, signedness, scales, offsets, ranges, E2E data IDs, timing)
+is read from `drivers/dropbench.dbc` once at import with cantools; from it we generate one small
+Python function per frame (shift/mask integer arithmetic on the little-endian 64-bit payload), so
+the loop never calls cantools. The only thing written here by hand is which dataclass field
+carries which DBC signal (`_FIELDS`).
+
+E2E protection (AUTOSAR E2E profile 1 style): byte 0 is a CRC8 SAE J1850 (poly 0x1D, init 0xFF,
+xorout 0xFF, not reflected) over the frame's 16-bit data ID (low byte, then high byte) followed by
+data bytes 1..7; bits 8..11 are a rolling counter 0..15 per frame ID.
+
+Decoding never raises: it returns a typed frame or a `FrameError` (kind dlc, crc, counter,
+unknown_id, range); `Decoder` counts them per kind and per ID. Encoding clamps values to the
+DBC range (and reports which signals were clipped); it raises ValueError only on NaN.
+"""
+from __future__ import annotations
+
+import collections
+import dataclasses
+import math
+import pathlib
+from dataclasses import dataclass, field
+from typing import Any
+
+import cantools
+
+DBC_PATH = pathlib.Path(__file__).with_name("dropbench.dbc")
+
+# ---------------------------------------------------------------------------- CRC8 SAE J1850
+
+CRC8_POLY = 0x1D
+CRC8_INIT = 0xFF
+CRC8_XOROUT = 0xFF
+
+
+def _make_table(poly: int) -> tuple[int, ...]:
+    table = []
+    for byte in range(256):
+        c = byte
+        for _ in range(8):
+            c = ((c << 1) ^ poly) & 0xFF if c & 0x80 else (c << 1) & 0xFF
+        table.append(c)
+    return tuple(table)
+
+
+_CRC_TABLE = _make_table(CRC8_POLY)
+
+
+def crc8_j1850(data: bytes, init: int = CRC8_INIT) -> int:
+    """CRC8 SAE J1850 of `data` (check value of b"123456789" is 0x4B)."""
+    c = init
+    t = _CRC_TABLE
+    for b in data:
+        c = t[c ^ b]
+    return c ^ CRC8_XOROUT
+
+
+def _crc_state_after_id(data_id: int) -> int:
+    # The data ID is never sent; it only seeds the CRC so a frame cannot be mistaken for another.
+    t = _CRC_TABLE
+    c = t[CRC8_INIT ^ (data_id & 0xFF)]
+    return t[c ^ (data_id >> 8)]
+
+
+def e2e_crc(data_id: int, payload7: bytes) -> int:
+    """The CRC byte of a frame: J1850 over data ID (lo, hi) + data bytes 1..7."""
+    c = _crc_state_after_id(data_id)
+    t = _CRC_TABLE
+    for b in payload7:
+        c = t[c ^ b]
+    return c ^ CRC8_XOROUT
+
+
+# ---------------------------------------------------------------------------- typed frames
+
+@dataclass(slots=True)
+class SensorAcc:
+    """SENSOR_ACC: accelerometers (specific force, m/s^2: 0 in free fall, +g at rest)."""
+    sample: int
+    acc_mq: float
+    acc_ms: float
+    acc_mns: float
+    counter: int = 0
+
+
+@dataclass(slots=True)
+class SensorForceStroke:
+    """SENSOR_FS: damper force (N, + pushes ms up) and LVDT stroke (m, + in compression)."""
+    sample: int
+    force: float
+    stroke: float
+    clipped: int = 0
+    counter: int = 0
+
+
+@dataclass(slots=True)
+class SensorSample:
+    """One complete sensor sample (both frames of one sample counter), SI.
+
+    `raw` keeps the values as they came off the wire when calibration has been applied."""
+    sample: int
+    acc_mq: float
+    acc_ms: float
+    acc_mns: float
+    force: float
+    stroke: float
+    clipped: int = 0          # bit per channel: 0 acc_mq, 1 acc_ms, 2 acc_mns, 3 force, 4 stroke
+    index: int = 0            # sample counter unwrapped by RigIO (monotonic)
+    timestamp: float = 0.0    # bus receive time of the later of the two frames
+    raw: "SensorSample | None" = None
+
+
+@dataclass(slots=True)
+class ValveCommandFrame:
+    current_mA: float
+    enable: bool
+    mode: int                 # 0 fail-safe, 1 semi-active current, 2 active force (sim only)
+    force_N: float = 0.0
+    tick: int = 0
+    counter: int = 0
+
+
+@dataclass(slots=True)
+class ValveStatus:
+    current_mA: float
+    spool: float
+    mode: int
+    enable: bool
+    watchdog: bool
+    faults: int = 0
+    cmd_errors: int = 0
+    counter: int = 0
+
+
+# Valve fault bits (VALVE_STATUS.Faults)
+FAULT_WATCHDOG = 0x01
+FAULT_OPEN_COIL = 0x02
+FAULT_OVERCURRENT = 0x04
+FAULT_BAD_COMMAND = 0x08
+FAULT_SUPPLY = 0x10
+FAULT_FORCED_FAILSAFE = 0x20
+
+
+@dataclass(slots=True)
+class RigStatus:
+    state: int                # see RIG_* below
+    released: bool
+    estop: bool = False
+    armed: bool = False
+    interlock_ok: bool = True
+    drop_height: float = 0.0
+    time_since_release: float = 0.0
+    fault_code: int = 0
+    counter: int = 0
+
+
+RIG_HELD, RIG_ARMED, RIG_RELEASED, RIG_DONE, RIG_FAULT, RIG_ESTOP = range(6)
+
+
+@dataclass(slots=True)
+class RigCommand:
+    command: int              # see CMD_* below
+    drop_height: float = 0.0  # 0 = the rig's configured height
+    counter: int = 0
+
+
+CMD_NONE, CMD_ARM, CMD_RELEASE, CMD_RESET, CMD_ABORT, CMD_DISARM = range(6)
+
+ERROR_KINDS = ("dlc", "crc", "counter", "unknown_id", "range")
+
+
+@dataclass(slots=True)
+class FrameError:
+    """A frame that failed a check. For kind 'counter' (frames lost or repeated before this one)
+    the CRC-valid decoded frame is in `frame`, so the caller can still use it."""
+    kind: str
+    frame_id: int
+    detail: str
+    frame: Any = None
+
+    def __str__(self) -> str:
+        return f"{self.kind} error on 0x{self.frame_id:03X}: {self.detail}"
+
+
+# DBC message -> (dataclass, {DBC signal: field}). CRC and Counter are handled generically.
+_FIELDS: dict[str, tuple[type, dict[str, str]]] = {
+    "SENSOR_ACC": (SensorAcc, {"Sample": "sample", "AccMq": "acc_mq", "AccMs": "acc_ms",
+                               "AccMns": "acc_mns"}),
+    "SENSOR_FS": (SensorForceStroke, {"Sample": "sample", "Force": "force", "Stroke": "stroke",
+                                      "Clipped": "clipped"}),
+    "VALVE_CMD": (ValveCommandFrame, {"Mode": "mode", "Enable": "enable", "Current": "current_mA",
+                                      "ForceCmd": "force_N", "Tick": "tick"}),
+    "VALVE_STATUS": (ValveStatus, {"Mode": "mode", "Enable": "enable", "Watchdog": "watchdog",
+                                   "CurrentMeas": "current_mA", "Spool": "spool",
+                                   "Faults": "faults", "CmdErrors": "cmd_errors"}),
+    "RIG_STATUS": (RigStatus, {"State": "state", "Released": "released", "Estop": "estop",
+                               "Armed": "armed", "InterlockOk": "interlock_ok",
+                               "DropHeight": "drop_height",
+                               "TimeSinceRelease": "time_since_release",
+                               "FaultCode": "fault_code"}),
+    "RIG_CMD": (RigCommand, {"Command": "command", "DropHeight": "drop_height"}),
+}
+
+# ---------------------------------------------------------------------------- layout from the DBC
+
+
+@dataclass(frozen=True)
+class SignalLayout:
+    name: str
+    field: str | None
+    start: int
+    length: int
+    signed: bool
+    scale: float
+    offset: float
+    minimum: float
+    maximum: float
+    raw_min: int              # smallest raw value inside [minimum, maximum]
+    raw_max: int
+
+    @property
+    def is_integer(self) -> bool:
+        return self.scale == 1 and self.offset == 0
+
+
+@dataclass(frozen=True)
+class FrameLayout:
+    name: str
+    frame_id: int
+    length: int
+    data_id: int
+    timing: str               # "tick" (every loop tick), "fixed" (cycle_time_ms), "event"
+    cycle_time_ms: int | None
+    senders: tuple[str, ...]
+    signals: tuple[SignalLayout, ...]
+    cls: type = field(repr=False, default=object)
+
+
+def load_layout(path: str | pathlib.Path = DBC_PATH) -> dict[str, FrameLayout]:
+    """Read the frame layout from the DBC (strict cantools load)."""
+    db = cantools.database.load_file(str(path), strict=True)
+    out: dict[str, FrameLayout] = {}
+    for msg in db.messages:
+        if msg.name not in _FIELDS:
+            raise ValueError(f"{path}: message {msg.name} has no codec mapping in drivers.codec")
+        cls, fmap = _FIELDS[msg.name]
+        attrs = msg.dbc.attributes
+        timing_attr = attrs.get("DB_Timing")
+        if timing_attr is not None:
+            timing = timing_attr.definition.choices[timing_attr.value]
+        else:
+            timing = db.dbc.attribute_definitions["DB_Timing"].default_value
+        sigs = []
+        for s in msg.signals:
+            if s.byte_order != "little_endian" or s.is_float or s.is_multiplexer:
+                raise ValueError(f"{path}: {msg.name}.{s.name}: only little-endian integer "
+                                 "signals are supported by the fast codec")
+            if s.name not in ("CRC", "Counter") and s.name not in fmap:
+                raise ValueError(f"{path}: signal {msg.name}.{s.name} has no codec field")
+            lo_bits = -(1 << (s.length - 1)) if s.is_signed else 0
+            hi_bits = (1 << (s.length - 1)) - 1 if s.is_signed else (1 << s.length) - 1
+            mn = s.minimum if s.minimum is not None else lo_bits * s.scale + s.offset
+            mx = s.maximum if s.maximum is not None else hi_bits * s.scale + s.offset
+            # tiny tolerance: 490.5/0.06 is 8175.000000000001 in floating point
+            raw_min = max(lo_bits, math.ceil((mn - s.offset) / s.scale - 1e-9))
+            raw_max = min(hi_bits, math.floor((mx - s.offset) / s.scale + 1e-9))
+            sigs.append(SignalLayout(s.name, fmap.get(s.name), s.start, s.length, s.is_signed,
+                                     s.scale, s.offset, mn, mx, raw_min, raw_max))
+        names = [s.name for s in sigs]
+        if names[:2] != ["CRC", "Counter"] or sigs[0].start != 0 or sigs[0].length != 8 \
+                or sigs[1].start != 8 or sigs[1].length != 4 or msg.length != 8:
+            raise ValueError(f"{path}: {msg.name} must start with CRC 0|8 and Counter 8|4 "
+                             "in an 8-byte frame")
+        out[msg.name] = FrameLayout(msg.name, msg.frame_id, msg.length,
+                                    int(attrs["E2E_DataID"].value), timing, msg.cycle_time,
+                                    tuple(msg.senders), tuple(sigs), cls)
+    return out
+
+
+def _gen_decoder(fl: FrameLayout):
+    """Source of `dec(u) -> (frame, None) | (None, (signal, raw))` for one frame."""
+    lines = ["def dec(u):"]
+    args = []
+    bools = {f.name for f in dataclasses.fields(fl.cls) if f.type in ("bool", bool)}
+    for s in fl.signals[2:]:
+        r = f"r_{s.name}"
+        mask = (1 << s.length) - 1
+        lines.append(f"    {r} = (u >> {s.start}) & {mask}")
+        if s.signed:
+            lines.append(f"    if {r} & {1 << (s.length - 1)}: {r} -= {1 << s.length}")
+        full_lo = -(1 << (s.length - 1)) if s.signed else 0
+        full_hi = (1 << (s.length - 1)) - 1 if s.signed else mask
+        if s.raw_min > full_lo or s.raw_max < full_hi:
+            lines.append(f"    if {r} < {s.raw_min} or {r} > {s.raw_max}: "
+                         f"return None, ({s.name!r}, {r})")
+        if s.field in bools:
+            args.append(f"{s.field}={r} == 1")
+        elif s.is_integer:
+            args.append(f"{s.field}={r}")
+        else:   # same operation order as cantools: raw * scale + offset
+            args.append(f"{s.field}={r} * {s.scale!r} + {s.offset!r}")
+    args.append("counter=(u >> 8) & 15")
+    lines.append(f"    return CLS({', '.join(args)}), None")
+    return "\n".join(lines)
+
+
+def _gen_encoder(fl: FrameLayout):
+    """Source of `enc(o, counter) -> (bytes, clipmask)`; clipmask bit i = i-th payload signal."""
+    lines = ["def enc(o, counter):", "    clip = 0", "    u = (counter & 15) << 8"]
+    for i, s in enumerate(fl.signals[2:]):
+        lo_p = s.raw_min * s.scale + s.offset
+        hi_p = s.raw_max * s.scale + s.offset
+        lines.append(f"    v = o.{s.field}")
+        lines.append(f"    if v > {hi_p!r}: v = {hi_p!r}; clip |= {1 << i}")
+        lines.append(f"    elif v < {lo_p!r}: v = {lo_p!r}; clip |= {1 << i}")
+        if s.is_integer:
+            lines.append("    r = int(v)")
+        else:
+            lines.append(f"    r = round((v - {s.offset!r}) / {s.scale!r})")
+            # rounding at the edges must not leave the range
+            lines.append(f"    if r > {s.raw_max}: r = {s.raw_max}")
+            lines.append(f"    elif r < {s.raw_min}: r = {s.raw_min}")
+        lines.append(f"    u |= (r & {(1 << s.length) - 1}) << {s.start}")
+    lines.append("    p = (u >> 8).to_bytes(7, 'little')")
+    lines.append("    c = CRC0")
+    lines.append("    for b in p: c = T[c ^ b]")
+    lines.append("    return bytes((c ^ 0xFF,)) + p, clip")
+    return "\n".join(lines)
+
+
+@dataclass(frozen=True)
+class _Spec:
+    layout: FrameLayout
+    dec: Any
+    enc: Any
+    crc0: int
+
+
+def _compile(fl: FrameLayout) -> _Spec:
+    crc0 = _crc_state_after_id(fl.data_id)
+    ns: dict[str, Any] = {"CLS": fl.cls, "T": _CRC_TABLE, "CRC0": crc0, "round": round,
+                          "int": int}
+    exec(compile(_gen_decoder(fl), f"<codec dec {fl.name}>", "exec"), ns)
+    dec = ns.pop("dec")
+    exec(compile(_gen_encoder(fl), f"<codec enc {fl.name}>", "exec"), ns)
+    return _Spec(fl, dec, ns["enc"], crc0)
+
+
+LAYOUT: dict[str, FrameLayout] = load_layout()
+_SPECS_BY_NAME: dict[str, _Spec] = {n: _compile(fl) for n, fl in LAYOUT.items()}
+_SPECS: dict[int, _Spec] = {s.layout.frame_id: s for s in _SPECS_BY_NAME.values()}
+_SPEC_BY_CLS: dict[type, _Spec] = {s.layout.cls: s for s in _SPECS_BY_NAME.values()}
+
+ID = {n: fl.frame_id for n, fl in LAYOUT.items()}
+ID_SENSOR_ACC = ID["SENSOR_ACC"]
+ID_SENSOR_FS = ID["SENSOR_FS"]
+ID_VALVE_CMD = ID["VALVE_CMD"]
+ID_VALVE_STATUS = ID["VALVE_STATUS"]
+ID_RIG_STATUS = ID["RIG_STATUS"]
+ID_RIG_CMD = ID["RIG_CMD"]
+BENCH_IDS: tuple[int, ...] = tuple(sorted(ID.values()))
+SAMPLE_MODULO = 1 << next(s.length for s in LAYOUT["SENSOR_ACC"].signals if s.name == "Sample")
+RIG_TO_LOOP_IDS = tuple(fl.frame_id for fl in LAYOUT.values() if "RIG" in fl.senders)
+LOOP_TO_RIG_IDS = tuple(fl.frame_id for fl in LAYOUT.values() if "LOOP" in fl.senders)
+
+
+# ---------------------------------------------------------------------------- stateless API
+
+def encode(obj, counter: int | None = None) -> tuple[int, bytes]:
+    """Encode one typed frame -> (frame_id, 8 data bytes). Values are clamped to the DBC range."""
+    spec = _SPEC_BY_CLS[type(obj)]
+    data, _ = spec.enc(obj, obj.counter if counter is None else counter)
+    return spec.layout.frame_id, data
+
+
+def decode(frame_id: int, data: bytes):
+    """Decode one frame without counter tracking -> typed frame or FrameError."""
+    spec = _SPECS.get(frame_id)
+    if spec is None:
+        return FrameError("unknown_id", frame_id, f"id 0x{frame_id:X} is not in the DBC")
+    return _decode_checked(spec, frame_id, data)
+
+
+def _decode_checked(spec: _Spec, frame_id: int, data):
+    if len(data) != 8:
+        return FrameError("dlc", frame_id, f"{spec.layout.name}: {len(data)} bytes, expected 8")
+    c = spec.crc0
+    t = _CRC_TABLE
+    for i in range(1, 8):
+        c = t[c ^ data[i]]
+    if (c ^ 0xFF) != data[0]:
+        return FrameError("crc", frame_id,
+                          f"{spec.layout.name}: CRC 0x{data[0]:02X}, computed 0x{c ^ 0xFF:02X}")
+    obj, bad = spec.dec(int.from_bytes(data, "little"))
+    if obj is None:
+        return FrameError("range", frame_id,
+                          f"{spec.layout.name}.{bad[0]}: raw value {bad[1]} outside the DBC range")
+    return obj
+
+
+# ---------------------------------------------------------------------------- stateful API
+
+class Encoder:
+    """Keeps one rolling counter per frame ID (the sender side of E2E)."""
+
+    def __init__(self) -> None:
+        self._counters: dict[int, int] = {}
+
+    def _next(self, frame_id: int) -> int:
+        c = self._counters.get(frame_id, -1) + 1 & 15
+        self._counters[frame_id] = c
+        return c
+
+    def encode(self, obj) -> tuple[int, bytes]:
+        spec = _SPEC_BY_CLS[type(obj)]
+        fid = spec.layout.frame_id
+        data, _ = spec.enc(obj, self._next(fid))
+        return fid, data
+
+    def sensor(self, s: SensorSample) -> tuple[tuple[int, bytes], tuple[int, bytes]]:
+        """Both sensor frames of one sample; channels clipped to range are flagged in Clipped."""
+        sample = s.sample % SAMPLE_MODULO
+        acc = SensorAcc(sample, s.acc_mq, s.acc_ms, s.acc_mns)
+        d_acc, clip_a = _ACC.enc(acc, self._next(ID_SENSOR_ACC))
+        clip = s.clipped | (clip_a >> 1) & 7       # enc clipmask bit 0 is Sample
+        if not _FORCE_LIM[0] <= s.force <= _FORCE_LIM[1]:
+            clip |= 8
+        if not _STROKE_LIM[0] <= s.stroke <= _STROKE_LIM[1]:
+            clip |= 16
+        fs = SensorForceStroke(sample, s.force, s.stroke, clip & 31)
+        d_fs, _ = _FS.enc(fs, self._next(ID_SENSOR_FS))
+        return (ID_SENSOR_ACC, d_acc), (ID_SENSOR_FS, d_fs)
+
+
+_ACC = _SPECS_BY_NAME["SENSOR_ACC"]
+_FS = _SPECS_BY_NAME["SENSOR_FS"]
+
+
+def _phys_limits(frame: str, signal: str) -> tuple[float, float]:
+    sl = next(x for x in LAYOUT[frame].signals if x.name == signal)
+    return sl.raw_min * sl.scale + sl.offset, sl.raw_max * sl.scale + sl.offset
+
+
+_FORCE_LIM = _phys_limits("SENSOR_FS", "Force")
+_STROKE_LIM = _phys_limits("SENSOR_FS", "Stroke")
+
+
+class Decoder:
+    """Decodes frames, checks DLC, CRC, range and counter continuity per ID; counts errors.
+
+    Never raises. Counter: the first frame of an ID is accepted as is; afterwards a counter that
+    is not previous+1 (mod 16) gives a FrameError kind 'counter' carrying the decoded frame
+    (`repeated` in the detail when it equals the previous one: a stale frame)."""
+
+    def __init__(self) -> None:
+        self._last: dict[int, int] = {}
+        self.ok: collections.Counter[int] = collections.Counter()
+        self.errors: collections.Counter[str] = collections.Counter()
+        self.errors_by_id: dict[int, collections.Counter[str]] = collections.defaultdict(
+            collections.Counter)
+
+    def reset_counters(self) -> None:
+        self._last.clear()
+
+    def _err(self, e: FrameError) -> FrameError:
+        self.errors[e.kind] += 1
+        self.errors_by_id[e.frame_id][e.kind] += 1
+        return e
+
+    def decode(self, frame_id: int, data: bytes):
+        spec = _SPECS.get(frame_id)
+        if spec is None:
+            return self._err(FrameError("unknown_id", frame_id,
+                                        f"id 0x{frame_id:X} is not in the DBC"))
+        res = _decode_checked(spec, frame_id, data)
+        if type(res) is FrameError:
+            if res.kind == "range":   # intact frame: its counter still counts
+                self._last[frame_id] = data[1] & 15
+            return self._err(res)
+        c = res.counter
+        last = self._last.get(frame_id)
+        self._last[frame_id] = c
+        if last is not None and c != (last + 1) & 15:
+            what = "repeated" if c == last else f"expected {(last + 1) & 15}"
+            return self._err(FrameError("counter", frame_id,
+                                        f"{spec.layout.name}: counter {c}, {what}", res))
+        self.ok[frame_id] += 1
+        return res
+
+    def summary(self) -> dict:
+        return {"ok": dict(self.ok), "errors": dict(self.errors),
+                "errors_by_id": {f"0x{k:03X}": dict(v) for k, v in self.errors_by_id.items()}}

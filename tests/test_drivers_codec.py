@@ -1,0 +1,175 @@
+"""The wire format: DBC loads cleanly, the fast codec equals cantools, bad frames are classified."""
+import random
+import subprocess
+import sys
+import warnings
+
+import cantools
+import pytest
+
+from drivers import codec
+from drivers.codec import (DBC_PATH, Decoder, Encoder, FrameError, LAYOUT, RigCommand, RigStatus,
+                           SensorSample, ValveCommandFrame, ValveStatus)
+
+DB = cantools.database.load_file(str(DBC_PATH), strict=True)
+
+
+def test_dbc_loads_strict_without_warnings():
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        db = cantools.database.load_file(str(DBC_PATH), strict=True)
+    assert {m.name for m in db.messages} == set(LAYOUT)
+    # the CLI the lab uses to watch candump output must accept it too
+    out = subprocess.run([sys.executable, "-m", "cantools", "dump", str(DBC_PATH)],
+                         capture_output=True, text=True)
+    assert out.returncode == 0 and "warning" not in (out.stdout + out.stderr).lower()
+
+
+def test_ranges_meet_the_rig_requirements():
+    sig = {(m, s.name): s for m, fl in LAYOUT.items() for s in fl.signals}
+    g = 9.80665
+    for ch in ("AccMq", "AccMs", "AccMns"):
+        s = sig["SENSOR_ACC", ch]
+        assert s.raw_min * s.scale <= -50 * g and s.raw_max * s.scale >= 50 * g
+    f = sig["SENSOR_FS", "Force"]
+    assert f.raw_min * f.scale <= -20000 and f.raw_max * f.scale >= 20000
+    st = sig["SENSOR_FS", "Stroke"]
+    assert st.raw_min * st.scale + st.offset <= 0 and st.raw_max * st.scale + st.offset >= 0.3
+    # the sensors fit in two classic frames
+    assert sum(fl.timing == "tick" and "RIG" in fl.senders for fl in LAYOUT.values()) == 2
+    assert all(fl.length == 8 for fl in LAYOUT.values())
+
+
+def test_crc_is_sae_j1850_and_mixes_the_data_id():
+    assert codec.crc8_j1850(b"123456789") == 0x4B     # published check value
+    payload = bytes(range(1, 8))
+    ids = {fl.data_id for fl in LAYOUT.values()}
+    assert len(ids) == len(LAYOUT)
+    assert len({codec.e2e_crc(i, payload) for i in ids}) == len(ids)
+    assert codec.e2e_crc(0x1234, payload) == codec.crc8_j1850(bytes([0x34, 0x12]) + payload)
+
+
+def _random_values(fl, rng):
+    """Random in-range raw values -> physical values (as a sender would hold them)."""
+    raws = {s.name: rng.randint(s.raw_min, s.raw_max) for s in fl.signals[2:]}
+    phys = {s.name: (raws[s.name] if s.is_integer else raws[s.name] * s.scale + s.offset)
+            for s in fl.signals[2:]}
+    return raws, phys
+
+
+def _make(fl, phys, counter):
+    kwargs = {s.field: phys[s.name] for s in fl.signals[2:]}
+    for f in ("enable", "watchdog", "released", "estop", "armed", "interlock_ok"):
+        if f in kwargs:
+            kwargs[f] = bool(kwargs[f])
+    return fl.cls(counter=counter, **kwargs)
+
+
+@pytest.mark.parametrize("name", sorted(LAYOUT))
+def test_fast_codec_equals_cantools(name):
+    fl = LAYOUT[name]
+    msg = DB.get_message_by_name(name)
+    rng = random.Random(hash(name) & 0xFFFF)
+    for _ in range(300):
+        raws, phys = _random_values(fl, rng)
+        counter = rng.randint(0, 15)
+        obj = _make(fl, phys, counter)
+        fid, data = codec.encode(obj)
+        assert fid == msg.frame_id
+        ref = msg.encode({"CRC": data[0], "Counter": counter, **phys}, strict=True)
+        assert data == ref
+        ct = msg.decode(data, decode_choices=False)
+        back = codec.decode(fid, data)
+        assert not isinstance(back, FrameError), back
+        assert back.counter == ct["Counter"] == counter
+        for s in fl.signals[2:]:
+            assert getattr(back, s.field) == ct[s.name], (name, s.name)
+            assert getattr(back, s.field) == phys[s.name]
+
+
+def test_encoder_clamps_and_flags_clipped_channels():
+    enc = Encoder()
+    (ia, da), (ifs, dfs) = enc.sensor(SensorSample(3, 9.81, 800.0, -800.0, 25000.0, 0.1))
+    a, fs = codec.decode(ia, da), codec.decode(ifs, dfs)
+    assert a.acc_ms == pytest.approx(490.5) and a.acc_mns == pytest.approx(-490.5)
+    assert fs.force == 20000.0 and fs.stroke == pytest.approx(0.1, abs=5e-6)
+    assert fs.clipped == 0b01110                 # acc_ms, acc_mns, force
+    (_, _), (_, dfs2) = enc.sensor(SensorSample(4, 0, 0, 0, 0, 0.5))
+    assert codec.decode(ifs, dfs2).clipped == 0b10000
+    with pytest.raises(ValueError):
+        enc.sensor(SensorSample(5, float("nan"), 0, 0, 0, 0))
+
+
+def test_rolling_counter_per_id_wraps():
+    enc = Encoder()
+    dec = Decoder()
+    for i in range(40):
+        fid, data = enc.encode(ValveCommandFrame(10.0, True, 1))
+        assert data[1] & 15 == i % 16
+        assert not isinstance(dec.decode(fid, data), FrameError)
+        fid, data = enc.encode(RigStatus(0, False))
+        assert data[1] & 15 == i % 16
+        assert not isinstance(dec.decode(fid, data), FrameError)
+    assert dec.errors == {}
+
+
+def _good(obj=None):
+    return codec.encode(obj or ValveStatus(100.0, 0.5, 1, True, False), counter=0)
+
+
+def test_bad_frames_classified_and_counted():
+    dec = Decoder()
+    fid, data = _good()
+    assert isinstance(dec.decode(fid, data), ValveStatus)
+    # wrong DLC
+    e = dec.decode(fid, data[:7])
+    assert isinstance(e, FrameError) and e.kind == "dlc"
+    # bad CRC: one payload bit flipped
+    bad = bytearray(data)
+    bad[4] ^= 0x10
+    assert dec.decode(fid, bytes(bad)).kind == "crc"
+    # the same bytes under another ID fail the CRC (data ID mixed in)
+    assert dec.decode(codec.ID_VALVE_CMD, data).kind == "crc"
+    # unknown ID
+    assert dec.decode(0x7FF, data).kind == "unknown_id"
+    # counter jump: 0 then 5 -> counter error that still carries the frame
+    _, d5 = codec.encode(ValveStatus(100.0, 0.5, 1, True, False), counter=5)
+    e = dec.decode(fid, d5)
+    assert e.kind == "counter" and isinstance(e.frame, ValveStatus) and "expected 1" in e.detail
+    e = dec.decode(fid, d5)
+    assert e.kind == "counter" and "repeated" in e.detail
+    # out-of-range raw value with a valid CRC: Spool raw 4095 (> 1.0)
+    u = int.from_bytes(d5, "little") | (0xFFF << 32)
+    u = (u & ~0xFF) | 0
+    raw = bytearray(u.to_bytes(8, "little"))
+    raw[0] = codec.e2e_crc(LAYOUT["VALVE_STATUS"].data_id, bytes(raw[1:]))
+    e = dec.decode(fid, bytes(raw))
+    assert e.kind == "range" and "Spool" in e.detail
+    # out-of-range mode (3) in a valve command
+    u = (3 << 12) | (0 << 8)
+    raw = bytearray(u.to_bytes(8, "little"))
+    raw[0] = codec.e2e_crc(LAYOUT["VALVE_CMD"].data_id, bytes(raw[1:]))
+    assert dec.decode(codec.ID_VALVE_CMD, bytes(raw)).kind == "range"
+    assert dict(dec.errors) == {"dlc": 1, "crc": 2, "unknown_id": 1, "counter": 2, "range": 2}
+    assert dict(dec.errors_by_id[fid]) == {"dlc": 1, "crc": 1, "counter": 2, "range": 1}
+    assert dict(dec.errors_by_id[codec.ID_VALVE_CMD]) == {"crc": 1, "range": 1}
+    assert dec.ok[fid] == 1
+
+
+def test_decoding_random_garbage_never_raises():
+    dec = Decoder()
+    rng = random.Random(1)
+    kinds = set()
+    for _ in range(3000):
+        fid = rng.choice(codec.BENCH_IDS + (0x7FF, 0))
+        data = bytes(rng.randrange(256) for _ in range(rng.choice((0, 3, 8, 8, 8, 12))))
+        r = dec.decode(fid, data)
+        if isinstance(r, FrameError):
+            kinds.add(r.kind)
+    assert {"dlc", "crc", "unknown_id"} <= kinds
+
+
+def test_rig_command_roundtrip():
+    fid, data = codec.encode(RigCommand(codec.CMD_RELEASE, 0.4), counter=3)
+    r = codec.decode(fid, data)
+    assert r.command == codec.CMD_RELEASE and r.drop_height == pytest.approx(0.4, abs=1.25e-4)
