@@ -1,0 +1,231 @@
+"""Offline closed-loop drops: `run_drop(...)` with the fixed-step Plant (rk4) or solve_ivp RK23.
+
+The control callback `control(t, reading, truth) -> ActuatorCommand` is called at `rate_hz`
+(t = k / rate_hz, k = 0, 1, ...); its command is held until the next tick (ZOH). Traces are sampled
+at the ticks: sample k is the state at t_k and the command applied over [t_k, t_k+1).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.integrate import solve_ivp
+
+from .metrics import drop_metrics
+from .models import System, initial_state
+from .rig import Rig
+from .sensors import SensorReading, SensorSuite
+from .stepper import Plant, Truth
+from .valve import FAILSAFE, ActiveActuator, ActuatorCommand, ServoValve
+
+INTEGRATORS = ("rk4", "rk23")
+TRACE_KEYS = ("t", "zq", "zms", "zmns", "vq", "vms", "vmns", "acc_mq", "acc_ms", "acc_mns",
+              "stroke", "v_rel", "damper_force", "suspension_force", "tyre_force", "contact",
+              "spool", "current_mA", "force_cmd_N", "energy_residual_J",
+              "meas_acc_mq", "meas_acc_ms", "meas_acc_mns", "meas_force", "meas_stroke")
+
+
+class AdaptivePlant:
+    """Same interface as `stepper.Plant`, integrated with scipy solve_ivp (RK23, error control).
+
+    Tyre contact (Zmns = 0) and the end stop (stroke = stroke_max) are terminal events: the
+    integration stops exactly on each switch of the right-hand side and restarts from there, so
+    the adaptive method never steps across a kink. `advance_to(t_end, t_eval)` integrates a longer
+    stretch with a constant input in one call (the passive case).
+    """
+
+    def __init__(self, rig: Rig, drop_height: float, model: str = "linear",
+                 actuator: str = "passive", rtol: float = 1e-6, atol: float = 1e-9):
+        self.rig, self.h = rig, float(drop_height)
+        self.actuator = actuator
+        self.system = System(rig, model, actuator)
+        self.valve = ServoValve(rig.valve)
+        self.active = ActiveActuator(rig)
+        self.rtol, self.atol = rtol, atol
+        self.e0 = rig.g * rig.m_total * self.h
+        self.x = initial_state(self.h)
+        self.t = 0.0
+        self.i_eff = self.u = 0.0
+        self.impact_time = self.impact_speed = None
+        self.bounced = self.endstop_hit = False
+        self.n_fev = 0
+        self._first_step = None
+        smax = rig.stroke_max
+
+        def contact(t, y):
+            return y[2]
+
+        def endstop(t, y):
+            return y[2] - y[1] - smax
+
+        contact.terminal = endstop.terminal = True
+        self._events = [contact, endstop]
+        # Watch each event only in the direction it can cross next (restarting on a root would
+        # otherwise find it again at once).
+        self._dirs = [-1.0, 1.0]
+
+    def _apply(self, cmd: ActuatorCommand) -> None:
+        if self.actuator == "semi-active":
+            self.i_eff = self.valve.command(cmd)
+        elif self.actuator == "active":
+            self.u = self.active.command(cmd)
+
+    def step(self, dt: float, cmd: ActuatorCommand = FAILSAFE) -> None:
+        self._apply(cmd)
+        self.advance_to(self.t + dt)
+
+    def advance_to(self, t_end: float, t_eval=None) -> np.ndarray | None:
+        deriv, i_eff, u = self.system.deriv, self.i_eff, self.u
+
+        def fun(t, y):
+            return deriv(y.tolist(), i_eff, u)
+
+        out = [] if t_eval is not None else None
+        t_eval = None if t_eval is None else np.asarray(t_eval, float)
+        t0, x0 = self.t, np.array(self.x)
+        while t0 < t_end:
+            for ev, d in zip(self._events, self._dirs):
+                ev.direction = d
+            te = None
+            if t_eval is not None:
+                te = t_eval[(t_eval > t0) & (t_eval <= t_end)]
+            sol = solve_ivp(fun, (t0, t_end), x0, method="RK23", rtol=self.rtol, atol=self.atol,
+                            events=self._events, dense_output=t_eval is not None,
+                            first_step=self._first_step)
+            self.n_fev += sol.nfev
+            if len(sol.t) > 1:
+                self._first_step = min(float(np.diff(sol.t)[-1]), (t_end - t0)) or None
+            t1 = float(sol.t[-1])
+            if t_eval is not None and te.size:
+                te = te[te <= t1]
+                if te.size:
+                    out.append(sol.sol(te).T)
+            x0 = sol.y[:, -1]
+            if sol.status == 1:  # an event: record it, flip its direction, restart from it
+                for k, (tev, yev) in enumerate(zip(sol.t_events, sol.y_events)):
+                    if len(tev):
+                        t1, x0 = float(tev[0]), yev[0]
+                        self._on_event(k, t1, x0)
+                        self._dirs[k] = -self._dirs[k]
+            elif sol.status < 0:
+                raise RuntimeError(f"solve_ivp failed at t={t0:.6f}: {sol.message}")
+            t0 = t1
+        self.t, self.x = float(t_end), tuple(float(v) for v in x0)
+        return np.vstack(out) if out else None
+
+    def _on_event(self, k: int, t: float, y) -> None:
+        if k == 0:
+            if self._dirs[0] < 0 and self.impact_time is None:
+                self.impact_time, self.impact_speed = t, float(-y[5])
+            elif self._dirs[0] > 0:
+                self.bounced = True
+        elif k == 1 and self._dirs[1] > 0:
+            self.endstop_hit = True
+
+    @property
+    def truth(self) -> Truth:
+        return truth_at(self.system, self.x, self.t, self.i_eff, self.u, self)
+
+
+def truth_at(system: System, x, t: float, i_eff: float, u: float, src) -> Truth:
+    o = system.outputs(x, i_eff, u)
+    en = system.energy(x)
+    return Truth(t=t, x=tuple(x[:6]), acc=o["acc"], stroke=o["stroke"], v_rel=o["v_rel"],
+                 damper_force=o["damper_force"], suspension_force=o["suspension_force"],
+                 tyre_force=o["tyre_force"], contact=o["contact"], endstop=o["endstop"],
+                 endstop_hit=src.endstop_hit, spool=min(1.0, max(0.0, x[6])), i_eff_mA=i_eff,
+                 active_force=o["active_force"], held=False, impact_time=src.impact_time,
+                 impact_speed=src.impact_speed, bounced=src.bounced, dissipated_J=x[8],
+                 energy_residual_J=en["total"] - src.e0)
+
+
+@dataclass
+class DropResult:
+    traces: dict            # name -> np.ndarray, TRACE_KEYS, one sample per control tick
+    metrics: dict           # drop_metrics(...) of the run
+    rig: Rig
+    model: str
+    actuator: str
+    integrator: str
+    info: dict = field(default_factory=dict)  # n_steps, n_fev, endstop_hit, ...
+
+
+Control = "Callable[[float, SensorReading, Truth], ActuatorCommand]"
+
+
+def run_drop(rig: Rig, drop_height: float, model: str = "linear", integrator: str = "rk4",
+             control=None, rate_hz: float = 1000.0, substeps: int = 10, duration: float = 1.5,
+             actuator: str = "passive", sensors: SensorSuite | None = None,
+             rtol: float = 1e-6, atol: float = 1e-9) -> DropResult:
+    """One drop from release (t = 0) for `duration` s. sensors: None = SensorSuite(rig, seed=0)."""
+    if integrator not in INTEGRATORS:
+        raise ValueError(f"integrator: unknown {integrator!r} (known: {', '.join(INTEGRATORS)})")
+    if not drop_height > 0:
+        raise ValueError(f"drop_height: must be > 0, got {drop_height!r}")
+    if not rate_hz > 0 or not duration > 0:
+        raise ValueError("rate_hz and duration must be > 0")
+    sensors = SensorSuite(rig, seed=0) if sensors is None else sensors
+    dt = 1.0 / rate_hz
+    n = int(round(duration * rate_hz)) + 1
+    tgrid = np.arange(n) * dt
+    rows = np.empty((n, len(TRACE_KEYS)))
+    if integrator == "rk4":
+        plant = Plant(rig, drop_height, model=model, actuator=actuator, substeps=substeps)
+    else:
+        plant = AdaptivePlant(rig, drop_height, model=model, actuator=actuator,
+                              rtol=rtol, atol=atol)
+
+    def record(k, tr: Truth, rd: SensorReading, cmd: ActuatorCommand):
+        x = tr.x
+        rows[k] = (tgrid[k], x[0], x[1], x[2], x[3], x[4], x[5], tr.acc[0], tr.acc[1], tr.acc[2],
+                   tr.stroke, tr.v_rel, tr.damper_force, tr.suspension_force, tr.tyre_force,
+                   tr.contact, tr.spool, cmd.current_mA if cmd.enable else 0.0,
+                   cmd.force_N if cmd.enable else 0.0, tr.energy_residual_J,
+                   rd.acc_mq, rd.acc_ms, rd.acc_mns, rd.force, rd.stroke)
+
+    if control is None and integrator == "rk23":
+        # Passive: one continuous solve (restarted only at contact / end-stop events).
+        states = plant.advance_to(tgrid[-1], t_eval=tgrid[1:])
+        sysm = plant.system
+        src = _Flags(plant)
+        for k in range(n):
+            x = initial_state(drop_height) if k == 0 else tuple(states[k - 1].tolist())
+            tr = truth_at(sysm, x, float(tgrid[k]), 0.0, 0.0, src)
+            record(k, tr, sensors.sample(tr), FAILSAFE)
+    else:
+        for k in range(n):
+            tr = plant.truth
+            tr = _at(tr, float(tgrid[k]))
+            rd = sensors.sample(tr)
+            cmd = control(tgrid[k], rd, tr) if control is not None else FAILSAFE
+            record(k, tr, rd, cmd)
+            if k + 1 < n:
+                plant.step(dt, cmd)
+    traces = {key: rows[:, j] for j, key in enumerate(TRACE_KEYS)}
+    traces["contact"] = traces["contact"].astype(bool)
+    final = plant.truth
+    m = drop_metrics(traces["t"], traces["acc_mq"], traces["stroke"], traces["tyre_force"],
+                     f_q=rig.f_q, h=drop_height, suspension_force=traces["suspension_force"],
+                     impact_time=final.impact_time, impact_speed=final.impact_speed,
+                     energy_residual_J=float(np.max(np.abs(traces["energy_residual_J"]))),
+                     endstop_hit=final.endstop_hit, bounced=final.bounced)
+    info = {"n_ticks": n, "endstop_hit": final.endstop_hit,
+            "n_fev": getattr(plant, "n_fev", None)}
+    return DropResult(traces, m, rig, model, actuator, integrator, info)
+
+
+class _Flags:
+    """Event flags of a finished adaptive run (truths built after the solve see the final flags;
+    only impact/bounce/end-stop summaries use them)."""
+
+    def __init__(self, p: AdaptivePlant):
+        self.endstop_hit, self.impact_time = p.endstop_hit, p.impact_time
+        self.impact_speed, self.bounced, self.e0 = p.impact_speed, p.bounced, p.e0
+
+
+def _at(tr: Truth, t: float) -> Truth:
+    """Pin the truth's time to the tick (avoids float drift of summed substeps in the traces)."""
+    if tr.t == t:
+        return tr
+    from dataclasses import replace
+    return replace(tr, t=t)

@@ -1,0 +1,65 @@
+"""Sensor models: accelerometers (specific force) on each mass, force transducer, LVDT stroke.
+
+Each channel: true value + bias + white noise (density * sqrt(fs / 2), fs the sample rate),
+clipped to +/- range, quantised to the resolution. Seeded: the same seed gives the same readings.
+`perfect=True` returns the true values (specific force for the accelerometers) untouched.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from .rig import Rig, SensorSpec
+
+
+@dataclass(frozen=True)
+class SensorReading:
+    """One sample, SI. Accelerometers read specific force a + g: 0 in free fall, +g at rest."""
+    t: float
+    acc_mq: float
+    acc_ms: float
+    acc_mns: float
+    force: float    # force transducer between damper and ms, > 0 pushing ms up
+    stroke: float   # LVDT, > 0 in compression
+
+
+class _Channel:
+    def __init__(self, spec: SensorSpec, fs: float):
+        self.lo, self.hi = -spec.range, spec.range
+        self.sigma = spec.noise_density * math.sqrt(0.5 * fs)
+        self.q = spec.resolution
+        self.bias = spec.bias
+
+    def read(self, value: float, noise: float) -> float:
+        v = value + self.bias + self.sigma * noise
+        v = self.lo if v < self.lo else (self.hi if v > self.hi else v)
+        if self.q > 0.0:
+            v = round(v / self.q) * self.q
+        return v
+
+
+class SensorSuite:
+    def __init__(self, rig: Rig, seed: int = 0, perfect: bool = False):
+        sp = rig.sensors
+        fs = sp.sample_rate_hz
+        self.g = rig.g
+        self.perfect = perfect
+        self.seed = seed
+        self.rng = np.random.default_rng(seed)
+        self.acc = _Channel(sp.accelerometer, fs)
+        self.force = _Channel(sp.force, fs)
+        self.stroke = _Channel(sp.stroke, fs)
+
+    def sample(self, truth) -> SensorReading:
+        a = truth.acc
+        g = self.g
+        if self.perfect:
+            return SensorReading(truth.t, a[0] + g, a[1] + g, a[2] + g, truth.damper_force,
+                                 truth.stroke)
+        n = self.rng.standard_normal(5).tolist()
+        ac = self.acc
+        return SensorReading(truth.t, ac.read(a[0] + g, n[0]), ac.read(a[1] + g, n[1]),
+                             ac.read(a[2] + g, n[2]), self.force.read(truth.damper_force, n[3]),
+                             self.stroke.read(truth.stroke, n[4]))

@@ -1,0 +1,96 @@
+"""Offline closed loop: integrators agree, control callback timing and ZOH, sensors."""
+import math
+
+import numpy as np
+import pytest
+
+from sim_plant.offline import run_drop
+from sim_plant.rig import load_rig
+from sim_plant.sensors import SensorSuite
+from sim_plant.valve import ActuatorCommand
+
+RIG = load_rig()
+
+
+def _valve_law(t, reading, truth):
+    # A crude semi-active law: close the valve for a while after the stroke becomes positive.
+    if reading.stroke > 0.005 and t < 0.36:
+        return ActuatorCommand(current_mA=35.0, enable=True)
+    return ActuatorCommand()
+
+
+def _active_law(t, reading, truth):
+    # Skyhook-like force from the true state (sim only): oppose the sprung mass's speed.
+    return ActuatorCommand(force_N=-800.0 * truth.x[4] if truth.contact else 0.0, enable=True)
+
+
+@pytest.mark.parametrize("actuator,control", [
+    ("passive", None),
+    ("semi-active", _valve_law),
+    ("active", _active_law),
+])
+def test_rk23_and_rk4_agree_on_first_peak(actuator, control):
+    kw = dict(actuator=actuator, control=control, sensors=SensorSuite(RIG, perfect=True))
+    a = run_drop(RIG, 0.4, integrator="rk4", rate_hz=1000, substeps=10, **kw).metrics
+    kw["sensors"] = SensorSuite(RIG, perfect=True)
+    b = run_drop(RIG, 0.4, integrator="rk23", **kw).metrics
+    assert a["first_peak_mq_mps2"] == pytest.approx(b["first_peak_mq_mps2"], rel=5e-3)
+    assert a["max_stroke_m"] == pytest.approx(b["max_stroke_m"], rel=5e-3)
+    assert a["impact_time_s"] == pytest.approx(b["impact_time_s"], abs=1e-5)
+    assert a["bounce"] == b["bounce"]
+    for m in (a, b):
+        assert m["energy_residual_J"] < 1e-3 * RIG.m_total * RIG.g * 0.4
+
+
+def test_control_changes_the_result():
+    passive = run_drop(RIG, 0.4, actuator="semi-active").metrics
+    closed = run_drop(RIG, 0.4, actuator="semi-active", control=_valve_law).metrics
+    assert closed["max_stroke_m"] < passive["max_stroke_m"] - 0.01
+
+
+def test_control_called_at_rate_with_zoh():
+    calls = []
+
+    def ctl(t, reading, truth):
+        calls.append((t, truth.t, truth.i_eff_mA))
+        # Alternate the command every tick: the plant must apply each for exactly one tick.
+        return ActuatorCommand(current_mA=30.0 if len(calls) % 2 else 10.0, enable=True)
+
+    r = run_drop(RIG, 0.4, actuator="semi-active", control=ctl, rate_hz=500, duration=0.1)
+    t = np.array([c[0] for c in calls])
+    assert len(calls) == 51 and np.allclose(np.diff(t), 1 / 500)
+    assert np.allclose(t, [c[1] for c in calls], atol=1e-12)
+    # The command of tick k is what the valve acts on during tick k (seen at tick k+1).
+    half = RIG.valve.hysteresis_mA / 2
+    assert calls[1][2] == pytest.approx(30.0 - half) and calls[2][2] == pytest.approx(10.0 + half)
+    assert np.array_equal(r.traces["current_mA"][:4], [30.0, 10.0, 30.0, 10.0])
+
+
+def test_sensor_readings_in_free_fall_and_reproducible():
+    seen = []
+    ctl = lambda t, rd, tr: (seen.append(rd), ActuatorCommand())[1]  # noqa: E731
+    run_drop(RIG, 0.4, control=ctl, duration=0.2, sensors=SensorSuite(RIG, seed=3))
+    acc = np.array([[r.acc_mq, r.acc_ms, r.acc_mns] for r in seen[1:]])
+    spec = RIG.sensors.accelerometer
+    sigma = spec.noise_density * math.sqrt(RIG.sensors.sample_rate_hz / 2)
+    # Free fall: specific force 0 (+ bias, noise), never +g.
+    assert abs(acc.mean() - spec.bias) < 4 * sigma / math.sqrt(acc.size) + spec.resolution
+    assert np.all(np.abs(acc) < 0.5)
+    again = []
+    ctl2 = lambda t, rd, tr: (again.append(rd), ActuatorCommand())[1]  # noqa: E731
+    run_drop(RIG, 0.4, control=ctl2, duration=0.2, sensors=SensorSuite(RIG, seed=3))
+    assert again == seen
+
+
+def test_traces_and_metrics_shape():
+    r = run_drop(RIG, 0.4, duration=0.6)
+    assert len(r.traces["t"]) == 601 and r.traces["t"][-1] == pytest.approx(0.6)
+    assert r.traces["contact"].dtype == bool
+    assert r.metrics["impact_time_s"] == pytest.approx(math.sqrt(0.8 / RIG.g), abs=1e-4)
+
+
+def test_bad_arguments():
+    with pytest.raises(ValueError, match="integrator"):
+        run_drop(RIG, 0.4, integrator="euler")
+    with pytest.raises(ValueError, match="drop_height"):
+        run_drop(RIG, -0.1)
