@@ -1,0 +1,44 @@
+# Default gains and limits of the control stack, tuned on the default rig (sim_plant/rigs/default.yaml)
+# at 0.4 m, 1 kHz, through the estimator and the sensor models: see docs/controllers.md.
+# SI units, valve current in mA. A user config overrides any subset of these keys; unknown keys are
+# errors. Forces are on ms, > 0 pushes ms up; u is the force added to the nominal passive damper.
+impact:
+  threshold_m: 0.0005          # stroke above this = landed (the paper: stroke becomes positive)
+  hysteresis_m: 0.00025        # samples in [threshold - hysteresis, threshold] hold the debounce run
+  debounce: 2                  # consecutive samples above threshold
+  acc_threshold_mps2: 29.43    # fallback: mns accelerometer above 3 g ...
+  acc_fallback_delay_s: 0.015  # ... for this long without a stroke detection
+estimator:
+  crossover_hz: 30.0           # LVDT / double-integrated accelerometers complementary filter
+  damping: 0.7
+active:
+  force_max_N: 3000.0          # stated limit of the ideal active actuator (the plant's is 6 kN)
+semi_active:
+  valve_model: orifice         # orifice (the architecture's law) | table (measured CSV)
+  table: ""                    # CSV for valve_model: table; "" = packaged controller/data/valve_table.csv
+  v_eps_mps: 0.01              # inverse regularised below this |v_rel|
+  slew_mA_per_s: 20000.0       # driver slew-rate limit above the dead band
+  compensate_hysteresis: true
+pid-ms:
+  kp: 20.0                     # N per m/s^2 of error
+  ti: .inf                     # s (.inf: no integral)
+  td: 0.0                      # s
+  a: 0.1                       # derivative filter: Td p / (a Td p + 1)
+  setpoint_mps2: 0.0           # desired kinematic acceleration of the fed-back mass
+  window_s: 0.0                # 0: on from impact to the end; > 0: hand over to passive after
+pid-mq:
+  kp: 20.0
+  ti: .inf
+  td: 0.0
+  a: 0.1
+  setpoint_mps2: 0.0
+  window_s: 0.0
+smc:
+  lambda: 20.0                 # 1/s, sliding surface s = de/dt + lambda e
+  k: 5.0                       # m/s^2, reaching gain
+  phi: 0.2                     # m/s, boundary layer
+  ramp_s: 0.03                 # desired deceleration ramps in over this time
+  travel_m: 0.22               # ms travel from impact to rest in the desired trajectory
+  use_f5: true                 # equivalent control's model term (eq. 17); false: eq. 19 as printed
+  mode: windowed               # windowed (one proper period of mq from impact) | always
+  window_periods: 1.0

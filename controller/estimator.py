@@ -1,0 +1,126 @@
+"""State estimate x1..x6 = [Zq, Zms, Zmns, dZq, dZms, dZmns] from the sensors.
+
+- Tare (rig hanging at rest before release): each accelerometer's mean minus g is its bias; the
+  LVDT's mean is its zero offset (the hanging rig is at top-out, stroke 0).
+- From release, Zq/dZq and Zms/dZms by trapezoidal integration of the kinematic accelerations
+  (reading - bias - g), as the paper does. Positions count from release (+ optional z0).
+- The suspension coordinate (stroke r = Zmns - Zms and v_rel = dr/dt) has two sources: the double
+  integral of (a_mns - a_ms), good at high frequency but drifting, and the LVDT, drift-free. They
+  are fused by a second-order complementary filter (a steady-state Kalman observer):
+      r' = w + 2 zeta w_c (s_lvdt - r),   w' = a_rel + w_c^2 (s_lvdt - r)
+  discretised with forward Euler at each step; w_c = 2 pi crossover_hz. Zmns = Zms + r, dZmns =
+  dZms + w. This also rides through the unsprung accelerometer clipping at tyre contact.
+- An invalid sample advances the prediction with the last accelerations, without LVDT correction.
+"""
+from __future__ import annotations
+
+import math
+
+
+class StateEstimator:
+    __slots__ = ("g", "k1c", "k2c", "bias_q", "bias_s", "bias_n", "stroke0", "z0",
+                 "released", "zq", "zs", "vq", "vs", "r", "w", "aq", "as_", "an", "tared")
+
+    def __init__(self, g: float = 9.81, crossover_hz: float = 30.0, damping: float = 0.7):
+        if not (crossover_hz > 0 and damping > 0):
+            raise ValueError("estimator: crossover_hz and damping must be > 0")
+        wc = 2.0 * math.pi * crossover_hz
+        self.g = float(g)
+        self.k1c = 2.0 * damping * wc
+        self.k2c = wc * wc
+        self.bias_q = self.bias_s = self.bias_n = 0.0
+        self.stroke0 = 0.0
+        self.z0 = (0.0, 0.0, 0.0)
+        self.tared = False
+        self.reset()
+
+    def reset(self) -> None:
+        """Back to hanging at rest (keeps the tare)."""
+        self.released = False
+        self.zq = self.zs = self.vq = self.vs = 0.0
+        self.r = self.w = 0.0
+        self.aq = self.as_ = self.an = 0.0
+
+    def tare(self, samples) -> int:
+        """Bias removal from samples of the rig at rest (hanging). Returns the count used."""
+        n = 0
+        sq = ss = sn = sl = 0.0
+        nl = 0
+        for m in samples:
+            if not m.valid:
+                continue
+            vals = (m.acc_mq, m.acc_ms, m.acc_mns)
+            if not all(math.isfinite(v) for v in vals):
+                continue
+            sq += m.acc_mq
+            ss += m.acc_ms
+            sn += m.acc_mns
+            n += 1
+            if math.isfinite(m.stroke):
+                sl += m.stroke
+                nl += 1
+        if n == 0:
+            raise ValueError("estimator.tare: no valid sample to tare on")
+        g = self.g
+        self.bias_q, self.bias_s, self.bias_n = sq / n - g, ss / n - g, sn / n - g
+        self.stroke0 = sl / nl if nl else 0.0
+        self.tared = True
+        return n
+
+    def release(self, t: float, z0: tuple = (0.0, 0.0, 0.0)) -> None:
+        self.reset()
+        self.z0 = (float(z0[0]), float(z0[1]), float(z0[2]))
+        self.released = True
+
+    def step(self, m, dt: float) -> None:
+        if not self.released:
+            return
+        g = self.g
+        if m.valid:
+            aq = m.acc_mq - self.bias_q - g
+            as_ = m.acc_ms - self.bias_s - g
+            an = m.acc_mns - self.bias_n - g
+            if not (math.isfinite(aq) and math.isfinite(as_) and math.isfinite(an)):
+                aq, as_, an = self.aq, self.as_, self.an
+        else:
+            aq, as_, an = self.aq, self.as_, self.an
+        h = 0.5 * dt
+        vq = self.vq + h * (aq + self.aq)
+        vs = self.vs + h * (as_ + self.as_)
+        self.zq += h * (vq + self.vq)
+        self.zs += h * (vs + self.vs)
+        self.vq, self.vs = vq, vs
+        arel = 0.5 * ((an - as_) + (self.an - self.as_))
+        r = self.r + dt * self.w + h * dt * arel
+        w = self.w + dt * arel
+        if m.valid:
+            s = m.stroke - self.stroke0
+            if math.isfinite(s):
+                innov = s - r
+                r += dt * self.k1c * innov
+                w += dt * self.k2c * innov
+        self.r, self.w = r, w
+        self.aq, self.as_, self.an = aq, as_, an
+
+    @property
+    def x(self) -> tuple:
+        zs = self.z0[1] + self.zs
+        return (self.z0[0] + self.zq, zs, zs + (self.z0[2] - self.z0[1]) + self.r,
+                self.vq, self.vs, self.vs + self.w)
+
+    @property
+    def stroke(self) -> float:
+        return self.r
+
+    @property
+    def v_rel(self) -> float:
+        return self.w
+
+    @property
+    def acc_ms(self) -> float:
+        """Kinematic acceleration of ms (m/s^2), tare-corrected."""
+        return self.as_
+
+    @property
+    def acc_mq(self) -> float:
+        return self.aq

@@ -1,0 +1,326 @@
+"""Control stacks by name: impact detector + estimator + law + actuator constraint + valve inverse.
+
+    stack = make_stack("pid-mq", actuator="semi-active", config=None, model=plant_model,
+                       valve=valve_params)
+    stack.tare(samples_at_rest); stack.release(t)
+    cmd = stack.step(measurement, dt)      # every control tick
+
+Every law computes u, the force on ms to add to the *nominal* passive damper (60/90 %). With the
+active actuator u is the actuator force (|u| <= force_max). With the semi-active valve on a softer
+base damper, the valve must make up the difference to the nominal damper as well:
+    valve force target = u + (c_nominal(v) - c_base(v)) v_rel,
+clipped to what the valve can do at v_rel, then inverted to a current. Hence `passive` on the
+semi-active actuator makes the valve emulate the nominal damper; with base = nominal it does nothing.
+
+Deterministic: plain float arithmetic in a fixed order, no clocks, no randomness; the same sequence
+of (Measurement, dt) gives the same commands bit for bit.
+"""
+from __future__ import annotations
+
+import math
+from importlib import resources
+from pathlib import Path
+from typing import Any, Mapping
+
+import yaml
+
+from .estimator import StateEstimator
+from .impact import ImpactDetector
+from .model import PlantModel
+from .pid import PID
+from .semi_active import clip_active, clip_semi, semi_bounds
+from .smc import SlidingMode
+from .types import FAILSAFE, MODE_ACTIVE, MODE_PASSIVE, MODE_SEMI, Command, Measurement
+from .valve_inverse import CurrentShaper, OrificeValve, TableValve, ValveParams
+
+NAMES = ("passive", "pid-ms", "pid-mq", "smc")
+ACTUATORS = ("active", "semi-active")
+_CHOICES = {("semi_active", "valve_model"): ("orifice", "table"),
+            ("smc", "mode"): ("windowed", "always")}
+_POSITIVE = {("impact", "threshold_m"), ("impact", "debounce"), ("estimator", "crossover_hz"),
+             ("estimator", "damping"), ("active", "force_max_N"), ("semi_active", "v_eps_mps"),
+             ("semi_active", "slew_mA_per_s"), ("pid-ms", "ti"), ("pid-mq", "ti"),
+             ("pid-ms", "a"), ("pid-mq", "a"), ("smc", "lambda"), ("smc", "phi"),
+             ("smc", "ramp_s"), ("smc", "travel_m"), ("smc", "window_periods")}
+_ANY_SIGN = {("pid-ms", "kp"), ("pid-mq", "kp"), ("pid-ms", "setpoint_mps2"),
+             ("pid-mq", "setpoint_mps2")}
+
+
+class ConfigError(ValueError):
+    """Bad controller config: one line naming the key."""
+
+
+def default_config() -> dict:
+    text = (resources.files("controller") / "defaults.yaml").read_text()
+    return yaml.safe_load(text)
+
+
+def load_config(path: str | Path) -> dict:
+    """Read a YAML controller config (a subset of defaults.yaml) -> validated full config."""
+    path = Path(path)
+    try:
+        doc = yaml.safe_load(path.read_text())
+    except OSError as e:
+        raise ConfigError(f"{path}: cannot read controller config: {e.strerror or e}") from None
+    except yaml.YAMLError as e:
+        raise ConfigError(f"{path}: not valid YAML: {getattr(e, 'problem', e)}") from None
+    return validate_config(doc or {}, where=str(path))
+
+
+def validate_config(cfg: Mapping[str, Any] | None, where: str = "controller config") -> dict:
+    """Merge `cfg` over the defaults and check every key; ConfigError names the first bad one."""
+    out = default_config()
+    if cfg is None:
+        return out
+    if not isinstance(cfg, Mapping):
+        raise ConfigError(f"{where}: expected a mapping of sections, got {type(cfg).__name__}")
+    for sec, body in cfg.items():
+        if sec not in out:
+            raise ConfigError(f"{where}: {sec}: unknown section (known: {', '.join(out)})")
+        if not isinstance(body, Mapping):
+            raise ConfigError(f"{where}: {sec}: expected a mapping, got {type(body).__name__}")
+        for key, val in body.items():
+            if key not in out[sec]:
+                raise ConfigError(f"{where}: {sec}.{key}: unknown key "
+                                  f"(known: {', '.join(out[sec])})")
+            ref = out[sec][key]
+            name = f"{sec}.{key}"
+            if isinstance(ref, bool):
+                if not isinstance(val, bool):
+                    raise ConfigError(f"{where}: {name}: expected true or false, got {val!r}")
+            elif isinstance(ref, (int, float)):
+                if isinstance(val, bool) or not isinstance(val, (int, float)) or val != val:
+                    raise ConfigError(f"{where}: {name}: expected a number, got {val!r}")
+                if isinstance(ref, int) and int(val) != val:
+                    raise ConfigError(f"{where}: {name}: expected an integer, got {val!r}")
+                if (sec, key) in _POSITIVE and not val > 0:
+                    raise ConfigError(f"{where}: {name}: must be > 0, got {val!r}")
+                if (sec, key) not in _POSITIVE | _ANY_SIGN and val < 0:
+                    raise ConfigError(f"{where}: {name}: must be >= 0, got {val!r}")
+                if math.isinf(val) and not (key == "ti"):
+                    raise ConfigError(f"{where}: {name}: must be finite, got {val!r}")
+            elif isinstance(ref, str):
+                if not isinstance(val, str):
+                    raise ConfigError(f"{where}: {name}: expected a string, got {val!r}")
+                choices = _CHOICES.get((sec, key))
+                if choices and val not in choices:
+                    raise ConfigError(f"{where}: {name}: expected one of {', '.join(choices)}, "
+                                      f"got {val!r}")
+            out[sec][key] = val
+    if out["impact"]["hysteresis_m"] > out["impact"]["threshold_m"]:
+        raise ConfigError(f"{where}: impact.hysteresis_m: must be <= impact.threshold_m")
+    return out
+
+
+def default_table_path() -> Path:
+    return Path(str(resources.files("controller") / "data" / "valve_table.csv"))
+
+
+class _Passive:
+    window = math.inf
+
+    def start(self, st):
+        pass
+
+    def force(self, st, m, tau, dt, lo, hi):
+        return 0.0
+
+    def reset(self):
+        pass
+
+
+class _PidLaw:
+    """PID on the kinematic acceleration of ms or mq (tare-corrected accelerometer)."""
+
+    def __init__(self, which: str, c: dict, lo: float, hi: float):
+        self.which = which
+        self.setpoint = float(c["setpoint_mps2"])
+        self.window = float(c["window_s"]) if c["window_s"] > 0 else math.inf
+        self.pid = PID(c["kp"], c["ti"], c["td"], c["a"], lo, hi)
+
+    def _error(self, st):
+        a = st.est.acc_ms if self.which == "ms" else st.est.acc_mq
+        return self.setpoint - a
+
+    def start(self, st):
+        self.pid.start(self._error(st), 0.0)
+
+    def force(self, st, m, tau, dt, lo, hi):
+        return self.pid.step(self._error(st), dt, lo, hi)
+
+    def reset(self):
+        self.pid.reset()
+
+
+class _SmcLaw:
+    def __init__(self, model: PlantModel, c: dict, lo: float, hi: float):
+        self.smc = SlidingMode(model, c["lambda"], c["k"], c["phi"], c["ramp_s"], c["travel_m"],
+                               c["use_f5"], lo, hi)
+        self.window = (c["window_periods"] * model.period_q if c["mode"] == "windowed"
+                       else math.inf)
+
+    def start(self, st):
+        x = st.x
+        self.smc.start(x[1], x[4], st.est.acc_ms)
+
+    def force(self, st, m, tau, dt, lo, hi):
+        return self.smc.step(tau, st.x, st.stroke, st.v_rel, lo, hi)
+
+    def reset(self):
+        self.smc.reset()
+
+
+_INTERNAL_KEYS = ("t", "released", "impact", "impact_time", "impact_fallback", "window",
+                  "x1", "x2", "x3", "x4", "x5", "x6", "stroke_hat", "v_rel_hat", "u_law",
+                  "target_force", "clipped_force", "current", "reachable", "x2d", "s")
+
+
+class ControlStack:
+    def __init__(self, name: str, actuator: str, cfg: dict, model: PlantModel, valve=None,
+                 valve_params: ValveParams | None = None):
+        self.name, self.actuator, self.cfg, self.model = name, actuator, cfg, model
+        ci = cfg["impact"]
+        self.det = ImpactDetector(ci["threshold_m"], ci["hysteresis_m"], ci["debounce"],
+                                  ci["acc_threshold_mps2"], ci["acc_fallback_delay_s"])
+        ce = cfg["estimator"]
+        self.est = StateEstimator(model.g, ce["crossover_hz"], ce["damping"])
+        self.semi = actuator == "semi-active"
+        self.fmax = float(cfg["active"]["force_max_N"])
+        self.valve = valve
+        if self.semi:
+            cs = cfg["semi_active"]
+            self.shaper = CurrentShaper(valve_params.i_deadband_mA, valve_params.i_max_mA,
+                                        cs["slew_mA_per_s"], valve_params.hysteresis_mA,
+                                        cs["compensate_hysteresis"])
+            lo, hi = -math.inf, math.inf   # the per-step valve range bounds the law
+        else:
+            self.shaper = None
+            lo, hi = -self.fmax, self.fmax
+        if name == "passive":
+            self.law = _Passive()
+        elif name in ("pid-ms", "pid-mq"):
+            self.law = _PidLaw(name[-2:], cfg[name], lo, hi)
+        else:
+            self.law = _SmcLaw(model, cfg["smc"], lo, hi)
+        self._dc = model.cs_compression - model.cs_base_compression
+        self._de = model.cs_extension - model.cs_base_extension
+        self.internals = dict.fromkeys(_INTERNAL_KEYS, 0.0)
+        self.reset()
+
+    # -- lifecycle -------------------------------------------------------------------------------
+    def reset(self) -> None:
+        self.det.reset()
+        self.est.reset()
+        self.law.reset()
+        if self.shaper is not None:
+            self.shaper.reset()
+        self.released = False
+        self.x = (0.0,) * 6
+        self.stroke = self.v_rel = 0.0
+        for k in _INTERNAL_KEYS:
+            self.internals[k] = 0.0
+        self.internals["impact_time"] = float("nan")
+        for k in ("released", "impact", "impact_fallback", "window", "reachable"):
+            self.internals[k] = False
+
+    def tare(self, samples) -> int:
+        return self.est.tare(samples)
+
+    def release(self, t: float, z0: tuple = (0.0, 0.0, 0.0)) -> None:
+        self.released = True
+        self.est.release(t, z0)
+        self.det.release(t)
+        self.internals["released"] = True
+
+    # -- the tick --------------------------------------------------------------------------------
+    def step(self, m: Measurement, dt: float, state: tuple | None = None) -> Command:
+        """One control tick. `state` = (x1..x6 tuple, stroke, v_rel) bypasses the estimator
+        (--ideal-state)."""
+        it = self.internals
+        it["t"] = m.t
+        if not self.released:
+            return FAILSAFE
+        self.est.step(m, dt)
+        if state is None:
+            self.x = self.est.x
+            self.stroke, self.v_rel = self.est.r, self.est.w
+        else:
+            self.x, self.stroke, self.v_rel = state
+        det = self.det
+        if not det.detected:
+            if det.step(m.t, m.stroke - self.est.stroke0, m.acc_mns - self.est.bias_n, m.valid):
+                self.law.start(self)
+                it["impact"] = True
+                it["impact_time"] = det.t_impact
+                it["impact_fallback"] = det.fallback
+        x = self.x
+        it["x1"], it["x2"], it["x3"], it["x4"], it["x5"], it["x6"] = x
+        it["stroke_hat"], it["v_rel_hat"] = self.stroke, self.v_rel
+        if not m.valid:
+            it["window"] = False
+            return FAILSAFE  # no trustworthy sample this tick: the passive damper alone
+        v = self.v_rel
+        if self.semi:
+            d_nom = (self._dc if v > 0.0 else self._de) * v
+            fcl = self.valve.f_closed(v)
+            vlo, vhi = semi_bounds(v, fcl)
+            lo, hi = vlo - d_nom, vhi - d_nom
+        else:
+            d_nom = 0.0
+            lo, hi = -self.fmax, self.fmax
+        u = 0.0
+        active = False
+        if det.detected:
+            tau = m.t - det.t_impact
+            if tau <= self.law.window:
+                active = True
+                u = self.law.force(self, m, tau, dt, lo, hi)
+        it["window"] = active
+        it["u_law"] = u
+        if self.semi:
+            fv, ok = clip_semi(u + d_nom, v, fcl)
+            i_want, ok2 = self.valve.current_for(fv, v)
+            i = self.shaper.step(i_want, dt)
+            cmd = Command(i, fv, True, MODE_SEMI, u + d_nom, ok and ok2)
+        else:
+            if self.name == "passive":
+                cmd = FAILSAFE
+            else:
+                f, ok = clip_active(u, self.fmax)
+                cmd = Command(0.0, f, True, MODE_ACTIVE, u, ok)
+        it["target_force"] = cmd.target_force_N
+        it["clipped_force"] = cmd.force_N
+        it["current"] = cmd.current_mA
+        it["reachable"] = cmd.reachable
+        if isinstance(self.law, _SmcLaw):
+            it["x2d"], it["s"] = self.law.smc.x2d, self.law.smc.s
+        return cmd
+
+
+def make_stack(name: str, actuator: str = "active", config: Mapping | None = None,
+               model: PlantModel | Mapping | None = None,
+               valve: ValveParams | Mapping | None = None) -> ControlStack:
+    """Build a named stack. `config` is a partial mapping over defaults.yaml (validated here);
+    `model` the controller's PlantModel (or its mapping); `valve` the valve parameters (rig's
+    `valve:` section or ValveParams), needed for the semi-active actuator."""
+    if name not in NAMES:
+        raise ConfigError(f"controller: unknown name {name!r} (known: {', '.join(NAMES)})")
+    if actuator not in ACTUATORS:
+        raise ConfigError(f"actuator: unknown {actuator!r} (known: {', '.join(ACTUATORS)})")
+    cfg = validate_config(config)
+    if model is None:
+        raise ConfigError("controller: a plant model is required (PlantModel or mapping)")
+    if not isinstance(model, PlantModel):
+        model = PlantModel.from_mapping(model)
+    vmodel, vp = None, None
+    if actuator == "semi-active":
+        if valve is None:
+            raise ConfigError("controller: the semi-active actuator needs the valve parameters")
+        vp = valve if isinstance(valve, ValveParams) else ValveParams.from_mapping(valve)
+        cs = cfg["semi_active"]
+        if cs["valve_model"] == "orifice":
+            vmodel = OrificeValve(vp, cs["v_eps_mps"])
+        else:
+            path = cs["table"] or default_table_path()
+            vmodel = TableValve.from_csv(path, v_eps=cs["v_eps_mps"], i_max=vp.i_max_mA)
+    return ControlStack(name, actuator, cfg, model, vmodel, vp)
