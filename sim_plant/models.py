@@ -52,14 +52,16 @@ class LinearDamperTyre:
 
 
 def load_tire_table(path: str | Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """CSV: header `deflection_m,<p1>,<p2>,...` (pressures in bar), rows of force (N).
+    """CSV: header `deflection_m,<p1>,<p2>,...` (pressures in bar), rows of force (N); lines
+    starting with '#' are comments.
 
     Returns (deflection[m], pressures[bar], force[n_defl, n_press]). Deflections start at 0 and
     increase; forces start at 0 and increase with deflection (a tyre does not pull).
     """
     p = Path(path)
     try:
-        rows = list(csv.reader(p.read_text().splitlines()))
+        rows = [r for r in csv.reader(p.read_text().splitlines())
+                if r and not r[0].lstrip().startswith("#")]  # '#' lines: provenance notes
     except OSError as e:
         raise RigError(f"{p}: cannot read tyre table: {e.strerror or e}") from None
     try:
@@ -93,12 +95,12 @@ def _tire_table_path(rig: Rig) -> Path:
 class NonlinearDamperTyre:
     """Multibody variant: tabulated tyre (per pressure, interpolated) and hydraulic damper.
 
-    Damper force per direction (c_low, k_high, the four tuning parameters):
-        bleed/orifice: |v| <= v_knee: c_low |v|; above: c_low v_knee + k_high (|v|^2 - v_knee^2)
-        blow-off:      above blowoff_force the relief opens: F = F_bo + blowoff_slope (F_raw - F_bo)
-                       ... scaled so the curve stays continuous and monotone
-        position term: * (1 + position_gain * s)        (damping that grows with rod position)
-        friction:      + friction_N * tanh(v / friction_v)
+    Damper force per direction (c_low, k_high: the four tuning parameters), a = |v_rel|:
+        bleed + orifice: a <= v_knee: c_low a;  above: c_low a + k_high (a^2 - v_knee^2)
+        blow-off:        once that reaches blowoff_force (at a_bo) the relief opens:
+                         F = blowoff_force + blowoff_slope (a - a_bo)   (continuous, monotone)
+        position term:   * max(0, 1 + position_gain * s)   (damping that grows with rod position)
+        friction:        + friction_N * tanh(v_rel / friction_v)
     With k_high = 0, v_knee large, no blow-off, no friction, no position term and a linear tyre
     table, this is the linear model (tests check it).
     """
@@ -139,6 +141,8 @@ class NonlinearDamperTyre:
         self.f_fric = nl.friction_N
         self.v_fric = nl.friction_v
         self.pos_gain = nl.position_gain
+        self.abo_c = self._blowoff_speed(self.cl_c, self.kh_c)
+        self.abo_e = self._blowoff_speed(self.cl_e, self.kh_e)
 
     def _segment(self, d: float) -> int:
         xs = self.defl
@@ -172,25 +176,35 @@ class NonlinearDamperTyre:
         f = self.tire(d)
         return self.energy_nodes[i] + 0.5 * (self.force[i] + f) * (d - xs[i])
 
-    def damper(self, s: float, v: float) -> float:
-        a = v if v >= 0.0 else -v
-        if v > 0.0:
-            cl, kh = self.cl_c, self.kh_c
-        else:
-            cl, kh = self.cl_e, self.kh_e
+    def _raw(self, a: float, cl: float, kh: float) -> float:
         vk = self.v_knee
-        if a <= vk:
-            f = cl * a
+        return cl * a if a <= vk else cl * a + kh * (a * a - vk * vk)
+
+    def _blowoff_speed(self, cl: float, kh: float) -> float:
+        """Speed at which the bleed/orifice law reaches the relief setting (inf: never)."""
+        fb, vk = self.f_bo, self.v_knee
+        if fb <= 0.0:
+            return math.inf
+        if fb <= cl * vk:
+            return fb / cl if cl > 0.0 else math.inf
+        if kh == 0.0:
+            return fb / cl if cl > 0.0 else math.inf
+        # cl a + kh (a^2 - vk^2) = fb, positive root
+        c = -(fb + kh * vk * vk)
+        return (-cl + math.sqrt(cl * cl - 4.0 * kh * c)) / (2.0 * kh)
+
+    def damper(self, s: float, v: float) -> float:
+        if v > 0.0:
+            a, cl, kh, abo = v, self.cl_c, self.kh_c, self.abo_c
         else:
-            f = cl * a + kh * (a * a - vk * vk) if vk > 0.0 else cl * a + kh * a * a
-        fb = self.f_bo
-        if fb > 0.0 and f > fb:
-            # Relief valve: the force above the relief setting grows only as slope * |v| would
-            # (continuous at F = F_bo, still monotone in |v|).
-            slope = (cl + 2.0 * kh * a) if a > vk else cl
-            f = fb + min(self.bo_slope, slope) * (f - fb) / max(slope, 1e-12)
+            a, cl, kh, abo = -v, self.cl_e, self.kh_e, self.abo_e
+        if a > abo:
+            f = self.f_bo + self.bo_slope * (a - abo)  # relief open: continuous, monotone
+        else:
+            f = self._raw(a, cl, kh)
         if self.pos_gain != 0.0:
-            f *= max(0.0, 1.0 + self.pos_gain * s)
+            m = 1.0 + self.pos_gain * s
+            f *= m if m > 0.0 else 0.0
         if v < 0.0:
             f = -f
         if self.f_fric > 0.0:

@@ -30,10 +30,10 @@ sensors:
 nonlinear:
   tire_table: tire_default.csv
   tire_pressure_bar: 2.0
-  c_low_compression: 2000.0
-  c_low_extension: 3000.0
-  k_high_compression: 400.0
-  k_high_extension: 800.0
+  c_low_compression: 1000.0
+  c_low_extension: 1600.0
+  k_high_compression: 250.0
+  k_high_extension: 300.0
   v_knee: 0.3
   blowoff_force: 8000.0
   blowoff_slope: 500.0
