@@ -1,0 +1,175 @@
+"""bench-sim: one offline simulated drop (no CAN, no wall clock), metrics, plot, CSV.
+
+    bench-sim --drop 0.4 [--rig FILE] [--model linear|nonlinear] [--controller NAME]
+              [--actuator active|semi-active] [--ideal-state] [--integrator rk23|rk4]
+              [--rate HZ] [--json] [--plot FILE.png] [--csv FILE]
+
+Bad arguments or input files: one line on stderr, exit code 2.
+"""
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import math
+import sys
+
+from sim_plant.models import MODELS
+from sim_plant.offline import INTEGRATORS, TRACE_KEYS, run_drop
+from sim_plant.rig import RigError, load_rig
+from sim_plant.sensors import SensorSuite
+
+
+class _UsageError(Exception):
+    pass
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message):  # one line, no usage dump
+        raise _UsageError(message)
+
+
+def _controller_names() -> tuple[str, ...]:
+    try:
+        from controller.registry import NAMES
+        return tuple(NAMES)
+    except ImportError:
+        return ("passive",)
+
+
+def _positive(name):
+    def conv(text):
+        try:
+            v = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{name} must be a number, got {text!r}") from None
+        if not math.isfinite(v) or v <= 0:
+            raise argparse.ArgumentTypeError(f"{name} must be > 0, got {text!r}")
+        return v
+    return conv
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = _Parser(prog="bench-sim", description="Offline simulated drop of the test rig.")
+    p.add_argument("--drop", type=_positive("--drop"), required=True, metavar="M",
+                   help="drop height in m (tyre bottom to ground), up to the rig's limit")
+    p.add_argument("--rig", metavar="FILE", help="rig YAML (default: the packaged rig)")
+    p.add_argument("--model", choices=MODELS, default="linear")
+    p.add_argument("--controller", choices=_controller_names(), default="passive")
+    p.add_argument("--actuator", choices=("active", "semi-active"), default=None,
+                   help="default: semi-active with a controller; the nominal passive damper "
+                        "with --controller passive")
+    p.add_argument("--ideal-state", action="store_true",
+                   help="feed the true state to the control law (simulation only)")
+    p.add_argument("--integrator", choices=INTEGRATORS, default="rk23")
+    p.add_argument("--rate", type=_positive("--rate"), default=1000.0, metavar="HZ",
+                   help="control rate (Hz), also the trace sample rate")
+    p.add_argument("--substeps", type=int, default=10, help="RK4 substeps per control tick")
+    p.add_argument("--duration", type=_positive("--duration"), default=1.5, metavar="S")
+    p.add_argument("--seed", type=int, default=0, help="sensor noise seed")
+    p.add_argument("--perfect-sensors", action="store_true")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.add_argument("--plot", metavar="FILE.png")
+    p.add_argument("--csv", metavar="FILE")
+    return p
+
+
+def _plot(path: str, res, title: str) -> None:
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    tr, m = res.traces, res.metrics
+    fig, ax = plt.subplots(3, 1, sharex=True, figsize=(8, 8))
+    ax[0].plot(tr["t"], tr["acc_mq"], lw=1)
+    ax[0].set_ylabel("mq acceleration (m/s²)")
+    ax[1].plot(tr["t"], tr["suspension_force"], lw=1, label="suspension (spring+damper)")
+    ax[1].plot(tr["t"], tr["damper_force"], lw=1, ls=":", label="damper (transducer)")
+    ax[1].set_ylabel("force (N)")
+    ax[1].legend(loc="upper right", fontsize=8)
+    ax[2].plot(tr["t"], tr["stroke"], lw=1)
+    ax[2].set_ylabel("stroke (m)")
+    ax[2].set_xlabel("time since release (s)")
+    if m["impact_time_s"] is not None:
+        for a in ax:
+            a.axvline(m["impact_time_s"], ls="--", color="k", lw=0.8)
+    for a in ax:
+        a.grid(True, alpha=0.3)
+    ax[0].set_title(title, fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def _write_csv(path: str, res) -> None:
+    tr = res.traces
+    with open(path, "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(TRACE_KEYS)
+        cols = [tr[k] for k in TRACE_KEYS]
+        for row in zip(*cols):
+            w.writerow([repr(float(v)) for v in row])
+
+
+def _run(argv) -> int:
+    args = build_parser().parse_args(argv)
+    rig = load_rig(args.rig)
+    if args.drop > rig.drop_max:
+        raise _UsageError(f"--drop {args.drop:g}: above the rig's limit of {rig.drop_max:g} m "
+                          f"({rig.source}: limits.drop_max)")
+    if args.substeps < 1:
+        raise _UsageError(f"--substeps must be >= 1, got {args.substeps}")
+    if args.controller == "passive":
+        actuator = args.actuator or "passive"
+        control = None
+    else:
+        actuator = args.actuator or "semi-active"
+        try:
+            from bench.offline import make_control
+        except ImportError as e:
+            raise _UsageError(f"--controller {args.controller}: controller wiring unavailable "
+                              f"({e})") from None
+        control = make_control(args.controller, actuator, rig, ideal_state=args.ideal_state,
+                               drop_height=args.drop, rate_hz=args.rate)
+    sensors = SensorSuite(rig, seed=args.seed, perfect=args.perfect_sensors)
+    res = run_drop(rig, args.drop, model=args.model, integrator=args.integrator, control=control,
+                   rate_hz=args.rate, substeps=args.substeps, duration=args.duration,
+                   actuator=actuator, sensors=sensors)
+    out = dict(res.metrics)
+    out.update({"rig": rig.source, "model": args.model, "controller": args.controller,
+                "actuator": actuator, "integrator": args.integrator, "rate_hz": args.rate,
+                "ideal_state": args.ideal_state, "f_q_hz": rig.f_q})
+    if args.csv:
+        _write_csv(args.csv, res)
+    if args.plot:
+        _plot(args.plot, res, f"{args.drop:g} m drop, {args.model}, {args.controller} "
+                              f"({actuator}), {args.integrator}: first peak "
+                              f"{out['first_peak_mq_mps2']:.1f} m/s²")
+    if args.json:
+        print(json.dumps(out))
+    else:
+        for k, v in out.items():
+            print(f"{k:26s} {v:.6g}" if isinstance(v, float) else f"{k:26s} {v}")
+    return 0
+
+
+def main(argv=None) -> int:
+    try:
+        return _run(sys.argv[1:] if argv is None else argv)
+    except _UsageError as e:
+        print(f"bench-sim: error: {e}", file=sys.stderr)
+        return 2
+    except RigError as e:
+        print(f"bench-sim: error: {e}", file=sys.stderr)
+        return 2
+    except OSError as e:
+        print(f"bench-sim: error: {e.filename or ''}: {e.strerror or e}", file=sys.stderr)
+        return 2
+    except ValueError as e:  # e.g. the controller's ConfigError (a ValueError)
+        msg = str(e).splitlines()[0] if str(e) else type(e).__name__
+        print(f"bench-sim: error: {msg}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,98 @@
+"""bench-sim: JSON metrics, plot and CSV outputs, argument errors (one line, exit 2)."""
+import csv
+import json
+import math
+import subprocess
+import sys
+
+import pytest
+
+from bench.cli_sim import main
+from sim_plant.metrics import METRIC_KEYS
+from sim_plant.offline import TRACE_KEYS
+from sim_plant.rig import default_rig_path
+
+
+def _run(capsys, *argv):
+    rc = main(list(argv))
+    out, err = capsys.readouterr()
+    return rc, out, err
+
+
+def test_json_has_the_metrics(capsys):
+    rc, out, err = _run(capsys, "--drop", "0.4", "--json", "--duration", "0.8")
+    assert rc == 0 and err == ""
+    m = json.loads(out)
+    assert set(METRIC_KEYS) <= set(m)
+    assert m["drop_height_m"] == 0.4
+    assert abs(m["impact_time_s"] - math.sqrt(0.8 / 9.81)) < 1e-4
+    assert m["impact_speed_mps"] == pytest.approx(math.sqrt(2 * 9.81 * 0.4), rel=1e-3)
+    assert m["bounce"] is False and m["max_stroke_m"] < 0.3
+    assert m["integrator"] == "rk23" and m["controller"] == "passive"
+
+
+def test_integrators_agree_through_the_cli(capsys):
+    a = json.loads(_run(capsys, "--drop", "0.4", "--json", "--integrator", "rk4",
+                        "--duration", "0.8")[1])
+    b = json.loads(_run(capsys, "--drop", "0.4", "--json", "--integrator", "rk23",
+                        "--duration", "0.8")[1])
+    assert a["first_peak_mq_mps2"] == pytest.approx(b["first_peak_mq_mps2"], rel=5e-3)
+
+
+def test_plot_and_csv(capsys, tmp_path):
+    png, data = tmp_path / "drop.png", tmp_path / "drop.csv"
+    rc, out, _ = _run(capsys, "--drop", "0.3", "--model", "nonlinear", "--duration", "0.6",
+                      "--plot", str(png), "--csv", str(data))
+    assert rc == 0 and "first_peak_mq_mps2" in out
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    rows = list(csv.reader(data.read_text().splitlines()))
+    assert tuple(rows[0]) == TRACE_KEYS and len(rows) == 1 + 601
+    t = [float(r[0]) for r in rows[1:]]
+    assert t[-1] == pytest.approx(0.6)
+
+
+def test_controller_runs_on_the_semi_active_rig(capsys):
+    pytest.importorskip("bench.offline")
+    rc, out, err = _run(capsys, "--drop", "0.4", "--controller", "pid-mq", "--json",
+                        "--integrator", "rk4", "--duration", "0.6")
+    assert rc == 0, err
+    m = json.loads(out)
+    assert m["actuator"] == "semi-active" and m["first_peak_mq_mps2"] > 0
+
+
+@pytest.mark.parametrize("argv,msg", [
+    (["--drop", "0"], "--drop must be > 0"),
+    (["--drop", "-0.2"], "--drop must be > 0"),
+    (["--drop", "abc"], "--drop must be a number"),
+    (["--drop", "0.8"], "above the rig's limit of 0.76 m"),
+    (["--drop", "0.4", "--model", "quadratic"], "--model"),
+    (["--drop", "0.4", "--integrator", "euler"], "--integrator"),
+    (["--drop", "0.4", "--rate", "0"], "--rate must be > 0"),
+    (["--drop", "0.4", "--bogus"], "unrecognized arguments: --bogus"),
+    ([], "--drop"),
+])
+def test_argument_errors(capsys, argv, msg):
+    rc, out, err = _run(capsys, *argv)
+    assert rc == 2 and out == ""
+    assert err.count("\n") == 1 and msg in err and err.startswith("bench-sim: error:")
+
+
+def test_bad_rig_file(capsys, tmp_path):
+    p = tmp_path / "bad.yaml"
+    p.write_text(default_rig_path().read_text().replace("mq: 20.0", "mq: -1"))
+    rc, _, err = _run(capsys, "--drop", "0.4", "--rig", str(p))
+    assert rc == 2 and err.count("\n") == 1 and str(p) in err and "masses.mq" in err
+    rc, _, err = _run(capsys, "--drop", "0.4", "--rig", str(tmp_path / "none.yaml"))
+    assert rc == 2 and "none.yaml" in err and "cannot read" in err
+
+
+def test_unwritable_output(capsys, tmp_path):
+    rc, _, err = _run(capsys, "--drop", "0.4", "--duration", "0.3",
+                      "--csv", str(tmp_path / "no" / "dir.csv"))
+    assert rc == 2 and err.count("\n") == 1 and "dir.csv" in err
+
+
+def test_console_script_no_traceback():
+    r = subprocess.run([sys.executable, "-m", "bench.cli_sim", "--drop", "2"],
+                       capture_output=True, text=True)
+    assert r.returncode == 2 and "Traceback" not in r.stderr and "0.76" in r.stderr
