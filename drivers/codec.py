@@ -172,8 +172,8 @@ ERROR_KINDS = ("dlc", "crc", "counter", "unknown_id", "range")
 
 @dataclass(slots=True)
 class FrameError:
-    """A frame that failed a check. For kind 'counter' (frames lost or repeated before this one)
-    the CRC-valid decoded frame is in `frame`, so the caller can still use it."""
+    """A frame that failed a check. For kind 'counter' after frames were lost, the CRC-valid
+    decoded frame is in `frame`, so the caller can still use it."""
     kind: str
     frame_id: int
     detail: str
@@ -450,8 +450,8 @@ class Decoder:
     """Decodes frames, checks DLC, CRC, range and counter continuity per ID; counts errors.
 
     Never raises. Counter: the first frame of an ID is accepted as is; afterwards a counter that
-    is not previous+1 (mod 16) gives a FrameError kind 'counter' carrying the decoded frame
-    (`repeated` in the detail when it equals the previous one: a stale frame)."""
+    is not previous+1 (mod 16) gives a FrameError kind 'counter': after a jump (frames lost) it
+    carries the decoded, CRC-valid frame in `.frame`; a repeated counter (stale frame) has none."""
 
     def __init__(self) -> None:
         self._last: dict[int, int] = {}
@@ -462,6 +462,10 @@ class Decoder:
 
     def reset_counters(self) -> None:
         self._last.clear()
+
+    def count(self, e: FrameError) -> FrameError:
+        """Count an error found outside `decode` (e.g. an extended or remote frame)."""
+        return self._err(e)
 
     def _err(self, e: FrameError) -> FrameError:
         self.errors[e.kind] += 1
@@ -482,9 +486,11 @@ class Decoder:
         last = self._last.get(frame_id)
         self._last[frame_id] = c
         if last is not None and c != (last + 1) & 15:
-            what = "repeated" if c == last else f"expected {(last + 1) & 15}"
-            return self._err(FrameError("counter", frame_id,
-                                        f"{spec.layout.name}: counter {c}, {what}", res))
+            if c == last:     # stale / duplicated frame: not to be used
+                return self._err(FrameError("counter", frame_id,
+                                            f"{spec.layout.name}: counter {c} repeated"))
+            return self._err(FrameError("counter", frame_id, f"{spec.layout.name}: counter {c}, "
+                                        f"expected {(last + 1) & 15} (frames lost)", res))
         self.ok[frame_id] += 1
         return res
 

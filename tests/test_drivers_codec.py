@@ -137,7 +137,7 @@ def test_bad_frames_classified_and_counted():
     e = dec.decode(fid, d5)
     assert e.kind == "counter" and isinstance(e.frame, ValveStatus) and "expected 1" in e.detail
     e = dec.decode(fid, d5)
-    assert e.kind == "counter" and "repeated" in e.detail
+    assert e.kind == "counter" and "repeated" in e.detail and e.frame is None
     # out-of-range raw value with a valid CRC: Spool raw 4095 (> 1.0)
     u = int.from_bytes(d5, "little") | (0xFFF << 32)
     u = (u & ~0xFF) | 0

@@ -1,0 +1,100 @@
+"""Open a CAN bus from a config mapping (YAML section `bus:`) or a `--bus` string.
+
+    open_bus({"interface": "socketcan", "channel": "vcan0", "fd": False}, role="loop")
+    open_bus({"interface": "virtual", "channel": "bench"})
+    open_bus({"interface": "unixcan", "channel": "bench", "node": "plant"})
+    open_bus(parse_bus_spec("unixcan:bench"))
+
+`role` selects the kernel receive filters: "loop" receives the rig -> loop frames, "rig" the
+loop -> rig frames, None every bench frame. Filters are applied in the kernel on socketcan and
+inside the interface on unixcan; on `virtual` none are set (python-can filters virtual frames in
+`recv`, and a filtered frame would end a `recv(timeout=0)` drain early; the in-process bus only
+carries bench frames anyway). Error frames are always received (python-can enables
+CAN_RAW_ERR_FILTER on socketcan).
+"""
+from __future__ import annotations
+
+from collections.abc import Mapping
+
+import can
+
+from drivers import codec
+
+INTERFACES = ("socketcan", "virtual", "unixcan")
+_KEYS = {
+    "socketcan": {"interface", "channel", "fd", "filters", "receive_own_messages"},
+    "virtual": {"interface", "channel", "receive_own_messages"},
+    "unixcan": {"interface", "channel", "node", "filters", "receive_own_messages"},
+}
+ROLES = (None, "loop", "rig")
+
+
+class BusConfigError(ValueError):
+    """Bad bus configuration; the message is one line naming the key and where it came from."""
+
+
+def parse_bus_spec(spec: str, where: str = "--bus") -> dict:
+    """"interface:channel" (e.g. "unixcan:bench", "socketcan:vcan0", "virtual:x") -> config."""
+    if not isinstance(spec, str) or ":" not in spec:
+        raise BusConfigError(f"{where}: expected INTERFACE:CHANNEL (one of "
+                             f"{', '.join(INTERFACES)}), got {spec!r}")
+    iface, channel = spec.split(":", 1)
+    if iface not in INTERFACES:
+        raise BusConfigError(f"{where}: interface {iface!r} is not one of {', '.join(INTERFACES)}")
+    if not channel:
+        raise BusConfigError(f"{where}: empty channel in {spec!r}")
+    return {"interface": iface, "channel": channel}
+
+
+def filters_for(role: str | None) -> list[dict]:
+    if role not in ROLES:
+        raise BusConfigError(f"bus role {role!r} is not one of loop, rig, None")
+    ids = {None: codec.BENCH_IDS, "loop": codec.RIG_TO_LOOP_IDS,
+           "rig": codec.LOOP_TO_RIG_IDS}[role]
+    return [{"can_id": i, "can_mask": 0x7FF, "extended": False} for i in sorted(ids)]
+
+
+def validate_bus_config(cfg: Mapping, where: str = "bus config") -> dict:
+    if not isinstance(cfg, Mapping):
+        raise BusConfigError(f"{where}: expected a mapping with interface and channel, "
+                             f"got {type(cfg).__name__}")
+    iface = cfg.get("interface")
+    if iface not in INTERFACES:
+        raise BusConfigError(f"{where}: interface: {iface!r} is not one of {', '.join(INTERFACES)}")
+    unknown = sorted(set(cfg) - _KEYS[iface])
+    if unknown:
+        raise BusConfigError(f"{where}: unknown key {unknown[0]!r} for interface {iface} "
+                             f"(allowed: {', '.join(sorted(_KEYS[iface]))})")
+    channel = cfg.get("channel")
+    if not isinstance(channel, str) or not channel:
+        raise BusConfigError(f"{where}: channel: expected a non-empty string, got {channel!r}")
+    out = dict(cfg)
+    for key in ("fd", "filters", "receive_own_messages"):
+        if key in out and not isinstance(out[key], bool):
+            raise BusConfigError(f"{where}: {key}: expected true or false, got {out[key]!r}")
+    if "node" in out and not isinstance(out["node"], str):
+        raise BusConfigError(f"{where}: node: expected a string, got {out['node']!r}")
+    return out
+
+
+def open_bus(cfg: Mapping | str, role: str | None = None, where: str = "bus config",
+             node: str | None = None) -> can.BusABC:
+    """Open the configured bus. Raises BusConfigError for a bad config, can.CanError (python-can)
+    when the interface cannot be opened (e.g. no such SocketCAN device)."""
+    if isinstance(cfg, str):
+        cfg = parse_bus_spec(cfg, where)
+    cfg = validate_bus_config(cfg, where)
+    iface, channel = cfg["interface"], cfg["channel"]
+    own = cfg.get("receive_own_messages", False)
+    filters = filters_for(role) if cfg.get("filters", True) else None
+    if iface == "socketcan":
+        return can.Bus(interface="socketcan", channel=channel, fd=cfg.get("fd", False),
+                       can_filters=filters, receive_own_messages=own)
+    if iface == "virtual":
+        return can.Bus(interface="virtual", channel=channel, receive_own_messages=own)
+    from drivers.unixbus import UnixCanBus    # direct: works without the entry point installed
+    try:
+        return UnixCanBus(channel=channel, can_filters=filters, receive_own_messages=own,
+                          node=cfg.get("node") or node or role or "node")
+    except ValueError as e:
+        raise BusConfigError(f"{where}: {e}") from None

@@ -1,0 +1,219 @@
+"""RigIO: the hardware interface the bench loop talks to (the rig or the plant node, same frames).
+
+    io = RigIO(open_bus(cfg, role="loop"), calibration=load_calibration())
+    res = io.poll()                  # never blocks, never raises on bad frames
+    for s in res.samples: ...        # complete samples (both sensor frames), calibrated, oldest first
+    io.send_valve(cmd.current_mA, cmd.enable, cmd.mode, cmd.force_N)   # or io.send_valve(cmd)
+    io.release(0.4)
+
+A sample is complete when SENSOR_ACC and SENSOR_FS with the same sample counter have arrived;
+a half whose partner never comes is dropped (counted as `incomplete`). The sample counter
+(mod 1024) is unwrapped into a monotonic `index`. A counter error after lost frames still
+delivers the (CRC-valid) frame; a repeated (stale) frame is dropped.
+"""
+from __future__ import annotations
+
+import collections
+import math
+from dataclasses import dataclass, field
+
+import can
+
+from drivers import codec
+from drivers.calibration import Calibration
+from drivers.canerr import CtrlState, state_from_error_frame
+from drivers.codec import (FrameError, RigCommand, RigStatus, SensorAcc, SensorForceStroke,
+                           SensorSample, ValveCommandFrame, ValveStatus)
+
+_RIG_COMMANDS = {"none": codec.CMD_NONE, "arm": codec.CMD_ARM, "release": codec.CMD_RELEASE,
+                 "reset": codec.CMD_RESET, "abort": codec.CMD_ABORT, "disarm": codec.CMD_DISARM}
+
+
+@dataclass
+class PollResult:
+    samples: list[SensorSample] = field(default_factory=list)
+    valve_status: ValveStatus | None = None     # latest received during this poll
+    rig_status: RigStatus | None = None         # latest received during this poll
+    errors: list[FrameError] = field(default_factory=list)
+    error_frames: list[can.Message] = field(default_factory=list)
+    bus_state: CtrlState = CtrlState.ACTIVE
+    frames: int = 0                             # frames drained
+
+    @property
+    def latest(self) -> SensorSample | None:
+        return self.samples[-1] if self.samples else None
+
+
+class RigIO:
+    def __init__(self, bus: can.BusABC, calibration: Calibration | None = None,
+                 max_frames_per_poll: int = 10_000):
+        self.bus = bus
+        self.calibration = None if calibration is None or calibration.is_identity else calibration
+        self.decoder = codec.Decoder()
+        self.encoder = codec.Encoder()
+        self.max_frames = max_frames_per_poll
+        self._acc: dict[int, tuple[SensorAcc, float]] = {}
+        self._fs: dict[int, tuple[SensorForceStroke, float]] = {}
+        self._last_sample: int | None = None
+        self._index = -1
+        self.bus_state = CtrlState.ACTIVE
+        self.latest_sample: SensorSample | None = None
+        self.latest_valve_status: ValveStatus | None = None
+        self.latest_rig_status: RigStatus | None = None
+        self.incomplete = 0
+        self.samples_received = 0
+        self.error_frames = 0
+        self.tx_errors = 0
+        self.tx_frames = 0
+        self.nan_commands = 0
+        self._tick = 0
+
+    # ---------------------------------------------------------------- rx
+    def poll(self) -> PollResult:
+        res = PollResult(bus_state=self.bus_state)
+        recv = self.bus.recv
+        dec = self.decoder.decode
+        n = 0
+        while n < self.max_frames:
+            try:
+                msg = recv(0.0)
+            except can.CanError as e:     # a read error is a bus problem, not a crash
+                res.errors.append(self.decoder.count(FrameError("dlc", -1, f"recv failed: {e}")))
+                break
+            if msg is None:
+                break
+            n += 1
+            if msg.is_error_frame:
+                self.error_frames += 1
+                res.error_frames.append(msg)
+                st = state_from_error_frame(msg)
+                if st is not None:
+                    self.bus_state = st
+                continue
+            if msg.is_extended_id:
+                res.errors.append(self.decoder.count(FrameError(
+                    "unknown_id", msg.arbitration_id, f"extended id 0x{msg.arbitration_id:X}")))
+                continue
+            if msg.is_remote_frame:
+                res.errors.append(self.decoder.count(FrameError(
+                    "dlc", msg.arbitration_id, "remote frame carries no data")))
+                continue
+            r = dec(msg.arbitration_id, msg.data)
+            if type(r) is FrameError:
+                res.errors.append(r)
+                r = r.frame           # frames lost before it: the frame itself is good
+                if r is None:
+                    continue
+            t = type(r)
+            if t is SensorAcc:
+                self._pair(r.sample, r, None, msg.timestamp, res)
+            elif t is SensorForceStroke:
+                self._pair(r.sample, None, r, msg.timestamp, res)
+            elif t is ValveStatus:
+                res.valve_status = self.latest_valve_status = r
+            elif t is RigStatus:
+                res.rig_status = self.latest_rig_status = r
+            # VALVE_CMD / RIG_CMD from another loop on the bus: decoded (counted), ignored
+        res.frames = n
+        res.bus_state = self.bus_state
+        return res
+
+    def _pair(self, k: int, acc, fs, ts: float, res: PollResult) -> None:
+        if acc is not None:
+            other = self._fs.pop(k, None)
+            if other is None:
+                self._store(self._acc, k, acc, ts)
+                return
+            fs, ts2 = other
+        else:
+            other = self._acc.pop(k, None)
+            if other is None:
+                self._store(self._fs, k, fs, ts)
+                return
+            acc, ts2 = other
+        # both halves: unwrap the counter
+        if self._last_sample is None:
+            self._index = k
+        else:
+            self._index += (k - self._last_sample) % codec.SAMPLE_MODULO
+        self._last_sample = k
+        s = SensorSample(k, acc.acc_mq, acc.acc_ms, acc.acc_mns, fs.force, fs.stroke, fs.clipped,
+                         self._index, max(ts, ts2))
+        if self.calibration is not None:
+            s = self.calibration.apply(s)
+        self.samples_received += 1
+        self.latest_sample = s
+        res.samples.append(s)
+
+    def _store(self, pending: dict, k: int, frame, ts: float) -> None:
+        pending[k] = (frame, ts)
+        if len(pending) > 4:          # halves whose partner never came
+            for old in sorted(pending, key=lambda j: (k - j) % codec.SAMPLE_MODULO,
+                              reverse=True)[:len(pending) - 4]:
+                del pending[old]
+                self.incomplete += 1
+
+    # ---------------------------------------------------------------- tx
+    def _send(self, fid: int, data: bytes) -> bool:
+        try:
+            self.bus.send(can.Message(arbitration_id=fid, data=data, is_extended_id=False,
+                                      check=False))
+        except can.CanError:
+            self.tx_errors += 1       # e.g. bus-off: the loop decides, we do not raise
+            return False
+        self.tx_frames += 1
+        return True
+
+    def send_valve(self, current_mA, enable: bool | None = None, mode: int | None = None,
+                   force_N: float = 0.0, tick: int | None = None) -> bool:
+        """Send VALVE_CMD. Accepts (current_mA, enable, mode, force_N) or one command object with
+        those attributes (controller.types.Command). A NaN/inf value sends fail-safe instead.
+        Returns False if the bus refused the frame."""
+        if enable is None and hasattr(current_mA, "current_mA"):
+            cmd = current_mA
+            current_mA, enable, mode = cmd.current_mA, cmd.enable, cmd.mode
+            force_N = getattr(cmd, "force_N", 0.0)
+        if mode is None:
+            mode = 1 if enable else 0
+        if not (math.isfinite(current_mA) and math.isfinite(force_N)):
+            self.nan_commands += 1
+            current_mA, enable, mode, force_N = 0.0, False, 0, 0.0
+        if tick is None:
+            tick = self._tick
+        self._tick = (tick + 1) & 0xFFFF
+        frame = ValveCommandFrame(float(current_mA), bool(enable), int(mode), float(force_N),
+                                  tick & 0xFFFF)
+        fid, data = self.encoder.encode(frame)
+        return self._send(fid, data)
+
+    def send_rig_command(self, command: int | str, drop_height: float = 0.0) -> bool:
+        """RIG_CMD: command is a codec.CMD_* value or one of arm, release, reset, abort, disarm."""
+        if isinstance(command, str):
+            if command not in _RIG_COMMANDS:
+                raise ValueError(f"rig command {command!r} is not one of {', '.join(_RIG_COMMANDS)}")
+            command = _RIG_COMMANDS[command]
+        fid, data = self.encoder.encode(RigCommand(int(command), float(drop_height)))
+        return self._send(fid, data)
+
+    def arm(self, drop_height: float = 0.0) -> bool:
+        return self.send_rig_command(codec.CMD_ARM, drop_height)
+
+    def release(self, drop_height: float = 0.0) -> bool:
+        return self.send_rig_command(codec.CMD_RELEASE, drop_height)
+
+    def reset(self) -> bool:
+        return self.send_rig_command(codec.CMD_RESET)
+
+    def abort(self) -> bool:
+        return self.send_rig_command(codec.CMD_ABORT)
+
+    # ---------------------------------------------------------------- stats
+    @property
+    def stats(self) -> dict:
+        return {"samples": self.samples_received, "incomplete": self.incomplete,
+                "error_frames": self.error_frames, "tx_frames": self.tx_frames,
+                "tx_errors": self.tx_errors, "nan_commands": self.nan_commands,
+                "bus_state": self.bus_state.value, **self.decoder.summary()}
+
+    def close(self) -> None:
+        self.bus.shutdown()

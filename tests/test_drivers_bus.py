@@ -1,0 +1,236 @@
+"""Buses from config, and the unixcan interface: broadcast among OS processes, state injection."""
+import multiprocessing as mp
+import os
+import shutil
+import tempfile
+import time
+
+import can
+import pytest
+
+from drivers import codec
+from drivers.bus import BusConfigError, filters_for, open_bus, parse_bus_spec
+from drivers.canerr import CtrlState, state_from_error_frame
+from drivers.unixbus import UnixCanBus, inject_bus_state
+
+
+@pytest.fixture
+def ucan_dir(monkeypatch):
+    d = tempfile.mkdtemp(prefix="ucan", dir="/tmp")      # short: sun_path is 108 bytes
+    monkeypatch.setenv("DROPBENCH_UNIXCAN_DIR", d)
+    yield d
+    shutil.rmtree(d, ignore_errors=True)
+
+
+def _recv_all(bus, timeout=1.0, n=1):
+    out = []
+    end = time.monotonic() + timeout
+    while len(out) < n and time.monotonic() < end:
+        m = bus.recv(0.05)
+        if m is not None:
+            out.append(m)
+    return out
+
+
+@pytest.mark.parametrize("spec,err", [
+    ("vcan0", "INTERFACE:CHANNEL"),
+    ("udp_multicast:x", "not one of"),
+    ("unixcan:", "empty channel"),
+])
+def test_bad_bus_spec(spec, err):
+    with pytest.raises(BusConfigError, match=err):
+        parse_bus_spec(spec)
+
+
+@pytest.mark.parametrize("cfg,err", [
+    ({"interface": "pcan", "channel": "x"}, "interface"),
+    ({"interface": "virtual"}, "channel"),
+    ({"interface": "virtual", "channel": "x", "bitrate": 5}, "unknown key 'bitrate'"),
+    ({"interface": "socketcan", "channel": "vcan0", "fd": "yes"}, "fd: expected true or false"),
+    ({"interface": "unixcan", "channel": "a/b"}, "channel"),
+    ("not a mapping", "INTERFACE:CHANNEL"),
+])
+def test_bad_bus_config_names_the_key(cfg, err, ucan_dir):
+    with pytest.raises(BusConfigError, match=err) as ei:
+        open_bus(cfg, where="bench.yaml: bus")
+    assert "\n" not in str(ei.value)
+
+
+def test_filters_per_role():
+    loop = {f["can_id"] for f in filters_for("loop")}
+    rig = {f["can_id"] for f in filters_for("rig")}
+    assert codec.ID_SENSOR_ACC in loop and codec.ID_VALVE_CMD not in loop
+    assert codec.ID_VALVE_CMD in rig and codec.ID_RIG_CMD in rig and codec.ID_SENSOR_FS not in rig
+    assert loop | rig == set(codec.BENCH_IDS) and not loop & rig
+    assert all(f["can_mask"] == 0x7FF and not f["extended"] for f in filters_for(None))
+
+
+def test_virtual_bus_from_config():
+    a = open_bus({"interface": "virtual", "channel": "tvirt"})
+    b = open_bus("virtual:tvirt")
+    try:
+        a.send(can.Message(arbitration_id=0x100, data=bytes(8), is_extended_id=False))
+        m = b.recv(1.0)
+        assert m is not None and m.arbitration_id == 0x100
+        assert a.recv(0) is None           # no loopback of own frames
+    finally:
+        a.shutdown()
+        b.shutdown()
+
+
+def test_unixcan_via_python_can_entry_point(ucan_dir):
+    a = can.Bus(interface="unixcan", channel="ep")
+    b = can.Bus(interface="unixcan", channel="ep")
+    c = can.Bus(interface="unixcan", channel="other")
+    try:
+        assert isinstance(a, UnixCanBus)
+        a.send(can.Message(arbitration_id=0x123, data=b"\x01\x02", is_extended_id=False))
+        m = _recv_all(b)[0]
+        assert (m.arbitration_id, bytes(m.data), m.dlc) == (0x123, b"\x01\x02", 2)
+        assert a.recv(0) is None and c.recv(0.05) is None   # not to itself, not across channels
+        # broadcast: a newcomer receives from both others, in order
+        d = can.Bus(interface="unixcan", channel="ep")
+        try:
+            for i in range(5):
+                a.send(can.Message(arbitration_id=0x200 + i, data=[i], is_extended_id=False))
+                b.send(can.Message(arbitration_id=0x300 + i, data=[i], is_extended_id=False))
+            got = _recv_all(d, n=10)
+            assert sorted(m.arbitration_id for m in got) == sorted(
+                [0x200 + i for i in range(5)] + [0x300 + i for i in range(5)])
+            assert [m.arbitration_id for m in got if m.arbitration_id < 0x300] == \
+                [0x200 + i for i in range(5)]
+        finally:
+            d.shutdown()
+    finally:
+        for bus in (a, b, c):
+            bus.shutdown()
+    assert os.listdir(os.path.join(ucan_dir, "ep")) == []    # sockets removed on shutdown
+
+
+def test_unixcan_filters_and_fd_frames(ucan_dir):
+    loop = open_bus({"interface": "unixcan", "channel": "f"}, role="loop")
+    rig = open_bus({"interface": "unixcan", "channel": "f", "filters": False}, role="rig")
+    try:
+        rig.send(can.Message(arbitration_id=0x555, data=bytes(8), is_extended_id=False))
+        rig.send(can.Message(arbitration_id=codec.ID_SENSOR_ACC, data=bytes(8),
+                             is_extended_id=False))
+        rig.send(can.Message(arbitration_id=0x1ABCDE, data=bytes(range(12)), is_fd=True,
+                             is_extended_id=True))
+        got = _recv_all(loop, timeout=0.3, n=3)
+        assert [m.arbitration_id for m in got] == [codec.ID_SENSOR_ACC]
+        loop.send(can.Message(arbitration_id=0x1ABCDE, data=bytes(range(12)), is_fd=True,
+                              bitrate_switch=True, is_extended_id=True))
+        m = _recv_all(rig)[0]
+        assert m.is_fd and m.bitrate_switch and m.is_extended_id and bytes(m.data) == bytes(range(12))
+    finally:
+        loop.shutdown()
+        rig.shutdown()
+
+
+def test_unixcan_recv_timeout_zero_is_nonblocking(ucan_dir):
+    a = UnixCanBus("nb")
+    try:
+        # a tight loop of empty polls must not wait (no timing assertion: count only)
+        for _ in range(1000):
+            assert a.recv(0.0) is None
+    finally:
+        a.shutdown()
+
+
+def test_unixcan_full_peer_drops_instead_of_blocking(ucan_dir):
+    a = UnixCanBus("full")
+    b = UnixCanBus("full")
+    try:
+        msg = can.Message(arbitration_id=0x100, data=bytes(8), is_extended_id=False)
+        for _ in range(5000):
+            a.send(msg)                     # b never reads: its buffer fills
+        assert a.tx_dropped > 0
+        n = 0
+        while b.recv(0) is not None:
+            n += 1
+        assert n + a.tx_dropped == 5000 and n > 50
+    finally:
+        a.shutdown()
+        b.shutdown()
+
+
+def test_unixcan_simulated_bus_states(ucan_dir):
+    a = UnixCanBus("st", node="loop")
+    b = UnixCanBus("st", node="plant")
+    try:
+        assert inject_bus_state("st", "error-passive", node="loop") == 1
+        m = _recv_all(a)[0]
+        assert m.is_error_frame and state_from_error_frame(m) == CtrlState.PASSIVE
+        assert a.controller_state == CtrlState.PASSIVE and a.state == can.BusState.ERROR
+        assert b.controller_state == CtrlState.ACTIVE
+        a.send(can.Message(arbitration_id=1, data=[1], is_extended_id=False))  # passive still sends
+        assert _recv_all(b)[0].arbitration_id == 1
+        a.set_state("bus-off")
+        assert state_from_error_frame(a.recv(0.1)) == CtrlState.BUS_OFF
+        with pytest.raises(can.CanOperationError):
+            a.send(can.Message(arbitration_id=1, data=[1], is_extended_id=False))
+        b.send(can.Message(arbitration_id=2, data=[2], is_extended_id=False))
+        assert a.recv(0.1) is None            # bus-off hears nothing either
+        a.set_state(CtrlState.ACTIVE)
+        assert state_from_error_frame(a.recv(0.1)) == CtrlState.ACTIVE
+        b.send(can.Message(arbitration_id=3, data=[3], is_extended_id=False))
+        assert _recv_all(a)[0].arbitration_id == 3
+        with pytest.raises(ValueError, match="unknown CAN controller state"):
+            a.set_state("melted")
+    finally:
+        a.shutdown()
+        b.shutdown()
+
+
+def _echo_child(d, ready, n):
+    os.environ["DROPBENCH_UNIXCAN_DIR"] = d
+    bus = UnixCanBus("mp", node="child")
+    ready.set()
+    got = 0
+    end = time.monotonic() + 10
+    while got < n and time.monotonic() < end:
+        m = bus.recv(0.1)
+        if m is not None and m.arbitration_id == 0x100:
+            bus.send(can.Message(arbitration_id=0x101, data=m.data, is_extended_id=False))
+            got += 1
+    bus.shutdown()
+
+
+def test_unixcan_between_two_processes(ucan_dir):
+    ctx = mp.get_context("spawn")
+    ready = ctx.Event()
+    p = ctx.Process(target=_echo_child, args=(ucan_dir, ready, 20))
+    p.start()
+    try:
+        assert ready.wait(20)
+        bus = UnixCanBus("mp", node="parent")
+        try:
+            echoed = []
+            for i in range(20):
+                bus.send(can.Message(arbitration_id=0x100, data=i.to_bytes(2, "little"),
+                                     is_extended_id=False))
+                m = _recv_all(bus, timeout=5)
+                echoed += m
+            assert [int.from_bytes(m.data, "little") for m in echoed] == list(range(20))
+            assert all(m.arbitration_id == 0x101 for m in echoed)
+        finally:
+            bus.shutdown()
+    finally:
+        p.join(10)
+        if p.is_alive():
+            p.kill()
+    assert p.exitcode == 0
+
+
+def test_unixcan_removes_stale_socket_of_a_dead_node(ucan_dir):
+    import socket
+    os.makedirs(os.path.join(ucan_dir, "stale"))
+    path = os.path.join(ucan_dir, "stale", "dead-1-000000.sock")
+    s = socket.socket(socket.AF_UNIX, socket.SOCK_SEQPACKET)
+    s.bind(path)
+    s.close()                               # file remains, nobody listens
+    a = UnixCanBus("stale")
+    try:
+        assert not os.path.exists(path)
+    finally:
+        a.shutdown()
