@@ -12,7 +12,8 @@
 # thrown away), the current directory read-write at the same path, and the caller's environment.
 # CMD's stdout/stderr come back on this script's stdout/stderr. Exit status: CMD's own; 124 wall-clock
 # limit; 125 the VM itself failed (console kept); 2 bad usage or missing setup.
-# Cache: $DROPBENCH_VM_CACHE, else $XDG_CACHE_HOME/dropbench-vm, else ~/.cache/dropbench-vm.
+# Cache: $DROPBENCH_VM_CACHE, else $XDG_CACHE_HOME/dropbench-vm, else ~/.cache/dropbench-vm, else the
+# repo's .cache/vm.
 set -uo pipefail
 
 here=$(cd "$(dirname "${BASH_SOURCE[0]}")" && pwd -P)
@@ -20,7 +21,11 @@ prog="run-in-vm.sh"
 err() { echo "$prog: $*" >&2; }
 usage_err() { err "$*"; err "usage: $prog [--setup] [--timeout SEC] [--keep-console FILE] [--] [CMD...]"; exit 2; }
 
-cache=${DROPBENCH_VM_CACHE:-${XDG_CACHE_HOME:-${HOME:-/nonexistent}/.cache}/dropbench-vm}
+if [ -n "${DROPBENCH_VM_CACHE:-}" ]; then cache=$DROPBENCH_VM_CACHE
+elif [ -n "${XDG_CACHE_HOME:-}" ]; then cache=$XDG_CACHE_HOME/dropbench-vm
+elif [ -n "${HOME:-}" ] && [ "$HOME" != / ]; then cache=$HOME/.cache/dropbench-vm
+else cache=$(cd "$here/../.." && pwd -P)/.cache/vm   # gitignored
+fi
 setup=0
 timeout_s=900
 keep_console=""

@@ -1,0 +1,34 @@
+#!/usr/bin/env bash
+# The SocketCAN tier as CI runs it: set the VM up, byte-compile on the host (the guest would write
+# .pyc through 9p, slowly), run `pytest -m socketcan tests/socketcan` in the VM, then judge the
+# junit XML: fail when the guest pytest failed, wrote nothing, ran 0 tests or skipped for lack of
+# vcan0. Run from anywhere; results in .cache/vm-tier/ of the repo.
+#   socketcan-tier.sh [extra pytest args...]
+set -uo pipefail
+cd "$(dirname "$0")/../.."
+py=${PYTHON:-.venv/bin/python}
+res=.cache/vm-tier
+t0=$(date +%s)
+
+deploy/vcan-vm/run-in-vm.sh --setup || { echo "socketcan-tier: VM setup failed"; exit 1; }
+"$py" -m compileall -q sim_plant controller drivers bench tests >/dev/null \
+  || { echo "socketcan-tier: byte-compiling the sources failed"; exit 1; }
+rm -rf "$res" && mkdir -p "$res"
+
+deploy/vcan-vm/run-in-vm.sh --timeout "${DROPBENCH_VM_TIER_TIMEOUT:-1800}" --keep-console "$res/console.log" -- \
+  env PYTHONDONTWRITEBYTECODE=1 DROPBENCH_REQUIRE_VCAN=1 DROPBENCH_VM_RESULTS="$res" \
+  "$py" -m pytest -p no:cacheprovider --color=no -m socketcan tests/socketcan \
+  --junitxml="$res/junit.xml" "$@"
+rc=$?
+t1=$(date +%s)
+
+summary=$("$py" deploy/vcan-vm/junit_summary.py "$res/junit.xml")
+src=$?
+echo "socketcan-tier: $summary"
+echo "socketcan-tier: VM tier took $((t1 - t0)) s (setup, boot and tests)"
+if [ "$rc" -ne 0 ]; then
+  echo "socketcan-tier: FAILED (VM run exit $rc; guest console in $res/console.log)"
+  exit 1
+fi
+[ "$src" -eq 0 ] || { echo "socketcan-tier: FAILED (see counts above)"; exit 1; }
+echo "socketcan-tier: passed"
