@@ -1,0 +1,152 @@
+"""RigIO: the loop's view of the rig: pairing, calibration, bad frames, commands, bus state."""
+import shutil
+import tempfile
+
+import can
+import pytest
+
+from drivers import codec
+from drivers.calibration import from_mapping, CHANNELS
+from drivers.codec import Encoder, SensorSample, RigStatus, ValveStatus
+from drivers.rig_io import RigIO
+from drivers.unixbus import UnixCanBus
+
+
+@pytest.fixture
+def pair(request):
+    name = f"rigio-{request.node.name}"
+    rig = can.Bus(interface="virtual", channel=name)
+    loop = can.Bus(interface="virtual", channel=name)
+    yield rig, loop
+    rig.shutdown()
+    loop.shutdown()
+
+
+def _send(bus, fid, data):
+    bus.send(can.Message(arbitration_id=fid, data=data, is_extended_id=False))
+
+
+def test_complete_samples_paired_and_unwrapped(pair):
+    rig, loop = pair
+    io = RigIO(loop)
+    enc = Encoder()
+    n = 300                                  # > 2 wraps of the 7-bit sample counter
+    for k in range(n):
+        a, f = enc.sensor(SensorSample(k, 0.03 * k, 9.81, -9.81, 100.0 + k, 0.001 * (k % 300)))
+        if k % 2:
+            a, f = f, a                      # order within a sample does not matter
+        _send(rig, *a)
+        _send(rig, *f)
+    res = io.poll()
+    assert res.errors == [] and res.frames == 2 * n
+    assert [s.index for s in res.samples] == list(range(n))
+    assert [s.sample for s in res.samples] == [k % codec.SAMPLE_MODULO for k in range(n)]
+    assert res.samples[-1].acc_mq == pytest.approx(0.03 * (n - 1))
+    assert res.samples[-1].force == pytest.approx(100.0 + n - 1, abs=0.32)
+    assert io.poll().samples == []           # drained
+
+
+def test_lost_half_frame_is_dropped_not_mispaired(pair):
+    rig, loop = pair
+    io = RigIO(loop)
+    enc = Encoder()
+    frames = [enc.sensor(SensorSample(k, float(k), 0, 0, float(k), 0.0)) for k in range(10)]
+    for k, (a, f) in enumerate(frames):
+        _send(rig, *a)
+        if k != 4:                           # SENSOR_FS of sample 4 lost
+            _send(rig, *f)
+    res = io.poll()
+    assert [s.sample for s in res.samples] == [0, 1, 2, 3, 5, 6, 7, 8, 9]
+    assert all(s.acc_mq == pytest.approx(s.force, abs=0.35) for s in res.samples)
+    # the jump in SENSOR_FS' rolling counter is reported, the frame still used
+    assert [e.kind for e in res.errors] == ["counter"]
+    assert res.samples[4].index == 5
+    for k in range(10, 20):                  # the orphan half is evicted eventually
+        for fr in enc.sensor(SensorSample(k, 0, 0, 0, 0, 0)):
+            _send(rig, *fr)
+    io.poll()
+    assert io.incomplete == 1
+
+
+def test_calibration_applied_raw_kept(pair):
+    rig, loop = pair
+    chans = {n: {"gain": 1.0} for n in CHANNELS}
+    chans["force"] = {"gain": 2.0, "offset": 5.0}
+    io = RigIO(loop, calibration=from_mapping({"channels": chans}))
+    for fr in Encoder().sensor(SensorSample(0, 9.81, 9.81, 9.81, 100.0, 0.05)):
+        _send(rig, *fr)
+    s = io.poll().latest
+    assert s.force == 205.0 and s.raw.force == 100.0 and s.acc_mq == s.raw.acc_mq
+
+
+def test_bad_frames_counted_never_raise(pair):
+    rig, loop = pair
+    io = RigIO(loop)
+    enc = Encoder()
+    fid, good = enc.encode(ValveStatus(20.0, 0.4, 1, True, False))
+    _send(rig, fid, good)
+    _send(rig, fid, good[:5])                                   # dlc
+    _send(rig, fid, bytes([good[0] ^ 1]) + good[1:])            # crc
+    _send(rig, 0x7AB, bytes(8))                                 # unknown id
+    rig.send(can.Message(arbitration_id=codec.ID_SENSOR_ACC, data=bytes(8), is_extended_id=True))
+    rig.send(can.Message(arbitration_id=codec.ID_SENSOR_ACC, is_remote_frame=True, dlc=8,
+                         is_extended_id=False))
+    _send(rig, fid, good)                                       # repeated counter
+    fid2, st = enc.encode(RigStatus(codec.RIG_ARMED, False, armed=True, drop_height=0.4))
+    _send(rig, fid2, st)
+    res = io.poll()
+    assert sorted(e.kind for e in res.errors) == ["counter", "crc", "dlc", "dlc", "unknown_id",
+                                                  "unknown_id"]
+    assert res.valve_status.spool == pytest.approx(0.4, abs=2.5e-4)
+    assert res.rig_status.state == codec.RIG_ARMED and res.rig_status.armed
+    st = io.stats
+    assert st["errors"] == {"dlc": 2, "crc": 1, "unknown_id": 2, "counter": 1}
+    assert st["errors_by_id"][f"0x{fid:03X}"] == {"dlc": 1, "crc": 1, "counter": 1}
+
+
+def test_commands_on_the_wire(pair):
+    rig, loop = pair
+    io = RigIO(loop)
+    dec = codec.Decoder()
+
+    class Cmd:                                   # the controller's Command, duck-typed
+        current_mA, force_N, enable, mode = 12.5, 0.0, True, 1
+
+    assert io.send_valve(30.0, True, 1)
+    assert io.send_valve(Cmd())
+    assert io.send_valve(0.0, True, 2, force_N=-1500.0)
+    assert io.send_valve(float("nan"), True, 1)  # garbage -> fail-safe frame
+    assert io.release(0.4)
+    got = [dec.decode(m.arbitration_id, m.data) for m in iter(lambda: rig.recv(0.1), None)]
+    v = [g for g in got if isinstance(g, codec.ValveCommandFrame)]
+    assert [(x.current_mA, x.enable, x.mode, x.force_N) for x in v] == [
+        (30.0, True, 1, 0.0), (12.5, True, 1, 0.0), (0.0, True, 2, -1500.0), (0.0, False, 0, 0.0)]
+    assert [x.tick for x in v] == [0, 1, 2, 3]
+    r = [g for g in got if isinstance(g, codec.RigCommand)]
+    assert r[0].command == codec.CMD_RELEASE and r[0].drop_height == pytest.approx(0.4, abs=2e-4)
+    assert dec.errors == {} and io.nan_commands == 1
+    with pytest.raises(ValueError, match="not one of"):
+        io.send_rig_command("jump")
+
+
+def test_bus_off_surfaced_and_send_fails_softly(monkeypatch):
+    d = tempfile.mkdtemp(prefix="ucan", dir="/tmp")
+    monkeypatch.setenv("DROPBENCH_UNIXCAN_DIR", d)
+    loop_bus = UnixCanBus("rio", node="loop")
+    rig_bus = UnixCanBus("rio", node="rig")
+    try:
+        io = RigIO(loop_bus)
+        loop_bus.set_state("error-passive")
+        res = io.poll()
+        assert res.bus_state.value == "error-passive" and len(res.error_frames) == 1
+        loop_bus.set_state("bus-off")
+        assert io.poll().bus_state.value == "bus-off"
+        assert io.send_valve(10.0, True, 1) is False and io.tx_errors == 1
+        loop_bus.set_state("error-active")
+        assert io.poll().bus_state.value == "error-active"
+        assert io.send_valve(10.0, True, 1) is True
+        assert rig_bus.recv(1.0).arbitration_id == codec.ID_VALVE_CMD
+    finally:
+        loop_bus.shutdown()
+        rig_bus.shutdown()
+        shutil.rmtree(d, ignore_errors=True)
