@@ -19,26 +19,26 @@ semi_active:
   v_eps_mps: 0.01              # inverse regularised below this |v_rel|
   slew_mA_per_s: 20000.0       # driver slew-rate limit above the dead band
   compensate_hysteresis: true
-pid-ms:
-  kp: 20.0                     # N per m/s^2 of error
-  ti: .inf                     # s (.inf: no integral)
+pid-ms:                        # tuned for its own objective: min |acc ms| over the first period
+  kp: 80.0                     # N per m/s^2 of error
+  ti: 0.1                      # s (.inf: no integral)
   td: 0.0                      # s
   a: 0.1                       # derivative filter: Td p / (a Td p + 1)
   setpoint_mps2: 0.0           # desired kinematic acceleration of the fed-back mass
-  window_s: 0.0                # 0: on from impact to the end; > 0: hand over to passive after
-pid-mq:
-  kp: 20.0
-  ti: .inf
-  td: 0.0
+  window_periods: 1.0          # on for this many proper periods of mq from impact; 0: always
+pid-mq:                        # tuned for min first peak of acc mq
+  kp: 160.0
+  ti: 0.1
+  td: 0.04
   a: 0.1
   setpoint_mps2: 0.0
-  window_s: 0.0
+  window_periods: 1.0
 smc:
-  lambda: 20.0                 # 1/s, sliding surface s = de/dt + lambda e
-  k: 5.0                       # m/s^2, reaching gain
-  phi: 0.2                     # m/s, boundary layer
-  ramp_s: 0.03                 # desired deceleration ramps in over this time
-  travel_m: 0.22               # ms travel from impact to rest in the desired trajectory
+  lambda: 50.0                 # 1/s, sliding surface s = de/dt + lambda e
+  k: 10.0                      # m/s^2, reaching gain
+  phi: 0.1                     # m/s, boundary layer
+  ramp_s: 0.09                 # desired deceleration ramps in over this time
+  travel_m: 0.26               # ms travel from impact to rest in the desired trajectory
   use_f5: true                 # equivalent control's model term (eq. 17); false: eq. 19 as printed
   mode: windowed               # windowed (one proper period of mq from impact) | always
   window_periods: 1.0

@@ -42,6 +42,7 @@ _POSITIVE = {("impact", "threshold_m"), ("impact", "debounce"), ("estimator", "c
              ("semi_active", "slew_mA_per_s"), ("pid-ms", "ti"), ("pid-mq", "ti"),
              ("pid-ms", "a"), ("pid-mq", "a"), ("smc", "lambda"), ("smc", "phi"),
              ("smc", "ramp_s"), ("smc", "travel_m"), ("smc", "window_periods")}
+# window_periods of the PIDs may be 0 (always on)
 _ANY_SIGN = {("pid-ms", "kp"), ("pid-mq", "kp"), ("pid-ms", "setpoint_mps2"),
              ("pid-mq", "setpoint_mps2")}
 
@@ -132,10 +133,11 @@ class _Passive:
 class _PidLaw:
     """PID on the kinematic acceleration of ms or mq (tare-corrected accelerometer)."""
 
-    def __init__(self, which: str, c: dict, lo: float, hi: float):
+    def __init__(self, which: str, c: dict, model: PlantModel, lo: float, hi: float):
         self.which = which
         self.setpoint = float(c["setpoint_mps2"])
-        self.window = float(c["window_s"]) if c["window_s"] > 0 else math.inf
+        self.window = (c["window_periods"] * model.period_q if c["window_periods"] > 0
+                       else math.inf)
         self.pid = PID(c["kp"], c["ti"], c["td"], c["a"], lo, hi)
 
     def _error(self, st):
@@ -199,7 +201,7 @@ class ControlStack:
         if name == "passive":
             self.law = _Passive()
         elif name in ("pid-ms", "pid-mq"):
-            self.law = _PidLaw(name[-2:], cfg[name], lo, hi)
+            self.law = _PidLaw(name[-2:], cfg[name], model, lo, hi)
         else:
             self.law = _SmcLaw(model, cfg["smc"], lo, hi)
         self._dc = model.cs_compression - model.cs_base_compression

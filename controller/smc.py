@@ -1,7 +1,7 @@
 """Sliding mode controller on ms (the paper's eqs 9-19), to cut the first peak of mq.
 
 Affine model x' = f(x) + g u (eq. 10) with u the extra force on ms (> 0 up, reaction on mns):
-    f5(x) = (kq (x1 - x2) + cq (x4 - x5) - ks s - c(v_rel) v_rel) / ms - g,   g5 = 1/ms
+    f5(x) = (kq (x1 - x2) + cq (x4 - x5) + ks s + c(v_rel) v_rel) / ms - g,   g5 = 1/ms
 (s = stroke, v_rel its rate, c the nominal passive damper; springs at free length at release).
 Error e = x2 - x2d (eq. 14), surface s = de/dt + lambda e (eq. 15),
     u = g5^-1 (x2d'' - lambda de/dt - f5(x) - k sat(s/phi))      (eqs 16-18; eq. 19 as printed
@@ -132,8 +132,8 @@ class SlidingMode:
         acc = a2d - self.lam * de - self.k * sat
         if self.use_f5:
             c = self.csc if v_rel > 0.0 else self.cse
-            f5 = (self.kq * (x[0] - x[1]) + self.cq * (x[3] - x[4]) - self.ks * stroke
-                  - c * v_rel) / self.ms - self.g
+            f5 = (self.kq * (x[0] - x[1]) + self.cq * (x[3] - x[4]) + self.ks * stroke
+                  + c * v_rel) / self.ms - self.g
             acc -= f5
         u = self.ms * acc
         lo = self.u_min if lo < self.u_min else lo

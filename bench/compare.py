@@ -1,0 +1,177 @@
+"""`bench-compare`: the control laws side by side on one rig, offline (no CAN, no wall clock).
+
+    bench-compare [--drop 0.4] [--actuator active|semi-active] [--rig FILE] [--config FILE]
+                  [--duration 1.5] [--ideal-state] [--json] [--markdown]
+
+Every run: closed loop at 1 kHz, zero-order hold, fixed-step RK4 plant (10 substeps), seeded sensor
+models, through the controller's estimator (true states only with --ideal-state). The metric is
+`first_peak_mq_mps2` from sim_plant.metrics; reductions are against the nominal passive damper.
+
+Active table: passive, pid-ms, pid-mq, smc with the ideal force actuator bounded by
+`active.force_max_N` of the controller config (3 kN by default).
+Semi-active table: the servo valve (i) beside the stiff nominal damper (60/90 %: the rig's base
+setting replaced by the nominal one), where it can only add dissipation, and (ii) beside the
+softer base setting of the rig, tracking "nominal passive force + law target".
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from dataclasses import replace
+
+import numpy as np
+
+from controller.registry import ConfigError, load_config, validate_config
+from controller.model import ModelError
+from controller.valve_inverse import ValveModelError
+from sim_plant.offline import run_drop
+from sim_plant.rig import RigError, load_rig
+
+from .offline import make_control
+
+LAWS = ("passive", "pid-ms", "pid-mq", "smc")
+
+
+def _row(label, res, ref, extra=None):
+    m = res.metrics
+    tr = res.traces
+    ti = m["impact_time_s"]
+    fp = m["first_peak_mq_mps2"]
+    row = {"case": label, "first_peak_mq_mps2": fp,
+           "reduction_pct": None if ref is None else 100.0 * (fp - ref) / ref,
+           "max_stroke_m": m["max_stroke_m"], "bounce": bool(m["bounce"]),
+           "endstop_hit": bool(res.info.get("endstop_hit")),
+           "peak_suspension_force_N": m["peak_suspension_force_N"]}
+    if ti is not None:
+        w = (tr["t"] >= ti) & (tr["t"] <= ti + 1.0 / res.rig.f_q)
+        row["first_peak_ms_mps2"] = float(np.max(np.abs(tr["acc_ms"][w])))
+        row["peak_cmd_force_N"] = float(np.max(np.abs(tr["force_cmd_N"])))
+        row["peak_current_mA"] = float(np.max(tr["current_mA"]))
+    if extra:
+        row.update(extra)
+    return row
+
+
+def _drop(rig, h, law, stack_actuator, plant_actuator, config, ideal, duration):
+    ctl = None if law is None else make_control(law, stack_actuator, rig, config,
+                                                ideal_state=ideal, drop_height=h)
+    return run_drop(rig, h, control=ctl, actuator=plant_actuator, duration=duration)
+
+
+def active_table(rig, h=0.4, config=None, ideal=False, duration=1.5) -> list[dict]:
+    ref = _drop(rig, h, None, "active", "passive", config, ideal, duration)
+    fp0 = ref.metrics["first_peak_mq_mps2"]
+    rows = [_row("passive (nominal 60/90 %)", ref, fp0)]
+    for law in LAWS[1:]:
+        rows.append(_row(law, _drop(rig, h, law, "active", "active", config, ideal, duration), fp0))
+    return rows
+
+
+def semi_active_table(rig, h=0.4, config=None, ideal=False, duration=1.5) -> list[dict]:
+    ref = _drop(rig, h, None, "semi-active", "passive", config, ideal, duration)
+    fp0 = ref.metrics["first_peak_mq_mps2"]
+    rows = [_row("passive (nominal 60/90 %)", ref, fp0)]
+    # (i) valve beside the stiff nominal damper: it can only add dissipation
+    stiff = replace(rig, valve=replace(rig.valve, base_xi_compression=rig.xi_compression,
+                                       base_xi_extension=rig.xi_extension))
+    for law in ("pid-mq", "smc"):
+        res = _drop(stiff, h, law, "semi-active", "semi-active", config, ideal, duration)
+        rows.append(_row(f"stiff 60/90 % + valve adding dissipation, {law}", res, fp0))
+    # (ii) valve beside the softer base setting, tracking nominal + target
+    vb = rig.valve
+    base = f"{100 * vb.base_xi_compression:.0f}/{100 * vb.base_xi_extension:.0f} %"
+    res = _drop(rig, h, None, "semi-active", "semi-active", config, ideal, duration)
+    rows.append(_row(f"soft base {base}, valve off (fail-safe)", res, fp0))
+    for law in LAWS:
+        res = _drop(rig, h, law, "semi-active", "semi-active", config, ideal, duration)
+        what = "valve emulating nominal" if law == "passive" else f"valve: nominal + {law}"
+        rows.append(_row(f"soft base {base}, {what}", res, fp0))
+    return rows
+
+
+def _fmt(v, nd):
+    if v is None:
+        return "-"
+    if isinstance(v, bool):
+        return "yes" if v else "no"
+    return f"{v:.{nd}f}"
+
+
+def markdown(rows: list[dict]) -> str:
+    head = ("| case | first peak mq (m/s^2) | vs passive | max stroke (m) | bounce | end stop "
+            "| first peak ms (m/s^2) | peak force cmd (N) | peak current (mA) |")
+    out = [head, "|" + "---|" * 9]
+    for r in rows:
+        red = r["reduction_pct"]
+        out.append(f"| {r['case']} | {_fmt(r['first_peak_mq_mps2'], 1)} | "
+                   f"{'-' if red is None else f'{red:+.0f} %'} | {_fmt(r['max_stroke_m'], 3)} | "
+                   f"{_fmt(r['bounce'], 0)} | {_fmt(r['endstop_hit'], 0)} | "
+                   f"{_fmt(r.get('first_peak_ms_mps2'), 1)} | {_fmt(r.get('peak_cmd_force_N'), 0)} | "
+                   f"{_fmt(r.get('peak_current_mA'), 1)} |")
+    return "\n".join(out)
+
+
+def plain(rows: list[dict]) -> str:
+    w = max(len(r["case"]) for r in rows)
+    out = [f"{'case':<{w}}  peak_mq  vs_passive  stroke  bounce"]
+    for r in rows:
+        red = r["reduction_pct"]
+        out.append(f"{r['case']:<{w}}  {r['first_peak_mq_mps2']:7.1f}  "
+                   f"{'-' if red is None else f'{red:+.0f} %':>10}  {r['max_stroke_m']:6.3f}  "
+                   f"{_fmt(r['bounce'], 0):>6}")
+    return "\n".join(out)
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message):  # one line, exit 2, no usage dump
+        sys.stderr.write(f"bench-compare: {message}\n")
+        sys.exit(2)
+
+
+def main(argv=None) -> int:
+    p = _Parser(prog="bench-compare", description=__doc__.split("\n\n")[0])
+    p.add_argument("--drop", type=float, default=0.4, help="drop height (m), default 0.4")
+    p.add_argument("--actuator", choices=("active", "semi-active"), default=None,
+                   help="one table only (default: both)")
+    p.add_argument("--rig", default=None, help="rig YAML (default: the packaged default rig)")
+    p.add_argument("--config", default=None, help="controller config YAML over the defaults")
+    p.add_argument("--duration", type=float, default=1.5, help="simulated time after release (s)")
+    p.add_argument("--ideal-state", action="store_true", help="laws on true states")
+    p.add_argument("--json", action="store_true", help="one JSON object on stdout")
+    p.add_argument("--markdown", action="store_true", help="markdown tables")
+    a = p.parse_args(argv)
+    try:
+        rig = load_rig(a.rig)
+        if not (math.isfinite(a.drop) and 0 < a.drop <= rig.drop_max):
+            raise ValueError(f"--drop: must be in (0, {rig.drop_max}] m, got {a.drop!r}")
+        if not (math.isfinite(a.duration) and a.duration >= 0.3 + math.sqrt(2 * a.drop / rig.g)):
+            raise ValueError("--duration: must cover the impact and its first period "
+                             f"(>= {0.3 + math.sqrt(2 * a.drop / rig.g):.2f} s), got {a.duration!r}")
+        cfg = load_config(a.config) if a.config else validate_config(None)
+        tables = {}
+        kw = dict(h=a.drop, config=cfg, ideal=a.ideal_state, duration=a.duration)
+        if a.actuator in (None, "active"):
+            tables["active"] = active_table(rig, **kw)
+        if a.actuator in (None, "semi-active"):
+            tables["semi-active"] = semi_active_table(rig, **kw)
+    except (RigError, ConfigError, ModelError, ValveModelError, ValueError) as e:
+        sys.stderr.write(f"bench-compare: {e}\n")
+        return 2
+    if a.json:
+        print(json.dumps({"drop_height_m": a.drop, "rig": rig.name,
+                          "active_force_max_N": cfg["active"]["force_max_N"],
+                          "ideal_state": a.ideal_state, "tables": tables}, indent=1))
+        return 0
+    for name, rows in tables.items():
+        title = (f"{name}: {rig.name} rig, {a.drop} m drop, 1 kHz, "
+                 + (f"active force <= {cfg['active']['force_max_N']:.0f} N"
+                    if name == "active" else "servo valve"))
+        print(f"\n### {title}\n" if a.markdown else f"\n{title}")
+        print(markdown(rows) if a.markdown else plain(rows))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,95 @@
+"""Wire a `controller` stack into `sim_plant.offline.run_drop` (offline closed loop, no CAN).
+
+    control = make_control("smc", "active", rig, drop_height=0.4)
+    res = run_drop(rig, 0.4, control=control, actuator="active")
+
+The callback converts SensorReading -> controller Measurement and Command -> ActuatorCommand, and
+runs the stack exactly as the real-time loop does: tare on the hanging rig, release at the first
+tick, one `step` per control tick. `ideal_state=True` feeds the plant's true state to the law in
+place of the estimate (the estimator still runs, for comparison in the internals).
+"""
+from __future__ import annotations
+
+from typing import Any, Mapping
+
+from controller.model import PlantModel
+from controller.registry import make_stack
+from controller.types import Measurement
+from controller.valve_inverse import ValveParams
+from sim_plant.rig import Rig
+from sim_plant.sensors import SensorSuite
+from sim_plant.stepper import Plant
+from sim_plant.valve import ActuatorCommand
+
+
+def plant_model_from_rig(rig: Rig) -> PlantModel:
+    """The controller's model of a rig (same numbers: the model is 'matched')."""
+    return PlantModel.from_mapping({
+        "mq": rig.mq, "ms": rig.ms, "mns": rig.mns, "kq": rig.kq, "cq": rig.cq, "ks": rig.ks,
+        "cs_compression": rig.cs_compression, "cs_extension": rig.cs_extension, "kp": rig.kp,
+        "stroke_max": rig.stroke_max, "g": rig.g,
+        "cs_base_compression": rig.cs(rig.valve.base_xi_compression),
+        "cs_base_extension": rig.cs(rig.valve.base_xi_extension),
+        "active_force_max": rig.active_force_max,
+    }, where=f"{rig.source or rig.name}: plant model")
+
+
+def valve_params_from_rig(rig: Rig) -> ValveParams:
+    v = rig.valve
+    return ValveParams(v.i_deadband_mA, v.i_sat_mA, v.i_max_mA, v.hysteresis_mA,
+                       v.piston_area_m2, v.area_open_m2, v.area_min_m2, v.rho_kg_m3, v.cd)
+
+
+def tare_samples(rig: Rig, drop_height: float, n: int = 200, seed: int = 12345,
+                 perfect: bool = False) -> list[Measurement]:
+    """Samples of the rig hanging at rest (what the bench records before release)."""
+    plant = Plant(rig, drop_height, held=True)
+    sens = SensorSuite(rig, seed=seed, perfect=perfect)
+    tr = plant.truth
+    out = []
+    for _ in range(n):
+        r = sens.sample(tr)
+        out.append(Measurement(r.t, r.acc_mq, r.acc_ms, r.acc_mns, r.force, r.stroke))
+    return out
+
+
+def make_control(name: str, actuator: str, rig: Rig, config: Mapping[str, Any] | None = None,
+                 ideal_state: bool = False, drop_height: float = 0.4, rate_hz: float = 1000.0,
+                 tare: bool = True, perfect_tare: bool = False, stack_out: list | None = None,
+                 log: list | None = None):
+    """-> control(t, reading, truth) -> ActuatorCommand for run_drop.
+
+    actuator: "active" | "semi-active" (the plant's actuator must match; "passive" with the
+    passive plant is also accepted and means the `passive` stack on the active actuator, i.e.
+    fail-safe commands). stack_out: if a list, the ControlStack is appended (for inspection);
+    log: if a list, a copy of the stack's internals is appended every tick.
+    """
+    act = "active" if actuator == "passive" else actuator
+    stack = make_stack(name, act, config, plant_model_from_rig(rig),
+                       valve_params_from_rig(rig) if act == "semi-active" else None)
+    if tare:
+        stack.tare(tare_samples(rig, drop_height, perfect=perfect_tare))
+    if stack_out is not None:
+        stack_out.append(stack)
+    period = 1.0 / rate_hz
+    z0 = (drop_height, drop_height, drop_height)
+    last_t = [None]
+
+    def control(t, reading, truth):
+        if last_t[0] is None:
+            stack.release(t, z0)
+            dt = period
+        else:
+            dt = t - last_t[0]
+            if not dt > 0:
+                dt = period
+        last_t[0] = t
+        m = Measurement(t, reading.acc_mq, reading.acc_ms, reading.acc_mns, reading.force,
+                        reading.stroke)
+        state = (tuple(truth.x), truth.stroke, truth.v_rel) if ideal_state else None
+        cmd = stack.step(m, dt, state)
+        if log is not None:
+            log.append(dict(stack.internals))
+        return ActuatorCommand(current_mA=cmd.current_mA, force_N=cmd.force_N, enable=cmd.enable)
+
+    return control
