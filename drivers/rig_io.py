@@ -137,6 +137,8 @@ class RigIO:
         else:
             self._index += (k - self._last_sample) % codec.SAMPLE_MODULO
         self._last_sample = k
+        if self._acc or self._fs:
+            self._evict_older(k)
         s = SensorSample(k, acc.acc_mq, acc.acc_ms, acc.acc_mns, fs.force, fs.stroke, fs.clipped,
                          self._index, max(ts, ts2))
         if self.calibration is not None:
@@ -147,10 +149,14 @@ class RigIO:
 
     def _store(self, pending: dict, k: int, frame, ts: float) -> None:
         pending[k] = (frame, ts)
-        if len(pending) > 4:          # halves whose partner never came
-            for old in sorted(pending, key=lambda j: (k - j) % codec.SAMPLE_MODULO,
-                              reverse=True)[:len(pending) - 4]:
-                del pending[old]
+
+    def _evict_older(self, k: int) -> None:
+        # One sender sends both halves of sample k before any of k+1: once k is complete, an
+        # older half still waiting has lost its partner.
+        half = codec.SAMPLE_MODULO // 2
+        for pending in (self._acc, self._fs):
+            for j in [j for j in pending if 0 < (k - j) % codec.SAMPLE_MODULO < half]:
+                del pending[j]
                 self.incomplete += 1
 
     # ---------------------------------------------------------------- tx
