@@ -35,8 +35,10 @@ class AdaptivePlant:
     """
 
     def __init__(self, rig: Rig, drop_height: float, model: str = "linear",
-                 actuator: str = "passive", rtol: float = 1e-6, atol: float = 1e-9):
+                 actuator: str = "passive", rtol: float = 1e-6, atol: float = 1e-9,
+                 method: str = "RK23"):
         self.rig, self.h = rig, float(drop_height)
+        self.method = method  # RK23 (the paper's); other solve_ivp methods for references
         self.actuator = actuator
         self.system = System(rig, model, actuator)
         self.valve = ServoValve(rig.valve)
@@ -89,12 +91,17 @@ class AdaptivePlant:
             te = None
             if t_eval is not None:
                 te = t_eval[(t_eval > t0) & (t_eval <= t_end)]
-            sol = solve_ivp(fun, (t0, t_end), x0, method="RK23", rtol=self.rtol, atol=self.atol,
+            # Reuse the last accepted step size (saves the initial-step probe every tick).
+            fs = self._first_step
+            fs = min(fs, t_end - t0) if fs else None
+            sol = solve_ivp(fun, (t0, t_end), x0, method=self.method, rtol=self.rtol, atol=self.atol,
                             events=self._events, dense_output=t_eval is not None,
-                            first_step=self._first_step)
+                            first_step=fs)
             self.n_fev += sol.nfev
-            if len(sol.t) > 1:
-                self._first_step = min(float(np.diff(sol.t)[-1]), (t_end - t0)) or None
+            if len(sol.t) > 2:  # the last step is often cut short by t_end: take the one before
+                self._first_step = float(sol.t[-2] - sol.t[-3])
+            elif len(sol.t) == 2 and self._first_step is None:
+                self._first_step = float(sol.t[-1] - sol.t[-2])
             t1 = float(sol.t[-1])
             if t_eval is not None and te.size:
                 te = te[te <= t1]

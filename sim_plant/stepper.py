@@ -98,49 +98,76 @@ class Plant:
 
     def step(self, dt: float, cmd: ActuatorCommand = FAILSAFE) -> None:
         self._apply(cmd)
+        if self.held:
+            self._step_held(dt)
+        else:
+            self._step_free(dt)
+        self._truth = None
+
+    def _step_free(self, dt: float) -> None:
         n = self.substeps
         h = dt / n
         h2, h6 = 0.5 * h, h / 6.0
         f = self._deriv
         i_eff, u = self.i_eff, self.u
-        x = self.x
-        held = self.held
+        smax = self.rig.stroke_max
+        a0, a1, a2, a3, a4, a5, a6, a7, a8 = self.x
         t = self.t
         for _ in range(n):
+            # Unrolled RK4 on plain floats: no per-stage tuple comprehensions or arrays.
+            k1 = f((a0, a1, a2, a3, a4, a5, a6, a7, a8), i_eff, u)
+            p0, p1, p2, p3, p4, p5, p6, p7, p8 = k1
+            k2 = f((a0 + h2 * p0, a1 + h2 * p1, a2 + h2 * p2, a3 + h2 * p3, a4 + h2 * p4,
+                    a5 + h2 * p5, a6 + h2 * p6, a7 + h2 * p7, a8 + h2 * p8), i_eff, u)
+            q0, q1, q2, q3, q4, q5, q6, q7, q8 = k2
+            k3 = f((a0 + h2 * q0, a1 + h2 * q1, a2 + h2 * q2, a3 + h2 * q3, a4 + h2 * q4,
+                    a5 + h2 * q5, a6 + h2 * q6, a7 + h2 * q7, a8 + h2 * q8), i_eff, u)
+            r0, r1, r2, r3, r4, r5, r6, r7, r8 = k3
+            s0, s1, s2, s3, s4, s5, s6, s7, s8 = f(
+                (a0 + h * r0, a1 + h * r1, a2 + h * r2, a3 + h * r3, a4 + h * r4,
+                 a5 + h * r5, a6 + h * r6, a7 + h * r7, a8 + h * r8), i_eff, u)
+            zn_old, vn_old = a2, a5
+            a0 += h6 * (p0 + 2.0 * (q0 + r0) + s0)
+            a1 += h6 * (p1 + 2.0 * (q1 + r1) + s1)
+            a2 += h6 * (p2 + 2.0 * (q2 + r2) + s2)
+            a3 += h6 * (p3 + 2.0 * (q3 + r3) + s3)
+            a4 += h6 * (p4 + 2.0 * (q4 + r4) + s4)
+            a5 += h6 * (p5 + 2.0 * (q5 + r5) + s5)
+            a6 += h6 * (p6 + 2.0 * (q6 + r6) + s6)
+            a7 += h6 * (p7 + 2.0 * (q7 + r7) + s7)
+            a8 += h6 * (p8 + 2.0 * (q8 + r8) + s8)
+            if a2 < 0.0 <= zn_old:
+                if self.impact_time is None:
+                    # Contact inside this substep: interpolate the crossing.
+                    w = zn_old / (zn_old - a2)
+                    self.impact_time = t + w * h
+                    self.impact_speed = -(vn_old + w * (a5 - vn_old))
+            elif a2 >= 0.0 > zn_old:
+                self.bounced = True
+            if a2 - a1 > smax:
+                self.endstop_hit = True
+            t += h
+        self.x = (a0, a1, a2, a3, a4, a5, a6, a7, a8)
+        self.t = t
+
+    def _step_held(self, dt: float) -> None:
+        """Mechanics frozen; only the spool (states 6, 7) moves."""
+        n = self.substeps
+        h = dt / n
+        f = self._deriv
+        i_eff, u = self.i_eff, self.u
+        x = self.x
+        for _ in range(n):
             k1 = f(x, i_eff, u)
-            if held:
-                k1 = (0.0,) * 6 + k1[6:8] + (0.0,)
-            x2 = tuple(a + h2 * b for a, b in zip(x, k1))
+            x2 = x[:6] + (x[6] + 0.5 * h * k1[6], x[7] + 0.5 * h * k1[7], x[8])
             k2 = f(x2, i_eff, u)
-            if held:
-                k2 = (0.0,) * 6 + k2[6:8] + (0.0,)
-            x3 = tuple(a + h2 * b for a, b in zip(x, k2))
+            x3 = x[:6] + (x[6] + 0.5 * h * k2[6], x[7] + 0.5 * h * k2[7], x[8])
             k3 = f(x3, i_eff, u)
-            if held:
-                k3 = (0.0,) * 6 + k3[6:8] + (0.0,)
-            x4 = tuple(a + h * b for a, b in zip(x, k3))
+            x4 = x[:6] + (x[6] + h * k3[6], x[7] + h * k3[7], x[8])
             k4 = f(x4, i_eff, u)
-            if held:
-                k4 = (0.0,) * 6 + k4[6:8] + (0.0,)
-            xn = tuple(a + h6 * (b1 + 2.0 * (b2 + b3) + b4)
-                       for a, b1, b2, b3, b4 in zip(x, k1, k2, k3, k4))
-            if not held:
-                zn_old, zn_new = x[2], xn[2]
-                if zn_new < 0.0 <= zn_old:
-                    if self.impact_time is None:
-                        w = zn_old / (zn_old - zn_new)
-                        self.impact_time = t + w * h
-                        self.impact_speed = -(x[5] + w * (xn[5] - x[5]))
-                elif zn_new >= 0.0 > zn_old:
-                    self.bounced = True
-                if not self.endstop_hit and (xn[2] - xn[1]) > self.rig.stroke_max:
-                    self.endstop_hit = True
-                t += h
-            x = xn
+            x = x[:6] + (x[6] + h / 6.0 * (k1[6] + 2.0 * (k2[6] + k3[6]) + k4[6]),
+                         x[7] + h / 6.0 * (k1[7] + 2.0 * (k2[7] + k3[7]) + k4[7]), x[8])
         self.x = x
-        if not held:
-            self.t = t
-        self._truth = None
 
     @property
     def truth(self) -> Truth:
