@@ -145,7 +145,8 @@ PY
 }
 
 # Modules the guest needs, expanded with their dependencies from modules.dep, each after its deps.
-guest_modules=(virtio_pci 9pnet_virtio 9p overlay vcan vxcan can-raw can-bcm can-gw can-isotp)
+# sch_plug: the SocketCAN tier holds frames in a plugged qdisc to fill the tx queue (ENOBUFS).
+guest_modules=(virtio_pci 9pnet_virtio 9p overlay vcan vxcan can-raw can-bcm can-gw can-isotp sch_plug)
 
 module_order() {
   local moddir=$1
