@@ -7,8 +7,8 @@ Two models of the valve's steady state, same interface (`force`, `f_closed`, `cu
     K = rho Ap^3 / (2 cd^2). Inverse in closed form:
         A = (F / (K v^2) + 1/A_open^2)^(-1/2),  y = (A_open - A)/(A_open - A_min),
         i = i_db + y (i_sat - i_db)  for y > 0 (the dead band is jumped), 0 for F = 0.
-(b) `TableValve`: a measured characterisation (CSV, current x |v| -> force magnitude), bilinear
-    between points; each velocity column is made monotone in current (running maximum: a
+(b) `TableValve`: a measured characterisation (CSV, current x |v| -> force magnitude), linear
+    in current and in v^2 between points; each velocity column is made monotone in current (running maximum: a
     measurement's noise must not make the inverse jump) and inverted by a bracket search.
 
 Near v = 0 the orifice force vanishes; the inverse uses max(|v|, v_eps) so a small force at a
@@ -122,8 +122,8 @@ class OrificeValve:
         a = 1.0 / math.sqrt(q)
         y = (self._ao - a) / self._span
         reachable = abs(v_rel) >= self.v_eps
-        if y >= 1.0:
-            y, reachable = 1.0, y <= 1.0 and reachable
+        if y > 1.0:
+            y, reachable = 1.0, False
         i = self._idb + y * self._ispan
         if i > self._isat:
             i, reachable = self._isat, False
@@ -196,15 +196,6 @@ class TableValve:
             forces.append(vals[1:])
         return cls(currents, speeds, forces, source=str(path), **kw)
 
-    def _column(self, v: float) -> tuple[int, float]:
-        sp = self.speeds
-        if v <= sp[0]:
-            return 0, 0.0
-        if v >= sp[-1]:
-            return len(sp) - 2, 1.0
-        j = bisect.bisect_right(sp, v) - 1
-        return j, (v - sp[j]) / (sp[j + 1] - sp[j])
-
     def _f_at(self, i: int, j: int, w: float, v: float) -> float:
         fj, fk = self.forces[j][i], self.forces[j + 1][i]
         f = fj + w * (fk - fj)
@@ -215,19 +206,31 @@ class TableValve:
             f *= (v / self.speeds[-1]) ** 2  # beyond the table: quadratic extrapolation
         return f
 
+    def _column(self, v: float) -> tuple[int, float]:
+        """Bracketing speed columns and the weight, linear in v^2 (exact for an orifice law)."""
+        sp = self.speeds
+        if v <= sp[0]:
+            return 0, 0.0
+        if v >= sp[-1]:
+            return len(sp) - 2, 1.0
+        j = bisect.bisect_right(sp, v) - 1
+        a, b = sp[j] * sp[j], sp[j + 1] * sp[j + 1]
+        return j, (v * v - a) / (b - a)
+
     def force(self, i_mA: float, v_rel: float) -> float:
         if v_rel == 0.0:
             return 0.0
         v = abs(v_rel)
         j, w = self._column(v)
         cur = self.currents
-        if i_mA <= cur[0]:
+        i = self.i_max if i_mA > self.i_max else i_mA
+        if i <= cur[0]:
             k, u = 0, 0.0
-        elif i_mA >= cur[-1]:
+        elif i >= cur[-1]:
             k, u = len(cur) - 2, 1.0
         else:
-            k = bisect.bisect_right(cur, i_mA) - 1
-            u = (i_mA - cur[k]) / (cur[k + 1] - cur[k])
+            k = bisect.bisect_right(cur, i) - 1
+            u = (i - cur[k]) / (cur[k + 1] - cur[k])
         f0, f1 = self._f_at(k, j, w, v), self._f_at(k + 1, j, w, v)
         return math.copysign(f0 + u * (f1 - f0), v_rel)
 
@@ -246,18 +249,21 @@ class TableValve:
         target = abs(force)
         j, w = self._column(v)
         cur = self.currents
-        prev_f = self._f_at(0, j, w, v)
-        if target <= prev_f:
+        if target <= self._f_at(0, j, w, v):
             return cur[0], reachable
-        for k in range(1, len(cur)):
-            f = self._f_at(k, j, w, v)
-            if f >= target and f > prev_f:
-                i = cur[k - 1] + (target - prev_f) / (f - prev_f) * (cur[k] - cur[k - 1])
-                if i > self.i_max:
-                    return self.i_max, False
-                return i, reachable
-            prev_f = f
-        return self.i_max, False
+        if target > self.f_closed(v):
+            return self.i_max, False
+        # bisection on the monotone column: first row whose force reaches the target
+        lo, hi = 0, len(cur) - 1
+        while hi - lo > 1:
+            mid = (lo + hi) >> 1
+            if self._f_at(mid, j, w, v) >= target:
+                hi = mid
+            else:
+                lo = mid
+        f0, f1 = self._f_at(lo, j, w, v), self._f_at(hi, j, w, v)
+        i = cur[lo] + (target - f0) / (f1 - f0) * (cur[hi] - cur[lo]) if f1 > f0 else cur[hi]
+        return min(i, self.i_max), reachable
 
 
 class CurrentShaper:
