@@ -1,0 +1,523 @@
+"""The plant node (`sim-plant`): the stand-in for the rig on a CAN bus.
+
+`sim_plant.stepper.Plant` + `sim_plant.sensors.SensorSuite` + the `drivers` codecs, speaking the
+frames of drivers/dropbench.dbc exactly as the rig's controller would:
+
+- publishes SENSOR_ACC + SENSOR_FS every sample (sensor models, specific force), VALVE_STATUS
+  and RIG_STATUS at their DBC cycle times (RIG_STATUS also at once on every state change);
+- consumes VALVE_CMD through the servo valve model (mode 0 fail-safe, 1 current, 2 active force
+  on an `active` node) and RIG_CMD (arm, release, reset, abort, disarm);
+- is held at its drop height until armed and then released; abort / E-stop force the valve
+  fail-safe (latched until reset); command watchdog: no valid VALVE_CMD for `watchdog_ms` while
+  released -> valve fail-safe, Watchdog flag + fault bit in VALVE_STATUS (latched until reset).
+
+Two ways to run:
+- real time (`start()` / `run_realtime()`): own fixed-rate thread at the sensor rate;
+- lockstep (`run_lockstep()`, or in-process `handle(msg)` / `poll_bus()`): every VALVE_CMD frame
+  (valid or not) advances the plant by one period 1/rate with the last valid command, then the
+  node publishes that tick's sensor frames. The watchdog counts plant time there.
+
+Fault-injection extension points (used by the faults work, `--fault NAME[@t=T]`):
+`tx_hooks` / `rx_hooks`: callables `hook(msg, node) -> msg | list[msg] | None` applied to every
+outgoing / incoming can.Message (None drops it); `sensor_hooks`: `hook(reading, node) -> reading`;
+`tick_hooks`: `hook(node)` at the start of every tick; `FAULTS`: name -> factory(node, t, arg)
+that installs hooks; the bus itself can be wrapped (`node.bus`).
+"""
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import math
+import signal
+import sys
+import threading
+import time
+from collections.abc import Callable
+
+import can
+
+from drivers import codec
+from drivers.bus import BusConfigError, open_bus, parse_bus_spec
+from drivers.codec import (FAULT_BAD_COMMAND, FAULT_FORCED_FAILSAFE, FAULT_WATCHDOG, FrameError,
+                           RigCommand, RigStatus, SensorSample, ValveCommandFrame, ValveStatus)
+
+from .rig import Rig, RigError, load_rig
+from .sensors import SensorSuite
+from .stepper import Plant
+from .valve import FAILSAFE, ActuatorCommand
+
+# RIG_STATUS.FaultCode
+FC_NONE = 0
+FC_RELEASE_REFUSED = 1     # release while not armed
+FC_BAD_HEIGHT = 2          # requested drop height outside (0, drop_max]
+FC_ABORTED = 3
+FC_WATCHDOG = 4
+FC_ESTOP = 5
+
+DEFAULT_DROP_M = 0.4
+ACTUATORS = ("semi-active", "active", "passive")
+
+# fault name -> factory(node, t_at: float | None, arg: str | None) installing hooks on the node
+FAULTS: dict[str, Callable] = {}
+
+
+def _cycle_ticks(name: str, rate_hz: float) -> int:
+    ms = codec.LAYOUT[name].cycle_time_ms or 10
+    return max(1, round(ms * 1e-3 * rate_hz))
+
+
+class PlantNode:
+    def __init__(self, bus: can.BusABC, rig: Rig | None = None,
+                 drop_height: float = DEFAULT_DROP_M, *, model: str = "linear",
+                 actuator: str = "semi-active", rate_hz: float | None = None, seed: int = 0,
+                 perfect_sensors: bool = False, substeps: int = 10, watchdog_ms: float = 20.0,
+                 done_after_s: float = 2.0, record: bool = False):
+        self.bus = bus
+        self.rig = rig if rig is not None else load_rig()
+        if actuator not in ACTUATORS:
+            raise ValueError(f"actuator: {actuator!r} is not one of {', '.join(ACTUATORS)}")
+        self._check_height(drop_height)
+        self.rate_hz = float(rate_hz or self.rig.sensors.sample_rate_hz)
+        if not self.rate_hz > 0:
+            raise ValueError(f"rate: must be > 0, got {rate_hz!r}")
+        self.dt = 1.0 / self.rate_hz
+        self.model, self.actuator, self.substeps = model, actuator, substeps
+        self.h = float(drop_height)
+        self.plant = self._new_plant(self.h)
+        self.sensors = SensorSuite(self.rig, seed=seed, perfect=perfect_sensors)
+        self.watchdog_s = watchdog_ms * 1e-3
+        self.done_after_s = done_after_s
+        self.encoder = codec.Encoder()
+        self.decoder = codec.Decoder()
+        self.state = codec.RIG_HELD
+        self.fault_code = FC_NONE
+        self.estop_active = False
+        self.forced_failsafe = False
+        self.watchdog_tripped = False
+        self.cmd = FAILSAFE               # last valid command, as the plant gets it
+        self.cmd_frame: ValveCommandFrame | None = None
+        self.cmd_errors = 0
+        self._cmd_errors_reported = 0
+        self._mode_error = False
+        self.ticks = 0
+        self.sample = 0
+        self.overruns = 0
+        self.lockstep = False
+        self._last_valid_cmd = 0.0
+        self._vs_every = _cycle_ticks("VALVE_STATUS", self.rate_hz)
+        self._rs_every = _cycle_ticks("RIG_STATUS", self.rate_hz)
+        self.tx_hooks: list[Callable] = []
+        self.rx_hooks: list[Callable] = []
+        self.sensor_hooks: list[Callable] = []
+        self.tick_hooks: list[Callable] = []
+        self.tx_errors = 0
+        self.record = record
+        self.truth_log: list = []          # Truth after each tick (record=True)
+        self.sent_samples: list[SensorSample] = []   # what went on the wire (record=True)
+        self._lock = threading.RLock()
+        self._thread: threading.Thread | None = None
+        self._stop = threading.Event()
+
+    # ------------------------------------------------------------------ helpers
+    def _check_height(self, h: float) -> None:
+        if not (isinstance(h, (int, float)) and 0.0 < h <= self.rig.drop_max):
+            raise ValueError(f"drop height: {h!r} m outside (0, {self.rig.drop_max}] "
+                             f"(limits.drop_max of rig {self.rig.name})")
+
+    def _new_plant(self, h: float) -> Plant:
+        return Plant(self.rig, h, model=self.model,
+                     actuator="passive" if self.actuator == "passive" else self.actuator,
+                     substeps=self.substeps, held=True)
+
+    def _clock(self) -> float:
+        return self.ticks * self.dt if self.lockstep else time.monotonic()
+
+    @property
+    def released(self) -> bool:
+        return not self.plant.held
+
+    # ------------------------------------------------------------------ tx
+    def _send(self, fid: int, data: bytes) -> None:
+        msgs = [can.Message(arbitration_id=fid, data=data, is_extended_id=False, check=False)]
+        for hook in self.tx_hooks:
+            out = []
+            for m in msgs:
+                r = hook(m, self)
+                if r is None:
+                    continue
+                out.extend(r if isinstance(r, list) else [r])
+            msgs = out
+        for m in msgs:
+            try:
+                self.bus.send(m)
+            except can.CanError:
+                self.tx_errors += 1      # bus-off / full queue: the rig keeps going
+
+    def publish_sensors(self) -> SensorSample:
+        tr = self.plant.truth
+        r = self.sensors.sample(tr)
+        for hook in self.sensor_hooks:
+            r = hook(r, self)
+        s = SensorSample(self.sample, r.acc_mq, r.acc_ms, r.acc_mns, r.force, r.stroke)
+        for fid, data in self.encoder.sensor(s):
+            self._send(fid, data)
+        if self.record:
+            self.sent_samples.append(dataclasses.replace(s, index=self.sample, timestamp=tr.t))
+        self.sample += 1
+        return s
+
+    def valve_status(self) -> ValveStatus:
+        tr = self.plant.truth
+        eff = self.effective_command()
+        faults = 0
+        if self.watchdog_tripped:
+            faults |= FAULT_WATCHDOG
+        if self.cmd_errors != self._cmd_errors_reported or self._mode_error:
+            faults |= FAULT_BAD_COMMAND
+        if self.forced_failsafe or self.estop_active:
+            faults |= FAULT_FORCED_FAILSAFE
+        i_meas = min(max(eff.current_mA, 0.0), self.rig.valve.i_max_mA) if eff.enable else 0.0
+        if self.actuator != "semi-active":
+            i_meas = 0.0
+        mode = 0 if not eff.enable else (self.cmd_frame.mode if self.cmd_frame else 0)
+        return ValveStatus(i_meas, tr.spool, mode, eff.enable, self.watchdog_tripped, faults,
+                           self.cmd_errors & 0xFF)
+
+    def publish_valve_status(self) -> None:
+        st = self.valve_status()
+        self._cmd_errors_reported = self.cmd_errors
+        self._send(*self.encoder.encode(st))
+
+    def rig_status(self) -> RigStatus:
+        return RigStatus(self.state, self.released, self.estop_active,
+                         self.state == codec.RIG_ARMED, not self.estop_active, self.h,
+                         min(self.plant.t, 65.535) if self.released else 0.0, self.fault_code)
+
+    def publish_rig_status(self) -> None:
+        self._send(*self.encoder.encode(self.rig_status()))
+
+    # ------------------------------------------------------------------ commands
+    def effective_command(self) -> ActuatorCommand:
+        if self.forced_failsafe or self.estop_active or self.watchdog_tripped:
+            return FAILSAFE
+        return self.cmd
+
+    def _set_state(self, state: int) -> None:
+        if state != self.state:
+            self.state = state
+            self.publish_rig_status()
+
+    def _valve_command(self, f: ValveCommandFrame) -> None:
+        self.cmd_frame = f
+        self._last_valid_cmd = self._clock()
+        self._mode_error = False
+        if f.mode == 0 or not f.enable:
+            self.cmd = FAILSAFE
+        elif f.mode == 1:
+            self.cmd = ActuatorCommand(current_mA=f.current_mA, force_N=0.0, enable=True)
+        elif self.actuator == "active":
+            self.cmd = ActuatorCommand(current_mA=0.0, force_N=f.force_N, enable=True)
+        else:                            # active force asked of a valve: refuse, fail safe
+            self._mode_error = True
+            self.cmd = FAILSAFE
+
+    def _rig_command(self, c: RigCommand) -> None:
+        cmd = c.command
+        if cmd in (codec.CMD_ARM, codec.CMD_RELEASE) and c.drop_height > 0.0 \
+                and self.state in (codec.RIG_HELD, codec.RIG_ARMED) \
+                and abs(c.drop_height - self.h) > 1e-9:
+            try:
+                self._check_height(c.drop_height)
+            except ValueError:
+                self.fault_code = FC_BAD_HEIGHT
+                self.publish_rig_status()
+                return
+            self.h = c.drop_height
+            self.plant = self._new_plant(self.h)
+        if cmd == codec.CMD_ARM:
+            if self.state == codec.RIG_HELD:
+                self.fault_code = FC_NONE
+                self._set_state(codec.RIG_ARMED)
+        elif cmd == codec.CMD_DISARM:
+            if self.state == codec.RIG_ARMED:
+                self._set_state(codec.RIG_HELD)
+        elif cmd == codec.CMD_RELEASE:
+            if self.state == codec.RIG_ARMED:
+                self.plant.release()
+                self._last_valid_cmd = self._clock()    # the loop gets a full watchdog period
+                self._set_state(codec.RIG_RELEASED)
+            else:
+                self.fault_code = FC_RELEASE_REFUSED
+                self.publish_rig_status()
+        elif cmd == codec.CMD_ABORT:
+            self.forced_failsafe = True
+            self.fault_code = FC_ABORTED
+            self._set_state(codec.RIG_FAULT)
+        elif cmd == codec.CMD_RESET:
+            if not self.estop_active:
+                self.reset()
+        self.publish_rig_status()
+
+    def reset(self) -> None:
+        """Re-hang the rig at its height, clear the latches (the RESET command)."""
+        self.plant = self._new_plant(self.h)
+        self.forced_failsafe = self.watchdog_tripped = False
+        self.fault_code = FC_NONE
+        self.cmd, self.cmd_frame = FAILSAFE, None
+        self._set_state(codec.RIG_HELD)
+
+    def estop(self, active: bool = True) -> None:
+        """The rig's E-stop button (for fault injection): valve fail-safe, state ESTOP."""
+        self.estop_active = active
+        if active:
+            self.fault_code = FC_ESTOP
+            self._set_state(codec.RIG_ESTOP)
+        else:
+            self.publish_rig_status()
+
+    def handle(self, msg: can.Message) -> None:
+        """Process one received frame (in lockstep a VALVE_CMD frame also advances one tick)."""
+        with self._lock:
+            msgs = [msg]
+            for hook in self.rx_hooks:
+                out = []
+                for m in msgs:
+                    r = hook(m, self)
+                    if r is not None:
+                        out.extend(r if isinstance(r, list) else [r])
+                msgs = out
+            for m in msgs:
+                self._handle_one(m)
+
+    def _handle_one(self, msg: can.Message) -> None:
+        if msg.is_error_frame or msg.is_extended_id or msg.is_remote_frame:
+            return
+        fid = msg.arbitration_id
+        r = self.decoder.decode(fid, msg.data)
+        if type(r) is FrameError:
+            if fid == codec.ID_VALVE_CMD:
+                self.cmd_errors += 1
+            r = r.frame                  # after lost frames the frame itself is still good
+        if type(r) is ValveCommandFrame:
+            self._valve_command(r)
+        elif type(r) is RigCommand:
+            self._rig_command(r)
+        if self.lockstep and fid == codec.ID_VALVE_CMD:
+            self.tick()                  # a tick of the loop's clock, even with a bad frame
+
+    def poll_bus(self, max_frames: int = 1000) -> int:
+        n = 0
+        while n < max_frames:
+            try:
+                m = self.bus.recv(0.0)
+            except can.CanError:
+                break
+            if m is None:
+                break
+            self.handle(m)
+            n += 1
+        return n
+
+    # ------------------------------------------------------------------ time
+    def tick(self) -> None:
+        """Advance the plant one period with the effective command, publish that tick's frames."""
+        with self._lock:
+            for hook in self.tick_hooks:
+                hook(self)
+            if self.released and not self.watchdog_tripped \
+                    and self._clock() - self._last_valid_cmd > self.watchdog_s + 1e-9:
+                self.watchdog_tripped = True
+                self.fault_code = FC_WATCHDOG
+                self.publish_rig_status()
+            self.plant.step(self.dt, self.effective_command())
+            self.ticks += 1
+            if self.record:
+                self.truth_log.append(self.plant.truth)
+            self.publish_sensors()
+            if self.state == codec.RIG_RELEASED and self.plant.t >= self.done_after_s:
+                self._set_state(codec.RIG_DONE)
+            if self.ticks % self._vs_every == 0:
+                self.publish_valve_status()
+            if self.ticks % self._rs_every == 0:
+                self.publish_rig_status()
+
+    def run_lockstep(self, duration: float | None = None, stop: threading.Event | None = None,
+                     idle_status_s: float = 0.1) -> None:
+        """Serve the bus in lockstep until `duration` of plant ticks or `stop`. While no command
+        comes, RIG_STATUS is still sent every `idle_status_s` of wall time (a heartbeat)."""
+        self.lockstep = True
+        stop = stop or self._stop
+        self.publish_rig_status()
+        last_hb = time.monotonic()
+        while not stop.is_set():
+            if duration is not None and self.ticks * self.dt >= duration - 1e-12:
+                break
+            try:
+                m = self.bus.recv(0.02)
+            except can.CanError:
+                m = None
+                time.sleep(0.02)
+            if m is not None:
+                self.handle(m)
+            now = time.monotonic()
+            if now - last_hb >= idle_status_s:
+                last_hb = now
+                with self._lock:
+                    self.publish_rig_status()
+
+    def run_realtime(self, duration: float | None = None, stop: threading.Event | None = None,
+                     max_catch_up: int = 5) -> None:
+        """Fixed-rate loop at `rate_hz` on absolute deadlines; late ticks run back to back
+        (the physics keeps real time) up to `max_catch_up` periods, beyond that time is dropped
+        and counted in `overruns`."""
+        self.lockstep = False
+        stop = stop or self._stop
+        self._last_valid_cmd = time.monotonic()
+        self.publish_rig_status()
+        t0 = time.perf_counter()
+        next_t = t0
+        while not stop.is_set():
+            if duration is not None and time.perf_counter() - t0 >= duration:
+                break
+            self.poll_bus()
+            self.tick()
+            next_t += self.dt
+            delay = next_t - time.perf_counter()
+            if delay > 0:
+                time.sleep(delay)
+            elif delay < -max_catch_up * self.dt:
+                self.overruns += 1
+                next_t = time.perf_counter()
+
+    def start(self, lockstep: bool = False, duration: float | None = None) -> None:
+        """Run in a background thread (real time or lockstep) until `stop()`."""
+        self._stop.clear()
+        target = self.run_lockstep if lockstep else self.run_realtime
+        self._thread = threading.Thread(target=target, kwargs={"duration": duration},
+                                        name="sim-plant", daemon=True)
+        self._thread.start()
+
+    def stop(self, timeout: float = 2.0) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout)
+            self._thread = None
+
+    def summary(self) -> dict:
+        tr = self.plant.truth
+        return {"ticks": self.ticks, "samples": self.sample, "t": tr.t, "state": self.state,
+                "released": self.released, "impact_time_s": tr.impact_time,
+                "watchdog_tripped": self.watchdog_tripped, "cmd_errors": self.cmd_errors,
+                "overruns": self.overruns, "tx_errors": self.tx_errors,
+                "rx_errors": dict(self.decoder.errors)}
+
+
+# ---------------------------------------------------------------------- CLI
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message):
+        sys.stderr.write(f"{self.prog}: error: {message}\n")
+        raise SystemExit(2)
+
+
+def _fail(msg: str) -> int:
+    sys.stderr.write(f"sim-plant: error: {msg}\n")
+    return 2
+
+
+def parse_fault(spec: str) -> tuple[str, float | None, str | None]:
+    """NAME[:ARG][@t=T] -> (name, t, arg)."""
+    t = None
+    if "@" in spec:
+        spec, at = spec.split("@", 1)
+        if not at.startswith("t="):
+            raise ValueError(f"--fault: expected NAME[@t=SECONDS], got {spec}@{at}")
+        try:
+            t = float(at[2:])
+        except ValueError:
+            raise ValueError(f"--fault: bad time {at[2:]!r}") from None
+    name, _, arg = spec.partition(":")
+    return name, t, arg or None
+
+
+def main(argv=None) -> int:
+    p = _Parser(prog="sim-plant", description="Simulated drop test rig on a CAN bus")
+    p.add_argument("--bus", default="unixcan:bench",
+                   help="INTERFACE:CHANNEL, socketcan / virtual / unixcan (unixcan:bench)")
+    p.add_argument("--rig", help="rig YAML (default: the packaged default rig)")
+    p.add_argument("--drop", type=float, default=DEFAULT_DROP_M,
+                   help="drop height in m (a RIG_CMD with a height overrides it)")
+    p.add_argument("--lockstep", action="store_true",
+                   help="advance one period per VALVE_CMD frame instead of real time")
+    p.add_argument("--rate", type=float, default=None, help="sensor rate in Hz (rig's)")
+    p.add_argument("--seed", type=int, default=0, help="sensor noise seed")
+    p.add_argument("--perfect-sensors", action="store_true", help="no sensor noise/bias")
+    p.add_argument("--duration", type=float, default=0.0,
+                   help="stop after this many seconds (0: until interrupted)")
+    p.add_argument("--model", choices=("linear", "nonlinear"), default="linear")
+    p.add_argument("--actuator", choices=ACTUATORS, default="semi-active")
+    p.add_argument("--watchdog-ms", type=float, default=20.0)
+    p.add_argument("--fault", action="append", default=[], metavar="NAME[@t=T]",
+                   help="inject a fault (see sim_plant.node.FAULTS)")
+    a = p.parse_args(argv)
+    if a.rate is not None and not (math.isfinite(a.rate) and a.rate > 0):
+        return _fail(f"--rate: must be > 0, got {a.rate}")
+    if not (math.isfinite(a.duration) and a.duration >= 0):
+        return _fail(f"--duration: must be >= 0, got {a.duration}")
+    if not (math.isfinite(a.watchdog_ms) and a.watchdog_ms > 0):
+        return _fail(f"--watchdog-ms: must be > 0, got {a.watchdog_ms}")
+    try:
+        rig = load_rig(a.rig)
+    except RigError as e:
+        return _fail(str(e))
+    faults = []
+    for spec in a.fault:
+        try:
+            name, t_at, arg = parse_fault(spec)
+        except ValueError as e:
+            return _fail(str(e))
+        if name not in FAULTS:
+            return _fail(f"--fault: unknown fault {name!r} (available: "
+                         f"{', '.join(sorted(FAULTS)) or 'none'})")
+        faults.append((name, t_at, arg))
+    try:
+        cfg = parse_bus_spec(a.bus)
+        if cfg["interface"] == "unixcan":
+            cfg["node"] = "plant"
+        bus = open_bus(cfg, role="rig", where="--bus")
+    except BusConfigError as e:
+        return _fail(str(e))
+    except (can.CanError, OSError) as e:
+        return _fail(f"--bus {a.bus}: cannot open: {e}")
+    try:
+        try:
+            node = PlantNode(bus, rig, a.drop, model=a.model, actuator=a.actuator,
+                             rate_hz=a.rate, seed=a.seed, perfect_sensors=a.perfect_sensors,
+                             watchdog_ms=a.watchdog_ms)
+        except ValueError as e:
+            return _fail(str(e))
+        for name, t_at, arg in faults:
+            try:
+                FAULTS[name](node, t_at, arg)
+            except ValueError as e:
+                return _fail(f"--fault {name}: {e}")
+        stop = threading.Event()
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(sig, lambda *_: stop.set())
+        mode = "lockstep" if a.lockstep else "real time"
+        sys.stderr.write(f"sim-plant: rig {rig.name}, drop {node.h} m, {node.rate_hz:g} Hz "
+                         f"{mode} on {a.bus}\n")
+        duration = a.duration or None
+        if a.lockstep:
+            node.run_lockstep(duration, stop)
+        else:
+            node.run_realtime(duration, stop)
+        print(json.dumps(node.summary()))
+        return 0
+    finally:
+        bus.shutdown()
+
+
+if __name__ == "__main__":
+    sys.exit(main())
