@@ -255,21 +255,23 @@ export -p | grep -Ev '^declare -x (PWD|OLDPWD|SHLVL|_)=' >"$job/env.sh"
 { printf 'CMD=('; printf '%q ' "$@"; printf ')\n'; } >"$job/cmd.sh"
 : >"$job/console.log"
 
-# Guest console (ttyS0) to a file; ttyS1/ttyS2 are the caller's stdout/stderr, reopened in append
-# mode so qemu does not truncate a log file the caller redirected into. This script's own messages
-# then go through append-mode descriptors too, or they would overwrite what qemu appended.
-# Descriptors that cannot be reopened by path (sockets) get a file, copied out at the end.
-serial_out() {
-  # By this shell's pid: qemu's own fd 2 goes to qemu.err.
-  if [ -f "/dev/fd/$1" ] || [ -p "/dev/fd/$1" ] || [ -c "/dev/fd/$1" ]; then
+# Guest console (ttyS0) to a file; ttyS1/ttyS2 are the caller's stdout/stderr. qemu gets the
+# caller's own descriptors (an fd set: it dups them, so the file offset is shared and nothing the
+# caller or this script writes before or after is overwritten), opened in append mode. qemu only
+# takes write-only descriptors that way; a read-write one (a tty) is reopened by path, and one that
+# cannot be reopened (a socket) gets a file in the job dir, copied out at the end.
+serial_path() {   # $1 = fd (1 or 2); prints the chardev path
+  local flags
+  flags=$(awk '$1 == "flags:" { print $2 }' "/proc/$$/fdinfo/$1" 2>/dev/null)
+  if [ -n "$flags" ] && [ $(( 8#$flags & 3 )) = 1 ]; then
+    echo "/dev/fdset/$1"
+  elif [ -f "/proc/$$/fd/$1" ] || [ -p "/proc/$$/fd/$1" ] || [ -c "/proc/$$/fd/$1" ]; then
     echo "/proc/$$/fd/$1"
   else
     : >"$job/out$1"; echo "$job/out$1"
   fi
 }
-out1=$(serial_out 1); out2=$(serial_out 2)
-[ -f /dev/fd/1 ] && exec 1>>/dev/fd/1
-[ -f /dev/fd/2 ] && exec 2>>/dev/fd/2
+out1=$(serial_path 1); out2=$(serial_path 2)
 start=$(date +%s.%N)
 timeout --kill-after=10 "$timeout_s" qemu-system-x86_64 \
   -accel tcg -cpu max -smp 1 -machine pc -m "$mem_mb" \
@@ -282,7 +284,8 @@ timeout --kill-after=10 "$timeout_s" qemu-system-x86_64 \
   -virtfs local,path=/,mount_tag=hostroot,security_model=none,readonly=on,multidevs=remap \
   -virtfs "local,path=$workdir,mount_tag=work,security_model=none,multidevs=remap" \
   -virtfs "local,path=$job,mount_tag=job,security_model=none" \
-  </dev/null 2>"$job/qemu.err"
+  -add-fd fd=3,set=1 -add-fd fd=4,set=2 \
+  </dev/null 3>&1 4>&2 >"$job/qemu.err" 2>&1
 qrc=$?
 [ "$out1" = "$job/out1" ] && cat "$job/out1"
 [ "$out2" = "$job/out2" ] && cat "$job/out2" >&2
