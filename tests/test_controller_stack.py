@@ -1,0 +1,188 @@
+"""Registry, config validation, determinism, and property tests of every stack."""
+import math
+
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from bench.offline import plant_model_from_rig, valve_params_from_rig
+from controller.registry import (NAMES, ConfigError, load_config, make_stack, validate_config)
+from controller.types import FAILSAFE, MODE_ACTIVE, MODE_SEMI, Measurement
+from controller.valve_inverse import OrificeValve
+from sim_plant.rig import load_rig
+
+RIG = load_rig()
+MODEL = plant_model_from_rig(RIG)
+VALVE = valve_params_from_rig(RIG)
+G = RIG.g
+T = 1e-3
+
+
+def _stack(name, actuator="active", config=None):
+    return make_stack(name, actuator, config, MODEL, VALVE if actuator == "semi-active" else None)
+
+
+def _rest():
+    return [Measurement(0.0, G, G, G, 0.0, 0.0)] * 50
+
+
+def _drop_sequence(n=500):
+    """A synthetic landing: free fall, then stroke and accelerations of a landing."""
+    out = []
+    for k in range(n):
+        t = k * T
+        tau = max(0.0, t - 0.286)
+        s = min(0.25, 2.8 * tau - 0.5 * 30.0 * tau * tau) if tau > 0 else 0.0
+        a = 0.0 if tau == 0 else G + 30.0 + 5.0 * math.sin(300 * t)
+        out.append(Measurement(t, a * 0.9, a, a + (200.0 if tau < 0.05 and tau > 0 else 0.0),
+                               1000.0, s))
+    return out
+
+
+@pytest.mark.parametrize("name", NAMES)
+@pytest.mark.parametrize("actuator", ["active", "semi-active"])
+def test_same_inputs_same_commands_bit_for_bit(name, actuator):
+    seq = _drop_sequence()
+    runs = []
+    for _ in range(2):
+        s = _stack(name, actuator)
+        s.tare(_rest())
+        s.release(0.0)
+        runs.append([s.step(m, T) for m in seq])
+    assert runs[0] == runs[1]
+    # and reset() makes a used stack behave like a new one
+    s.reset()
+    s.release(0.0)
+    assert [s.step(m, T) for m in seq] == runs[0]
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_failsafe_before_release_and_on_invalid_samples(name):
+    s = _stack(name, "semi-active")
+    s.tare(_rest())
+    assert s.step(Measurement(0.0, G, G, G, 0.0, 0.0), T) == FAILSAFE
+    s.release(0.0)
+    seq = _drop_sequence(400)
+    for m in seq[:350]:
+        s.step(m, T)
+    bad = Measurement(0.35, 1.0, 2.0, 3.0, 4.0, 0.1, valid=False)
+    assert s.step(bad, T) == FAILSAFE
+
+
+def test_laws_act_only_after_impact_and_the_window_hands_over():
+    s = _stack("smc", "active")
+    s.tare(_rest())
+    s.release(0.0)
+    seq = _drop_sequence(700)
+    cmds = [s.step(m, T) for m in seq]
+    t_imp = s.internals["impact_time"]
+    assert 0.286 <= t_imp < 0.292 and not s.internals["impact_fallback"]
+    assert all(c.force_N == 0.0 for c, m in zip(cmds, seq) if m.t < t_imp)
+    assert any(c.force_N != 0.0 for c, m in zip(cmds, seq) if t_imp < m.t < t_imp + 0.1)
+    end = t_imp + MODEL.period_q
+    assert all(c.force_N == 0.0 and c.mode == MODE_ACTIVE for c, m in zip(cmds, seq)
+               if m.t > end + 1e-9)
+
+
+def test_passive_on_the_active_actuator_is_the_failsafe():
+    s = _stack("passive")
+    s.release(0.0)
+    assert all(s.step(m, T) == FAILSAFE for m in _drop_sequence(400))
+
+
+def test_semi_active_passive_emulates_the_nominal_damper():
+    s = _stack("passive", "semi-active", {"semi_active": {"compensate_hysteresis": False}})
+    s.release(0.0)
+    valve = OrificeValve(VALVE)
+    n = 0
+    for m in _drop_sequence(400):
+        c = s.step(m, T)
+        v = s.internals["v_rel_hat"]
+        if abs(v) > 0.3:  # the regularised region near v = 0 aside
+            dc = (MODEL.cs_compression - MODEL.cs_base_compression if v > 0 else
+                  MODEL.cs_extension - MODEL.cs_base_extension)
+            want = math.copysign(min(abs(dc * v), valve.f_closed(v)), v)
+            assert c.mode == MODE_SEMI
+            assert c.reachable == (abs(dc * v) <= valve.f_closed(v))
+            assert abs(valve.force(c.current_mA, v) - want) <= 0.02 * abs(want) + 1e-9
+            n += 1
+    assert n > 50
+
+
+# ---- config ---------------------------------------------------------------------------------
+@pytest.mark.parametrize("cfg,msg", [
+    ({"pid-ms": {"kpp": 1.0}}, "pid-ms.kpp: unknown key"),
+    ({"pidms": {}}, "pidms: unknown section"),
+    ({"smc": {"lambda": "fast"}}, "smc.lambda: expected a number"),
+    ({"smc": {"lambda": 0.0}}, "smc.lambda: must be > 0"),
+    ({"smc": {"mode": "sometimes"}}, "smc.mode: expected one of windowed, always"),
+    ({"smc": {"use_f5": 1}}, "smc.use_f5: expected true or false"),
+    ({"impact": {"debounce": 2.5}}, "impact.debounce: expected an integer"),
+    ({"active": {"force_max_N": float("inf")}}, "active.force_max_N: must be finite"),
+    ({"semi_active": {"slew_mA_per_s": -1}}, "semi_active.slew_mA_per_s: must be > 0"),
+    ({"impact": {"hysteresis_m": 0.01}}, "impact.hysteresis_m"),
+    ([1, 2], "expected a mapping"),
+])
+def test_bad_config_one_line_naming_the_key(cfg, msg):
+    with pytest.raises(ConfigError, match=msg) as e:
+        validate_config(cfg)
+    assert "\n" not in str(e.value)
+
+
+def test_config_file_errors_name_the_file(tmp_path):
+    p = tmp_path / "c.yaml"
+    p.write_text("smc: {k: [1}\n")
+    with pytest.raises(ConfigError, match="c.yaml: not valid YAML"):
+        load_config(p)
+    p.write_text("smc: {k: 3.0}\npid-mq: {kp: -5}\n")
+    cfg = load_config(p)
+    assert cfg["smc"]["k"] == 3.0 and cfg["pid-mq"]["kp"] == -5 and cfg["pid-ms"]["kp"] > 0
+    with pytest.raises(ConfigError, match="missing.yaml"):
+        load_config(tmp_path / "missing.yaml")
+
+
+def test_make_stack_rejects_unknown_names_and_missing_parts():
+    with pytest.raises(ConfigError, match="unknown name 'lqr'"):
+        make_stack("lqr", "active", None, MODEL)
+    with pytest.raises(ConfigError, match="actuator"):
+        make_stack("smc", "hydraulic", None, MODEL)
+    with pytest.raises(ConfigError, match="valve"):
+        make_stack("smc", "semi-active", None, MODEL, None)
+    with pytest.raises(ValueError, match="ms: missing key"):
+        make_stack("smc", "active", None, {"mq": 1.0})
+
+
+def test_table_valve_model_is_selectable():
+    s = _stack("pid-mq", "semi-active", {"semi_active": {"valve_model": "table"}})
+    s.release(0.0)
+    cmds = [s.step(m, T) for m in _drop_sequence(400)]
+    assert any(c.current_mA > 0 for c in cmds)
+
+
+# ---- properties -----------------------------------------------------------------------------
+finite = st.floats(allow_nan=False, allow_infinity=False, min_value=-1e9, max_value=1e9)
+sample = st.tuples(finite, finite, finite, finite, finite, st.booleans())
+
+
+@pytest.mark.parametrize("name", NAMES)
+@pytest.mark.parametrize("actuator", ["active", "semi-active"])
+@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(samples=st.lists(sample, min_size=1, max_size=60),
+       dt=st.floats(min_value=1e-4, max_value=2e-2))
+def test_no_nan_and_no_out_of_limit_output_for_any_finite_input(name, actuator, samples, dt):
+    s = _stack(name, actuator)
+    s.release(0.0)
+    fmax = s.fmax
+    valve = s.valve
+    for k, (aq, as_, an, f, st_, ok) in enumerate(samples):
+        c = s.step(Measurement(k * dt, aq, as_, an, f, st_ / 1e7, ok), dt)
+        for v in (c.current_mA, c.force_N, c.target_force_N):
+            assert math.isfinite(v)
+        if actuator == "active":
+            assert abs(c.force_N) <= fmax and c.current_mA == 0.0
+        else:
+            assert 0.0 <= c.current_mA <= VALVE.i_max_mA
+            v = s.internals["v_rel_hat"]
+            if c.enable and math.isfinite(v):
+                assert c.force_N * v >= 0.0                    # dissipative
+                assert abs(c.force_N) <= valve.f_closed(v) * (1 + 1e-12) + 1e-9
