@@ -36,12 +36,14 @@ import time
 from collections.abc import Callable
 
 import can
+import numpy as np
 
 from drivers import codec
 from drivers.bus import BusConfigError, open_bus, parse_bus_spec
 from drivers.codec import (FAULT_BAD_COMMAND, FAULT_FORCED_FAILSAFE, FAULT_WATCHDOG, FrameError,
                            RigCommand, RigStatus, SensorSample, ValveCommandFrame, ValveStatus)
 
+from .metrics import drop_metrics
 from .rig import Rig, RigError, load_rig
 from .sensors import SensorSuite
 from .stepper import Plant
@@ -114,6 +116,7 @@ class PlantNode:
         self.tx_errors = 0
         self.record = record
         self.truth_log: list = []          # Truth after each tick (record=True)
+        self._trace: list[tuple] = []      # (t, d2Zq, stroke, tyre force) since release
         self.sent_samples: list[SensorSample] = []   # what went on the wire (record=True)
         self._lock = threading.RLock()
         self._thread: threading.Thread | None = None
@@ -262,6 +265,7 @@ class PlantNode:
     def reset(self) -> None:
         """Re-hang the rig at its height, clear the latches (the RESET command)."""
         self.plant = self._new_plant(self.h)
+        self._trace.clear()
         self.forced_failsafe = self.watchdog_tripped = False
         self.fault_code = FC_NONE
         self.cmd, self.cmd_frame = FAILSAFE, None
@@ -332,8 +336,11 @@ class PlantNode:
                 self.publish_rig_status()
             self.plant.step(self.dt, self.effective_command())
             self.ticks += 1
+            tr = self.plant.truth
             if self.record:
-                self.truth_log.append(self.plant.truth)
+                self.truth_log.append(tr)
+            if not tr.held:
+                self._trace.append((tr.t, tr.acc[0], tr.stroke, tr.tyre_force))
             self.publish_sensors()
             if self.state == codec.RIG_RELEASED and self.plant.t >= self.done_after_s:
                 self._set_state(codec.RIG_DONE)
@@ -404,13 +411,23 @@ class PlantNode:
             self._thread.join(timeout)
             self._thread = None
 
+    def truth_metrics(self) -> dict | None:
+        """sim_plant.metrics on the plant's own truth since release (None before release)."""
+        if not self._trace:
+            return None
+        t, a, st, ft = (np.array(c) for c in zip(*self._trace))
+        tr = self.plant.truth
+        return drop_metrics(t, a, st, ft, f_q=self.rig.f_q, h=self.h, impact_time=tr.impact_time,
+                            impact_speed=tr.impact_speed, endstop_hit=tr.endstop_hit,
+                            bounced=tr.bounced, energy_residual_J=tr.energy_residual_J)
+
     def summary(self) -> dict:
         tr = self.plant.truth
         return {"ticks": self.ticks, "samples": self.sample, "t": tr.t, "state": self.state,
                 "released": self.released, "impact_time_s": tr.impact_time,
                 "watchdog_tripped": self.watchdog_tripped, "cmd_errors": self.cmd_errors,
                 "overruns": self.overruns, "tx_errors": self.tx_errors,
-                "rx_errors": dict(self.decoder.errors)}
+                "rx_errors": dict(self.decoder.errors), "truth_metrics": self.truth_metrics()}
 
 
 # ---------------------------------------------------------------------- CLI
