@@ -1,0 +1,108 @@
+"""MCAP log: read back by the mcap library's own reader, summary intact; cut and hostile files."""
+import json
+import struct
+
+import pytest
+from mcap.reader import make_reader
+
+from bench.mcap_log import LogError, McapLog, TOPICS, read_log
+
+
+def _write(path, n=2000, **kw):
+    log = McapLog(str(path), metadata={"config": {"rate_hz": "1000"}, "version": {"v": "0.1"}},
+                  **kw)
+    for k in range(n):
+        t = k * 1e-3
+        log.log("/sensors", t, {"t": t, "cycle": k, "acc_mq": k / 3.0, "acc_ms": 9.81,
+                                "acc_mns": 0.0, "force": -1.5, "stroke": 1e-3, "valid": True})
+        log.log("/timing", t, {"t": t, "cycle": k, "lateness_us": 1.0, "compute_us": 2.0,
+                               "skipped": 0, "log_dropped": 0})
+    log.log("/events", n * 1e-3, {"t": n * 1e-3, "kind": "end", "code": "", "channel": "",
+                                  "message": "done"})
+    return log.close()
+
+
+def test_mcap_library_reads_it_with_summary(tmp_path):
+    p = tmp_path / "log.mcap"
+    st = _write(p)
+    assert st == {"written": 4001, "dropped": 0, "error": None}
+    with open(p, "rb") as f:
+        r = make_reader(f)
+        s = r.get_summary()
+        assert s.statistics.message_count == 4001
+        assert {c.topic for c in s.channels.values()} == set(TOPICS)
+        assert all(sc.encoding == "jsonschema" for sc in s.schemas.values())
+        # chunks closed by time (50 ms of a 2 s log), not one big chunk
+        assert s.statistics.chunk_count >= 30
+        msgs = list(r.iter_messages(topics=["/sensors"]))
+        assert len(msgs) == 2000
+        assert json.loads(msgs[7][2].data)["acc_mq"] == 7 / 3.0  # floats round-trip exactly
+        meta = {m.name: m.metadata for m in r.iter_metadata()}
+        assert meta["config"] == {"rate_hz": "1000"}
+
+
+def test_own_reader_and_cut_file(tmp_path):
+    p = tmp_path / "log.mcap"
+    _write(p)
+    full = read_log(str(p))
+    assert not full.truncated and full.has_summary
+    assert len(full.messages["/sensors"]) == 2000
+    data = p.read_bytes()
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(data[: len(data) // 2])
+    part = read_log(str(cut))
+    assert part.truncated and not part.has_summary
+    n = len(part.messages["/sensors"])
+    assert 500 < n < 2000
+    # what survives is a prefix, in order, and at most one chunk (~50 ms) short of the cut point
+    cycles = [o["cycle"] for o in part.topic("/sensors")]
+    assert cycles == list(range(n))
+
+
+def test_full_queue_drops_and_counts_instead_of_blocking(tmp_path):
+    import threading
+    log = McapLog(str(tmp_path / "q.mcap"), queue_size=100)
+    gate = threading.Event()
+    real = log._w.add_message
+
+    def stuck(**kw):  # a disk that stalls: the writer thread hangs on its first record
+        gate.wait(10)
+        real(**kw)
+
+    log._w.add_message = stuck
+    ok = [log.log("/timing", k * 1e-3, {"t": k * 1e-3}) for k in range(1000)]
+    gate.set()
+    st = log.close()
+    # at most the queue plus the record in the writer's hands got through; the rest were
+    # dropped and counted, and log() returned at once each time
+    assert sum(ok) <= 101 and st["dropped"] == 1000 - sum(ok) >= 899
+    assert st["written"] == sum(ok)
+    assert len(read_log(str(tmp_path / "q.mcap")).messages["/timing"]) == sum(ok)
+
+
+@pytest.mark.parametrize("blob,what", [
+    (b"not an mcap file at all", "bad magic"),
+    (b"", "bad magic"),
+])
+def test_hostile_files_are_refused(tmp_path, blob, what):
+    p = tmp_path / "h.mcap"
+    p.write_bytes(blob)
+    with pytest.raises(LogError, match=what):
+        read_log(str(p))
+
+
+def test_huge_record_length_is_refused_in_bounded_memory(tmp_path):
+    good = tmp_path / "g.mcap"
+    _write(good, n=10)
+    data = bytearray(good.read_bytes())
+    # after magic (8) comes the header record: opcode (1) + length (8). Claim 1 TiB.
+    data[9:17] = struct.pack("<Q", 1 << 40)
+    p = tmp_path / "huge.mcap"
+    p.write_bytes(bytes(data))
+    with pytest.raises(LogError, match="malformed MCAP"):
+        read_log(str(p))
+
+
+def test_missing_file(tmp_path):
+    with pytest.raises(LogError, match="cannot open log"):
+        read_log(str(tmp_path / "nope.mcap"))
