@@ -323,8 +323,8 @@ def _gen_encoder(fl: FrameLayout):
             lines.append(f"    elif r < {s.raw_min}: r = {s.raw_min}")
         lines.append(f"    u |= (r & {(1 << s.length) - 1}) << {s.start}")
     lines.append("    p = (u >> 8).to_bytes(7, 'little')")
-    lines.append("    c = CRC0")
-    lines.append("    for b in p: c = T[c ^ b]")
+    lines.append("    b1, b2, b3, b4, b5, b6, b7 = p")
+    lines.append("    c = T[T[T[T[T[T[T[CRC0 ^ b1] ^ b2] ^ b3] ^ b4] ^ b5] ^ b6] ^ b7]")
     lines.append("    return bytes((c ^ 0xFF,)) + p, clip")
     return "\n".join(lines)
 
@@ -385,11 +385,10 @@ def decode(frame_id: int, data: bytes):
 def _decode_checked(spec: _Spec, frame_id: int, data):
     if len(data) != 8:
         return FrameError("dlc", frame_id, f"{spec.layout.name}: {len(data)} bytes, expected 8")
-    c = spec.crc0
     t = _CRC_TABLE
-    for i in range(1, 8):
-        c = t[c ^ data[i]]
-    if (c ^ 0xFF) != data[0]:
+    b0, b1, b2, b3, b4, b5, b6, b7 = data          # unrolled CRC: the loop's hot path
+    c = t[t[t[t[t[t[t[spec.crc0 ^ b1] ^ b2] ^ b3] ^ b4] ^ b5] ^ b6] ^ b7]
+    if (c ^ 0xFF) != b0:
         return FrameError("crc", frame_id,
                           f"{spec.layout.name}: CRC 0x{data[0]:02X}, computed 0x{c ^ 0xFF:02X}")
     obj, bad = spec.dec(int.from_bytes(data, "little"))
