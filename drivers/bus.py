@@ -21,10 +21,12 @@ import can
 from drivers import codec
 
 INTERFACES = ("socketcan", "virtual", "unixcan")
+# `bitrate` is accepted everywhere for bus-load figures; it is not applied (a SocketCAN
+# device's bitrate is set with `ip link`, virtual and unixcan have none).
 _KEYS = {
-    "socketcan": {"interface", "channel", "fd", "filters", "receive_own_messages"},
-    "virtual": {"interface", "channel", "receive_own_messages"},
-    "unixcan": {"interface", "channel", "node", "filters", "receive_own_messages"},
+    "socketcan": {"interface", "channel", "fd", "filters", "receive_own_messages", "bitrate"},
+    "virtual": {"interface", "channel", "receive_own_messages", "bitrate"},
+    "unixcan": {"interface", "channel", "node", "filters", "receive_own_messages", "bitrate"},
 }
 ROLES = (None, "loop", "rig")
 
@@ -72,6 +74,10 @@ def validate_bus_config(cfg: Mapping, where: str = "bus config") -> dict:
     for key in ("fd", "filters", "receive_own_messages"):
         if key in out and not isinstance(out[key], bool):
             raise BusConfigError(f"{where}: {key}: expected true or false, got {out[key]!r}")
+    if "bitrate" in out and (isinstance(out["bitrate"], bool)
+                             or not isinstance(out["bitrate"], int) or out["bitrate"] <= 0):
+        raise BusConfigError(f"{where}: bitrate: expected a positive integer (bit/s), "
+                             f"got {out['bitrate']!r}")
     if "node" in out and not isinstance(out["node"], str):
         raise BusConfigError(f"{where}: node: expected a string, got {out['node']!r}")
     return out

@@ -474,6 +474,7 @@ def main(argv=None) -> int:
                    help="stop after this many seconds (0: until interrupted)")
     p.add_argument("--model", choices=("linear", "nonlinear"), default="linear")
     p.add_argument("--actuator", choices=ACTUATORS, default="semi-active")
+    p.add_argument("--substeps", type=int, default=10, help="RK4 substeps per period (10)")
     p.add_argument("--watchdog-ms", type=float, default=20.0)
     p.add_argument("--fault", action="append", default=[], metavar="NAME[@t=T]",
                    help="inject a fault (see sim_plant.node.FAULTS)")
@@ -482,6 +483,8 @@ def main(argv=None) -> int:
         return _fail(f"--rate: must be > 0, got {a.rate}")
     if not (math.isfinite(a.duration) and a.duration >= 0):
         return _fail(f"--duration: must be >= 0, got {a.duration}")
+    if a.substeps < 1:
+        return _fail(f"--substeps: must be >= 1, got {a.substeps}")
     if not (math.isfinite(a.watchdog_ms) and a.watchdog_ms > 0):
         return _fail(f"--watchdog-ms: must be > 0, got {a.watchdog_ms}")
     try:
@@ -511,7 +514,7 @@ def main(argv=None) -> int:
         try:
             node = PlantNode(bus, rig, a.drop, model=a.model, actuator=a.actuator,
                              rate_hz=a.rate, seed=a.seed, perfect_sensors=a.perfect_sensors,
-                             watchdog_ms=a.watchdog_ms)
+                             substeps=a.substeps, watchdog_ms=a.watchdog_ms)
         except ValueError as e:
             return _fail(str(e))
         for name, t_at, arg in faults:

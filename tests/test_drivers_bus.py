@@ -45,7 +45,8 @@ def test_bad_bus_spec(spec, err):
 @pytest.mark.parametrize("cfg,err", [
     ({"interface": "pcan", "channel": "x"}, "interface"),
     ({"interface": "virtual"}, "channel"),
-    ({"interface": "virtual", "channel": "x", "bitrate": 5}, "unknown key 'bitrate'"),
+    ({"interface": "virtual", "channel": "x", "bitrat": 5}, "unknown key 'bitrat'"),
+    ({"interface": "virtual", "channel": "x", "bitrate": -5}, "bitrate: expected a positive"),
     ({"interface": "socketcan", "channel": "vcan0", "fd": "yes"}, "fd: expected true or false"),
     ({"interface": "unixcan", "channel": "a/b"}, "channel"),
     ("not a mapping", "INTERFACE:CHANNEL"),
@@ -63,6 +64,23 @@ def test_filters_per_role():
     assert codec.ID_VALVE_CMD in rig and codec.ID_RIG_CMD in rig and codec.ID_SENSOR_FS not in rig
     assert loop | rig == set(codec.BENCH_IDS) and not loop & rig
     assert all(f["can_mask"] == 0x7FF and not f["extended"] for f in filters_for(None))
+
+
+def test_socketcan_gets_kernel_filters_and_fd(monkeypatch):
+    # no vcan here (the SocketCAN tier runs in deploy/vcan-vm): check what python-can is given
+    seen = {}
+
+    def fake_bus(**kw):
+        seen.update(kw)
+        return "bus"
+
+    monkeypatch.setattr(can, "Bus", fake_bus)
+    assert open_bus({"interface": "socketcan", "channel": "vcan0", "fd": True,
+                     "bitrate": 1000000}, role="loop") == "bus"
+    assert seen["interface"] == "socketcan" and seen["channel"] == "vcan0" and seen["fd"] is True
+    assert {f["can_id"] for f in seen["can_filters"]} == set(codec.RIG_TO_LOOP_IDS)
+    open_bus({"interface": "socketcan", "channel": "can0", "filters": False})
+    assert seen["can_filters"] is None and seen["fd"] is False
 
 
 def test_virtual_bus_from_config():
