@@ -97,6 +97,32 @@ def measure_virtual(n: int, rate: float) -> list[int]:
     return out
 
 
+def _rig_io_poll_cost(n: int = 20_000) -> float:
+    """poll() draining one complete sample (2 frames) from a unixcan peer, minus the sending."""
+    from drivers import codec
+    from drivers.rig_io import RigIO
+    from drivers.unixbus import UnixCanBus
+    os.environ.setdefault("DROPBENCH_UNIXCAN_DIR", tempfile.mkdtemp(prefix="ucanlat", dir="/tmp"))
+    tx, rx = UnixCanBus("pollcost", node="tx"), UnixCanBus("pollcost", node="rx")
+    io = RigIO(rx)
+    enc = codec.Encoder()
+    s = codec.SensorSample(1, 9.81, 9.81, 9.81, 1.0, 0.0)
+    total = 0.0
+    got = 0
+    for k in range(n):
+        s.sample = k
+        for i, d in enc.sensor(s):
+            tx.send(can.Message(arbitration_id=i, data=d, is_extended_id=False))
+        t0 = time.perf_counter()
+        got += len(io.poll().samples)
+        total += time.perf_counter() - t0
+    if got != n or io.decoder.errors:
+        raise RuntimeError(f"poll cost run lost samples: {got}/{n}, {dict(io.decoder.errors)}")
+    tx.shutdown()
+    rx.shutdown()
+    return total / n * 1e6
+
+
 def codec_speed() -> dict[str, float]:
     from drivers import codec
     enc, dec = codec.Encoder(), codec.Decoder()
@@ -104,7 +130,9 @@ def codec_speed() -> dict[str, float]:
     (ia, da), (_, _) = enc.sensor(s)
     v = codec.ValveCommandFrame(20.0, True, 1)
     n = 50_000
+    rig_io = _rig_io_poll_cost()
     return {
+        "RigIO poll, 1 sample": rig_io,
         "decode SENSOR_ACC": timeit.timeit(lambda: dec.decode(ia, da), number=n) / n * 1e6,
         "encode sensor pair": timeit.timeit(lambda: enc.sensor(s), number=n) / n * 1e6,
         "encode VALVE_CMD": timeit.timeit(lambda: enc.encode(v), number=n) / n * 1e6,

@@ -213,18 +213,21 @@ class UnixCanBus(can.BusABC):
                 s = self._in.get(fd)
                 if s is None:
                     continue
-                try:
-                    pkt = s.recv(128, socket.MSG_DONTWAIT)
-                except BlockingIOError:
-                    continue
-                except OSError:
-                    pkt = b""
-                if not pkt:
-                    self._ep.unregister(fd)
-                    self._in.pop(fd).close()
-                    continue
-                got = True
-                self._handle(pkt)
+                # drain what this peer has queued (up to a bound): the loop's recv(0) calls are
+                # then served from the deque without a syscall each
+                for _ in range(64):
+                    try:
+                        pkt = s.recv(128, socket.MSG_DONTWAIT)
+                    except BlockingIOError:
+                        break
+                    except OSError:
+                        pkt = b""
+                    if not pkt:
+                        self._ep.unregister(fd)
+                        self._in.pop(fd).close()
+                        break
+                    got = True
+                    self._handle(pkt)
             if self._pending:
                 continue
             if not got and deadline is not None and time.monotonic() >= deadline:
