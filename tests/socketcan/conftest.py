@@ -11,8 +11,6 @@ from __future__ import annotations
 import os
 import shutil
 import socket
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
@@ -49,19 +47,15 @@ def pytest_collection_modifyitems(config, items):
         item.add_marker(skip)
 
 
-@pytest.fixture
+@pytest.fixture(scope="session")
 def tool():
-    """Path of a can-utils / cantools command, or skip naming the missing one."""
+    """tool(name) -> path of a can-utils command; fails naming the missing one (in the VM tier a
+    missing tool is a setup bug, not a reason to skip)."""
 
     def find(name: str) -> str:
-        path = shutil.which(name) or shutil.which(name, path=os.path.dirname(sys.executable))
+        path = shutil.which(name)
         if path is None:
             pytest.fail(f"{name} not found on PATH (deploy/vcan-vm/run-in-vm.sh --setup installs can-utils)")
         return path
 
     return find
-
-
-def run(cmd: list[str], timeout: float = 120.0, **kw) -> subprocess.CompletedProcess:
-    """Run a helper command with a generous limit (everything in the VM is ~18x slower)."""
-    return subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, **kw)
