@@ -11,8 +11,10 @@ xorout 0xFF, not reflected) over the frame's 16-bit data ID (low byte, then high
 data bytes 1..7; bits 8..11 are a rolling counter 0..15 per frame ID.
 
 Decoding never raises: it returns a typed frame or a `FrameError` (kind dlc, crc, counter,
-unknown_id, range); `Decoder` counts them per kind and per ID. Encoding clamps values to the
-DBC range (and reports which signals were clipped); it raises ValueError only on NaN.
+unknown_id, range); `Decoder` counts them per kind and per ID. Encoding never raises either: it
+clamps values to the DBC range and sends NaN as 0 (or the nearest limit), reporting which signals
+were clipped (sensor frames flag them in SENSOR_FS.Clipped). `encode_raw` / `reseal` build
+frames with arbitrary raw values or tampered bytes (fault injection, tests).
 """
 from __future__ import annotations
 
@@ -306,14 +308,17 @@ def _gen_decoder(fl: FrameLayout):
 
 
 def _gen_encoder(fl: FrameLayout):
-    """Source of `enc(o, counter) -> (bytes, clipmask)`; clipmask bit i = i-th payload signal."""
+    """Source of `enc(o, counter) -> (bytes, clipmask)`; clipmask bit i = i-th payload signal
+    clamped or NaN."""
     lines = ["def enc(o, counter):", "    clip = 0", "    u = (counter & 15) << 8"]
     for i, s in enumerate(fl.signals[2:]):
         lo_p = s.raw_min * s.scale + s.offset
         hi_p = s.raw_max * s.scale + s.offset
+        nan_p = min(max(0.0, lo_p), hi_p)      # NaN goes out as 0 (or the nearest limit)
         lines.append(f"    v = o.{s.field}")
         lines.append(f"    if v > {hi_p!r}: v = {hi_p!r}; clip |= {1 << i}")
         lines.append(f"    elif v < {lo_p!r}: v = {lo_p!r}; clip |= {1 << i}")
+        lines.append(f"    elif v != v: v = {nan_p!r}; clip |= {1 << i}")
         if s.is_integer:
             lines.append("    r = int(v)")
         else:
@@ -398,6 +403,26 @@ def _decode_checked(spec: _Spec, frame_id: int, data):
     return obj
 
 
+def reseal(frame_id: int, data: bytes) -> bytes:
+    """`data` with a correct CRC byte for `frame_id` (after tampering with bytes 1..7)."""
+    fl = _SPECS[frame_id].layout
+    return bytes((e2e_crc(fl.data_id, bytes(data[1:8])),)) + bytes(data[1:8])
+
+
+def encode_raw(name: str, raws: dict[str, int], counter: int = 0) -> tuple[int, bytes]:
+    """Frame `name` with the given raw (integer, unscaled) signal values, no range check, valid
+    CRC: for out-of-range values on purpose (fault injection, tests). Missing signals are 0."""
+    fl = LAYOUT[name]
+    u = (counter & 15) << 8
+    known = {s.name: s for s in fl.signals[2:]}
+    for k, r in raws.items():
+        s = known.get(k)
+        if s is None:
+            raise KeyError(f"{name} has no signal {k!r} (signals: {', '.join(known)})")
+        u |= (int(r) & ((1 << s.length) - 1)) << s.start
+    return fl.frame_id, reseal(fl.frame_id, u.to_bytes(8, "little"))
+
+
 # ---------------------------------------------------------------------------- stateful API
 
 class Encoder:
@@ -423,7 +448,7 @@ class Encoder:
         acc = SensorAcc(sample, s.acc_mq, s.acc_ms, s.acc_mns)
         d_acc, clip_a = _ACC.enc(acc, self._next(ID_SENSOR_ACC))
         clip = s.clipped | (clip_a >> 1) & 7       # enc clipmask bit 0 is Sample
-        if not _FORCE_LIM[0] <= s.force <= _FORCE_LIM[1]:
+        if not _FORCE_LIM[0] <= s.force <= _FORCE_LIM[1]:     # also true for NaN
             clip |= 8
         if not _STROKE_LIM[0] <= s.stroke <= _STROKE_LIM[1]:
             clip |= 16

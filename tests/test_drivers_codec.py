@@ -96,8 +96,12 @@ def test_encoder_clamps_and_flags_clipped_channels():
     assert fs.clipped == 0b01110                 # acc_ms, acc_mns, force
     (_, _), (_, dfs2) = enc.sensor(SensorSample(4, 0, 0, 0, 0, 0.5))
     assert codec.decode(ifs, dfs2).clipped == 0b10000
-    with pytest.raises(ValueError):
-        enc.sensor(SensorSample(5, float("nan"), 0, 0, 0, 0))
+    # NaN (a broken sensor model or injected fault) goes out as 0, flagged, never raises
+    (ia, da), (ifs, dfs) = enc.sensor(SensorSample(5, float("nan"), 0, 0, float("nan"), 0))
+    assert codec.decode(ia, da).acc_mq == 0.0 and codec.decode(ifs, dfs).clipped == 0b01001
+    _, dv = codec.encode(ValveCommandFrame(float("nan"), True, 1, float("nan")))
+    v = codec.decode(codec.ID_VALVE_CMD, dv)
+    assert v.current_mA == 0.0 and v.force_N == 0.0
 
 
 def test_rolling_counter_per_id_wraps():
@@ -139,17 +143,18 @@ def test_bad_frames_classified_and_counted():
     e = dec.decode(fid, d5)
     assert e.kind == "counter" and "repeated" in e.detail and e.frame is None
     # out-of-range raw value with a valid CRC: Spool raw 4095 (> 1.0)
-    u = int.from_bytes(d5, "little") | (0xFFF << 32)
-    u = (u & ~0xFF) | 0
-    raw = bytearray(u.to_bytes(8, "little"))
-    raw[0] = codec.e2e_crc(LAYOUT["VALVE_STATUS"].data_id, bytes(raw[1:]))
-    e = dec.decode(fid, bytes(raw))
+    _, raw = codec.encode_raw("VALVE_STATUS", {"Spool": 4095, "Mode": 1}, counter=6)
+    e = dec.decode(fid, raw)
     assert e.kind == "range" and "Spool" in e.detail
     # out-of-range mode (3) in a valve command
-    u = (3 << 12) | (0 << 8)
-    raw = bytearray(u.to_bytes(8, "little"))
-    raw[0] = codec.e2e_crc(LAYOUT["VALVE_CMD"].data_id, bytes(raw[1:]))
-    assert dec.decode(codec.ID_VALVE_CMD, bytes(raw)).kind == "range"
+    fid_v, raw = codec.encode_raw("VALVE_CMD", {"Mode": 3})
+    assert dec.decode(fid_v, raw).kind == "range"
+    # a tampered frame resealed with a good CRC decodes to the tampered value
+    t = bytearray(_good()[1])
+    t[2] ^= 0x01
+    assert isinstance(codec.decode(fid, codec.reseal(fid, t)), ValveStatus)
+    with pytest.raises(KeyError, match="no signal"):
+        codec.encode_raw("VALVE_CMD", {"Nope": 1})
     assert dict(dec.errors) == {"dlc": 1, "crc": 2, "unknown_id": 1, "counter": 2, "range": 2}
     assert dict(dec.errors_by_id[fid]) == {"dlc": 1, "crc": 1, "counter": 2, "range": 1}
     assert dict(dec.errors_by_id[codec.ID_VALVE_CMD]) == {"crc": 1, "range": 1}
