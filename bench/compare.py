@@ -91,6 +91,44 @@ def semi_active_table(rig, h=0.4, config=None, ideal=False, duration=1.5) -> lis
     return rows
 
 
+def step_timing(rig, h=0.4, config=None, repeat=3) -> list[dict]:
+    """Per-step compute time of each stack (pure Python), replaying the sensor samples of a
+    closed-loop drop through a fresh stack: p50 / p99 / max in microseconds."""
+    import time
+
+    from controller.registry import make_stack
+    from controller.types import Measurement
+
+    from .offline import plant_model_from_rig, tare_samples, valve_params_from_rig
+    res = _drop(rig, h, "pid-mq", "active", "active", config, False, 0.6)
+    tr = res.traces
+    seq = [Measurement(float(t), float(a), float(b), float(c), float(f), float(s))
+           for t, a, b, c, f, s in zip(tr["t"], tr["meas_acc_mq"], tr["meas_acc_ms"],
+                                        tr["meas_acc_mns"], tr["meas_force"], tr["meas_stroke"])]
+    model, vp = plant_model_from_rig(rig), valve_params_from_rig(rig)
+    rest = tare_samples(rig, h)
+    dt = float(tr["t"][1] - tr["t"][0])
+    clock = time.perf_counter_ns
+    rows = []
+    for actuator in ("active", "semi-active"):
+        for law in LAWS:
+            ns = []
+            for _ in range(repeat):
+                st = make_stack(law, actuator, config, model, vp)
+                st.tare(rest)
+                st.release(0.0)
+                step = st.step
+                for m in seq:
+                    t0 = clock()
+                    step(m, dt)
+                    ns.append(clock() - t0)
+            ns.sort()
+            rows.append({"law": law, "actuator": actuator, "n": len(ns),
+                         "p50_us": ns[len(ns) // 2] / 1e3, "p99_us": ns[int(0.99 * len(ns))] / 1e3,
+                         "max_us": ns[-1] / 1e3})
+    return rows
+
+
 def _fmt(v, nd):
     if v is None:
         return "-"
@@ -141,6 +179,8 @@ def main(argv=None) -> int:
     p.add_argument("--ideal-state", action="store_true", help="laws on true states")
     p.add_argument("--json", action="store_true", help="one JSON object on stdout")
     p.add_argument("--markdown", action="store_true", help="markdown tables")
+    p.add_argument("--timing", action="store_true",
+                   help="also time each stack's step (p50/p99/max, microseconds)")
     a = p.parse_args(argv)
     try:
         rig = load_rig(a.rig)
@@ -156,13 +196,15 @@ def main(argv=None) -> int:
             tables["active"] = active_table(rig, **kw)
         if a.actuator in (None, "semi-active"):
             tables["semi-active"] = semi_active_table(rig, **kw)
+        timing = step_timing(rig, a.drop, cfg) if a.timing else None
     except (RigError, ConfigError, ModelError, ValveModelError, ValueError) as e:
         sys.stderr.write(f"bench-compare: {e}\n")
         return 2
     if a.json:
         print(json.dumps({"drop_height_m": a.drop, "rig": rig.name,
                           "active_force_max_N": cfg["active"]["force_max_N"],
-                          "ideal_state": a.ideal_state, "tables": tables}, indent=1))
+                          "ideal_state": a.ideal_state, "tables": tables,
+                          "step_timing_us": timing}, indent=1))
         return 0
     for name, rows in tables.items():
         title = (f"{name}: {rig.name} rig, {a.drop} m drop, 1 kHz, "
@@ -170,6 +212,16 @@ def main(argv=None) -> int:
                     if name == "active" else "servo valve"))
         print(f"\n### {title}\n" if a.markdown else f"\n{title}")
         print(markdown(rows) if a.markdown else plain(rows))
+    if timing:
+        print("\n### step time per law (pure Python, this machine)\n" if a.markdown
+              else "\nstep time per law (pure Python, this machine)")
+        if a.markdown:
+            print("| law | actuator | p50 (us) | p99 (us) | max (us) |\n|---|---|---|---|---|")
+        for r in timing:
+            print(f"| {r['law']} | {r['actuator']} | {r['p50_us']:.1f} | {r['p99_us']:.1f} | "
+                  f"{r['max_us']:.1f} |" if a.markdown else
+                  f"{r['law']:<8} {r['actuator']:<12} p50 {r['p50_us']:6.1f}  "
+                  f"p99 {r['p99_us']:6.1f}  max {r['max_us']:7.1f} us")
     return 0
 
 

@@ -3,8 +3,9 @@
 # SI units, valve current in mA. A user config overrides any subset of these keys; unknown keys are
 # errors. Forces are on ms, > 0 pushes ms up; u is the force added to the nominal passive damper.
 impact:
-  threshold_m: 0.0005          # stroke above this = landed (the paper: stroke becomes positive)
-  hysteresis_m: 0.00025        # samples in [threshold - hysteresis, threshold] hold the debounce run
+  threshold_m: 0.001           # stroke above this = landed (the paper: stroke becomes positive);
+                               # 4.5 sigma of the default LVDT noise (2.2e-4 m rms at 1 kHz)
+  hysteresis_m: 0.0005         # samples in [threshold - hysteresis, threshold] hold the debounce run
   debounce: 2                  # consecutive samples above threshold
   acc_threshold_mps2: 29.43    # fallback: mns accelerometer above 3 g ...
   acc_fallback_delay_s: 0.015  # ... for this long without a stroke detection
@@ -13,6 +14,7 @@ estimator:
   damping: 0.7
 active:
   force_max_N: 3000.0          # stated limit of the ideal active actuator (the plant's is 6 kN)
+  min_suspension_force_N: 0.0  # passive + active force on ms never below this (-1e9: no floor)
 semi_active:
   valve_model: orifice         # orifice (the architecture's law) | table (measured CSV)
   table: ""                    # CSV for valve_model: table; "" = packaged controller/data/valve_table.csv
@@ -26,6 +28,7 @@ pid-ms:                        # tuned for its own objective: min |acc ms| over 
   a: 0.1                       # derivative filter: Td p / (a Td p + 1)
   setpoint_mps2: 0.0           # desired kinematic acceleration of the fed-back mass
   window_periods: 1.0          # on for this many proper periods of mq from impact; 0: always
+  handover_s: 0.0              # after the window, fade the force to passive over this time
 pid-mq:                        # tuned for min first peak of acc mq
   kp: 160.0
   ti: 0.1
@@ -33,12 +36,14 @@ pid-mq:                        # tuned for min first peak of acc mq
   a: 0.1
   setpoint_mps2: 0.0
   window_periods: 1.0
+  handover_s: 0.0
 smc:
   lambda: 50.0                 # 1/s, sliding surface s = de/dt + lambda e
-  k: 10.0                      # m/s^2, reaching gain
-  phi: 0.1                     # m/s, boundary layer
+  k: 30.0                      # m/s^2, reaching gain
+  phi: 0.05                    # m/s, boundary layer
   ramp_s: 0.09                 # desired deceleration ramps in over this time
-  travel_m: 0.26               # ms travel from impact to rest in the desired trajectory
+  travel_m: 0.25               # ms travel from impact to rest in the desired trajectory
   use_f5: true                 # equivalent control's model term (eq. 17); false: eq. 19 as printed
   mode: windowed               # windowed (one proper period of mq from impact) | always
   window_periods: 1.0
+  handover_s: 0.0

@@ -43,7 +43,7 @@ _POSITIVE = {("impact", "threshold_m"), ("impact", "debounce"), ("estimator", "c
              ("pid-ms", "a"), ("pid-mq", "a"), ("smc", "lambda"), ("smc", "phi"),
              ("smc", "ramp_s"), ("smc", "travel_m"), ("smc", "window_periods")}
 # window_periods of the PIDs may be 0 (always on)
-_ANY_SIGN = {("pid-ms", "kp"), ("pid-mq", "kp"), ("pid-ms", "setpoint_mps2"),
+_ANY_SIGN = {("active", "min_suspension_force_N"), ("pid-ms", "kp"), ("pid-mq", "kp"), ("pid-ms", "setpoint_mps2"),
              ("pid-mq", "setpoint_mps2")}
 
 
@@ -119,6 +119,7 @@ def default_table_path() -> Path:
 
 class _Passive:
     window = math.inf
+    fade = 0.0
 
     def start(self, st):
         pass
@@ -138,6 +139,7 @@ class _PidLaw:
         self.setpoint = float(c["setpoint_mps2"])
         self.window = (c["window_periods"] * model.period_q if c["window_periods"] > 0
                        else math.inf)
+        self.fade = float(c["handover_s"])
         self.pid = PID(c["kp"], c["ti"], c["td"], c["a"], lo, hi)
 
     def _error(self, st):
@@ -160,6 +162,7 @@ class _SmcLaw:
                                c["use_f5"], lo, hi)
         self.window = (c["window_periods"] * model.period_q if c["mode"] == "windowed"
                        else math.inf)
+        self.fade = float(c["handover_s"])
 
     def start(self, st):
         x = st.x
@@ -188,6 +191,7 @@ class ControlStack:
         self.est = StateEstimator(model.g, ce["crossover_hz"], ce["damping"])
         self.semi = actuator == "semi-active"
         self.fmax = float(cfg["active"]["force_max_N"])
+        self.f_susp_min = float(cfg["active"]["min_suspension_force_N"])
         self.valve = valve
         if self.semi:
             cs = cfg["semi_active"]
@@ -270,13 +274,26 @@ class ControlStack:
         else:
             d_nom = 0.0
             lo, hi = -self.fmax, self.fmax
+            # the suspension as a whole never pulls below f_susp_min: relieving ms beyond the
+            # passive force would throw the wheel off the tyre (a bounce)
+            mdl = self.model
+            f_pass = mdl.ks * self.stroke + (mdl.cs_compression if v > 0.0
+                                             else mdl.cs_extension) * v
+            floor = self.f_susp_min - f_pass
+            if floor > lo:
+                lo = floor if floor < hi else hi
         u = 0.0
         active = False
         if det.detected:
             tau = m.t - det.t_impact
-            if tau <= self.law.window:
+            win = self.law.window
+            if tau <= win:
                 active = True
                 u = self.law.force(self, m, tau, dt, lo, hi)
+            elif tau < win + self.law.fade:
+                # hand over to passive gradually: a force step would kick mq and the rebound
+                active = True
+                u = self.law.force(self, m, tau, dt, lo, hi) * (1.0 - (tau - win) / self.law.fade)
         it["window"] = active
         it["u_law"] = u
         if self.semi:
