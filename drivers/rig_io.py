@@ -60,6 +60,7 @@ class RigIO:
         self.latest_sample: SensorSample | None = None
         self.latest_valve_status: ValveStatus | None = None
         self.latest_rig_status: RigStatus | None = None
+        self.last_seen: dict[int, float] = {}    # frame ID -> bus timestamp of its last good frame
         self.incomplete = 0
         self.samples_received = 0
         self.error_frames = 0
@@ -105,6 +106,7 @@ class RigIO:
                 if r is None:
                     continue
             t = type(r)
+            self.last_seen[msg.arbitration_id] = msg.timestamp
             if t is SensorAcc:
                 self._pair(r.sample, r, None, msg.timestamp, res)
             elif t is SensorForceStroke:

@@ -178,3 +178,31 @@ def test_rig_command_roundtrip():
     fid, data = codec.encode(RigCommand(codec.CMD_RELEASE, 0.4), counter=3)
     r = codec.decode(fid, data)
     assert r.command == codec.CMD_RELEASE and r.drop_height == pytest.approx(0.4, abs=1.25e-4)
+
+
+from hypothesis import given, settings, strategies as st  # noqa: E402
+
+
+@settings(max_examples=300, deadline=None)
+@given(fid=st.integers(0, 0x7FF), data=st.binary(min_size=0, max_size=16))
+def test_property_decode_never_raises(fid, data):
+    r = Decoder().decode(fid, data)
+    assert isinstance(r, FrameError) or type(r) in {fl.cls for fl in LAYOUT.values()}
+
+
+finite_or_not = st.floats(allow_nan=True, allow_infinity=True)
+
+
+@settings(max_examples=300, deadline=None)
+@given(vals=st.tuples(*[finite_or_not] * 5))
+def test_property_sensor_encode_clamps_within_a_quantum(vals):
+    (ia, da), (ifs, dfs) = Encoder().sensor(SensorSample(0, *vals))
+    a, fs = codec.decode(ia, da), codec.decode(ifs, dfs)
+    got = (a.acc_mq, a.acc_ms, a.acc_mns, fs.force, fs.stroke)
+    quanta = (0.03, 0.03, 0.03, 0.625, 5e-6)
+    lims = ((-490.5, 490.5),) * 3 + ((-20000, 20000), (-0.01, 0.315))
+    for i, (v, g, q, (lo, hi)) in enumerate(zip(vals, got, quanta, lims)):
+        inside = lo <= v <= hi
+        assert bool(fs.clipped >> i & 1) == (not inside)
+        want = min(max(v, lo), hi) if v == v else min(max(0.0, lo), hi)
+        assert abs(g - want) <= q / 2 + 1e-9

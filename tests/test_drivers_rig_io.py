@@ -98,6 +98,7 @@ def test_bad_frames_counted_never_raise(pair):
     assert sorted(e.kind for e in res.errors) == ["counter", "crc", "dlc", "dlc", "unknown_id",
                                                   "unknown_id"]
     assert res.valve_status.spool == pytest.approx(0.4, abs=2.5e-4)
+    assert set(io.last_seen) == {fid, fid2}          # bad frames do not count as seen
     assert res.rig_status.state == codec.RIG_ARMED and res.rig_status.armed
     st = io.stats
     assert st["errors"] == {"dlc": 2, "crc": 1, "unknown_id": 2, "counter": 1}
