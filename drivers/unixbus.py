@@ -110,7 +110,13 @@ class UnixCanBus(can.BusABC):
         self._lep.register(self._listen.fileno(), select.EPOLLIN)
         self._in: dict[int, socket.socket] = {}        # fd -> accepted connection
         self._out: dict[str, socket.socket] = {}       # peer path -> connection
+        # frames read from peers, handed out by the same recv call
+        self._rx: collections.deque[can.Message] = collections.deque()
+        # local frames (own messages, simulated state changes): an eventfd makes the epoll fd
+        # (fileno()) readable while any is waiting
         self._pending: collections.deque[can.Message] = collections.deque()
+        self._efd = os.eventfd(0, os.EFD_NONBLOCK | os.EFD_CLOEXEC)
+        self._ep.register(self._efd, select.EPOLLIN)
         self._last_scan = 0.0
         self._state = CtrlState.ACTIVE
         self.tx_dropped = 0
@@ -177,7 +183,7 @@ class UnixCanBus(can.BusABC):
         self._broadcast(pkt)
         self.tx_count += 1
         if self._own:
-            self._pending.append(_unpack(pkt, time.time()))
+            self._push_local(_unpack(pkt, time.time()))
 
     def _broadcast(self, pkt: bytes, only=None) -> None:
         dead = []
@@ -197,14 +203,22 @@ class UnixCanBus(can.BusABC):
     def _recv_internal(self, timeout):
         deadline = None if timeout is None else time.monotonic() + timeout
         while True:
+            while self._rx:
+                m = self._rx.popleft()
+                if self._matches_filters(m):
+                    return m, True
             while self._pending:
                 m = self._pending.popleft()
+                if not self._pending:
+                    self._clear_local()
                 if self._matches_filters(m):
                     return m, True
             wait = -1 if deadline is None else max(0.0, deadline - time.monotonic())
             events = self._ep.poll(wait)
             got = False
             for fd, _ev in events:
+                if fd == self._efd:
+                    continue             # local frames: served from _pending above
                 if fd == self._listen.fileno():
                     self._accept()
                     self._scan()     # so that we can also send to the newcomer
@@ -213,22 +227,22 @@ class UnixCanBus(can.BusABC):
                 s = self._in.get(fd)
                 if s is None:
                     continue
-                # drain what this peer has queued (up to a bound): the loop's recv(0) calls are
-                # then served from the deque without a syscall each
-                for _ in range(64):
-                    try:
-                        pkt = s.recv(128, socket.MSG_DONTWAIT)
-                    except BlockingIOError:
-                        break
-                    except OSError:
-                        pkt = b""
-                    if not pkt:
-                        self._ep.unregister(fd)
-                        self._in.pop(fd).close()
-                        break
-                    got = True
-                    self._handle(pkt)
-            if self._pending:
+                # one packet per ready peer: what stays queued stays in the kernel, so that
+                # select() on fileno() keeps telling the truth
+                try:
+                    pkt = s.recv(128, socket.MSG_DONTWAIT)
+                except BlockingIOError:
+                    continue
+                except OSError:
+                    pkt = b""
+                if not pkt:
+                    self._ep.unregister(fd)
+                    self._in.pop(fd).close()
+                    continue
+                got = True
+                self._handle(pkt)
+                break                    # the other ready peers stay readable in epoll
+            if self._rx or self._pending:
                 continue
             if not got and deadline is not None and time.monotonic() >= deadline:
                 return None, True
@@ -254,7 +268,7 @@ class UnixCanBus(can.BusABC):
         if self._state == CtrlState.BUS_OFF:
             return
         self.rx_count += 1
-        self._pending.append(_unpack(pkt, time.time()))
+        self._rx.append(_unpack(pkt, time.time()))
 
     # ---------------------------------------------------------------- state
     @property
@@ -277,7 +291,18 @@ class UnixCanBus(can.BusABC):
         if new_state == self._state:
             return
         self._state = new_state
-        self._pending.append(error_frame_for_state(new_state, time.time()))
+        self._push_local(error_frame_for_state(new_state, time.time()))
+
+    def _push_local(self, m: can.Message) -> None:
+        if not self._pending:
+            os.eventfd_write(self._efd, 1)
+        self._pending.append(m)
+
+    def _clear_local(self) -> None:
+        try:
+            os.eventfd_read(self._efd)
+        except BlockingIOError:
+            pass
 
     def fileno(self) -> int:
         return self._ep.fileno()
@@ -292,6 +317,7 @@ class UnixCanBus(can.BusABC):
         self._in.clear()
         self._ep.close()
         self._lep.close()
+        os.close(self._efd)
         self._listen.close()
         try:
             os.unlink(self._path)

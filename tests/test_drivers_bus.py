@@ -155,6 +155,27 @@ def test_unixcan_recv_timeout_zero_is_nonblocking(ucan_dir):
         a.shutdown()
 
 
+def test_unixcan_fileno_is_selectable(ucan_dir):
+    import select
+    a = UnixCanBus("sel")
+    b = UnixCanBus("sel")
+    try:
+        assert select.select([b], [], [], 0)[0] == []
+        for i in range(3):
+            a.send(can.Message(arbitration_id=0x10 + i, data=[i], is_extended_id=False))
+        got = []
+        while select.select([b], [], [], 0.5)[0]:
+            got.append(b.recv(0).arbitration_id)
+        assert got == [0x10, 0x11, 0x12]
+        b.set_state("error-passive")              # a local error frame wakes select too
+        assert select.select([b], [], [], 0)[0] == [b]
+        assert b.recv(0).is_error_frame
+        assert select.select([b], [], [], 0)[0] == []
+    finally:
+        a.shutdown()
+        b.shutdown()
+
+
 def test_unixcan_full_peer_drops_instead_of_blocking(ucan_dir):
     a = UnixCanBus("full")
     b = UnixCanBus("full")
