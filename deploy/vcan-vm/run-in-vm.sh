@@ -108,6 +108,16 @@ fetch_kernel() {
   echo "$kver" >"$tmp/kver"
   extract_vmlinux "$tmp/root/boot/vmlinuz-$kver" "$tmp/vmlinux" \
     || echo "$prog: note: no vmlinux extracted, booting the bzImage (about 4 s slower)"
+  # Keep only the modules the guest loads (and modules.*): 470 MB -> a few MB. A changed module
+  # list finds its modules missing and fetches again (do_setup).
+  local moddir="$tmp/root/lib/modules/$kver" keepl m
+  keepl=$(module_order "$moddir") || { err "cannot resolve guest modules in $pkg"; return 1; }
+  mkdir -p "$tmp/keep" || return 1
+  while read -r m; do
+    mkdir -p "$tmp/keep/$(dirname "$m")" && mv "$moddir/$m" "$tmp/keep/$m" || return 1
+  done <<<"$keepl"
+  rm -rf "$moddir/kernel" "$tmp/root/usr" && mv "$tmp/keep/kernel" "$moddir/kernel" && rmdir -p "$tmp/keep" 2>/dev/null
+  [ -f "$tmp/vmlinux" ] && rm -f "$tmp/root/boot/vmlinuz-$kver"
   rm -rf "$dir" && mv "$tmp" "$dir" && touch "$dir/.complete"
 }
 
@@ -196,7 +206,7 @@ build_initramfs() {
     local m
     : >"$stage/modules.list"
     while read -r m; do
-      cp "$moddir/$m" "$stage/modules/" || { err "cannot copy module $m"; return 1; }
+      cp "$moddir/$m" "$stage/modules/" 2>/dev/null || { err "module $m is not in the cache"; rm -rf "$stage"; return 1; }
       basename "$m" >>"$stage/modules.list"
     done <<<"$order"
     # Uncompressed: unpacking is cheap, decompression under TCG is not.
@@ -221,7 +231,11 @@ do_setup() {
   fi
   [ -n "$pkg" ] || { err "cannot resolve the package linux-image-amd64 depends on (apt-cache depends; log: $cache/apt.log)"; return 1; }
   fetch_kernel "$pkg" || return 1
-  build_initramfs "$cache/kernel/$pkg" || return 1
+  if ! build_initramfs "$cache/kernel/$pkg"; then
+    echo "$prog: fetching $pkg again (the cached copy lacks what the initramfs needs)"
+    rm -f "$cache/kernel/$pkg/.complete"
+    fetch_kernel "$pkg" && build_initramfs "$cache/kernel/$pkg" || return 1
+  fi
   # Older kernels are of no further use.
   local d
   for d in "$cache/kernel"/*/; do
