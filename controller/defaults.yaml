@@ -15,6 +15,8 @@ estimator:
 active:
   force_max_N: 3000.0          # stated limit of the ideal active actuator (the plant's is 6 kN)
   min_suspension_force_N: 0.0  # passive + active force on ms never below this (-1e9: no floor)
+  relief_fraction: 0.75        # the force may relieve ms by at most this fraction of the nominal
+                               # damper force at the impact speed (low drops: no wheel hop)
 semi_active:
   valve_model: orifice         # orifice (the architecture's law) | table (measured CSV)
   table: ""                    # CSV for valve_model: table; "" = packaged controller/data/valve_table.csv

@@ -192,6 +192,7 @@ class ControlStack:
         self.semi = actuator == "semi-active"
         self.fmax = float(cfg["active"]["force_max_N"])
         self.f_susp_min = float(cfg["active"]["min_suspension_force_N"])
+        self.relief_fraction = float(cfg["active"]["relief_fraction"])
         self.valve = valve
         if self.semi:
             cs = cfg["semi_active"]
@@ -221,6 +222,7 @@ class ControlStack:
         if self.shaper is not None:
             self.shaper.reset()
         self.released = False
+        self.relief_max = math.inf
         self.x = (0.0,) * 6
         self.stroke = self.v_rel = 0.0
         for k in _INTERNAL_KEYS:
@@ -255,6 +257,8 @@ class ControlStack:
         det = self.det
         if not det.detected:
             if det.step(m.t, m.stroke - self.est.stroke0, m.acc_mns - self.est.bias_n, m.valid):
+                v_imp = -self.x[4] if self.x[4] < 0.0 else 0.0
+                self.relief_max = self.relief_fraction * self.model.cs_compression * v_imp
                 self.law.start(self)
                 it["impact"] = True
                 it["impact_time"] = det.t_impact
@@ -282,6 +286,10 @@ class ControlStack:
             floor = self.f_susp_min - f_pass
             if floor > lo:
                 lo = floor if floor < hi else hi
+            # relief bounded by a fraction of the nominal damper force at the impact speed:
+            # at low drops the full force_max would unload the wheel and make it hop
+            if -self.relief_max > lo:
+                lo = -self.relief_max if -self.relief_max < hi else hi
         u = 0.0
         active = False
         if det.detected:
