@@ -105,6 +105,7 @@ class PlantNode:
         self.ticks = 0
         self.sample = 0
         self.overruns = 0
+        self._late: list[float] = []       # real time: tick start minus its deadline (s)
         self.lockstep = False
         self._last_valid_cmd = 0.0
         self._vs_every = _cycle_ticks("VALVE_STATUS", self.rate_hz)
@@ -385,8 +386,13 @@ class PlantNode:
         t0 = time.perf_counter()
         next_t = t0
         while not stop.is_set():
-            if duration is not None and time.perf_counter() - t0 >= duration:
+            now = time.perf_counter()
+            if duration is not None and now - t0 >= duration:
                 break
+            late = now - next_t
+            self._late.append(late)
+            if len(self._late) > 100_000:
+                del self._late[:50_000]
             self.poll_bus()
             self.tick()
             next_t += self.dt
@@ -427,7 +433,16 @@ class PlantNode:
                 "released": self.released, "impact_time_s": tr.impact_time,
                 "watchdog_tripped": self.watchdog_tripped, "cmd_errors": self.cmd_errors,
                 "overruns": self.overruns, "tx_errors": self.tx_errors,
-                "rx_errors": dict(self.decoder.errors), "truth_metrics": self.truth_metrics()}
+                "rx_errors": dict(self.decoder.errors), "lateness_us": self.lateness_us(),
+                "truth_metrics": self.truth_metrics()}
+
+    def lateness_us(self) -> dict | None:
+        """Real-time mode: how late ticks started against their deadlines (p50/p99/max, us)."""
+        if not self._late:
+            return None
+        a = np.array(self._late) * 1e6
+        return {"n": int(a.size), "p50": float(np.percentile(a, 50)),
+                "p99": float(np.percentile(a, 99)), "max": float(a.max())}
 
 
 # ---------------------------------------------------------------------- CLI
