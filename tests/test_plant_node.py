@@ -281,3 +281,47 @@ def test_cli_bad_input_exit_2_one_line(args, err, capsys):
     assert main(args) == 2
     e = capsys.readouterr().err
     assert err in e and e.count("\n") == 1 and "Traceback" not in e
+
+
+def test_fault_hooks_reach_the_wire(buses):
+    node, io = _lockstep(buses, perfect_sensors=True)
+    _release(node, io)
+
+    def drop_fs_of_sample_5(msg, node):
+        if msg.arbitration_id == codec.ID_SENSOR_FS and node.sample == 5:
+            return None
+        return msg
+
+    def nan_stroke(reading, node):
+        return reading.__class__(**{**reading.__dict__, "stroke": float("nan")}) \
+            if node.sample == 8 else reading
+
+    node.tx_hooks.append(drop_fs_of_sample_5)
+    node.sensor_hooks.append(nan_stroke)
+    samples = _drive(node, io, 12)
+    assert [s.sample for s in samples] == [k for k in range(12) if k != 5]
+    assert io.incomplete == 1 and io.stats["errors"] == {"counter": 1}
+    s8 = next(s for s in samples if s.sample == 8)
+    assert s8.clipped == 0b10000 and s8.stroke == 0.0
+
+    def corrupt(msg, node):                     # rx side: every valve command mangled
+        if msg.arbitration_id == codec.ID_VALVE_CMD:
+            msg.data[3] ^= 0xFF
+        return msg
+
+    node.rx_hooks.append(corrupt)
+    _drive(node, io, 5, current=30.0, enable=True, mode=1)
+    assert node.cmd_errors == 5 and node.ticks == 17      # still a clock tick each
+
+
+def test_cli_fault_registry(monkeypatch, capsys):
+    from sim_plant import node as node_mod
+    seen = []
+    monkeypatch.setitem(node_mod.FAULTS, "probe",
+                        lambda node, t, arg: seen.append((type(node).__name__, t, arg)))
+    assert main(["--bus", "virtual:cli-fault", "--duration", "0.02",
+                 "--fault", "probe:fs@t=0.25"]) == 0
+    assert seen == [("PlantNode", 0.25, "fs")]
+    out = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert out["ticks"] > 0 and not out["released"]
+    assert main(["--bus", "virtual:cli-fault", "--fault", "probe@x=1"]) == 2
