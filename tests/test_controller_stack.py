@@ -186,3 +186,31 @@ def test_no_nan_and_no_out_of_limit_output_for_any_finite_input(name, actuator, 
             if c.enable and math.isfinite(v):
                 assert c.force_N * v >= 0.0                    # dissipative
                 assert abs(c.force_N) <= valve.f_closed(v) * (1 + 1e-12) + 1e-9
+
+
+def test_active_relief_is_bounded_by_the_nominal_damper_force_at_impact_speed():
+    s = _stack("pid-mq", "active", {"pid-mq": {"kp": 1e5}})  # a law that always saturates
+    s.tare(_rest())
+    s.release(0.0)
+    cmds = [s.step(m, T) for m in _drop_sequence(400)]
+    v_imp = G * s.internals["impact_time"]  # free-fall speed at the detected impact
+    bound = s.cfg["active"]["relief_fraction"] * MODEL.cs_compression * v_imp
+    assert bound < s.fmax  # this synthetic drop is a low one: the bound is what limits
+    assert min(c.force_N for c in cmds) >= -bound * 1.01  # v_imp estimated a sample later
+    assert min(c.force_N for c in cmds) < -0.9 * bound
+
+
+def test_handover_fades_the_force_to_zero():
+    s = _stack("smc", "active", {"smc": {"handover_s": 0.05}})
+    s.tare(_rest())
+    s.release(0.0)
+    seq = _drop_sequence(700)
+    cmds = [s.step(m, T) for m in seq]
+    end = s.internals["impact_time"] + MODEL.period_q
+    after = [(m.t, c.force_N) for c, m in zip(cmds, seq) if end < m.t]
+    assert any(f != 0.0 for t, f in after if t < end + 0.05)
+    assert all(f == 0.0 for t, f in after if t >= end + 0.05)
+    # the fade envelope: |u| no larger than the law's limit times the remaining fraction
+    for t, f in after:
+        if t < end + 0.05:
+            assert abs(f) <= s.fmax * (1 - (t - end) / 0.05) + 1e-6
