@@ -92,7 +92,6 @@ SCHEMA: dict = {
         "crc_errors_max": Spec(int, 2, lo=0, hi=1_000_000),
         "unknown_ids_max": Spec(int, 20, lo=0, hi=1_000_000),
         "overrun_budget": Spec(int, 5, lo=0, hi=1_000_000),  # late cycles allowed while controlling
-        "stroke_limit_m": Spec(float, 0.3, lo=0.0, hi=1.0, lo_open=True),
         "degraded_lvdt": Spec(bool, False),  # continue on the estimator if only the LVDT is lost
     },
     "log": {

@@ -74,15 +74,20 @@ class FixedRateLoop:
         self.period = 1.0 / self.rate_hz
         self.stats = LoopStats(rate_hz=self.rate_hz)
         self._stop = False
+        self.next_k = 0
 
     def stop(self) -> None:
         """Ask the loop to end after the current cycle (signal handlers use this)."""
         self._stop = True
 
-    def run(self, cycle: Callable[[CycleInfo], bool], max_cycles: int | None = None) -> LoopStats:
+    def run(self, cycle: Callable[[CycleInfo], bool], max_cycles: int | None = None,
+            k0: int = 0) -> LoopStats:
+        """`k0`: resume the deadline numbering after a pause (the first deadline is one period
+        from now either way); statistics accumulate over calls."""
         clock, period, st = self.clock, self.period, self.stats
-        t0 = clock.now() + period
-        k = 0
+        self._stop = False
+        k = k0
+        t0 = clock.now() + period - k0 * period
         prev_k = -1
         while not self._stop and (max_cycles is None or st.cycles < max_cycles):
             deadline = t0 + k * period
@@ -106,6 +111,7 @@ class FixedRateLoop:
                 st.overruns += 1
             prev_k = k
             k += 1
+            self.next_k = k
             if keep is False:
                 break
         return st

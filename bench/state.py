@@ -63,27 +63,32 @@ class FaultCode(str, Enum):
     OVERRUN_BUDGET = "too many late cycles while controlling"
     COMMAND_INVALID = "controller produced an invalid command"
     CONTROLLER_ERROR = "controller raised an error"
-    STROKE_LIMIT = "stroke beyond the rig's limit"
+    RIG_FAULT = "rig reports a fault or E-stop"
+    RIG_NOT_READY = "rig did not reach the expected state"
     PLANT_LOST = "no frames from the rig/plant"
 
 
 @dataclass(frozen=True)
 class Fault:
     code: FaultCode
-    t: float  # run time (s, 0 = release; negative before release)
+    t: float  # s since release, or since the run started when `before_release`
     channel: str = ""
     detail: str = ""
     cycle: int = -1
+    before_release: bool = False
 
     def message(self) -> str:
         """One operator line: what, which channel, when."""
         where = f" [{self.channel}]" if self.channel else ""
         extra = f": {self.detail}" if self.detail else ""
-        return f"FAULT {self.code.name}{where} at t={self.t:+.3f} s: {self.code.value}{extra}"
+        when = (f"{self.t:.3f} s into the run, before release" if self.before_release
+                else f"t={self.t:+.3f} s after release")
+        return f"FAULT {self.code.name}{where} at {when}: {self.code.value}{extra}"
 
     def as_dict(self) -> dict:
         return {"code": self.code.name, "t": self.t, "channel": self.channel,
-                "detail": self.detail, "cycle": self.cycle, "message": self.message()}
+                "detail": self.detail, "cycle": self.cycle,
+                "before_release": self.before_release, "message": self.message()}
 
 
 class TransitionError(RuntimeError):

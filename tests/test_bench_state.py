@@ -49,10 +49,12 @@ def test_fault_latches_from_any_state_and_disables_the_valve(at):
 
 
 def test_fault_message_is_one_line_with_what_where_when():
-    m = Fault(FaultCode.SENSOR_CRC, -0.05, channel="SENSOR_FS", detail="3 bad frames").message()
+    m = Fault(FaultCode.SENSOR_CRC, 0.05, channel="SENSOR_FS", detail="3 bad frames").message()
     assert "\n" not in m
-    assert m.startswith("FAULT SENSOR_CRC [SENSOR_FS] at t=-0.050 s")
+    assert m.startswith("FAULT SENSOR_CRC [SENSOR_FS] at t=+0.050 s after release")
     assert "3 bad frames" in m
+    m = Fault(FaultCode.TARE, 0.2, before_release=True).message()
+    assert "0.200 s into the run, before release" in m
 
 
 def test_fault_cannot_be_entered_by_to():

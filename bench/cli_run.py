@@ -1,0 +1,273 @@
+"""bench-run: one drop test on the rig or the simulated plant.
+
+    bench-run --drop 0.4 [--controller passive|pid-ms|pid-mq|smc] [--actuator semi-active|active]
+              [--config FILE] [--lockstep] [--rate HZ] [--out DIR] [--json] [--yes]
+              [--baseline LOG]
+
+Writes one run folder (log.mcap, plot.png, summary.json), prints a summary (or one JSON object with
+--json). Bad arguments or config: one line on stderr, exit code 2. A fault during the run: the
+valve goes fail-safe, the log is kept, exit code 1. Ctrl-C / SIGTERM: fail-safe, log closed,
+exit code 130 / 143.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import signal
+import sys
+import time
+from pathlib import Path
+
+from .config import MAX_DROP_M, ConfigError, load_config
+
+CONTROLLERS = ("passive", "pid-ms", "pid-mq", "smc")
+ACTUATORS = ("semi-active", "active")
+
+
+class UsageError(Exception):
+    pass
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message):
+        raise UsageError(message)
+
+
+def _number(name, lo=None, lo_open=True):
+    def conv(text):
+        try:
+            v = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{name}: expected a number, got {text!r}") from None
+        if not math.isfinite(v) or (lo is not None and (v <= lo if lo_open else v < lo)):
+            raise argparse.ArgumentTypeError(f"{name}: must be {'>' if lo_open else '>='} {lo}, "
+                                             f"got {text!r}")
+        return v
+    return conv
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = _Parser(prog="bench-run", description="One drop test (rig or simulated plant).")
+    p.add_argument("--drop", type=_number("--drop", 0.0), required=True, metavar="M",
+                   help=f"drop height in m, up to the rig's limit ({MAX_DROP_M} m)")
+    p.add_argument("--controller", choices=CONTROLLERS, default=None,
+                   help="control law (default: the config's run.controller)")
+    p.add_argument("--actuator", choices=ACTUATORS, default=None,
+                   help="semi-active valve (the rig) or ideal active force (simulation only)")
+    p.add_argument("--config", metavar="FILE", help="bench YAML (default: bench/default.yaml)")
+    p.add_argument("--lockstep", action="store_true",
+                   help="simulated time, in-process plant: deterministic")
+    p.add_argument("--rate", type=_number("--rate", 0.0), metavar="HZ", help="loop rate")
+    p.add_argument("--out", metavar="DIR",
+                   help="run folder (default: <run.out_dir>/<UTC timestamp>-<controller>)")
+    p.add_argument("--json", action="store_true", help="print the summary as one JSON object")
+    p.add_argument("--yes", action="store_true", help="do not ask before release (real rig)")
+    p.add_argument("--baseline", metavar="LOG", help="a previous run's log.mcap to compare with")
+    return p
+
+
+def _status_writer(enabled: bool):
+    tty = sys.stderr.isatty()
+    last = {"state": None}
+
+    def status(line, final=False):
+        if not enabled:
+            return
+        if line is None:
+            if tty:
+                sys.stderr.write("\n")
+            return
+        if final:
+            sys.stderr.write(("\n" if tty else "") + line + "\n")
+            return
+        if tty:
+            sys.stderr.write("\r" + line[:160].ljust(100))
+            sys.stderr.flush()
+        else:  # a log file gets one line per state change, not a stream of carriage returns
+            state = line.split(" ", 1)[0]
+            if state != last["state"]:
+                last["state"] = state
+                sys.stderr.write(line + "\n")
+    return status
+
+
+def _baseline_peak(path: str) -> float:
+    from .mcap_log import LogError
+    from .replay import load_run
+    try:
+        run = load_run(path)
+    except LogError as e:
+        raise UsageError(f"--baseline: {e}") from None
+    peak = run.metrics.get("first_peak_mq_mps2")
+    if peak is None:
+        raise UsageError(f"--baseline {path}: the run has no first peak (no impact logged)")
+    return peak
+
+
+def _fmt(v, unit="", spec=".4g"):
+    return "n/a" if v is None else f"{v:{spec}}{unit}"
+
+
+def _print_summary(s: dict) -> None:
+    m = s
+    g = 9.80665
+    h = m["drop_height_m"]
+    v_ff = math.sqrt(2 * g * h)
+    print(f"run          {s['run_dir']}  ({s['controller']}, {s['actuator']}, "
+          f"{'lockstep' if s['lockstep'] else 'real time'}, {s['outcome']})")
+    print(f"drop         {h:g} m: free fall to impact {math.sqrt(2 * h / g):.4f} s at "
+          f"{v_ff:.3f} m/s (sqrt(2gh))")
+    print(f"impact       t = {_fmt(m['impact_time_s'], ' s', '.4f')}, speed "
+          f"{_fmt(m['impact_speed_mps'], ' m/s', '.3f')}")
+    line = f"first peak   {_fmt(m['first_peak_mq_mps2'], ' m/s^2', '.2f')} (mq, kinematic)"
+    if s.get("reduction_vs_baseline_pct") is not None:
+        line += (f", {s['reduction_vs_baseline_pct']:+.1f} % reduction vs baseline "
+                 f"{s['baseline_first_peak_mq_mps2']:.2f}")
+    print(line)
+    print(f"max stroke   {_fmt(m['max_stroke_m'], ' m', '.4f')}   bounce "
+          f"{_fmt(m['bounce'], '', '')}   peak damper force "
+          f"{_fmt(m['peak_suspension_force_N'], ' N', '.0f')}")
+    tm = s.get("truth")
+    if tm:
+        print(f"plant truth  first peak {_fmt(tm.get('first_peak_mq_mps2'), ' m/s^2', '.2f')}, "
+              f"impact {_fmt(tm.get('impact_time_s'), ' s', '.4f')} at "
+              f"{_fmt(tm.get('impact_speed_mps'), ' m/s', '.3f')}, bounce "
+              f"{_fmt(tm.get('bounce'), '', '')}, max stroke "
+              f"{_fmt(tm.get('max_stroke_m'), ' m', '.4f')}")
+    lp = s["loop"]
+    print(f"loop         {lp['rate_hz']:g} Hz, {lp['cycles']} cycles, {lp['missed']} missed; "
+          f"lateness p50/p99/max {_fmt(lp['lateness_p50_us'], '', '.0f')}/"
+          f"{_fmt(lp['lateness_p99_us'], '', '.0f')}/{_fmt(lp['lateness_max_us'], '', '.0f')} us; "
+          f"compute p50/p99 {_fmt(lp['compute_p50_us'], '', '.0f')}/"
+          f"{_fmt(lp['compute_p99_us'], '', '.0f')} us")
+    print(f"log          {s['log']} ({s['log_records']} records, {s['log_dropped']} dropped)")
+    for f in s["faults"]:
+        print(f["message"])
+    for w in s["warnings"]:
+        print(f"warning: {w}")
+
+
+def _run(argv) -> int:
+    a = build_parser().parse_args(argv)
+    cfg = load_config(a.config)
+    if a.drop > cfg["preflight"]["max_drop_m"]:
+        raise UsageError(f"--drop {a.drop:g}: above the rig's limit of "
+                         f"{cfg['preflight']['max_drop_m']:g} m")
+    controller = a.controller or cfg["run"]["controller"]
+    actuator = a.actuator or cfg["run"]["actuator"]
+    if actuator == "active" and cfg["plant"] is None:
+        raise UsageError("--actuator active: the ideal active actuator exists only in simulation")
+    lockstep = a.lockstep or cfg["loop"]["lockstep"]
+    rate = a.rate or cfg["loop"]["rate_hz"]
+    if not 50 <= rate <= 10_000:
+        raise UsageError(f"--rate {rate:g}: outside 50..10000 Hz")
+    baseline = _baseline_peak(a.baseline) if a.baseline else None
+    from sim_plant.rig import RigError, load_rig
+    rig = load_rig(cfg["rig"] or (cfg["plant"] or {}).get("rig"))
+    if a.drop > rig.drop_max:
+        raise UsageError(f"--drop {a.drop:g}: above the rig's limit of {rig.drop_max:g} m "
+                         f"({rig.source}: limits.drop_max)")
+    stamp = time.strftime("%Y%m%dT%H%M%SZ", time.gmtime())
+    out = Path(a.out) if a.out else Path(cfg["run"]["out_dir"]) / f"{stamp}-{controller}"
+    if a.out is None and out.exists():
+        out = out.with_name(f"{out.name}-{os.getpid()}")
+    confirm = None
+    if cfg["run"]["confirm_arm"] and not a.yes:
+        if not sys.stdin.isatty():
+            raise UsageError("the lab config asks before release: run it on a terminal or pass "
+                             "--yes")
+
+        def confirm(prompt):
+            sys.stderr.write("\n")
+            try:
+                return input(prompt).strip().lower() in ("y", "yes")
+            except EOFError:
+                return False
+
+    from .run import DropRun, RunError
+    status = _status_writer(not a.json)
+    run = DropRun(cfg, a.drop, controller, actuator, out, lockstep=lockstep, rate_hz=rate,
+                  confirm=confirm, status=status)
+
+    def on_signal(signum, frame):
+        run.interrupt(signal.Signals(signum).name)
+
+    old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        res = run.execute()
+    except RunError as e:
+        print(f"bench-run: error: {e}", file=sys.stderr)
+        return 1
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h)
+    summary = build_summary(res, run, controller, actuator, lockstep, baseline)
+    (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+    try:
+        from .report import plot_runs
+        plot_runs([summary_trace(res, run)], str(out / "plot.png"))
+    except Exception as e:  # a plot failure must not hide the run's result
+        summary["warnings"].append(f"plot not written: {e}")
+    if a.json:
+        print(json.dumps(summary))
+    else:
+        _print_summary(summary)
+    if res.interrupted:
+        print(f"bench-run: interrupted by {res.interrupted}: valve set to fail-safe, log closed: "
+              f"{res.log_path}", file=sys.stderr)
+        return 128 + int(signal.Signals[res.interrupted])
+    return 1 if res.faults else 0
+
+
+def summary_trace(res, run) -> dict:
+    rest = getattr(run, "rest", None) or {"acc_mq": 9.80665}
+    tr = res.traces
+    return {"label": f"{run.controller} ({run.actuator})", "t": tr["t"],
+            "acc_mq": tr["acc_mq"] - rest["acc_mq"], "stroke": tr["stroke"],
+            "force": tr["force"], "current": tr["current"],
+            "impact_time_s": res.metrics.get("impact_time_s"), "f_q": run.rig.f_q}
+
+
+def build_summary(res, run, controller, actuator, lockstep, baseline) -> dict:
+    s = dict(res.metrics)
+    if baseline is not None and s.get("first_peak_mq_mps2") is not None:
+        s["baseline_first_peak_mq_mps2"] = baseline
+        s["reduction_vs_baseline_pct"] = 100.0 * (1.0 - s["first_peak_mq_mps2"] / baseline)
+    s.update({
+        "controller": controller, "actuator": actuator, "lockstep": lockstep,
+        "rate_hz": run.rate_hz, "rig": str(run.rig.source or run.rig.name), "f_q_hz": run.rig.f_q,
+        "free_fall_speed_mps": math.sqrt(2 * run.rig.g * run.drop),
+        "outcome": res.outcome if hasattr(res, "outcome") else res.state,
+        "loop": res.loop, "faults": res.faults, "warnings": res.warnings,
+        "run_dir": str(res.out_dir), "log": str(res.log_path),
+        "log_records": run.log.written if run.log else 0,
+        "log_dropped": run.log.dropped if run.log else 0,
+        "truth": (getattr(run, "_truth", None) or {}).get("truth_metrics"),
+        "rig_io": res.rig_io,
+    })
+    return s
+
+
+def main(argv=None) -> int:
+    from drivers.bus import BusConfigError
+    from drivers.calibration import CalibrationError
+    from sim_plant.rig import RigError
+    from controller.registry import ConfigError as ControllerConfigError
+    from .mcap_log import LogError
+    try:
+        return _run(sys.argv[1:] if argv is None else argv)
+    except UsageError as e:
+        print(f"bench-run: error: {e}", file=sys.stderr)
+        return 2
+    except (ConfigError, RigError, CalibrationError, BusConfigError, LogError) as e:
+        print(f"bench-run: error: {str(e).splitlines()[0]}", file=sys.stderr)
+        return 2
+    except ControllerConfigError as e:
+        print(f"bench-run: error: {str(e).splitlines()[0]}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

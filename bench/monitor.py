@@ -1,0 +1,112 @@
+"""Health monitor: turns what a poll saw (frames, errors, bus state, timing) into named faults.
+
+Called once per loop cycle with the poll result and the cycle's raw frames; returns the faults
+found this cycle (the run latches the first one and sends the fail-safe command in the same cycle).
+Thresholds come from the `faults:` section of the bench config.
+"""
+from __future__ import annotations
+
+import math
+
+from drivers import codec
+from drivers.canerr import CtrlState
+
+from .state import Fault, FaultCode
+
+_NAME = {codec.ID_SENSOR_ACC: "SENSOR_ACC", codec.ID_SENSOR_FS: "SENSOR_FS",
+         codec.ID_VALVE_STATUS: "VALVE_STATUS", codec.ID_RIG_STATUS: "RIG_STATUS"}
+_SENSOR_IDS = (codec.ID_SENSOR_ACC, codec.ID_SENSOR_FS)
+_VALVE_SILENT_PERIODS = 5  # VALVE_STATUS cycle times without one -> silent
+_RIG_FAULT_STATES = (codec.RIG_FAULT, codec.RIG_ESTOP)
+
+
+class Monitor:
+    def __init__(self, fcfg: dict, loop_rate_hz: float, sample_rate_hz: float):
+        self.cfg = fcfg
+        period = 1.0 / loop_rate_hz
+        # Silent: no frame for `sensor_timeout_cycles` loop periods, and never less than two
+        # sample periods (a loop faster than the sensors sees empty cycles normally).
+        self.sensor_timeout_s = max(fcfg["sensor_timeout_cycles"] * period, 2.0 / sample_rate_hz)
+        vs = (codec.LAYOUT["VALVE_STATUS"].cycle_time_ms or 10) * 1e-3
+        self.valve_timeout_s = _VALVE_SILENT_PERIODS * vs
+        self.last_seen: dict[int, float] = {}
+        self.errors: dict[str, int] = {"crc": 0, "dlc": 0, "counter": 0, "unknown_id": 0,
+                                       "range": 0}
+        self.stale_run: dict[int, int] = {}
+        self.late_in_control = 0
+        self.started_at: float | None = None
+        self.armed = False  # silence checks only once every channel has been seen once
+
+    def check(self, now: float, t_run: float, res, frames, cycle: int, controlling: bool,
+              info=None, released: bool = True) -> list[Fault]:
+        c = self.cfg
+        out: list[Fault] = []
+        if self.started_at is None:
+            self.started_at = now
+
+        def fault(code, channel="", detail=""):
+            out.append(Fault(code, t_run, channel, detail, cycle, not released))
+
+        for m in frames:
+            if not m.is_error_frame:
+                self.last_seen[m.arbitration_id] = now
+        # bus state
+        if res.bus_state is CtrlState.BUS_OFF:
+            fault(FaultCode.BUS_OFF, "bus")
+        elif res.bus_state is CtrlState.PASSIVE:
+            fault(FaultCode.BUS_ERROR_PASSIVE, "bus")
+        # frame errors
+        for e in res.errors:
+            kind = e.kind
+            self.errors[kind] = self.errors.get(kind, 0) + 1
+            ch = _NAME.get(e.frame_id, f"0x{e.frame_id:03X}")
+            if kind == "crc" and self.errors["crc"] > c["crc_errors_max"]:
+                fault(FaultCode.SENSOR_CRC, ch, f"{self.errors['crc']} CRC errors")
+            elif kind == "dlc" and e.frame_id in _NAME:
+                fault(FaultCode.SENSOR_DLC, ch, e.detail)
+            elif kind == "range":
+                fault(FaultCode.SENSOR_RANGE, ch, e.detail)
+            elif kind == "unknown_id" and self.errors["unknown_id"] > c["unknown_ids_max"]:
+                fault(FaultCode.UNKNOWN_IDS, ch, f"{self.errors['unknown_id']} unknown frames")
+            elif kind == "counter" and e.frame_id in _SENSOR_IDS:
+                if e.frame is None:  # repeated counter: stale data
+                    n = self.stale_run[e.frame_id] = self.stale_run.get(e.frame_id, 0) + 1
+                    if n >= c["stale_cycles"]:
+                        fault(FaultCode.SENSOR_STALE, ch, f"counter repeated {n} times")
+                    continue
+                fault(FaultCode.SENSOR_COUNTER, ch, e.detail)
+        for fid in _SENSOR_IDS:
+            if fid in self.last_seen and not any(
+                    e.kind == "counter" and e.frame is None and e.frame_id == fid
+                    for e in res.errors):
+                self.stale_run[fid] = 0
+        for s in res.samples:
+            vals = (s.acc_mq, s.acc_ms, s.acc_mns, s.force, s.stroke)
+            if not all(math.isfinite(v) for v in vals):
+                fault(FaultCode.SENSOR_RANGE, "sensors", "non-finite calibrated value")
+                break
+        # silence (only once a channel has been heard: preflight reports never-seen channels)
+        for fid in _SENSOR_IDS:
+            last = self.last_seen.get(fid)
+            if last is not None and now - last > self.sensor_timeout_s:
+                fault(FaultCode.SENSOR_SILENT, _NAME[fid],
+                      f"no frame for {1e3 * (now - last):.1f} ms")
+        last = self.last_seen.get(codec.ID_VALVE_STATUS)
+        if last is not None and now - last > self.valve_timeout_s:
+            fault(FaultCode.VALVE_SILENT, "VALVE_STATUS",
+                  f"no status for {1e3 * (now - last):.0f} ms")
+        vs = res.valve_status
+        if vs is not None and (vs.faults or vs.watchdog):
+            fault(FaultCode.VALVE_FAULT, "VALVE_STATUS",
+                  f"fault bits 0x{vs.faults:02X}{' watchdog' if vs.watchdog else ''}")
+        rs = res.rig_status
+        if rs is not None and (rs.state in _RIG_FAULT_STATES or rs.estop):
+            fault(FaultCode.RIG_FAULT, "RIG_STATUS",
+                  f"rig state {rs.state}, fault code {rs.fault_code}")
+        # timing while controlling
+        if controlling and info is not None and info.skipped:
+            self.late_in_control += info.skipped
+            if self.late_in_control > c["overrun_budget"]:
+                fault(FaultCode.OVERRUN_BUDGET, "loop",
+                      f"{self.late_in_control} missed cycles (budget {c['overrun_budget']})")
+        return out
