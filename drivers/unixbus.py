@@ -97,12 +97,20 @@ class UnixCanBus(can.BusABC):
                 f"unixcan: socket path {self._path} is longer than 107 bytes; "
                 "set DROPBENCH_UNIXCAN_DIR to a shorter directory")
         self._listen = socket.socket(socket.AF_UNIX, socket.SOCK_SEQPACKET)
+        # bind under a name scans ignore, listen, then rename into place: a peer never finds a
+        # socket that is not listening yet (it would take it for a dead node's and remove it)
+        tmp = self._path[:-len(".sock")] + ".new"
         try:
-            self._listen.bind(self._path)
+            self._listen.bind(tmp)
+            self._listen.listen(64)
+            os.rename(tmp, self._path)
         except OSError as e:
             self._listen.close()
+            try:
+                os.unlink(tmp)
+            except OSError:
+                pass
             raise can.CanInitializationError(f"unixcan: cannot bind {self._path}: {e}") from e
-        self._listen.listen(64)
         self._listen.setblocking(False)
         self._ep = select.epoll()
         self._ep.register(self._listen.fileno(), select.EPOLLIN)

@@ -155,6 +155,32 @@ def test_unixcan_recv_timeout_zero_is_nonblocking(ucan_dir):
         a.shutdown()
 
 
+def test_unixcan_full_mesh_of_nodes_started_together(ucan_dir):
+    import threading
+    buses = [None] * 6
+    go = threading.Barrier(6)
+
+    def start(i):
+        go.wait()
+        buses[i] = UnixCanBus("mesh", node=f"n{i}")
+
+    th = [threading.Thread(target=start, args=(i,)) for i in range(6)]
+    for t in th:
+        t.start()
+    for t in th:
+        t.join()
+    try:
+        for i, b in enumerate(buses):
+            b.send(can.Message(arbitration_id=0x100 + i, data=[i], is_extended_id=False))
+        for i, b in enumerate(buses):
+            got = sorted(m.arbitration_id for m in _recv_all(b, timeout=1.0, n=5))
+            assert got == [0x100 + j for j in range(6) if j != i], i
+        assert len(os.listdir(os.path.join(ucan_dir, "mesh"))) == 6
+    finally:
+        for b in buses:
+            b.shutdown()
+
+
 def test_unixcan_fileno_is_selectable(ucan_dir):
     import select
     a = UnixCanBus("sel")
