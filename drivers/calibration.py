@@ -81,9 +81,12 @@ class Calibration:
                             raw=s.raw if s.raw is not None else s)
 
     def tare(self, samples: Iterable[SensorSample], channels: Iterable[str] = CHANNELS,
-             rest: Mapping[str, float] = REST_VALUES) -> "Calibration":
+             rest: Mapping[str, float] | None = None, g: float = G) -> "Calibration":
         """New calibration whose tare makes the mean of `samples` (raw, taken at rest) read
-        `rest[ch]` on each of `channels`."""
+        `rest[ch]` on each of `channels` (default: `g` on the accelerometers, 0 N, 0 m; pass the
+        rig's g, the simulated plant uses 9.81)."""
+        if rest is None:
+            rest = {**REST_VALUES, "acc_mq": g, "acc_ms": g, "acc_mns": g}
         raws = [s.raw if s.raw is not None else s for s in samples]
         if not raws:
             raise CalibrationError(f"{self.source}: tare needs at least one sample at rest")

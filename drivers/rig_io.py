@@ -161,6 +161,14 @@ class RigIO:
                 del pending[j]
                 self.incomplete += 1
 
+    def tare(self, samples, channels=("acc_mq", "acc_ms", "acc_mns", "force", "stroke"),
+             g: float = 9.80665):
+        """Tare at rest: from now on `samples` (taken held at rest) read +g / 0 N / 0 m."""
+        from drivers.calibration import Calibration
+        base = self.calibration or Calibration.identity()
+        self.calibration = base.tare(samples, channels, g=g)
+        return self.calibration
+
     # ---------------------------------------------------------------- tx
     def _send(self, fid: int, data: bytes) -> bool:
         try:

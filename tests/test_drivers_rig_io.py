@@ -6,7 +6,7 @@ import can
 import pytest
 
 from drivers import codec
-from drivers.calibration import from_mapping, CHANNELS
+from drivers.calibration import CHANNELS, from_mapping
 from drivers.codec import Encoder, SensorSample, RigStatus, ValveStatus
 from drivers.rig_io import RigIO
 from drivers.unixbus import UnixCanBus
@@ -77,6 +77,24 @@ def test_calibration_applied_raw_kept(pair):
         _send(rig, *fr)
     s = io.poll().latest
     assert s.force == 205.0 and s.raw.force == 100.0 and s.acc_mq == s.raw.acc_mq
+
+
+def test_tare_at_rest_through_rigio(pair):
+    rig, loop = pair
+    io = RigIO(loop)
+    enc = Encoder()
+    for k in range(50):                       # held at rest, with sensor biases
+        for fr in enc.sensor(SensorSample(k, 9.9, 9.7, 9.86, 14.0, 0.002)):
+            _send(rig, *fr)
+    rest = io.poll().samples
+    g = 9.81                                  # the simulated rig's gravity
+    io.tare(rest, g=g)
+    for fr in enc.sensor(SensorSample(50, 9.9, 9.7, 9.86, 14.0 + 100.0, 0.052)):
+        _send(rig, *fr)
+    s = io.poll().latest
+    assert (s.acc_mq, s.acc_ms, s.acc_mns) == pytest.approx((g, g, g), abs=1e-9)
+    assert s.force == pytest.approx(100.0, abs=1e-6) and s.stroke == pytest.approx(0.05, abs=1e-6)
+    assert s.raw.force == pytest.approx(114.0, abs=0.32)
 
 
 def test_bad_frames_counted_never_raise(pair):
