@@ -13,7 +13,6 @@ delivers the (CRC-valid) frame; a repeated (stale) frame is dropped.
 """
 from __future__ import annotations
 
-import collections
 import math
 from dataclasses import dataclass, field
 

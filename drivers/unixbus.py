@@ -28,7 +28,6 @@ Base directory: $DROPBENCH_UNIXCAN_DIR, else $XDG_RUNTIME_DIR/dropbench-unixcan,
 from __future__ import annotations
 
 import collections
-import errno
 import os
 import re
 import select
