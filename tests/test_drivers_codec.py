@@ -1,5 +1,6 @@
 """The wire format: DBC loads cleanly, the fast codec equals cantools, bad frames are classified."""
 import random
+import re
 import subprocess
 import sys
 import warnings
@@ -206,3 +207,26 @@ def test_property_sensor_encode_clamps_within_a_quantum(vals):
         assert bool(fs.clipped >> i & 1) == (not inside)
         want = min(max(v, lo), hi) if v == v else min(max(0.0, lo), hi)
         assert abs(g - want) <= q / 2 + 1e-9
+
+
+def test_candump_lines_decode_with_the_cantools_cli():
+    # what `candump -L vcan0 | cantools decode dropbench.dbc` shows the lab (the SocketCAN tier
+    # runs the real candump; here the log lines are written by hand)
+    enc = Encoder()
+    frames = list(enc.sensor(SensorSample(9, 0.0, 9.81, -12.3, 1500.0, 0.123)))
+    frames.append(enc.encode(ValveCommandFrame(22.5, True, 1)))
+    log = "".join(f"(1.000000) vcan0 {fid:03X}#{data.hex().upper()}\n" for fid, data in frames)
+    out = subprocess.run([sys.executable, "-m", "cantools", "decode", "--single-line",
+                          str(DBC_PATH)], input=log, capture_output=True, text=True)
+    assert out.returncode == 0, out.stderr
+    lines = out.stdout.splitlines()
+
+    def val(line, sig):
+        return float(re.search(rf"\b{sig}: ([-0-9.e]+)", line).group(1))
+
+    assert "SENSOR_ACC(" in lines[0] and val(lines[0], "Sample") == 9
+    assert val(lines[0], "AccMns") == pytest.approx(-12.3, abs=0.015)
+    assert "SENSOR_FS(" in lines[1] and val(lines[1], "Stroke") == pytest.approx(0.123, abs=2.5e-6)
+    assert val(lines[1], "Force") == pytest.approx(1500.0, abs=0.32)
+    assert "VALVE_CMD(" in lines[2] and val(lines[2], "Current") == pytest.approx(22.5)
+    assert "SEMI_ACTIVE" in lines[2]
