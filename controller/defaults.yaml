@@ -25,15 +25,15 @@ semi_active:
   compensate_hysteresis: true
 pid-ms:                        # tuned for its own objective: min |acc ms| over the first period
   kp: 80.0                     # N per m/s^2 of error
-  ti: 0.1                      # s (.inf: no integral)
+  ti: 0.05                     # s (.inf: no integral)
   td: 0.0                      # s
   a: 0.1                       # derivative filter: Td p / (a Td p + 1)
   setpoint_mps2: 0.0           # desired kinematic acceleration of the fed-back mass
   window_periods: 1.0          # on for this many proper periods of mq from impact; 0: always
   handover_s: 0.0              # after the window, fade the force to passive over this time
 pid-mq:                        # tuned for min first peak of acc mq
-  kp: 160.0
-  ti: 0.1
+  kp: 240.0
+  ti: 0.3
   td: 0.04
   a: 0.1
   setpoint_mps2: 0.0
