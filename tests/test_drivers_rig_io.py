@@ -169,3 +169,48 @@ def test_bus_off_surfaced_and_send_fails_softly(monkeypatch):
         loop_bus.shutdown()
         rig_bus.shutdown()
         shutil.rmtree(d, ignore_errors=True)
+
+
+class _ListBus:
+    """Just enough of a bus for RigIO: frames queued by the test."""
+
+    def __init__(self, frames):
+        self.q = list(frames)[::-1]
+
+    def recv(self, timeout=None):
+        return self.q.pop() if self.q else None
+
+    def send(self, msg, timeout=None):
+        pass
+
+
+from hypothesis import given, settings, strategies as st  # noqa: E402
+
+
+@settings(max_examples=150, deadline=None)
+@given(n=st.integers(1, 300), lost=st.sets(st.integers(0, 599), max_size=60),
+       garbage=st.sets(st.integers(0, 599), max_size=20))
+def test_property_pairing_never_mixes_samples(n, lost, garbage):
+    enc = Encoder()
+    frames = []
+    for k in range(n):
+        # channels encode k so that a wrong pairing is visible: acc_mq*10 == force/0.625*0.3
+        for j, (fid, data) in enumerate(enc.sensor(SensorSample(k, (k % 1000) * 0.03, 0, 0,
+                                                                (k % 1000) * 0.625, 0.0))):
+            i = 2 * k + j
+            if i in lost:
+                continue
+            if i in garbage:
+                data = bytes([data[0] ^ 0x5A]) + data[1:]
+            frames.append(can.Message(arbitration_id=fid, data=data, is_extended_id=False))
+    io = RigIO(_ListBus(frames))
+    out = io.poll().samples
+    delivered = [k for k in range(n) if not ({2 * k, 2 * k + 1} & (lost | garbage))]
+    assert len(out) == len(delivered)
+    for s, k in zip(out, delivered):
+        assert s.sample == k % codec.SAMPLE_MODULO
+        assert round(s.acc_mq / 0.03) == round(s.force / 0.625) == k % 1000
+    # the unwrapped index is right as long as no gap reaches half the counter range
+    gaps = [b - a for a, b in zip(delivered, delivered[1:])]
+    if delivered and all(g < codec.SAMPLE_MODULO // 2 for g in gaps):
+        assert [s.index - out[0].index for s in out] == [k - delivered[0] for k in delivered]
