@@ -64,7 +64,7 @@ def design_trajectory(v0: float, a0: float, travel: float, ramp: float) -> tuple
     lo, hi = 1e-3, 1e4
     if dist(hi) > travel:
         return hi, _stop_time(v0, a0, hi, ramp)
-    for _ in range(80):
+    for _ in range(40):  # geometric bisection: (1e7)^(2^-40) - 1 ~ 1e-11 relative
         mid = math.sqrt(lo * hi)
         if dist(mid) > travel:
             lo = mid
