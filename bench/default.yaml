@@ -35,8 +35,10 @@ preflight:
   window_s: 0.2
   max_drop_m: 0.76
 faults:
-  sensor_timeout_cycles: 3
-  overrun_budget: 5
+  # The simulated plant is a Python process sharing 2 cores with the loop (and whatever else runs):
+  # it can stall for a few ms. 10 ms of silence is a fault here; the lab config keeps 3 cycles.
+  sensor_timeout_cycles: 10
+  overrun_budget: 25   # missed cycles allowed while controlling (lab: 5), same reason
 log:
   queue_size: 50000
   flush_ms: 50

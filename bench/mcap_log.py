@@ -106,13 +106,27 @@ class McapLog:
         self._thread.start()
 
     # --- loop side (never blocks) ---------------------------------------------------------
-    def log(self, topic: str, t_s: float, obj: dict) -> bool:
-        """Queue one record at run time `t_s` (s since the log's t0). False if dropped."""
+    def log(self, topic: str, t_s: float, obj) -> bool:
+        """Queue one record at time `t_s` (s since the log's t0). False if dropped.
+
+        `obj` is a dict, or a `(fn, arg)` pair the writer thread turns into one (`fn(arg)`), so
+        the loop does not pay for the conversion."""
         try:
-            self._q.put_nowait((topic, t_s, obj))
+            self._q.put_nowait(((topic, t_s, obj),))
             return True
         except queue.Full:
             self.dropped += 1
+            return False
+
+    def log_many(self, records: list) -> bool:
+        """Queue a cycle's records `[(topic, t_s, obj), ...]` in one go (one lock, one slot)."""
+        if not records:
+            return True
+        try:
+            self._q.put_nowait(records)
+            return True
+        except queue.Full:
+            self.dropped += len(records)
             return False
 
     # --- writer thread ----------------------------------------------------------------------
@@ -129,8 +143,9 @@ class McapLog:
             if self.error is not None:
                 continue  # keep draining so the loop never sees a full queue because of us
             try:
-                if item:
-                    topic, t_s, obj = item
+                for topic, t_s, obj in item:
+                    if type(obj) is tuple:
+                        obj = obj[0](obj[1])
                     log_ns = self.t0_ns + max(0, int(round(t_s * 1e9)))
                     seq = self._seq[topic] = self._seq[topic] + 1
                     self._w.add_message(channel_id=self._channels[topic], log_time=log_ns,
@@ -142,9 +157,8 @@ class McapLog:
                     elif log_ns - last_chunk >= self.flush_s * 1e9:
                         self._flush_chunk()
                         last_chunk = log_ns
-                elif self.written:
-                    # Idle: push what we have to disk.
-                    self._flush_chunk()
+                if not item and self.written:
+                    self._flush_chunk()  # idle: push what we have to disk
             except Exception as e:  # disk full, closed fd...: report, keep the loop alive
                 self.error = f"{type(e).__name__}: {e}"
 

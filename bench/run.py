@@ -42,6 +42,8 @@ from .offline import plant_model_from_rig, valve_params_from_rig
 from .pipeline import Pipeline, TapBus
 from .state import Fault, FaultCode, RunState, RunStateMachine
 
+FC_ABORTED = 3  # RIG_STATUS.FaultCode after an abort command (sim_plant.node / the rig)
+
 VERSION = "0.1.0"
 _RUN_IDS = itertools.count()
 ECHO_START = 0.25  # fraction of the preflight window after which the test current is sent
@@ -56,6 +58,35 @@ class RunError(Exception):
 def _frames_json(frames) -> list:
     return [{"ts": float(m.timestamp), "id": m.arbitration_id, "dlc": m.dlc,
              "data": bytes(m.data).hex()} for m in frames]
+
+
+def _frames_record(a) -> dict:
+    t, k, frames, cmd = a
+    out = {"t": t, "cycle": k, "frames": _frames_json(frames)}
+    if cmd is not None:
+        out["sent"] = {"current_mA": cmd.current_mA, "force_N": cmd.force_N,
+                       "enable": cmd.enable, "mode": cmd.mode}
+    return out
+
+
+def _sensor_json(a) -> dict:
+    m, k, index = a
+    return {"t": m.t, "cycle": k, "index": index, "acc_mq": m.acc_mq, "acc_ms": m.acc_ms,
+            "acc_mns": m.acc_mns, "force": m.force, "stroke": m.stroke, "valid": m.valid}
+
+
+def _controller_json(a) -> dict:
+    m, c, internals, k, index, state = a
+    return {"t": m.t, "cycle": k, "index": index, "state": state, "current_mA": c.current_mA,
+            "force_N": c.force_N, "enable": c.enable, "mode": c.mode,
+            "target_force_N": c.target_force_N, "reachable": c.reachable,
+            "internals": _jsonable(internals)}
+
+
+def _valve_json(a) -> dict:
+    t, k, vs = a
+    return {"t": t, "cycle": k, "current_mA": vs.current_mA, "spool": vs.spool, "mode": vs.mode,
+            "enable": vs.enable, "watchdog": vs.watchdog, "faults": vs.faults}
 
 
 def _jsonable(d: dict) -> dict:
@@ -200,6 +231,8 @@ class DropRun:
         self._t_loop = 0.0
         self._released_at: float | None = None
         self._cycle = 0
+        self._aborted = False
+        self._fault_keys: dict = {}
 
     # ------------------------------------------------------------------ events
     def _on_event(self, kind: str, payload: dict) -> None:
@@ -227,7 +260,26 @@ class DropRun:
 
     def fault(self, code: FaultCode, channel: str = "", detail: str = "") -> None:
         t, rel = self._run_t()
-        self.sm.fault(Fault(code, t, channel, detail, self._cycle, not rel))
+        self.raise_fault(Fault(code, t, channel, detail, self._cycle, not rel))
+
+    def raise_fault(self, f: Fault) -> None:
+        """Each (code, channel) is reported once; repeats are counted. What our own abort makes
+        the rig report (forced fail-safe) confirms the fail-safe: an event, not a new fault."""
+        if self._aborted and (
+                (f.code is FaultCode.RIG_FAULT and f"fault code {FC_ABORTED}" in f.detail)
+                or (f.code is FaultCode.VALVE_FAULT and f.detail.startswith("fault bits 0x20")
+                    and "watchdog" not in f.detail)):
+            key = ("confirmed", f.code)
+            if key not in self._fault_keys:
+                self._fault_keys[key] = 0
+                self.event("failsafe_confirmed", f"{f.channel}: {f.detail}")
+            return
+        key = (f.code, f.channel)
+        if key in self._fault_keys:
+            self._fault_keys[key] += 1
+            return
+        self._fault_keys[key] = 1
+        self.sm.fault(f)
 
     def interrupt(self, signame: str) -> None:
         self._interrupted = signame
@@ -347,23 +399,19 @@ class DropRun:
         i_max = self.rig.valve.i_max_mA
         st = {"samples_pre": 0, "echo_ok": False, "echo_seen": None, "armed_at": None,
               "end_at": None, "vs_count": 0, "rs_count": 0, "impact_t": None,
-              "errors_pre": 0, "confirm_pending": self.confirm is not None}
+              "errors_pre": 0, "faults_shown": 0, "confirm_pending": self.confirm is not None}
         steps_log = {"t": [], "acc_mq": [], "acc_ms": [], "acc_mns": [], "force": [],
                      "stroke": [], "current": [], "cycle": []}
         first_fault_cycle = [None]
+        raw_frames = cfg["log"]["raw_frames"]
 
-        def record_steps(steps, cyc, t_loop):
+        def record_steps(steps, cyc, t_loop, batch):
+            state_name = sm.state.value
             for s in steps:
                 m, c = s.m, s.cmd
-                log.log("/sensors", t_loop, {"t": m.t, "cycle": cyc, "index": s.index,
-                                             "acc_mq": m.acc_mq, "acc_ms": m.acc_ms,
-                                             "acc_mns": m.acc_mns, "force": m.force,
-                                             "stroke": m.stroke, "valid": m.valid})
-                log.log("/controller", t_loop, {
-                    "t": m.t, "cycle": cyc, "index": s.index, "dt": None,
-                    "state": sm.state.value, "current_mA": c.current_mA, "force_N": c.force_N,
-                    "enable": c.enable, "mode": c.mode, "target_force_N": c.target_force_N,
-                    "reachable": c.reachable, "internals": _jsonable(s.internals)})
+                batch.append(("/sensors", t_loop, (_sensor_json, (m, cyc, s.index))))
+                batch.append(("/controller", t_loop,
+                              (_controller_json, (m, c, s.internals, cyc, s.index, state_name))))
                 steps_log["t"].append(m.t)
                 steps_log["acc_mq"].append(m.acc_mq)
                 steps_log["acc_ms"].append(m.acc_ms)
@@ -379,27 +427,24 @@ class DropRun:
             self._t_loop = t_loop = k * period
             res = io.poll()
             rx, _ = bus.take()
-            if cfg["log"]["raw_frames"] and rx:
-                log.log("/can/rx", t_loop, {"t": t_loop, "cycle": k, "frames": _frames_json(rx)})
+            batch = []
+            if raw_frames and rx:
+                batch.append(("/can/rx", t_loop, (_frames_record, (t_loop, k, rx, None))))
             state = sm.state
             released = self._released_at is not None
             t_run, _ = self._run_t()
             # --- faults
             for f in mon.check(clock.now(), t_run, res, rx, k,
                                state is RunState.CONTROL, info, released):
-                sm.fault(f)
+                self.raise_fault(f)
             if self._interrupted and not (sm.faults and sm.faults[-1].code is FaultCode.ABORT):
                 self.fault(FaultCode.ABORT, "operator", self._interrupted)
             if plant is not None and not plant.alive() and not sm.faulted:
                 self.fault(FaultCode.PLANT_LOST, "plant", plant.stderr_tail())
             if res.valve_status is not None:
                 st["vs_count"] += 1
-                log.log("/valve_status", t_loop, {"t": t_loop, "cycle": k,
-                                                  "current_mA": res.valve_status.current_mA,
-                                                  "spool": res.valve_status.spool,
-                                                  "mode": res.valve_status.mode,
-                                                  "enable": res.valve_status.enable,
-                                                  "faults": res.valve_status.faults})
+                batch.append(("/valve_status", t_loop, (_valve_json, (t_loop, k,
+                                                                      res.valve_status))))
             if res.rig_status is not None:
                 st["rs_count"] += 1
             # --- the law (every new sample, also while faulted: the log shows what it wanted)
@@ -409,7 +454,7 @@ class DropRun:
                 steps = []
                 self.fault(FaultCode.CONTROLLER_ERROR, self.controller,
                            f"{type(e).__name__}: {e}")
-            record_steps(steps, k, t_loop)
+            record_steps(steps, k, t_loop, batch)
             state = sm.state
             send_rig = None
             # --- state machine
@@ -444,7 +489,7 @@ class DropRun:
                     sm.to(RunState.RELEASED, 0.0, "release")
                     send_rig = ("release", self.drop)
                     if step is not None:
-                        record_steps([step], k, t_loop)
+                        record_steps([step], k, t_loop, batch)
                 elif k - st["armed_at"] > ARM_TIMEOUT_S * self.rate_hz:
                     self.fault(FaultCode.RIG_NOT_READY, "RIG_STATUS",
                                "not armed within %.1f s" % ARM_TIMEOUT_S)
@@ -467,27 +512,28 @@ class DropRun:
                     cmd = FAILSAFE
             else:
                 cmd = FAILSAFE
-            if sm.faulted and first_fault_cycle[0] is None:
-                first_fault_cycle[0] = k
-                for f in sm.faults:
+            if sm.faulted:
+                for f in sm.faults[st["faults_shown"]:]:
                     if self.status:
                         self.status(f.message(), final=True)
-                if self._released_at is not None or sm.state is not RunState.DONE:
-                    send_rig = ("abort", 0.0)
+                st["faults_shown"] = len(sm.faults)
+            if sm.faulted and first_fault_cycle[0] is None:
+                first_fault_cycle[0] = k
+                send_rig = ("abort", 0.0)
+                self._aborted = True
             if send_rig is not None:
                 io.send_rig_command(send_rig[0], send_rig[1])
             io.send_valve(cmd)
             plant_pump()
             _, tx = bus.take()
-            if cfg["log"]["raw_frames"] and tx:
-                log.log("/can/tx", t_loop, {"t": t_loop, "cycle": k, "frames": _frames_json(tx),
-                                            "sent": {"current_mA": cmd.current_mA,
-                                                     "force_N": cmd.force_N,
-                                                     "enable": cmd.enable, "mode": cmd.mode}})
-            log.log("/timing", t_loop, {"t": t_loop, "cycle": k,
-                                        "lateness_us": info.lateness * 1e6,
-                                        "compute_us": (clock.now() - info.wake) * 1e6,
-                                        "skipped": info.skipped, "log_dropped": log.dropped})
+            if raw_frames and tx:
+                batch.append(("/can/tx", t_loop, (_frames_record, (t_loop, k, tx, cmd))))
+            batch.append(("/timing", t_loop, {"t": t_loop, "cycle": k,
+                                              "lateness_us": info.lateness * 1e6,
+                                              "compute_us": (clock.now() - info.wake) * 1e6,
+                                              "skipped": info.skipped,
+                                              "log_dropped": log.dropped}))
+            log.log_many(batch)
             if log.error and not st.get("log_error_reported"):
                 st["log_error_reported"] = True
                 self.warnings.append(f"log writer failed mid-run ({log.error}); control "
