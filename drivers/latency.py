@@ -14,6 +14,7 @@ from __future__ import annotations
 import argparse
 import multiprocessing as mp
 import os
+import shutil
 import sys
 import tempfile
 import threading
@@ -67,19 +68,27 @@ def _send_loop(bus, n, rate):
 def measure_unixcan(n: int, rate: float) -> list[int]:
     from drivers.unixbus import UnixCanBus
     d = tempfile.mkdtemp(prefix="ucanlat", dir="/tmp")
-    os.environ["DROPBENCH_UNIXCAN_DIR"] = d
-    ctx = mp.get_context("spawn")
-    q, ready = ctx.Queue(), ctx.Event()
-    p = ctx.Process(target=_receiver, args=(_unix_bus, n, q, ready))
-    p.start()
-    ready.wait(30)
-    tx = UnixCanBus("latency", node="tx")
-    time.sleep(0.05)
-    _send_loop(tx, n, rate)
-    lat = q.get(timeout=60)
-    p.join(10)
-    tx.shutdown()
-    return lat
+    old = os.environ.get("DROPBENCH_UNIXCAN_DIR")
+    os.environ["DROPBENCH_UNIXCAN_DIR"] = d          # inherited by the spawned receiver
+    try:
+        ctx = mp.get_context("spawn")
+        q, ready = ctx.Queue(), ctx.Event()
+        p = ctx.Process(target=_receiver, args=(_unix_bus, n, q, ready))
+        p.start()
+        ready.wait(30)
+        tx = UnixCanBus("latency", node="tx")
+        time.sleep(0.05)
+        _send_loop(tx, n, rate)
+        lat = q.get(timeout=60)
+        p.join(10)
+        tx.shutdown()
+        return lat
+    finally:
+        if old is None:
+            os.environ.pop("DROPBENCH_UNIXCAN_DIR", None)
+        else:
+            os.environ["DROPBENCH_UNIXCAN_DIR"] = old
+        shutil.rmtree(d, ignore_errors=True)
 
 
 def measure_virtual(n: int, rate: float) -> list[int]:
@@ -101,8 +110,8 @@ def _rig_io_poll_cost(n: int = 20_000) -> float:
     from drivers import codec
     from drivers.rig_io import RigIO
     from drivers.unixbus import UnixCanBus
-    os.environ.setdefault("DROPBENCH_UNIXCAN_DIR", tempfile.mkdtemp(prefix="ucanlat", dir="/tmp"))
-    tx, rx = UnixCanBus("pollcost", node="tx"), UnixCanBus("pollcost", node="rx")
+    tx, rx = UnixCanBus(f"pollcost-{os.getpid()}", node="tx"), \
+        UnixCanBus(f"pollcost-{os.getpid()}", node="rx")
     io = RigIO(rx)
     enc = codec.Encoder()
     s = codec.SensorSample(1, 9.81, 9.81, 9.81, 1.0, 0.0)
@@ -122,13 +131,12 @@ def _rig_io_poll_cost(n: int = 20_000) -> float:
     return total / n * 1e6
 
 
-def codec_speed() -> dict[str, float]:
+def codec_speed(n: int = 50_000) -> dict[str, float]:
     from drivers import codec
     enc, dec = codec.Encoder(), codec.Decoder()
     s = codec.SensorSample(1, 9.81, 9.81, 9.81, 1234.0, 0.1)
     (ia, da), (_, _) = enc.sensor(s)
     v = codec.ValveCommandFrame(20.0, True, 1)
-    n = 50_000
     rig_io = _rig_io_poll_cost()
     return {
         "RigIO poll, 1 sample": rig_io,

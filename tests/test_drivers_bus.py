@@ -299,3 +299,15 @@ def test_unixcan_removes_stale_socket_of_a_dead_node(ucan_dir):
         assert not os.path.exists(path)
     finally:
         a.shutdown()
+
+
+def test_latency_script_of_docs_runs(ucan_dir, capsys, monkeypatch):
+    from drivers import latency
+    real_cost, real_speed = latency._rig_io_poll_cost, latency.codec_speed
+    monkeypatch.setattr(latency, "_rig_io_poll_cost", lambda n=0: real_cost(200))
+    monkeypatch.setattr(latency, "codec_speed", lambda n=0: real_speed(2000))
+    assert latency.main(["--n", "50", "--rate", "2000"]) == 0
+    out = capsys.readouterr().out
+    for what in ("unixcan (2 processes)", "virtual (2 threads)", "RigIO poll", "decode SENSOR_ACC"):
+        assert what in out
+    assert "n=50" in out
