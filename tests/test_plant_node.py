@@ -10,12 +10,14 @@ import time
 import can
 import numpy as np
 import pytest
+from hypothesis import given, settings, strategies as st
 
 from drivers import codec
 from drivers.rig_io import RigIO
 from sim_plant.metrics import drop_metrics
 from sim_plant.node import FC_BAD_HEIGHT, FC_RELEASE_REFUSED, PlantNode, main
 from sim_plant.rig import load_rig
+from sim_plant.valve import FAILSAFE as FAILSAFE_CMD
 
 RIG = load_rig()
 G = RIG.g
@@ -325,3 +327,62 @@ def test_cli_fault_registry(monkeypatch, capsys):
     out = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert out["ticks"] > 0 and not out["released"]
     assert main(["--bus", "virtual:cli-fault", "--fault", "probe@x=1"]) == 2
+
+
+class _SinkBus:
+    def __init__(self):
+        self.sent = []
+
+    def send(self, msg, timeout=None):
+        self.sent.append(msg)
+
+    def recv(self, timeout=None):
+        return None
+
+
+_ops = st.one_of(
+    st.tuples(st.sampled_from(["arm", "release", "reset", "abort", "disarm"]),
+              st.sampled_from([0.0, 0.3, 0.5, 0.76, 0.9])),
+    st.tuples(st.just("valve"), st.tuples(st.floats(-10, 100), st.booleans(), st.integers(0, 2))),
+    st.tuples(st.just("garbage"), st.binary(min_size=0, max_size=9)),
+    st.tuples(st.just("ticks"), st.integers(1, 30)),
+)
+
+
+@settings(max_examples=60, deadline=None)
+@given(ops=st.lists(_ops, max_size=25))
+def test_property_rig_state_machine_is_safe(ops):
+    bus = _SinkBus()
+    node = PlantNode(bus, RIG, perfect_sensors=True, substeps=2)
+    node.lockstep = True
+    enc = codec.Encoder()
+    cmds = {"arm": codec.CMD_ARM, "release": codec.CMD_RELEASE, "reset": codec.CMD_RESET,
+            "abort": codec.CMD_ABORT, "disarm": codec.CMD_DISARM}
+    armed = False
+    for op, arg in ops:
+        before = node.state
+        if op in cmds:
+            fid, data = enc.encode(codec.RigCommand(cmds[op], arg))
+            node.handle(can.Message(arbitration_id=fid, data=data, is_extended_id=False))
+            if op == "release" and node.released and not armed and before != codec.RIG_RELEASED:
+                pytest.fail("released without being armed")
+        elif op == "valve":
+            fid, data = enc.encode(codec.ValveCommandFrame(*arg))
+            node.handle(can.Message(arbitration_id=fid, data=data, is_extended_id=False))
+        elif op == "garbage":
+            node.handle(can.Message(arbitration_id=codec.ID_VALVE_CMD, data=arg,
+                                    is_extended_id=False, check=False))
+        else:
+            for _ in range(arg):
+                node.tick()
+        armed = node.state == codec.RIG_ARMED
+        assert 0.0 < node.h <= RIG.drop_max
+        if node.state in (codec.RIG_FAULT, codec.RIG_ESTOP) or node.watchdog_tripped:
+            assert node.effective_command() == FAILSAFE_CMD
+        if node.state in (codec.RIG_HELD, codec.RIG_ARMED):
+            assert not node.released
+    # everything the node sent is a valid frame of the map
+    dec = codec.Decoder()
+    assert all(not isinstance(dec.decode(m.arbitration_id, m.data), codec.FrameError)
+               for m in bus.sent)
+
