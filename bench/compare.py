@@ -162,6 +162,33 @@ def plain(rows: list[dict]) -> str:
     return "\n".join(out)
 
 
+def _sweep(rig, a, cfg) -> int:
+    try:
+        hs = [float(x) for x in a.sweep.split(",") if x.strip()]
+    except ValueError:
+        raise ValueError(f"--sweep: expected comma-separated heights in m, got {a.sweep!r}") \
+            from None
+    if not hs or any(not (math.isfinite(h) and 0 < h <= rig.drop_max) for h in hs):
+        raise ValueError(f"--sweep: heights must be in (0, {rig.drop_max}] m, got {a.sweep!r}")
+    out = {}
+    for h in hs:
+        dur = max(a.duration, 0.3 + math.sqrt(2 * h / rig.g))
+        out[h] = active_table(rig, h, cfg, a.ideal_state, dur)
+    if a.json:
+        print(json.dumps({"sweep": {str(h): rows for h, rows in out.items()}}, indent=1))
+        return 0
+    print("| drop (m) | " + " | ".join(LAWS) + " |\n|---|" + "---|" * len(LAWS))
+    for h, rows in out.items():
+        cells = []
+        for r in rows:
+            red = r["reduction_pct"]
+            cells.append(f"{r['first_peak_mq_mps2']:.1f}" + ("" if r is rows[0] else
+                         f" ({red:+.0f} %)") + f" / {r['max_stroke_m']:.3f}"
+                         + (" B" if r["bounce"] else ""))
+        print(f"| {h:g} | " + " | ".join(cells) + " |")
+    return 0
+
+
 class _Parser(argparse.ArgumentParser):
     def error(self, message):  # one line, exit 2, no usage dump
         sys.stderr.write(f"bench-compare: {message}\n")
@@ -179,6 +206,8 @@ def main(argv=None) -> int:
     p.add_argument("--ideal-state", action="store_true", help="laws on true states")
     p.add_argument("--json", action="store_true", help="one JSON object on stdout")
     p.add_argument("--markdown", action="store_true", help="markdown tables")
+    p.add_argument("--sweep", default=None, metavar="H1,H2,...",
+                   help="active laws at several drop heights: one compact table")
     p.add_argument("--timing", action="store_true",
                    help="also time each stack's step (p50/p99/max, microseconds)")
     a = p.parse_args(argv)
@@ -190,6 +219,8 @@ def main(argv=None) -> int:
             raise ValueError("--duration: must cover the impact and its first period "
                              f"(>= {0.3 + math.sqrt(2 * a.drop / rig.g):.2f} s), got {a.duration!r}")
         cfg = load_config(a.config) if a.config else validate_config(None)
+        if a.sweep is not None:
+            return _sweep(rig, a, cfg)
         tables = {}
         kw = dict(h=a.drop, config=cfg, ideal=a.ideal_state, duration=a.duration)
         if a.actuator in (None, "active"):
