@@ -379,7 +379,10 @@ class DropRun:
         timeout = cfg["plant"]["startup_timeout_s"] if cfg["plant"] else 5.0
         self._wait_plant(io, plant, timeout)
         bus.take()
-        io.decoder.reset_counters()
+        # A fresh RigIO from here: no half-paired sample or counter state from unlogged frames,
+        # so a replay of the log starts from exactly the same decoder state.
+        io = RigIO(bus, calibration=io.calibration)
+        self._io = io
         model = plant_model_from_rig(self.rig)
         vp = valve_params_from_rig(self.rig) if self.actuator == "semi-active" else None
         stack = make_stack(self.controller, self.actuator, cfg["controller"], model, vp)
@@ -474,7 +477,8 @@ class DropRun:
                     self._preflight_verdict(st, pre_cycles, period, pipe, io, res)
                     if not sm.faulted:
                         n = pipe.tare()
-                        self.event("tare", f"tared on {n} samples at rest", n=n)
+                        self.event("tare", f"tared on {n} samples at rest", n=n,
+                                   rest=self.rest)
                         sm.to(RunState.ARMED, t_loop, "preflight passed")
                         send_rig = ("arm", self.drop)
                         st["armed_at"] = k
@@ -589,9 +593,8 @@ class DropRun:
                                           f"with {self.controller} ({self.actuator})? [y/N] ")
                         if not ok:
                             self.fault(FaultCode.ABORT, "operator", "release not confirmed")
-                        # frames piled up while waiting: drain them, restart counter checks
-                        io.poll()
-                        bus.take()
+                        # frames piled up while waiting: the next cycle drains (and logs) them;
+                        # counters restart (replay does the same at this event)
                         io.decoder.reset_counters()
                         mon.last_seen.clear()
                         self.event("resync", "resumed after the operator's confirmation")

@@ -1,0 +1,124 @@
+"""bench-replay LOG [--controller NAME] [--json] [--csv FILE]
+
+Feeds a bench-run log's received frames through the controller stack offline. With the logged
+controller the commands must match the log bit for bit (exit 0; the first mismatch is reported and
+the exit code is 1); with another controller it shows what that one would have commanded.
+A truncated log (crash, kill -9) replays up to its last complete record. Bad input: exit 2.
+"""
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import math
+import sys
+
+CONTROLLERS = ("passive", "pid-ms", "pid-mq", "smc")
+
+
+class UsageError(Exception):
+    pass
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message):
+        raise UsageError(message)
+
+
+def build_parser():
+    p = _Parser(prog="bench-replay", description="Replay a bench-run log through a controller.")
+    p.add_argument("log", metavar="LOG", help="a bench-run log.mcap")
+    p.add_argument("--controller", choices=CONTROLLERS,
+                   help="controller to replay (default: the logged one: bit-for-bit check)")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.add_argument("--csv", metavar="FILE", help="write every replayed step as CSV")
+    return p
+
+
+def _num(v):
+    return None if v is None or (isinstance(v, float) and not math.isfinite(v)) else v
+
+
+def _run(argv) -> int:
+    a = build_parser().parse_args(argv)
+    from .replay import load_run, replay
+    lr = load_run(a.log)
+    res = replay(lr, a.controller)
+    steps = res.steps
+    cur = [c.current_mA for _, _, c, _ in steps]
+    t = [m.t for _, m, _, _ in steps]
+    active = [tt for tt, c in zip(t, cur) if c > 0.0 and tt >= 0.0]
+    out = {
+        "log": lr.path, "controller": res.controller, "logged_controller": lr.run["controller"],
+        "actuator": lr.run["actuator"], "same_controller": res.same,
+        "truncated": res.truncated, "cycles": res.cycles, "steps": len(steps),
+        "last_t_s": t[-1] if t else None,
+        "compared": res.compared, "mismatches": res.mismatches,
+        "first_mismatch": res.first_mismatch, "frames_compared": res.frames_compared,
+        "frame_mismatches": res.frame_mismatches,
+        "first_frame_mismatch": res.first_frame_mismatch,
+        "bit_exact": res.bit_exact if res.same else None,
+        "max_current_mA": max(cur) if cur else None,
+        "first_current_t_s": active[0] if active else None,
+        "first_peak_mq_mps2": _num(lr.metrics.get("first_peak_mq_mps2")),
+        "impact_time_s": _num(lr.metrics.get("impact_time_s")),
+    }
+    if a.csv:
+        try:
+            with open(a.csv, "w", newline="") as f:
+                w = csv.writer(f)
+                w.writerow(["cycle", "t", "acc_mq", "acc_ms", "acc_mns", "force", "stroke",
+                            "current_mA", "force_N", "target_force_N", "enable", "mode",
+                            "logged_current_mA", "logged_target_force_N"])
+                for k, m, c, lg in steps:
+                    w.writerow([k, repr(m.t), repr(m.acc_mq), repr(m.acc_ms), repr(m.acc_mns),
+                                repr(m.force), repr(m.stroke), repr(c.current_mA),
+                                repr(c.force_N), repr(c.target_force_N), int(c.enable), c.mode,
+                                "" if lg is None else repr(lg.get("current_mA")),
+                                "" if lg is None else repr(lg.get("target_force_N"))])
+        except OSError as e:
+            raise UsageError(f"--csv {a.csv}: {e.strerror or e}") from None
+    if a.json:
+        print(json.dumps(out))
+    else:
+        trunc = " (truncated log: replayed up to its last complete record)" if res.truncated \
+            else ""
+        print(f"log          {lr.path}{trunc}")
+        print(f"replayed     {res.cycles} cycles, {len(steps)} controller steps up to "
+              f"t={out['last_t_s'] if out['last_t_s'] is not None else float('nan'):.3f} s")
+        if res.same:
+            verdict = "bit for bit" if res.bit_exact else "MISMATCH"
+            print(f"controller   {res.controller} (as logged): {res.compared} commands compared, "
+                  f"{res.mismatches} mismatches; {res.frames_compared} VALVE_CMD frames, "
+                  f"{res.frame_mismatches} mismatches: {verdict}")
+            if res.first_mismatch:
+                print(f"first mismatch: {json.dumps(res.first_mismatch)}")
+            if res.first_frame_mismatch:
+                print(f"first frame mismatch: {json.dumps(res.first_frame_mismatch)}")
+        else:
+            print(f"controller   {res.controller} instead of {lr.run['controller']} "
+                  f"(counterfactual: the plant did not respond to these commands)")
+            print(f"would have   max current {out['max_current_mA'] or 0.0:.1f} mA, first "
+                  f"current at t={out['first_current_t_s'] if active else float('nan'):.4f} s")
+        fp = out["first_peak_mq_mps2"]
+        print(f"logged drop  first peak {fp if fp is not None else float('nan'):.2f} m/s^2 at "
+              f"impact t={out['impact_time_s'] if out['impact_time_s'] is not None else float('nan'):.4f} s")
+    if res.same and not res.bit_exact:
+        return 1
+    return 0
+
+
+def main(argv=None) -> int:
+    from .mcap_log import LogError
+    try:
+        return _run(sys.argv[1:] if argv is None else argv)
+    except UsageError as e:
+        print(f"bench-replay: error: {e}", file=sys.stderr)
+        return 2
+    except LogError as e:
+        print(f"bench-replay: error: {str(e).splitlines()[0]}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

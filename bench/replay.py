@@ -1,0 +1,279 @@
+"""Offline replay of a bench-run log: the logged received frames through the same decode and
+control path as the loop (bench.pipeline), in the same order, at the same cycles.
+
+Same controller and config: every command the stack computed must come out bit for bit equal,
+and every VALVE_CMD frame the loop sent while the law drove the valve must carry the replayed
+command. Another controller: the commands it would have sent on these sensor data
+(counterfactual: the rig did not respond to them).
+"""
+from __future__ import annotations
+
+import json
+import math
+import os
+import tempfile
+from dataclasses import dataclass, field
+
+import can
+import numpy as np
+
+from controller.registry import make_stack
+from drivers import codec
+from drivers.calibration import Calibration, from_mapping
+from drivers.rig_io import RigIO
+from sim_plant.rig import load_rig
+
+from .mcap_log import LogData, LogError, read_log
+from .offline import plant_model_from_rig, valve_params_from_rig
+from .pipeline import Pipeline, _ListBus
+from .run import frame_metrics
+
+_CMD_FIELDS = ("current_mA", "force_N", "enable", "mode", "target_force_N", "reachable")
+_LAW_STATES = ("RELEASED", "IMPACT/CONTROL")
+
+
+@dataclass
+class LoggedRun:
+    path: str
+    data: LogData
+    run: dict
+    config: dict
+    rig: object
+    calibration: Calibration | None
+    rest: dict | None
+    events: list
+    metrics: dict
+    traces: dict = field(default_factory=dict)
+
+    @property
+    def truncated(self) -> bool:
+        return self.data.truncated
+
+
+def _need(d: dict, key: str, where: str):
+    if key not in d:
+        raise LogError(f"{where}: missing {key!r} (not a bench-run log?)")
+    return d[key]
+
+
+def load_run(path: str) -> LoggedRun:
+    """Read a bench-run log: metadata, events, sensor traces and the drop metrics."""
+    data = read_log(path)
+    where = data.path
+    meta = data.metadata
+    run = _need(meta, "run", where)
+    try:
+        config = json.loads(_need(meta, "config", where)["json"])
+        cal_map = json.loads(_need(meta, "calibration", where)["json"])
+        h = float(_need(run, "drop_height_m", where + ": run"))
+        float(_need(run, "sample_rate_hz", where + ": run"))
+        _need(run, "controller", where + ": run")
+        _need(run, "actuator", where + ": run")
+    except (KeyError, TypeError, ValueError) as e:
+        raise LogError(f"{where}: bad run metadata: {e}") from None
+    rig_meta = _need(meta, "rig", where)
+    rig = _load_logged_rig(rig_meta, where)
+    try:
+        cal = from_mapping(cal_map, f"{where}: calibration")
+    except ValueError as e:
+        raise LogError(f"{where}: {str(e).splitlines()[0]}") from None
+    events = data.topic("/events")
+    rest = None
+    for e in events:
+        if e.get("kind") == "tare" and isinstance(e.get("rest"), dict):
+            rest = e["rest"]
+    sensors = data.topic("/sensors")
+    ctl = data.topic("/controller")
+    try:
+        tr = {k: np.array([float(s[k]) for s in sensors], float)
+              for k in ("t", "acc_mq", "acc_ms", "acc_mns", "force", "stroke")}
+        tr["current"] = np.array([float(c["current_mA"]) for c in ctl], float)
+        if len(tr["current"]) != len(tr["t"]):
+            tr["current"] = np.resize(tr["current"], len(tr["t"])) if len(tr["current"]) else \
+                np.zeros(len(tr["t"]))
+    except (KeyError, TypeError, ValueError) as e:
+        raise LogError(f"{where}: /sensors or /controller record without a number field: "
+                       f"{e}") from None
+    sel = tr["t"] >= 0.0
+    from sim_plant.metrics import drop_metrics
+    if rest is not None and sel.sum() >= 2:
+        metrics = frame_metrics(tr["t"][sel], tr["acc_mq"][sel], tr["acc_mns"][sel],
+                                tr["stroke"][sel], tr["force"][sel], rest, rig.f_q, h)
+    else:
+        metrics = drop_metrics(np.zeros(0), np.zeros(0), np.zeros(0), f_q=rig.f_q, h=h)
+    return LoggedRun(where, data, run, config, rig, None if cal.is_identity else cal, rest,
+                     events, metrics, tr)
+
+
+def _load_logged_rig(rig_meta: dict, where: str):
+    text = rig_meta.get("yaml", "")
+    src = rig_meta.get("source", "")
+    try:
+        if src and os.path.exists(src) and open(src).read() == text:
+            return load_rig(src)
+        if not text:
+            return load_rig(None)
+        # the logged rig text, loaded from next to its original file when possible (tables)
+        d = os.path.dirname(src) if src and os.path.isdir(os.path.dirname(src)) else None
+        with tempfile.NamedTemporaryFile("w", suffix=".yaml", dir=d, delete=False) as f:
+            f.write(text)
+            tmp = f.name
+        try:
+            return load_rig(tmp)
+        finally:
+            os.unlink(tmp)
+    except ValueError as e:
+        raise LogError(f"{where}: logged rig: {str(e).splitlines()[0]}") from None
+    except OSError as e:
+        raise LogError(f"{where}: logged rig: {e}") from None
+
+
+def _frames(rec: dict, where: str) -> list:
+    out = []
+    try:
+        for f in rec["frames"]:
+            data = bytes.fromhex(f["data"])
+            if len(data) > 64:
+                raise ValueError("frame longer than 64 bytes")
+            out.append(can.Message(timestamp=float(f["ts"]), arbitration_id=int(f["id"]),
+                                   data=data, is_extended_id=False, check=False))
+    except (KeyError, TypeError, ValueError) as e:
+        raise LogError(f"{where}: /can/rx cycle {rec.get('cycle')}: bad frame record: "
+                       f"{e}") from None
+    return out
+
+
+@dataclass
+class ReplayResult:
+    controller: str
+    same: bool
+    steps: list  # (cycle, Measurement, replayed Command, logged dict or None)
+    compared: int = 0
+    mismatches: int = 0
+    first_mismatch: dict | None = None
+    frames_compared: int = 0
+    frame_mismatches: int = 0
+    first_frame_mismatch: dict | None = None
+    cycles: int = 0
+    truncated: bool = False
+
+    @property
+    def bit_exact(self) -> bool:
+        return self.same and self.mismatches == 0 and self.frame_mismatches == 0 \
+            and self.compared > 0
+
+
+def replay(lr: LoggedRun, controller: str | None = None) -> ReplayResult:
+    run, cfg = lr.run, lr.config
+    logged_ctl = run["controller"]
+    name = controller or logged_ctl
+    same = name == logged_ctl
+    actuator = run["actuator"]
+    fs = float(run["sample_rate_hz"])
+    h = float(run["drop_height_m"])
+    where = lr.path
+    model = plant_model_from_rig(lr.rig)
+    vp = valve_params_from_rig(lr.rig) if actuator == "semi-active" else None
+    try:
+        stack = make_stack(name, actuator, cfg.get("controller") or {}, model, vp)
+    except ValueError as e:
+        raise LogError(f"{where}: cannot build controller {name!r}: "
+                       f"{str(e).splitlines()[0]}") from None
+    tare_n = max(1, int(cfg["preflight"]["window_s"] * fs * 0.5))
+    bus = _ListBus()
+    io = RigIO(bus, calibration=lr.calibration)
+    pipe = Pipeline(stack, fs, (h,) * 3, tare_n=tare_n)
+    d = lr.data
+    rx = {}
+    for rec in d.topic("/can/rx"):
+        rx[int(rec["cycle"])] = rec
+    tx = {int(rec["cycle"]): rec for rec in d.topic("/can/tx")}
+    ctl_by_cycle: dict[int, list] = {}
+    for rec in d.topic("/controller"):
+        ctl_by_cycle.setdefault(int(rec["cycle"]), []).append(rec)
+    tare_cycle = release_cycle = None
+    resync = set()
+    for e in lr.events:
+        if e.get("kind") == "tare":
+            tare_cycle = int(e["cycle"])
+        elif e.get("kind") == "resync":
+            resync.add(int(e["cycle"]))
+    state_at: list = []  # (cycle, state) transitions
+    for s in d.topic("/state"):
+        state_at.append((int(s["cycle"]), s["to"]))
+        if s["to"] == "RELEASED":
+            release_cycle = int(s["cycle"])
+    faulted_from = min((c for c, st in state_at if st == "FAULT"), default=None)
+    cycles = sorted(set(rx) | set(tx) | set(ctl_by_cycle))
+    res = ReplayResult(name, same, [], truncated=lr.truncated)
+    enc = codec.Encoder()
+    for k in cycles:
+        if any(r < k for r in resync):
+            io.decoder.reset_counters()
+            resync = {r for r in resync if r >= k}
+        frames = _frames(rx[k], where) if k in rx else []
+        bus.frames.extend(frames)
+        pr = io.poll()
+        steps = pipe.observe(pr.samples, frames)
+        if k == tare_cycle:
+            pipe.tare()
+        if k == release_cycle:
+            st = pipe.release()
+            if st is not None:
+                steps.append(st)
+        logged = ctl_by_cycle.get(k, [])
+        for i, s in enumerate(steps):
+            lg = logged[i] if i < len(logged) else None
+            res.steps.append((k, s.m, s.cmd, lg))
+            if same and lg is not None:
+                res.compared += 1
+                for f in _CMD_FIELDS:
+                    a, b = getattr(s.cmd, f), lg.get(f)
+                    if isinstance(a, bool) or isinstance(b, bool):
+                        ok = a is b or a == b and isinstance(b, bool)
+                    else:
+                        ok = isinstance(b, (int, float)) and float(a) == float(b) or \
+                            (isinstance(a, float) and math.isnan(a) and b is None)
+                    if not ok:
+                        res.mismatches += 1
+                        if res.first_mismatch is None:
+                            res.first_mismatch = {"cycle": k, "t": s.m.t, "field": f,
+                                                  "replayed": a, "logged": b}
+                        break
+        if same and len(logged) > len(steps):
+            res.mismatches += 1
+            if res.first_mismatch is None:
+                res.first_mismatch = {"cycle": k, "field": "steps", "replayed": len(steps),
+                                      "logged": len(logged)}
+        # the VALVE_CMD actually sent while the law drove the valve
+        state = _state_at(state_at, k)
+        if same and k in tx and state in _LAW_STATES and (faulted_from is None
+                                                          or k < faulted_from):
+            sent = [m for m in _frames(tx[k], where) if m.arbitration_id == codec.ID_VALVE_CMD]
+            if sent:
+                got = codec.decode(codec.ID_VALVE_CMD, bytes(sent[-1].data))
+                want = pipe.last_cmd
+                _, data = enc.encode(codec.ValveCommandFrame(want.current_mA, want.enable,
+                                                             want.mode, want.force_N, 0))
+                exp = codec.decode(codec.ID_VALVE_CMD, data)
+                res.frames_compared += 1
+                if type(got) is codec.FrameError or type(exp) is codec.FrameError or \
+                        (got.current_mA, got.enable, got.mode, got.force_N) != \
+                        (exp.current_mA, exp.enable, exp.mode, exp.force_N):
+                    res.frame_mismatches += 1
+                    if res.first_frame_mismatch is None:
+                        res.first_frame_mismatch = {
+                            "cycle": k, "logged_frame": bytes(sent[-1].data).hex(),
+                            "replayed_current_mA": want.current_mA}
+        res.cycles += 1
+    return res
+
+
+def _state_at(transitions, k) -> str:
+    st = "IDLE"
+    for c, s in transitions:
+        if c <= k:
+            st = s
+        else:
+            break
+    return st
