@@ -239,7 +239,7 @@ def build_summary(res, run, controller, actuator, lockstep, baseline) -> dict:
         "controller": controller, "actuator": actuator, "lockstep": lockstep,
         "rate_hz": run.rate_hz, "rig": str(run.rig.source or run.rig.name), "f_q_hz": run.rig.f_q,
         "free_fall_speed_mps": math.sqrt(2 * run.rig.g * run.drop),
-        "outcome": res.outcome if hasattr(res, "outcome") else res.state,
+        "outcome": res.outcome,
         "loop": res.loop, "faults": res.faults, "warnings": res.warnings,
         "run_dir": str(res.out_dir), "log": str(res.log_path),
         "log_records": run.log.written if run.log else 0,

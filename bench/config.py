@@ -51,6 +51,7 @@ SCHEMA: dict = {
         "seed": Spec(int, 0, lo=0),
         "perfect_sensors": Spec(bool, False),
         "startup_timeout_s": Spec(float, 10.0, lo=0.1, hi=120.0),
+        "priority": Spec(int, 0, lo=0, hi=99),  # SCHED_FIFO for the sim-plant process
     },
     "rig": Spec(str, None, nullable=True),  # rig file for the controller model (lab: the rig's)
     "calibration": Spec(str, None, nullable=True),  # drivers calibration file; null = default

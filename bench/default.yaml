@@ -12,6 +12,7 @@ plant:
   substeps: 10
   seed: 0
   perfect_sensors: false
+  priority: 40         # SCHED_FIFO for the plant process (warned about, not fatal, when refused)
 rig: null              # the controller's model of the rig (null = same as the plant's)
 calibration: null      # drivers' default calibration
 loop:
@@ -21,7 +22,7 @@ loop:
   duration_s: 1.5      # logged after release
   settle_s: 1.0
 realtime:
-  priority: 0          # SCHED_FIFO priority (0 = off); warned about when not permitted
+  priority: 50         # SCHED_FIFO priority of the loop (0 = off); warned about when refused
   cpus: []
   mlockall: false
   gc_freeze: true

@@ -107,7 +107,7 @@ class RunResult:
     log_path: Path
     metrics: dict
     loop: dict
-    state: str
+    outcome: str  # ok | fault | interrupted
     faults: list
     warnings: list
     log_stats: dict
@@ -136,6 +136,8 @@ class _PlantHost:
         self.rig_path, self.drop, self.actuator = rig_path, drop, actuator
         self.rate_hz = rate_hz
         self._plant_bus = None
+        self.setup = None
+        self.warnings: list[str] = []
 
     def start(self, rig):
         pc = self.cfg["plant"]
@@ -147,6 +149,8 @@ class _PlantHost:
                                   actuator=act, rate_hz=self.rate_hz, seed=pc["seed"],
                                   perfect_sensors=pc["perfect_sensors"],
                                   substeps=pc["substeps"])
+            if self.setup is not None:
+                self.setup(self.node)  # tests / fault injection: hooks on the node
             if self.lockstep:
                 self.node.lockstep = True
             else:
@@ -166,6 +170,13 @@ class _PlantHost:
                                          text=True, start_new_session=True)
         except OSError as e:
             raise RunError(f"cannot start the plant process: {e}") from None
+        if pc["priority"]:
+            try:
+                os.sched_setscheduler(self.proc.pid, os.SCHED_FIFO,
+                                      os.sched_param(pc["priority"]))
+            except (OSError, AttributeError) as e:
+                self.warnings.append(f"plant SCHED_FIFO priority {pc['priority']} not applied: "
+                                     f"{e}")
 
     def pump(self):
         """Lockstep: let the in-process node handle what the loop just sent (one tick)."""
@@ -211,7 +222,7 @@ class _PlantHost:
 class DropRun:
     def __init__(self, cfg: dict, drop: float, controller: str, actuator: str,
                  out_dir: str | os.PathLike, lockstep: bool = False, rate_hz: float | None = None,
-                 confirm=None, status=None, rig_file: str | None = None):
+                 confirm=None, status=None, rig_file: str | None = None, plant_setup=None):
         self.cfg = cfg
         self.drop = float(drop)
         self.controller = controller
@@ -220,7 +231,8 @@ class DropRun:
         self.rate_hz = float(rate_hz or cfg["loop"]["rate_hz"])
         self.out_dir = Path(out_dir)
         self.confirm = confirm  # callable(prompt) -> bool, None = no confirmation
-        self.status = status  # callable(line) for the status line, or None
+        self.status = status  # callable(line, final=False) for the status line, or None
+        self.plant_setup = plant_setup  # callable(PlantNode): in-process plants only
         plant_rig = (cfg["plant"] or {}).get("rig")
         self.rig_path = rig_file or cfg["rig"] or plant_rig
         self.rig = load_rig(self.rig_path)
@@ -331,6 +343,7 @@ class DropRun:
             if simulated:
                 plant = _PlantHost(cfg, self.rig_path, self.drop, self.actuator, self.fs,
                                    self.lockstep)
+                plant.setup = self.plant_setup
                 bus_cfg = plant.bus_cfg
             else:
                 bus_cfg = dict(cfg["bus"])
@@ -343,6 +356,7 @@ class DropRun:
             bus = TapBus(raw)
             if plant is not None:
                 plant.start(self.rig)
+                self.warnings.extend(plant.warnings)
             io = RigIO(bus, calibration=cal)
             return self._drive(io, bus, plant, log_path)
         finally:

@@ -1,0 +1,322 @@
+"""bench-run end to end: lockstep equals bench-sim, real time within 2 %, replay bit for bit,
+cut logs, the MCAP file as the mcap library reads it, faults and signals, CLI errors."""
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+from mcap.reader import make_reader
+
+from bench import cli_replay, cli_report, cli_run, cli_sim
+from bench.config import load_config, validate
+from bench.mcap_log import read_log
+from bench.replay import load_run, replay
+from bench.run import DropRun
+from bench.state import FaultCode
+
+LSB_ACC = 0.06  # SENSOR_ACC resolution (drivers/dropbench.dbc)
+
+
+def _json_out(capsys, fn, argv):
+    rc = fn(argv)
+    out, err = capsys.readouterr()
+    return rc, (json.loads(out) if out.strip().startswith("{") else out), err
+
+
+def _cfg(tmp_path, text):
+    p = tmp_path / "cfg.yaml"
+    p.write_text(text)
+    return str(p)
+
+
+@pytest.fixture(scope="module")
+def lockstep_run(tmp_path_factory):
+    d = tmp_path_factory.mktemp("lock")
+    rc = cli_run.main(["--drop", "0.4", "--lockstep", "--controller", "pid-mq",
+                       "--out", str(d / "run"), "--json"])
+    assert rc == 0
+    return d / "run", json.loads((d / "run" / "summary.json").read_text())
+
+
+@pytest.mark.parametrize("controller", ["pid-mq", "smc"])
+def test_lockstep_equals_bench_sim_within_quantisation(tmp_path, capsys, controller):
+    # perfect sensors on both sides: what remains is the frames' quantisation
+    cfg = _cfg(tmp_path, "plant:\n  perfect_sensors: true\n")
+    rc, run, _ = _json_out(capsys, cli_run.main, ["--drop", "0.4", "--lockstep", "--controller",
+                                                  controller, "--config", cfg, "--out",
+                                                  str(tmp_path / "r"), "--json"])
+    assert rc == 0 and run["outcome"] == "ok"
+    rc, sim, _ = _json_out(capsys, cli_sim.main, ["--drop", "0.4", "--controller", controller,
+                                                  "--actuator", "semi-active", "--integrator",
+                                                  "rk4", "--rate", "1000", "--perfect-sensors",
+                                                  "--json"])
+    assert rc == 0
+    assert abs(run["first_peak_mq_mps2"] - sim["first_peak_mq_mps2"]) <= LSB_ACC
+    # the plant behind the frames went through the same trajectory (the law saw quantised
+    # frames, bench-sim the exact readings: the closed loops differ by that much)
+    assert run["truth"]["first_peak_mq_mps2"] == pytest.approx(sim["first_peak_mq_mps2"],
+                                                               abs=LSB_ACC)
+    assert run["impact_time_s"] == pytest.approx(sim["impact_time_s"], abs=1e-3)
+    assert run["max_stroke_m"] == pytest.approx(sim["max_stroke_m"], abs=5e-4)
+
+
+def test_lockstep_default_rig_summary_and_loop(lockstep_run, capsys):
+    _, s = lockstep_run
+    rc, sim, _ = _json_out(capsys, cli_sim.main, ["--drop", "0.4", "--controller", "pid-mq",
+                                                  "--actuator", "semi-active",
+                                                  "--integrator", "rk4", "--json"])
+    # noisy sensors: bench-sim draws its noise from release on, the plant node from power-on
+    # (preflight), so the realisations differ: within 2 %, not within one LSB
+    assert s["first_peak_mq_mps2"] == pytest.approx(sim["first_peak_mq_mps2"], rel=0.02)
+    assert s["impact_speed_mps"] == pytest.approx(s["free_fall_speed_mps"], rel=0.01)
+    assert s["max_stroke_m"] < 0.3 and s["faults"] == []
+    lp = s["loop"]
+    for k in ("rate_hz", "cycles", "missed", "lateness_p50_us", "lateness_p99_us",
+              "lateness_max_us", "compute_p50_us", "compute_p99_us"):
+        assert k in lp
+    assert lp["rate_hz"] == 1000.0 and lp["missed"] == 0 and lp["cycles"] > 1500
+
+
+def test_mcap_reads_back_with_summary_and_metadata(lockstep_run):
+    d, s = lockstep_run
+    with open(d / "log.mcap", "rb") as f:
+        r = make_reader(f)
+        summ = r.get_summary()
+        assert summ is not None and summ.statistics.message_count == s["log_records"]
+        topics = {c.topic for c in summ.channels.values()}
+        assert {"/can/rx", "/can/tx", "/sensors", "/controller", "/timing", "/state",
+                "/events"} <= topics
+        meta = {m.name: m.metadata for m in r.iter_metadata()}
+        assert {"dropbench", "run", "config", "rig", "calibration"} <= set(meta)
+        assert json.loads(meta["config"]["json"])["loop"]["rate_hz"] == 1000.0
+        assert "mq" in meta["rig"]["yaml"]
+        states = [json.loads(m[2].data)["to"] for m in r.iter_messages(topics=["/state"])]
+    assert states == ["PREFLIGHT", "ARMED", "RELEASED", "IMPACT/CONTROL", "SETTLED", "DONE"]
+    assert (d / "plot.png").stat().st_size > 10_000
+
+
+def test_replay_is_bit_for_bit_and_counterfactual_differs(lockstep_run, capsys):
+    d, _ = lockstep_run
+    rc, out, _ = _json_out(capsys, cli_replay.main, [str(d / "log.mcap"), "--json"])
+    assert rc == 0 and out["bit_exact"] and out["mismatches"] == 0
+    assert out["compared"] > 1400 and out["frames_compared"] > 1000
+    rc, cf, _ = _json_out(capsys, cli_replay.main, [str(d / "log.mcap"), "--controller",
+                                                    "passive", "--json"])
+    assert rc == 0 and cf["bit_exact"] is None and not cf["same_controller"]
+    lr = load_run(str(d / "log.mcap"))
+    mine = [c.current_mA for _, _, c, _ in replay(lr).steps]
+    other = [c.current_mA for _, _, c, _ in replay(lr, "passive").steps]
+    assert len(mine) == len(other) and mine != other
+
+
+def test_replay_detects_a_changed_controller_config(lockstep_run, tmp_path):
+    d, _ = lockstep_run
+    lr = load_run(str(d / "log.mcap"))
+    lr.config["controller"] = {"pid-mq": {"kp": 0.5 * 1.0}}  # not the logged gains
+    res = replay(lr)
+    assert res.mismatches > 0 and res.first_mismatch["cycle"] >= 0
+
+
+def test_cut_log_replays_up_to_its_last_complete_record(lockstep_run, tmp_path, capsys):
+    d, _ = lockstep_run
+    data = (d / "log.mcap").read_bytes()
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(data[: int(len(data) * 0.6)])
+    rc, out, _ = _json_out(capsys, cli_replay.main, [str(cut), "--json"])
+    assert rc == 0 and out["truncated"] and out["bit_exact"]
+    assert 0.3 < out["last_t_s"] < 1.4
+    assert out["first_peak_mq_mps2"] is not None  # the impact is in the first 60 %
+
+
+def test_report_table_and_plot(lockstep_run, tmp_path, capsys):
+    d, s = lockstep_run
+    png = tmp_path / "rep.png"
+    rc, out, _ = _json_out(capsys, cli_report.main, [str(d / "log.mcap"), str(d / "log.mcap"),
+                                                     "--out", str(png), "--json"])
+    assert rc == 0 and png.stat().st_size > 10_000
+    assert out["runs"][0]["first_peak_mq_mps2"] == pytest.approx(s["first_peak_mq_mps2"])
+    assert out["runs"][1]["reduction_vs_first_pct"] == 0.0
+
+
+def test_baseline_reduction(lockstep_run, tmp_path, capsys):
+    d, s = lockstep_run
+    rc, out, _ = _json_out(capsys, cli_run.main, ["--drop", "0.4", "--lockstep", "--out",
+                                                  str(tmp_path / "p"), "--baseline",
+                                                  str(d / "log.mcap"), "--json"])
+    assert rc == 0
+    want = 100 * (1 - out["first_peak_mq_mps2"] / s["first_peak_mq_mps2"])
+    assert out["reduction_vs_baseline_pct"] == pytest.approx(want)
+
+
+def test_real_time_run_within_2_percent_of_bench_sim(tmp_path, capsys):
+    rc, run, err = _json_out(capsys, cli_run.main, ["--drop", "0.4", "--controller", "pid-mq",
+                                                    "--out", str(tmp_path / "rt"), "--json"])
+    assert rc == 0, f"real-time run failed: {run if isinstance(run, str) else run['faults']}"
+    assert not run["lockstep"] and run["outcome"] == "ok"
+    rc, sim, _ = _json_out(capsys, cli_sim.main, ["--drop", "0.4", "--controller", "pid-mq",
+                                                  "--actuator", "semi-active", "--integrator",
+                                                  "rk4", "--json"])
+    assert run["first_peak_mq_mps2"] == pytest.approx(sim["first_peak_mq_mps2"], rel=0.02)
+    # and the real-time log replays bit for bit too (the law is driven by the sample counter)
+    rc, rp, _ = _json_out(capsys, cli_replay.main, [str(tmp_path / "rt" / "log.mcap"),
+                                                    "--json"])
+    assert rc == 0 and rp["bit_exact"]
+    print(f"real time: first peak {run['first_peak_mq_mps2']:.3f} vs bench-sim "
+          f"{sim['first_peak_mq_mps2']:.3f}; loop {run['loop']}")
+
+
+# --- faults ----------------------------------------------------------------------------------
+
+def _drop_run(tmp_path, setup=None, text="", **kw):
+    cfg = validate(__import__("yaml").safe_load(text) if text else {})
+    cfg["_source"] = "test"
+    return DropRun(cfg, 0.4, kw.pop("controller", "pid-mq"), "semi-active", tmp_path / "f",
+                   lockstep=True, plant_setup=setup, **kw)
+
+
+def _valve_frames(path):
+    from drivers import codec
+    out = []
+    for rec in read_log(str(path)).topic("/can/tx"):
+        for f in rec["frames"]:
+            if f["id"] == codec.ID_VALVE_CMD:
+                out.append((rec["cycle"], codec.decode(f["id"], bytes.fromhex(f["data"]))))
+    return out
+
+
+def test_sensor_silent_mid_drop_fails_safe_within_3_cycles(tmp_path):
+    from drivers import codec
+
+    def setup(node):
+        def silence(msg, n):
+            if msg.arbitration_id == codec.ID_SENSOR_ACC and n.plant.t > 0.30:
+                return None
+            return msg
+        node.tx_hooks.append(silence)
+
+    run = _drop_run(tmp_path, setup)
+    res = run.execute()
+    f = res.faults[0]
+    assert f["code"] == "SENSOR_SILENT" and f["channel"] == "SENSOR_ACC"
+    assert 0.30 < f["t"] < 0.32 and "\n" not in f["message"]
+    frames = _valve_frames(res.log_path)
+    after = [v for c, v in frames if c >= f["cycle"]]
+    # fail-safe from the detecting cycle on (budget: 3 cycles)
+    assert after and all(not v.enable and v.mode == 0 for v in after[:3])
+    assert all(not v.enable for v in after)
+    assert any(v.enable for c, v in frames if c < f["cycle"])  # it was controlling before
+    events = read_log(str(res.log_path)).topic("/events")
+    assert any(e["kind"] == "fault" and e["code"] == "SENSOR_SILENT" for e in events)
+    assert res.outcome == "fault"
+
+
+def test_preflight_refuses_a_valve_that_does_not_echo(tmp_path):
+    def setup(node):
+        orig = node.valve_status
+
+        def dead():
+            st = orig()
+            st.current_mA = 0.0
+            return st
+        node.valve_status = dead
+
+    res = _drop_run(tmp_path, setup).execute()
+    assert [f["code"] for f in res.faults][:1] == ["VALVE_ECHO"]
+    assert res.faults[0]["before_release"]
+    states = [s["to"] for s in read_log(str(res.log_path)).topic("/state")]
+    assert "RELEASED" not in states and states[-1] == "DONE"
+
+
+def test_interrupt_mid_drop_fails_safe_and_closes_the_log(tmp_path):
+    box = {}
+
+    def setup(node):
+        def tick(n):
+            if n.plant.t > 0.29 and "run" in box:
+                box["run"].interrupt("SIGINT")
+        node.tick_hooks.append(tick)
+
+    run = _drop_run(tmp_path, setup)
+    box["run"] = run
+    res = run.execute()
+    assert res.interrupted == "SIGINT" and res.faults[0]["code"] == "ABORT"
+    frames = _valve_frames(res.log_path)
+    assert not frames[-1][1].enable
+    log = read_log(str(res.log_path))
+    assert log.has_summary and not log.truncated
+
+
+def test_sigterm_to_the_process_closes_the_log(tmp_path):
+    cfg = _cfg(tmp_path, "loop:\n  duration_s: 20\n")
+    out = tmp_path / "sig"
+    p = subprocess.Popen([sys.executable, "-m", "bench.cli_run", "--drop", "0.4", "--lockstep",
+                          "--config", cfg, "--out", str(out), "--json"],
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        for _ in range(300):
+            if (out / "log.mcap").exists() and (out / "log.mcap").stat().st_size > 50_000:
+                break
+            time.sleep(0.05)
+        p.send_signal(signal.SIGTERM)
+        o, e = p.communicate(timeout=30)
+    finally:
+        if p.poll() is None:
+            p.kill()
+    assert p.returncode == 128 + signal.SIGTERM, e
+    assert "interrupted by SIGTERM" in e and "fail-safe" in e and "Traceback" not in e
+    assert json.loads(o)["faults"][0]["code"] == "ABORT"
+    log = read_log(str(out / "log.mcap"))
+    assert log.has_summary and not log.truncated
+
+
+# --- bad input ---------------------------------------------------------------------------------
+
+@pytest.mark.parametrize("argv,what", [
+    (["--drop", "-1"], "--drop"),
+    (["--drop", "0.9"], "limit of 0.76"),
+    (["--drop", "abc"], "--drop"),
+    ([], "--drop"),
+    (["--drop", "0.4", "--rate", "0"], "--rate"),
+    (["--drop", "0.4", "--rate", "100000"], "--rate"),
+    (["--drop", "0.4", "--controller", "lqr"], "--controller"),
+    (["--drop", "0.4", "--config", "/nonexistent/x.yaml"], "cannot read config"),
+    (["--drop", "0.4", "--baseline", "/nonexistent/log.mcap"], "--baseline"),
+])
+def test_cli_errors_are_one_line_exit_2(capsys, argv, what):
+    rc = cli_run.main(argv)
+    out, err = capsys.readouterr()
+    assert rc == 2 and what in err and err.count("\n") == 1 and "Traceback" not in err
+
+
+def test_bad_config_key_names_file_and_key(tmp_path, capsys):
+    cfg = _cfg(tmp_path, "loop:\n  rate: 1000\n")
+    rc = cli_run.main(["--drop", "0.4", "--config", cfg])
+    err = capsys.readouterr().err
+    assert rc == 2 and cfg in err and "loop.rate: unknown key" in err
+
+
+def test_lab_config_refuses_without_a_terminal_or_yes(capsys, monkeypatch):
+    monkeypatch.setattr(sys.stdin, "isatty", lambda: False, raising=False)
+    rc = cli_run.main(["--drop", "0.4", "--config", "bench/lab.yaml"])
+    assert rc == 2 and "--yes" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("blob", [b"", b"garbage", b"\x89MCAP0\r\n" + b"\x01" * 40])
+def test_replay_and_report_refuse_bad_logs(tmp_path, capsys, blob):
+    p = tmp_path / "bad.mcap"
+    p.write_bytes(blob)
+    for fn in (cli_replay.main, cli_report.main):
+        rc = fn([str(p)])
+        err = capsys.readouterr().err
+        assert rc == 2 and str(p) in err and err.count("\n") == 1
+
+
+def test_replay_refuses_an_mcap_that_is_not_a_run(tmp_path, capsys):
+    from bench.mcap_log import McapLog
+    p = tmp_path / "other.mcap"
+    McapLog(str(p)).close()
+    rc = cli_replay.main([str(p)])
+    assert rc == 2 and "not a bench-run log" in capsys.readouterr().err
