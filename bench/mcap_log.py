@@ -76,7 +76,8 @@ class McapLog:
 
     def __init__(self, path: str, metadata: dict[str, dict[str, str]] | None = None,
                  queue_size: int = 50_000, flush_s: float = 0.05,
-                 chunk_size: int = 256 * 1024, t0_ns: int | None = None):
+                 chunk_size: int = 256 * 1024, t0_ns: int | None = None,
+                 thread_priority: int = 0):
         self.path = os.fspath(path)
         self._f = open(self.path, "wb")
         # No compression: the writer thread shares the GIL with the loop, and a crash then loses
@@ -102,6 +103,10 @@ class McapLog:
         self.error: str | None = None  # set if the writer thread failed (disk full...)
         self._closed = False
         self._seq: dict[str, int] = {t: 0 for t in TOPICS}
+        # With a SCHED_FIFO loop the writer must be real-time too (just below it): a normal thread
+        # preempted while it holds the GIL would stall the loop behind every other process.
+        self.thread_priority = int(thread_priority)
+        self.priority_error: str | None = None
         self._thread = threading.Thread(target=self._run, name="mcap-writer", daemon=True)
         self._thread.start()
 
@@ -131,6 +136,11 @@ class McapLog:
 
     # --- writer thread ----------------------------------------------------------------------
     def _run(self) -> None:
+        if self.thread_priority > 0:
+            try:
+                os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(self.thread_priority))
+            except (OSError, AttributeError) as e:
+                self.priority_error = str(e)
         last_chunk = None
         dumps = json.dumps
         while True:

@@ -35,6 +35,7 @@ from sim_plant.metrics import drop_metrics
 from sim_plant.rig import load_rig
 
 from .clock import LockstepClock, WallClock
+from .faults import Injection, check_samples
 from .loop import FixedRateLoop, RealtimeSession, RealtimeSettings
 from .mcap_log import McapLog
 from .monitor import Monitor
@@ -160,11 +161,15 @@ class _PlantHost:
         cmd = [sys.executable, "-m", "sim_plant.node", "--bus",
                f"{iface}:{self.bus_cfg['channel']}", "--drop", repr(self.drop),
                "--actuator", act, "--model", pc["model"], "--seed", str(pc["seed"]),
-               "--substeps", str(pc["substeps"])]
+               "--substeps", str(pc["substeps"]),
+               # a bound on its life: if bench-run is killed -9 the plant does not run forever
+               "--duration", repr(pc["startup_timeout_s"] + self.cfg["preflight"]["window_s"]
+                                  + self.cfg["loop"]["duration_s"] + 60.0)]
         if self.rig_path:
             cmd += ["--rig", str(self.rig_path)]
         if pc["perfect_sensors"]:
             cmd.append("--perfect-sensors")
+        cmd += Injection.from_specs(self.cfg["faults"]["inject"]).plant_args()
         try:
             self.proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                                          text=True, start_new_session=True)
@@ -233,6 +238,10 @@ class DropRun:
         self.confirm = confirm  # callable(prompt) -> bool, None = no confirmation
         self.status = status  # callable(line, final=False) for the status line, or None
         self.plant_setup = plant_setup  # callable(PlantNode): in-process plants only
+        self.injection = Injection.from_specs(cfg["faults"]["inject"])  # bench/faults.py
+        if self.injection.plant:
+            self.plant_setup = lambda node, user=plant_setup: (
+                self.injection.install_plant(node), user and user(node))
         plant_rig = (cfg["plant"] or {}).get("rig")
         self.rig_path = rig_file or cfg["rig"] or plant_rig
         self.rig = load_rig(self.rig_path)
@@ -333,7 +342,9 @@ class DropRun:
             log_path = self.out_dir / "log.mcap"
             self.log = McapLog(str(log_path), metadata=self._metadata(cal),
                                queue_size=cfg["log"]["queue_size"],
-                               flush_s=cfg["log"]["flush_ms"] * 1e-3)
+                               flush_s=cfg["log"]["flush_ms"] * 1e-3,
+                               thread_priority=0 if self.lockstep else
+                               max(0, cfg["realtime"]["priority"] - 1))
         except OSError as e:
             raise RunError(f"log path {self.out_dir}: not writable: "
                            f"{e.strerror or e}") from None
@@ -353,7 +364,7 @@ class DropRun:
             except Exception as e:  # python-can raises several types for a missing device
                 raise RunError(f"bus {bus_cfg['interface']}:{bus_cfg['channel']} not available: "
                                f"{e}") from None
-            bus = TapBus(raw)
+            bus = TapBus(self.injection.wrap_bus(raw, self.rate_hz))
             if plant is not None:
                 plant.start(self.rig)
                 self.warnings.extend(plant.warnings)
@@ -453,6 +464,8 @@ class DropRun:
             # --- faults
             for f in mon.check(clock.now(), t_run, res, rx, k,
                                state is RunState.CONTROL, info, released):
+                self.raise_fault(f)
+            for f in check_samples(res, t_run, k, released):  # sender-flagged samples
                 self.raise_fault(f)
             if self._interrupted and not (sm.faults and sm.faults[-1].code is FaultCode.ABORT):
                 self.fault(FaultCode.ABORT, "operator", self._interrupted)
