@@ -94,6 +94,7 @@ SCHEMA: dict = {
         "unknown_ids_max": Spec(int, 20, lo=0, hi=1_000_000),
         "overrun_budget": Spec(int, 5, lo=0, hi=1_000_000),  # late cycles allowed while controlling
         "degraded_lvdt": Spec(bool, False),  # continue on the estimator if only the LVDT is lost
+        "inject": Spec(list, [], items=str),  # fault injection, NAME[:ARG][@t=T]: bench/faults.py
     },
     "log": {
         "queue_size": Spec(int, 50_000, lo=100, hi=10_000_000),
@@ -178,6 +179,15 @@ def validate(data: Any, where: str = "<config>") -> dict:
     if data is None:
         data = {}
     cfg = _merge(SCHEMA, data, "", where, nullable_sections=("plant",))
+    if cfg["faults"]["inject"]:
+        from .faults import Injection
+        try:
+            inj = Injection.from_specs(cfg["faults"]["inject"])
+        except ValueError as e:
+            raise ConfigError(f"{where}: {e}") from None
+        if inj.plant and cfg["plant"] is None:
+            raise ConfigError(f"{where}: faults.inject: {inj.plant[0][3]} is a fault of the "
+                              "simulated plant (config has plant: null)")
     if cfg["run"]["real_rig"] and cfg["plant"] is not None:
         raise ConfigError(f"{where}: plant: must be null when run.real_rig is true")
     if cfg["plant"] is not None and cfg["bus"]["interface"] == "socketcan" \

@@ -506,6 +506,8 @@ def main(argv=None) -> int:
         rig = load_rig(a.rig)
     except RigError as e:
         return _fail(str(e))
+    from . import faults as _faults
+    _faults.register(FAULTS)  # this module may be __main__ (python -m): fill its own registry
     faults = []
     for spec in a.fault:
         try:

@@ -1,0 +1,107 @@
+"""Fault injection from the bench config, and the detection rules the health monitor lacks.
+
+Config (`faults.inject`, a list of `NAME[:ARG][@t=T]`, T in s after release):
+
+    faults:
+      inject: ["crc:fs@t=0.3", "bus-off@t=0.35"]
+
+Names of `sim_plant.faults.CATALOGUE` are plant-side (installed on the in-process plant node, or
+passed as `--fault` to the sim-plant process; they need `plant:`); names of
+`drivers.faultbus.CATALOGUE` are loop-side (the loop's bus is wrapped in a `FaultBus`, which also
+works on the real rig). The run's detection is `bench.monitor.Monitor` plus `check_samples`
+here; the reaction (latched FAULT, fail-safe, abort, message, event) is `bench.run.DropRun`'s.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from drivers import faultbus
+from sim_plant import faults as plant_faults
+from sim_plant.node import parse_fault
+
+from .state import Fault, FaultCode
+
+# SENSOR_FS.Clipped bit -> channel
+_CLIPPED = ("acc_mq", "acc_ms", "acc_mns", "force", "stroke")
+
+
+def side_of(name: str) -> str | None:
+    if name in plant_faults.CATALOGUE:
+        return "plant"
+    if name in faultbus.CATALOGUE:
+        return "bus"
+    return None
+
+
+def all_names() -> list[str]:
+    return sorted(plant_faults.CATALOGUE) + sorted(faultbus.CATALOGUE)
+
+
+def parse_spec(spec, where: str = "faults.inject") -> tuple[str, float | None, str | None]:
+    """`NAME[:ARG][@t=T]` -> (name, t, arg); ValueError with one line naming `where`."""
+    if not isinstance(spec, str):
+        raise ValueError(f"{where}: expected a string NAME[:ARG][@t=T], got {spec!r}")
+    try:
+        name, t_at, arg = parse_fault(spec)
+    except ValueError as e:
+        raise ValueError(f"{where}: {e}") from None
+    side = side_of(name)
+    try:
+        if side == "plant":
+            plant_faults.check_arg(name, arg)
+            if t_at is not None and t_at < 0:
+                raise ValueError(f"@t={t_at!r}: must be >= 0")
+        elif side == "bus":
+            faultbus.check_fault(name, arg, t_at)
+        else:
+            raise ValueError(f"unknown fault {name!r} (available: {', '.join(all_names())})")
+    except ValueError as e:
+        raise ValueError(f"{where}: {spec}: {e}") from None
+    return name, t_at, arg
+
+
+@dataclass
+class Injection:
+    plant: list = field(default_factory=list)  # [(name, t, arg, spec text)]
+    bus: list = field(default_factory=list)
+
+    @classmethod
+    def from_specs(cls, specs, where: str = "faults.inject") -> "Injection":
+        inj = cls()
+        for i, spec in enumerate(specs or []):
+            name, t_at, arg = parse_spec(spec, f"{where}[{i}]")
+            (inj.plant if side_of(name) == "plant" else inj.bus).append((name, t_at, arg, spec))
+        return inj
+
+    def __bool__(self) -> bool:
+        return bool(self.plant or self.bus)
+
+    def install_plant(self, node) -> None:
+        for name, t_at, arg, _ in self.plant:
+            plant_faults.install(node, name, t_at, arg)
+
+    def plant_args(self) -> list[str]:
+        """`--fault` arguments for a sim-plant process."""
+        out = []
+        for *_, spec in self.plant:
+            out += ["--fault", spec]
+        return out
+
+    def wrap_bus(self, bus, rate_hz: float):
+        if not self.bus:
+            return bus
+        return faultbus.FaultBus(bus, [(n, t, a) for n, t, a, _ in self.bus], rate_hz)
+
+
+def check_samples(res, t_run: float, cycle: int, released: bool) -> list[Fault]:
+    """Samples the sender flagged (SENSOR_FS.Clipped: a channel out of its range, or NaN sent as
+    0): the value on the wire is not the measurement, whatever it looks like."""
+    out = []
+    for s in res.samples:
+        if s.clipped:
+            chans = [c for b, c in enumerate(_CLIPPED) if s.clipped >> b & 1]
+            out.append(Fault(FaultCode.SENSOR_RANGE, t_run, ",".join(chans) or "sensors",
+                             f"sample {s.index} flagged clipped or not a number by the sender",
+                             cycle, not released))
+            break
+    return out
