@@ -2,6 +2,9 @@
 
     python -m sim_plant.bench_speed [--drop 0.4] [--model linear|nonlinear] [--repeat 3]
 
+First prints the time of one Plant.step (the real-time plant node's budget is 1 ms) per model and
+actuator.
+
 Accuracy of a run = max |d2Zq/dt2 - reference| on the 1 kHz tick grid, relative to the reference's
 peak, the reference being DOP853 at rtol 1e-12. The RK4 Plant runs at 1 kHz with 10 substeps; RK23
 is run over a ladder of tolerances and the loosest one at least as accurate as RK4 is "equal
@@ -56,6 +59,31 @@ def _rk23(rig, h, model, duration, rate, rtol, atol, per_tick, method="RK23"):
     return wall, states, p
 
 
+def step_times(rig, batches: int = 7, steps: int = 300) -> list[tuple[str, str, float, float]]:
+    """Best-of-batches wall time of one Plant.step(1 ms, 10 substeps) and of building .truth,
+    per model and actuator, through a whole drop (free fall, impact, settling)."""
+    from .valve import ActuatorCommand
+    out = []
+    for model in ("linear", "nonlinear"):
+        for act in ("passive", "semi-active", "active"):
+            cmd = ActuatorCommand(current_mA=20.0, force_N=100.0, enable=act != "passive")
+            best_step = best_truth = float("inf")
+            p = Plant(rig, 0.4, model=model, actuator=act)
+            for _ in range(batches):
+                t0 = time.perf_counter()
+                for _ in range(steps):
+                    p.step(1e-3, cmd)
+                t1 = time.perf_counter()
+                for _ in range(steps):
+                    p._truth = None
+                    p.truth
+                t2 = time.perf_counter()
+                best_step = min(best_step, (t1 - t0) / steps)
+                best_truth = min(best_truth, (t2 - t1) / steps)
+            out.append((model, act, best_step, best_truth))
+    return out
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="python -m sim_plant.bench_speed")
     ap.add_argument("--drop", type=float, default=0.4)
@@ -65,6 +93,9 @@ def main(argv=None) -> int:
     a = ap.parse_args(argv)
     rig = load_rig()
     rate, substeps = 1000.0, 10
+    print("Plant.step(1 ms, 10 substeps), best of 7 batches of 300 steps over a drop:")
+    for model, act, ts, tt in step_times(rig):
+        print(f"  {model:9s} {act:11s} step {ts * 1e6:6.1f} us   truth {tt * 1e6:5.1f} us")
     sysm = System(rig, a.model)
 
     _, ref_states, _ = _rk23(rig, a.drop, a.model, a.duration, rate, 1e-12, 1e-15, False,

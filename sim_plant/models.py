@@ -259,6 +259,9 @@ class System:
         wn2, zw2 = wn * wn, 2.0 * vp.damping * wn
         i_db, i_span = vp.i_deadband_mA, vp.i_sat_mA - vp.i_deadband_mA
         inv_mq, inv_ms, inv_mns = 1.0 / mq, 1.0 / ms, 1.0 / mns
+        # The linear laws are inlined (two calls less per evaluation, 40 evaluations per tick).
+        lin = isinstance(el, LinearDamperTyre)
+        cc, ce, kp = (el.c_comp, el.c_ext, el.kp) if lin else (0.0, 0.0, 0.0)
 
         def deriv(x, i_eff=0.0, u=0.0):
             zq, zs, zn, vq, vs, vn, y, dy, _ = x
@@ -267,7 +270,10 @@ class System:
             fq = kq * dq + cq * dvq
             s = zn - zs
             vr = vn - vs
-            fd = damper(s, vr)
+            if lin:
+                fd = cc * vr if vr > 0.0 else ce * vr
+            else:
+                fd = damper(s, vr)
             pdiss = fd * vr + cq * dvq * dvq
             fsus = ks * s + fd
             if semi:
@@ -296,7 +302,10 @@ class System:
                     fes = 0.0  # a contact force never pulls
                 fsus += fes
                 pdiss += (fes - kes * pen) * vr
-            ft = tire(-zn)
+            if lin:
+                ft = -kp * zn if zn < 0.0 else 0.0
+            else:
+                ft = tire(-zn)
             return (vq, vs, vn,
                     fq * inv_mq - g,
                     (fsus - fq) * inv_ms - g,
