@@ -1,0 +1,273 @@
+"""bench-perf: performance figures of the stack against the machine's own limits.
+
+    bench-perf [--json] [--seconds N] [--only SECTION] [--priority P] [--drops N]
+
+Sections (docs/performance.md has the method, the targets and recorded results):
+  loop     bench loop lateness / misses at 1 kHz (plant in another process, unixcan) and 1, 2,
+           5 kHz (in-process plant, virtual bus), each next to its floors measured right before
+           it: cyclictest (if installed), a minimal Python sleep-until loop, the bench clock with
+           an empty cycle; our/floor ratios. Also gives the e2e figures of those runs.
+  e2e      end-to-end latency (plant sends a sample -> the plant takes in the valve command the
+           loop computed from it) on unixcan and virtual, 1 kHz, without the floors.
+  compute  per-cycle compute budget by stage and law (a drop replayed through the loop's path).
+  bus      bus budget from the DBC at 1 Mbit/s and a loop run at the bus-limited rate.
+  offline  fixed-step RK4 vs solve_ivp RK23 at equal accuracy; a gain sweep on a process pool.
+  log      MCAP writer throughput and the stall the writer imposes on the loop.
+Prints figures and which targets are met; exit 0 whatever the figures (a benchmark, not a test).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+
+SECTIONS = ("loop", "e2e", "compute", "bus", "offline", "log")
+
+# (name, text) of the targets; judged in `judge`
+TARGETS = {
+    "loop_p50": "loop lateness p50 <= 1.5x the floor's",
+    "loop_p99": "loop lateness p99 <= 1.5x the floor's",
+    "loop_miss": "loop miss rate <= floor + 0.5 pp",
+    "compute_p99": "per-cycle compute p99 <= 50 us for every law",
+    "log_stall": "logging adds no stall (lateness p99 with the writer <= 1.5x without, "
+                 "enqueue max < 1 period)",
+    "bus_rate": "achieved rate >= 90 % of the bus-limited rate",
+    "rk4_vs_rk23": "fixed-step drop >= 50x faster than RK23 at equal accuracy",
+    "batch": ">= 100 drops/s in a batch on 2 cores",
+}
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message):
+        sys.stderr.write(f"{self.prog}: error: {message}\n")
+        raise SystemExit(2)
+
+
+def _seconds(s: str) -> float:
+    try:
+        v = float(s)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number of seconds, got {s!r}") from None
+    if not (math.isfinite(v) and 0.1 < v <= 30.0):
+        raise argparse.ArgumentTypeError(f"must be in (0.1, 30] s (a loop run's duration), "
+                                         f"got {s!r}")
+    return v
+
+
+def _count(s: str) -> int:
+    try:
+        v = int(s)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer, got {s!r}") from None
+    if v < 1:
+        raise argparse.ArgumentTypeError(f"must be >= 1, got {s!r}")
+    return v
+
+
+def _prio(s: str) -> int:
+    try:
+        v = int(s)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer 0..99, got {s!r}") from None
+    if not 0 <= v <= 99:
+        raise argparse.ArgumentTypeError(f"must be 0..99 (0 = normal scheduler), got {s!r}")
+    return v
+
+
+def judge(res: dict) -> dict:
+    """target name -> {"met": bool | None, "value": ..., "text": ...} (None = not measured)."""
+    out = {k: {"met": None, "value": None, "text": t} for k, t in TARGETS.items()}
+    lp = res.get("loop")
+    if lp:
+        p50s, p99s, miss = [], [], []
+        for r in lp["runs"]:
+            # the OS floor: cyclictest where installed, else the Python sleep-until loop
+            f = r["vs_floor"].get("cyclictest") or r["vs_floor"].get("python_sleep")
+            if f is None:
+                continue
+            label = f"{r['bus']} {r['rate_hz']:g} Hz"
+            p50s.append((f["p50_ratio"], label))
+            p99s.append((f["p99_ratio"], label))
+            miss.append((f["miss_rate_minus_floor_pp"], label))
+        for key, vals, lim in (("loop_p50", p50s, 1.5), ("loop_p99", p99s, 1.5),
+                               ("loop_miss", miss, 0.5)):
+            vals = [(v, lbl) for v, lbl in vals if v is not None]
+            if vals:
+                worst = max(vals)
+                out[key].update(met=worst[0] <= lim, value=f"worst {worst[0]:.2f} ({worst[1]})")
+    cp = res.get("compute")
+    if cp:
+        worst = max((s["cycle"]["p99"], n) for n, s in cp["stacks"].items())
+        out["compute_p99"].update(met=worst[0] <= 50.0, value=f"worst {worst[0]:.1f} us "
+                                  f"({worst[1]})")
+    lg = res.get("log")
+    if lg:
+        s = lg["stall"]
+        period_us = 1e6 / s["rate_hz"]
+        ok = (s["p99_ratio"] is not None and s["p99_ratio"] <= 1.5
+              and s["enqueue_us"]["max"] < period_us and s["dropped"] == 0)
+        out["log_stall"].update(met=ok, value=f"p99 ratio {s['p99_ratio']:.2f}, enqueue max "
+                                f"{s['enqueue_us']['max']:.0f} us, dropped {s['dropped']}")
+    bb = res.get("bus")
+    if bb and bb.get("achieved"):
+        a = bb["achieved"]
+        out["bus_rate"].update(met=a["share_of_bus_limit"] >= 0.9,
+                               value=f"{100 * a['share_of_bus_limit']:.1f} % "
+                                     f"({a['achieved_hz']:.0f} of {bb['max_rate_hz']:.0f} Hz)")
+    off = res.get("offline")
+    if off:
+        sp = [(r["speedup_vs_rk23"], r["substeps"]) for r in off["integrators"]["rk4"]
+              if r["speedup_vs_rk23"] is not None]
+        if sp:
+            best = max(sp)
+            out["rk4_vs_rk23"].update(met=best[0] >= 50.0,
+                                      value=f"best {best[0]:.1f}x (substeps {best[1]}); "
+                                            + ", ".join(f"{v:.1f}x@{n}" for v, n in sp))
+        b = off["batch"]
+        out["batch"].update(met=b["drops_per_s"] >= 100.0,
+                            value=f"{b['drops_per_s']:.1f} drops/s ({b['drops']} drops, "
+                                  f"{b['workers']} workers)")
+    return out
+
+
+def _f(v, fmt="{:.1f}"):
+    return "-" if v is None else fmt.format(v)
+
+
+def _print(res: dict, targets: dict) -> None:
+    m = res["machine"]
+    print(f"bench-perf  {m['date_utc']}  {m['nproc']} CPUs  {m['cpu']}  kernel {m['kernel']}  "
+          f"python {m['python']}  load {m['loadavg']}")
+    lp = res.get("loop")
+    if lp:
+        print(f"\n[loop] lateness p50 / p99 / max (us), miss rate; {lp['seconds']:g} s per run; "
+              f"priority {lp['priority']}")
+        for r in lp["runs"]:
+            print(f"  {r['bus']:8s} {r['rate_hz']:6.0f} Hz  ours   {_f(r['lateness']['p50'])} / "
+                  f"{_f(r['lateness']['p99'])} / {_f(r['lateness']['max'])}  miss "
+                  f"{_f(100 * r['miss_rate'] if r['miss_rate'] is not None else None, '{:.2f}')}"
+                  f" %  compute p50/p99 {_f(r['compute']['p50'])}/{_f(r['compute']['p99'])} us"
+                  f"  ({r['outcome']})")
+            for name, f in r["floors"].items():
+                if f is None:
+                    print(f"  {'':24s}{name}: not available")
+                    continue
+                v = r["vs_floor"][name]
+                print(f"  {'':24s}{name:18s} {_f(f['p50'])} / {_f(f['p99'])} / {_f(f['max'])}  "
+                      f"miss {100 * f['miss_rate']:.2f} %  -> ratio p50 "
+                      f"{_f(v['p50_ratio'], '{:.2f}')} p99 {_f(v['p99_ratio'], '{:.2f}')}  "
+                      f"miss {_f(v['miss_rate_minus_floor_pp'], '{:+.2f}')} pp")
+    runs = [r for sec in ("loop", "e2e") for r in (res.get(sec) or {}).get("runs", [])]
+    if any("e2e" in r for r in runs):
+        print("\n[e2e] plant sends sample -> plant takes in the command computed from it "
+              "(p50 / p99 us)")
+        for r in runs:
+            e = r.get("e2e")
+            if not e:
+                continue
+            parts = "  ".join(f"{k} {_f(e[k]['p50'])}/{_f(e[k]['p99'])}"
+                              for k in ("plant_to_plant", "sensor_to_loop", "loop_rx_to_tx",
+                                        "command_to_plant"))
+            print(f"  {r['bus']:8s} {r['rate_hz']:6.0f} Hz  n={e['samples']}  {parts}")
+    cp = res.get("compute")
+    if cp:
+        print(f"\n[compute] p50 / p99 us per stage (share of the {cp['period_us']:.0f} us period "
+              f"at p99); paced {cp['paced']}; timer overhead p50 "
+              f"{cp['timer_overhead_us']['p50']:.2f} us")
+        for name, st in cp["stacks"].items():
+            print(f"  {name:20s} " + "  ".join(
+                f"{k} {v['p50']:.1f}/{v['p99']:.1f}" for k, v in st.items()
+                if k != "cycle")
+                + f"  | cycle {st['cycle']['p50']:.1f}/{st['cycle']['p99']:.1f} "
+                  f"({100 * st['cycle']['share_p99']:.1f} %)")
+    bb = res.get("bus")
+    if bb:
+        print(f"\n[bus] {bb['frames_per_cycle']} frames per cycle ({', '.join(bb['tick_frames'])})"
+              f" + {bb['fixed_frames_per_s']:.0f} fixed-rate frames/s; load "
+              f"{100 * bb['load']:.1f} % at {bb['rate_hz']:g} Hz, {bb['bitrate']:g} bit/s; "
+              f"bus-limited loop rate {bb['max_rate_hz']:.0f} Hz")
+        a = bb.get("achieved")
+        if a:
+            print(f"  loop run at {a['requested_hz']:.0f} Hz achieved {a['achieved_hz']:.0f} Hz ="
+                  f" {100 * a['share_of_bus_limit']:.1f} % of the bus limit")
+    off = res.get("offline")
+    if off:
+        it = off["integrators"]
+        print(f"\n[offline] {it['duration_s']} s drop from {it['drop_m']} m, {it['model']}; "
+              "RK23 continuous ladder:")
+        for r in it["rk23"]:
+            print(f"  RK23 rtol {r['rtol']:.0e}: {r['wall_ms']:8.1f} ms  error {r['rel_error']:.1e}")
+        for r in it["rk4"]:
+            print(f"  RK4 x{r['substeps']:<3d}: {r['wall_ms']:8.1f} ms  error {r['rel_error']:.1e}"
+                  f"  RK23 at that error {_f(r['rk23_equal_accuracy_ms'])} ms -> "
+                  f"{_f(r['speedup_vs_rk23'])}x")
+        b = off["batch"]
+        print(f"  batch: {b['drops']} drops on {b['workers']} workers in {b['wall_s']:.1f} s = "
+              f"{b['drops_per_s']:.1f} drops/s (serial {b['serial_drops_per_s']:.1f} drops/s, "
+              f"pool speedup {b['pool_speedup']:.2f}); best kp {b['best_kp']:.4g}")
+    lg = res.get("log")
+    if lg:
+        t, s = lg["throughput"], lg["stall"]
+        print(f"\n[log] {t['records_per_s']:.0f} records/s, {t['cycles_per_s']:.0f} cycles/s, "
+              f"{t['MB_per_s']:.2f} MB/s ({t['bytes_per_cycle']:.0f} B per cycle)")
+        a, b = s["lateness_without_writer_us"], s["lateness_with_writer_us"]
+        print(f"  1 kHz loop lateness p50/p99/max without writer {a['p50']:.1f}/{a['p99']:.1f}/"
+              f"{a['max']:.1f} us, with {b['p50']:.1f}/{b['p99']:.1f}/{b['max']:.1f} us; "
+              f"missed {s['missed_without']} / {s['missed_with']}; enqueue p50/p99/max "
+              f"{s['enqueue_us']['p50']:.1f}/{s['enqueue_us']['p99']:.1f}/"
+              f"{s['enqueue_us']['max']:.1f} us; dropped {s['dropped']}")
+    print("\n[targets]")
+    for k, t in targets.items():
+        mark = {True: "MET ", False: "MISS", None: "n/a "}[t["met"]]
+        print(f"  {mark} {t['text']}: {t['value'] or 'not measured'}")
+
+
+def run_sections(only: str | None, seconds: float, priority: int, drops: int) -> dict:
+    from .perf import busbudget, compute, logbench, looptiming, offline
+    from .perf.stats import machine
+    want = SECTIONS if only is None else (only,)
+    res: dict = {"machine": machine()}
+    if "loop" in want:
+        res["loop"] = looptiming.run(seconds, priority)
+    if "e2e" in want:
+        res["e2e"] = {"runs": [looptiming.loop_run(k, 1000.0, seconds, priority)
+                               for k in ("unixcan", "virtual")]}
+    if "compute" in want:
+        res["compute"] = compute.run(duration=min(1.5, max(0.5, seconds)))
+    if "bus" in want:
+        b = busbudget.run()
+        lim = math.floor(b["max_rate_hz"])
+        b["achieved"] = busbudget.achieved(b, looptiming.loop_run("virtual", float(lim), seconds,
+                                                                  priority))
+        res["bus"] = b
+    if "offline" in want:
+        res["offline"] = offline.run(n_drops=drops)
+    if "log" in want:
+        res["log"] = logbench.run(seconds=min(seconds, 10.0))
+    return res
+
+
+def main(argv=None) -> int:
+    p = _Parser(prog="bench-perf", description="performance figures against the machine's limits")
+    p.add_argument("--json", action="store_true", help="print the results as JSON")
+    p.add_argument("--seconds", type=_seconds, default=5.0,
+                   help="duration of each timed loop run and its floors (5)")
+    p.add_argument("--only", choices=SECTIONS, help="run one section")
+    p.add_argument("--priority", type=_prio, default=0,
+                   help="SCHED_FIFO priority of the loop and the floors (0 = normal)")
+    p.add_argument("--drops", type=_count, default=1000, help="drops in the batch sweep (1000)")
+    a = p.parse_args(argv)
+    res = run_sections(a.only, a.seconds, a.priority, a.drops)
+    res["command"] = "bench-perf " + " ".join(sys.argv[1:] if argv is None else argv)
+    targets = judge(res)
+    res["targets"] = targets
+    if a.json:
+        print(json.dumps(res, indent=1, default=str))
+    else:
+        _print(res, targets)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,220 @@
+"""Section 2: per-cycle compute budget of the loop's hot path, stage by stage, on a real drop.
+
+A closed-loop offline drop (sim_plant, default rig) gives the sensor samples of every tick. They are
+encoded into CAN frames once, then replayed cycle by cycle through the code the loop runs:
+`RigIO.poll` (decode + pairing) -> `bench.pipeline.Pipeline.observe` (Measurement -> the control
+stack's `step`) -> `RigIO.send_valve` (encode + send) -> `McapLog.log_many` (enqueue). Inside the
+stack, the estimator, the impact detector, the law and the valve inverse (f_closed, current_for,
+current shaper) are timed by wrapping the stack's own objects' methods, so each stage is timed on
+the inputs it really gets (the law only inside its window, the detector only until the impact).
+The whole cycle is timed too (one span, no inner timers: the inner wrappers add their own cost).
+"""
+from __future__ import annotations
+
+import os
+import sys
+import tempfile
+import time
+
+import can
+
+from controller.registry import NAMES, make_stack
+from drivers import codec
+from drivers.rig_io import RigIO
+from sim_plant.offline import run_drop
+from sim_plant.rig import load_rig
+
+from ..clock import WallClock
+from ..mcap_log import McapLog
+from ..offline import make_control, plant_model_from_rig, tare_samples, valve_params_from_rig
+from ..pipeline import Pipeline
+from .stats import pcts
+
+_ns = time.perf_counter_ns
+
+
+class _FeedBus:
+    """python-can-like bus: serves the frames queued for this cycle, records nothing it sends."""
+
+    def __init__(self):
+        self.frames: list = []
+        self.pos = 0
+        self.sent = 0
+
+    def recv(self, timeout=None):
+        if self.pos < len(self.frames):
+            m = self.frames[self.pos]
+            self.pos += 1
+            return m
+        return None
+
+    def send(self, msg, timeout=None):
+        self.sent += 1
+
+    def shutdown(self):
+        pass
+
+
+def _timed(fn, sink: list):
+    def w(*a, **k):
+        t0 = _ns()
+        r = fn(*a, **k)
+        sink.append(_ns() - t0)
+        return r
+    return w
+
+
+class _Proxy:
+    """Stands in for one of the stack's objects (they use __slots__): the named methods are
+    timed, everything else is forwarded."""
+
+    def __init__(self, obj, sink: list, *methods):
+        self.__dict__["_o"] = obj
+        for name in methods:
+            self.__dict__[name] = _timed(getattr(obj, name), sink)
+
+    @property
+    def __class__(self):  # isinstance() in the stack sees the real object's class
+        return type(self.__dict__["_o"])
+
+    def __getattr__(self, name):
+        return getattr(self.__dict__["_o"], name)
+
+    def __setattr__(self, name, value):
+        setattr(self.__dict__["_o"], name, value)
+
+
+def drop_frames(drop: float = 0.4, duration: float = 1.5, rate_hz: float = 1000.0):
+    """Per tick, the two sensor frames of a closed-loop (pid-mq, semi-active) offline drop."""
+    rig = load_rig()
+    ctl = make_control("pid-mq", "semi-active", rig, drop_height=drop, rate_hz=rate_hz)
+    res = run_drop(rig, drop, control=ctl, actuator="semi-active", rate_hz=rate_hz,
+                   duration=duration)
+    tr = res.traces
+    enc = codec.Encoder()
+    ticks = []
+    for k in range(len(tr["t"])):
+        s = codec.SensorSample(k, float(tr["meas_acc_mq"][k]), float(tr["meas_acc_ms"][k]),
+                               float(tr["meas_acc_mns"][k]), float(tr["meas_force"][k]),
+                               float(tr["meas_stroke"][k]))
+        ticks.append([can.Message(arbitration_id=i, data=d, is_extended_id=False,
+                                  timestamp=k / rate_hz) for i, d in enc.sensor(s)])
+    fid, data = codec.Encoder().encode(codec.RigStatus(codec.RIG_RELEASED, True))
+    release = can.Message(arbitration_id=fid, data=data, is_extended_id=False)
+    return rig, ticks, release
+
+
+def _replay(rig, ticks, release, law: str, actuator: str, rate_hz: float, log: McapLog,
+            inner: bool, paced: bool) -> dict:
+    """One replay of the drop through the loop's path; `inner` wraps the stack's stages."""
+    vp = valve_params_from_rig(rig) if actuator == "semi-active" else None
+    stack = make_stack(law, actuator, None, plant_model_from_rig(rig), vp)
+    stack.tare(tare_samples(rig, 0.4))
+    drop = 0.4
+    pipe = Pipeline(stack, rate_hz, (drop,) * 3)
+    bus = _FeedBus()
+    io = RigIO(bus)
+    t = {k: [] for k in ("decode", "estimate", "impact", "law", "valve_inverse", "step",
+                         "encode_send", "log_enqueue", "cycle")}
+    if inner:
+        stack.est = _Proxy(stack.est, t["estimate"], "step")
+        stack.det = _Proxy(stack.det, t["impact"], "step")
+        stack.law = _Proxy(stack.law, t["law"], "force")
+        if stack.valve is not None:
+            vi = t["valve_inverse"]
+            stack.valve = _Proxy(stack.valve, vi, "f_closed", "current_for")
+            stack.shaper = _Proxy(stack.shaper, vi, "step")
+    pipe.release()
+    first = True
+    clock = WallClock()
+    t_next = clock.now()
+    for k, frames in enumerate(ticks):
+        # paced at the loop rate like the real loop: the log writer drains in the idle time
+        if paced:
+            t_next += 1.0 / rate_hz
+            clock.sleep_until(t_next)
+        bus.frames = ([release] + frames) if first else frames
+        bus.pos = 0
+        c0 = _ns()
+        res = io.poll()
+        c1 = _ns()
+        steps = pipe.observe(res.samples, bus.frames)
+        c2 = _ns()
+        io.send_valve(pipe.last_cmd)
+        c3 = _ns()
+        batch = [("/sensors", k * 1e-3, (dict, ())), ("/controller", k * 1e-3, (dict, ())),
+                 ("/timing", k * 1e-3, {"t": k * 1e-3, "cycle": k})]
+        log.log_many(batch)
+        c4 = _ns()
+        first = False
+        if inner:
+            t["decode"].append(c1 - c0)
+            t["step"].append(c2 - c1)
+            t["encode_send"].append(c3 - c2)
+            t["log_enqueue"].append(c4 - c3)
+        else:
+            t["cycle"].append(c4 - c0)
+        if not steps:
+            raise RuntimeError(f"replay of {law}: tick {k} produced no control step")
+    return t
+
+
+def _vi_per_step(samples: list, n_steps: int) -> list:
+    """The valve inverse is 3 calls per step (f_closed, current_for, shaper): sum them."""
+    if not samples:
+        return []
+    per = len(samples) // n_steps
+    return [sum(samples[i * per:(i + 1) * per]) for i in range(n_steps)] if per else []
+
+
+def run(repeat: int = 1, duration: float = 1.5, rate_hz: float = 1000.0,
+        laws=NAMES, actuators=("semi-active",), paced: bool = True) -> dict:
+    """paced: each replay takes `duration` of wall time, cycles at the loop's deadlines (as in
+    the loop: caches and the log writer see the idle time); else back to back (hot caches, the
+    writer competes for the GIL all the time). 2 replays per stack and repeat."""
+    rig, ticks, release = drop_frames(duration=duration, rate_hz=rate_hz)
+    period_us = 1e6 / rate_hz
+    # timer overhead: an empty wrapped call (each inner figure includes about this much)
+    sink: list = []
+    nop = _timed(lambda: None, sink)
+    for _ in range(20_000):
+        nop()
+    overhead = pcts([x * 1e-9 for x in sink])
+    out = {"rate_hz": rate_hz, "period_us": period_us, "ticks_per_drop": len(ticks),
+           "repeat": repeat, "paced": paced, "timer_overhead_us": overhead, "stacks": {}}
+    d = tempfile.mkdtemp(prefix="bench-perf-")
+    path = os.path.join(d, "compute.mcap")
+    old_switch = sys.getswitchinterval()
+    sys.setswitchinterval(min(old_switch, 2e-4))  # as bench.run does for the loop
+    try:
+        with McapLog(path, queue_size=len(ticks) * 2 * (repeat + 1)) as log:
+            for act in actuators:
+                for law in laws:
+                    acc = {}
+                    for r in range(repeat):
+                        for inner in (True, False):
+                            t = _replay(rig, ticks, release, law, act, rate_hz, log, inner,
+                                        paced)
+                            if "valve_inverse" in t and t["valve_inverse"]:
+                                t["valve_inverse"] = _vi_per_step(t["valve_inverse"],
+                                                                  len(t["estimate"]))
+                            for k, v in t.items():
+                                acc.setdefault(k, []).extend(v)
+                    stages = {}
+                    for k, v in acc.items():
+                        if not v:
+                            continue
+                        p = pcts([x * 1e-9 for x in v])
+                        p["share_p99"] = p["p99"] / period_us
+                        stages[k] = p
+                    out["stacks"][f"{law}/{act}"] = stages
+    finally:
+        sys.setswitchinterval(old_switch)
+        try:
+            os.remove(path)
+            os.rmdir(d)
+        except OSError:
+            pass
+    worst = max((s["cycle"]["p99"] for s in out["stacks"].values() if "cycle" in s), default=None)
+    out["cycle_p99_worst_us"] = worst
+    return out

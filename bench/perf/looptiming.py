@@ -1,0 +1,334 @@
+"""Sections 1 and 3: the bench loop's timing against the OS floor, and end-to-end latency.
+
+Each loop run is a real `bench.run.DropRun` (preflight, arm, release, a pid-mq semi-active drop,
+MCAP log) at a given rate for `seconds` after release, with the plant node either in its own OS
+process on the unixcan bus or in a thread of this process on python-can's virtual bus. The plant is
+our `plant_probe` (the `sim_plant.node.PlantNode` with stamping hooks), so the run is configured as
+a rig (`plant: null`) talking to it; on the loop side the bus `DropRun` opens is wrapped to stamp
+the SENSOR_FS frames it receives and the VALVE_CMD frames it sends.
+
+Floors, each run right before the loop run it is compared with, for the same duration, priority and
+rate: `cyclictest` (rt-tests; clock_nanosleep on absolute deadlines) when installed, a minimal
+Python sleep-until loop (time.sleep to each absolute deadline, nothing else), and the bench's own
+`FixedRateLoop` + `WallClock` with an empty cycle (same sleep-then-spin wake-up as the loop: what
+the loop's work, the GIL and the plant cost on top of the clock). Lateness = wake-up time minus
+deadline; a miss = a deadline skipped because the previous wake came a full period late or more.
+"""
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+
+import numpy as np
+
+from drivers import codec
+from drivers.bus import open_bus
+
+from ..clock import WallClock
+from ..loop import FixedRateLoop, RealtimeSession, RealtimeSettings
+from .stats import pcts, ratio
+
+_mono = time.monotonic_ns
+
+
+def _miss_summary(lat_s, period: float) -> dict:
+    """Lateness as FixedRateLoop reports it, and the deadlines skipped after each wake.
+
+    A wake a full period late or more skips to the latest deadline and is measured from it (the
+    loop's convention: lateness < period, misses counted apart); `max_raw` is the raw maximum."""
+    a = np.maximum(np.asarray(lat_s, float), 0.0)
+    skips = np.floor(a / period)
+    missed = int(np.sum(skips)) if a.size else 0
+    out = pcts(a - skips * period)
+    out["max_raw"] = float(a.max() * 1e6) if a.size else None
+    out["cycles"] = int(a.size)
+    out["missed"] = missed
+    out["miss_rate"] = missed / (a.size + missed) if a.size else None
+    return out
+
+
+def cyclictest_available() -> bool:
+    return shutil.which("cyclictest") is not None
+
+
+def floor_cyclictest(rate_hz: float, seconds: float, priority: int = 0) -> dict | None:
+    """cyclictest, one thread, per-cycle latencies (-v); None when not installed or failing."""
+    exe = shutil.which("cyclictest")
+    if exe is None:
+        return None
+    interval = int(round(1e6 / rate_hz))
+    pol = ["--policy=fifo", f"-p{priority}"] if priority > 0 else ["--policy=other"]
+    cmd = [exe, "-q", "-v", "-t1", "-d0", f"-i{interval}", f"-l{int(seconds * rate_hz)}",
+           "--default-system", *pol]
+    try:
+        p = subprocess.run(cmd, capture_output=True, text=True, timeout=seconds * 3 + 10)
+    except (OSError, subprocess.TimeoutExpired):
+        return None
+    lat = []
+    for line in p.stdout.splitlines():
+        parts = line.split(":")
+        if len(parts) == 3 and parts[0].strip() == "0":
+            try:
+                lat.append(int(parts[2]) * 1e-6)
+            except ValueError:
+                pass
+    if p.returncode != 0 or not lat:
+        return None
+    out = _miss_summary(lat, 1.0 / rate_hz)
+    out["command"] = " ".join(cmd[1:])
+    return out
+
+
+def floor_python_sleep(rate_hz: float, seconds: float, priority: int = 0) -> dict:
+    """Minimal Python sleep-until loop: time.sleep to each absolute deadline, skip-ahead."""
+    period = 1.0 / rate_hz
+    now = time.perf_counter
+    n = int(seconds * rate_hz)
+    lat = []
+    with RealtimeSession(RealtimeSettings(priority=priority)):
+        t0 = now() + period
+        k = 0
+        while len(lat) < n:
+            d = t0 + k * period
+            w = d - now()
+            if w > 0:
+                time.sleep(w)
+            late = now() - d
+            lat.append(late)
+            k += 1 + int(late // period)   # woke past later deadlines: skip them
+    return _miss_summary(lat, period)
+
+
+def floor_bench_clock(rate_hz: float, seconds: float, spin_us: float = 200.0,
+                      priority: int = 0) -> dict:
+    """The bench's own FixedRateLoop + WallClock with an empty cycle."""
+    loop = FixedRateLoop(WallClock(spin_us * 1e-6), rate_hz)
+    with RealtimeSession(RealtimeSettings(priority=priority)):
+        st = loop.run(lambda info: True, max_cycles=int(seconds * rate_hz))
+    out = pcts(st.lateness_s)
+    out.update(cycles=st.cycles, missed=st.missed,
+               miss_rate=st.missed / (st.cycles + st.missed) if st.cycles else None)
+    return out
+
+
+class _StampBus:
+    """Wraps the loop's bus: stamps received SENSOR_FS and sent VALVE_CMD frames."""
+
+    def __init__(self, bus, rx: list, tx: list):
+        self._bus, self._rx, self._tx = bus, rx, tx
+
+    def recv(self, timeout=None):
+        m = self._bus.recv(timeout)
+        if m is not None and m.arbitration_id == codec.ID_SENSOR_FS:
+            self._rx.append((_mono(), bytes(m.data)))
+        return m
+
+    def send(self, msg, timeout=None):
+        self._bus.send(msg, timeout)
+        if msg.arbitration_id == codec.ID_VALVE_CMD:
+            self._tx.append((_mono(), bytes(msg.data)))
+
+    def shutdown(self):
+        self._bus.shutdown()
+
+    def __getattr__(self, name):
+        return getattr(self._bus, name)
+
+
+def _counter(fid: int, data: bytes) -> int | None:
+    r = codec.decode(fid, data)
+    r = getattr(r, "frame", r) if type(r) is codec.FrameError else r
+    if r is None:
+        return None
+    return r.sample if fid == codec.ID_SENSOR_FS else r.tick
+
+
+def e2e(plant_tx, loop_rx, loop_tx, plant_rx) -> dict:
+    """Sensor sample n sent by the plant -> the first valve command the loop sent after it had
+    received sample n -> that command taken in by the plant. Lists of (ns, data), in order."""
+    fs, cmd = codec.ID_SENSOR_FS, codec.ID_VALVE_CMD
+    ltx_t = np.array([t for t, _ in loop_tx], dtype=np.int64)
+    ltx_tick = [_counter(cmd, d) for _, d in loop_tx]
+    prx = {}
+    for t, d in plant_rx:                 # tick -> first time the plant took it in
+        prx.setdefault(_counter(cmd, d), []).append(t)
+    lrx = [(t, _counter(fs, d)) for t, d in loop_rx]
+    total, up, compute, down = [], [], [], []
+    j = 0
+    unmatched = 0
+    for t_p, d in plant_tx:
+        c = _counter(fs, d)
+        while j < len(lrx) and lrx[j][0] < t_p:
+            j += 1
+        hit = next((i for i in range(j, min(j + 4, len(lrx))) if lrx[i][1] == c), None)
+        if hit is None:
+            unmatched += 1
+            continue
+        t_lr = lrx[hit][0]
+        i = int(np.searchsorted(ltx_t, t_lr, side="right"))
+        if i >= len(ltx_t):
+            unmatched += 1
+            continue
+        t_lt, tick = int(ltx_t[i]), ltx_tick[i]
+        cands = [t for t in prx.get(tick, ()) if t >= t_lt]
+        if not cands:
+            unmatched += 1
+            continue
+        t_pr = min(cands)
+        total.append(t_pr - t_p)
+        up.append(t_lr - t_p)
+        compute.append(t_lt - t_lr)
+        down.append(t_pr - t_lt)
+    ns = 1e-9
+    return {"samples": len(total), "unmatched": unmatched,
+            "plant_to_plant": pcts([x * ns for x in total]),
+            "sensor_to_loop": pcts([x * ns for x in up]),
+            "loop_rx_to_tx": pcts([x * ns for x in compute]),
+            "command_to_plant": pcts([x * ns for x in down])}
+
+
+def _cfg(bus: dict, rate_hz: float, seconds: float, priority: int, out_dir: str) -> dict:
+    from ..config import load_config
+    cfg = load_config(None)
+    cfg["plant"] = None                       # our probe plays the rig
+    cfg["bus"] = {**cfg["bus"], **bus}
+    cfg["loop"]["rate_hz"] = float(rate_hz)
+    cfg["loop"]["duration_s"] = float(seconds)
+    cfg["realtime"]["priority"] = int(priority)
+    # at rates above the sensor rate, cycles without a new sample are normal: the sensor
+    # timeout is a time (10 ms, as bench/default.yaml at 1 kHz), not a cycle count
+    scale = rate_hz / 1000.0
+    cfg["faults"]["sensor_timeout_cycles"] = max(10, int(10 * scale))
+    cfg["faults"]["stale_cycles"] = max(cfg["faults"]["stale_cycles"], int(10 * scale))
+    cfg["faults"]["overrun_budget"] = max(25, int(25 * scale))
+    cfg["run"]["out_dir"] = out_dir
+    return cfg
+
+
+def loop_run(kind: str, rate_hz: float, seconds: float, priority: int = 0,
+             controller: str = "pid-mq") -> dict:
+    """One DropRun at `rate_hz` with the plant on `kind` ("unixcan": other process, "virtual":
+    a thread of this process). Returns loop stats, E2E latency and the plant's tick lateness."""
+    from .. import run as runmod
+    tmp = tempfile.mkdtemp(prefix="bench-perf-")
+    tag = f"perf-{os.getpid()}-{int(time.monotonic() * 1e3) % 100000}"
+    loop_rx, loop_tx = [], []
+    orig_open = runmod.open_bus
+    proc = probe = plant_bus = None
+    env = dict(os.environ)
+    env["DROPBENCH_UNIXCAN_DIR"] = os.path.join(tmp, "ucan")
+    old_dir = os.environ.get("DROPBENCH_UNIXCAN_DIR")
+    try:
+        if kind == "unixcan":
+            os.environ["DROPBENCH_UNIXCAN_DIR"] = env["DROPBENCH_UNIXCAN_DIR"]
+            out_json = os.path.join(tmp, "plant.json")
+            proc = subprocess.Popen(
+                [sys.executable, "-m", "bench.perf.plant_probe", "--bus", f"unixcan:{tag}",
+                 "--out", out_json, "--seconds", str(seconds + 30)],
+                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env,
+                start_new_session=True)
+            line = proc.stdout.readline()
+            if line.strip() != "ready":
+                raise RuntimeError(f"plant probe did not start: {proc.stderr.read().strip()}")
+            bus = {"interface": "unixcan", "channel": tag}
+        elif kind == "virtual":
+            from .plant_probe import Probe
+            plant_bus = open_bus({"interface": "virtual", "channel": tag})
+            probe = Probe(plant_bus)
+            probe.start()
+            bus = {"interface": "virtual", "channel": tag}
+        else:
+            raise ValueError(f"bus kind: {kind!r} (known: unixcan, virtual)")
+
+        def stamped_open(*a, **k):
+            return _StampBus(orig_open(*a, **k), loop_rx, loop_tx)
+
+        runmod.open_bus = stamped_open
+        cfg = _cfg(bus, rate_hz, seconds, priority, tmp)
+        t0 = time.perf_counter()
+        res = runmod.DropRun(cfg, 0.4, controller, "semi-active",
+                             os.path.join(tmp, "run")).execute()
+        wall = time.perf_counter() - t0
+    finally:
+        runmod.open_bus = orig_open
+        if old_dir is None:
+            os.environ.pop("DROPBENCH_UNIXCAN_DIR", None)
+        else:
+            os.environ["DROPBENCH_UNIXCAN_DIR"] = old_dir
+        plant = None
+        if probe is not None:
+            plant = probe.stop()
+            plant_bus.shutdown()
+        if proc is not None:
+            proc.terminate()
+            try:
+                proc.communicate(timeout=10)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.communicate()
+            try:
+                with open(out_json) as f:
+                    doc = json.load(f)
+                plant = {"tx": [(t, bytes.fromhex(d)) for t, d in doc["tx"]],
+                         "rx": [(t, bytes.fromhex(d)) for t, d in doc["rx"]],
+                         "summary": doc["summary"]}
+            except (OSError, ValueError, KeyError):
+                plant = None
+        shutil.rmtree(tmp, ignore_errors=True)
+    lp = res.loop
+    cycles, missed = lp["cycles"], lp["missed"]
+    out = {"bus": kind, "rate_hz": rate_hz, "seconds": seconds, "outcome": getattr(res, "outcome", None),
+           "faults": [f.get("message", str(f)) if isinstance(f, dict) else str(f)
+                      for f in res.faults],
+           "cycles": cycles, "missed": missed, "overruns": lp["overruns"],
+           "miss_rate": missed / (cycles + missed) if cycles else None,
+           "lateness": {"p50": lp["lateness_p50_us"], "p99": lp["lateness_p99_us"],
+                        "max": lp["lateness_max_us"]},
+           "compute": {"p50": lp["compute_p50_us"], "p99": lp["compute_p99_us"],
+                       "max": lp["compute_max_us"]},
+           "achieved_hz": rate_hz * cycles / (cycles + missed) if cycles else None,
+           "run_wall_s": wall, "log": res.log_stats}
+    if plant is not None:
+        out["e2e"] = e2e(plant["tx"], loop_rx, loop_tx, plant["rx"])
+        out["plant_ticks"] = plant["summary"]
+    return out
+
+
+def compare(ours: dict, floors: dict) -> dict:
+    """our / floor ratios of lateness p50, p99 and the miss rate difference (percentage points)."""
+    out = {}
+    for name, f in floors.items():
+        if f is None:
+            continue
+        mr = None if ours["miss_rate"] is None or f["miss_rate"] is None \
+            else 100.0 * (ours["miss_rate"] - f["miss_rate"])
+        out[name] = {"p50_ratio": ratio(ours["lateness"]["p50"], f["p50"]),
+                     "p99_ratio": ratio(ours["lateness"]["p99"], f["p99"]),
+                     "max_ratio": ratio(ours["lateness"]["max"], f["max"]),
+                     "miss_rate_minus_floor_pp": mr}
+    return out
+
+
+def run(seconds: float = 5.0, priority: int = 0,
+        plan=(("unixcan", 1000.0), ("virtual", 1000.0), ("virtual", 2000.0),
+              ("virtual", 5000.0))) -> dict:
+    runs = []
+    for kind, rate in plan:
+        floors = {"cyclictest": floor_cyclictest(rate, seconds, priority),
+                  "python_sleep": floor_python_sleep(rate, seconds, priority),
+                  "bench_clock_empty": floor_bench_clock(rate, seconds, priority=priority)}
+        ours = loop_run(kind, rate, seconds, priority)
+        ours["floors"] = floors
+        ours["vs_floor"] = compare(ours, floors)
+        runs.append(ours)
+    return {"seconds": seconds, "priority": priority,
+            "cyclictest": cyclictest_available(), "runs": runs}
+
+
+if __name__ == "__main__":   # quick look: python -m bench.perf.looptiming
+    print(json.dumps(run(float(sys.argv[1]) if len(sys.argv) > 1 else 2.0), indent=1))

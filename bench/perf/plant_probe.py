@@ -1,0 +1,81 @@
+"""The simulated plant node with time stamps on its frames, for the end-to-end latency figures.
+
+    python -m bench.perf.plant_probe --bus unixcan:CHANNEL --out FILE [--seconds S]
+
+Runs `sim_plant.node.PlantNode` in real time (as `sim-plant` does) with one tx hook and one rx
+hook: every SENSOR_FS frame it sends and every VALVE_CMD frame it takes in are stamped with
+CLOCK_MONOTONIC (shared by all processes of the machine). On SIGTERM or after S seconds it writes
+`{"tx": [[ns, hex], ...], "rx": [[ns, hex], ...], "summary": {...}}` to FILE. In-process use:
+`Probe(bus)`, `.start()`, `.stop() -> dict`.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import signal
+import sys
+import threading
+import time
+
+from drivers import codec
+from drivers.bus import open_bus
+from sim_plant.node import PlantNode
+
+_mono = time.monotonic_ns
+
+
+class Probe:
+    def __init__(self, bus, drop: float = 0.4):
+        self.node = PlantNode(bus, drop_height=drop, actuator="semi-active")
+        self.tx: list = []
+        self.rx: list = []
+        fs_id, cmd_id = codec.ID_SENSOR_FS, codec.ID_VALVE_CMD
+        tx, rx = self.tx, self.rx
+
+        def on_tx(m, node):
+            if m.arbitration_id == fs_id:
+                tx.append((_mono(), bytes(m.data)))
+            return m
+
+        def on_rx(m, node):
+            if m.arbitration_id == cmd_id:
+                rx.append((_mono(), bytes(m.data)))
+            return m
+
+        self.node.tx_hooks.append(on_tx)
+        self.node.rx_hooks.append(on_rx)
+
+    def start(self):
+        self.node.start(lockstep=False)
+
+    def stop(self) -> dict:
+        self.node.stop()
+        s = self.node.summary()
+        return {"tx": self.tx, "rx": self.rx,
+                "summary": {"ticks": s["ticks"], "overruns": s["overruns"],
+                            "lateness_us": s["lateness_us"]}}
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m bench.perf.plant_probe")
+    ap.add_argument("--bus", required=True)
+    ap.add_argument("--out", required=True)
+    ap.add_argument("--seconds", type=float, default=60.0)
+    a = ap.parse_args(argv)
+    bus = open_bus(a.bus, role="rig")
+    p = Probe(bus)
+    done = threading.Event()
+    signal.signal(signal.SIGTERM, lambda *_: done.set())
+    p.start()
+    print("ready", flush=True)
+    done.wait(a.seconds)
+    out = p.stop()
+    bus.shutdown()
+    with open(a.out, "w") as f:
+        json.dump({"tx": [(t, d.hex()) for t, d in out["tx"]],
+                   "rx": [(t, d.hex()) for t, d in out["rx"]], "summary": out["summary"]}, f)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,157 @@
+"""bench-perf: the benchmark code itself (tiny configurations, no timing assertions)."""
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from bench import cli_perf
+from bench.perf import busbudget, compute, logbench, looptiming, offline
+from drivers import codec
+
+
+# ---------------------------------------------------------------- CLI arguments
+
+@pytest.mark.parametrize("args, what", [
+    (["--seconds", "0"], "--seconds"),
+    (["--seconds", "abc"], "--seconds"),
+    (["--seconds", "nan"], "--seconds"),
+    (["--seconds", "31"], "--seconds"),
+    (["--only", "everything"], "--only"),
+    (["--drops", "0"], "--drops"),
+    (["--priority", "100"], "--priority"),
+])
+def test_bad_arguments_exit_2_with_one_line(args, what, capsys):
+    with pytest.raises(SystemExit) as e:
+        cli_perf.main(args)
+    assert e.value.code == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and what in err and "Traceback" not in err
+
+
+def test_bus_section_json(capsys):
+    assert cli_perf.main(["--only", "bus", "--json", "--seconds", "0.5"]) == 0
+    res = json.loads(capsys.readouterr().out)
+    b = res["bus"]
+    tick = [fl.name for fl in codec.LAYOUT.values() if fl.timing == "tick"]
+    assert b["frames_per_cycle"] == len(tick) and sorted(b["tick_frames"]) == sorted(tick)
+    assert b["max_rate_hz"] > 1000.0 and 0.0 < b["load"] < 1.0
+    a = b["achieved"]
+    assert a["requested_hz"] == pytest.approx(np.floor(b["max_rate_hz"]))
+    assert 0.0 < a["share_of_bus_limit"] <= 1.0
+    assert res["targets"]["bus_rate"]["met"] in (True, False)
+    assert res["targets"]["batch"]["met"] is None          # not measured in this section
+    assert {"nproc", "cpu", "kernel", "date_utc"} <= set(res["machine"])
+
+
+# ---------------------------------------------------------------- floors and loop statistics
+
+def test_miss_summary_follows_the_loops_skip_convention():
+    p = 1e-3
+    lat = [10e-6, 20e-6, 2.5e-3, 30e-6]      # one wake 2.5 periods late: 2 deadlines skipped
+    s = looptiming._miss_summary(lat, p)
+    assert s["cycles"] == 4 and s["missed"] == 2
+    assert s["miss_rate"] == pytest.approx(2 / 6)
+    assert s["max"] == pytest.approx(500.0)  # measured from the latest deadline, as the loop does
+    assert s["max_raw"] == pytest.approx(2500.0)
+
+
+def test_python_floor_runs_the_requested_cycles():
+    s = looptiming.floor_python_sleep(2000.0, 0.1)
+    assert s["cycles"] == 200 and s["p50"] is not None and s["p50"] >= 0.0
+
+
+def test_cyclictest_floor_is_none_when_missing(monkeypatch):
+    monkeypatch.setattr(looptiming.shutil, "which", lambda name: None)
+    assert looptiming.floor_cyclictest(1000.0, 0.1) is None
+    assert not looptiming.cyclictest_available()
+
+
+def _fs(sample):
+    return codec.Encoder().sensor(codec.SensorSample(sample, 9.8, 9.8, 9.8, 0.0, 0.0))[1][1]
+
+
+def _cmd(tick):
+    return codec.Encoder().encode(codec.ValveCommandFrame(1.0, True, 1, 0.0, tick))[1]
+
+
+def test_e2e_matches_samples_to_the_commands_computed_from_them():
+    # plant sends sample n at 1000 n us; the loop gets it 50 us later, but polls only at
+    # 1000 n + 300 us: the command of cycle n (tick n) leaves 20 us after that poll and is taken
+    # in by the plant 700 us later. Sample 3 reaches the loop after its poll: cycle 4 answers.
+    us = 1000
+    plant_tx = [(n * 1000 * us, _fs(n)) for n in range(6)]
+    loop_rx = [(n * 1000 * us + 50 * us + (400 * us if n == 3 else 0), _fs(n)) for n in range(6)]
+    loop_tx = [(n * 1000 * us + 320 * us, _cmd(n)) for n in range(7)]
+    plant_rx = [(t + 700 * us, d) for t, d in loop_tx]
+    e = looptiming.e2e(plant_tx, loop_rx, loop_tx, plant_rx)
+    assert e["samples"] == 6 and e["unmatched"] == 0
+    pp = e["plant_to_plant"]
+    assert pp["p50"] == pytest.approx(1020.0)           # 320 + 700 us
+    assert pp["max"] == pytest.approx(2020.0)           # sample 3: one cycle more
+    assert e["sensor_to_loop"]["p50"] == pytest.approx(50.0)
+
+
+def test_compare_ratios_and_judge():
+    ours = {"lateness": {"p50": 30.0, "p99": 300.0, "max": 900.0}, "miss_rate": 0.02}
+    floor = {"p50": 60.0, "p99": 150.0, "max": 950.0, "miss_rate": 0.01}
+    v = looptiming.compare(ours, {"cyclictest": floor, "python_sleep": None})
+    assert set(v) == {"cyclictest"}
+    assert v["cyclictest"]["p50_ratio"] == pytest.approx(0.5)
+    assert v["cyclictest"]["p99_ratio"] == pytest.approx(2.0)
+    assert v["cyclictest"]["miss_rate_minus_floor_pp"] == pytest.approx(1.0)
+    run = {"bus": "virtual", "rate_hz": 1000.0, "vs_floor": v}
+    t = cli_perf.judge({"loop": {"runs": [run]}})
+    assert t["loop_p50"]["met"] is True
+    assert t["loop_p99"]["met"] is False and t["loop_miss"]["met"] is False
+    assert t["compute_p99"]["met"] is None
+
+
+# ---------------------------------------------------------------- compute, log, offline, bus
+
+def test_compute_stages_of_one_law():
+    r = compute.run(duration=0.5, laws=("pid-mq",), paced=False)
+    st = r["stacks"]["pid-mq/semi-active"]
+    n = r["ticks_per_drop"]
+    for k in ("decode", "estimate", "valve_inverse", "step", "encode_send", "log_enqueue",
+              "cycle"):
+        assert st[k]["n"] == n and st[k]["p50"] > 0.0
+    # the detector runs until the impact only, the law inside its window only
+    assert 0 < st["impact"]["n"] < n and 0 < st["law"]["n"] < n
+    assert r["cycle_p99_worst_us"] == st["cycle"]["p99"]
+
+
+def test_log_throughput_writes_every_record():
+    t = logbench.throughput(cycles=300)
+    assert t["records"] == 4 * 300 and t["dropped"] == 0 and t["error"] is None
+    assert t["bytes_per_cycle"] > 100
+
+
+def test_bus_budget_from_the_dbc():
+    b = busbudget.run(1000.0, 500_000.0)
+    assert b["bits_per_cycle"] == 135 * b["frames_per_cycle"]
+    assert b["warning"]   # 85 % at 500 kbit/s
+    assert busbudget.achieved(b, None) is None
+    a = busbudget.achieved(b, {"rate_hz": 1000.0, "achieved_hz": 500.0})
+    assert a["share_of_bus_limit"] == pytest.approx(500.0 / b["max_rate_hz"])
+
+
+def test_interpolated_rk23_time():
+    ladder = [(1e-4, 0.1), (1e-6, 0.4)]
+    assert offline._interp_time(ladder, 1e-5) == pytest.approx(0.2)
+    assert offline._interp_time(ladder, 1e-8) is None
+
+
+def test_integrator_speed_tiny():
+    r = offline.integrator_speed(duration=0.4, substeps=(2,), rtols=(1e-4, 1e-7), repeat=1)
+    (rk4,) = r["rk4"]
+    assert rk4["rel_error"] < r["rk23"][0]["rel_error"]   # RK4 x2 beats RK23 at rtol 1e-4
+    assert [x["rtol"] for x in r["rk23"]] == [1e-4, 1e-7]
+
+
+def test_sweep_drop_gain_changes_the_peak():
+    from controller.registry import default_config
+    kp = default_config()["pid-mq"]["kp"]
+    a, b = offline.sweep_drop(kp), offline.sweep_drop(0.25 * kp)
+    assert np.isfinite(a) and np.isfinite(b) and a != b
