@@ -175,7 +175,12 @@ class _SmcLaw:
         self.smc.reset()
 
 
-_INTERNAL_KEYS = ("t", "released", "impact", "impact_time", "impact_fallback", "window",
+# Plausibility limits of a sample: far beyond any sensor range of the rig, so only faults hit them.
+_ACC_MAX = 1.0e4        # m/s^2 (about 1000 g)
+_FORCE_MAX = 1.0e6      # N
+_DT_MAX = 1.0           # s: a control period longer than this is a clock fault
+
+_INTERNAL_KEYS = ("t", "released", "implausible", "impact", "impact_time", "impact_fallback", "window",
                   "x1", "x2", "x3", "x4", "x5", "x6", "stroke_hat", "v_rel_hat", "u_law",
                   "target_force", "clipped_force", "current", "reachable", "x2d", "s")
 
@@ -211,6 +216,7 @@ class ControlStack:
             self.law = _SmcLaw(model, cfg["smc"], lo, hi)
         self._dc = model.cs_compression - model.cs_base_compression
         self._de = model.cs_extension - model.cs_base_extension
+        self._stroke_lim = 10.0 * model.stroke_max
         self.internals = dict.fromkeys(_INTERNAL_KEYS, 0.0)
         self.reset()
 
@@ -248,6 +254,16 @@ class ControlStack:
         it["t"] = m.t
         if not self.released:
             return FAILSAFE
+        if not 0.0 < dt <= _DT_MAX:
+            it["implausible"] += 1.0
+            return FAILSAFE  # a clock fault: do not integrate over it
+        if m.valid and not (-_ACC_MAX <= m.acc_mq <= _ACC_MAX and -_ACC_MAX <= m.acc_ms <= _ACC_MAX
+                            and -_ACC_MAX <= m.acc_mns <= _ACC_MAX
+                            and -self._stroke_lim <= m.stroke <= self._stroke_lim
+                            and -_FORCE_MAX <= m.force <= _FORCE_MAX):
+            # physically impossible (or NaN): a sensor fault, handled like an invalid sample
+            it["implausible"] += 1.0
+            m = Measurement(m.t, m.acc_mq, m.acc_ms, m.acc_mns, m.force, m.stroke, False)
         self.est.step(m, dt)
         if state is None:
             self.x = self.est.x

@@ -160,13 +160,13 @@ def test_table_valve_model_is_selectable():
 
 
 # ---- properties -----------------------------------------------------------------------------
-finite = st.floats(allow_nan=False, allow_infinity=False, min_value=-1e9, max_value=1e9)
+finite = st.floats(allow_nan=False, allow_infinity=False)
 sample = st.tuples(finite, finite, finite, finite, finite, st.booleans())
 
 
 @pytest.mark.parametrize("name", NAMES)
 @pytest.mark.parametrize("actuator", ["active", "semi-active"])
-@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(samples=st.lists(sample, min_size=1, max_size=60),
        dt=st.floats(min_value=1e-4, max_value=2e-2))
 def test_no_nan_and_no_out_of_limit_output_for_any_finite_input(name, actuator, samples, dt):
@@ -175,7 +175,7 @@ def test_no_nan_and_no_out_of_limit_output_for_any_finite_input(name, actuator, 
     fmax = s.fmax
     valve = s.valve
     for k, (aq, as_, an, f, st_, ok) in enumerate(samples):
-        c = s.step(Measurement(k * dt, aq, as_, an, f, st_ / 1e7, ok), dt)
+        c = s.step(Measurement(k * dt, aq, as_, an, f, st_, ok), dt)
         for v in (c.current_mA, c.force_N, c.target_force_N):
             assert math.isfinite(v)
         if actuator == "active":
@@ -214,3 +214,22 @@ def test_handover_fades_the_force_to_zero():
     for t, f in after:
         if t < end + 0.05:
             assert abs(f) <= s.fmax * (1 - (t - end) / 0.05) + 1e-6
+
+
+def test_implausible_samples_and_clock_faults_are_failsafe_and_counted():
+    s, twin = _stack("smc", "active"), _stack("smc", "active")
+    seq = _drop_sequence(330)
+    for st_ in (s, twin):
+        st_.tare(_rest())
+        st_.release(0.0)
+        for m in seq:
+            st_.step(m, T)
+    bad = [Measurement(0.33, G, 1e7, G, 0.0, 0.1), Measurement(0.331, G, G, G, 0.0, 50.0),
+           Measurement(0.332, G, G, G, float("nan"), 0.1)]
+    for m in bad:
+        assert s.step(m, T) == FAILSAFE
+        twin.step(Measurement(m.t, 0.0, 0.0, 0.0, 0.0, 0.0, valid=False), T)
+    assert s.step(seq[-1], 0.0) == FAILSAFE and s.step(seq[-1], 5.0) == FAILSAFE
+    assert s.internals["implausible"] == 5
+    # handled exactly like samples flagged invalid: the estimate coasted, nothing integrated
+    assert s.est.x == twin.est.x
