@@ -43,8 +43,8 @@ _POSITIVE = {("impact", "threshold_m"), ("impact", "debounce"), ("estimator", "c
              ("pid-ms", "a"), ("pid-mq", "a"), ("smc", "lambda"), ("smc", "phi"),
              ("smc", "ramp_s"), ("smc", "travel_m"), ("smc", "window_periods")}
 # window_periods of the PIDs may be 0 (always on)
-_ANY_SIGN = {("active", "min_suspension_force_N"), ("pid-ms", "kp"), ("pid-mq", "kp"), ("pid-ms", "setpoint_mps2"),
-             ("pid-mq", "setpoint_mps2")}
+_ANY_SIGN = {("active", "min_suspension_force_N"), ("pid-ms", "kp"), ("pid-mq", "kp"),
+             ("pid-ms", "setpoint_mps2"), ("pid-mq", "setpoint_mps2")}
 
 
 class ConfigError(ValueError):
@@ -180,8 +180,8 @@ _ACC_MAX = 1.0e4        # m/s^2 (about 1000 g)
 _FORCE_MAX = 1.0e6      # N
 _DT_MAX = 1.0           # s: a control period longer than this is a clock fault
 
-_INTERNAL_KEYS = ("t", "released", "implausible", "impact", "impact_time", "impact_fallback", "window",
-                  "x1", "x2", "x3", "x4", "x5", "x6", "stroke_hat", "v_rel_hat", "u_law",
+_INTERNAL_KEYS = ("t", "released", "implausible", "impact", "impact_time", "impact_fallback",
+                  "window", "x1", "x2", "x3", "x4", "x5", "x6", "stroke_hat", "v_rel_hat", "u_law",
                   "target_force", "clipped_force", "current", "reachable", "x2d", "s")
 
 
@@ -246,6 +246,11 @@ class ControlStack:
         self.det.release(t)
         self.internals["released"] = True
 
+    def _failsafe(self) -> Command:
+        if self.shaper is not None:
+            self.shaper.reset()  # the valve de-energises: its hysteresis state restarts from 0
+        return FAILSAFE
+
     # -- the tick --------------------------------------------------------------------------------
     def step(self, m: Measurement, dt: float, state: tuple | None = None) -> Command:
         """One control tick. `state` = (x1..x6 tuple, stroke, v_rel) bypasses the estimator
@@ -256,7 +261,7 @@ class ControlStack:
             return FAILSAFE
         if not 0.0 < dt <= _DT_MAX:
             it["implausible"] += 1.0
-            return FAILSAFE  # a clock fault: do not integrate over it
+            return self._failsafe()  # a clock fault: do not integrate over it
         if m.valid and not (-_ACC_MAX <= m.acc_mq <= _ACC_MAX and -_ACC_MAX <= m.acc_ms <= _ACC_MAX
                             and -_ACC_MAX <= m.acc_mns <= _ACC_MAX
                             and -self._stroke_lim <= m.stroke <= self._stroke_lim
@@ -284,7 +289,7 @@ class ControlStack:
         it["stroke_hat"], it["v_rel_hat"] = self.stroke, self.v_rel
         if not m.valid:
             it["window"] = False
-            return FAILSAFE  # no trustworthy sample this tick: the passive damper alone
+            return self._failsafe()  # no trustworthy sample this tick: the passive damper alone
         v = self.v_rel
         if self.semi:
             d_nom = (self._dc if v > 0.0 else self._de) * v
@@ -294,8 +299,8 @@ class ControlStack:
         else:
             d_nom = 0.0
             lo, hi = -self.fmax, self.fmax
-            # the suspension as a whole never pulls below f_susp_min: relieving ms beyond the
-            # passive force would throw the wheel off the tyre (a bounce)
+            # the suspension as a whole (passive + u) never pushes ms up by less than
+            # f_susp_min (0: it never pulls ms down / the wheel up)
             mdl = self.model
             f_pass = mdl.ks * self.stroke + (mdl.cs_compression if v > 0.0
                                              else mdl.cs_extension) * v
