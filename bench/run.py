@@ -370,6 +370,9 @@ class DropRun:
                 self.warnings.extend(plant.warnings)
             io = RigIO(bus, calibration=cal)
             return self._drive(io, bus, plant, log_path)
+        except RunError as e:
+            self.event("refused", str(e))  # the log says why nothing happened
+            raise
         finally:
             truth = None
             if plant is not None:
@@ -514,13 +517,14 @@ class DropRun:
                 if rs is not None and rs.armed:
                     if st["confirm_pending"]:
                         st["confirm_pending"] = False
-                        return "confirm"  # leave the loop for the operator's answer
-                    step = pipe.release()
-                    self._released_at = t_loop
-                    sm.to(RunState.RELEASED, 0.0, "release")
-                    send_rig = ("release", self.drop)
-                    if step is not None:
-                        record_steps([step], k, t_loop, batch)
+                        st["ask"] = True  # finish this cycle (fail-safe), then ask
+                    else:
+                        step = pipe.release()
+                        self._released_at = t_loop
+                        sm.to(RunState.RELEASED, 0.0, "release")
+                        send_rig = ("release", self.drop)
+                        if step is not None:
+                            record_steps([step], k, t_loop, batch)
                 elif k - st["armed_at"] > ARM_TIMEOUT_S * self.rate_hz:
                     self.fault(FaultCode.RIG_NOT_READY, "RIG_STATUS",
                                "not armed within %.1f s" % ARM_TIMEOUT_S)
@@ -587,6 +591,8 @@ class DropRun:
                 elif sm.state is RunState.CONTROL:
                     sm.to(RunState.SETTLED, pipe.t_last, "end of drop")
                 return False
+            if st.pop("ask", False):
+                return "confirm"  # leave the loop for the operator's answer
             return True
 
         def plant_pump():
@@ -615,7 +621,6 @@ class DropRun:
                         return r is True
                     loop.run(wrapped, k0=loop.next_k)
                     if ret[0] == "confirm":
-                        io.send_valve(FAILSAFE)
                         ok = self.confirm(f"Release the rig from {self.drop:g} m "
                                           f"with {self.controller} ({self.actuator})? [y/N] ")
                         if not ok:

@@ -320,3 +320,49 @@ def test_replay_refuses_an_mcap_that_is_not_a_run(tmp_path, capsys):
     McapLog(str(p)).close()
     rc = cli_replay.main([str(p)])
     assert rc == 2 and "not a bench-run log" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("channel,offset,code", [
+    ("stroke", 0.01, "NOT_TOP_OUT"),
+    ("acc_mq", 5.0, "TARE"),
+    ("force", 2000.0, "TARE"),
+])
+def test_preflight_checks_the_rig_at_rest(tmp_path, channel, offset, code):
+    import dataclasses
+
+    def setup(node):
+        node.sensor_hooks.append(
+            lambda r, n: dataclasses.replace(r, **{channel: getattr(r, channel) + offset}))
+
+    res = _drop_run(tmp_path, setup).execute()
+    assert res.faults[0]["code"] == code and res.faults[0]["before_release"]
+    assert channel in res.faults[0]["message"]
+    assert all(not v.enable for _, v in _valve_frames(res.log_path)[-3:])
+
+
+def test_operator_confirmation(tmp_path):
+    asked = []
+    no = _drop_run(tmp_path / "no", confirm=lambda p: asked.append(p) or False)
+    res = no.execute()
+    assert asked and "0.4 m" in asked[0]
+    assert res.faults[0]["code"] == "ABORT" and "not confirmed" in res.faults[0]["message"]
+    assert "RELEASED" not in [s["to"] for s in read_log(str(res.log_path)).topic("/state")]
+    yes = _drop_run(tmp_path / "yes", confirm=lambda p: True)
+    res = yes.execute()
+    assert res.outcome == "ok" and res.metrics["first_peak_mq_mps2"] > 0
+    lr = load_run(str(res.log_path))
+    assert any(e["kind"] == "resync" for e in lr.events)
+    assert replay(lr).bit_exact  # the pause for the answer is reproduced by the replay
+
+
+def test_refusals_are_one_line(tmp_path, capsys):
+    (tmp_path / "file").write_text("")
+    rc = cli_run.main(["--drop", "0.4", "--lockstep", "--out", str(tmp_path / "file" / "x")])
+    err = capsys.readouterr().err
+    assert rc == 1 and "not writable" in err and err.count("\n") == 1
+    rc = cli_run.main(["--drop", "0.4", "--config", "bench/lab.yaml", "--yes",
+                       "--out", str(tmp_path / "lab")])
+    err = capsys.readouterr().err
+    assert rc == 1 and "socketcan:can0 not available" in err and err.count("\n") == 1
+    events = read_log(str(tmp_path / "lab" / "log.mcap")).topic("/events")
+    assert events[-1]["kind"] == "refused"
