@@ -53,3 +53,12 @@ def test_semi_active_soft_base_tracking_nominal_plus_pid_cuts_the_peak(passive):
     assert abs(p_emulated - passive) < 0.05 * passive
     # ... and the PID target on top of it cuts the first peak clearly
     assert p_pid < 0.85 * passive
+
+
+def test_closed_loop_is_reproducible_bit_for_bit():
+    runs = []
+    for _ in range(2):
+        ctl = make_control("smc", "semi-active", RIG, drop_height=H)
+        tr = run_drop(RIG, H, control=ctl, actuator="semi-active", duration=0.45).traces
+        runs.append((tr["current_mA"].tobytes(), tr["acc_mq"].tobytes()))
+    assert runs[0] == runs[1]
