@@ -33,6 +33,7 @@ from drivers.canerr import CtrlState
 from drivers.rig_io import RigIO
 from sim_plant.metrics import drop_metrics
 from sim_plant.rig import load_rig
+from sim_plant.sensors import SensorSuite
 
 from .clock import LockstepClock, WallClock
 from .faults import Injection, check_samples
@@ -118,6 +119,22 @@ class RunResult:
     traces: dict = field(default_factory=dict)
 
 
+def _restart_noise_at_release():
+    """Lockstep only: restart the sensor noise sequence at release, as `bench-sim` draws it (its
+    reading at t = 0 takes the first draw, so the first released tick here takes the second).
+    Without this the noise realisation depends on how long preflight took, and lockstep could
+    not be compared with bench-sim sample for sample."""
+    done = [False]
+
+    def hook(node):
+        if not done[0] and node.released:
+            done[0] = True
+            s = node.sensors
+            node.sensors = SensorSuite(node.rig, seed=s.seed, perfect=s.perfect)
+            node.sensors.sample(node.plant.truth)
+    return hook
+
+
 class _PlantHost:
     """Starts and stops the simulated plant (in-process or a sim-plant process)."""
 
@@ -154,6 +171,7 @@ class _PlantHost:
                 self.setup(self.node)  # tests / fault injection: hooks on the node
             if self.lockstep:
                 self.node.lockstep = True
+                self.node.tick_hooks.insert(0, _restart_noise_at_release())
             else:
                 self.node.start(lockstep=False)
             return

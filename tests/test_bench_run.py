@@ -68,9 +68,14 @@ def test_lockstep_default_rig_summary_and_loop(lockstep_run, capsys):
     rc, sim, _ = _json_out(capsys, cli_sim.main, ["--drop", "0.4", "--controller", "pid-mq",
                                                   "--actuator", "semi-active",
                                                   "--integrator", "rk4", "--json"])
-    # noisy sensors: bench-sim draws its noise from release on, the plant node from power-on
-    # (preflight), so the realisations differ: within 2 %, not within one LSB
-    assert s["first_peak_mq_mps2"] == pytest.approx(sim["first_peak_mq_mps2"], rel=0.02)
+    # noisy sensors (the default rig): same noise sequence from release on as bench-sim, but
+    # bench-sim's metric is on the true acceleration, ours on the noisy frames: one LSB plus the
+    # accelerometer noise (sigma 0.067 m/s^2 at 1 kHz) apart at most
+    from sim_plant.rig import load_rig
+    sp = load_rig().sensors
+    sigma = sp.accelerometer.noise_density * (sp.sample_rate_hz / 2) ** 0.5
+    assert abs(s["first_peak_mq_mps2"] - sim["first_peak_mq_mps2"]) <= LSB_ACC + 2 * sigma
+    assert abs(s["truth"]["first_peak_mq_mps2"] - sim["first_peak_mq_mps2"]) <= LSB_ACC
     assert s["impact_speed_mps"] == pytest.approx(s["free_fall_speed_mps"], rel=0.01)
     assert s["max_stroke_m"] < 0.3 and s["faults"] == []
     lp = s["loop"]
