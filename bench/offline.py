@@ -62,7 +62,8 @@ def make_control(name: str, actuator: str, rig: Rig, config: Mapping[str, Any] |
     actuator: "active" | "semi-active" (the plant's actuator must match; "passive" with the
     passive plant is also accepted and means the `passive` stack on the active actuator, i.e.
     fail-safe commands). stack_out: if a list, the ControlStack is appended (for inspection);
-    log: if a list, a copy of the stack's internals is appended every tick.
+    log: if a list, a copy of the stack's internals is appended every tick. rate_hz must be
+    run_drop's (dt is the nominal period).
     """
     act = "active" if actuator == "passive" else actuator
     stack = make_stack(name, act, config, plant_model_from_rig(rig),
@@ -78,12 +79,8 @@ def make_control(name: str, actuator: str, rig: Rig, config: Mapping[str, Any] |
     def control(t, reading, truth):
         if last_t[0] is None:
             stack.release(t, z0)
-            dt = period
-        else:
-            dt = t - last_t[0]
-            if not dt > 0:
-                dt = period
         last_t[0] = t
+        dt = period  # run_drop ticks at exactly k / rate_hz: the nominal period, bit for bit
         m = Measurement(t, reading.acc_mq, reading.acc_ms, reading.acc_mns, reading.force,
                         reading.stroke)
         state = (tuple(truth.x), truth.stroke, truth.v_rel) if ideal_state else None
