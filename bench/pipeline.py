@@ -126,19 +126,21 @@ class Pipeline:
 
     def observe(self, samples, frames) -> list[Step]:
         """New samples of this cycle -> the steps of the law (none before release)."""
-        if not samples:
-            return []
+        if not samples and (self.rig_released or not self.released):
+            return []  # (a poll with the release status but no sample still marks the release)
         steps = []
         post = samples
         if not self.rig_released:
             k = released_in(frames) if self.released else None
             if k is None:
                 self.pre.extend(samples)
-                self.latest = samples[-1]
+                if samples:
+                    self.latest = samples[-1]
                 return []
             self.pre.extend(samples[:k])
             post = samples[k:]
             self.rig_released = True
+        if self.idx_rel is None:  # first sample of the released rig: maybe only in the next poll
             if not post:
                 return []
             self.idx_rel = post[0].index - 1
