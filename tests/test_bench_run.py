@@ -216,6 +216,7 @@ def test_sensor_silent_mid_drop_fails_safe_within_3_cycles(tmp_path):
     events = read_log(str(res.log_path)).topic("/events")
     assert any(e["kind"] == "fault" and e["code"] == "SENSOR_SILENT" for e in events)
     assert res.outcome == "fault"
+    assert replay(load_run(str(res.log_path))).bit_exact  # a faulted log replays too
 
 
 def test_preflight_refuses_a_valve_that_does_not_echo(tmp_path):
@@ -252,6 +253,29 @@ def test_interrupt_mid_drop_fails_safe_and_closes_the_log(tmp_path):
     assert not frames[-1][1].enable
     log = read_log(str(res.log_path))
     assert log.has_summary and not log.truncated
+
+
+def test_kill_9_leaves_a_log_that_replays(tmp_path, capsys):
+    cfg = _cfg(tmp_path, "loop:\n  duration_s: 20\n")
+    out = tmp_path / "k9"
+    p = subprocess.Popen([sys.executable, "-m", "bench.cli_run", "--drop", "0.4", "--lockstep",
+                          "--config", cfg, "--out", str(out), "--json"],
+                         stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        # chunks reach the disk while the run goes on: wait until well after the impact
+        for _ in range(600):
+            if (out / "log.mcap").exists() and (out / "log.mcap").stat().st_size > 1_500_000:
+                break
+            time.sleep(0.05)
+        p.kill()
+        p.wait(timeout=10)
+    finally:
+        if p.poll() is None:
+            p.kill()
+    rc, rp, err = _json_out(capsys, cli_replay.main, [str(out / "log.mcap"), "--json"])
+    assert rc == 0, err
+    assert rp["truncated"] and rp["bit_exact"] and rp["last_t_s"] > 0.4
+    assert rp["first_peak_mq_mps2"] is not None
 
 
 def test_sigterm_to_the_process_closes_the_log(tmp_path):
