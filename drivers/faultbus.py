@@ -8,9 +8,10 @@ while bus-off `send` raises `can.CanOperationError` and nothing is received), an
 stalls the loop's thread inside the driver call. It wraps any bus (virtual, unixcan, socketcan),
 so the same injection runs against the simulated plant and the real rig.
 
-Time: `t` is seconds after release as the loop sees it, counted in the loop's own VALVE_CMD
-frames (one per control cycle) after its RIG_CMD release: the fault with `@t=T` is first seen by
-the cycle that also receives the plant's sample at `T`. Without `t` a fault is active at once.
+Time: `t` is the rig's time since release, counted in the SENSOR_FS frames received after the
+loop's RIG_CMD release (one per sample, in lockstep and in real time alike; the loop's own cycle
+count would fall behind in an overrun): the fault with `@t=T` is active from the receive after
+the plant's sample at `T`, in the same poll. Without `t` a fault is active at once.
 """
 from __future__ import annotations
 
@@ -74,12 +75,13 @@ class FaultBus:
             self.faults.append((name, t_at, arg if arg is not None else CATALOGUE[name].default))
         if not (math.isfinite(rate_hz) and rate_hz > 0):
             raise ValueError(f"rate_hz: must be > 0, got {rate_hz!r}")
-        self.period = 1.0 / float(rate_hz)
+        self.period = 1.0 / float(rate_hz)  # the rig's sample period
         self._spin = spin or _busy_wait  # the hog: injectable for tests of the wrapper itself
+        self._clock = None
         self.channel_info = f"faultbus({getattr(bus, 'channel_info', '?')})"
         self.ctrl_state = CtrlState.ACTIVE
-        self.sends_after_release: int | None = None  # None until the loop sent its release
-        self.activated: dict[str, int] = {}  # fault -> send count at activation (cycle offset)
+        self.samples_after_release: int | None = None  # None until the loop sent its release
+        self.activated: dict[str, int] = {}  # fault -> samples after release at activation
         self._pending: deque = deque()
         self._hog_due = False
         self.tx_refused = 0
@@ -88,7 +90,7 @@ class FaultBus:
     # --- time and activation ---------------------------------------------------------------
     @property
     def t(self) -> float | None:
-        n = self.sends_after_release
+        n = self.samples_after_release
         return None if n is None else n * self.period
 
     def _update(self) -> None:
@@ -97,7 +99,7 @@ class FaultBus:
             if name in self.activated:
                 continue
             if t_at is None or (t is not None and t >= t_at - 1e-9):
-                self.activated[name] = self.sends_after_release or 0
+                self.activated[name] = self.samples_after_release or 0
                 if name == "error-passive" and self.ctrl_state is CtrlState.ACTIVE:
                     self._enter(CtrlState.PASSIVE)
                 elif name == "bus-off":
@@ -107,6 +109,18 @@ class FaultBus:
         self.ctrl_state = state
         self._pending.append(error_frame_for_state(state, time.time()))
 
+    def attach_clock(self, clock) -> None:
+        """The loop's clock: on a lockstep (simulated) clock the CPU hog takes simulated time
+        (`clock.advance`), so the overrun storm is deterministic; on the wall clock it spins."""
+        self._clock = clock
+
+    def _hog(self, seconds: float) -> None:
+        c = self._clock
+        if c is not None and getattr(c, "lockstep", False):
+            c.advance(seconds)
+        else:
+            self._spin(seconds)
+
     # --- python-can interface --------------------------------------------------------------
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
         self._update()
@@ -115,13 +129,11 @@ class FaultBus:
             raise can.CanOperationError("bus-off (injected): frame not sent")
         self.bus.send(msg, timeout)
         fid = msg.arbitration_id
-        if fid == codec.ID_RIG_CMD and self.sends_after_release is None:
+        if fid == codec.ID_RIG_CMD and self.samples_after_release is None:
             r = codec.decode(fid, bytes(msg.data))
             if type(r) is codec.RigCommand and r.command == codec.CMD_RELEASE:
-                self.sends_after_release = 0
+                self.samples_after_release = 0
         elif fid == codec.ID_VALVE_CMD:
-            if self.sends_after_release is not None:
-                self.sends_after_release += 1
             self._hog_due = True
 
     def recv(self, timeout: float | None = None) -> can.Message | None:
@@ -129,7 +141,7 @@ class FaultBus:
         if self._hog_due and "cpu-hog" in self.activated:
             self._hog_due = False  # once per cycle: the first receive after a command
             ms = float(next(a for n, _, a in self.faults if n == "cpu-hog"))
-            self._spin(ms * 1e-3)
+            self._hog(ms * 1e-3)
         if self._pending:
             return self._pending.popleft()
         if self.ctrl_state is CtrlState.BUS_OFF:
@@ -139,7 +151,11 @@ class FaultBus:
             if timeout:
                 time.sleep(min(timeout, 0.001))
             return None
-        return self.bus.recv(timeout)
+        m = self.bus.recv(timeout)
+        if m is not None and m.arbitration_id == codec.ID_SENSOR_FS and not m.is_error_frame \
+                and self.samples_after_release is not None:
+            self.samples_after_release += 1
+        return m
 
     @property
     def state(self):
