@@ -1,0 +1,101 @@
+"""The health monitor: what a poll saw -> named faults, with the configured thresholds."""
+import can
+
+from bench.config import validate
+from bench.loop import CycleInfo
+from bench.monitor import Monitor
+from bench.state import FaultCode
+from drivers import codec
+from drivers.canerr import CtrlState
+from drivers.codec import FrameError, ValveStatus
+from drivers.rig_io import PollResult
+
+FCFG = validate({})["faults"]
+
+
+def _frames(*ids):
+    return [can.Message(arbitration_id=i, data=bytes(8), is_extended_id=False) for i in ids]
+
+
+def _mon():
+    return Monitor(FCFG, loop_rate_hz=1000.0, sample_rate_hz=1000.0)
+
+
+def codes(faults):
+    return [(f.code, f.channel) for f in faults]
+
+
+def test_healthy_cycles_raise_nothing():
+    m = _mon()
+    for k in range(50):
+        res = PollResult(valve_status=ValveStatus(0.0, 0.0, 0, False, False) if k % 10 == 0
+                         else None)
+        assert m.check(k * 1e-3, k * 1e-3, res, _frames(codec.ID_SENSOR_ACC, codec.ID_SENSOR_FS,
+                                                        codec.ID_VALVE_STATUS), k, True) == []
+
+
+def test_bus_state():
+    m = _mon()
+    assert codes(m.check(0, 0, PollResult(bus_state=CtrlState.BUS_OFF), [], 0, False)) == \
+        [(FaultCode.BUS_OFF, "bus")]
+    assert codes(m.check(0, 0, PollResult(bus_state=CtrlState.PASSIVE), [], 0, False)) == \
+        [(FaultCode.BUS_ERROR_PASSIVE, "bus")]
+    assert m.check(0, 0, PollResult(bus_state=CtrlState.WARNING), [], 0, False) == []
+
+
+def test_crc_errors_beyond_the_allowance():
+    m = _mon()
+    crc = FrameError("crc", codec.ID_SENSOR_FS, "bad crc")
+    got = [m.check(k * 1e-3, 0, PollResult(errors=[crc]), [], k, True)
+           for k in range(FCFG["crc_errors_max"] + 1)]
+    assert all(g == [] for g in got[:-1])
+    assert codes(got[-1]) == [(FaultCode.SENSOR_CRC, "SENSOR_FS")]
+
+
+def test_stale_counter_needs_consecutive_repeats():
+    m = _mon()
+    stale = FrameError("counter", codec.ID_SENSOR_ACC, "counter 3 repeated")
+    out = []
+    for k in range(FCFG["stale_cycles"]):
+        out += m.check(k * 1e-3, 0, PollResult(errors=[stale]), _frames(codec.ID_SENSOR_ACC), k,
+                       True)
+    assert codes(out) == [(FaultCode.SENSOR_STALE, "SENSOR_ACC")]
+
+
+def test_lost_frames_and_dlc_and_range():
+    m = _mon()
+    jump = FrameError("counter", codec.ID_SENSOR_FS, "frames lost", frame=object())
+    dlc = FrameError("dlc", codec.ID_SENSOR_ACC, "dlc 5")
+    rng = FrameError("range", codec.ID_SENSOR_FS, "stroke out of range")
+    got = m.check(0, 0, PollResult(errors=[jump, dlc, rng]), [], 0, True)
+    assert codes(got) == [(FaultCode.SENSOR_COUNTER, "SENSOR_FS"),
+                          (FaultCode.SENSOR_DLC, "SENSOR_ACC"),
+                          (FaultCode.SENSOR_RANGE, "SENSOR_FS")]
+
+
+def test_silence_after_the_timeout_only_for_a_channel_once_heard():
+    m = _mon()
+    assert m.check(0.0, 0, PollResult(), _frames(codec.ID_SENSOR_FS), 0, True) == []
+    timeout = m.sensor_timeout_s
+    assert m.check(0.9 * timeout, 0, PollResult(), [], 1, True) == []
+    got = m.check(1.1 * timeout, 0.3, PollResult(), [], 2, True)
+    assert codes(got) == [(FaultCode.SENSOR_SILENT, "SENSOR_FS")]
+    assert "no frame for" in got[0].message() and "t=+0.300 s" in got[0].message()
+
+
+def test_valve_watchdog_and_rig_estop():
+    m = _mon()
+    vs = ValveStatus(0.0, 0.0, 0, False, True, codec.FAULT_WATCHDOG)
+    rs = codec.RigStatus(codec.RIG_ESTOP, True, estop=True, fault_code=5)
+    got = m.check(0, 0, PollResult(valve_status=vs, rig_status=rs), [], 0, True)
+    assert codes(got) == [(FaultCode.VALVE_FAULT, "VALVE_STATUS"),
+                          (FaultCode.RIG_FAULT, "RIG_STATUS")]
+
+
+def test_overrun_budget_counts_only_while_controlling():
+    m = _mon()
+    budget = FCFG["overrun_budget"]
+    late = CycleInfo(k=0, deadline=0.0, wake=0.0, skipped=budget + 1, dt=0.0)
+    assert m.check(0, 0, PollResult(), [], 0, False, late) == []  # preflight: not counted
+    got = m.check(0, 0, PollResult(), [], 1, True, late)
+    assert codes(got) == [(FaultCode.OVERRUN_BUDGET, "loop")]
