@@ -173,6 +173,12 @@ def _run(argv) -> int:
     out = Path(a.out) if a.out else Path(cfg["run"]["out_dir"]) / f"{stamp}-{controller}"
     if a.out is None and out.exists():
         out = out.with_name(f"{out.name}-{os.getpid()}")
+    try:  # an unwritable run folder is bad input: refused before anything starts
+        out.mkdir(parents=True, exist_ok=True)
+        if not os.access(out, os.W_OK | os.X_OK):
+            raise PermissionError(13, "Permission denied")
+    except OSError as e:
+        raise UsageError(f"--out {out}: log folder not writable: {e.strerror or e}") from None
     confirm = None
     if cfg["run"]["confirm_arm"] and not a.yes:
         if not sys.stdin.isatty():
