@@ -17,6 +17,7 @@ active:
   min_suspension_force_N: 0.0  # passive + active force on ms never below this (-1e9: no floor)
   relief_fraction: 0.75        # the force may relieve ms by at most this fraction of the nominal
                                # damper force at the impact speed (low drops: no wheel hop)
+  stroke_guard_m: 0.0          # > 0: the force never lets ms + mq run past this stroke (0: off)
 semi_active:
   valve_model: orifice         # orifice (the architecture's law) | table (measured CSV)
   table: ""                    # CSV for valve_model: table; "" = packaged controller/data/valve_table.csv

@@ -198,6 +198,8 @@ class ControlStack:
         self.fmax = float(cfg["active"]["force_max_N"])
         self.f_susp_min = float(cfg["active"]["min_suspension_force_N"])
         self.relief_fraction = float(cfg["active"]["relief_fraction"])
+        self.stroke_guard = float(cfg["active"]["stroke_guard_m"])
+        self._m_up = model.ms + model.mq
         self.valve = valve
         if self.semi:
             cs = cfg["semi_active"]
@@ -311,6 +313,13 @@ class ControlStack:
             # at low drops the full force_max would unload the wheel and make it hop
             if -self.relief_max > lo:
                 lo = -self.relief_max if -self.relief_max < hi else hi
+            if v > 0.0 and self.stroke_guard > 0.0:
+                # stroke guard: at least the force that stops ms + mq (relative to mns) before
+                # stroke_guard at a constant deceleration, whatever the law wants
+                rem = self.stroke_guard - self.stroke
+                need = self._m_up * v * v / (2.0 * (rem if rem > 1e-3 else 1e-3)) - f_pass
+                if need > lo:
+                    lo = need if need < hi else hi
         u = 0.0
         active = False
         if det.detected:

@@ -233,3 +233,24 @@ def test_implausible_samples_and_clock_faults_are_failsafe_and_counted():
     assert s.internals["implausible"] == 5
     # handled exactly like samples flagged invalid: the estimate coasted, nothing integrated
     assert s.est.x == twin.est.x
+
+
+def test_stroke_guard_forces_a_stop_before_the_guard():
+    guard = 0.12
+    s = _stack("pid-mq", "active", {"pid-mq": {"kp": 1e5}, "active": {"stroke_guard_m": guard}})
+    free = _stack("pid-mq", "active", {"pid-mq": {"kp": 1e5}})
+    for st_ in (s, free):
+        st_.tare(_rest())
+        st_.release(0.0)
+    bound_hit = 0
+    for m in _drop_sequence(360):
+        c, c_free = s.step(m, T), free.step(m, T)
+        v, stroke = s.internals["v_rel_hat"], s.internals["stroke_hat"]
+        if s.internals["window"] and v > 0.0:
+            rem = max(guard - stroke, 1e-3)
+            f_pass = MODEL.ks * stroke + MODEL.cs_compression * v
+            need = (MODEL.ms + MODEL.mq) * v * v / (2 * rem) - f_pass
+            assert c.force_N >= min(need, s.fmax) - 1e-6
+            if need > c_free.force_N + 1.0:
+                bound_hit += 1
+    assert bound_hit > 5  # the guard did override the law near the guard
