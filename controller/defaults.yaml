@@ -50,3 +50,4 @@ smc:
   mode: windowed               # windowed (one proper period of mq from impact) | always
   window_periods: 1.0
   handover_s: 0.0
+  end_at_rest: true            # windowed: also hand over once x2d has come to rest

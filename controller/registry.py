@@ -160,19 +160,25 @@ class _SmcLaw:
     def __init__(self, model: PlantModel, c: dict, lo: float, hi: float):
         self.smc = SlidingMode(model, c["lambda"], c["k"], c["phi"], c["ramp_s"], c["travel_m"],
                                c["use_f5"], lo, hi)
-        self.window = (c["window_periods"] * model.period_q if c["mode"] == "windowed"
-                       else math.inf)
+        self.window = self.window0 = (c["window_periods"] * model.period_q
+                                      if c["mode"] == "windowed" else math.inf)
+        self.end_at_rest = bool(c["end_at_rest"])
         self.fade = float(c["handover_s"])
 
     def start(self, st):
         x = st.x
         self.smc.start(x[1], x[4], st.est.acc_ms)
+        if self.end_at_rest:
+            # ms at rest on x2d: holding it there would fight the compressed spring by pulling
+            # ms down and the wheel up (a hop); the passive damper takes over instead
+            self.window = min(self.window0, self.smc.ts)
 
     def force(self, st, m, tau, dt, lo, hi):
         return self.smc.step(tau, st.x, st.stroke, st.v_rel, lo, hi)
 
     def reset(self):
         self.smc.reset()
+        self.window = self.window0
 
 
 # Plausibility limits of a sample: far beyond any sensor range of the rig, so only faults hit them.

@@ -254,3 +254,20 @@ def test_stroke_guard_forces_a_stop_before_the_guard():
             if need > c_free.force_N + 1.0:
                 bound_hit += 1
     assert bound_hit > 5  # the guard did override the law near the guard
+
+
+@pytest.mark.parametrize("end_at_rest", [True, False])
+def test_smc_hands_over_once_the_desired_trajectory_is_at_rest(end_at_rest):
+    s = _stack("smc", "active", {"smc": {"travel_m": 0.05, "end_at_rest": end_at_rest}})
+    s.tare(_rest())
+    s.release(0.0)
+    seq = _drop_sequence(500)
+    cmds = [s.step(m, T) for m in seq]
+    t_imp, ts = s.internals["impact_time"], s.law.smc.ts
+    assert ts < MODEL.period_q
+    between = [c.force_N for c, m in zip(cmds, seq) if t_imp + ts + 2 * T < m.t < t_imp + 0.13]
+    assert between
+    if end_at_rest:
+        assert all(f == 0.0 for f in between)
+    else:
+        assert any(f != 0.0 for f in between)
