@@ -63,6 +63,23 @@ def test_lockstep_equals_bench_sim_within_quantisation(tmp_path, capsys, control
     assert run["max_stroke_m"] == pytest.approx(sim["max_stroke_m"], abs=5e-4)
 
 
+def test_lockstep_active_actuator_close_to_bench_sim(tmp_path, capsys):
+    # The ideal active actuator (simulation only, force in VALVE_CMD mode 2). The laws on it
+    # lean on the estimator's biases, which bench-run tares on quantised frames and bench-sim on
+    # its own synthetic rest samples: ~1 % apart, not one LSB (see README).
+    cfg = _cfg(tmp_path, "plant:\n  perfect_sensors: true\n")
+    rc, run, _ = _json_out(capsys, cli_run.main, ["--drop", "0.4", "--lockstep", "--controller",
+                                                  "smc", "--actuator", "active", "--config",
+                                                  cfg, "--out", str(tmp_path / "a"), "--json"])
+    assert rc == 0 and run["outcome"] == "ok"
+    rc, sim, _ = _json_out(capsys, cli_sim.main, ["--drop", "0.4", "--controller", "smc",
+                                                  "--actuator", "active", "--integrator", "rk4",
+                                                  "--perfect-sensors", "--json"])
+    assert run["first_peak_mq_mps2"] == pytest.approx(sim["first_peak_mq_mps2"], rel=0.015)
+    # and the active law did act: far below the passive first peak (~66 m/s^2)
+    assert run["first_peak_mq_mps2"] < 40.0
+
+
 def test_lockstep_default_rig_summary_and_loop(lockstep_run, capsys):
     _, s = lockstep_run
     rc, sim, _ = _json_out(capsys, cli_sim.main, ["--drop", "0.4", "--controller", "pid-mq",
