@@ -93,7 +93,8 @@ SCHEMA: dict = {
         "crc_errors_max": Spec(int, 2, lo=0, hi=1_000_000),
         "unknown_ids_max": Spec(int, 20, lo=0, hi=1_000_000),
         "overrun_budget": Spec(int, 5, lo=0, hi=1_000_000),  # late cycles allowed while controlling
-        "degraded_lvdt": Spec(bool, False),  # continue on the estimator if only the LVDT is lost
+        # continue on the estimator if only the LVDT is lost: not implemented, refused if true
+        "degraded_lvdt": Spec(bool, False),
         "inject": Spec(list, [], items=str),  # fault injection, NAME[:ARG][@t=T]: bench/faults.py
     },
     "log": {
@@ -188,6 +189,9 @@ def validate(data: Any, where: str = "<config>") -> dict:
         if inj.plant and cfg["plant"] is None:
             raise ConfigError(f"{where}: faults.inject: {inj.plant[0][3]} is a fault of the "
                               "simulated plant (config has plant: null)")
+    if cfg["faults"]["degraded_lvdt"]:
+        raise ConfigError(f"{where}: faults.degraded_lvdt: the degraded mode (estimator without "
+                          "the LVDT) is not implemented; a lost LVDT is a fault")
     if cfg["run"]["real_rig"] and cfg["plant"] is not None:
         raise ConfigError(f"{where}: plant: must be null when run.real_rig is true")
     if cfg["plant"] is not None and cfg["bus"]["interface"] == "socketcan" \
