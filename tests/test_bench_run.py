@@ -412,3 +412,30 @@ def test_refusals_are_one_line(tmp_path, capsys):
     assert rc == 1 and "socketcan:can0 not available" in err and err.count("\n") == 1
     events = read_log(str(tmp_path / "lab" / "log.mcap")).topic("/events")
     assert events[-1]["kind"] == "refused"
+
+
+def test_disk_full_mid_run_keeps_control_and_reports(tmp_path):
+    import errno
+    box = {}
+
+    def setup(node):
+        def tick(n):
+            log = box["run"].log
+            if n.plant.t > 0.2 and not box.get("broken"):
+                box["broken"] = True
+
+                def full(**kw):
+                    raise OSError(errno.ENOSPC, "No space left on device")
+                log._w.add_message = full
+        node.tick_hooks.append(tick)
+
+    run = _drop_run(tmp_path, setup)
+    box["run"] = run
+    res = run.execute()
+    # the drop went on under control: impact seen, law ran to the end, no fault
+    assert res.outcome == "ok" and res.faults == []
+    assert res.metrics["first_peak_mq_mps2"] is not None
+    assert any("log writer failed" in w and "No space left" in w for w in res.warnings)
+    # what reached the disk before the failure still reads
+    part = read_log(str(res.log_path))
+    assert part.topic("/sensors")
