@@ -87,7 +87,8 @@ CASES: tuple[Case, ...] = (
     Case("bus-off", _t("bus-off"), "BUS_OFF",
          "FaultBus: loop controller bus-off (send raises, rx lost)", mode="realtime",
          bus_off=True, cfg=(("faults", "overrun_budget", 25),
-                            ("faults", "sensor_timeout_cycles", 50))),
+                            ("faults", "sensor_timeout_cycles", 50),
+                            ("loop", "duration_s", 1.0))),  # a late plant thread still gets to t
     Case("rig controller bus-off", _t("plant-bus-off"), "SENSOR_SILENT",
          "plant's own controller bus-off: its frames stop"),
     Case("valve status silent", _t("valve-status-silent"), "VALVE_SILENT",

@@ -9,8 +9,8 @@ stalls the loop's thread inside the driver call. It wraps any bus (virtual, unix
 so the same injection runs against the simulated plant and the real rig.
 
 Time: `t` is the rig's time since release, counted in the SENSOR_FS frames received after the
-loop's RIG_CMD release (one per sample, in lockstep and in real time alike; the loop's own cycle
-count would fall behind in an overrun): the fault with `@t=T` is active from the receive after
+rig's RIG_STATUS reporting the release (one per sample, in lockstep and in real time alike; the
+loop's own cycle count would fall behind in an overrun): the fault with `@t=T` is active from the receive after
 the plant's sample at `T`, in the same poll. Without `t` a fault is active at once.
 """
 from __future__ import annotations
@@ -80,7 +80,7 @@ class FaultBus:
         self._clock = None
         self.channel_info = f"faultbus({getattr(bus, 'channel_info', '?')})"
         self.ctrl_state = CtrlState.ACTIVE
-        self.samples_after_release: int | None = None  # None until the loop sent its release
+        self.samples_after_release: int | None = None  # None until the rig reports release
         self.activated: dict[str, int] = {}  # fault -> samples after release at activation
         self._pending: deque = deque()
         self._hog_due = False
@@ -128,12 +128,7 @@ class FaultBus:
             self.tx_refused += 1
             raise can.CanOperationError("bus-off (injected): frame not sent")
         self.bus.send(msg, timeout)
-        fid = msg.arbitration_id
-        if fid == codec.ID_RIG_CMD and self.samples_after_release is None:
-            r = codec.decode(fid, bytes(msg.data))
-            if type(r) is codec.RigCommand and r.command == codec.CMD_RELEASE:
-                self.samples_after_release = 0
-        elif fid == codec.ID_VALVE_CMD:
+        if msg.arbitration_id == codec.ID_VALVE_CMD:
             self._hog_due = True
 
     def recv(self, timeout: float | None = None) -> can.Message | None:
@@ -152,9 +147,15 @@ class FaultBus:
                 time.sleep(min(timeout, 0.001))
             return None
         m = self.bus.recv(timeout)
-        if m is not None and m.arbitration_id == codec.ID_SENSOR_FS and not m.is_error_frame \
-                and self.samples_after_release is not None:
+        if m is None or m.is_error_frame:
+            return m
+        fid = m.arbitration_id
+        if fid == codec.ID_SENSOR_FS and self.samples_after_release is not None:
             self.samples_after_release += 1
+        elif fid == codec.ID_RIG_STATUS and self.samples_after_release is None:
+            r = codec.decode(fid, bytes(m.data))  # the rig sends it before its first sample
+            if type(r) is codec.RigStatus and r.released:
+                self.samples_after_release = 0
         return m
 
     @property
