@@ -448,7 +448,8 @@ class DropRun:
         i_max = self.rig.valve.i_max_mA
         st = {"samples_pre": 0, "echo_ok": False, "echo_seen": None, "armed_at": None,
               "end_at": None, "vs_count": 0, "rs_count": 0, "impact_t": None,
-              "errors_pre": 0, "faults_shown": 0, "confirm_pending": self.confirm is not None}
+              "errors_pre": 0, "error_kinds": {}, "faults_shown": 0,
+              "confirm_pending": self.confirm is not None}
         steps_log = {"t": [], "acc_mq": [], "acc_ms": [], "acc_mns": [], "force": [],
                      "stroke": [], "current": [], "cycle": []}
         first_fault_cycle = [None]
@@ -515,6 +516,8 @@ class DropRun:
             if state is RunState.PREFLIGHT:
                 st["samples_pre"] += len(res.samples)
                 st["errors_pre"] += len(res.errors)
+                for e in res.errors:
+                    st["error_kinds"][e.kind] = st["error_kinds"].get(e.kind, 0) + 1
                 vs = res.valve_status
                 if k >= echo_from and vs is not None and test_cmd.enable \
                         and abs(vs.current_mA - i_test) <= pf["valve_echo_tol_mA"]:
@@ -688,9 +691,13 @@ class DropRun:
                        f"{st['vs_count']} status frames in {window:.2f} s")
             return
         if st["errors_pre"]:
-            self.fault(FaultCode.SENSOR_CRC, "sensors",
-                       f"{st['errors_pre']} bad frames during preflight "
-                       f"({io.decoder.summary()['errors']})")
+            # any bad frame refuses the drop; the code names the most frequent kind
+            kind = max(st["error_kinds"], key=st["error_kinds"].get)
+            code = {"crc": FaultCode.SENSOR_CRC, "counter": FaultCode.SENSOR_COUNTER,
+                    "dlc": FaultCode.SENSOR_DLC, "range": FaultCode.SENSOR_RANGE,
+                    "unknown_id": FaultCode.UNKNOWN_IDS}.get(kind, FaultCode.SENSOR_CRC)
+            self.fault(code, "sensors", f"{st['errors_pre']} bad frames during preflight "
+                       f"({st['error_kinds']})")
             return
         if self.actuator == "semi-active" and not st["echo_ok"]:
             self.fault(FaultCode.VALVE_ECHO, "VALVE_STATUS",
