@@ -405,7 +405,7 @@ def test_refusals_are_one_line(tmp_path, capsys):
     (tmp_path / "file").write_text("")
     rc = cli_run.main(["--drop", "0.4", "--lockstep", "--out", str(tmp_path / "file" / "x")])
     err = capsys.readouterr().err
-    assert rc == 1 and "not writable" in err and err.count("\n") == 1
+    assert rc == 2 and "not writable" in err and err.count("\n") == 1  # bad input
     rc = cli_run.main(["--drop", "0.4", "--config", "bench/lab.yaml", "--yes",
                        "--out", str(tmp_path / "lab")])
     err = capsys.readouterr().err
