@@ -1,6 +1,7 @@
 """bench-perf: performance figures of the stack against the machine's own limits.
 
     bench-perf [--json] [--seconds N] [--only SECTION] [--priority P] [--drops N]
+    bench-perf --load A.json [B.json ...]     # merge and print results saved with --json
 
 Sections (docs/performance.md has the method, the targets and recorded results):
   loop     bench loop lateness / misses at 1 kHz (plant in another process, unixcan) and 1, 2,
@@ -86,7 +87,7 @@ def judge(res: dict) -> dict:
             f = r["vs_floor"].get("cyclictest") or r["vs_floor"].get("python_sleep")
             if f is None:
                 continue
-            label = f"{r['bus']} {r['rate_hz']:g} Hz"
+            label = f"{r['bus']} {r['rate_hz']:g} Hz spin {r.get('spin_us', 0):g} us"
             p50s.append((f["p50_ratio"], label))
             p99s.append((f["p99_ratio"], label))
             miss.append((f["miss_rate_minus_floor_pp"], label))
@@ -144,17 +145,18 @@ def _print(res: dict, targets: dict) -> None:
         print(f"\n[loop] lateness p50 / p99 / max (us), miss rate; {lp['seconds']:g} s per run; "
               f"priority {lp['priority']}")
         for r in lp["runs"]:
-            print(f"  {r['bus']:8s} {r['rate_hz']:6.0f} Hz  ours   {_f(r['lateness']['p50'])} / "
+            print(f"  {r['bus']:8s} {r['rate_hz']:6.0f} Hz spin {r.get('spin_us', 0):3.0f} us  ours  "
+                  f" {_f(r['lateness']['p50'])} / "
                   f"{_f(r['lateness']['p99'])} / {_f(r['lateness']['max'])}  miss "
                   f"{_f(100 * r['miss_rate'] if r['miss_rate'] is not None else None, '{:.2f}')}"
                   f" %  compute p50/p99 {_f(r['compute']['p50'])}/{_f(r['compute']['p99'])} us"
                   f"  ({r['outcome']})")
             for name, f in r["floors"].items():
                 if f is None:
-                    print(f"  {'':24s}{name}: not available")
+                    print(f"  {'':36s}{name}: not available")
                     continue
                 v = r["vs_floor"][name]
-                print(f"  {'':24s}{name:18s} {_f(f['p50'])} / {_f(f['p99'])} / {_f(f['max'])}  "
+                print(f"  {'':36s}{name:18s} {_f(f['p50'])} / {_f(f['p99'])} / {_f(f['max'])}  "
                       f"miss {100 * f['miss_rate']:.2f} %  -> ratio p50 "
                       f"{_f(v['p50_ratio'], '{:.2f}')} p99 {_f(v['p99_ratio'], '{:.2f}')}  "
                       f"miss {_f(v['miss_rate_minus_floor_pp'], '{:+.2f}')} pp")
@@ -203,9 +205,12 @@ def _print(res: dict, targets: dict) -> None:
                   f"  RK23 at that error {_f(r['rk23_equal_accuracy_ms'])} ms -> "
                   f"{_f(r['speedup_vs_rk23'])}x")
         b = off["batch"]
-        print(f"  batch: {b['drops']} drops on {b['workers']} workers in {b['wall_s']:.1f} s = "
-              f"{b['drops_per_s']:.1f} drops/s (serial {b['serial_drops_per_s']:.1f} drops/s, "
-              f"pool speedup {b['pool_speedup']:.2f}); best kp {b['best_kp']:.4g}")
+        print(f"  batch: {b['drops']} pid-mq drops, RK4 x{b['substeps']}, on {b['workers']} workers"
+              f" in {b['wall_s']:.1f} s = {b['drops_per_s']:.1f} drops/s (serial "
+              f"{b['serial_drops_per_s']:.2f} drops/s, at 10 substeps "
+              f"{b['serial_drops_per_s_10_substeps']:.2f}; first peak within "
+              f"{100 * b['first_peak_rel_dev_vs_10_substeps']:.3f} % of 10 substeps; pool speedup "
+              f"{b['pool_speedup']:.2f}); best kp {b['best_kp']:.4g}")
     lg = res.get("log")
     if lg:
         t, s = lg["throughput"], lg["stall"]
@@ -234,7 +239,7 @@ def run_sections(only: str | None, seconds: float, priority: int, drops: int) ->
         res["e2e"] = {"runs": [looptiming.loop_run(k, 1000.0, seconds, priority)
                                for k in ("unixcan", "virtual")]}
     if "compute" in want:
-        res["compute"] = compute.run(duration=min(1.5, max(0.5, seconds)))
+        res["compute"] = compute.run(duration=min(1.5, max(0.5, seconds)), priority=priority)
     if "bus" in want:
         b = busbudget.run()
         lim = math.floor(b["max_rate_hz"])
@@ -244,7 +249,7 @@ def run_sections(only: str | None, seconds: float, priority: int, drops: int) ->
     if "offline" in want:
         res["offline"] = offline.run(n_drops=drops)
     if "log" in want:
-        res["log"] = logbench.run(seconds=min(seconds, 10.0))
+        res["log"] = logbench.run(seconds=min(seconds, 10.0), priority=priority)
     return res
 
 
@@ -254,12 +259,33 @@ def main(argv=None) -> int:
     p.add_argument("--seconds", type=_seconds, default=5.0,
                    help="duration of each timed loop run and its floors (5)")
     p.add_argument("--only", choices=SECTIONS, help="run one section")
-    p.add_argument("--priority", type=_prio, default=0,
-                   help="SCHED_FIFO priority of the loop and the floors (0 = normal)")
+    p.add_argument("--priority", type=_prio, default=None,
+                   help="SCHED_FIFO priority of the loop and the floors (0 = normal; default: "
+                        "realtime.priority of bench/default.yaml, as bench-run)")
     p.add_argument("--drops", type=_count, default=1000, help="drops in the batch sweep (1000)")
+    p.add_argument("--load", nargs="+", metavar="FILE",
+                   help="measure nothing: merge the sections of saved --json outputs and print")
     a = p.parse_args(argv)
-    res = run_sections(a.only, a.seconds, a.priority, a.drops)
-    res["command"] = "bench-perf " + " ".join(sys.argv[1:] if argv is None else argv)
+    if a.load:
+        res = {}
+        for path in a.load:
+            try:
+                with open(path) as f:
+                    doc = json.load(f)
+            except OSError as e:
+                p.error(f"--load {path}: cannot read: {e.strerror or e}")
+            except ValueError as e:
+                p.error(f"--load {path}: not JSON: {e}")
+            if not isinstance(doc, dict) or "machine" not in doc:
+                p.error(f"--load {path}: not a bench-perf --json output (no 'machine')")
+            commands = res.get("commands", []) + [doc.get("command", "")]
+            res.update({k: v for k, v in doc.items() if k in SECTIONS or k == "machine"})
+            res["commands"] = commands
+    else:
+        from .perf.looptiming import config_priority
+        prio = config_priority() if a.priority is None else a.priority
+        res = run_sections(a.only, a.seconds, prio, a.drops)
+        res["command"] = "bench-perf " + " ".join(sys.argv[1:] if argv is None else argv)
     targets = judge(res)
     res["targets"] = targets
     if a.json:

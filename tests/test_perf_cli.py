@@ -31,7 +31,7 @@ def test_bad_arguments_exit_2_with_one_line(args, what, capsys):
 
 
 def test_bus_section_json(capsys):
-    assert cli_perf.main(["--only", "bus", "--json", "--seconds", "0.5"]) == 0
+    assert cli_perf.main(["--only", "bus", "--json", "--seconds", "0.5", "--priority", "0"]) == 0
     res = json.loads(capsys.readouterr().out)
     b = res["bus"]
     tick = [fl.name for fl in codec.LAYOUT.values() if fl.timing == "tick"]
@@ -155,3 +155,40 @@ def test_sweep_drop_gain_changes_the_peak():
     kp = default_config()["pid-mq"]["kp"]
     a, b = offline.sweep_drop(kp), offline.sweep_drop(0.25 * kp)
     assert np.isfinite(a) and np.isfinite(b) and a != b
+
+
+def test_batch_on_a_pool_of_two():
+    b = offline.batch(n_drops=2, workers=2, serial_drops=1, substeps=2)
+    assert b["drops"] == 2 and b["all_finite"] and b["drops_per_s"] > 0
+    # 2 substeps per tick against the node's 10: the metric moves by far less than 1 %
+    assert b["first_peak_rel_dev_vs_10_substeps"] < 0.01
+
+
+def test_load_merges_saved_sections(tmp_path, capsys):
+    a = tmp_path / "a.json"
+    b = tmp_path / "b.json"
+    assert cli_perf.main(["--only", "bus", "--json", "--seconds", "0.5", "--priority", "0"]) == 0
+    a.write_text(capsys.readouterr().out)
+    doc = {"machine": json.loads(a.read_text())["machine"], "command": "x",
+           "log": {"throughput": logbench.throughput(cycles=50),
+                   "stall": {"rate_hz": 1000.0, "p99_ratio": 3.0, "dropped": 0,
+                             "enqueue_us": {"p50": 1.0, "p99": 2.0, "max": 5.0},
+                             "lateness_without_writer_us": {"p50": 1, "p99": 2, "max": 3},
+                             "lateness_with_writer_us": {"p50": 1, "p99": 6, "max": 9},
+                             "missed_without": 0, "missed_with": 0}}}
+    b.write_text(json.dumps(doc))
+    assert cli_perf.main(["--load", str(a), str(b), "--json"]) == 0
+    res = json.loads(capsys.readouterr().out)
+    assert "bus" in res and "log" in res
+    assert res["targets"]["log_stall"]["met"] is False      # p99 3x with the writer
+
+
+def test_load_bad_file_is_one_line(tmp_path, capsys):
+    bad = tmp_path / "bad.json"
+    bad.write_text("{not json")
+    for path in (str(bad), str(tmp_path / "missing.json")):
+        with pytest.raises(SystemExit) as e:
+            cli_perf.main(["--load", path])
+        assert e.value.code == 2
+        err = capsys.readouterr().err.strip()
+        assert len(err.splitlines()) == 1 and path in err

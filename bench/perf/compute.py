@@ -25,6 +25,7 @@ from sim_plant.offline import run_drop
 from sim_plant.rig import load_rig
 
 from ..clock import WallClock
+from ..loop import RealtimeSession, RealtimeSettings
 from ..mcap_log import McapLog
 from ..offline import make_control, plant_model_from_rig, tare_samples, valve_params_from_rig
 from ..pipeline import Pipeline
@@ -168,7 +169,7 @@ def _vi_per_step(samples: list, n_steps: int) -> list:
 
 
 def run(repeat: int = 1, duration: float = 1.5, rate_hz: float = 1000.0,
-        laws=NAMES, actuators=("semi-active",), paced: bool = True) -> dict:
+        laws=NAMES, actuators=("semi-active",), paced: bool = True, priority: int = 0) -> dict:
     """paced: each replay takes `duration` of wall time, cycles at the loop's deadlines (as in
     the loop: caches and the log writer see the idle time); else back to back (hot caches, the
     writer competes for the GIL all the time). 2 replays per stack and repeat."""
@@ -181,13 +182,16 @@ def run(repeat: int = 1, duration: float = 1.5, rate_hz: float = 1000.0,
         nop()
     overhead = pcts([x * 1e-9 for x in sink])
     out = {"rate_hz": rate_hz, "period_us": period_us, "ticks_per_drop": len(ticks),
-           "repeat": repeat, "paced": paced, "timer_overhead_us": overhead, "stacks": {}}
+           "repeat": repeat, "paced": paced, "priority": priority, "timer_overhead_us": overhead, "stacks": {}}
     d = tempfile.mkdtemp(prefix="bench-perf-")
     path = os.path.join(d, "compute.mcap")
     old_switch = sys.getswitchinterval()
     sys.setswitchinterval(min(old_switch, 2e-4))  # as bench.run does for the loop
+    rts = RealtimeSession(RealtimeSettings(priority=priority))
+    rts.__enter__()
     try:
-        with McapLog(path, queue_size=len(ticks) * 2 * (repeat + 1)) as log:
+        with McapLog(path, queue_size=len(ticks) * 2 * (repeat + 1),
+                     thread_priority=max(0, priority - 1)) as log:
             for act in actuators:
                 for law in laws:
                     acc = {}
@@ -209,6 +213,7 @@ def run(repeat: int = 1, duration: float = 1.5, rate_hz: float = 1000.0,
                         stages[k] = p
                     out["stacks"][f"{law}/{act}"] = stages
     finally:
+        rts.__exit__(None, None, None)
         sys.setswitchinterval(old_switch)
         try:
             os.remove(path)

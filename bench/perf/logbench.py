@@ -24,7 +24,7 @@ from controller.types import Command, Measurement
 from drivers import codec
 
 from ..clock import WallClock
-from ..loop import FixedRateLoop
+from ..loop import FixedRateLoop, RealtimeSession, RealtimeSettings
 from ..mcap_log import McapLog
 from .stats import pcts, ratio
 
@@ -79,7 +79,7 @@ def throughput(cycles: int = 20_000) -> dict:
             "bytes_per_cycle": size / cycles, "error": st["error"]}
 
 
-def stall(seconds: float = 3.0, rate_hz: float = 1000.0) -> dict:
+def stall(seconds: float = 3.0, rate_hz: float = 1000.0, priority: int = 0) -> dict:
     frames, internals = _fixtures()
     n = int(seconds * rate_hz)
     d = tempfile.mkdtemp(prefix="bench-perf-")
@@ -87,10 +87,13 @@ def stall(seconds: float = 3.0, rate_hz: float = 1000.0) -> dict:
     old = sys.getswitchinterval()
     sys.setswitchinterval(min(old, 2e-4))
     enq: list = []
+    rts = RealtimeSession(RealtimeSettings(priority=priority))
     try:
+        rts.__enter__()
         ref = FixedRateLoop(WallClock(), rate_hz)
         ref.run(lambda info: _cycle_records(info.k, frames, internals) is not None, max_cycles=n)
-        log = McapLog(path, queue_size=50_000)
+        # the writer just below a real-time loop, as bench.run sets it
+        log = McapLog(path, queue_size=50_000, thread_priority=max(0, priority - 1))
         loop = FixedRateLoop(WallClock(), rate_hz)
         now = time.perf_counter
 
@@ -103,6 +106,7 @@ def stall(seconds: float = 3.0, rate_hz: float = 1000.0) -> dict:
         loop.run(cycle, max_cycles=n)
         st = log.close()
     finally:
+        rts.__exit__(None, None, None)
         sys.setswitchinterval(old)
         try:
             os.remove(path)
@@ -110,7 +114,7 @@ def stall(seconds: float = 3.0, rate_hz: float = 1000.0) -> dict:
         except OSError:
             pass
     a, b = pcts(ref.stats.lateness_s), pcts(loop.stats.lateness_s)
-    return {"rate_hz": rate_hz, "cycles": n,
+    return {"rate_hz": rate_hz, "cycles": n, "priority": priority, "warnings": rts.warnings,
             "lateness_without_writer_us": a, "lateness_with_writer_us": b,
             "missed_without": ref.stats.missed, "missed_with": loop.stats.missed,
             "p99_ratio": ratio(b["p99"], a["p99"]),
@@ -118,5 +122,5 @@ def stall(seconds: float = 3.0, rate_hz: float = 1000.0) -> dict:
             "enqueue_us": pcts(enq), "written": st["written"], "dropped": st["dropped"]}
 
 
-def run(seconds: float = 3.0, cycles: int = 20_000) -> dict:
-    return {"throughput": throughput(cycles), "stall": stall(seconds)}
+def run(seconds: float = 3.0, cycles: int = 20_000, priority: int = 0) -> dict:
+    return {"throughput": throughput(cycles), "stall": stall(seconds, priority=priority)}

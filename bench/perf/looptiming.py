@@ -192,11 +192,14 @@ def e2e(plant_tx, loop_rx, loop_tx, plant_rx) -> dict:
             "command_to_plant": pcts([x * ns for x in down])}
 
 
-def _cfg(bus: dict, rate_hz: float, seconds: float, priority: int, out_dir: str) -> dict:
+def _cfg(bus: dict, rate_hz: float, seconds: float, priority: int, out_dir: str,
+         spin_us: float | None = None) -> dict:
     from ..config import load_config
     cfg = load_config(None)
+    if spin_us is not None:
+        cfg["loop"]["spin_us"] = float(spin_us)
     cfg["plant"] = None                       # our probe plays the rig
-    cfg["bus"] = {**cfg["bus"], **bus}
+    cfg["bus"] = dict(bus)
     cfg["loop"]["rate_hz"] = float(rate_hz)
     cfg["loop"]["duration_s"] = float(seconds)
     cfg["realtime"]["priority"] = int(priority)
@@ -210,8 +213,22 @@ def _cfg(bus: dict, rate_hz: float, seconds: float, priority: int, out_dir: str)
     return cfg
 
 
+def config_priority() -> int:
+    """The loop's SCHED_FIFO priority in bench/default.yaml (what bench-run uses)."""
+    from ..config import load_config
+    return int(load_config(None)["realtime"]["priority"])
+
+
+def plant_priority(loop_priority: int) -> int:
+    """The plant process's priority as bench-run sets it: the config's, with a real-time loop."""
+    if loop_priority <= 0:
+        return 0
+    from ..config import load_config
+    return int(load_config(None)["plant"]["priority"])
+
+
 def loop_run(kind: str, rate_hz: float, seconds: float, priority: int = 0,
-             controller: str = "pid-mq") -> dict:
+             controller: str = "pid-mq", spin_us: float | None = None) -> dict:
     """One DropRun at `rate_hz` with the plant on `kind` ("unixcan": other process, "virtual":
     a thread of this process). Returns loop stats, E2E latency and the plant's tick lateness."""
     from .. import run as runmod
@@ -229,13 +246,14 @@ def loop_run(kind: str, rate_hz: float, seconds: float, priority: int = 0,
             out_json = os.path.join(tmp, "plant.json")
             proc = subprocess.Popen(
                 [sys.executable, "-m", "bench.perf.plant_probe", "--bus", f"unixcan:{tag}",
-                 "--out", out_json, "--seconds", str(seconds + 30)],
+                 "--out", out_json, "--seconds", str(seconds + 30),
+                 "--priority", str(plant_priority(priority))],
                 stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env,
                 start_new_session=True)
             line = proc.stdout.readline()
             if line.strip() != "ready":
                 raise RuntimeError(f"plant probe did not start: {proc.stderr.read().strip()}")
-            bus = {"interface": "unixcan", "channel": tag}
+            bus = {"interface": "unixcan", "channel": tag, "bitrate": 1_000_000}
         elif kind == "virtual":
             from .plant_probe import Probe
             plant_bus = open_bus({"interface": "virtual", "channel": tag})
@@ -249,7 +267,7 @@ def loop_run(kind: str, rate_hz: float, seconds: float, priority: int = 0,
             return _StampBus(orig_open(*a, **k), loop_rx, loop_tx)
 
         runmod.open_bus = stamped_open
-        cfg = _cfg(bus, rate_hz, seconds, priority, tmp)
+        cfg = _cfg(bus, rate_hz, seconds, priority, tmp, spin_us)
         t0 = time.perf_counter()
         res = runmod.DropRun(cfg, 0.4, controller, "semi-active",
                              os.path.join(tmp, "run")).execute()
@@ -282,7 +300,8 @@ def loop_run(kind: str, rate_hz: float, seconds: float, priority: int = 0,
         shutil.rmtree(tmp, ignore_errors=True)
     lp = res.loop
     cycles, missed = lp["cycles"], lp["missed"]
-    out = {"bus": kind, "rate_hz": rate_hz, "seconds": seconds, "outcome": getattr(res, "outcome", None),
+    out = {"bus": kind, "rate_hz": rate_hz, "seconds": seconds,
+           "spin_us": cfg["loop"]["spin_us"], "outcome": getattr(res, "outcome", None),
            "faults": [f.get("message", str(f)) if isinstance(f, dict) else str(f)
                       for f in res.faults],
            "cycles": cycles, "missed": missed, "overruns": lp["overruns"],
@@ -314,15 +333,22 @@ def compare(ours: dict, floors: dict) -> dict:
     return out
 
 
-def run(seconds: float = 5.0, priority: int = 0,
-        plan=(("unixcan", 1000.0), ("virtual", 1000.0), ("virtual", 2000.0),
-              ("virtual", 5000.0))) -> dict:
+# (bus, rate, spin_us): None = bench/default.yaml's loop.spin_us (the bench-run default); the
+# second unixcan run shows the same loop without the spin-wait (sleep only, like the floors)
+PLAN = (("unixcan", 1000.0, None), ("unixcan", 1000.0, 0.0), ("virtual", 1000.0, None),
+        ("virtual", 2000.0, None), ("virtual", 5000.0, None))
+
+
+def run(seconds: float = 5.0, priority: int = 0, plan=PLAN) -> dict:
     runs = []
-    for kind, rate in plan:
+    for kind, rate, spin in plan:
+        if spin is None:
+            from ..config import load_config
+            spin = load_config(None)["loop"]["spin_us"]
         floors = {"cyclictest": floor_cyclictest(rate, seconds, priority),
                   "python_sleep": floor_python_sleep(rate, seconds, priority),
-                  "bench_clock_empty": floor_bench_clock(rate, seconds, priority=priority)}
-        ours = loop_run(kind, rate, seconds, priority)
+                  "bench_clock_empty": floor_bench_clock(rate, seconds, spin, priority)}
+        ours = loop_run(kind, rate, seconds, priority, spin_us=spin)
         ours["floors"] = floors
         ours["vs_floor"] = compare(ours, floors)
         runs.append(ours)

@@ -78,7 +78,7 @@ def _init():
     _RIG = load_rig()
 
 
-def sweep_drop(kp: float) -> float:
+def sweep_drop(kp: float, substeps: int = 10) -> float:
     """One closed-loop pid-mq semi-active drop at gain kp -> first peak of mq (m/s^2)."""
     from sim_plant.offline import run_drop
 
@@ -86,35 +86,45 @@ def sweep_drop(kp: float) -> float:
     rig = _RIG if _RIG is not None else load_rig()
     ctl = make_control("pid-mq", "semi-active", rig, config={"pid-mq": {"kp": float(kp)}},
                        drop_height=0.4)
-    res = run_drop(rig, 0.4, control=ctl, actuator="semi-active", duration=1.5)
+    res = run_drop(rig, 0.4, control=ctl, actuator="semi-active", duration=1.5,
+                   substeps=substeps)
     return float(res.metrics["first_peak_mq_mps2"])
 
 
-def batch(n_drops: int = 1000, workers: int | None = None, serial_drops: int = 4) -> dict:
-    """n_drops over a process pool of `workers` (default: the CPU count), and `serial_drops`
-    in this process as the same-run single-core reference."""
+def batch(n_drops: int = 1000, workers: int | None = None, serial_drops: int = 3,
+          substeps: int = 2) -> dict:
+    """n_drops over a process pool of `workers` (default: the CPU count) with `substeps` RK4
+    substeps per 1 ms tick, and `serial_drops` in this process at `substeps` and at the plant
+    node's 10 as the same-run references (speed, and the metric's deviation from 10 substeps)."""
     workers = workers or os.cpu_count() or 1
     from controller.registry import default_config
     kp0 = float(default_config()["pid-mq"]["kp"])
     gains = np.linspace(0.25, 2.0, n_drops) * kp0
     _init()
-    t0 = time.perf_counter()
-    for kp in gains[:serial_drops]:
-        sweep_drop(kp)
-    serial = (time.perf_counter() - t0) / serial_drops
+    ref = {}
+    for n in sorted({substeps, 10}):
+        t0 = time.perf_counter()
+        pk = [sweep_drop(kp, n) for kp in gains[:serial_drops]]
+        ref[n] = ((time.perf_counter() - t0) / len(pk), pk)
+    serial = ref[substeps][0]
+    dev = max(abs(a - b) / abs(b) for a, b in zip(ref[substeps][1], ref[10][1]))
     t0 = time.perf_counter()
     with ProcessPoolExecutor(max_workers=workers, initializer=_init) as ex:
-        peaks = list(ex.map(sweep_drop, gains, chunksize=max(1, n_drops // (workers * 8))))
+        peaks = list(ex.map(sweep_drop, gains, [substeps] * n_drops,
+                            chunksize=max(1, n_drops // (workers * 8))))
     wall = time.perf_counter() - t0
     best = int(np.argmin(peaks))
-    return {"drops": n_drops, "workers": workers, "wall_s": wall, "drops_per_s": n_drops / wall,
+    return {"drops": n_drops, "workers": workers, "substeps": substeps,
+            "wall_s": wall, "drops_per_s": n_drops / wall,
             "serial_s_per_drop": serial, "serial_drops_per_s": 1.0 / serial,
+            "serial_drops_per_s_10_substeps": 1.0 / ref[10][0],
+            "first_peak_rel_dev_vs_10_substeps": dev,
             "pool_speedup": (n_drops / wall) * serial,
             "best_kp": float(gains[best]), "best_first_peak_mps2": float(peaks[best]),
             "all_finite": bool(np.all(np.isfinite(peaks)))}
 
 
 def run(n_drops: int = 1000, repeat: int = 2, substeps=(1, 2, 10),
-        rtols=(1e-4, 1e-5, 1e-6, 1e-7, 1e-8)) -> dict:
+        rtols=(1e-4, 1e-5, 1e-6, 1e-7, 1e-8), sweep_substeps: int = 2) -> dict:
     return {"integrators": integrator_speed(substeps=substeps, rtols=rtols, repeat=repeat),
-            "batch": batch(n_drops)}
+            "batch": batch(n_drops, substeps=sweep_substeps)}

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import signal
 import sys
 import threading
@@ -61,7 +62,13 @@ def main(argv=None) -> int:
     ap.add_argument("--bus", required=True)
     ap.add_argument("--out", required=True)
     ap.add_argument("--seconds", type=float, default=60.0)
+    ap.add_argument("--priority", type=int, default=0, help="SCHED_FIFO priority (0 = normal)")
     a = ap.parse_args(argv)
+    if a.priority > 0:
+        try:   # before the node's thread starts: it inherits the policy
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(a.priority))
+        except (OSError, AttributeError) as e:
+            print(f"plant_probe: SCHED_FIFO {a.priority} not applied: {e}", file=sys.stderr)
     bus = open_bus(a.bus, role="rig")
     p = Probe(bus)
     done = threading.Event()
