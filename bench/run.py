@@ -57,6 +57,12 @@ class RunError(Exception):
     """A run that could not start (plant, bus, log path): one line for the operator."""
 
 
+def _bus_for_open(bus: dict) -> dict:
+    """The `bus:` section minus what is the bench's own business (the DBC check), for
+    drivers.bus.open_bus, which refuses keys it does not know."""
+    return {k: v for k, v in bus.items() if k != "dbc"}
+
+
 def _frames_json(frames) -> list:
     return [{"ts": float(m.timestamp), "id": m.arbitration_id, "dlc": m.dlc,
              "data": bytes(m.data).hex()} for m in frames]
@@ -142,7 +148,7 @@ class _PlantHost:
                  lockstep: bool):
         self.cfg, self.node, self.proc = cfg, None, None
         pc = cfg["plant"]
-        bus = dict(cfg["bus"])
+        bus = _bus_for_open(cfg["bus"])
         tag = f"{os.getpid()}-{next(_RUN_IDS)}"
         if lockstep or not pc["process"]:
             # In-process: a virtual bus of our own (unique channel: parallel runs stay apart).
@@ -375,7 +381,7 @@ class DropRun:
                 plant.setup = self.plant_setup
                 bus_cfg = plant.bus_cfg
             else:
-                bus_cfg = dict(cfg["bus"])
+                bus_cfg = _bus_for_open(cfg["bus"])
             try:
                 raw = open_bus(bus_cfg, role="loop" if bus_cfg["interface"] != "virtual"
                                else None, where=cfg.get("_source", "config") + ": bus")
