@@ -439,3 +439,12 @@ def test_disk_full_mid_run_keeps_control_and_reports(tmp_path):
     # what reached the disk before the failure still reads
     part = read_log(str(res.log_path))
     assert part.topic("/sensors")
+
+
+def test_lockstep_runs_are_identical(tmp_path):
+    import numpy as np
+    a = _drop_run(tmp_path / "a", controller="smc").execute()
+    b = _drop_run(tmp_path / "b", controller="smc").execute()
+    for k in ("t", "acc_mq", "stroke", "force", "current"):
+        assert np.array_equal(a.traces[k], b.traces[k]), k
+    assert a.metrics == b.metrics and a.loop["cycles"] == b.loop["cycles"]
