@@ -41,6 +41,7 @@ SCHEMA: dict = {
         "channel": Spec(str, "dropbench"),
         "bitrate": Spec(int, 1_000_000, lo=10_000, hi=8_000_000),
         "receive_own_messages": Spec(bool, False),
+        "dbc": Spec(str, None, nullable=True),  # the rig's DBC: must match drivers/dropbench.dbc
     },
     # The simulated plant; `plant: null` on the real rig.
     "plant": {
@@ -180,6 +181,22 @@ def validate(data: Any, where: str = "<config>") -> dict:
     if data is None:
         data = {}
     cfg = _merge(SCHEMA, data, "", where, nullable_sections=("plant",))
+    # the controller section is the controller's to check; checked here so a bad gain is refused
+    # at load (naming this file), not after the plant has started
+    from controller.registry import ConfigError as ControllerConfigError, validate_config
+    try:
+        validate_config(cfg["controller"], where=f"{where}: controller")
+    except ControllerConfigError as e:
+        raise ConfigError(str(e).splitlines()[0]) from None
+    if cfg["bus"]["dbc"] is not None:
+        from .faults import check_dbc
+        dbc = cfg["bus"]["dbc"]
+        if not os.path.isabs(dbc) and where not in ("<config>",) and os.path.dirname(where):
+            dbc = os.path.join(os.path.dirname(where), dbc)  # relative to the config file
+        try:
+            check_dbc(dbc, f"{where}: bus.dbc")
+        except ValueError as e:
+            raise ConfigError(str(e)) from None
     if cfg["faults"]["inject"]:
         from .faults import Injection
         try:

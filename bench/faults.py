@@ -105,3 +105,43 @@ def check_samples(res, t_run: float, cycle: int, released: bool) -> list[Fault]:
                              cycle, not released))
             break
     return out
+
+
+def check_dbc(path: str, where: str) -> None:
+    """The DBC the config names (the rig's, e.g. from its firmware) must describe the same frames
+    as drivers/dropbench.dbc, from which the codec is generated; ValueError naming the first
+    difference otherwise."""
+    from drivers import codec
+    try:
+        theirs = codec.load_layout(path)
+    except FileNotFoundError:
+        raise ValueError(f"{where}: {path}: no such DBC file") from None
+    except OSError as e:
+        raise ValueError(f"{where}: {path}: cannot read: {e.strerror or e}") from None
+    except Exception as e:  # cantools raises its own parse errors
+        raise ValueError(f"{where}: {path}: not a usable DBC: {str(e).splitlines()[0]}") \
+            from None
+    ours = codec.LAYOUT
+    ref = "drivers/dropbench.dbc"
+    for name in sorted(set(ours) | set(theirs)):
+        if name not in theirs or name not in ours:
+            raise ValueError(f"{where}: {path}: frame {name} "
+                             f"{'missing' if name not in theirs else 'unknown'} "
+                             f"(the codec uses {ref})")
+        a, b = ours[name], theirs[name]
+        for attr in ("frame_id", "length", "data_id", "cycle_time_ms"):
+            if getattr(a, attr) != getattr(b, attr):
+                raise ValueError(f"{where}: {path}: {name}.{attr} is {getattr(b, attr)!r}, the "
+                                 f"codec's {ref} has {getattr(a, attr)!r}")
+        sa = {s.name: s for s in a.signals}
+        sb = {s.name: s for s in b.signals}
+        for sig in sorted(set(sa) | set(sb)):
+            if sig not in sa or sig not in sb:
+                raise ValueError(f"{where}: {path}: signal {name}.{sig} "
+                                 f"{'missing' if sig not in sb else 'unknown'} "
+                                 f"(the codec uses {ref})")
+            for attr in ("start", "length", "signed", "scale", "offset", "minimum", "maximum"):
+                if getattr(sa[sig], attr) != getattr(sb[sig], attr):
+                    raise ValueError(f"{where}: {path}: {name}.{sig} {attr} is "
+                                     f"{getattr(sb[sig], attr)!r}, the codec's {ref} has "
+                                     f"{getattr(sa[sig], attr)!r}")
