@@ -239,5 +239,11 @@ def load_config(path: str | None = None) -> dict:
         problem = getattr(e, "problem", None) or "invalid YAML"
         raise ConfigError(f"{where}:{at}: YAML error: {problem}") from None
     cfg = validate(data, where)
+    # file paths in a config are relative to the config file, not to where bench-run is started
+    base = os.path.dirname(os.path.abspath(where))
+    for sec, key in ((None, "rig"), (None, "calibration"), ("plant", "rig")):
+        d = cfg if sec is None else cfg[sec]
+        if d is not None and d.get(key) and not os.path.isabs(d[key]):
+            d[key] = os.path.join(base, d[key])
     cfg["_source"] = where
     return cfg

@@ -53,3 +53,14 @@ def test_unreadable_and_invalid_yaml(tmp_path):
     p.write_text("loop: [1,\n")
     with pytest.raises(ConfigError, match=r"broken.yaml: line \d+: YAML error"):
         load_config(str(p))
+
+
+def test_file_paths_are_relative_to_the_config_file(tmp_path):
+    sub = tmp_path / "lab"
+    sub.mkdir()
+    p = sub / "c.yaml"
+    p.write_text("rig: rigs/bench1.yaml\ncalibration: /abs/cal.yaml\nplant:\n  rig: r.yaml\n")
+    cfg = load_config(str(p))
+    assert cfg["rig"] == str(sub / "rigs" / "bench1.yaml")
+    assert cfg["calibration"] == "/abs/cal.yaml"
+    assert cfg["plant"]["rig"] == str(sub / "r.yaml")
