@@ -1,12 +1,17 @@
 #!/usr/bin/env bash
 # Run one command inside a throw-away qemu VM whose kernel has SocketCAN (vcan0, vcan1 up).
 #
-#   run-in-vm.sh [--setup] [--timeout SEC] [--keep-console FILE] [--] [CMD...]
+#   run-in-vm.sh [--setup] [--timeout SEC] [--keep-console FILE] [--virtual-time] [--] [CMD...]
 #
 # --setup             install the host tools (apt-get), fetch and cache the guest kernel and build the
 #                     initramfs; idempotent: a second run downloads and rebuilds nothing.
 # --timeout SEC       wall-clock limit for the VM (default 900); exit 124 when reached.
 # --keep-console FILE copy the guest console (kernel + init messages) to FILE when the run fails.
+# --virtual-time      while the guest computes, its clock counts instructions (qemu -icount
+#                     shift=0,sleep=on: 1 ns each), so host load cannot stall it in its own time
+#                     and it sees a steady CPU ~5x faster than wall-clock TCG; idle, the clock
+#                     follows the host's (sleep=off would race ahead during 9p waits). CPU-bound
+#                     work costs ~2x more wall time. For real-time processes inside the guest.
 #
 # The guest sees the host's root read-only (9p, tmpfs overlay: writes outside the work dir are
 # thrown away), the current directory read-write at the same path, and the caller's environment.
@@ -19,7 +24,7 @@ set -uo pipefail
 here=$(cd "$(dirname "${BASH_SOURCE[0]}")" && pwd -P)
 prog="run-in-vm.sh"
 err() { echo "$prog: $*" >&2; }
-usage_err() { err "$*"; err "usage: $prog [--setup] [--timeout SEC] [--keep-console FILE] [--] [CMD...]"; exit 2; }
+usage_err() { err "$*"; err "usage: $prog [--setup] [--timeout SEC] [--keep-console FILE] [--virtual-time] [--] [CMD...]"; exit 2; }
 
 if [ -n "${DROPBENCH_VM_CACHE:-}" ]; then cache=$DROPBENCH_VM_CACHE
 elif [ -n "${XDG_CACHE_HOME:-}" ]; then cache=$XDG_CACHE_HOME/dropbench-vm
@@ -29,6 +34,7 @@ fi
 setup=0
 timeout_s=900
 keep_console=""
+clock_args=()
 mem_mb=${DROPBENCH_VM_MEM_MB:-1024}
 
 while [ $# -gt 0 ]; do
@@ -41,8 +47,9 @@ while [ $# -gt 0 ]; do
     --keep-console)
       [ $# -ge 2 ] && [ -n "$2" ] || usage_err "--keep-console needs a file name"
       keep_console=$2; shift 2 ;;
+    --virtual-time) clock_args=(-icount shift=0,sleep=on); shift ;;
     --) shift; break ;;
-    -h|--help) sed -n '2,17p' "$0" | sed 's/^# \{0,1\}//'; exit 0 ;;
+    -h|--help) awk 'NR > 1 && /^#/ { sub(/^# ?/, ""); print; next } NR > 1 { exit }' "$0"; exit 0 ;;
     -*) usage_err "unknown option '$1'" ;;
     *) break ;;
   esac
@@ -288,7 +295,7 @@ serial_path() {   # $1 = fd (1 or 2); prints the chardev path
 out1=$(serial_path 1); out2=$(serial_path 2)
 start=$(date +%s.%N)
 timeout --kill-after=10 "$timeout_s" qemu-system-x86_64 \
-  -accel tcg -cpu max -smp 1 -machine pc -m "$mem_mb" \
+  -accel tcg -cpu max -smp 1 -machine pc "${clock_args[@]}" -m "$mem_mb" \
   -nodefaults -no-user-config -display none -nic none -no-reboot \
   -kernel "$kernel" -initrd "$initrd" \
   -append "console=ttyS0 quiet loglevel=4 panic=-1 8250.nr_uarts=3 tsc=reliable" \

@@ -15,7 +15,10 @@ deploy/vcan-vm/run-in-vm.sh --setup || { echo "socketcan-tier: VM setup failed";
   || { echo "socketcan-tier: byte-compiling the sources failed"; exit 1; }
 rm -rf "$res" && mkdir -p "$res"
 
-deploy/vcan-vm/run-in-vm.sh --timeout "${DROPBENCH_VM_TIER_TIMEOUT:-1800}" --keep-console "$res/console.log" -- \
+# Virtual time: the two-process real-time drop (bench-run + sim-plant) needs a guest clock that
+# host load cannot stall; it costs the rest of the tier about 2x in wall time.
+deploy/vcan-vm/run-in-vm.sh --timeout "${DROPBENCH_VM_TIER_TIMEOUT:-1800}" --keep-console "$res/console.log" \
+  --virtual-time -- \
   env PYTHONDONTWRITEBYTECODE=1 DROPBENCH_REQUIRE_VCAN=1 DROPBENCH_VM_RESULTS="$res" \
   "$py" -m pytest -p no:cacheprovider --color=no -m socketcan tests/socketcan \
   --junitxml="$res/junit.xml" "$@"
