@@ -298,9 +298,9 @@ def _add_message(out: LogData, r: Message, channels, schemas, topics, where) -> 
                        "expected json")
     try:
         obj = json.loads(r.data)
-    except (ValueError, UnicodeDecodeError) as e:
+    except (ValueError, UnicodeDecodeError, RecursionError) as e:  # (nesting bomb: recursion)
         raise LogError(f"{where}: {ch.topic}: message {r.sequence} is not valid JSON: "
-                       f"{e}") from None
+                       f"{str(e)[:100]}") from None
     if not isinstance(obj, dict):
         raise LogError(f"{where}: {ch.topic}: message {r.sequence} is not a JSON object")
     sch = schemas.get(ch.schema_id)

@@ -186,23 +186,23 @@ def replay(lr: LoggedRun, controller: str | None = None) -> ReplayResult:
     d = lr.data
     rx = {}
     for rec in d.topic("/can/rx"):
-        rx[int(rec["cycle"])] = rec
-    tx = {int(rec["cycle"]): rec for rec in d.topic("/can/tx")}
+        rx[_cycle(rec, where)] = rec
+    tx = {_cycle(rec, where): rec for rec in d.topic("/can/tx")}
     ctl_by_cycle: dict[int, list] = {}
     for rec in d.topic("/controller"):
-        ctl_by_cycle.setdefault(int(rec["cycle"]), []).append(rec)
+        ctl_by_cycle.setdefault(_cycle(rec, where), []).append(rec)
     tare_cycle = release_cycle = None
     resync = set()
     for e in lr.events:
         if e.get("kind") == "tare":
-            tare_cycle = int(e["cycle"])
+            tare_cycle = _cycle(e, where)
         elif e.get("kind") == "resync":
-            resync.add(int(e["cycle"]))
+            resync.add(_cycle(e, where))
     state_at: list = []  # (cycle, state) transitions
     for s in d.topic("/state"):
-        state_at.append((int(s["cycle"]), s["to"]))
-        if s["to"] == "RELEASED":
-            release_cycle = int(s["cycle"])
+        state_at.append((_cycle(s, where), s.get("to")))
+        if s.get("to") == "RELEASED":
+            release_cycle = _cycle(s, where)
     faulted_from = min((c for c, st in state_at if st == "FAULT"), default=None)
     cycles = sorted(set(rx) | set(tx) | set(ctl_by_cycle))
     res = ReplayResult(name, same, [], truncated=lr.truncated)
@@ -267,6 +267,14 @@ def replay(lr: LoggedRun, controller: str | None = None) -> ReplayResult:
                             "replayed_current_mA": want.current_mA}
         res.cycles += 1
     return res
+
+
+def _cycle(rec: dict, where: str) -> int:
+    """A record's loop cycle; a log whose records have none is refused (one line), not a crash."""
+    c = rec.get("cycle") if isinstance(rec, dict) else None
+    if isinstance(c, bool) or not isinstance(c, (int, float)) or c != c or abs(c) > 1e15:
+        raise LogError(f"{where}: record without an integer cycle: {str(rec)[:80]}")
+    return int(c)
 
 
 def _state_at(transitions, k) -> str:
