@@ -145,3 +145,26 @@ def check_dbc(path: str, where: str) -> None:
                     raise ValueError(f"{where}: {path}: {name}.{sig} {attr} is "
                                      f"{getattr(sb[sig], attr)!r}, the codec's {ref} has "
                                      f"{getattr(sa[sig], attr)!r}")
+
+
+# What a rig file for this bench can plausibly say (SI): catches unit slips (mm for m, g for kg)
+# that the rig loader's positivity checks let through. key -> (attribute, lo, hi, unit)
+RIG_PLAUSIBLE = {
+    "masses.mq": ("mq", 0.5, 500.0, "kg"), "masses.ms": ("ms", 1.0, 2000.0, "kg"),
+    "masses.mns": ("mns", 0.5, 500.0, "kg"), "upper.f_q": ("f_q", 0.5, 100.0, "Hz"),
+    "upper.xi": ("xi_q", 0.0, 1.0, ""), "suspension.stroke_max": ("stroke_max", 0.01, 1.0, "m"),
+    "suspension.xi_compression": ("xi_compression", 0.0, 5.0, ""),
+    "suspension.xi_extension": ("xi_extension", 0.0, 5.0, ""),
+    "limits.drop_max": ("drop_max", 0.01, 0.76, "m"), "gravity": ("g", 9.7, 9.9, "m/s^2"),
+    "sensors.sample_rate_hz": (None, 50.0, 20_000.0, "Hz"),
+}
+
+
+def check_rig(rig) -> None:
+    """ValueError naming file and key when a rig value is outside what this bench can be
+    (0.76 m is the rig's mechanical drop limit)."""
+    for key, (attr, lo, hi, unit) in RIG_PLAUSIBLE.items():
+        v = rig.sensors.sample_rate_hz if attr is None else getattr(rig, attr)
+        if not lo <= v <= hi:
+            raise ValueError(f"{rig.source or rig.name}: {key}: {v:g} {unit} outside the "
+                             f"plausible {lo:g}..{hi:g} {unit} (a unit slip?)".replace(" ''", ""))

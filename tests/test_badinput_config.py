@@ -1,0 +1,166 @@
+"""Bad input at the edges of bench-run: the bench config, the rig file, the calibration (missing
+sensors), the controller section (gains that break the law), the DBC named by the config, and
+the command line. Each: one line on stderr naming the file and the key, exit code 2, no
+traceback, and nothing started (no run folder)."""
+import re
+
+import pytest
+
+from bench import cli_run
+from drivers.codec import DBC_PATH
+from sim_plant.rig import load_rig
+
+RIG_TEXT = open(load_rig().source).read()
+CAL_TEXT = open(DBC_PATH.with_name("calibration.yaml")).read()
+
+
+def _bench_run(tmp_path, capsys, *args, config=None):
+    argv = ["--drop", "0.4", "--lockstep", "--out", str(tmp_path / "run"), *args]
+    if config is not None:
+        p = tmp_path / "cfg.yaml"
+        p.write_text(config)
+        argv += ["--config", str(p)]
+    rc = cli_run.main(argv)
+    out, err = capsys.readouterr()
+    return rc, err
+
+
+def _refused(rc, err, *what):
+    assert rc == 2, err
+    assert err.count("\n") == 1 and "Traceback" not in err and err.startswith("bench-run: error")
+    for w in what:
+        assert w in err, err
+
+
+@pytest.mark.parametrize("text,what", [
+    ("loop:\n  rate_hz: 1000\n  bogus: 1\n", "loop.bogus: unknown key"),
+    ("lopp:\n  rate_hz: 1000\n", "lopp: unknown key"),
+    ("loop:\n  rate_hz: fast\n", "loop.rate_hz: expected a number"),
+    ("loop:\n  rate_hz: 1000000.0\n", "loop.rate_hz: 1000000.0 out of range"),
+    ("loop:\n  duration_s: -1.0\n", "loop.duration_s"),
+    ("preflight:\n  max_drop_m: 0.9\n", "preflight.max_drop_m: 0.9 out of range"),
+    ("realtime:\n  cpus: [0, -1]\n", "realtime.cpus[1]"),
+    ("bus:\n  interface: udp_multicast\n", "bus.interface"),
+    ("faults:\n  stale_cycles: 0\n", "faults.stale_cycles"),
+    ("faults:\n  inject: [nonsense@t=0.3]\n", "faults.inject[0]"),
+    ("- a\n- b\n", "top level: expected a mapping"),
+    ("loop: [\n", "YAML error"),
+])
+def test_bad_bench_config(tmp_path, capsys, text, what):
+    rc, err = _bench_run(tmp_path, capsys, config=text)
+    _refused(rc, err, "cfg.yaml", what)
+    assert not (tmp_path / "run").exists()
+
+
+@pytest.mark.parametrize("edit,what", [
+    (("mq: 20.0", "mq: -20.0"), "masses.mq: must be > 0"),
+    (("tire: {kp: 250000.0}", "tire: {kp: 250000.0, kq: 1.0}"), "tire.kq: unknown key"),
+    (("ks: 16000.0", "ks: stiff"), "suspension.ks: expected a number"),
+    (("drop_max: 0.76", "drop_max: 7.6"), "limits.drop_max: 7.6 m outside the plausible"),
+    (("stroke_max: 0.30", "stroke_max: 300"), "suspension.stroke_max: 300 m outside"),
+    (("mq: 20.0", "mq: 20000.0"), "masses.mq: 20000 kg outside"),
+    (("f_q: 7.5", "f_q: .nan"), "upper.f_q"),
+])
+def test_bad_rig_file(tmp_path, capsys, edit, what):
+    rig = tmp_path / "rig.yaml"
+    assert edit[0] in RIG_TEXT
+    rig.write_text(RIG_TEXT.replace(edit[0], edit[1], 1))
+    rc, err = _bench_run(tmp_path, capsys, config=f"plant:\n  rig: {rig}\n")
+    _refused(rc, err, str(rig), what)
+
+
+@pytest.mark.parametrize("channel", ["stroke", "acc_mq"])
+def test_calibration_missing_a_sensor(tmp_path, capsys, channel):
+    cal = tmp_path / "cal.yaml"
+    cal.write_text("\n".join(ln for ln in CAL_TEXT.splitlines()
+                             if not ln.strip().startswith(f"{channel}:")) + "\n")
+    rc, err = _bench_run(tmp_path, capsys, config=f"calibration: {cal}\n")
+    _refused(rc, err, str(cal), f"channels.{channel}: missing")
+
+
+@pytest.mark.parametrize("text,what", [
+    ("controller:\n  pid-mq:\n    kq: 1\n", "controller: pid-mq.kq: unknown key"),
+    ("controller:\n  pid-mq:\n    kp: .nan\n", "controller: pid-mq.kp"),
+    ("controller:\n  pid-mq:\n    ti: 0\n", "controller: pid-mq.ti: must be > 0"),
+    ("controller:\n  smc:\n    lambda: -5\n", "controller: smc.lambda: must be > 0"),
+    ("controller:\n  smc:\n    phi: 0\n", "controller: smc.phi: must be > 0"),
+    ("controller:\n  pid-ms:\n    td: -0.01\n", "controller: pid-ms.td: must be >= 0"),
+    ("controller:\n  impact:\n    hysteresis_m: 0.01\n", "impact.hysteresis_m"),
+])
+def test_controller_gains_refused_at_load(tmp_path, capsys, text, what):
+    """Gains the law cannot run with (a negative sliding-surface slope is an unstable surface, a
+    zero integral time or boundary layer divides by zero) are refused before the plant starts,
+    naming the config file."""
+    rc, err = _bench_run(tmp_path, capsys, config=text)
+    _refused(rc, err, "cfg.yaml", what)
+    assert not (tmp_path / "run").exists()
+
+
+def _dbc_with(tmp_path, old, new):
+    text = DBC_PATH.read_text()
+    assert old in text
+    p = tmp_path / "rig.dbc"
+    p.write_text(text.replace(old, new, 1))
+    return p
+
+
+@pytest.mark.parametrize("old,new,what", [
+    ("SG_ Stroke : 35|16@1+ (5e-06,-0.01)", "SG_ Stroke : 35|16@1+ (1e-05,-0.01)",
+     "SENSOR_FS.Stroke scale is 1e-05"),
+    ("257", "258", "SENSOR_FS.frame_id is 258"),
+    ("BA_ \"E2E_DataID\" BO_ 257 3330", "BA_ \"E2E_DataID\" BO_ 257 3331",
+     "SENSOR_FS.data_id is 3331"),
+])
+def test_dbc_mismatch_between_config_and_file(tmp_path, capsys, old, new, what):
+    if old == "257":  # the frame renumbered everywhere it is named
+        p = tmp_path / "rig.dbc"
+        p.write_text(re.sub(r"\b257\b", "258", DBC_PATH.read_text()))
+        dbc = p
+    else:
+        dbc = _dbc_with(tmp_path, old, new)
+    rc, err = _bench_run(tmp_path, capsys, config=f"bus:\n  dbc: {dbc}\n")
+    _refused(rc, err, "cfg.yaml", "bus.dbc", what, "drivers/dropbench.dbc")
+
+
+def test_dbc_not_a_dbc_and_missing(tmp_path, capsys):
+    bad = tmp_path / "x.dbc"
+    bad.write_text("garbage\n")
+    rc, err = _bench_run(tmp_path, capsys, config=f"bus:\n  dbc: {bad}\n")
+    _refused(rc, err, "bus.dbc", "not a usable DBC")
+    rc, err = _bench_run(tmp_path, capsys, config=f"bus:\n  dbc: {tmp_path / 'no.dbc'}\n")
+    _refused(rc, err, "bus.dbc", "no such DBC file")
+
+
+def test_the_matching_dbc_is_accepted():
+    from bench.config import validate
+    cfg = validate({"bus": {"dbc": str(DBC_PATH)}})
+    assert cfg["bus"]["dbc"] == str(DBC_PATH)
+
+
+@pytest.mark.parametrize("args,what", [
+    (["--drop", "-0.1"], "--drop: must be > 0"),
+    (["--drop", "0"], "--drop: must be > 0"),
+    (["--drop", "0.77"], "above the rig's limit of 0.76 m"),
+    (["--drop", "nan"], "--drop"),
+    (["--drop", "inf"], "--drop"),
+    (["--drop", "0.4", "--rate", "-5"], "--rate"),
+    (["--drop", "0.4", "--actuator", "hydraulic"], "--actuator"),
+    (["--drop", "0.4", "--bogus"], "unrecognized arguments"),
+])
+def test_bad_command_line(tmp_path, capsys, args, what):
+    rc = cli_run.main([*args, "--out", str(tmp_path / "run")])
+    err = capsys.readouterr().err
+    _refused(rc, err, what)
+    assert not (tmp_path / "run").exists()
+
+
+def test_drop_above_a_lower_rig_limit(tmp_path, capsys):
+    rig = tmp_path / "rig.yaml"
+    rig.write_text(RIG_TEXT.replace("drop_max: 0.76", "drop_max: 0.5", 1))
+    rc, err = _bench_run(tmp_path, capsys, config=f"plant:\n  rig: {rig}\n")
+    assert rc != 2 or "limit" in err  # 0.4 m is fine on it ...
+    rc = cli_run.main(["--drop", "0.6", "--lockstep", "--out", str(tmp_path / "r2"), "--config",
+                       str(tmp_path / "cfg.yaml")])
+    err = capsys.readouterr().err
+    _refused(rc, err, "--drop 0.6", "0.5 m", "limits.drop_max")  # ... 0.6 m is not
+    assert re.search(r"rig\.yaml", err)
