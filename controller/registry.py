@@ -17,6 +17,7 @@ of (Measurement, dt) gives the same commands bit for bit.
 """
 from __future__ import annotations
 
+import copy
 import math
 from importlib import resources
 from pathlib import Path
@@ -51,9 +52,15 @@ class ConfigError(ValueError):
     """Bad controller config: one line naming the key."""
 
 
+_DEFAULTS_PARSED: dict[str, dict] = {}  # defaults.yaml text -> parsed (YAML parsing is ~5 ms)
+
+
 def default_config() -> dict:
     text = (resources.files("controller") / "defaults.yaml").read_text()
-    return yaml.safe_load(text)
+    parsed = _DEFAULTS_PARSED.get(text)
+    if parsed is None:
+        parsed = _DEFAULTS_PARSED[text] = yaml.safe_load(text)
+    return copy.deepcopy(parsed)  # callers fill it in: each gets its own copy
 
 
 def load_config(path: str | Path) -> dict:

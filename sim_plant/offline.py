@@ -234,5 +234,10 @@ def _at(tr: Truth, t: float) -> Truth:
     """Pin the truth's time to the tick (avoids float drift of summed substeps in the traces)."""
     if tr.t == t:
         return tr
-    from dataclasses import replace
-    return replace(tr, t=t)
+    # A field-for-field copy with t replaced: what dataclasses.replace builds, without its
+    # per-call field introspection (it was ~9 % of a closed-loop drop).
+    new = object.__new__(Truth)
+    d = new.__dict__
+    d.update(tr.__dict__)
+    d["t"] = t
+    return new
