@@ -104,6 +104,10 @@ def test_bench_run_drives_sim_plant_over_vcan0(tmp_path):
     assert r.returncode == 0, f"bench-run exit {r.returncode}: {r.stdout[-3000:]} {r.stderr[-1000:]}"
     s = json.loads(r.stdout)
     truth = json.loads(p_out.strip().splitlines()[-1])
+    keep = os.environ.get("DROPBENCH_VM_RESULTS")
+    if keep:            # the VM tier keeps both summaries for a look later
+        Path(keep, "bench-run-summary.json").write_text(json.dumps({"bench_run": s, "plant": truth},
+                                                                   indent=1))
     assert truth["released"], "the loop never released the plant"
     # impact found by the loop from the frames: within a few periods of the plant's own
     t_truth = truth["impact_time_s"]
