@@ -293,6 +293,8 @@ serial_path() {   # $1 = fd (1 or 2); prints the chardev path
   fi
 }
 out1=$(serial_path 1); out2=$(serial_path 2)
+# qemu's option syntax: a comma inside a value is written twice (the work dir may hold one).
+case "$job$cache" in *,*) err "the job or cache path has a comma: $job / $cache"; exit 2 ;; esac
 start=$(date +%s.%N)
 timeout --kill-after=10 "$timeout_s" qemu-system-x86_64 \
   -accel tcg -cpu max -smp 1 -machine pc "${clock_args[@]}" -m "$mem_mb" \
@@ -303,7 +305,7 @@ timeout --kill-after=10 "$timeout_s" qemu-system-x86_64 \
   -chardev "file,id=out,path=$out1,append=on" -serial chardev:out \
   -chardev "file,id=err,path=$out2,append=on" -serial chardev:err \
   -virtfs local,path=/,mount_tag=hostroot,security_model=none,readonly=on,multidevs=remap \
-  -virtfs "local,path=$workdir,mount_tag=work,security_model=none,multidevs=remap" \
+  -virtfs "local,path=${workdir//,/,,},mount_tag=work,security_model=none,multidevs=remap" \
   -virtfs "local,path=$job,mount_tag=job,security_model=none" \
   -add-fd fd=3,set=1 -add-fd fd=4,set=2 \
   </dev/null 3>&1 4>&2 >"$job/qemu.err" 2>&1
