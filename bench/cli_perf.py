@@ -178,11 +178,13 @@ def _print(res: dict, targets: dict) -> None:
               f"at p99); paced {cp['paced']}; timer overhead p50 "
               f"{cp['timer_overhead_us']['p50']:.2f} us")
         for name, st in cp["stacks"].items():
+            hot = st.get("cycle_hot")
             print(f"  {name:20s} " + "  ".join(
                 f"{k} {v['p50']:.1f}/{v['p99']:.1f}" for k, v in st.items()
-                if k != "cycle")
+                if k not in ("cycle", "cycle_hot"))
                 + f"  | cycle {st['cycle']['p50']:.1f}/{st['cycle']['p99']:.1f} "
-                  f"({100 * st['cycle']['share_p99']:.1f} %)")
+                  f"({100 * st['cycle']['share_p99']:.1f} %)"
+                + (f"; back to back {hot['p50']:.1f}/{hot['p99']:.1f}" if hot else ""))
     bb = res.get("bus")
     if bb:
         print(f"\n[bus] {bb['frames_per_cycle']} frames per cycle ({', '.join(bb['tick_frames'])})"

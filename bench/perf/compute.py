@@ -106,7 +106,7 @@ def drop_frames(drop: float = 0.4, duration: float = 1.5, rate_hz: float = 1000.
 
 
 def _replay(rig, ticks, release, law: str, actuator: str, rate_hz: float, log: McapLog,
-            inner: bool, paced: bool) -> dict:
+            inner: bool, paced: bool, spin_s: float = 200e-6) -> dict:
     """One replay of the drop through the loop's path; `inner` wraps the stack's stages."""
     vp = valve_params_from_rig(rig) if actuator == "semi-active" else None
     stack = make_stack(law, actuator, None, plant_model_from_rig(rig), vp)
@@ -127,7 +127,7 @@ def _replay(rig, ticks, release, law: str, actuator: str, rate_hz: float, log: M
             stack.shaper = _Proxy(stack.shaper, vi, "step")
     pipe.release()
     first = True
-    clock = WallClock()
+    clock = WallClock(spin_s)
     t_next = clock.now()
     for k, frames in enumerate(ticks):
         # paced at the loop rate like the real loop: the log writer drains in the idle time
@@ -204,6 +204,11 @@ def run(repeat: int = 1, duration: float = 1.5, rate_hz: float = 1000.0,
                                                                   len(t["estimate"]))
                             for k, v in t.items():
                                 acc.setdefault(k, []).extend(v)
+                        if paced:
+                            # same-run reference: back to back (hot caches, no idle time)
+                            t = _replay(rig, ticks, release, law, act, rate_hz, log, False,
+                                        False)
+                            acc.setdefault("cycle_hot", []).extend(t["cycle"])
                     stages = {}
                     for k, v in acc.items():
                         if not v:

@@ -203,12 +203,12 @@ def _cfg(bus: dict, rate_hz: float, seconds: float, priority: int, out_dir: str,
     cfg["loop"]["rate_hz"] = float(rate_hz)
     cfg["loop"]["duration_s"] = float(seconds)
     cfg["realtime"]["priority"] = int(priority)
-    # at rates above the sensor rate, cycles without a new sample are normal: the sensor
-    # timeout is a time (10 ms, as bench/default.yaml at 1 kHz), not a cycle count
-    scale = rate_hz / 1000.0
-    cfg["faults"]["sensor_timeout_cycles"] = max(10, int(10 * scale))
-    cfg["faults"]["stale_cycles"] = max(cfg["faults"]["stale_cycles"], int(10 * scale))
-    cfg["faults"]["overrun_budget"] = max(25, int(25 * scale))
+    # We measure timing, not fault handling: a plant stall or a burst of misses must not end
+    # the run early (a fault before release stops it), so the thresholds are 100 ms of silence
+    # and no overrun budget. Faults are still reported in the results.
+    cfg["faults"]["sensor_timeout_cycles"] = min(1000, max(10, int(0.1 * rate_hz)))
+    cfg["faults"]["stale_cycles"] = min(1000, max(10, int(0.1 * rate_hz)))
+    cfg["faults"]["overrun_budget"] = 1_000_000
     cfg["run"]["out_dir"] = out_dir
     return cfg
 
