@@ -334,9 +334,9 @@ def compare(ours: dict, floors: dict) -> dict:
 
 
 # (bus, rate, spin_us): None = bench/default.yaml's loop.spin_us (the bench-run default); the
-# second unixcan run shows the same loop without the spin-wait (sleep only, like the floors)
+# spin 0 runs show the same loop without the spin-wait (sleep only, like the floors)
 PLAN = (("unixcan", 1000.0, None), ("unixcan", 1000.0, 0.0), ("virtual", 1000.0, None),
-        ("virtual", 2000.0, None), ("virtual", 5000.0, None))
+        ("virtual", 2000.0, None), ("virtual", 5000.0, None), ("virtual", 5000.0, 0.0))
 
 
 def run(seconds: float = 5.0, priority: int = 0, plan=PLAN) -> dict:
