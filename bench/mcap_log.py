@@ -188,7 +188,8 @@ class McapLog:
         self._q.put(None)  # blocking put: closing is not on the loop's clock
         self._thread.join()
         try:
-            self._w.finish()
+            if self.error is None:  # a writer that lost records must not write a footer: the
+                self._w.finish()    # file then reads as cut (truncated), not as complete
             self._f.flush()
             os.fsync(self._f.fileno())
         except Exception as e:

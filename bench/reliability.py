@@ -43,7 +43,7 @@ CONTROLLER = "pid-mq"
 SAFE_CYCLES = 3       # the requirement: fail-safe within 3 control cycles
 
 # Thresholds of the lab config (bench/lab.yaml), not the relaxed ones of the shared-host default.
-BASE_CFG = {"loop": {"duration_s": 0.45, "settle_s": 0.3},
+BASE_CFG = {"loop": {"duration_s": 0.4, "settle_s": 0.3}, "preflight": {"window_s": 0.1},
             "faults": {"sensor_timeout_cycles": 3, "overrun_budget": 5},
             "plant": {"process": False},
             "realtime": {"gc_freeze": True}}
@@ -465,6 +465,7 @@ class _FullDisk:
 
     def write(self, b):
         if self.room < len(b):
+            self.room = 0  # full stays full
             raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
         self.room -= len(b)
         return self._f.write(b)

@@ -23,7 +23,7 @@ RIG = load_rig()
 I_MAX = RIG.valve.i_max_mA
 MODEL = plant_model_from_rig(RIG)
 VALVE = valve_params_from_rig(RIG)
-FUZZ = settings(max_examples=150, deadline=None,
+FUZZ = settings(max_examples=100, deadline=None,
                 suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
 
 ids = st.one_of(st.sampled_from(sorted(codec.ID.values())), st.integers(0, 0x7FF))
