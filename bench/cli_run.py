@@ -194,10 +194,15 @@ def _run(argv) -> int:
 
         def confirm(prompt):
             sys.stderr.write("\n")
+            # Ctrl-C at the question means no (the run's handler only sets a flag, and input()
+            # would keep waiting for Enter)
+            old_int = signal.signal(signal.SIGINT, signal.default_int_handler)
             try:
                 return input(prompt).strip().lower() in ("y", "yes")
-            except EOFError:
+            except (EOFError, KeyboardInterrupt):
                 return False
+            finally:
+                signal.signal(signal.SIGINT, old_int)
 
     from .run import DropRun, RunError
     status = _status_writer(not a.json)
