@@ -93,6 +93,47 @@ class Injection:
         return faultbus.FaultBus(bus, [(n, t, a) for n, t, a, _ in self.bus], rate_hz)
 
 
+class FaultRules:
+    """Detection rules the bench.monitor.Monitor lacks, run after it every cycle:
+    - samples the sender flagged (`check_samples`);
+    - the valve not following its commands (after release): VALVE_STATUS reports a current (or
+      an enable) outside what the loop sent over the last `window` cycles, by more than
+      `tol_mA` + `tol_rel`, in `frames` status frames in a row -> VALVE_FAULT."""
+
+    def __init__(self, window: int = 5, tol_mA: float = 5.0, tol_rel: float = 0.1,
+                 frames: int = 2):
+        self.window, self.tol_mA, self.tol_rel, self.frames = window, tol_mA, tol_rel, frames
+        self.sent_log: list = []  # the last `window` commands sent (oldest first)
+        self.misses = 0
+
+    def sent(self, cmd) -> None:
+        """The VALVE_CMD of this cycle (the valve's answer comes in a later VALVE_STATUS)."""
+        self.sent_log.append((bool(cmd.enable), float(cmd.current_mA)))
+        del self.sent_log[:-self.window]
+
+    def check(self, res, t_run: float, cycle: int, released: bool) -> list[Fault]:
+        out = check_samples(res, t_run, cycle, released)
+        vs = res.valve_status
+        if vs is None or not released or len(self.sent_log) < self.window:
+            return out
+        if not all(en for en, _ in self.sent_log) or vs.watchdog or vs.faults:
+            self.misses = 0  # not driving it, or the valve says why itself (Monitor)
+            return out
+        cur = [i for _, i in self.sent_log]
+        lo, hi = min(cur), max(cur)
+        tol = self.tol_mA + self.tol_rel * hi
+        if not vs.enable or not lo - tol <= vs.current_mA <= hi + tol:
+            self.misses += 1
+            if self.misses >= self.frames:
+                out.append(Fault(FaultCode.VALVE_FAULT, t_run, "VALVE_STATUS",
+                                 f"valve not following: reports {vs.current_mA:.1f} mA "
+                                 f"{'enabled' if vs.enable else 'disabled'}, commanded "
+                                 f"{lo:.1f}..{hi:.1f} mA", cycle, not released))
+        else:
+            self.misses = 0
+        return out
+
+
 def check_samples(res, t_run: float, cycle: int, released: bool) -> list[Fault]:
     """Samples the sender flagged (SENSOR_FS.Clipped: a channel out of its range, or NaN sent as
     0): the value on the wire is not the measurement, whatever it looks like."""

@@ -36,7 +36,7 @@ from sim_plant.rig import load_rig
 from sim_plant.sensors import SensorSuite
 
 from .clock import LockstepClock, WallClock
-from .faults import Injection, check_samples
+from .faults import FaultRules, Injection
 from .loop import FixedRateLoop, RealtimeSession, RealtimeSettings
 from .mcap_log import McapLog
 from .monitor import Monitor
@@ -89,6 +89,19 @@ def _controller_json(a) -> dict:
             "force_N": c.force_N, "enable": c.enable, "mode": c.mode,
             "target_force_N": c.target_force_N, "reachable": c.reachable,
             "internals": _jsonable(internals)}
+
+
+def _estimator_json(a) -> dict:
+    m, it, k = a
+    out = {"t": m.t, "cycle": k}
+    for key in _ESTIMATOR_KEYS:
+        v = it.get(key)
+        out[key] = float(v) if isinstance(v, (int, float)) and math.isfinite(v) else None
+    return out
+
+
+# the estimated state x1..x6 (Zq, Zms, Zmns, dZq, dZms, dZmns), stroke and its rate
+_ESTIMATOR_KEYS = ("x1", "x2", "x3", "x4", "x5", "x6", "stroke_hat", "v_rel_hat")
 
 
 def _valve_json(a) -> dict:
@@ -441,7 +454,9 @@ class DropRun:
         tare_n = max(1, int(pf["window_s"] * self.fs * 0.5))
         pipe = Pipeline(stack, self.fs, (self.drop,) * 3, tare_n=tare_n)
         mon = Monitor(fc, self.rate_hz, self.fs)
+        rules = FaultRules()  # bench/faults.py: flagged samples, valve not following
         clock = LockstepClock() if self.lockstep else WallClock(lc["spin_us"] * 1e-6)
+        getattr(bus, "attach_clock", lambda c: None)(clock)  # drivers.faultbus: lockstep CPU hog
         loop = FixedRateLoop(clock, self.rate_hz)
         period = loop.period
         log = self.log
@@ -468,6 +483,7 @@ class DropRun:
                 batch.append(("/sensors", t_loop, (_sensor_json, (m, cyc, s.index))))
                 batch.append(("/controller", t_loop,
                               (_controller_json, (m, c, s.internals, cyc, s.index, state_name))))
+                batch.append(("/estimator", t_loop, (_estimator_json, (m, s.internals, cyc))))
                 steps_log["t"].append(m.t)
                 steps_log["acc_mq"].append(m.acc_mq)
                 steps_log["acc_ms"].append(m.acc_ms)
@@ -493,7 +509,7 @@ class DropRun:
             for f in mon.check(clock.now(), t_run, res, rx, k,
                                state is RunState.CONTROL, info, released):
                 self.raise_fault(f)
-            for f in check_samples(res, t_run, k, released):  # sender-flagged samples
+            for f in rules.check(res, t_run, k, released):
                 self.raise_fault(f)
             if self._interrupted and not (sm.faults and sm.faults[-1].code is FaultCode.ABORT):
                 self.fault(FaultCode.ABORT, "operator", self._interrupted)
@@ -586,6 +602,7 @@ class DropRun:
             if send_rig is not None:
                 io.send_rig_command(send_rig[0], send_rig[1])
             io.send_valve(cmd)
+            rules.sent(cmd)
             plant_pump()
             _, tx = bus.take()
             if raw_frames and tx:

@@ -22,6 +22,7 @@ import can
 
 from . import node as _node
 from .node import codec
+from .valve import FAILSAFE
 
 _CHANNEL_IDS = {"acc": (codec.ID_SENSOR_ACC,), "fs": (codec.ID_SENSOR_FS,),
                 "sensors": (codec.ID_SENSOR_ACC, codec.ID_SENSOR_FS),
@@ -194,6 +195,17 @@ def _cmd_lost(node, t_at, arg):
     node.rx_hooks.append(hook)
 
 
+def _valve_stuck(node, t_at, arg):
+    """The valve stops following its commands without flagging it (a coil open or a spool stuck
+    the driver does not see): the plant gets the passive damper, VALVE_STATUS reports the current
+    that really flows (0 mA) and no fault bit."""
+    applied = node.effective_command
+
+    def stuck():
+        return FAILSAFE if _active(node, t_at) else applied()
+    node.effective_command = stuck
+
+
 def _plant_dies(node, t_at, arg):
     """`silent`: the node stops sending and hears nothing (in-process: a dead node);
     `exit`: the process ends at once, no cleanup (as after a crash)."""
@@ -255,6 +267,8 @@ CATALOGUE: dict[str, FaultDef] = {d.name: d for d in (
              _valve_fault),
     FaultDef("cmd-lost", "VALVE_CMD frames reach the valve corrupted (not applied): the rig's "
              "command watchdog", (), None, _cmd_lost),
+    FaultDef("valve-stuck", "the valve stops following its commands, no fault bit (open coil "
+             "unseen by the driver)", (), None, _valve_stuck),
     FaultDef("plant-dies", "the plant node dies (silent and deaf, or `exit`: process gone)",
              ("silent", "exit"), "silent", _plant_dies),
     FaultDef("estop", "the rig's E-stop is pressed", (), None, _estop),

@@ -275,3 +275,38 @@ def test_sim_plant_cli_bad_fault_exit_2(capsys, spec, msg):
     assert main(["--bus", "virtual:faults-cli-bad", "--fault", spec]) == 2
     err = capsys.readouterr().err
     assert msg in err and err.count("\n") == 1 and "Traceback" not in err
+
+
+def test_valve_stuck_reports_zero_without_a_fault_bit(buses):
+    node, io = _released(buses, "valve-stuck")
+    polls = _ticks(node, io, 30)
+    vs = [p.valve_status for p in polls if p.valve_status is not None]
+    assert vs and all(v.faults == 0 and v.current_mA == 0.0 for v in vs)
+    assert not node.effective_command().enable and node.cmd.enable  # asked, not applied
+
+
+def _status(current, enable=True, faults=0):
+    from bench.faults import FaultRules  # noqa: F401
+    from drivers.rig_io import PollResult
+    return PollResult(valve_status=codec.ValveStatus(current, 0.5, 1 if enable else 0, enable,
+                                                     False, faults, 0))
+
+
+def test_valve_follow_rule_needs_two_frames_off_the_commands_and_ignores_a_ramp():
+    from bench.faults import FaultRules
+    from controller.types import Command
+    r = FaultRules()
+    sent = [Command(i, 0.0, True, 1) for i in (20.0, 25.0, 30.0, 35.0, 40.0)]
+    for c in sent:
+        r.sent(c)
+    assert r.check(_status(25.0), 0.3, 100, True) == []          # lagging inside the ramp
+    assert r.check(_status(0.0), 0.31, 110, True) == []          # one frame off: not yet
+    f = r.check(_status(0.0), 0.32, 120, True)                   # two in a row: a fault
+    assert [x.code.name for x in f] == ["VALVE_FAULT"] and "not following" in f[0].detail
+    assert r.check(_status(0.0, faults=0x02), 0.33, 130, True) == []  # the valve said why
+    assert FaultRules().check(_status(0.0), 0.3, 1, True) == []  # nothing sent yet
+    r2 = FaultRules()
+    for c in sent:
+        r2.sent(c)
+    r2.check(_status(0.0), 0.0, 1, False)
+    assert r2.check(_status(0.0), 0.0, 2, False) == []          # preflight: echo check's job
