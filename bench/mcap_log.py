@@ -63,6 +63,10 @@ TOPICS: dict[str, tuple[str, dict]] = {
     "/events": ("dropbench.Event",
                 _obj({"t": _NUM, "kind": _STR, "code": _STR, "channel": _STR,
                       "message": _STR}, True)),
+    "/estimator": ("dropbench.Estimator",
+                   _obj({"t": _NUM, "cycle": _INT, "x1": _NUM, "x2": _NUM, "x3": _NUM,
+                         "x4": _NUM, "x5": _NUM, "x6": _NUM, "stroke_hat": _NUM,
+                         "v_rel_hat": _NUM})),
     "/valve_status": ("dropbench.ValveStatus", _obj({"t": _NUM}, True)),
 }
 

@@ -109,8 +109,12 @@ def test_mcap_reads_back_with_summary_and_metadata(lockstep_run):
         summ = r.get_summary()
         assert summ is not None and summ.statistics.message_count == s["log_records"]
         topics = {c.topic for c in summ.channels.values()}
-        assert {"/can/rx", "/can/tx", "/sensors", "/controller", "/timing", "/state",
-                "/events"} <= topics
+        assert {"/can/rx", "/can/tx", "/sensors", "/controller", "/estimator", "/timing",
+                "/state", "/events"} <= topics
+        est = [json.loads(m[2].data) for m in r.iter_messages(topics=["/estimator"])]
+        # the estimated mns speed just before impact is the free-fall speed
+        pre = [e for e in est if e["t"] < s["impact_time_s"] - 0.005]
+        assert pre[-1]["x6"] == pytest.approx(-s["free_fall_speed_mps"], rel=0.05)
         meta = {m.name: m.metadata for m in r.iter_metadata()}
         assert {"dropbench", "run", "config", "rig", "calibration"} <= set(meta)
         assert json.loads(meta["config"]["json"])["loop"]["rate_hz"] == 1000.0
