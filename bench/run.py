@@ -36,7 +36,7 @@ from sim_plant.rig import load_rig
 from sim_plant.sensors import SensorSuite
 
 from .clock import LockstepClock, WallClock
-from .faults import Injection, check_samples
+from .faults import FaultRules, Injection
 from .loop import FixedRateLoop, RealtimeSession, RealtimeSettings
 from .mcap_log import McapLog
 from .monitor import Monitor
@@ -454,7 +454,9 @@ class DropRun:
         tare_n = max(1, int(pf["window_s"] * self.fs * 0.5))
         pipe = Pipeline(stack, self.fs, (self.drop,) * 3, tare_n=tare_n)
         mon = Monitor(fc, self.rate_hz, self.fs)
+        rules = FaultRules()  # bench/faults.py: flagged samples, valve not following
         clock = LockstepClock() if self.lockstep else WallClock(lc["spin_us"] * 1e-6)
+        getattr(bus, "attach_clock", lambda c: None)(clock)  # drivers.faultbus: lockstep CPU hog
         loop = FixedRateLoop(clock, self.rate_hz)
         period = loop.period
         log = self.log
@@ -507,7 +509,7 @@ class DropRun:
             for f in mon.check(clock.now(), t_run, res, rx, k,
                                state is RunState.CONTROL, info, released):
                 self.raise_fault(f)
-            for f in check_samples(res, t_run, k, released):  # sender-flagged samples
+            for f in rules.check(res, t_run, k, released):
                 self.raise_fault(f)
             if self._interrupted and not (sm.faults and sm.faults[-1].code is FaultCode.ABORT):
                 self.fault(FaultCode.ABORT, "operator", self._interrupted)
@@ -600,6 +602,7 @@ class DropRun:
             if send_rig is not None:
                 io.send_rig_command(send_rig[0], send_rig[1])
             io.send_valve(cmd)
+            rules.sent(cmd)
             plant_pump()
             _, tx = bus.take()
             if raw_frames and tx:
