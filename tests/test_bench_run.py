@@ -178,7 +178,11 @@ def test_baseline_reduction(lockstep_run, tmp_path, capsys):
 
 
 def test_real_time_run_within_2_percent_of_bench_sim(tmp_path, capsys):
+    # accuracy, not fault detection, is under test: a loaded shared host must not turn a few
+    # late cycles into a fail-safe drop (the thresholds have their own tests)
+    cfg = _cfg(tmp_path, "faults:\n  overrun_budget: 1000\n  sensor_timeout_cycles: 50\n")
     rc, run, err = _json_out(capsys, cli_run.main, ["--drop", "0.4", "--controller", "pid-mq",
+                                                    "--config", cfg,
                                                     "--out", str(tmp_path / "rt"), "--json"])
     assert rc == 0, f"real-time run failed: {run if isinstance(run, str) else run['faults']}"
     assert not run["lockstep"] and run["outcome"] == "ok"
