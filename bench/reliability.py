@@ -106,6 +106,12 @@ CASES: tuple[Case, ...] = (
     Case("E-stop", _t("estop"), "RIG_FAULT", "rig E-stop pressed (RIG_STATUS at once)"),
     Case("plant node dies", _t("plant-dies"), "SENSOR_SILENT",
          "plant node stops sending and receiving"),
+    Case("plant process dies", _t("plant-dies:exit"), "PLANT_LOST",
+         "sim-plant process exits at once (os._exit), real time", mode="realtime",
+         detect_bound=14, why="real time: the exit is seen by polling the child (and by the "
+         "sensors' silence timeout, here 50 ms so that the exit is what is reported)",
+         cfg=(("plant", "process", True), ("faults", "overrun_budget", 1000),
+              ("faults", "sensor_timeout_cycles", 50), ("loop", "duration_s", 1.0))),
     Case("CPU hog: overrun storm", _t("cpu-hog:3"), "OVERRUN_BUDGET",
          "FaultBus takes 3 ms (simulated) of every 1 ms cycle", detect_bound=9,
          why="budget 5 missed deadlines while controlling: each stalled cycle misses 2, the 3rd "
