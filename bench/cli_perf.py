@@ -81,22 +81,27 @@ def judge(res: dict) -> dict:
     out = {k: {"met": None, "value": None, "text": t} for k, t in TARGETS.items()}
     lp = res.get("loop")
     if lp:
-        p50s, p99s, miss = [], [], []
+        # Judged on the first run of the plan: bench-run's own configuration (1 kHz, plant in
+        # its own process, the config's spin); every other run is listed with its figure.
+        vals = {"loop_p50": [], "loop_p99": [], "loop_miss": []}
         for r in lp["runs"]:
             # the OS floor: cyclictest where installed, else the Python sleep-until loop
             f = r["vs_floor"].get("cyclictest") or r["vs_floor"].get("python_sleep")
             if f is None:
                 continue
-            label = f"{r['bus']} {r['rate_hz']:g} Hz spin {r.get('spin_us', 0):g} us"
-            p50s.append((f["p50_ratio"], label))
-            p99s.append((f["p99_ratio"], label))
-            miss.append((f["miss_rate_minus_floor_pp"], label))
-        for key, vals, lim in (("loop_p50", p50s, 1.5), ("loop_p99", p99s, 1.5),
-                               ("loop_miss", miss, 0.5)):
-            vals = [(v, lbl) for v, lbl in vals if v is not None]
-            if vals:
-                worst = max(vals)
-                out[key].update(met=worst[0] <= lim, value=f"worst {worst[0]:.2f} ({worst[1]})")
+            label = f"{r['bus']} {r['rate_hz']:g} Hz spin {r.get('spin_us', 0):g}"
+            vals["loop_p50"].append((f["p50_ratio"], label))
+            vals["loop_p99"].append((f["p99_ratio"], label))
+            vals["loop_miss"].append((f["miss_rate_minus_floor_pp"], label))
+        for key, lim in (("loop_p50", 1.5), ("loop_p99", 1.5), ("loop_miss", 0.5)):
+            v = [(x, lbl) for x, lbl in vals[key] if x is not None]
+            if v:
+                unit = " pp" if key == "loop_miss" else "x"
+                out[key].update(met=v[0][0] <= lim,
+                                value=f"{v[0][0]:.2f}{unit} ({v[0][1]}); others: "
+                                      + ", ".join(f"{x:.2f}{unit} ({lbl}"
+                                                  f"{'' if x <= lim else ', miss'})"
+                                                  for x, lbl in v[1:]))
     cp = res.get("compute")
     if cp:
         worst = max((s["cycle"]["p99"], n) for n, s in cp["stacks"].items())
@@ -171,7 +176,8 @@ def _print(res: dict, targets: dict) -> None:
             parts = "  ".join(f"{k} {_f(e[k]['p50'])}/{_f(e[k]['p99'])}"
                               for k in ("plant_to_plant", "sensor_to_loop", "loop_rx_to_tx",
                                         "command_to_plant"))
-            print(f"  {r['bus']:8s} {r['rate_hz']:6.0f} Hz  n={e['samples']}  {parts}")
+            print(f"  {r['bus']:8s} {r['rate_hz']:6.0f} Hz spin {r.get('spin_us', 0):3.0f} us  "
+                  f"n={e['samples']}  {parts}")
     cp = res.get("compute")
     if cp:
         print(f"\n[compute] p50 / p99 us per stage (share of the {cp['period_us']:.0f} us period "
@@ -184,7 +190,7 @@ def _print(res: dict, targets: dict) -> None:
                 if k not in ("cycle", "cycle_hot"))
                 + f"  | cycle {st['cycle']['p50']:.1f}/{st['cycle']['p99']:.1f} "
                   f"({100 * st['cycle']['share_p99']:.1f} %)"
-                + (f"; back to back {hot['p50']:.1f}/{hot['p99']:.1f}" if hot else ""))
+                + (f"; back to back, no writer {hot['p50']:.1f}/{hot['p99']:.1f}" if hot else ""))
     bb = res.get("bus")
     if bb:
         print(f"\n[bus] {bb['frames_per_cycle']} frames per cycle ({', '.join(bb['tick_frames'])})"

@@ -101,9 +101,14 @@ def test_compare_ratios_and_judge():
     assert v["cyclictest"]["p50_ratio"] == pytest.approx(0.5)
     assert v["cyclictest"]["p99_ratio"] == pytest.approx(2.0)
     assert v["cyclictest"]["miss_rate_minus_floor_pp"] == pytest.approx(1.0)
-    run = {"bus": "virtual", "rate_hz": 1000.0, "vs_floor": v}
-    t = cli_perf.judge({"loop": {"runs": [run]}})
-    assert t["loop_p50"]["met"] is True
+    run = {"bus": "unixcan", "rate_hz": 1000.0, "vs_floor": v}
+    bad = looptiming.compare({"lateness": {"p50": 300.0, "p99": 300.0, "max": 900.0},
+                              "miss_rate": 0.3}, {"cyclictest": floor})
+    other = {"bus": "virtual", "rate_hz": 5000.0, "vs_floor": bad}
+    t = cli_perf.judge({"loop": {"runs": [run, other]}})
+    # judged on the first run (bench-run's configuration), the others listed with their verdict
+    assert t["loop_p50"]["met"] is True and "virtual 5000 Hz" in t["loop_p50"]["value"]
+    assert "miss" in t["loop_p50"]["value"]
     assert t["loop_p99"]["met"] is False and t["loop_miss"]["met"] is False
     assert t["compute_p99"]["met"] is None
 

@@ -56,6 +56,11 @@ class _FeedBus:
         pass
 
 
+class _NullLog:
+    def log_many(self, records) -> bool:
+        return True
+
+
 def _timed(fn, sink: list):
     def w(*a, **k):
         t0 = _ns()
@@ -205,9 +210,10 @@ def run(repeat: int = 1, duration: float = 1.5, rate_hz: float = 1000.0,
                             for k, v in t.items():
                                 acc.setdefault(k, []).extend(v)
                         if paced:
-                            # same-run reference: back to back (hot caches, no idle time)
-                            t = _replay(rig, ticks, release, law, act, rate_hz, log, False,
-                                        False)
+                            # same-run reference: back to back (hot caches, no idle time) and
+                            # no writer thread (flooded, it would hold the GIL throughout)
+                            t = _replay(rig, ticks, release, law, act, rate_hz, _NullLog(),
+                                        False, False)
                             acc.setdefault("cycle_hot", []).extend(t["cycle"])
                     stages = {}
                     for k, v in acc.items():
