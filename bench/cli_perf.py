@@ -11,7 +11,8 @@ Sections (docs/performance.md has the method, the targets and recorded results):
   e2e      end-to-end latency (plant sends a sample -> the plant takes in the valve command the
            loop computed from it) on unixcan and virtual, 1 kHz, without the floors.
   compute  per-cycle compute budget by stage and law (a drop replayed through the loop's path).
-  bus      bus budget from the DBC at 1 Mbit/s and a loop run at the bus-limited rate.
+  bus      bus budget from the DBC at 1 Mbit/s and a loop run (unixcan, plant process) at the
+           bus-limited rate.
   offline  fixed-step RK4 vs solve_ivp RK23 at equal accuracy; a gain sweep on a process pool.
   log      MCAP writer throughput and the stall the writer imposes on the loop.
 Prints figures and which targets are met; exit 0 whatever the figures (a benchmark, not a test).
@@ -251,8 +252,10 @@ def run_sections(only: str | None, seconds: float, priority: int, drops: int) ->
     if "bus" in want:
         b = busbudget.run()
         lim = math.floor(b["max_rate_hz"])
-        b["achieved"] = busbudget.achieved(b, looptiming.loop_run("virtual", float(lim), seconds,
-                                                                  priority))
+        # bench-run's configuration (plant in its own process) at the bus-limited rate
+        run = looptiming.loop_run("unixcan", float(lim), seconds, priority)
+        b["achieved"] = busbudget.achieved(b, run)
+        b["achieved"]["bus"] = run["bus"]
         res["bus"] = b
     if "offline" in want:
         res["offline"] = offline.run(n_drops=drops)
