@@ -255,7 +255,8 @@ def run_sections(only: str | None, seconds: float, priority: int, drops: int) ->
         # bench-run's configuration (plant in its own process) at the bus-limited rate
         run = looptiming.loop_run("unixcan", float(lim), seconds, priority)
         b["achieved"] = busbudget.achieved(b, run)
-        b["achieved"]["bus"] = run["bus"]
+        if b["achieved"] is not None:
+            b["achieved"]["bus"] = run["bus"]
         res["bus"] = b
     if "offline" in want:
         res["offline"] = offline.run(n_drops=drops)
