@@ -15,6 +15,16 @@ deploy/vcan-vm/run-in-vm.sh --setup || { echo "socketcan-tier: VM setup failed";
   || { echo "socketcan-tier: byte-compiling the sources failed"; exit 1; }
 rm -rf "$res" && mkdir -p "$res"
 
+# The runner's own contract, on every run: the command's exit status and its stdout and stderr
+# come back, each on its own descriptor.
+out=$(deploy/vcan-vm/run-in-vm.sh --timeout 300 -- sh -c 'echo runner-out; echo runner-err >&2; exit 7' \
+      2>"$res/selfcheck.err")
+src=$?
+if [ "$src" != 7 ] || [ "$out" != runner-out ] || ! grep -qx runner-err "$res/selfcheck.err"; then
+  echo "socketcan-tier: FAILED: run-in-vm.sh self-check (exit $src, want 7; stdout '$out'; stderr in $res/selfcheck.err)"
+  exit 1
+fi
+
 # Virtual time: the two-process real-time drop (bench-run + sim-plant) needs a guest clock that
 # host load cannot stall; it costs the rest of the tier about 2x in wall time.
 deploy/vcan-vm/run-in-vm.sh --timeout "${DROPBENCH_VM_TIER_TIMEOUT:-1800}" --keep-console "$res/console.log" \
