@@ -93,7 +93,7 @@ def _status_writer(enabled: bool):
     return status
 
 
-def _baseline_peak(path: str) -> float:
+def _baseline_peak(path: str, drop: float) -> float:
     from .mcap_log import LogError
     from .replay import load_run
     try:
@@ -103,6 +103,10 @@ def _baseline_peak(path: str) -> float:
     peak = run.metrics.get("first_peak_mq_mps2")
     if peak is None:
         raise UsageError(f"--baseline {path}: the run has no first peak (no impact logged)")
+    h = run.metrics.get("drop_height_m")
+    if h is not None and abs(h - drop) > 1e-9:
+        # a reduction against another height would mean nothing
+        raise UsageError(f"--baseline {path}: a {h:g} m drop, this one is {drop:g} m")
     return peak
 
 
@@ -163,7 +167,7 @@ def _run(argv) -> int:
     rate = a.rate or cfg["loop"]["rate_hz"]
     if not 50 <= rate <= 10_000:
         raise UsageError(f"--rate {rate:g}: outside 50..10000 Hz")
-    baseline = _baseline_peak(a.baseline) if a.baseline else None
+    baseline = _baseline_peak(a.baseline, a.drop) if a.baseline else None
     from sim_plant.rig import RigError, load_rig
     rig = load_rig(cfg["rig"] or (cfg["plant"] or {}).get("rig"))
     from .faults import check_rig

@@ -175,6 +175,9 @@ def test_baseline_reduction(lockstep_run, tmp_path, capsys):
     assert rc == 0
     want = 100 * (1 - out["first_peak_mq_mps2"] / s["first_peak_mq_mps2"])
     assert out["reduction_vs_baseline_pct"] == pytest.approx(want)
+    rc = cli_run.main(["--drop", "0.5", "--lockstep", "--baseline", str(d / "log.mcap")])
+    err = capsys.readouterr().err
+    assert rc == 2 and "a 0.4 m drop, this one is 0.5 m" in err
 
 
 def test_real_time_run_within_2_percent_of_bench_sim(tmp_path, capsys):
