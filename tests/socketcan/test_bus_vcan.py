@@ -171,3 +171,29 @@ def test_full_tx_queue_is_reported_not_raised():
     # the frames that were queued come out once the queue drains, in order, the others never
     assert [round(c.current_mA) for c in delivered] == [100, 101, 102, 103]
     assert len(after) == 1
+
+
+def test_plant_node_keeps_running_on_a_full_tx_queue():
+    # The rig's side of the same failure: the plant node counts the refused frames and goes on.
+    from sim_plant.node import PlantNode
+    node = PlantNode(open_bus(VCAN, role="rig"), drop_height=0.4, perfect_sensors=True)
+    loop = open_bus(VCAN, role="loop")
+    tc("add", "dev", "vcan0", "root", "plug", "limit", str(4 * 16))
+    try:
+        tc("change", "dev", "vcan0", "root", "plug", "block")
+        for _ in range(5):
+            node.tick()                  # 2 sensor frames (+ status) per tick
+        blocked_errors = node.tx_errors
+        tc("change", "dev", "vcan0", "root", "plug", "release_indefinite")
+        queued = drain(loop)
+        node.tick()
+        after = drain(loop)
+    finally:
+        subprocess.run(["tc", "qdisc", "del", "dev", "vcan0", "root"], capture_output=True, timeout=60)
+        node.bus.shutdown()
+        loop.shutdown()
+    assert node.ticks == 6 and node.sample == 6
+    assert blocked_errors >= 6 and node.tx_errors == blocked_errors
+    assert len(queued) == 4
+    assert sorted(m.arbitration_id for m in after if m.arbitration_id in
+                  (codec.ID_SENSOR_ACC, codec.ID_SENSOR_FS)) == [codec.ID_SENSOR_ACC, codec.ID_SENSOR_FS]
