@@ -1,7 +1,9 @@
 """Process faults of bench-run itself: a signal mid-drop (fail-safe frame, log closed, replays),
 kill -9 mid-drop (the log reads and replays up to ~the kill), the disk filling up mid-run (control
 goes on, reported), an unwritable run folder (refused before anything starts)."""
+import shutil
 import signal
+import tempfile
 
 import pytest
 
@@ -12,8 +14,12 @@ pytestmark = pytest.mark.faults
 
 
 @pytest.fixture(autouse=True)
-def _own_unixcan_dir(tmp_path, monkeypatch):
-    monkeypatch.setenv("DROPBENCH_UNIXCAN_DIR", str(tmp_path / "ucan"))
+def _own_unixcan_dir(monkeypatch):
+    # short: a Unix socket path is limited to 107 bytes (pytest's tmp_path can be longer)
+    d = tempfile.mkdtemp(prefix="ucan-", dir="/tmp")
+    monkeypatch.setenv("DROPBENCH_UNIXCAN_DIR", d)
+    yield
+    shutil.rmtree(d, ignore_errors=True)
 
 
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
