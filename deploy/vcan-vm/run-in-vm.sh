@@ -123,7 +123,7 @@ fetch_kernel() {
   while read -r m; do
     mkdir -p "$tmp/keep/$(dirname "$m")" && mv "$moddir/$m" "$tmp/keep/$m" || return 1
   done <<<"$keepl"
-  rm -rf "$moddir/kernel" "$tmp/root/usr" && mv "$tmp/keep/kernel" "$moddir/kernel" && rmdir -p "$tmp/keep" 2>/dev/null
+  rm -rf "$moddir/kernel" "$tmp/root/usr" && mv "$tmp/keep/kernel" "$moddir/kernel" && rmdir "$tmp/keep" || return 1
   [ -f "$tmp/vmlinux" ] && rm -f "$tmp/root/boot/vmlinuz-$kver"
   rm -rf "$dir" && mv "$tmp" "$dir" && touch "$dir/.complete"
 }
@@ -237,7 +237,13 @@ do_setup() {
     pkg=$(resolve_kernel_pkg)
   fi
   [ -n "$pkg" ] || { err "cannot resolve the package linux-image-amd64 depends on (apt-cache depends; log: $cache/apt.log)"; return 1; }
-  fetch_kernel "$pkg" || return 1
+  if [ ! -f "$cache/kernel/$pkg/.complete" ] && ! fetch_kernel "$pkg"; then
+    # Stale package lists name a version the archive no longer has: refresh them, once.
+    echo "$prog: refreshing the package lists and trying again"
+    apt-get update -q >"$cache/apt.log" 2>&1
+    pkg=$(resolve_kernel_pkg)
+    [ -n "$pkg" ] && fetch_kernel "$pkg" || return 1
+  fi
   if ! build_initramfs "$cache/kernel/$pkg"; then
     echo "$prog: fetching $pkg again (the cached copy lacks what the initramfs needs)"
     rm -f "$cache/kernel/$pkg/.complete"
