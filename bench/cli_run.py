@@ -15,6 +15,7 @@ import argparse
 import json
 import math
 import os
+import shutil
 import signal
 import sys
 import time
@@ -190,6 +191,12 @@ def _run(argv) -> int:
             raise PermissionError(13, "Permission denied")
     except OSError as e:
         raise UsageError(f"--out {out}: log folder not writable: {e.strerror or e}") from None
+    # a full disk is refused before anything moves: ~1.5 kB of log per cycle, twice over
+    need = 3e3 * rate * (cfg["preflight"]["window_s"] + cfg["loop"]["duration_s"] + 2.0)
+    free = shutil.disk_usage(out).free
+    if free < need:
+        raise UsageError(f"--out {out}: {free / 1e6:.1f} MB free on its file system, a run "
+                         f"logs up to {need / 1e6:.0f} MB")
     confirm = None
     if cfg["run"]["confirm_arm"] and not a.yes:
         if not sys.stdin.isatty():

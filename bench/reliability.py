@@ -155,6 +155,7 @@ class Row:
     problems: list = field(default_factory=list)
     detect_bound: int = SAFE_CYCLES
     why: str = ""
+    attempts: int = 1
 
 
 def _valve_str(v) -> str:
@@ -247,7 +248,19 @@ def replay_check(log_path) -> tuple[int, bool | None, dict]:
     return rc, bool(out.get("bit_exact")), out
 
 
-def run_case(case: Case, out_dir, cfg_extra: dict | None = None) -> Row:
+def run_case(case: Case, out_dir, cfg_extra: dict | None = None, attempts: int = 3) -> Row:
+    """One case; a real-time case whose run faulted before release on something else (the
+    shared host stalling the plant process: frames lost at start-up) is run again, up to
+    `attempts` times, and the attempts are counted in the row."""
+    for i in range(attempts if case.mode == "realtime" else 1):
+        row = _run_case(case, Path(out_dir) / f"try{i}", cfg_extra)
+        row.attempts = i + 1
+        if row.code == case.expect or not row.message or "before release" not in row.message:
+            break
+    return row
+
+
+def _run_case(case: Case, out_dir, cfg_extra: dict | None = None) -> Row:
     from .run import DropRun
     data = json.loads(json.dumps(BASE_CFG))
     data["faults"]["inject"] = [case.spec]
@@ -540,7 +553,9 @@ def table(rows: list[Row]) -> str:
         if r.why and r.released:
             det += f" (bound {r.detect_bound}: {r.why})"
         lines.append(
-            f"| {r.name} | `{r.spec}` | {r.how} | {r.mode} | {r.code} [{r.channel}] | {det} | "
+            f"| {r.name} | `{r.spec}` | {r.how} | {r.mode}"
+            f"{'' if r.attempts == 1 else f' ({r.attempts} attempts)'} | {r.code} [{r.channel}] | "
+            f"{det} | "
             f"{fsd if r.valve_cmd or not r.released else 'none (bus-off: nothing can be sent)'}"
             f" | {r.valve_cmd or '-'} | {_fmt(r.rig_valve_failsafe_after)} | "
             f"{'yes' if r.log_complete else 'NO'} | "

@@ -164,3 +164,14 @@ def test_drop_above_a_lower_rig_limit(tmp_path, capsys):
     err = capsys.readouterr().err
     _refused(rc, err, "--drop 0.6", "0.5 m", "limits.drop_max")  # ... 0.6 m is not
     assert re.search(r"rig\.yaml", err)
+
+
+def test_full_disk_is_refused_at_preflight(tmp_path, capsys, monkeypatch):
+    import collections
+    import shutil
+    usage = collections.namedtuple("usage", "total used free")
+    monkeypatch.setattr(shutil, "disk_usage", lambda p: usage(10**9, 10**9 - 10**6, 10**6))
+    rc = cli_run.main(["--drop", "0.4", "--lockstep", "--out", str(tmp_path / "run")])
+    err = capsys.readouterr().err
+    _refused(rc, err, "--out", "1.0 MB free", "a run logs up to")
+    assert not (tmp_path / "run" / "log.mcap").exists()

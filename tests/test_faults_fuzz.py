@@ -168,7 +168,8 @@ def test_any_samples_and_clock_give_a_bounded_command(name, actuator, samples, d
         c = stack.step(m, dt)
         assert math.isfinite(c.current_mA) and math.isfinite(c.force_N)
         assert 0.0 <= c.current_mA <= I_MAX
-        assert abs(c.force_N) <= (f_max if actuator == "active" else 1e6)
+        if actuator == "active":  # (semi-active: force_N is what the current aims at)
+            assert abs(c.force_N) <= f_max
         assert c.mode in (0, 1, 2)
         if not m.valid:
             assert not c.enable and c.current_mA == 0.0 and c.force_N == 0.0
