@@ -91,6 +91,8 @@ def judge(res: dict) -> dict:
             if f is None:
                 continue
             label = f"{r['bus']} {r['rate_hz']:g} Hz spin {r.get('spin_us', 0):g}"
+            if r.get("plant_starved"):
+                label += ", plant starved: not valid"
             vals["loop_p50"].append((f["p50_ratio"], label))
             vals["loop_p99"].append((f["p99_ratio"], label))
             vals["loop_miss"].append((f["miss_rate_minus_floor_pp"], label))
@@ -98,7 +100,7 @@ def judge(res: dict) -> dict:
             v = [(x, lbl) for x, lbl in vals[key] if x is not None]
             if v:
                 unit = " pp" if key == "loop_miss" else "x"
-                out[key].update(met=v[0][0] <= lim,
+                out[key].update(met=v[0][0] <= lim and "starved" not in v[0][1],
                                 value=f"{v[0][0]:.2f}{unit} ({v[0][1]}); others: "
                                       + ", ".join(f"{x:.2f}{unit} ({lbl}"
                                                   f"{'' if x <= lim else ', miss'})"
@@ -156,7 +158,9 @@ def _print(res: dict, targets: dict) -> None:
                   f"{_f(r['lateness']['p99'])} / {_f(r['lateness']['max'])}  miss "
                   f"{_f(100 * r['miss_rate'] if r['miss_rate'] is not None else None, '{:.2f}')}"
                   f" %  compute p50/p99 {_f(r['compute']['p50'])}/{_f(r['compute']['p99'])} us"
-                  f"  ({r['outcome']})")
+                  f"  ({r['outcome']}"
+                  + (", PLANT STARVED: the loop's figures are not valid" if r.get("plant_starved")
+                     else "") + ")")
             for name, f in r["floors"].items():
                 if f is None:
                     print(f"  {'':36s}{name}: not available")

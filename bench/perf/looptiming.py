@@ -315,6 +315,12 @@ def loop_run(kind: str, rate_hz: float, seconds: float, priority: int = 0,
     if plant is not None:
         out["e2e"] = e2e(plant["tx"], loop_rx, loop_tx, plant["rx"])
         out["plant_ticks"] = plant["summary"]
+    # A loop that holds the CPU (or the GIL, for the in-process plant) can look perfect because
+    # the plant no longer runs: such a run says nothing about the loop's timing with a plant.
+    from sim_plant.rig import load_rig
+    fs = load_rig().sensors.sample_rate_hz
+    got = out.get("e2e", {}).get("samples", 0)
+    out["plant_starved"] = got < 0.5 * fs * seconds
     return out
 
 
