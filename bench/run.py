@@ -418,6 +418,9 @@ class DropRun:
                 except Exception as e:  # never lose the log over the plant's shutdown
                     self.warnings.append(f"plant stop: {e}")
             self._truth = truth
+            if getattr(self, "_result", None) is not None and truth is not None:
+                # late plant ticks (real time): its physics ran behind the clock
+                self._result.loop["plant_overruns"] = truth.get("overruns")
             if bus is not None:
                 bus.shutdown()
             if self.log is not None:
@@ -469,7 +472,8 @@ class DropRun:
         i_max = self.rig.valve.i_max_mA
         st = {"samples_pre": 0, "echo_ok": False, "echo_seen": None, "armed_at": None,
               "end_at": None, "vs_count": 0, "rs_count": 0, "impact_t": None,
-              "errors_pre": 0, "error_kinds": {}, "faults_shown": 0,
+              "errors_pre": 0, "error_kinds": {}, "faults_shown": 0, "last_sample_k": None,
+              "max_gap": 0,
               "confirm_pending": self.confirm is not None}
         steps_log = {"t": [], "acc_mq": [], "acc_ms": [], "acc_mns": [], "force": [],
                      "stroke": [], "current": [], "cycle": []}
@@ -519,6 +523,11 @@ class DropRun:
                 st["vs_count"] += 1
                 batch.append(("/valve_status", t_loop, (_valve_json, (t_loop, k,
                                                                       res.valve_status))))
+            if res.samples and self._released_at is not None:
+                # the longest wait for a sample after release: how steady the rig/plant was
+                if st["last_sample_k"] is not None:
+                    st["max_gap"] = max(st["max_gap"], k - st["last_sample_k"])
+                st["last_sample_k"] = k
             if res.rig_status is not None:
                 st["rs_count"] += 1
             # --- the law (every new sample, also while faulted: the log shows what it wanted)
@@ -692,9 +701,12 @@ class DropRun:
         traces = {k: np.asarray(v) for k, v in steps_log.items()}
         metrics = self._metrics(traces, pipe)
         outcome = "interrupted" if self._interrupted else "fault" if sm.faulted else "ok"
-        return RunResult(self.out_dir, log_path, metrics, loop.stats.summary(), outcome,
-                         [f.as_dict() for f in sm.faults], self.warnings, {},
-                         interrupted=self._interrupted, rig_io=io.stats, traces=traces)
+        lsum = loop.stats.summary()
+        lsum["rx_max_gap_ms"] = st["max_gap"] * period * 1e3  # between samples, after release
+        self._result = RunResult(self.out_dir, log_path, metrics, lsum, outcome,
+                                 [f.as_dict() for f in sm.faults], self.warnings, {},
+                                 interrupted=self._interrupted, rig_io=io.stats, traces=traces)
+        return self._result
 
     def _preflight_verdict(self, st, pre_cycles, period, pipe, io, res) -> None:
         pf = self.cfg["preflight"]

@@ -180,22 +180,48 @@ def test_baseline_reduction(lockstep_run, tmp_path, capsys):
     assert rc == 2 and "a 0.4 m drop, this one is 0.5 m" in err
 
 
+def _disturbed(loop: dict) -> str:
+    """Why a real-time run did not get real time from the host ('' if it did)."""
+    why = []
+    if loop["missed"] > 5:
+        why.append(f"{loop['missed']} missed loop deadlines")
+    if loop.get("rx_max_gap_ms", 0) > 5:
+        why.append(f"a {loop['rx_max_gap_ms']:.0f} ms gap in the plant's samples")
+    if loop.get("plant_overruns"):
+        why.append(f"{loop['plant_overruns']} plant overruns")
+    return ", ".join(why)
+
+
 def test_real_time_run_within_2_percent_of_bench_sim(tmp_path, capsys):
-    # accuracy, not fault detection, is under test: a loaded shared host must not turn a few
-    # late cycles into a fail-safe drop (the thresholds have their own tests)
+    # Accuracy, not fault detection, is under test (relaxed fault thresholds). A run outside
+    # 2 % that the host visibly starved (missed deadlines, plant stalls: other jobs on 2 cores)
+    # is tried again, and skipped with the figures after 3 tries; outside 2 % on a run that got
+    # real time is a failure.
     cfg = _cfg(tmp_path, "faults:\n  overrun_budget: 1000\n  sensor_timeout_cycles: 50\n")
-    rc, run, err = _json_out(capsys, cli_run.main, ["--drop", "0.4", "--controller", "pid-mq",
-                                                    "--config", cfg,
-                                                    "--out", str(tmp_path / "rt"), "--json"])
-    assert rc == 0, f"real-time run failed: {run if isinstance(run, str) else run['faults']}"
-    assert not run["lockstep"] and run["outcome"] == "ok"
     rc, sim, _ = _json_out(capsys, cli_sim.main, ["--drop", "0.4", "--controller", "pid-mq",
                                                   "--actuator", "semi-active", "--integrator",
                                                   "rk4", "--json"])
-    assert run["first_peak_mq_mps2"] == pytest.approx(sim["first_peak_mq_mps2"], rel=0.02)
+    want = sim["first_peak_mq_mps2"]
+    tries = []
+    for attempt in range(3):
+        out = tmp_path / f"rt{attempt}"
+        rc, run, err = _json_out(capsys, cli_run.main, ["--drop", "0.4", "--controller",
+                                                        "pid-mq", "--config", cfg,
+                                                        "--out", str(out), "--json"])
+        assert rc in (0, 1), err
+        assert not run["lockstep"]
+        why = _disturbed(run["loop"])
+        peak = run["first_peak_mq_mps2"]
+        ok = rc == 0 and peak is not None and abs(peak / want - 1) <= 0.02
+        tries.append(f"{peak} ({why or 'undisturbed'}, {run['outcome']})")
+        if ok:
+            break
+        assert why, f"undisturbed real-time run outside 2 % of bench-sim {want:.2f}: {tries}"
+    else:
+        pytest.skip(f"host too busy for a real-time run: bench-sim {want:.2f}, runs {tries}")
+    assert run["outcome"] == "ok"
     # and the real-time log replays bit for bit too (the law is driven by the sample counter)
-    rc, rp, _ = _json_out(capsys, cli_replay.main, [str(tmp_path / "rt" / "log.mcap"),
-                                                    "--json"])
+    rc, rp, _ = _json_out(capsys, cli_replay.main, [str(out / "log.mcap"), "--json"])
     assert rc == 0 and rp["bit_exact"]
     print(f"real time: first peak {run['first_peak_mq_mps2']:.3f} vs bench-sim "
           f"{sim['first_peak_mq_mps2']:.3f}; loop {run['loop']}")
