@@ -147,6 +147,10 @@ def _print_summary(s: dict) -> None:
           f"{_fmt(lp['lateness_p99_us'], '', '.0f')}/{_fmt(lp['lateness_max_us'], '', '.0f')} us; "
           f"compute p50/p99 {_fmt(lp['compute_p50_us'], '', '.0f')}/"
           f"{_fmt(lp['compute_p99_us'], '', '.0f')} us")
+    if lp.get("rx_max_gap_ms") is not None:
+        po = lp.get("plant_overruns")
+        print(f"             longest wait for a sample {lp['rx_max_gap_ms']:.0f} ms"
+              + (f", plant overruns {po}" if po is not None else ""))
     print(f"log          {s['log']} ({s['log_records']} records, {s['log_dropped']} dropped)")
     for f in s["faults"]:
         print(f["message"])
