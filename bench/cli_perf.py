@@ -300,7 +300,13 @@ def main(argv=None) -> int:
     else:
         from .perf.looptiming import config_priority
         prio = config_priority() if a.priority is None else a.priority
-        res = run_sections(a.only, a.seconds, prio, a.drops)
+        from .run import RunError
+        try:
+            res = run_sections(a.only, a.seconds, prio, a.drops)
+        except (RunError, RuntimeError, OSError) as e:
+            # a run that could not start (bus, plant probe, temp dir): one line, no figures
+            sys.stderr.write(f"bench-perf: error: {type(e).__name__}: {e}\n")
+            return 1
         res["command"] = "bench-perf " + " ".join(sys.argv[1:] if argv is None else argv)
     targets = judge(res)
     res["targets"] = targets

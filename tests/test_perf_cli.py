@@ -197,3 +197,15 @@ def test_load_bad_file_is_one_line(tmp_path, capsys):
         assert e.value.code == 2
         err = capsys.readouterr().err.strip()
         assert len(err.splitlines()) == 1 and path in err
+
+
+def test_a_run_that_cannot_start_is_one_line(monkeypatch, capsys):
+    from bench.run import RunError
+
+    def broken(*a, **k):
+        raise RunError("bus unixcan:x not available: no such channel")
+    monkeypatch.setattr(looptiming, "loop_run", broken)
+    assert cli_perf.main(["--only", "e2e", "--priority", "0"]) == 1
+    err = capsys.readouterr().err.strip()
+    assert err.splitlines() == ["bench-perf: error: RunError: bus unixcan:x not available: "
+                                "no such channel"]
