@@ -664,6 +664,12 @@ class DropRun:
                 self.event("warning", w)
             # The writer thread and the loop share the GIL: hand it back quickly.
             sys.setswitchinterval(min(old_switch, 2e-4))
+            # What piled up during the set-up (real time: a backlog that may have overflowed, i.e.
+            # a counter jump in the first poll) is not the run's: drop it, unlogged and undecoded
+            # (the fresh RigIO never sees it, so a replay starts from the same state).
+            while bus.recv(0.0) is not None:
+                pass
+            bus.take()
             try:
                 while True:
                     ret = [None]
