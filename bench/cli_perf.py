@@ -91,6 +91,8 @@ def judge(res: dict) -> dict:
             if f is None:
                 continue
             label = f"{r['bus']} {r['rate_hz']:g} Hz spin {r.get('spin_us', 0):g}"
+            if r.get("priority", lp.get("priority")) != lp.get("priority"):
+                label += f" priority {r['priority']}"
             if r.get("plant_starved"):
                 label += ", plant starved: not valid"
             vals["loop_p50"].append((f["p50_ratio"], label))
@@ -153,8 +155,10 @@ def _print(res: dict, targets: dict) -> None:
         print(f"\n[loop] lateness p50 / p99 / max (us), miss rate; {lp['seconds']:g} s per run; "
               f"priority {lp['priority']}")
         for r in lp["runs"]:
-            print(f"  {r['bus']:8s} {r['rate_hz']:6.0f} Hz spin {r.get('spin_us', 0):3.0f} us  ours  "
-                  f" {_f(r['lateness']['p50'])} / "
+            pr = "" if r.get("priority", lp["priority"]) == lp["priority"] \
+                else f" PRIORITY {r['priority']}"
+            print(f"  {r['bus']:8s} {r['rate_hz']:6.0f} Hz spin {r.get('spin_us', 0):3.0f} us{pr}"
+                  f"  ours   {_f(r['lateness']['p50'])} / "
                   f"{_f(r['lateness']['p99'])} / {_f(r['lateness']['max'])}  miss "
                   f"{_f(100 * r['miss_rate'] if r['miss_rate'] is not None else None, '{:.2f}')}"
                   f" %  compute p50/p99 {_f(r['compute']['p50'])}/{_f(r['compute']['p99'])} us"
@@ -212,7 +216,8 @@ def _print(res: dict, targets: dict) -> None:
         print(f"\n[offline] {it['duration_s']} s drop from {it['drop_m']} m, {it['model']}; "
               "RK23 continuous ladder:")
         for r in it["rk23"]:
-            print(f"  RK23 rtol {r['rtol']:.0e}: {r['wall_ms']:8.1f} ms  error {r['rel_error']:.1e}")
+            print(f"  RK23 rtol {r['rtol']:.0e}: {r['wall_ms']:8.1f} ms  "
+                  f"error {r['rel_error']:.1e}")
         for r in it["rk4"]:
             print(f"  RK4 x{r['substeps']:<3d}: {r['wall_ms']:8.1f} ms  error {r['rel_error']:.1e}"
                   f"  RK23 at that error {_f(r['rk23_equal_accuracy_ms'])} ms -> "

@@ -187,7 +187,8 @@ def run(repeat: int = 1, duration: float = 1.5, rate_hz: float = 1000.0,
         nop()
     overhead = pcts([x * 1e-9 for x in sink])
     out = {"rate_hz": rate_hz, "period_us": period_us, "ticks_per_drop": len(ticks),
-           "repeat": repeat, "paced": paced, "priority": priority, "timer_overhead_us": overhead, "stacks": {}}
+           "repeat": repeat, "paced": paced, "priority": priority,
+           "timer_overhead_us": overhead, "stacks": {}}
     d = tempfile.mkdtemp(prefix="bench-perf-")
     path = os.path.join(d, "compute.mcap")
     old_switch = sys.getswitchinterval()

@@ -341,20 +341,26 @@ def compare(ours: dict, floors: dict) -> dict:
 
 # (bus, rate, spin_us): None = bench/default.yaml's loop.spin_us (the bench-run default); the
 # spin 0 runs show the same loop without the spin-wait (sleep only, like the floors)
+# An optional 4th entry overrides the priority: the last run is bench-run's configuration without
+# SCHED_FIFO (priority 0, floors too), to show what the spin-wait does under the fair scheduler.
 PLAN = (("unixcan", 1000.0, None), ("unixcan", 1000.0, 0.0), ("virtual", 1000.0, None),
-        ("virtual", 2000.0, None), ("virtual", 5000.0, None), ("virtual", 5000.0, 0.0))
+        ("virtual", 2000.0, None), ("virtual", 5000.0, None), ("virtual", 5000.0, 0.0),
+        ("unixcan", 1000.0, None, 0))
 
 
 def run(seconds: float = 5.0, priority: int = 0, plan=PLAN) -> dict:
     runs = []
-    for kind, rate, spin in plan:
+    for entry in plan:
+        kind, rate, spin = entry[:3]
+        prio = entry[3] if len(entry) > 3 else priority
         if spin is None:
             from ..config import load_config
             spin = load_config(None)["loop"]["spin_us"]
-        floors = {"cyclictest": floor_cyclictest(rate, seconds, priority),
-                  "python_sleep": floor_python_sleep(rate, seconds, priority),
-                  "bench_clock_empty": floor_bench_clock(rate, seconds, spin, priority)}
-        ours = loop_run(kind, rate, seconds, priority, spin_us=spin)
+        floors = {"cyclictest": floor_cyclictest(rate, seconds, prio),
+                  "python_sleep": floor_python_sleep(rate, seconds, prio),
+                  "bench_clock_empty": floor_bench_clock(rate, seconds, spin, prio)}
+        ours = loop_run(kind, rate, seconds, prio, spin_us=spin)
+        ours["priority"] = prio
         ours["floors"] = floors
         ours["vs_floor"] = compare(ours, floors)
         runs.append(ours)
