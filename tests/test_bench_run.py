@@ -458,7 +458,10 @@ def test_disk_full_mid_run_keeps_control_and_reports(tmp_path):
     def setup(node):
         def tick(n):
             log = box["run"].log
-            if n.plant.t > 0.2 and not box.get("broken"):
+            if not n.released:
+                return
+            t_rel = box.setdefault("t_rel", n.plant.t)
+            if n.plant.t - t_rel > 0.2 and not box.get("broken"):  # 0.2 s after release
                 box["broken"] = True
 
                 def full(**kw):
@@ -473,9 +476,10 @@ def test_disk_full_mid_run_keeps_control_and_reports(tmp_path):
     assert res.outcome == "ok" and res.faults == []
     assert res.metrics["first_peak_mq_mps2"] is not None
     assert any("log writer failed" in w and "No space left" in w for w in res.warnings)
-    # what reached the disk before the failure still reads
+    # the file reads as cut (no footer after lost records), whatever reached the disk (in
+    # lockstep the writer thread lags the loop, so how much did is not the loop's business)
     part = read_log(str(res.log_path))
-    assert part.topic("/sensors")
+    assert part.truncated and "run" in part.metadata
 
 
 def test_lockstep_runs_are_identical(tmp_path):
