@@ -100,8 +100,8 @@ class FaultRules:
       an enable) outside what the loop sent over the last `window` cycles, by more than
       `tol_mA` + `tol_rel`, in `frames` status frames in a row -> VALVE_FAULT."""
 
-    def __init__(self, window: int = 5, tol_mA: float = 5.0, tol_rel: float = 0.1,
-                 frames: int = 2):
+    def __init__(self, window: int = 10, tol_mA: float = 5.0, tol_rel: float = 0.1,
+                 frames: int = 3):
         self.window, self.tol_mA, self.tol_rel, self.frames = window, tol_mA, tol_rel, frames
         self.sent_log: list = []  # the last `window` commands sent (oldest first)
         self.misses = 0

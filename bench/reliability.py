@@ -101,8 +101,8 @@ CASES: tuple[Case, ...] = (
          "VALVE_CMD corrupted before the valve (rig watchdog)", detect_bound=11,
          why="the rig counts the bad command in its next VALVE_STATUS (10 ms)"),
     Case("valve does not follow", _t("valve-stuck"), "VALVE_FAULT",
-         "valve applies nothing, reports 0 mA, no fault bit", detect_bound=21,
-         why="2 VALVE_STATUS frames (10 ms period) in a row off the commanded current"),
+         "valve applies nothing, reports 0 mA, no fault bit", detect_bound=31,
+         why="3 VALVE_STATUS frames (10 ms period) in a row off the last 10 commands"),
     Case("E-stop", _t("estop"), "RIG_FAULT", "rig E-stop pressed (RIG_STATUS at once)"),
     Case("plant node dies", _t("plant-dies"), "SENSOR_SILENT",
          "plant node stops sending and receiving"),
@@ -416,7 +416,7 @@ def signal_case(folder: Path, sig: int, at_t: float = 0.31, attempts: int = 3) -
             r = {"returncode": None, "error": str(e), "t_run_at_signal": None,
                  "replay_rc": None, "replay_bit_exact": None}
         r["attempts"] = i + 1
-        if r.get("fault") is not None and r["fault"].get("t", 0) >= at_t - 0.05 or \
+        if r.get("fault") is not None and r["fault"].get("code") == "ABORT" or \
                 sig == signal.SIGKILL and r.get("returncode") == -signal.SIGKILL:
             return r
     return r

@@ -296,17 +296,18 @@ def test_valve_follow_rule_needs_two_frames_off_the_commands_and_ignores_a_ramp(
     from bench.faults import FaultRules
     from controller.types import Command
     r = FaultRules()
-    sent = [Command(i, 0.0, True, 1) for i in (20.0, 25.0, 30.0, 35.0, 40.0)]
+    sent = [Command(20.0 + 2.0 * k, 0.0, True, 1) for k in range(10)]  # a ramp 20..38 mA
     for c in sent:
         r.sent(c)
     assert r.check(_status(25.0), 0.3, 100, True) == []          # lagging inside the ramp
     assert r.check(_status(0.0), 0.31, 110, True) == []          # one frame off: not yet
-    f = r.check(_status(0.0), 0.32, 120, True)                   # two in a row: a fault
+    assert r.check(_status(0.0), 0.32, 120, True) == []          # two: not yet
+    f = r.check(_status(0.0), 0.33, 130, True)                   # three in a row: a fault
     assert [x.code.name for x in f] == ["VALVE_FAULT"] and "not following" in f[0].detail
     assert r.check(_status(0.0, faults=0x02), 0.33, 130, True) == []  # the valve said why
     assert FaultRules().check(_status(0.0), 0.3, 1, True) == []  # nothing sent yet
     r2 = FaultRules()
     for c in sent:
         r2.sent(c)
-    r2.check(_status(0.0), 0.0, 1, False)
-    assert r2.check(_status(0.0), 0.0, 2, False) == []          # preflight: echo check's job
+    for k in range(3):
+        assert r2.check(_status(0.0), 0.0, k, False) == []      # preflight: the echo check
