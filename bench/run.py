@@ -425,6 +425,11 @@ class DropRun:
                 bus.shutdown()
             if self.log is not None:
                 self.log.close()
+                # the writer thread may fail behind the loop (it lags in lockstep): report it
+                # even when that happened after the last cycle
+                if self.log.error and not any("log writer failed" in w for w in self.warnings):
+                    self.warnings.append(f"log writer failed mid-run ({self.log.error}); control "
+                                         "continued, the log is incomplete")
 
     def _wait_plant(self, io, plant, timeout_s: float) -> None:
         """Until the plant/rig is heard (its heartbeat), or RunError."""
