@@ -688,6 +688,11 @@ Operator messages (one line each, what / which channel / when), as printed by be
   VALVE_CMD) makes it fail-safe whatever the loop does; that is also the only protection when the
   loop's controller is bus-off and cannot send anything (row *bus-off*, real time: the rig's
   valve column).
+- A valve that stops following its commands without a fault bit is caught by
+  `bench.faults.FaultRules`: 3 VALVE_STATUS frames in a row whose current is off the last 10
+  commands by more than 5 mA + 10 % (up to 30 cycles).
+- The sender's Clipped flags (a channel clipped, or NaN sent as 0) are SENSOR_RANGE at once:
+  the wire value is not the measurement (the decoder alone cannot tell).
 - The overrun budget counts missed deadlines while controlling; a 3 ms stall per 1 ms cycle
   exhausts 5 within 3 stalled cycles.
 
