@@ -19,7 +19,6 @@ import contextlib
 import errno
 import io
 import json
-import math
 import os
 import re
 import signal

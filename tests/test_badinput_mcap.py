@@ -2,7 +2,6 @@
 naming the file, exit code 2, never a traceback, bounded memory (a child process under an
 address-space limit for the files that claim huge sizes)."""
 import json
-import os
 import resource
 import struct
 import subprocess
