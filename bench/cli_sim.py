@@ -119,10 +119,12 @@ def _run(argv) -> int:
                           f"({rig.source}: limits.drop_max)")
     if args.substeps < 1:
         raise _UsageError(f"--substeps must be >= 1, got {args.substeps}")
-    if args.controller == "passive":
-        actuator = args.actuator or "passive"
+    if args.controller == "passive" and args.actuator is None:
+        actuator = "passive"  # the nominal passive damper, no valve fitted
         control = None
     else:
+        # an explicit actuator goes through the control stack even for `passive`, so that
+        # bench-sim and bench-run mean the same thing by "passive on the valve"
         actuator = args.actuator or "semi-active"
         try:
             from bench.offline import make_control

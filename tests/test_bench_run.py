@@ -41,7 +41,7 @@ def lockstep_run(tmp_path_factory):
     return d / "run", json.loads((d / "run" / "summary.json").read_text())
 
 
-@pytest.mark.parametrize("controller", ["pid-mq", "smc"])
+@pytest.mark.parametrize("controller", ["passive", "pid-ms", "pid-mq", "smc"])
 def test_lockstep_equals_bench_sim_within_quantisation(tmp_path, capsys, controller):
     # perfect sensors on both sides: what remains is the frames' quantisation
     cfg = _cfg(tmp_path, "plant:\n  perfect_sensors: true\n")
