@@ -22,6 +22,8 @@ semi_active:
   valve_model: orifice         # orifice (the architecture's law) | table (measured CSV)
   table: ""                    # CSV for valve_model: table; "" = packaged controller/data/valve_table.csv
   v_eps_mps: 0.01              # inverse regularised below this |v_rel|
+  preset_speed_mps: 2.8        # before impact v_rel is sensor noise: the spool is held where
+                               # it emulates the nominal damper at this closing speed (0.4 m)
   slew_mA_per_s: 20000.0       # driver slew-rate limit above the dead band
   compensate_hysteresis: true
 pid-ms:                        # tuned for its own objective: min |acc ms| over the first period

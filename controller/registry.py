@@ -231,6 +231,7 @@ class ControlStack:
             self.law = _SmcLaw(model, cfg["smc"], lo, hi)
         self._dc = model.cs_compression - model.cs_base_compression
         self._de = model.cs_extension - model.cs_base_extension
+        self.preset_v = float(cfg["semi_active"]["preset_speed_mps"])
         self._stroke_lim = 10.0 * model.stroke_max
         self.internals = dict.fromkeys(_INTERNAL_KEYS, 0.0)
         self.reset()
@@ -347,7 +348,17 @@ class ControlStack:
                 u = self.law.force(self, m, tau, dt, lo, hi) * (1.0 - (tau - win) / self.law.fade)
         it["window"] = active
         it["u_law"] = u
-        if self.semi:
+        if self.semi and not det.detected:
+            # Before impact v_rel is noise around 0, where the orifice inverse would chase it to
+            # full closure and back; hold the spool where it emulates the nominal damper at the
+            # expected closing speed instead, so it is in place at the first contact.
+            vp = self.preset_v
+            fv = self._dc * vp
+            i_want, ok2 = self.valve.current_for(fv, vp)
+            i = self.shaper.step(i_want, dt)
+            # force_N: what that current gives at the measured v_rel (~0 in free fall)
+            cmd = Command(i, self.valve.force(i, v), True, MODE_SEMI, fv, ok2)
+        elif self.semi:
             fv, ok = clip_semi(u + d_nom, v, fcl)
             i_want, ok2 = self.valve.current_for(fv, v)
             i = self.shaper.step(i_want, dt)

@@ -90,6 +90,27 @@ def test_passive_on_the_active_actuator_is_the_failsafe():
     assert all(s.step(m, T) == FAILSAFE for m in _drop_sequence(400))
 
 
+@pytest.mark.parametrize("name", ["passive", "pid-mq", "smc"])
+def test_semi_active_valve_is_preset_not_chasing_noise_before_impact(name):
+    # in free fall v_rel is sensor noise around 0: the inverse must not chase it
+    import random
+    rnd = random.Random(1)
+    s = _stack(name, "semi-active", {"semi_active": {"compensate_hysteresis": False}})
+    s.release(0.0)
+    cur = []
+    for k in range(200):  # 0.2 s of free fall: stroke noise of a few 0.1 mm, no contact
+        m = Measurement(k * T, rnd.gauss(0, 0.05), rnd.gauss(0, 0.05), rnd.gauss(0, 0.05),
+                        rnd.gauss(0, 2.0), rnd.gauss(0, 2e-4), True)
+        c = s.step(m, T)
+        assert not s.internals["impact"]
+        cur.append(c.current_mA)
+    settled = cur[20:]  # past the driver's slew from 0 to the preset
+    assert max(settled) - min(settled) < 1e-9
+    vp = s.preset_v
+    want = (MODEL.cs_compression - MODEL.cs_base_compression) * vp
+    assert OrificeValve(VALVE).force(settled[-1], vp) == pytest.approx(want, rel=0.02)
+
+
 def test_semi_active_passive_emulates_the_nominal_damper():
     s = _stack("passive", "semi-active", {"semi_active": {"compensate_hysteresis": False}})
     s.release(0.0)
@@ -98,7 +119,8 @@ def test_semi_active_passive_emulates_the_nominal_damper():
     for m in _drop_sequence(400):
         c = s.step(m, T)
         v = s.internals["v_rel_hat"]
-        if abs(v) > 0.3:  # the regularised region near v = 0 aside
+        # the regularised region near v = 0 aside, and before impact (the spool is preset)
+        if abs(v) > 0.3 and s.internals["impact"]:
             dc = (MODEL.cs_compression - MODEL.cs_base_compression if v > 0 else
                   MODEL.cs_extension - MODEL.cs_base_extension)
             want = math.copysign(min(abs(dc * v), valve.f_closed(v)), v)
