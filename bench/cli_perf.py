@@ -32,8 +32,8 @@ TARGETS = {
     "loop_p99": "loop lateness p99 <= 1.5x the floor's",
     "loop_miss": "loop miss rate <= floor + 0.5 pp",
     "compute_p99": "per-cycle compute p99 <= 50 us for every law",
-    "log_stall": "logging adds no stall (lateness p99 with the writer <= 1.5x without, "
-                 "enqueue max < 1 period)",
+    "log_stall": "logging adds no stall (no deadline missed because of the writer, nothing "
+                 "dropped, enqueue max < 1 period, lateness p99 up by < 10 % of the period)",
     "bus_rate": "achieved rate >= 90 % of the bus-limited rate",
     "rk4_vs_rk23": "fixed-step drop >= 50x faster than RK23 at equal accuracy",
     "batch": ">= 100 drops/s in a batch on 2 cores",
@@ -114,12 +114,18 @@ def judge(res: dict) -> dict:
                                   f"({worst[1]})")
     lg = res.get("log")
     if lg:
+        # Absolute, not a ratio: the reference p99 can be 0.1 us (a spinning loop on an idle
+        # machine), where any GIL hand-over is a large ratio and still no stall.
         s = lg["stall"]
         period_us = 1e6 / s["rate_hz"]
-        ok = (s["p99_ratio"] is not None and s["p99_ratio"] <= 1.5
-              and s["enqueue_us"]["max"] < period_us and s["dropped"] == 0)
-        out["log_stall"].update(met=ok, value=f"p99 ratio {s['p99_ratio']:.2f}, enqueue max "
-                                f"{s['enqueue_us']['max']:.0f} us, dropped {s['dropped']}")
+        a, b = s["lateness_without_writer_us"], s["lateness_with_writer_us"]
+        added = b["p99"] - a["p99"]
+        ok = (s["missed_with"] <= s["missed_without"] and s["dropped"] == 0
+              and s["enqueue_us"]["max"] < period_us and added < 0.1 * period_us)
+        out["log_stall"].update(
+            met=ok, value=f"p99 {a['p99']:.1f} -> {b['p99']:.1f} us, missed "
+                          f"{s['missed_without']} -> {s['missed_with']}, enqueue max "
+                          f"{s['enqueue_us']['max']:.0f} us, dropped {s['dropped']}")
     bb = res.get("bus")
     if bb and bb.get("achieved"):
         a = bb["achieved"]

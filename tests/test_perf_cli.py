@@ -185,7 +185,11 @@ def test_load_merges_saved_sections(tmp_path, capsys):
     assert cli_perf.main(["--load", str(a), str(b), "--json"]) == 0
     res = json.loads(capsys.readouterr().out)
     assert "bus" in res and "log" in res
-    assert res["targets"]["log_stall"]["met"] is False      # p99 3x with the writer
+    assert res["targets"]["log_stall"]["met"] is True       # 4 us more at p99: no stall
+    doc["log"]["stall"]["missed_with"] = 2                   # a deadline lost with the writer
+    b.write_text(json.dumps(doc))
+    assert cli_perf.main(["--load", str(b), "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["targets"]["log_stall"]["met"] is False
 
 
 def test_load_bad_file_is_one_line(tmp_path, capsys):
