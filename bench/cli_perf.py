@@ -191,7 +191,10 @@ def _print(res: dict, targets: dict) -> None:
             parts = "  ".join(f"{k} {_f(e[k]['p50'])}/{_f(e[k]['p99'])}"
                               for k in ("plant_to_plant", "sensor_to_loop", "loop_rx_to_tx",
                                         "command_to_plant"))
-            print(f"  {r['bus']:8s} {r['rate_hz']:6.0f} Hz spin {r.get('spin_us', 0):3.0f} us  "
+            top = (res.get("loop") or {}).get("priority")
+            pr = f" PRIORITY {r['priority']}" if "priority" in r and top is not None \
+                and r["priority"] != top else ""
+            print(f"  {r['bus']:8s} {r['rate_hz']:6.0f} Hz spin {r.get('spin_us', 0):3.0f} us{pr}  "
                   f"n={e['samples']}  {parts}")
     cp = res.get("compute")
     if cp:
