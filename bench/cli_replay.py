@@ -7,22 +7,12 @@ A truncated log (crash, kill -9) replays up to its last complete record. Bad inp
 """
 from __future__ import annotations
 
-import argparse
 import csv
 import json
 import math
 import sys
 
-CONTROLLERS = ("passive", "pid-ms", "pid-mq", "smc")
-
-
-class UsageError(Exception):
-    pass
-
-
-class _Parser(argparse.ArgumentParser):
-    def error(self, message):
-        raise UsageError(message)
+from .cli_common import CONTROLLERS, Parser as _Parser, UsageError, run_cli
 
 
 def build_parser():
@@ -110,14 +100,7 @@ def _run(argv) -> int:
 
 def main(argv=None) -> int:
     from .mcap_log import LogError
-    try:
-        return _run(sys.argv[1:] if argv is None else argv)
-    except UsageError as e:
-        print(f"bench-replay: error: {e}", file=sys.stderr)
-        return 2
-    except LogError as e:
-        print(f"bench-replay: error: {str(e).splitlines()[0]}", file=sys.stderr)
-        return 2
+    return run_cli("bench-replay", _run, argv, (LogError,))
 
 
 if __name__ == "__main__":

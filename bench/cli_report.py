@@ -6,19 +6,12 @@ Figs 10-12). Bad input: one line on stderr, exit 2.
 """
 from __future__ import annotations
 
-import argparse
 import json
 import os
 import sys
 
 
-class UsageError(Exception):
-    pass
-
-
-class _Parser(argparse.ArgumentParser):
-    def error(self, message):
-        raise UsageError(message)
+from .cli_common import Parser as _Parser, UsageError, run_cli
 
 
 def build_parser():
@@ -91,14 +84,7 @@ def _run(argv) -> int:
 
 def main(argv=None) -> int:
     from .mcap_log import LogError
-    try:
-        return _run(sys.argv[1:] if argv is None else argv)
-    except UsageError as e:
-        print(f"bench-report: error: {e}", file=sys.stderr)
-        return 2
-    except LogError as e:
-        print(f"bench-report: error: {str(e).splitlines()[0]}", file=sys.stderr)
-        return 2
+    return run_cli("bench-report", _run, argv, (LogError,))
 
 
 if __name__ == "__main__":

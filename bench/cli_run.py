@@ -21,19 +21,10 @@ import sys
 import time
 from pathlib import Path
 
+from .cli_common import CONTROLLERS, Parser as _Parser, UsageError, run_cli
 from .config import MAX_DROP_M, ConfigError, load_config
 
-CONTROLLERS = ("passive", "pid-ms", "pid-mq", "smc")
 ACTUATORS = ("semi-active", "active")
-
-
-class UsageError(Exception):
-    pass
-
-
-class _Parser(argparse.ArgumentParser):
-    def error(self, message):
-        raise UsageError(message)
 
 
 def _number(name, lo=None, lo_open=True):
@@ -173,7 +164,7 @@ def _run(argv) -> int:
     if not 50 <= rate <= 10_000:
         raise UsageError(f"--rate {rate:g}: outside 50..10000 Hz")
     baseline = _baseline_peak(a.baseline, a.drop) if a.baseline else None
-    from sim_plant.rig import RigError, load_rig
+    from sim_plant.rig import load_rig
     rig = load_rig(cfg["rig"] or (cfg["plant"] or {}).get("rig"))
     from .faults import check_rig
     try:  # unit slips the rig loader lets through (mm for m, above the mechanical limit)
@@ -289,17 +280,8 @@ def main(argv=None) -> int:
     from sim_plant.rig import RigError
     from controller.registry import ConfigError as ControllerConfigError
     from .mcap_log import LogError
-    try:
-        return _run(sys.argv[1:] if argv is None else argv)
-    except UsageError as e:
-        print(f"bench-run: error: {e}", file=sys.stderr)
-        return 2
-    except (ConfigError, RigError, CalibrationError, BusConfigError, LogError) as e:
-        print(f"bench-run: error: {str(e).splitlines()[0]}", file=sys.stderr)
-        return 2
-    except ControllerConfigError as e:
-        print(f"bench-run: error: {str(e).splitlines()[0]}", file=sys.stderr)
-        return 2
+    return run_cli("bench-run", _run, argv, (ConfigError, RigError, CalibrationError,
+                                             BusConfigError, LogError, ControllerConfigError))
 
 
 if __name__ == "__main__":

@@ -16,25 +16,11 @@ import sys
 
 from sim_plant.models import MODELS
 from sim_plant.offline import INTEGRATORS, TRACE_KEYS, run_drop
-from sim_plant.rig import RigError, load_rig
+from sim_plant.rig import load_rig
 from sim_plant.sensors import SensorSuite
 
 
-class _UsageError(Exception):
-    pass
-
-
-class _Parser(argparse.ArgumentParser):
-    def error(self, message):  # one line, no usage dump
-        raise _UsageError(message)
-
-
-def _controller_names() -> tuple[str, ...]:
-    try:
-        from controller.registry import NAMES
-        return tuple(NAMES)
-    except ImportError:
-        return ("passive",)
+from .cli_common import CONTROLLERS, Parser as _Parser, UsageError as _UsageError, run_cli
 
 
 def _positive(name):
@@ -55,7 +41,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="drop height in m (tyre bottom to ground), up to the rig's limit")
     p.add_argument("--rig", metavar="FILE", help="rig YAML (default: the packaged rig)")
     p.add_argument("--model", choices=MODELS, default="linear")
-    p.add_argument("--controller", choices=_controller_names(), default="passive")
+    p.add_argument("--controller", choices=CONTROLLERS, default="passive")
     p.add_argument("--actuator", choices=("active", "semi-active"), default=None,
                    help="default: semi-active with a controller; the nominal passive damper "
                         "with --controller passive")
@@ -157,19 +143,10 @@ def _run(argv) -> int:
 
 def main(argv=None) -> int:
     try:
-        return _run(sys.argv[1:] if argv is None else argv)
-    except _UsageError as e:
-        print(f"bench-sim: error: {e}", file=sys.stderr)
-        return 2
-    except RigError as e:
-        print(f"bench-sim: error: {e}", file=sys.stderr)
-        return 2
+        # RigError and the controller's ConfigError are ValueErrors
+        return run_cli("bench-sim", _run, argv, (ValueError,))
     except OSError as e:
         print(f"bench-sim: error: {e.filename or ''}: {e.strerror or e}", file=sys.stderr)
-        return 2
-    except ValueError as e:  # e.g. the controller's ConfigError (a ValueError)
-        msg = str(e).splitlines()[0] if str(e) else type(e).__name__
-        print(f"bench-sim: error: {msg}", file=sys.stderr)
         return 2
 
 
