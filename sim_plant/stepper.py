@@ -1,12 +1,16 @@
 """Fixed-step plant: classical RK4 with substeps, zero-order hold on the actuator input.
 
 This is what the real-time / lockstep plant node steps (1 kHz control, 10 substeps). Everything is
-plain Python floats: for a 9-state system that is several times faster than numpy arrays.
+plain Python floats: for a 9-state system that is several times faster than numpy arrays. Where
+numba is installed the free-flight substep loop runs compiled (`_rk4jit`: the same arithmetic, ~1 us
+per right-hand side call in Python was what limited the offline tools); DROPBENCH_NO_NUMBA=1 or no
+numba: the pure-Python loop below.
 """
 from __future__ import annotations
 
 from dataclasses import dataclass
 
+from . import _rk4jit
 from .models import System, initial_state
 from .rig import Rig
 from .valve import FAILSAFE, ActiveActuator, ActuatorCommand, ServoValve
@@ -61,6 +65,11 @@ class Plant:
         self.valve = ServoValve(rig.valve)
         self.active = ActiveActuator(rig)
         self.e0 = rig.g * rig.m_total * self.h
+        # Compiled substep loop, or None (pure Python). Built/loaded here, so a real-time node
+        # pays the JIT (or cache load) at construction, never inside a tick.
+        self._kernel = _rk4jit.kernel()
+        if self._kernel is not None:
+            self._kargs = _rk4jit.params(self.system)
         self._reset()
         self.held = bool(held)
 
@@ -100,6 +109,8 @@ class Plant:
         self._apply(cmd)
         if self.held:
             self._step_held(dt)
+        elif self._kernel is not None:
+            self._step_free_jit(dt)
         else:
             self._step_free(dt)
         self._truth = None
@@ -149,6 +160,19 @@ class Plant:
             t += h
         self.x = (a0, a1, a2, a3, a4, a5, a6, a7, a8)
         self.t = t
+
+    def _step_free_jit(self, dt: float) -> None:
+        n = self.substeps
+        p, defl, force, mode = self._kargs
+        self.x, self.t, imp_t, imp_v, flags = self._kernel(
+            self.x, self.t, dt / n, n, float(self.i_eff), float(self.u), p, defl, force, mode,
+            self.impact_time is not None)
+        if flags & _rk4jit.FLAG_IMPACT:
+            self.impact_time, self.impact_speed = imp_t, imp_v
+        if flags & _rk4jit.FLAG_BOUNCED:
+            self.bounced = True
+        if flags & _rk4jit.FLAG_ENDSTOP:
+            self.endstop_hit = True
 
     def _step_held(self, dt: float) -> None:
         """Mechanics frozen; only the spool (states 6, 7) moves."""

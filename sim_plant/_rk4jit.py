@@ -1,0 +1,240 @@
+"""numba-compiled RK4 substep loop of `stepper.Plant` (the free-flight / contact phase).
+
+Why numba is here: the pure-Python right-hand side costs ~1 us per call and RK4 calls it 4 times
+per substep, which kept the offline tools (gain sweeps, the RK23 comparison of issue 8) well below
+their speed targets. This module is the same arithmetic as `models.System.deriv` +
+`stepper.Plant._step_free`, operation for operation, compiled once per machine (`cache=True`: the
+compiled code is kept on disk, so later processes load it instead of compiling).
+
+It is optional: without numba, or with DROPBENCH_NO_NUMBA=1 in the environment, `kernel()` returns
+None and the Plant keeps its pure-Python loop (tests/test_rk4jit.py checks both agree).
+"""
+from __future__ import annotations
+
+import math
+import os
+import threading
+
+import numpy as np
+
+# Parameter vector layout (`params(system)`); the kernel reads it by these indices.
+_NAMES = ("g", "inv_mq", "inv_ms", "inv_mns", "kq", "cq", "ks", "smax", "kes", "ces",
+          "Kv", "a_open", "a_span", "inv_ao2", "wn2", "zw2", "i_db", "i_span",
+          "cc", "ce", "kp",
+          "cl_c", "cl_e", "kh_c", "kh_e", "v_knee", "f_bo", "bo_slope", "f_fric", "v_fric",
+          "pos_gain", "abo_c", "abo_e", "k_end")
+N_PARAMS = len(_NAMES)
+
+MODE_NONLINEAR, MODE_SEMI, MODE_ACTIVE = 1, 2, 4   # bit flags of `mode`
+FLAG_IMPACT, FLAG_BOUNCED, FLAG_ENDSTOP = 1, 2, 4  # bit flags of the kernel's result
+
+_kernel = None      # the compiled function once built, False once known to be unavailable
+_lock = threading.Lock()
+
+
+def params(system) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
+    """(params, tyre deflections, tyre forces, mode) of a `models.System` for the kernel: the
+    same constants its `deriv` closure computes."""
+    from .models import LinearDamperTyre
+    r, el = system.rig, system.el
+    vp = r.valve
+    a_open = vp.area_open_m2
+    wn = 2.0 * math.pi * vp.bandwidth_hz
+    v = dict(g=r.g, inv_mq=1.0 / r.mq, inv_ms=1.0 / r.ms, inv_mns=1.0 / r.mns, kq=r.kq, cq=r.cq,
+             ks=r.ks, smax=r.stroke_max, kes=r.endstop_k, ces=r.endstop_c, Kv=vp.K,
+             a_open=a_open, a_span=a_open - vp.area_min_m2, inv_ao2=1.0 / (a_open * a_open),
+             wn2=wn * wn, zw2=2.0 * vp.damping * wn, i_db=vp.i_deadband_mA,
+             i_span=vp.i_sat_mA - vp.i_deadband_mA)
+    mode = 0
+    if isinstance(el, LinearDamperTyre):
+        v.update(cc=el.c_comp, ce=el.c_ext, kp=el.kp)
+        defl = force = np.zeros(2)
+    else:
+        mode |= MODE_NONLINEAR
+        v.update(cl_c=el.cl_c, cl_e=el.cl_e, kh_c=el.kh_c, kh_e=el.kh_e, v_knee=el.v_knee,
+                 f_bo=el.f_bo, bo_slope=el.bo_slope, f_fric=el.f_fric, v_fric=el.v_fric,
+                 pos_gain=el.pos_gain, abo_c=el.abo_c, abo_e=el.abo_e, k_end=el.k_end)
+        defl, force = np.array(el.defl, float), np.array(el.force, float)
+    if system.actuator == "semi-active":
+        mode |= MODE_SEMI
+    elif system.actuator == "active":
+        mode |= MODE_ACTIVE
+    p = np.array([float(v.get(k, 0.0)) for k in _NAMES])
+    return p, defl, force, mode
+
+
+def _substeps(x, t, h, n, i_eff, u, p, defl, force, mode, have_impact):
+    """n RK4 substeps of length h from state x (9-tuple) at t, input (i_eff, u) held.
+    Returns (x, t, impact_time, impact_speed, flags): flags as FLAG_*; the impact is only looked
+    for when have_impact is False (the first crossing of Zmns = 0 is interpolated)."""
+    a0, a1, a2, a3, a4, a5, a6, a7, a8 = x
+    h2, h6 = 0.5 * h, h / 6.0
+    smax = p[7]
+    imp_t = imp_v = 0.0
+    flags = 0
+    for _ in range(n):
+        p0, p1, p2, p3, p4, p5, p6, p7, p8 = _deriv(
+            a0, a1, a2, a3, a4, a5, a6, a7, i_eff, u, p, defl, force, mode)
+        q0, q1, q2, q3, q4, q5, q6, q7, q8 = _deriv(
+            a0 + h2 * p0, a1 + h2 * p1, a2 + h2 * p2, a3 + h2 * p3, a4 + h2 * p4,
+            a5 + h2 * p5, a6 + h2 * p6, a7 + h2 * p7, i_eff, u, p, defl, force, mode)
+        r0, r1, r2, r3, r4, r5, r6, r7, r8 = _deriv(
+            a0 + h2 * q0, a1 + h2 * q1, a2 + h2 * q2, a3 + h2 * q3, a4 + h2 * q4,
+            a5 + h2 * q5, a6 + h2 * q6, a7 + h2 * q7, i_eff, u, p, defl, force, mode)
+        s0, s1, s2, s3, s4, s5, s6, s7, s8 = _deriv(
+            a0 + h * r0, a1 + h * r1, a2 + h * r2, a3 + h * r3, a4 + h * r4,
+            a5 + h * r5, a6 + h * r6, a7 + h * r7, i_eff, u, p, defl, force, mode)
+        zn_old, vn_old = a2, a5
+        a0 += h6 * (p0 + 2.0 * (q0 + r0) + s0)
+        a1 += h6 * (p1 + 2.0 * (q1 + r1) + s1)
+        a2 += h6 * (p2 + 2.0 * (q2 + r2) + s2)
+        a3 += h6 * (p3 + 2.0 * (q3 + r3) + s3)
+        a4 += h6 * (p4 + 2.0 * (q4 + r4) + s4)
+        a5 += h6 * (p5 + 2.0 * (q5 + r5) + s5)
+        a6 += h6 * (p6 + 2.0 * (q6 + r6) + s6)
+        a7 += h6 * (p7 + 2.0 * (q7 + r7) + s7)
+        a8 += h6 * (p8 + 2.0 * (q8 + r8) + s8)
+        if a2 < 0.0 <= zn_old:
+            if not have_impact:
+                w = zn_old / (zn_old - a2)
+                imp_t = t + w * h
+                imp_v = -(vn_old + w * (a5 - vn_old))
+                have_impact = True
+                flags |= FLAG_IMPACT
+        elif a2 >= 0.0 > zn_old:
+            flags |= FLAG_BOUNCED
+        if a2 - a1 > smax:
+            flags |= FLAG_ENDSTOP
+        t += h
+    return (a0, a1, a2, a3, a4, a5, a6, a7, a8), t, imp_t, imp_v, flags
+
+
+def _deriv(zq, zs, zn, vq, vs, vn, y, dy, i_eff, u, p, defl, force, mode):
+    """models.System.deriv (the E_diss state is not an input)."""
+    g, inv_mq, inv_ms, inv_mns, kq, cq, ks = p[0], p[1], p[2], p[3], p[4], p[5], p[6]
+    dq = zs - zq
+    dvq = vs - vq
+    fq = kq * dq + cq * dvq
+    s = zn - zs
+    vr = vn - vs
+    nonlin = (mode & MODE_NONLINEAR) != 0
+    if nonlin:
+        fd = _damper_nl(s, vr, p)
+    else:
+        fd = p[18] * vr if vr > 0.0 else p[19] * vr
+    pdiss = fd * vr + cq * dvq * dvq
+    fsus = ks * s + fd
+    if mode & MODE_SEMI:
+        yc = 0.0 if y < 0.0 else (1.0 if y > 1.0 else y)
+        if yc > 0.0 and vr != 0.0:
+            a = p[11] - yc * p[12]
+            fv = p[10] * vr * (vr if vr > 0.0 else -vr) * (1.0 / (a * a) - p[13])
+            fsus += fv
+            pdiss += fv * vr
+        if i_eff <= p[16]:
+            yss = 0.0
+        else:
+            yss = (i_eff - p[16]) / p[17]
+            if yss > 1.0:
+                yss = 1.0
+        ddy = p[14] * (yss - y) - p[15] * dy
+    else:
+        ddy = 0.0
+    if mode & MODE_ACTIVE:
+        fsus += u
+        pdiss += u * vr
+    pen = s - p[7]
+    if pen > 0.0:
+        kes = p[8]
+        fes = kes * pen + p[9] * vr
+        if fes < 0.0:
+            fes = 0.0  # a contact force never pulls
+        fsus += fes
+        pdiss += (fes - kes * pen) * vr
+    if nonlin:
+        ft = _tire_nl(-zn, p, defl, force)
+    else:
+        ft = -p[20] * zn if zn < 0.0 else 0.0
+    return (vq, vs, vn,
+            fq * inv_mq - g,
+            (fsus - fq) * inv_ms - g,
+            (ft - fsus) * inv_mns - g,
+            dy, ddy, pdiss)
+
+
+def _tire_nl(d, p, xs, fs):
+    """models.NonlinearDamperTyre.tire."""
+    if d <= 0.0:
+        return 0.0
+    last = len(xs) - 1
+    if d >= xs[last]:
+        return fs[last] + p[33] * (d - xs[last])
+    lo, hi = 0, last
+    while hi - lo > 1:
+        mid = (lo + hi) >> 1
+        if xs[mid] <= d:
+            lo = mid
+        else:
+            hi = mid
+    i = lo
+    return fs[i] + (fs[i + 1] - fs[i]) * (d - xs[i]) / (xs[i + 1] - xs[i])
+
+
+def _damper_nl(s, v, p):
+    """models.NonlinearDamperTyre.damper."""
+    if v > 0.0:
+        a, cl, kh, abo = v, p[21], p[23], p[31]
+    else:
+        a, cl, kh, abo = -v, p[22], p[24], p[32]
+    if a > abo:
+        f = p[26] + p[27] * (a - abo)
+    else:
+        vk = p[25]
+        f = cl * a if a <= vk else cl * a + kh * (a * a - vk * vk)
+    pos_gain = p[30]
+    if pos_gain != 0.0:
+        m = 1.0 + pos_gain * s
+        f *= m if m > 0.0 else 0.0
+    if v < 0.0:
+        f = -f
+    if p[28] > 0.0:
+        f += p[28] * math.tanh(v / p[29])
+    return f
+
+
+def _compile():
+    try:
+        import numba
+    except ImportError:
+        return None
+
+    def jit(fn):
+        try:
+            return numba.njit(cache=True)(fn)
+        except RuntimeError:  # no writable cache location: compile in every process instead
+            return numba.njit(fn)
+
+    g = globals()
+    # Inner functions first: the kernel's global references resolve to their compiled versions.
+    for name in ("_tire_nl", "_damper_nl", "_deriv"):
+        g[name] = jit(g[name])
+    kern = jit(_substeps_py)
+    # Compile (or load from the cache) now, never at the first real step: a 1 ms tick.
+    p = np.zeros(N_PARAMS)
+    p[1] = p[2] = p[3] = p[17] = p[29] = 1.0
+    kern((1.0,) * 9, 0.0, 1e-4, 1, 0.0, 0.0, p, np.array([0.0, 1.0]), np.array([0.0, 1.0]),
+         MODE_NONLINEAR | MODE_SEMI, False)
+    return kern
+
+
+_substeps_py = _substeps  # the Python function; `_compile` replaces the module globals it calls
+
+
+def kernel():
+    """The compiled substep loop (compiled / loaded on the first call), or None: pure Python."""
+    global _kernel
+    with _lock:
+        if _kernel is None:
+            disabled = os.environ.get("DROPBENCH_NO_NUMBA", "") not in ("", "0")
+            _kernel = (None if disabled else _compile()) or False
+    return _kernel or None
