@@ -68,6 +68,9 @@ def _run(argv) -> int:
                                 "" if lg is None else repr(lg.get("target_force_N"))])
         except OSError as e:
             raise UsageError(f"--csv {a.csv}: {e.strerror or e}") from None
+    # a run refused or cut before release logged no command: no mismatch, nothing to vouch for
+    nothing = res.same and res.compared == 0 and res.mismatches == 0 \
+        and res.frame_mismatches == 0
     if a.json:
         print(json.dumps(out))
     else:
@@ -77,7 +80,8 @@ def _run(argv) -> int:
         print(f"replayed     {res.cycles} cycles, {len(steps)} controller steps up to "
               f"t={out['last_t_s'] if out['last_t_s'] is not None else float('nan'):.3f} s")
         if res.same:
-            verdict = "bit for bit" if res.bit_exact else "MISMATCH"
+            verdict = ("nothing to compare (the log holds no controller command)" if nothing
+                       else "bit for bit" if res.bit_exact else "MISMATCH")
             print(f"controller   {res.controller} (as logged): {res.compared} commands compared, "
                   f"{res.mismatches} mismatches; {res.frames_compared} VALVE_CMD frames, "
                   f"{res.frame_mismatches} mismatches: {verdict}")
@@ -93,7 +97,7 @@ def _run(argv) -> int:
         fp = out["first_peak_mq_mps2"]
         print(f"logged drop  first peak {fp if fp is not None else float('nan'):.2f} m/s^2 at "
               f"impact t={out['impact_time_s'] if out['impact_time_s'] is not None else float('nan'):.4f} s")
-    if res.same and not res.bit_exact:
+    if res.same and not res.bit_exact and not nothing:
         return 1
     return 0
 

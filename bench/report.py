@@ -38,7 +38,8 @@ def plot_runs(runs: list[dict], path: str, title: str | None = None) -> None:
     ax[3].set_xlabel("time since release (s)")
     for a in ax:
         a.grid(True, alpha=0.3)
-    ax[0].legend(loc="upper right", fontsize=8)
+    if ax[0].get_legend_handles_labels()[0]:  # a run refused before release has no trace
+        ax[0].legend(loc="upper right", fontsize=8)
     if title:
         ax[0].set_title(title, fontsize=9)
     fig.tight_layout()

@@ -131,8 +131,9 @@ def test_truncated_logs_replay_what_they_hold_or_are_refused(good_log, tmp_path,
         return
     res = json.loads(out)
     assert res["truncated"] and res["mismatches"] == 0 and res["frame_mismatches"] == 0
-    # exit 0 bit for bit once a command was logged; before that nothing to compare (exit 1)
-    assert (rc == 0 and res["bit_exact"]) or (rc == 1 and res["compared"] == 0)
+    # exit 0: bit for bit once a command was logged; before that nothing to compare (no
+    # mismatch either: only a mismatch exits 1)
+    assert rc == 0 and (res["bit_exact"] or (res["compared"] == 0 and not res["bit_exact"]))
 
 
 def _child(argv, limit_bytes=1 << 30):

@@ -489,3 +489,18 @@ def test_lockstep_runs_are_identical(tmp_path):
     for k in ("t", "acc_mq", "stroke", "force", "current"):
         assert np.array_equal(a.traces[k], b.traces[k]), k
     assert a.metrics == b.metrics and a.loop["cycles"] == b.loop["cycles"]
+
+
+def test_replay_of_a_run_refused_before_release_has_nothing_to_compare(tmp_path, capsys):
+    # CRC errors from the start: preflight refuses, no controller command is ever logged
+    cfg = _cfg(tmp_path, "faults:\n  inject: ['crc:fs']\n")
+    out = tmp_path / "r"
+    rc = cli_run.main(["--drop", "0.4", "--lockstep", "--controller", "pid-mq", "--config", cfg,
+                       "--out", str(out), "--json"])
+    capsys.readouterr()
+    assert rc == 1
+    rc = cli_replay.main([str(out / "log.mcap")])
+    text = capsys.readouterr().out
+    assert rc == 0, text
+    assert "0 commands compared" in text and "nothing to compare" in text
+    assert "MISMATCH" not in text
