@@ -15,7 +15,7 @@ from .metrics import drop_metrics
 from .models import System, initial_state
 from .rig import Rig
 from .sensors import SensorReading, SensorSuite
-from .stepper import Plant, Truth
+from .stepper import Plant, Truth, _Actuated
 from .valve import FAILSAFE, ActiveActuator, ActuatorCommand, ServoValve
 
 INTEGRATORS = ("rk4", "rk23")
@@ -25,7 +25,7 @@ TRACE_KEYS = ("t", "zq", "zms", "zmns", "vq", "vms", "vmns", "acc_mq", "acc_ms",
               "meas_acc_mq", "meas_acc_ms", "meas_acc_mns", "meas_force", "meas_stroke")
 
 
-class AdaptivePlant:
+class AdaptivePlant(_Actuated):
     """Same interface as `stepper.Plant`, integrated with scipy solve_ivp (RK23, error control).
 
     Tyre contact (Zmns = 0) and the end stop (stroke = stroke_max) are terminal events: the
@@ -66,11 +66,6 @@ class AdaptivePlant:
         # otherwise find it again at once).
         self._dirs = [-1.0, 1.0]
 
-    def _apply(self, cmd: ActuatorCommand) -> None:
-        if self.actuator == "semi-active":
-            self.i_eff = self.valve.command(cmd)
-        elif self.actuator == "active":
-            self.u = self.active.command(cmd)
 
     def step(self, dt: float, cmd: ActuatorCommand = FAILSAFE) -> None:
         self._apply(cmd)

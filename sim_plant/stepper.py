@@ -45,7 +45,17 @@ class Truth:
         return self.acc[0]
 
 
-class Plant:
+class _Actuated:
+    """The actuator input both integrators hold over a control tick (zero-order hold)."""
+
+    def _apply(self, cmd: ActuatorCommand) -> None:
+        if self.actuator == "semi-active":
+            self.i_eff = self.valve.command(cmd)
+        elif self.actuator == "active":
+            self.u = self.active.command(cmd)
+
+
+class Plant(_Actuated):
     """Plant(rig, drop_height, model, actuator, substeps); starts released at t = 0 unless
     held=True. `hold()` re-hangs the rig at the drop height (t = 0, state reset); `release()` drops
     it. While held the mechanics are frozen, the valve spool still moves. `step(dt, cmd)` advances
@@ -99,11 +109,6 @@ class Plant:
         self.t = float(t)
         self._truth = None
 
-    def _apply(self, cmd: ActuatorCommand) -> None:
-        if self.actuator == "semi-active":
-            self.i_eff = self.valve.command(cmd)
-        elif self.actuator == "active":
-            self.u = self.active.command(cmd)
 
     def step(self, dt: float, cmd: ActuatorCommand = FAILSAFE) -> None:
         self._apply(cmd)
