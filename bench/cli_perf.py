@@ -4,9 +4,9 @@
     bench-perf --load A.json [B.json ...]     # merge and print results saved with --json
 
 Sections (docs/performance.md has the method, the targets and recorded results):
-  loop     bench loop lateness / misses at 1 kHz (plant in another process, unixcan) and 1, 2,
-           5 kHz (in-process plant, virtual bus), each next to its floors measured right before
-           it: cyclictest (if installed), a minimal Python sleep-until loop, the bench clock with
+  loop     bench loop lateness / misses at 1, 2 and 5 kHz with the plant in another process
+           (unixcan: bench-run's layout, judged) and with the plant as a thread of the loop's
+           process (virtual bus), each next to its floors measured right before it: cyclictest (if installed), a minimal Python sleep-until loop, the bench clock with
            an empty cycle; our/floor ratios. Also gives the e2e figures of those runs.
   e2e      end-to-end latency (plant sends a sample -> the plant takes in the valve command the
            loop computed from it) on unixcan and virtual, 1 kHz, without the floors.
@@ -82,10 +82,15 @@ def judge(res: dict) -> dict:
     out = {k: {"met": None, "value": None, "text": t} for k, t in TARGETS.items()}
     lp = res.get("loop")
     if lp:
-        # Judged on the first run of the plan: bench-run's own configuration (1 kHz, plant in
-        # its own process, the config's spin); every other run is listed with its figure.
-        vals = {"loop_p50": [], "loop_p99": [], "loop_miss": []}
-        for r in lp["runs"]:
+        # Judged on every run marked `judged` (bench-run's layout: the plant in its own process,
+        # the config's spin and priority; one per rate: 1, 2, 5 kHz): the target holds only if
+        # it holds at every rate. Older result files have no mark: their first run is judged.
+        # Every other run is listed with its figure and verdict.
+        lims = {"loop_p50": 1.5, "loop_p99": 1.5, "loop_miss": 0.5}
+        runs = lp["runs"]
+        marked = any("judged" in r for r in runs)
+        vals = {k: ([], []) for k in lims}   # (judged, others) of (value, label)
+        for i, r in enumerate(runs):
             # the OS floor: cyclictest where installed, else the Python sleep-until loop
             f = r["vs_floor"].get("cyclictest") or r["vs_floor"].get("python_sleep")
             if f is None:
@@ -93,20 +98,25 @@ def judge(res: dict) -> dict:
             label = f"{r['bus']} {r['rate_hz']:g} Hz spin {r.get('spin_us', 0):g}"
             if r.get("priority", lp.get("priority")) != lp.get("priority"):
                 label += f" priority {r['priority']}"
-            if r.get("plant_starved"):
+            starved = bool(r.get("plant_starved"))
+            if starved:
                 label += ", plant starved: not valid"
-            vals["loop_p50"].append((f["p50_ratio"], label))
-            vals["loop_p99"].append((f["p99_ratio"], label))
-            vals["loop_miss"].append((f["miss_rate_minus_floor_pp"], label))
-        for key, lim in (("loop_p50", 1.5), ("loop_p99", 1.5), ("loop_miss", 0.5)):
-            v = [(x, lbl) for x, lbl in vals[key] if x is not None]
-            if v:
-                unit = " pp" if key == "loop_miss" else "x"
-                out[key].update(met=v[0][0] <= lim and "starved" not in v[0][1],
-                                value=f"{v[0][0]:.2f}{unit} ({v[0][1]}); others: "
-                                      + ", ".join(f"{x:.2f}{unit} ({lbl}"
-                                                  f"{'' if x <= lim else ', miss'})"
-                                                  for x, lbl in v[1:]))
+            judged = r.get("judged") if marked else i == 0
+            for key, v in (("loop_p50", f["p50_ratio"]), ("loop_p99", f["p99_ratio"]),
+                           ("loop_miss", f["miss_rate_minus_floor_pp"])):
+                if v is not None:
+                    vals[key][0 if judged else 1].append((v, label, starved))
+        for key, lim in lims.items():
+            judged, others = vals[key]
+            if not judged:
+                continue
+            unit = " pp" if key == "loop_miss" else "x"
+
+            def fmt(items):
+                return ", ".join(f"{x:.2f}{unit} ({lbl}{'' if x <= lim and not st else ', miss'})"
+                                 for x, lbl, st in items)
+            out[key].update(met=all(x <= lim and not st for x, _, st in judged),
+                            value=fmt(judged) + ("; others: " + fmt(others) if others else ""))
     cp = res.get("compute")
     if cp:
         worst = max((s["cycle"]["p99"], n) for n, s in cp["stacks"].items())
@@ -168,7 +178,7 @@ def _print(res: dict, targets: dict) -> None:
                   f"{_f(r['lateness']['p99'])} / {_f(r['lateness']['max'])}  miss "
                   f"{_f(100 * r['miss_rate'] if r['miss_rate'] is not None else None, '{:.2f}')}"
                   f" %  compute p50/p99 {_f(r['compute']['p50'])}/{_f(r['compute']['p99'])} us"
-                  f"  ({r['outcome']}"
+                  f"  ({r['outcome']}" + (", judged" if r.get("judged") else "")
                   + (", PLANT STARVED: the loop's figures are not valid" if r.get("plant_starved")
                      else "") + ")")
             for name, f in r["floors"].items():

@@ -105,11 +105,21 @@ def test_compare_ratios_and_judge():
     bad = looptiming.compare({"lateness": {"p50": 300.0, "p99": 300.0, "max": 900.0},
                               "miss_rate": 0.3}, {"cyclictest": floor})
     other = {"bus": "virtual", "rate_hz": 5000.0, "vs_floor": bad}
+    # an unmarked (older) result: judged on its first run, the others listed with their verdict
     t = cli_perf.judge({"loop": {"runs": [run, other]}})
-    # judged on the first run (bench-run's configuration), the others listed with their verdict
     assert t["loop_p50"]["met"] is True and "virtual 5000 Hz" in t["loop_p50"]["value"]
     assert "miss" in t["loop_p50"]["value"]
     assert t["loop_p99"]["met"] is False and t["loop_miss"]["met"] is False
+    # marked runs: every judged rate must hold; an unjudged bad run does not fail the target,
+    # a judged one does, and a starved judged run never counts as met
+    good5k = dict(run, rate_hz=5000.0, judged=True)
+    t = cli_perf.judge({"loop": {"runs": [dict(run, judged=True), good5k,
+                                          dict(other, judged=False)]}})
+    assert t["loop_p50"]["met"] is True and "others: " in t["loop_p50"]["value"]
+    t = cli_perf.judge({"loop": {"runs": [dict(run, judged=True), dict(other, judged=True)]}})
+    assert t["loop_p50"]["met"] is False and "virtual 5000 Hz spin 0, miss" in t["loop_p50"]["value"]
+    t = cli_perf.judge({"loop": {"runs": [dict(run, judged=True, plant_starved=True)]}})
+    assert t["loop_p50"]["met"] is False and "starved" in t["loop_p50"]["value"]
     assert t["compute_p99"]["met"] is None
 
 

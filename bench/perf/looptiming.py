@@ -339,13 +339,15 @@ def compare(ours: dict, floors: dict) -> dict:
     return out
 
 
-# (bus, rate, spin_us): None = bench/default.yaml's loop.spin_us (the bench-run default); the
-# spin 0 runs show the same loop without the spin-wait (sleep only, like the floors)
-# An optional 4th entry overrides the priority: the last run is bench-run's configuration without
-# SCHED_FIFO (priority 0, floors too), to show what the spin-wait does under the fair scheduler.
-PLAN = (("unixcan", 1000.0, None), ("unixcan", 1000.0, 0.0), ("virtual", 1000.0, None),
-        ("virtual", 2000.0, None), ("virtual", 5000.0, None), ("virtual", 5000.0, 0.0),
-        ("unixcan", 1000.0, None, 0))
+# (bus, rate, spin_us[, priority]): spin None = bench/default.yaml's loop.spin_us (the bench-run
+# default). The judged runs are the plant-in-its-own-process ones (unixcan, bench-run's layout) at
+# the config's spin and priority, one per rate; the others show the same loop without the
+# spin-wait (sleep only, like the floors), with the plant as a thread of the loop's process on the
+# virtual bus (it shares the GIL with the loop), and bench-run's configuration without SCHED_FIFO
+# (priority 0, floors too: what the spin-wait does under the fair scheduler).
+PLAN = (("unixcan", 1000.0, None), ("unixcan", 2000.0, None), ("unixcan", 5000.0, None),
+        ("unixcan", 1000.0, 0.0), ("virtual", 1000.0, None), ("virtual", 2000.0, None),
+        ("virtual", 5000.0, None), ("virtual", 5000.0, 0.0), ("unixcan", 1000.0, None, 0))
 
 
 def run(seconds: float = 5.0, priority: int = 0, plan=PLAN) -> dict:
@@ -353,6 +355,7 @@ def run(seconds: float = 5.0, priority: int = 0, plan=PLAN) -> dict:
     for entry in plan:
         kind, rate, spin = entry[:3]
         prio = entry[3] if len(entry) > 3 else priority
+        judged = kind == "unixcan" and spin is None and len(entry) == 3
         if spin is None:
             from ..config import load_config
             spin = load_config(None)["loop"]["spin_us"]
@@ -361,6 +364,7 @@ def run(seconds: float = 5.0, priority: int = 0, plan=PLAN) -> dict:
                   "bench_clock_empty": floor_bench_clock(rate, seconds, spin, prio)}
         ours = loop_run(kind, rate, seconds, prio, spin_us=spin)
         ours["priority"] = prio
+        ours["judged"] = judged
         ours["floors"] = floors
         ours["vs_floor"] = compare(ours, floors)
         runs.append(ours)
