@@ -24,6 +24,8 @@ import json
 import math
 import sys
 
+from .cli_common import Parser, run_cli
+
 SECTIONS = ("loop", "e2e", "compute", "bus", "offline", "log")
 
 # (name, text) of the targets; judged in `judge`
@@ -38,12 +40,6 @@ TARGETS = {
     "rk4_vs_rk23": "fixed-step drop >= 50x faster than RK23 at equal accuracy",
     "batch": ">= 100 drops/s in a batch on 2 cores",
 }
-
-
-class _Parser(argparse.ArgumentParser):
-    def error(self, message):
-        sys.stderr.write(f"{self.prog}: error: {message}\n")
-        raise SystemExit(2)
 
 
 def _seconds(s: str) -> float:
@@ -294,7 +290,11 @@ def run_sections(only: str | None, seconds: float, priority: int, drops: int) ->
 
 
 def main(argv=None) -> int:
-    p = _Parser(prog="bench-perf", description="performance figures against the machine's limits")
+    return run_cli("bench-perf", _main, argv)
+
+
+def _main(argv: list) -> int:
+    p = Parser(prog="bench-perf", description="performance figures against the machine's limits")
     p.add_argument("--json", action="store_true", help="print the results as JSON")
     p.add_argument("--seconds", type=_seconds, default=5.0,
                    help="duration of each timed loop run and its floors (5)")
@@ -331,7 +331,7 @@ def main(argv=None) -> int:
             # a run that could not start (bus, plant probe, temp dir): one line, no figures
             sys.stderr.write(f"bench-perf: error: {type(e).__name__}: {e}\n")
             return 1
-        res["command"] = "bench-perf " + " ".join(sys.argv[1:] if argv is None else argv)
+        res["command"] = "bench-perf " + " ".join(argv)
     targets = judge(res)
     res["targets"] = targets
     if a.json:
