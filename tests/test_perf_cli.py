@@ -23,9 +23,7 @@ from drivers import codec
     (["--priority", "100"], "--priority"),
 ])
 def test_bad_arguments_exit_2_with_one_line(args, what, capsys):
-    with pytest.raises(SystemExit) as e:
-        cli_perf.main(args)
-    assert e.value.code == 2
+    assert cli_perf.main(args) == 2
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and what in err and "Traceback" not in err
 
@@ -206,9 +204,7 @@ def test_load_bad_file_is_one_line(tmp_path, capsys):
     bad = tmp_path / "bad.json"
     bad.write_text("{not json")
     for path in (str(bad), str(tmp_path / "missing.json")):
-        with pytest.raises(SystemExit) as e:
-            cli_perf.main(["--load", path])
-        assert e.value.code == 2
+        assert cli_perf.main(["--load", path]) == 2
         err = capsys.readouterr().err.strip()
         assert len(err.splitlines()) == 1 and path in err
 
