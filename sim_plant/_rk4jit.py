@@ -1,23 +1,28 @@
-"""numba-compiled RK4 substep loop of `stepper.Plant` (the free-flight / contact phase).
+"""The plant's right-hand side and RK4 substep loop, written once, compiled by numba.
 
-Why numba is here: the pure-Python right-hand side costs ~1 us per call and RK4 calls it 4 times
-per substep, which kept the offline tools (gain sweeps, the RK23 comparison of issue 8) well below
-their speed targets. This module is the same arithmetic as `models.System.deriv` +
-`stepper.Plant._step_free`, operation for operation, compiled once per machine (`cache=True`: the
-compiled code is kept on disk, so later processes load it instead of compiling).
+One piece of code serves both paths: the plain-Python functions below are what `models.System.deriv`
+and `stepper.Plant`'s pure-Python loop call, and `kernel()` compiles the very same functions
+(`@njit(cache=True)`) for the default path. Why compiled: in Python the right-hand side costs
+~0.5-1 us per call and RK4 calls it 4 times per substep, which kept the offline tools (gain sweeps,
+the RK23 comparison of issue 8) well below their speed targets.
 
-It is optional: without numba, or with DROPBENCH_NO_NUMBA=1 in the environment, `kernel()` returns
-None and the Plant keeps its pure-Python loop (tests/test_rk4jit.py checks both agree).
+numba is a dependency, imported only by `kernel()` (the first `Plant` of a process), so processes
+that never step do not pay its import. DROPBENCH_NO_NUMBA=1, or numba not importable: `kernel()`
+returns None and the Plant runs these functions in Python (tests/test_rk4jit.py checks both agree).
+
+The compiled copies get their own globals (`_compile`), so the module's functions stay plain Python
+whichever path a Plant takes.
 """
 from __future__ import annotations
 
 import math
 import os
 import threading
+import types
 
 import numpy as np
 
-# Parameter vector layout (`params(system)`); the kernel reads it by these indices.
+# Parameter vector layout (`params(system)`); the functions read it by these indices.
 _NAMES = ("g", "inv_mq", "inv_ms", "inv_mns", "kq", "cq", "ks", "smax", "kes", "ces",
           "Kv", "a_open", "a_span", "inv_ao2", "wn2", "zw2", "i_db", "i_span",
           "cc", "ce", "kp",
@@ -26,15 +31,15 @@ _NAMES = ("g", "inv_mq", "inv_ms", "inv_mns", "kq", "cq", "ks", "smax", "kes", "
 N_PARAMS = len(_NAMES)
 
 MODE_NONLINEAR, MODE_SEMI, MODE_ACTIVE = 1, 2, 4   # bit flags of `mode`
-FLAG_IMPACT, FLAG_BOUNCED, FLAG_ENDSTOP = 1, 2, 4  # bit flags of the kernel's result
+FLAG_IMPACT, FLAG_BOUNCED, FLAG_ENDSTOP = 1, 2, 4  # bit flags of the loops' result
 
-_kernel = None      # the compiled function once built, False once known to be unavailable
+_kernel = None      # the compiled functions once built, False once known to be unavailable
 _lock = threading.Lock()
 
 
-def params(system) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
-    """(params, tyre deflections, tyre forces, mode) of a `models.System` for the kernel: the
-    same constants its `deriv` closure computes."""
+def params(system, compiled: bool = True):
+    """(params, tyre deflections, tyre forces, mode) of a `models.System`: numpy arrays for the
+    compiled functions, lists (faster to index in Python) for the pure-Python path."""
     from .models import LinearDamperTyre
     r, el = system.rig, system.el
     vp = r.valve
@@ -48,19 +53,38 @@ def params(system) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
     mode = 0
     if isinstance(el, LinearDamperTyre):
         v.update(cc=el.c_comp, ce=el.c_ext, kp=el.kp)
-        defl = force = np.zeros(2)
+        defl = force = [0.0, 0.0]
     else:
         mode |= MODE_NONLINEAR
         v.update(cl_c=el.cl_c, cl_e=el.cl_e, kh_c=el.kh_c, kh_e=el.kh_e, v_knee=el.v_knee,
                  f_bo=el.f_bo, bo_slope=el.bo_slope, f_fric=el.f_fric, v_fric=el.v_fric,
                  pos_gain=el.pos_gain, abo_c=el.abo_c, abo_e=el.abo_e, k_end=el.k_end)
-        defl, force = np.array(el.defl, float), np.array(el.force, float)
+        defl, force = [float(d) for d in el.defl], [float(f) for f in el.force]
     if system.actuator == "semi-active":
         mode |= MODE_SEMI
     elif system.actuator == "active":
         mode |= MODE_ACTIVE
-    p = np.array([float(v.get(k, 0.0)) for k in _NAMES])
-    return p, defl, force, mode
+    p = [float(v.get(k, 0.0)) for k in _NAMES]
+    if compiled:
+        return np.array(p), np.array(defl), np.array(force), mode
+    return p, list(defl), list(force), mode
+
+
+def _ticks(x, t, h, n, n_ticks, i_eff, u, p, defl, force, mode, have_impact):
+    """n_ticks ticks of n substeps each (input held): `_substeps` n_ticks times, the state at each
+    tick end in an (n_ticks, 9) array. Returns (states, x, t, impact_time, impact_speed, flags)."""
+    out = np.empty((n_ticks, 9))
+    imp_t = imp_v = 0.0
+    flags = 0
+    for k in range(n_ticks):
+        x, t, it, iv, f = _substeps(x, t, h, n, i_eff, u, p, defl, force, mode, have_impact)
+        if f & FLAG_IMPACT:
+            imp_t, imp_v = it, iv
+            have_impact = True
+        flags |= f
+        for j in range(9):
+            out[k, j] = x[j]
+    return out, x, t, imp_t, imp_v, flags
 
 
 def _substeps(x, t, h, n, i_eff, u, p, defl, force, mode, have_impact):
@@ -73,17 +97,21 @@ def _substeps(x, t, h, n, i_eff, u, p, defl, force, mode, have_impact):
     imp_t = imp_v = 0.0
     flags = 0
     for _ in range(n):
+        # Unrolled RK4 on plain floats: no per-stage comprehensions or arrays.
         p0, p1, p2, p3, p4, p5, p6, p7, p8 = _deriv(
-            a0, a1, a2, a3, a4, a5, a6, a7, i_eff, u, p, defl, force, mode)
+            (a0, a1, a2, a3, a4, a5, a6, a7, a8), i_eff, u, p, defl, force, mode)
         q0, q1, q2, q3, q4, q5, q6, q7, q8 = _deriv(
-            a0 + h2 * p0, a1 + h2 * p1, a2 + h2 * p2, a3 + h2 * p3, a4 + h2 * p4,
-            a5 + h2 * p5, a6 + h2 * p6, a7 + h2 * p7, i_eff, u, p, defl, force, mode)
+            (a0 + h2 * p0, a1 + h2 * p1, a2 + h2 * p2, a3 + h2 * p3, a4 + h2 * p4,
+             a5 + h2 * p5, a6 + h2 * p6, a7 + h2 * p7, a8 + h2 * p8),
+            i_eff, u, p, defl, force, mode)
         r0, r1, r2, r3, r4, r5, r6, r7, r8 = _deriv(
-            a0 + h2 * q0, a1 + h2 * q1, a2 + h2 * q2, a3 + h2 * q3, a4 + h2 * q4,
-            a5 + h2 * q5, a6 + h2 * q6, a7 + h2 * q7, i_eff, u, p, defl, force, mode)
+            (a0 + h2 * q0, a1 + h2 * q1, a2 + h2 * q2, a3 + h2 * q3, a4 + h2 * q4,
+             a5 + h2 * q5, a6 + h2 * q6, a7 + h2 * q7, a8 + h2 * q8),
+            i_eff, u, p, defl, force, mode)
         s0, s1, s2, s3, s4, s5, s6, s7, s8 = _deriv(
-            a0 + h * r0, a1 + h * r1, a2 + h * r2, a3 + h * r3, a4 + h * r4,
-            a5 + h * r5, a6 + h * r6, a7 + h * r7, i_eff, u, p, defl, force, mode)
+            (a0 + h * r0, a1 + h * r1, a2 + h * r2, a3 + h * r3, a4 + h * r4,
+             a5 + h * r5, a6 + h * r6, a7 + h * r7, a8 + h * r8),
+            i_eff, u, p, defl, force, mode)
         zn_old, vn_old = a2, a5
         a0 += h6 * (p0 + 2.0 * (q0 + r0) + s0)
         a1 += h6 * (p1 + 2.0 * (q1 + r1) + s1)
@@ -96,6 +124,7 @@ def _substeps(x, t, h, n, i_eff, u, p, defl, force, mode, have_impact):
         a8 += h6 * (p8 + 2.0 * (q8 + r8) + s8)
         if a2 < 0.0 <= zn_old:
             if not have_impact:
+                # Contact inside this substep: interpolate the crossing.
                 w = zn_old / (zn_old - a2)
                 imp_t = t + w * h
                 imp_v = -(vn_old + w * (a5 - vn_old))
@@ -109,8 +138,25 @@ def _substeps(x, t, h, n, i_eff, u, p, defl, force, mode, have_impact):
     return (a0, a1, a2, a3, a4, a5, a6, a7, a8), t, imp_t, imp_v, flags
 
 
-def _deriv(zq, zs, zn, vq, vs, vn, y, dy, i_eff, u, p, defl, force, mode):
-    """models.System.deriv (the E_diss state is not an input)."""
+def _held(x, h, n, i_eff, u, p, defl, force, mode):
+    """n RK4 substeps of the hanging rig: mechanics frozen, only the spool (states 6, 7) moves."""
+    a0, a1, a2, a3, a4, a5, y, dy, a8 = x
+    for _ in range(n):
+        k1 = _deriv((a0, a1, a2, a3, a4, a5, y, dy, a8), i_eff, u, p, defl, force, mode)
+        k2 = _deriv((a0, a1, a2, a3, a4, a5, y + 0.5 * h * k1[6], dy + 0.5 * h * k1[7], a8),
+                    i_eff, u, p, defl, force, mode)
+        k3 = _deriv((a0, a1, a2, a3, a4, a5, y + 0.5 * h * k2[6], dy + 0.5 * h * k2[7], a8),
+                    i_eff, u, p, defl, force, mode)
+        k4 = _deriv((a0, a1, a2, a3, a4, a5, y + h * k3[6], dy + h * k3[7], a8),
+                    i_eff, u, p, defl, force, mode)
+        y, dy = (y + h / 6.0 * (k1[6] + 2.0 * (k2[6] + k3[6]) + k4[6]),
+                 dy + h / 6.0 * (k1[7] + 2.0 * (k2[7] + k3[7]) + k4[7]))
+    return (a0, a1, a2, a3, a4, a5, y, dy, a8)
+
+
+def _deriv(x, i_eff, u, p, defl, force, mode):
+    """The 9 state derivatives at x (`models.System.deriv`; docs/physics.md)."""
+    zq, zs, zn, vq, vs, vn, y, dy, _ = x
     g, inv_mq, inv_ms, inv_mns, kq, cq, ks = p[0], p[1], p[2], p[3], p[4], p[5], p[6]
     dq = zs - zq
     dvq = vs - vq
@@ -202,36 +248,47 @@ def _damper_nl(s, v, p):
     return f
 
 
+_COMPILED = ("_tire_nl", "_damper_nl", "_deriv", "_held", "_substeps", "_ticks")
+
+
 def _compile():
     try:
         import numba
     except ImportError:
         return None
 
-    def jit(fn):
-        try:
-            return numba.njit(cache=True)(fn)
-        except RuntimeError:  # no writable cache location: compile in every process instead
-            return numba.njit(fn)
+    # The compiled functions resolve each other through `env`, a copy of this module's globals in
+    # which the names above are bound to their compiled versions (numba reads a function's globals
+    # when it types it, at its first call).
+    env = dict(globals())
 
-    g = globals()
-    # Inner functions first: the kernel's global references resolve to their compiled versions.
-    for name in ("_tire_nl", "_damper_nl", "_deriv"):
-        g[name] = jit(g[name])
-    kern = jit(_substeps_py)
-    # Compile (or load from the cache) now, never at the first real step: a 1 ms tick.
+    def jit(name):
+        fn = globals()[name]
+        twin = types.FunctionType(fn.__code__, env, name, fn.__defaults__)
+        twin.__qualname__, twin.__module__, twin.__doc__ = fn.__qualname__, fn.__module__, fn.__doc__
+        try:
+            return numba.njit(cache=True)(twin)
+        except RuntimeError:  # no writable cache location: compile in every process instead
+            return numba.njit(twin)
+
+    for name in _COMPILED:
+        env[name] = jit(name)
+    k = types.SimpleNamespace(substeps=env["_substeps"], ticks=env["_ticks"],
+                              held=env["_held"])
+    # Compile (or load from the cache) the per-tick loops now, never at the first real step: a
+    # 1 ms tick. `ticks` (offline, `Plant.advance`) compiles or loads at its first call.
     p = np.zeros(N_PARAMS)
     p[1] = p[2] = p[3] = p[17] = p[29] = 1.0
-    kern((1.0,) * 9, 0.0, 1e-4, 1, 0.0, 0.0, p, np.array([0.0, 1.0]), np.array([0.0, 1.0]),
-         MODE_NONLINEAR | MODE_SEMI, False)
-    return kern
-
-
-_substeps_py = _substeps  # the Python function; `_compile` replaces the module globals it calls
+    tab = np.array([0.0, 1.0])
+    mode = MODE_NONLINEAR | MODE_SEMI
+    k.substeps((1.0,) * 9, 0.0, 1e-4, 1, 0.0, 0.0, p, tab, tab, mode, False)
+    k.held((1.0,) * 9, 1e-4, 1, 0.0, 0.0, p, tab, tab, mode)
+    return k
 
 
 def kernel():
-    """The compiled substep loop (compiled / loaded on the first call), or None: pure Python."""
+    """The compiled functions (`.substeps`, `.ticks`, `.held`: the module's functions of the same
+    names), compiled / loaded on the first call; or None: pure Python."""
     global _kernel
     with _lock:
         if _kernel is None:

@@ -8,8 +8,9 @@ actuator.
 Accuracy of a run = max |d2Zq/dt2 - reference| on the 1 kHz tick grid, relative to the reference's
 peak, the reference being DOP853 at rtol 1e-12. The RK4 Plant runs at 1 kHz with 10 substeps; RK23
 is run over a ladder of tolerances and the loosest one at least as accurate as RK4 is "equal
-accuracy". RK23 is timed twice: one continuous solve (passive: restarted only at contact/end-stop
-events) and restarted every tick (what a control callback needs). Prints figures, asserts nothing.
+accuracy". The RK4 drop is one `Plant.advance` call (the passive drop has no control); RK23 is timed
+twice: one continuous solve (passive: restarted only at contact/end-stop events) and restarted every
+tick (what a control callback needs). Prints figures, asserts nothing.
 """
 from __future__ import annotations
 
@@ -30,16 +31,16 @@ def _acc_mq(system: System, states) -> np.ndarray:
 
 
 def _rk4(rig, h, model, duration, rate, substeps):
+    """The passive drop in one `Plant.advance` call (no control: RK23's continuous solve is the
+    same problem), states at every tick."""
     p = Plant(rig, h, model=model, substeps=substeps)
     n = int(round(duration * rate))
-    dt = 1.0 / rate
-    states = [p.x]
+    x0 = p.x
+    p.advance(0, 1.0 / rate)  # the loop compiles / loads from numba's cache at its first call
     t0 = time.perf_counter()
-    for _ in range(n):
-        p.step(dt, FAILSAFE)
-        states.append(p.x)
+    ys = p.advance(n, 1.0 / rate, FAILSAFE)
     wall = time.perf_counter() - t0
-    return wall, states, p
+    return wall, [x0] + [tuple(r) for r in ys.tolist()], p
 
 
 def _rk23(rig, h, model, duration, rate, rtol, atol, per_tick, method="RK23"):

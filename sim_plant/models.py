@@ -24,6 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
+from . import _rk4jit
 from .rig import Rig, RigError
 
 MODELS = ("linear", "nonlinear")
@@ -244,73 +245,13 @@ class System:
         self.deriv = self._build()
 
     def _build(self):
-        r, el = self.rig, self.el
-        g, mq, ms, mns = r.g, r.mq, r.ms, r.mns
-        kq, cq, ks = r.kq, r.cq, r.ks
-        smax, kes, ces = r.stroke_max, r.endstop_k, r.endstop_c
-        damper, tire = el.damper, el.tire
-        semi = self.actuator == "semi-active"
-        active = self.actuator == "active"
-        vp = r.valve
-        Kv = vp.K
-        a_open, a_span = vp.area_open_m2, vp.area_open_m2 - vp.area_min_m2
-        inv_ao2 = 1.0 / (a_open * a_open)
-        wn = 2.0 * math.pi * vp.bandwidth_hz
-        wn2, zw2 = wn * wn, 2.0 * vp.damping * wn
-        i_db, i_span = vp.i_deadband_mA, vp.i_sat_mA - vp.i_deadband_mA
-        inv_mq, inv_ms, inv_mns = 1.0 / mq, 1.0 / ms, 1.0 / mns
-        # The linear laws are inlined (two calls less per evaluation, 40 evaluations per tick).
-        lin = isinstance(el, LinearDamperTyre)
-        cc, ce, kp = (el.c_comp, el.c_ext, el.kp) if lin else (0.0, 0.0, 0.0)
+        # The one right-hand side (`_rk4jit._deriv`, which the compiled RK4 loop also runs), here
+        # in Python on the rig's constants.
+        p, defl, force, mode = _rk4jit.params(self, compiled=False)
+        f = _rk4jit._deriv
 
         def deriv(x, i_eff=0.0, u=0.0):
-            zq, zs, zn, vq, vs, vn, y, dy, _ = x
-            dq = zs - zq
-            dvq = vs - vq
-            fq = kq * dq + cq * dvq
-            s = zn - zs
-            vr = vn - vs
-            if lin:
-                fd = cc * vr if vr > 0.0 else ce * vr
-            else:
-                fd = damper(s, vr)
-            pdiss = fd * vr + cq * dvq * dvq
-            fsus = ks * s + fd
-            if semi:
-                yc = 0.0 if y < 0.0 else (1.0 if y > 1.0 else y)
-                if yc > 0.0 and vr != 0.0:
-                    a = a_open - yc * a_span
-                    fv = Kv * vr * (vr if vr > 0.0 else -vr) * (1.0 / (a * a) - inv_ao2)
-                    fsus += fv
-                    pdiss += fv * vr
-                if i_eff <= i_db:
-                    yss = 0.0
-                else:
-                    yss = (i_eff - i_db) / i_span
-                    if yss > 1.0:
-                        yss = 1.0
-                ddy = wn2 * (yss - y) - zw2 * dy
-            else:
-                ddy = 0.0
-            if active:
-                fsus += u
-                pdiss += u * vr
-            pen = s - smax
-            if pen > 0.0:
-                fes = kes * pen + ces * vr
-                if fes < 0.0:
-                    fes = 0.0  # a contact force never pulls
-                fsus += fes
-                pdiss += (fes - kes * pen) * vr
-            if lin:
-                ft = -kp * zn if zn < 0.0 else 0.0
-            else:
-                ft = tire(-zn)
-            return (vq, vs, vn,
-                    fq * inv_mq - g,
-                    (fsus - fq) * inv_ms - g,
-                    (ft - fsus) * inv_mns - g,
-                    dy, ddy, pdiss)
+            return f(x, i_eff, u, p, defl, force, mode)
 
         return deriv
 

@@ -1,14 +1,14 @@
 """Fixed-step plant: classical RK4 with substeps, zero-order hold on the actuator input.
 
-This is what the real-time / lockstep plant node steps (1 kHz control, 10 substeps). Everything is
-plain Python floats: for a 9-state system that is several times faster than numpy arrays. Where
-numba is installed the free-flight substep loop runs compiled (`_rk4jit`: the same arithmetic, ~1 us
-per right-hand side call in Python was what limited the offline tools); DROPBENCH_NO_NUMBA=1 or no
-numba: the pure-Python loop below.
+This is what the real-time / lockstep plant node steps (1 kHz control, 10 substeps). The free-flight
+substep loop and the right-hand side are `_rk4jit`'s, compiled by numba (a dependency); with
+DROPBENCH_NO_NUMBA=1 or no numba the same functions run in Python, on plain floats.
 """
 from __future__ import annotations
 
 from dataclasses import dataclass
+
+import numpy as np
 
 from . import _rk4jit
 from .models import System, initial_state
@@ -71,15 +71,14 @@ class Plant(_Actuated):
         self.model, self.actuator = model, actuator
         self.substeps = int(substeps)
         self.system = System(rig, model, actuator)
-        self._deriv = self.system.deriv
         self.valve = ServoValve(rig.valve)
         self.active = ActiveActuator(rig)
         self.e0 = rig.g * rig.m_total * self.h
         # Compiled substep loop, or None (pure Python). Built/loaded here, so a real-time node
         # pays the JIT (or cache load) at construction, never inside a tick.
         self._kernel = _rk4jit.kernel()
-        if self._kernel is not None:
-            self._kargs = _rk4jit.params(self.system)
+        self._kargs = _rk4jit.params(self.system, compiled=True)
+        self._pargs = _rk4jit.params(self.system, compiled=False)
         self._reset()
         self.held = bool(held)
 
@@ -114,64 +113,45 @@ class Plant(_Actuated):
         self._apply(cmd)
         if self.held:
             self._step_held(dt)
-        elif self._kernel is not None:
-            self._step_free_jit(dt)
         else:
-            self._step_free(dt)
+            n = self.substeps
+            k = self._kernel
+            fn, (p, defl, force, mode) = ((k.substeps, self._kargs) if k is not None
+                                          else (_rk4jit._substeps, self._pargs))
+            self.x, self.t, imp_t, imp_v, flags = fn(
+                self.x, self.t, dt / n, n, float(self.i_eff), float(self.u), p, defl, force,
+                mode, self.impact_time is not None)
+            if flags:
+                self._flags(flags, imp_t, imp_v)
         self._truth = None
 
-    def _step_free(self, dt: float) -> None:
-        n = self.substeps
-        h = dt / n
-        h2, h6 = 0.5 * h, h / 6.0
-        f = self._deriv
-        i_eff, u = self.i_eff, self.u
-        smax = self.rig.stroke_max
-        a0, a1, a2, a3, a4, a5, a6, a7, a8 = self.x
-        t = self.t
-        for _ in range(n):
-            # Unrolled RK4 on plain floats: no per-stage tuple comprehensions or arrays.
-            k1 = f((a0, a1, a2, a3, a4, a5, a6, a7, a8), i_eff, u)
-            p0, p1, p2, p3, p4, p5, p6, p7, p8 = k1
-            k2 = f((a0 + h2 * p0, a1 + h2 * p1, a2 + h2 * p2, a3 + h2 * p3, a4 + h2 * p4,
-                    a5 + h2 * p5, a6 + h2 * p6, a7 + h2 * p7, a8 + h2 * p8), i_eff, u)
-            q0, q1, q2, q3, q4, q5, q6, q7, q8 = k2
-            k3 = f((a0 + h2 * q0, a1 + h2 * q1, a2 + h2 * q2, a3 + h2 * q3, a4 + h2 * q4,
-                    a5 + h2 * q5, a6 + h2 * q6, a7 + h2 * q7, a8 + h2 * q8), i_eff, u)
-            r0, r1, r2, r3, r4, r5, r6, r7, r8 = k3
-            s0, s1, s2, s3, s4, s5, s6, s7, s8 = f(
-                (a0 + h * r0, a1 + h * r1, a2 + h * r2, a3 + h * r3, a4 + h * r4,
-                 a5 + h * r5, a6 + h * r6, a7 + h * r7, a8 + h * r8), i_eff, u)
-            zn_old, vn_old = a2, a5
-            a0 += h6 * (p0 + 2.0 * (q0 + r0) + s0)
-            a1 += h6 * (p1 + 2.0 * (q1 + r1) + s1)
-            a2 += h6 * (p2 + 2.0 * (q2 + r2) + s2)
-            a3 += h6 * (p3 + 2.0 * (q3 + r3) + s3)
-            a4 += h6 * (p4 + 2.0 * (q4 + r4) + s4)
-            a5 += h6 * (p5 + 2.0 * (q5 + r5) + s5)
-            a6 += h6 * (p6 + 2.0 * (q6 + r6) + s6)
-            a7 += h6 * (p7 + 2.0 * (q7 + r7) + s7)
-            a8 += h6 * (p8 + 2.0 * (q8 + r8) + s8)
-            if a2 < 0.0 <= zn_old:
-                if self.impact_time is None:
-                    # Contact inside this substep: interpolate the crossing.
-                    w = zn_old / (zn_old - a2)
-                    self.impact_time = t + w * h
-                    self.impact_speed = -(vn_old + w * (a5 - vn_old))
-            elif a2 >= 0.0 > zn_old:
-                self.bounced = True
-            if a2 - a1 > smax:
-                self.endstop_hit = True
-            t += h
-        self.x = (a0, a1, a2, a3, a4, a5, a6, a7, a8)
-        self.t = t
+    def advance(self, n_ticks: int, dt: float, cmd: ActuatorCommand = FAILSAFE) -> np.ndarray:
+        """n_ticks ticks of dt with cmd held, in one call of the compiled loop: the same states
+        and flags as n_ticks calls of `step(dt, cmd)`, bit for bit. Returns the state at each tick
+        end, an (n_ticks, 9) array (the fixed-step twin of `AdaptivePlant.advance_to`)."""
+        n_ticks = int(n_ticks)
+        if n_ticks < 0:
+            raise ValueError(f"n_ticks: must be >= 0, got {n_ticks!r}")
+        self._apply(cmd)  # idempotent: the valve's play operator settles on the first call
+        if self.held:
+            out = np.empty((n_ticks, 9))
+            for k in range(n_ticks):
+                self._step_held(dt)
+                out[k] = self.x
+        else:
+            n = self.substeps
+            k = self._kernel
+            fn, (p, defl, force, mode) = ((k.ticks, self._kargs) if k is not None
+                                          else (_rk4jit._ticks, self._pargs))
+            out, self.x, self.t, imp_t, imp_v, flags = fn(
+                self.x, self.t, dt / n, n, n_ticks, float(self.i_eff), float(self.u), p, defl,
+                force, mode, self.impact_time is not None)
+            if flags:
+                self._flags(flags, imp_t, imp_v)
+        self._truth = None
+        return out
 
-    def _step_free_jit(self, dt: float) -> None:
-        n = self.substeps
-        p, defl, force, mode = self._kargs
-        self.x, self.t, imp_t, imp_v, flags = self._kernel(
-            self.x, self.t, dt / n, n, float(self.i_eff), float(self.u), p, defl, force, mode,
-            self.impact_time is not None)
+    def _flags(self, flags: int, imp_t: float, imp_v: float) -> None:
         if flags & _rk4jit.FLAG_IMPACT:
             self.impact_time, self.impact_speed = imp_t, imp_v
         if flags & _rk4jit.FLAG_BOUNCED:
@@ -182,21 +162,10 @@ class Plant(_Actuated):
     def _step_held(self, dt: float) -> None:
         """Mechanics frozen; only the spool (states 6, 7) moves."""
         n = self.substeps
-        h = dt / n
-        f = self._deriv
-        i_eff, u = self.i_eff, self.u
-        x = self.x
-        for _ in range(n):
-            k1 = f(x, i_eff, u)
-            x2 = x[:6] + (x[6] + 0.5 * h * k1[6], x[7] + 0.5 * h * k1[7], x[8])
-            k2 = f(x2, i_eff, u)
-            x3 = x[:6] + (x[6] + 0.5 * h * k2[6], x[7] + 0.5 * h * k2[7], x[8])
-            k3 = f(x3, i_eff, u)
-            x4 = x[:6] + (x[6] + h * k3[6], x[7] + h * k3[7], x[8])
-            k4 = f(x4, i_eff, u)
-            x = x[:6] + (x[6] + h / 6.0 * (k1[6] + 2.0 * (k2[6] + k3[6]) + k4[6]),
-                         x[7] + h / 6.0 * (k1[7] + 2.0 * (k2[7] + k3[7]) + k4[7]), x[8])
-        self.x = x
+        k = self._kernel
+        fn, (p, defl, force, mode) = ((k.held, self._kargs) if k is not None
+                                      else (_rk4jit._held, self._pargs))
+        self.x = fn(self.x, dt / n, n, float(self.i_eff), float(self.u), p, defl, force, mode)
 
     @property
     def truth(self) -> Truth:

@@ -1,9 +1,11 @@
-"""The numba-compiled RK4 substep loop (sim_plant/_rk4jit.py) against the pure-Python one."""
+"""The numba-compiled RK4 substep loop (sim_plant/_rk4jit.py) against the pure-Python one, and
+`Plant.advance` (n ticks in one call) against n calls of `Plant.step`."""
 import dataclasses
 import os
 import subprocess
 import sys
 
+import numpy as np
 import pytest
 import test_sim_nonlinear as nl_tests
 import test_sim_physics as phys_tests
@@ -99,6 +101,104 @@ def test_run_drop_closed_loop_agrees(monkeypatch):
         assert a.traces[key] == pytest.approx(b.traces[key], rel=1e-9, abs=1e-9)
     assert a.metrics["first_peak_mq_mps2"] == pytest.approx(b.metrics["first_peak_mq_mps2"],
                                                             rel=1e-9)
+
+
+def _trace(p, chunks):
+    """Drive p through chunks [(n_ticks, cmd)] with `advance`: (states, flags)."""
+    rows = [p.advance(n, 1e-3, cmd) for n, cmd in chunks]
+    return np.vstack(rows), (p.x, p.t, p.impact_time, p.impact_speed, p.bounced, p.endstop_hit)
+
+
+def _stepped(p, chunks):
+    rows = []
+    for n, cmd in chunks:
+        for _ in range(n):
+            p.step(1e-3, cmd)
+            rows.append(p.x)
+    return np.array(rows), (p.x, p.t, p.impact_time, p.impact_speed, p.bounced, p.endstop_hit)
+
+
+SOFT = dataclasses.replace(RIG, xi_compression=0.1, xi_extension=0.05, ks=4000.0)
+
+
+@pytest.mark.parametrize("jit", [pytest.param(True, marks=needs_jit), False])
+@pytest.mark.parametrize("model", ["linear", "nonlinear"])
+@pytest.mark.parametrize("actuator", ["passive", "semi-active", "active"])
+def test_advance_is_bit_for_bit_n_steps(jit, model, actuator):
+    """Chunks of held commands (one tick, a few, hundreds; impact inside a chunk): advance gives
+    exactly the states, time and impact of stepping tick by tick."""
+    cmd = _commands(actuator)
+    chunks = [(1, cmd(0)), (7, cmd(0)), (250, cmd(300)), (1, cmd(360)), (600, cmd(420)),
+              (641, cmd(480))]
+    runs = []
+    for f in (_trace, _stepped):
+        p = Plant(RIG, 0.4, model=model, actuator=actuator, substeps=2)
+        if not jit:
+            p._kernel = None
+        runs.append(f(p, chunks))
+    (ya, fa), (yb, fb) = runs
+    assert ya.shape == (1500, 9)
+    assert np.array_equal(ya, yb)
+    assert fa == fb
+    assert fa[2] is not None and 0.259 < fa[2] < 0.859  # the impact fell inside a long chunk
+
+
+@pytest.mark.parametrize("jit", [pytest.param(True, marks=needs_jit), False])
+def test_advance_flags_endstop_bounce_and_held(jit):
+    """The soft rig from 0.76 m hits the end stop and bounces; a hanging rig only moves its spool:
+    advance agrees with step on both, flags included."""
+    on = ActuatorCommand(current_mA=0.5 * RIG.valve.i_sat_mA, enable=True)
+    runs = []
+    for f in (_trace, _stepped):
+        p = Plant(SOFT, 0.76, actuator="semi-active", substeps=2, held=True)
+        if not jit:
+            p._kernel = None
+        ya, _ = f(p, [(40, on)])
+        p.release()
+        yb, flags = f(p, [(1500, on)])
+        runs.append((ya, yb, flags))
+    assert np.array_equal(runs[0][0], runs[1][0]) and np.array_equal(runs[0][1], runs[1][1])
+    assert runs[0][2] == runs[1][2]
+    held = runs[0][0]
+    assert np.all(held[:, :6] == held[0, :6]) and held[-1, 6] > held[0, 6]  # only the spool
+    assert runs[0][2][4:] == (True, True)  # bounced, end stop hit
+
+
+def test_advance_zero_ticks_and_bad_count():
+    p = Plant(RIG, 0.4)
+    x0 = p.x
+    assert p.advance(0, 1e-3).shape == (0, 9) and p.x == x0 and p.t == 0.0
+    with pytest.raises(ValueError, match="n_ticks"):
+        p.advance(-1, 1e-3)
+
+
+@needs_jit
+def test_one_code_and_no_compile_inside_a_tick():
+    """The compiled loops are the module's own functions (one piece of code); building a Plant
+    compiled (or loaded) the per-tick loops for the very types a tick passes, so stepping in every
+    phase (held, free fall, contact, valve on) adds no signature, i.e. never compiles."""
+    k = _rk4jit.kernel()
+    for name in ("substeps", "ticks", "held"):
+        assert getattr(k, name).py_func.__code__ is getattr(_rk4jit, "_" + name).__code__
+    for model in ("linear", "nonlinear"):
+        p = Plant(RIG, 0.4, model=model, actuator="semi-active", held=True)
+        before = (len(k.substeps.signatures), len(k.held.signatures))
+        for i in range(400):
+            if i == 20:
+                p.release()
+            p.step(1e-3, ActuatorCommand(current_mA=float(i % 30), enable=i > 100))
+        assert p.impact_time is not None
+        assert (len(k.substeps.signatures), len(k.held.signatures)) == before == (1, 1)
+
+
+def test_processes_that_do_not_step_do_not_import_numba():
+    """Importing the physics, the offline tools and the CLIs' modules costs no numba import (it is
+    paid by the first Plant)."""
+    code = ("import sys, sim_plant.stepper, sim_plant.offline, sim_plant.node, bench.offline, "
+            "bench.cli_sim, bench.cli_run, bench.cli_perf; print('numba' in sys.modules)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         check=True).stdout
+    assert out.strip() == "False"
 
 
 # The physics invariants (tests/test_sim_physics.py, test_sim_nonlinear.py run them on the default

@@ -33,7 +33,7 @@ def _interp_time(ladder, e):
 
 
 def integrator_speed(drop: float = 0.4, model: str = "linear", duration: float = 1.5,
-                     substeps=(1, 2, 10), rtols=(1e-4, 1e-5, 1e-6, 1e-7, 1e-8),
+                     substeps=(1, 2, 10), rtols=(1e-4, 1e-5, 1e-6, 1e-7, 1e-8, 1e-9),
                      repeat: int = 2) -> dict:
     rig = load_rig()
     sysm = System(rig, model)
@@ -125,6 +125,6 @@ def batch(n_drops: int = 1000, workers: int | None = None, serial_drops: int = 3
 
 
 def run(n_drops: int = 1000, repeat: int = 2, substeps=(1, 2, 10),
-        rtols=(1e-4, 1e-5, 1e-6, 1e-7, 1e-8), sweep_substeps: int = 2) -> dict:
+        rtols=(1e-4, 1e-5, 1e-6, 1e-7, 1e-8, 1e-9), sweep_substeps: int = 2) -> dict:
     return {"integrators": integrator_speed(substeps=substeps, rtols=rtols, repeat=repeat),
             "batch": batch(n_drops, substeps=sweep_substeps)}
