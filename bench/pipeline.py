@@ -8,7 +8,6 @@ estimator integrates each); the last command is the one sent.
 """
 from __future__ import annotations
 
-import math
 from collections import deque
 from dataclasses import dataclass
 
@@ -65,8 +64,10 @@ class TapBus:
 
 
 def measurement(s, t: float) -> Measurement:
-    vals = (s.acc_mq, s.acc_ms, s.acc_mns, s.force, s.stroke)
-    return Measurement(t, *vals, valid=all(math.isfinite(v) for v in vals))
+    a, b, c, f, z = s.acc_mq, s.acc_ms, s.acc_mns, s.force, s.stroke
+    # valid iff every value is finite: x - x is 0.0 for a finite x, NaN for inf or NaN (and NaN
+    # spreads through the sum); no generator and no calls on the loop's hot path
+    return Measurement(t, a, b, c, f, z, (a - a) + (b - b) + (c - c) + (f - f) + (z - z) == 0.0)
 
 
 def released_in(frames) -> int | None:
@@ -85,7 +86,7 @@ def released_in(frames) -> int | None:
     return None
 
 
-@dataclass
+@dataclass(slots=True)
 class Step:
     m: Measurement
     cmd: Command

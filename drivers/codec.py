@@ -307,6 +307,48 @@ def _gen_decoder(fl: FrameLayout):
     return "\n".join(lines)
 
 
+def _gen_checked(fl: FrameLayout):
+    """Source of `chk(data) -> frame | None`: DLC, CRC and range checks and the decoding in one
+    function, the loop's hot path (a frame, data bytes -> one call). None: the frame fails a
+    check; `_decode_checked` then says which (the rare path, with the message)."""
+    lines = ["def chk(data):",
+             "    if len(data) != 8: return None",
+             "    b0, b1, b2, b3, b4, b5, b6, b7 = data",
+             "    if T[T[T[T[T[T[T[CRC0 ^ b1] ^ b2] ^ b3] ^ b4] ^ b5] ^ b6] ^ b7] ^ 0xFF != b0: "
+             "return None",
+             "    u = int.from_bytes(data, 'little')"]
+    vals = {"counter": "(u >> 8) & 15"}
+    bools = {f.name for f in dataclasses.fields(fl.cls) if f.type in ("bool", bool)}
+    for s in fl.signals[2:]:
+        r = f"r_{s.name}"
+        mask = (1 << s.length) - 1
+        lines.append(f"    {r} = (u >> {s.start}) & {mask}")
+        if s.signed:
+            lines.append(f"    if {r} & {1 << (s.length - 1)}: {r} -= {1 << s.length}")
+        full_lo = -(1 << (s.length - 1)) if s.signed else 0
+        full_hi = (1 << (s.length - 1)) - 1 if s.signed else mask
+        if s.raw_min > full_lo or s.raw_max < full_hi:
+            lines.append(f"    if {r} < {s.raw_min} or {r} > {s.raw_max}: return None")
+        if s.field in bools:
+            vals[s.field] = f"{r} == 1"
+        elif s.is_integer:
+            vals[s.field] = r
+        else:   # same operation order as cantools (and `dec`): raw * scale + offset
+            vals[s.field] = f"{r} * {s.scale!r} + {s.offset!r}"
+    # positional arguments in field order (cheaper than keywords); fields no signal sets (none
+    # today but `counter`'s neighbours could be) keep their defaults as keywords after the gap
+    args, gap = [], False
+    for f in dataclasses.fields(fl.cls):
+        if f.name not in vals:
+            gap = True
+        elif gap:
+            args.append(f"{f.name}={vals[f.name]}")
+        else:
+            args.append(vals[f.name])
+    lines.append(f"    return CLS({', '.join(args)})")
+    return "\n".join(lines)
+
+
 def _gen_encoder(fl: FrameLayout):
     """Source of `enc(o, counter) -> (bytes, clipmask)`; clipmask bit i = i-th payload signal
     clamped or NaN."""
@@ -327,10 +369,9 @@ def _gen_encoder(fl: FrameLayout):
             lines.append(f"    if r > {s.raw_max}: r = {s.raw_max}")
             lines.append(f"    elif r < {s.raw_min}: r = {s.raw_min}")
         lines.append(f"    u |= (r & {(1 << s.length) - 1}) << {s.start}")
-    lines.append("    p = (u >> 8).to_bytes(7, 'little')")
-    lines.append("    b1, b2, b3, b4, b5, b6, b7 = p")
+    lines.append("    b1, b2, b3, b4, b5, b6, b7 = (u >> 8).to_bytes(7, 'little')")
     lines.append("    c = T[T[T[T[T[T[T[CRC0 ^ b1] ^ b2] ^ b3] ^ b4] ^ b5] ^ b6] ^ b7]")
-    lines.append("    return bytes((c ^ 0xFF,)) + p, clip")
+    lines.append("    return (u | c ^ 0xFF).to_bytes(8, 'little'), clip")   # byte 0 is still 0
     return "\n".join(lines)
 
 
@@ -340,6 +381,7 @@ class _Spec:
     dec: Any
     enc: Any
     crc0: int
+    chk: Any = None
 
 
 def _compile(fl: FrameLayout) -> _Spec:
@@ -349,13 +391,16 @@ def _compile(fl: FrameLayout) -> _Spec:
     exec(compile(_gen_decoder(fl), f"<codec dec {fl.name}>", "exec"), ns)
     dec = ns.pop("dec")
     exec(compile(_gen_encoder(fl), f"<codec enc {fl.name}>", "exec"), ns)
-    return _Spec(fl, dec, ns["enc"], crc0)
+    enc = ns.pop("enc")
+    exec(compile(_gen_checked(fl), f"<codec chk {fl.name}>", "exec"), ns)
+    return _Spec(fl, dec, enc, crc0, ns["chk"])
 
 
 LAYOUT: dict[str, FrameLayout] = load_layout()
 _SPECS_BY_NAME: dict[str, _Spec] = {n: _compile(fl) for n, fl in LAYOUT.items()}
 _SPECS: dict[int, _Spec] = {s.layout.frame_id: s for s in _SPECS_BY_NAME.values()}
 _SPEC_BY_CLS: dict[type, _Spec] = {s.layout.cls: s for s in _SPECS_BY_NAME.values()}
+_CHECKED: dict[int, Any] = {fid: s.chk for fid, s in _SPECS.items()}
 
 ID = {n: fl.frame_id for n, fl in LAYOUT.items()}
 ID_SENSOR_ACC = ID["SENSOR_ACC"]
@@ -381,6 +426,11 @@ def encode(obj, counter: int | None = None) -> tuple[int, bytes]:
 
 def decode(frame_id: int, data: bytes):
     """Decode one frame without counter tracking -> typed frame or FrameError."""
+    chk = _CHECKED.get(frame_id)
+    if chk is not None:
+        res = chk(data)
+        if res is not None:
+            return res
     spec = _SPECS.get(frame_id)
     if spec is None:
         return FrameError("unknown_id", frame_id, f"id 0x{frame_id:X} is not in the DBC")
@@ -497,23 +547,26 @@ class Decoder:
         return e
 
     def decode(self, frame_id: int, data: bytes):
-        spec = _SPECS.get(frame_id)
-        if spec is None:
-            return self._err(FrameError("unknown_id", frame_id,
-                                        f"id 0x{frame_id:X} is not in the DBC"))
-        res = _decode_checked(spec, frame_id, data)
-        if type(res) is FrameError:
-            if res.kind == "range":   # intact frame: its counter still counts
-                self._last[frame_id] = data[1] & 15
-            return self._err(res)
+        chk = _CHECKED.get(frame_id)
+        res = chk(data) if chk is not None else None
+        if res is None:   # failed a check (or unknown id): find out which, with its message
+            spec = _SPECS.get(frame_id)
+            if spec is None:
+                return self._err(FrameError("unknown_id", frame_id,
+                                            f"id 0x{frame_id:X} is not in the DBC"))
+            res = _decode_checked(spec, frame_id, data)
+            if type(res) is FrameError:
+                if res.kind == "range":   # intact frame: its counter still counts
+                    self._last[frame_id] = data[1] & 15
+                return self._err(res)
         c = res.counter
         last = self._last.get(frame_id)
         self._last[frame_id] = c
         if last is not None and c != (last + 1) & 15:
+            name = _SPECS[frame_id].layout.name
             if c == last:     # stale / duplicated frame: not to be used
-                return self._err(FrameError("counter", frame_id,
-                                            f"{spec.layout.name}: counter {c} repeated"))
-            return self._err(FrameError("counter", frame_id, f"{spec.layout.name}: counter {c}, "
+                return self._err(FrameError("counter", frame_id, f"{name}: counter {c} repeated"))
+            return self._err(FrameError("counter", frame_id, f"{name}: counter {c}, "
                                         f"expected {(last + 1) & 15} (frames lost)", res))
         self.ok[frame_id] += 1
         return res

@@ -21,14 +21,14 @@ import can
 from drivers import codec
 from drivers.calibration import Calibration
 from drivers.canerr import CtrlState, state_from_error_frame
-from drivers.codec import (FrameError, RigCommand, RigStatus, SensorAcc, SensorForceStroke,
-                           SensorSample, ValveCommandFrame, ValveStatus)
+from drivers.codec import (SAMPLE_MODULO, FrameError, RigCommand, RigStatus, SensorAcc,
+                           SensorForceStroke, SensorSample, ValveCommandFrame, ValveStatus)
 
 _RIG_COMMANDS = {"none": codec.CMD_NONE, "arm": codec.CMD_ARM, "release": codec.CMD_RELEASE,
                  "reset": codec.CMD_RESET, "abort": codec.CMD_ABORT, "disarm": codec.CMD_DISARM}
 
 
-@dataclass
+@dataclass(slots=True)
 class PollResult:
     samples: list[SensorSample] = field(default_factory=list)
     valve_status: ValveStatus | None = None     # latest received during this poll
@@ -73,8 +73,11 @@ class RigIO:
         res = PollResult(bus_state=self.bus_state)
         recv = self.bus.recv
         dec = self.decoder.decode
+        last_seen = self.last_seen
+        acc_pending, fs_pending = self._acc, self._fs
         n = 0
-        while n < self.max_frames:
+        max_frames = self.max_frames
+        while n < max_frames:
             try:
                 msg = recv(0.0)
             except can.CanError as e:     # a read error is a bus problem, not a crash
@@ -83,33 +86,35 @@ class RigIO:
             if msg is None:
                 break
             n += 1
-            if msg.is_error_frame:
-                self.error_frames += 1
-                res.error_frames.append(msg)
-                st = state_from_error_frame(msg)
-                if st is not None:
-                    self.bus_state = st
+            if msg.is_error_frame or msg.is_extended_id or msg.is_remote_frame:
+                self._not_data(msg, res)
                 continue
-            if msg.is_extended_id:
-                res.errors.append(self.decoder.count(FrameError(
-                    "unknown_id", msg.arbitration_id, f"extended id 0x{msg.arbitration_id:X}")))
-                continue
-            if msg.is_remote_frame:
-                res.errors.append(self.decoder.count(FrameError(
-                    "dlc", msg.arbitration_id, "remote frame carries no data")))
-                continue
-            r = dec(msg.arbitration_id, msg.data)
-            if type(r) is FrameError:
+            fid = msg.arbitration_id
+            r = dec(fid, msg.data)
+            t = type(r)
+            if t is FrameError:
                 res.errors.append(r)
                 r = r.frame           # frames lost before it: the frame itself is good
                 if r is None:
                     continue
-            t = type(r)
-            self.last_seen[msg.arbitration_id] = msg.timestamp
+                t = type(r)
+            ts = msg.timestamp
+            last_seen[fid] = ts
+            # a sample is complete when both halves with its counter are in (either order)
             if t is SensorAcc:
-                self._pair(r.sample, r, None, msg.timestamp, res)
+                k = r.sample
+                other = fs_pending.pop(k, None)
+                if other is None:
+                    acc_pending[k] = (r, ts)
+                else:
+                    self._complete(k, r, other[0], ts, other[1], res)
             elif t is SensorForceStroke:
-                self._pair(r.sample, None, r, msg.timestamp, res)
+                k = r.sample
+                other = acc_pending.pop(k, None)
+                if other is None:
+                    fs_pending[k] = (r, ts)
+                else:
+                    self._complete(k, other[0], r, ts, other[1], res)
             elif t is ValveStatus:
                 res.valve_status = self.latest_valve_status = r
             elif t is RigStatus:
@@ -119,44 +124,45 @@ class RigIO:
         res.bus_state = self.bus_state
         return res
 
-    def _pair(self, k: int, acc, fs, ts: float, res: PollResult) -> None:
-        if acc is not None:
-            other = self._fs.pop(k, None)
-            if other is None:
-                self._store(self._acc, k, acc, ts)
-                return
-            fs, ts2 = other
+    def _not_data(self, msg: can.Message, res: PollResult) -> None:
+        """An error frame (bus state), an extended or a remote frame: none carries our data."""
+        if msg.is_error_frame:
+            self.error_frames += 1
+            res.error_frames.append(msg)
+            st = state_from_error_frame(msg)
+            if st is not None:
+                self.bus_state = st
+        elif msg.is_extended_id:
+            res.errors.append(self.decoder.count(FrameError(
+                "unknown_id", msg.arbitration_id, f"extended id 0x{msg.arbitration_id:X}")))
         else:
-            other = self._acc.pop(k, None)
-            if other is None:
-                self._store(self._fs, k, fs, ts)
-                return
-            acc, ts2 = other
+            res.errors.append(self.decoder.count(FrameError(
+                "dlc", msg.arbitration_id, "remote frame carries no data")))
+
+    def _complete(self, k: int, acc: SensorAcc, fs: SensorForceStroke, ts: float, ts2: float,
+                  res: PollResult) -> None:
         # both halves: unwrap the counter
         if self._last_sample is None:
             self._index = k
         else:
-            self._index += (k - self._last_sample) % codec.SAMPLE_MODULO
+            self._index += (k - self._last_sample) % SAMPLE_MODULO
         self._last_sample = k
         if self._acc or self._fs:
             self._evict_older(k)
         s = SensorSample(k, acc.acc_mq, acc.acc_ms, acc.acc_mns, fs.force, fs.stroke, fs.clipped,
-                         self._index, max(ts, ts2))
+                         self._index, ts2 if ts2 > ts else ts)  # = max(ts, ts2)
         if self.calibration is not None:
             s = self.calibration.apply(s)
         self.samples_received += 1
         self.latest_sample = s
         res.samples.append(s)
 
-    def _store(self, pending: dict, k: int, frame, ts: float) -> None:
-        pending[k] = (frame, ts)
-
     def _evict_older(self, k: int) -> None:
         # One sender sends both halves of sample k before any of k+1: once k is complete, an
         # older half still waiting has lost its partner.
-        half = codec.SAMPLE_MODULO // 2
+        half = SAMPLE_MODULO // 2
         for pending in (self._acc, self._fs):
-            for j in [j for j in pending if 0 < (k - j) % codec.SAMPLE_MODULO < half]:
+            for j in [j for j in pending if 0 < (k - j) % SAMPLE_MODULO < half]:
                 del pending[j]
                 self.incomplete += 1
 

@@ -293,3 +293,27 @@ def test_smc_hands_over_once_the_desired_trajectory_is_at_rest(end_at_rest):
         assert all(f == 0.0 for f in between)
     else:
         assert any(f != 0.0 for f in between)
+
+
+def test_measurement_and_command_stay_frozen_value_objects():
+    # their __init__ is replaced by a faster one (controller.types._fast_init): the dataclass
+    # behaviour replay and the logs rely on must not change with it
+    import dataclasses
+    import pickle
+
+    from controller.types import Command
+    m = Measurement(0.1, 1.0, 2.0, 3.0, 4.0, 5.0)
+    assert m.valid is True and Measurement(0.1, 1.0, 2.0, 3.0, 4.0, 5.0, valid=False).valid is False
+    c = Command(12.5, force_N=-3.0, mode=MODE_SEMI)
+    assert (c.current_mA, c.force_N, c.enable, c.mode, c.target_force_N, c.reachable) == \
+        (12.5, -3.0, False, MODE_SEMI, 0.0, True)
+    assert Command() == FAILSAFE and hash(Command()) == hash(FAILSAFE)
+    assert c != Command(12.5, -3.0, False, MODE_SEMI, 0.0, False)
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        c.current_mA = 0.0
+    with pytest.raises(TypeError):
+        Command(1.0, bogus=2.0)
+    with pytest.raises(TypeError):
+        Measurement(0.1, 1.0)
+    assert dataclasses.replace(c, enable=True) == Command(12.5, -3.0, True, MODE_SEMI)
+    assert pickle.loads(pickle.dumps(m)) == m and pickle.loads(pickle.dumps(c)) == c

@@ -230,3 +230,32 @@ def test_candump_lines_decode_with_the_cantools_cli():
     assert val(lines[1], "Force") == pytest.approx(1500.0, abs=0.32)
     assert "VALVE_CMD(" in lines[2] and val(lines[2], "Current") == pytest.approx(22.5)
     assert "SEMI_ACTIVE" in lines[2]
+
+
+def test_fused_hot_path_decoder_agrees_with_the_checked_path():
+    # Decoder.decode first tries the generated one-call `chk` (DLC, CRC, range, decoding);
+    # only when it refuses a frame does `_decode_checked` say why. On random resealed payloads
+    # (valid CRC, raws often out of range), flipped bits and short frames the two must agree:
+    # the same frame where the checked path decodes, a refusal exactly where it errs.
+    rng = random.Random(8)
+    for name, fl in sorted(LAYOUT.items()):
+        spec = codec._SPECS[fl.frame_id]
+        seen = {"ok": 0, "range": 0, "crc": 0, "dlc": 0}
+        for _ in range(2000):
+            data = codec.reseal(fl.frame_id, bytes(rng.randrange(256) for _ in range(8)))
+            pick = rng.random()
+            if pick < 0.1:
+                data = data[:rng.choice((0, 7))] + (b"\0" * 2 if rng.random() < 0.5 else b"")
+            elif pick < 0.2:
+                b = bytearray(data)
+                b[rng.randrange(8)] ^= 1 << rng.randrange(8)
+                data = bytes(b)
+            ref = codec._decode_checked(spec, fl.frame_id, data)
+            got = spec.chk(data)
+            if isinstance(ref, FrameError):
+                assert got is None, (name, data.hex(), ref)
+                seen[ref.kind] += 1
+            else:
+                assert got == ref and type(got) is type(ref), (name, data.hex())
+                seen["ok"] += 1
+        assert seen["ok"] and seen["crc"] and seen["dlc"], (name, seen)
