@@ -30,6 +30,10 @@ from .rig import Rig, RigError
 MODELS = ("linear", "nonlinear")
 ACTUATORS = ("passive", "semi-active", "active")
 N_STATE = 9
+# The entries of `System.observe`'s tuple, in order.
+OBSERVED = ("acc_mq", "acc_ms", "acc_mns", "stroke", "v_rel", "damper_force", "valve_force",
+            "active_force", "endstop_force", "endstop", "suspension_force", "tyre_force", "contact",
+            "kinetic", "gravity", "spring", "total")
 
 
 class LinearDamperTyre:
@@ -236,13 +240,15 @@ class System:
 
     `deriv(x, i_eff, u)`: i_eff = valve current after dead band/hysteresis handling (mA, used only
     with the semi-active actuator), u = active force (N, only with the active actuator). Returns the
-    9 derivatives as a tuple.
+    9 derivatives as a tuple. `observe(x, i_eff, u)`: the outputs and energy terms at x as one
+    tuple, indexed as `OBSERVED`.
     """
 
     def __init__(self, rig: Rig, model: str = "linear", actuator: str = "passive"):
         self.rig, self.model, self.actuator = rig, model, actuator
         self.el = make_elements(rig, model, actuator)
         self.deriv = self._build()
+        self.observe = self._build_observe()
 
     def _build(self):
         # The one right-hand side (`_rk4jit._deriv`, which the compiled RK4 loop also runs), here
@@ -255,39 +261,73 @@ class System:
 
         return deriv
 
+    def _build_observe(self):
+        """observe(x, i_eff, u) -> OBSERVED tuple: the forces, accelerations and energy terms at x
+        in one pass on plain floats (the plant's truth every tick)."""
+        r, el = self.rig, self.el
+        deriv = self.deriv
+        semi = self.actuator == "semi-active"
+        active = self.actuator == "active"
+        ks, smax, kes, ces = r.ks, r.stroke_max, r.endstop_k, r.endstop_c
+        mq, ms, mns, g = r.mq, r.ms, r.mns, r.g
+        hkq, hks, hkes = 0.5 * r.kq, 0.5 * r.ks, 0.5 * r.endstop_k
+        vp = r.valve
+        lin = isinstance(el, LinearDamperTyre)
+        damper, tire, tire_energy = el.damper, el.tire, el.tire_energy
+        cc, ce, kp = (el.c_comp, el.c_ext, el.kp) if lin else (0.0, 0.0, 0.0)
+        hkp = 0.5 * kp
+        copysign = math.copysign
+        K, ao = vp.K, vp.area_open_m2
+        span, inv_ao2 = ao - vp.area_min_m2, 1.0 / ao ** 2
+
+        def observe(x, i_eff=0.0, u=0.0):
+            zq, zs, zn, vq, vs, vn, y, dy, ediss = x
+            d = deriv(x, i_eff, u)
+            s, vr = zn - zs, vn - vs
+            # The same expressions as the element laws and `valve_force`, inlined.
+            fd = (cc * vr if vr > 0.0 else ce * vr) if lin else damper(s, vr)
+            fv = 0.0
+            if semi and vr != 0.0:
+                yc = y if y > 0.0 else 0.0
+                yc = yc if yc < 1.0 else 1.0
+                a = ao - yc * span
+                fv = copysign(K * vr * vr * (1.0 / (a * a) - inv_ao2), vr)
+            fa = u if active else 0.0
+            pen = s - smax
+            if pen > 0.0:
+                fes = kes * pen + ces * vr
+                fes = fes if fes > 0.0 else 0.0
+                pos = pen
+            else:
+                fes = pos = 0.0
+            dt = -zn
+            if lin:
+                ft = kp * dt if dt > 0.0 else 0.0
+                et = hkp * dt * dt if dt > 0.0 else 0.0
+            else:
+                ft, et = tire(dt), tire_energy(dt)
+            kin = 0.5 * (mq * vq * vq + ms * vs * vs + mns * vn * vn)
+            grav = g * (mq * zq + ms * zs + mns * zn)
+            spring = hkq * (zs - zq) ** 2 + hks * s * s + et + hkes * pos * pos
+            return (d[3], d[4], d[5], s, vr, fd + fv + fa, fv, fa, fes, pen > 0.0,
+                    ks * s + fd + fv + fa + fes, ft, zn < 0.0,
+                    kin, grav, spring, kin + grav + spring + ediss)
+
+        return observe
+
     def outputs(self, x, i_eff: float = 0.0, u: float = 0.0) -> dict:
         """Forces and accelerations at state x (for truth, traces and energy)."""
-        r, el = self.rig, self.el
-        zq, zs, zn, vq, vs, vn, y, dy, ediss = x
-        d = self.deriv(x, i_eff, u)
-        s, vr = zn - zs, vn - vs
-        fd = el.damper(s, vr)
-        fv = 0.0
-        if self.actuator == "semi-active":
-            yc = min(1.0, max(0.0, y))
-            fv = valve_force(r.valve, yc, vr)
-        fa = u if self.actuator == "active" else 0.0
-        pen = s - r.stroke_max
-        fes = max(0.0, r.endstop_k * pen + r.endstop_c * vr) if pen > 0.0 else 0.0
-        ft = el.tire(-zn)
-        return {"acc": (d[3], d[4], d[5]), "stroke": s, "v_rel": vr,
-                "damper_force": fd + fv + fa, "valve_force": fv, "active_force": fa,
-                "endstop_force": fes, "endstop": pen > 0.0,
-                "suspension_force": r.ks * s + fd + fv + fa + fes,
-                "tyre_force": ft, "contact": zn < 0.0}
+        o = self.observe(x, i_eff, u)
+        return {"acc": o[0:3], "stroke": o[3], "v_rel": o[4], "damper_force": o[5],
+                "valve_force": o[6], "active_force": o[7], "endstop_force": o[8],
+                "endstop": o[9], "suspension_force": o[10], "tyre_force": o[11],
+                "contact": o[12]}
 
     def energy(self, x) -> dict:
         """Energy terms (J); potential reference Z = 0. total = kinetic + potential + dissipated."""
-        r, el = self.rig, self.el
-        zq, zs, zn, vq, vs, vn, y, dy, ediss = x
-        kin = 0.5 * (r.mq * vq * vq + r.ms * vs * vs + r.mns * vn * vn)
-        grav = r.g * (r.mq * zq + r.ms * zs + r.mns * zn)
-        s = zn - zs
-        pen = max(0.0, s - r.stroke_max)
-        spring = (0.5 * r.kq * (zs - zq) ** 2 + 0.5 * r.ks * s * s + el.tire_energy(-zn)
-                  + 0.5 * r.endstop_k * pen * pen)
-        return {"kinetic": kin, "gravity": grav, "spring": spring, "dissipated": ediss,
-                "total": kin + grav + spring + ediss}
+        o = self.observe(x)
+        return {"kinetic": o[13], "gravity": o[14], "spring": o[15], "dissipated": x[8],
+                "total": o[16]}
 
 
 def valve_force(vp, y: float, v: float) -> float:

@@ -15,7 +15,7 @@ from .metrics import drop_metrics
 from .models import System, initial_state
 from .rig import Rig
 from .sensors import SensorReading, SensorSuite
-from .stepper import Plant, Truth, _Actuated
+from .stepper import Plant, Truth, _Actuated, make_truth
 from .valve import FAILSAFE, ActiveActuator, ActuatorCommand, ServoValve
 
 INTEGRATORS = ("rk4", "rk23")
@@ -126,19 +126,15 @@ class AdaptivePlant(_Actuated):
 
     @property
     def truth(self) -> Truth:
-        return truth_at(self.system, self.x, self.t, self.i_eff, self.u, self)
+        return self.truth_at(self.t)
+
+    def truth_at(self, t: float) -> Truth:
+        return truth_at(self.system, self.x, t, self.i_eff, self.u, self)
 
 
 def truth_at(system: System, x, t: float, i_eff: float, u: float, src) -> Truth:
-    o = system.outputs(x, i_eff, u)
-    en = system.energy(x)
-    return Truth(t=t, x=tuple(x[:6]), acc=o["acc"], stroke=o["stroke"], v_rel=o["v_rel"],
-                 damper_force=o["damper_force"], suspension_force=o["suspension_force"],
-                 tyre_force=o["tyre_force"], contact=o["contact"], endstop=o["endstop"],
-                 endstop_hit=src.endstop_hit, spool=min(1.0, max(0.0, x[6])), i_eff_mA=i_eff,
-                 active_force=o["active_force"], held=False, impact_time=src.impact_time,
-                 impact_speed=src.impact_speed, bounced=src.bounced, dissipated_J=x[8],
-                 energy_residual_J=en["total"] - src.e0)
+    """The truth of a released rig at state x, time t; event flags and e0 from src."""
+    return make_truth(system.observe, tuple(x), t, i_eff, u, False, src, src.e0)
 
 
 @dataclass
@@ -177,12 +173,16 @@ def run_drop(rig: Rig, drop_height: float, model: str = "linear", integrator: st
         plant = AdaptivePlant(rig, drop_height, model=model, actuator=actuator,
                               rtol=rtol, atol=atol)
 
+    tl = tgrid.tolist()  # the tick times as floats (the callback and the truths get these)
+    sample = sensors.sample
+
     def record(k, tr: Truth, rd: SensorReading, cmd: ActuatorCommand):
-        x = tr.x
-        rows[k] = (tgrid[k], x[0], x[1], x[2], x[3], x[4], x[5], tr.acc[0], tr.acc[1], tr.acc[2],
+        x, a = tr.x, tr.acc
+        on = cmd.enable
+        rows[k] = (tl[k], x[0], x[1], x[2], x[3], x[4], x[5], a[0], a[1], a[2],
                    tr.stroke, tr.v_rel, tr.damper_force, tr.suspension_force, tr.tyre_force,
-                   tr.contact, tr.spool, cmd.current_mA if cmd.enable else 0.0,
-                   cmd.force_N if cmd.enable else 0.0, tr.energy_residual_J,
+                   tr.contact, tr.spool, cmd.current_mA if on else 0.0,
+                   cmd.force_N if on else 0.0, tr.energy_residual_J,
                    rd.acc_mq, rd.acc_ms, rd.acc_mns, rd.force, rd.stroke)
 
     if control is None and integrator == "rk23":
@@ -192,17 +192,18 @@ def run_drop(rig: Rig, drop_height: float, model: str = "linear", integrator: st
         src = _Flags(plant)
         for k in range(n):
             x = initial_state(drop_height) if k == 0 else tuple(states[k - 1].tolist())
-            tr = truth_at(sysm, x, float(tgrid[k]), 0.0, 0.0, src)
-            record(k, tr, sensors.sample(tr), FAILSAFE)
+            tr = truth_at(sysm, x, tl[k], 0.0, 0.0, src)
+            record(k, tr, sample(tr), FAILSAFE)
     else:
-        for k in range(n):
-            tr = plant.truth
-            tr = _at(tr, float(tgrid[k]))
-            rd = sensors.sample(tr)
-            cmd = control(tgrid[k], rd, tr) if control is not None else FAILSAFE
+        truth, step = plant.truth_at, plant.step
+        last = n - 1
+        for k, tk in enumerate(tl):
+            tr = truth(tk)  # pinned to the tick: summed substeps drift from k / rate
+            rd = sample(tr)
+            cmd = control(tk, rd, tr) if control is not None else FAILSAFE
             record(k, tr, rd, cmd)
-            if k + 1 < n:
-                plant.step(dt, cmd)
+            if k < last:
+                step(dt, cmd)
     traces = {key: rows[:, j] for j, key in enumerate(TRACE_KEYS)}
     traces["contact"] = traces["contact"].astype(bool)
     final = plant.truth
@@ -223,16 +224,3 @@ class _Flags:
     def __init__(self, p: AdaptivePlant):
         self.endstop_hit, self.impact_time = p.endstop_hit, p.impact_time
         self.impact_speed, self.bounced, self.e0 = p.impact_speed, p.bounced, p.e0
-
-
-def _at(tr: Truth, t: float) -> Truth:
-    """Pin the truth's time to the tick (avoids float drift of summed substeps in the traces)."""
-    if tr.t == t:
-        return tr
-    # A field-for-field copy with t replaced: what dataclasses.replace builds, without its
-    # per-call field introspection (it was ~9 % of a closed-loop drop).
-    new = object.__new__(Truth)
-    d = new.__dict__
-    d.update(tr.__dict__)
-    d["t"] = t
-    return new

@@ -40,6 +40,15 @@ class _Channel:
         return v
 
 
+# Noise is drawn this many samples at a time: numpy's Generator fills an array sequentially, so a
+# block holds the same numbers, in the same order, as one draw of 5 per sample (tested), without a
+# Generator call per sample.
+NOISE_BLOCK = 256
+
+_new = object.__new__
+_set = object.__setattr__
+
+
 class SensorSuite:
     def __init__(self, rig: Rig, seed: int = 0, perfect: bool = False):
         sp = rig.sensors
@@ -51,6 +60,8 @@ class SensorSuite:
         self.acc = _Channel(sp.accelerometer, fs)
         self.force = _Channel(sp.force, fs)
         self.stroke = _Channel(sp.stroke, fs)
+        self._noise: list = []  # the current block, consumed 5 at a time from _next
+        self._next = 0
 
     def sample(self, truth) -> SensorReading:
         a = truth.acc
@@ -58,8 +69,16 @@ class SensorSuite:
         if self.perfect:
             return SensorReading(truth.t, a[0] + g, a[1] + g, a[2] + g, truth.damper_force,
                                  truth.stroke)
-        n = self.rng.standard_normal(5).tolist()
-        ac = self.acc
-        return SensorReading(truth.t, ac.read(a[0] + g, n[0]), ac.read(a[1] + g, n[1]),
-                             ac.read(a[2] + g, n[2]), self.force.read(truth.damper_force, n[3]),
-                             self.stroke.read(truth.stroke, n[4]))
+        i = self._next
+        n = self._noise
+        if i >= len(n):
+            n = self._noise = self.rng.standard_normal(5 * NOISE_BLOCK).tolist()
+            i = 0
+        self._next = i + 5
+        ac = self.acc.read
+        r = _new(SensorReading)  # the frozen __init__'s per-field object.__setattr__ is the cost
+        _set(r, "__dict__", {
+            "t": truth.t, "acc_mq": ac(a[0] + g, n[i]), "acc_ms": ac(a[1] + g, n[i + 1]),
+            "acc_mns": ac(a[2] + g, n[i + 2]), "force": self.force.read(truth.damper_force, n[i + 3]),
+            "stroke": self.stroke.read(truth.stroke, n[i + 4])})
+        return r

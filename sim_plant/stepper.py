@@ -170,16 +170,33 @@ class Plant(_Actuated):
     @property
     def truth(self) -> Truth:
         if self._truth is None:
-            o = self.system.outputs(self.x, self.i_eff, self.u)
-            en = self.system.energy(self.x)
-            x = self.x
-            self._truth = Truth(
-                t=self.t, x=x[:6], acc=(0.0, 0.0, 0.0) if self.held else o["acc"],
-                stroke=o["stroke"], v_rel=o["v_rel"], damper_force=o["damper_force"],
-                suspension_force=o["suspension_force"], tyre_force=o["tyre_force"],
-                contact=o["contact"], endstop=o["endstop"], endstop_hit=self.endstop_hit,
-                spool=min(1.0, max(0.0, x[6])), i_eff_mA=self.i_eff,
-                active_force=o["active_force"], held=self.held, impact_time=self.impact_time,
-                impact_speed=self.impact_speed, bounced=self.bounced, dissipated_J=x[8],
-                energy_residual_J=en["total"] - self.e0)
+            self._truth = self.truth_at(self.t)
         return self._truth
+
+    def truth_at(self, t: float) -> Truth:
+        """The truth now, stamped t (the offline loop pins it to the tick: summed substeps drift)."""
+        return make_truth(self.system.observe, self.x, t, self.i_eff, self.u, self.held, self,
+                          self.e0)
+
+
+_new = object.__new__
+_set = object.__setattr__
+
+
+def make_truth(observe, x, t, i_eff, u, held, flags, e0) -> Truth:
+    """Truth at state x from `System.observe`; flags: an object with the event attributes
+    (impact_time, impact_speed, bounced, endstop_hit). Fills the frozen dataclass's __dict__ in
+    one go: its generated __init__ pays an object.__setattr__ per field, 20 per tick."""
+    (a0, a1, a2, stroke, v_rel, fdamp, _fv, fact, _fes, endstop, fsus, ftyre, contact,
+     _kin, _grav, _spring, total) = observe(x, i_eff, u)
+    y = x[6]
+    y = y if y > 0.0 else 0.0
+    tr = _new(Truth)
+    _set(tr, "__dict__", {
+        "t": t, "x": x[:6], "acc": (0.0, 0.0, 0.0) if held else (a0, a1, a2), "stroke": stroke,
+        "v_rel": v_rel, "damper_force": fdamp, "suspension_force": fsus, "tyre_force": ftyre,
+        "contact": contact, "endstop": endstop, "endstop_hit": flags.endstop_hit,
+        "spool": y if y < 1.0 else 1.0, "i_eff_mA": i_eff, "active_force": fact, "held": held,
+        "impact_time": flags.impact_time, "impact_speed": flags.impact_speed,
+        "bounced": flags.bounced, "dissipated_J": x[8], "energy_residual_J": total - e0})
+    return tr

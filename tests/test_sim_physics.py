@@ -57,6 +57,44 @@ def test_static_deflections_are_mg_over_k():
     assert out["tyre_force"] == pytest.approx(RIG.m_total * RIG.g)
 
 
+def test_truth_fields_from_first_principles():
+    """A semi-active plant deep in the end stop, valve partly closed, tyre compressed: every truth
+    field against the force laws written out here; the truth is a real frozen Truth."""
+    from sim_plant.models import valve_force
+    from sim_plant.stepper import Truth
+    p = Plant(RIG, 0.4, actuator="semi-active")
+    x = (-0.02 - RIG.stroke_max - 0.31, -0.02 - RIG.stroke_max - 0.01, -0.02, 0.3, -1.1, 0.4,
+         0.6, 0.0, 12.5)
+    p.set_state(x, t=0.7)
+    p.step(0.0, ActuatorCommand(current_mA=20.0, enable=True))  # sets the valve current only
+    tr = p.truth
+    s, v = x[2] - x[1], x[5] - x[4]
+    cs = RIG.cs(RIG.valve.base_xi_compression)  # v > 0: compression, the valve's base setting
+    fd = cs * v + valve_force(RIG.valve, 0.6, v)
+    pen = s - RIG.stroke_max
+    fes = max(0.0, RIG.endstop_k * pen + RIG.endstop_c * v)
+    fq = RIG.kq * (x[1] - x[0]) + RIG.cq * (x[4] - x[3])
+    assert (tr.t, tr.x, tr.stroke, tr.v_rel, tr.spool) == (0.7, x[:6], s, v, 0.6)
+    assert tr.damper_force == pytest.approx(fd, rel=1e-12)
+    assert tr.suspension_force == pytest.approx(RIG.ks * s + fd + fes, rel=1e-12)
+    assert tr.tyre_force == pytest.approx(RIG.kp * 0.02, rel=1e-12)
+    assert (tr.contact, tr.endstop, tr.held) == (True, True, False)
+    assert tr.acc[0] == pytest.approx(fq / RIG.mq - RIG.g, rel=1e-12)
+    assert tr.acc[1] == pytest.approx((RIG.ks * s + fd + fes - fq) / RIG.ms - RIG.g, rel=1e-12)
+    assert tr.acc[2] == pytest.approx((RIG.kp * 0.02 - RIG.ks * s - fd - fes) / RIG.mns - RIG.g,
+                                      rel=1e-12)
+    e = (0.5 * (RIG.mq * x[3] ** 2 + RIG.ms * x[4] ** 2 + RIG.mns * x[5] ** 2)
+         + RIG.g * (RIG.mq * x[0] + RIG.ms * x[1] + RIG.mns * x[2])
+         + 0.5 * (RIG.kq * (x[1] - x[0]) ** 2 + RIG.ks * s * s + RIG.kp * 0.02 ** 2
+                  + RIG.endstop_k * pen * pen) + 12.5)
+    assert tr.energy_residual_J == pytest.approx(e - RIG.m_total * RIG.g * 0.4, rel=1e-12)
+    assert tr.i_eff_mA == p.valve.i_eff > 0.0 and tr.dissipated_J == 12.5
+    # A dataclass like any other: comparable, replaceable, frozen.
+    assert tr == Truth(**dataclasses.asdict(tr)) and dataclasses.replace(tr, t=1.0).t == 1.0
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        tr.t = 0.0
+
+
 @pytest.mark.parametrize("actuator", ["passive", "semi-active", "active"])
 def test_rig_at_rest_stays_at_rest(actuator):
     p = Plant(RIG, 0.4, actuator=actuator)

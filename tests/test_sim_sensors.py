@@ -62,3 +62,24 @@ def test_seeded():
     assert a[0] == a[1]
     b = SensorSuite(RIG, seed=8).sample(tr)
     assert b != a[0]
+
+
+def test_block_noise_is_the_per_sample_sequence():
+    """Noise drawn a block at a time gives, sample for sample, the readings of one draw of 5 per
+    sample from the same seed (the sequence seeded results and replays were recorded with), across
+    block boundaries, with the truth changing every sample."""
+    from sim_plant import sensors
+    s = SensorSuite(RIG, seed=42)
+    rng = np.random.default_rng(42)
+    g = RIG.g
+    for k in range(2 * sensors.NOISE_BLOCK + 7):
+        tr = _truth(acc=(0.01 * k - g, 0.5, -3.0), force=10.0 * k, stroke=1e-4 * k)
+        n = rng.standard_normal(5).tolist()
+        want = (tr.t, s.acc.read(tr.acc[0] + g, n[0]), s.acc.read(tr.acc[1] + g, n[1]),
+                s.acc.read(tr.acc[2] + g, n[2]), s.force.read(tr.damper_force, n[3]),
+                s.stroke.read(tr.stroke, n[4]))
+        got = s.sample(tr)
+        assert dataclasses.astuple(got) == want, k
+        assert type(got) is sensors.SensorReading and got == sensors.SensorReading(*want)
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        got.force = 0.0
