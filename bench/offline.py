@@ -43,6 +43,21 @@ def valve_params_from_rig(rig: Rig) -> ValveParams:
 def tare_samples(rig: Rig, drop_height: float, n: int = 200, seed: int = 12345,
                  perfect: bool = False) -> list[Measurement]:
     """Samples of the rig hanging at rest (what the bench records before release)."""
+    key = (rig, float(drop_height), n, seed, perfect)
+    hit = _TARES.get(key)
+    if hit is None:
+        hit = _TARES[key] = tuple(_tare_samples(rig, drop_height, n, seed, perfect))
+        if len(_TARES) > 64:
+            del _TARES[next(iter(_TARES))]
+    return list(hit)
+
+
+# Seeded, so the same for every drop of a sweep: built once per process (Measurements are frozen;
+# ~1.5 ms of a ~20 ms offline drop).
+_TARES: dict = {}
+
+
+def _tare_samples(rig, drop_height, n, seed, perfect):
     plant = Plant(rig, drop_height, held=True)
     sens = SensorSuite(rig, seed=seed, perfect=perfect)
     tr = plant.truth
@@ -72,21 +87,22 @@ def make_control(name: str, actuator: str, rig: Rig, config: Mapping[str, Any] |
         stack.tare(tare_samples(rig, drop_height, perfect=perfect_tare))
     if stack_out is not None:
         stack_out.append(stack)
-    period = 1.0 / rate_hz
+    dt = 1.0 / rate_hz  # run_drop ticks at exactly k / rate_hz: the nominal period, bit for bit
     z0 = (drop_height, drop_height, drop_height)
-    last_t = [None]
+    released = False
+    step = stack.step
 
     def control(t, reading, truth):
-        if last_t[0] is None:
+        nonlocal released
+        if not released:
             stack.release(t, z0)
-        last_t[0] = t
-        dt = period  # run_drop ticks at exactly k / rate_hz: the nominal period, bit for bit
+            released = True
         m = Measurement(t, reading.acc_mq, reading.acc_ms, reading.acc_mns, reading.force,
                         reading.stroke)
         state = (tuple(truth.x), truth.stroke, truth.v_rel) if ideal_state else None
-        cmd = stack.step(m, dt, state)
+        cmd = step(m, dt, state)
         if log is not None:
             log.append(dict(stack.internals))
-        return ActuatorCommand(current_mA=cmd.current_mA, force_N=cmd.force_N, enable=cmd.enable)
+        return ActuatorCommand(cmd.current_mA, cmd.force_N, cmd.enable)
 
     return control

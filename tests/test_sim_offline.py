@@ -59,7 +59,8 @@ def test_control_called_at_rate_with_zoh():
     r = run_drop(RIG, 0.4, actuator="semi-active", control=ctl, rate_hz=500, duration=0.1)
     t = np.array([c[0] for c in calls])
     assert len(calls) == 51 and np.allclose(np.diff(t), 1 / 500)
-    assert np.allclose(t, [c[1] for c in calls], atol=1e-12)
+    assert [c[0] for c in calls] == [c[1] for c in calls]  # the truth is stamped with the tick
+    assert np.allclose(t, np.arange(51) / 500, rtol=0, atol=1e-15)
     # The command of tick k is what the valve acts on during tick k (seen at tick k+1).
     half = RIG.valve.hysteresis_mA / 2
     assert calls[1][2] == pytest.approx(30.0 - half) and calls[2][2] == pytest.approx(10.0 + half)
@@ -80,6 +81,18 @@ def test_sensor_readings_in_free_fall_and_reproducible():
     ctl2 = lambda t, rd, tr: (again.append(rd), ActuatorCommand())[1]  # noqa: E731
     run_drop(RIG, 0.4, control=ctl2, duration=0.2, sensors=SensorSuite(RIG, seed=3))
     assert again == seen
+
+
+def test_tare_samples_built_once_per_process_are_a_fresh_build():
+    """The seeded tare of bench.offline is cached: equal to building it again, a new list each
+    call (a caller may mutate it), and keyed on everything it depends on."""
+    from bench import offline as bo
+    a = bo.tare_samples(RIG, 0.4)
+    b = bo.tare_samples(RIG, 0.4)
+    assert a == b == bo._tare_samples(RIG, 0.4, 200, 12345, False) and a is not b
+    b.clear()
+    assert bo.tare_samples(RIG, 0.4) == a and len(a) == 200
+    assert bo.tare_samples(RIG, 0.4, seed=1) != a and bo.tare_samples(RIG, 0.4, perfect=True) != a
 
 
 def test_traces_and_metrics_shape():
