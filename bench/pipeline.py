@@ -146,15 +146,21 @@ class Pipeline:
                 return []
             self.idx_rel = post[0].index - 1
         st = self.stack
+        step = st.step
+        internals = st.internals
+        idx_rel, fs = self.idx_rel, self.fs
         for s in post:
-            t = (s.index - self.idx_rel) / self.fs
+            t = (s.index - idx_rel) / fs
             dt = t - self.t_last
             if not dt > 0:
                 continue  # repeated sample index: nothing new
-            m = measurement(s, t)
-            cmd = st.step(m, dt)
+            a, b, c, f, z = s.acc_mq, s.acc_ms, s.acc_mns, s.force, s.stroke
+            # = measurement(s, t), inline (every sample)
+            ok = (a - a) + (b - b) + (c - c) + (f - f) + (z - z) == 0.0
+            m = Measurement(t, a, b, c, f, z, ok)
+            cmd = step(m, dt)
             self.t_last = t
             self.last_cmd = cmd
-            steps.append(Step(m, cmd, dict(st.internals), s.index))
+            steps.append(Step(m, cmd, dict(internals), s.index))
         self.latest = post[-1]
         return steps

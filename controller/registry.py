@@ -29,7 +29,7 @@ from .estimator import StateEstimator
 from .impact import ImpactDetector
 from .model import PlantModel
 from .pid import PID
-from .semi_active import clip_active, clip_semi, semi_bounds
+from .semi_active import clip_active, clip_semi
 from .smc import SlidingMode
 from .types import FAILSAFE, MODE_ACTIVE, MODE_PASSIVE, MODE_SEMI, Command, Measurement
 from .valve_inverse import CurrentShaper, OrificeValve, TableValve, ValveParams
@@ -285,15 +285,16 @@ class ControlStack:
             # physically impossible (or NaN): a sensor fault, handled like an invalid sample
             it["implausible"] += 1.0
             m = Measurement(m.t, m.acc_mq, m.acc_ms, m.acc_mns, m.force, m.stroke, False)
-        self.est.step(m, dt)
+        est = self.est
+        est.step(m, dt)
         if state is None:
-            self.x = self.est.x
-            self.stroke, self.v_rel = self.est.r, self.est.w
+            self.x = est.x
+            self.stroke, self.v_rel = est.r, est.w
         else:
             self.x, self.stroke, self.v_rel = state
         det = self.det
         if not det.detected:
-            if det.step(m.t, m.stroke - self.est.stroke0, m.acc_mns - self.est.bias_n, m.valid):
+            if det.step(m.t, m.stroke - est.stroke0, m.acc_mns - est.bias_n, m.valid):
                 v_imp = -self.x[4] if self.x[4] < 0.0 else 0.0
                 self.relief_max = self.relief_fraction * self.model.cs_compression * v_imp
                 self.law.start(self)
@@ -307,11 +308,17 @@ class ControlStack:
             it["window"] = False
             return self._failsafe()  # no trustworthy sample this tick: the passive damper alone
         v = self.v_rel
-        if self.semi:
+        semi = self.semi
+        if semi:
             d_nom = (self._dc if v > 0.0 else self._de) * v
             fcl = self.valve.f_closed(v)
-            vlo, vhi = semi_bounds(v, fcl)
-            lo, hi = vlo - d_nom, vhi - d_nom
+            # semi_bounds(v, fcl) inline (every tick): the valve force range at v, less d_nom
+            if v > 0.0:
+                lo, hi = 0.0 - d_nom, fcl - d_nom
+            elif v < 0.0:
+                lo, hi = -fcl - d_nom, 0.0 - d_nom
+            else:
+                lo = hi = 0.0 - d_nom
         else:
             d_nom = 0.0
             lo, hi = -self.fmax, self.fmax
@@ -338,17 +345,18 @@ class ControlStack:
         active = False
         if det.detected:
             tau = m.t - det.t_impact
-            win = self.law.window
+            law = self.law
+            win = law.window
             if tau <= win:
                 active = True
-                u = self.law.force(self, m, tau, dt, lo, hi)
-            elif tau < win + self.law.fade:
+                u = law.force(self, m, tau, dt, lo, hi)
+            elif tau < win + law.fade:
                 # hand over to passive gradually: a force step would kick mq and the rebound
                 active = True
-                u = self.law.force(self, m, tau, dt, lo, hi) * (1.0 - (tau - win) / self.law.fade)
+                u = law.force(self, m, tau, dt, lo, hi) * (1.0 - (tau - win) / law.fade)
         it["window"] = active
         it["u_law"] = u
-        if self.semi and not det.detected:
+        if semi and not det.detected:
             # Before impact v_rel is noise around 0, where the orifice inverse would chase it to
             # full closure and back; hold the spool where it emulates the nominal damper at the
             # expected closing speed instead, so it is in place at the first contact.
@@ -358,7 +366,7 @@ class ControlStack:
             i = self.shaper.step(i_want, dt)
             # force_N: what that current gives at the measured v_rel (~0 in free fall)
             cmd = Command(i, self.valve.force(i, v), True, MODE_SEMI, fv, ok2)
-        elif self.semi:
+        elif semi:
             fv, ok = clip_semi(u + d_nom, v, fcl)
             i_want, ok2 = self.valve.current_for(fv, v)
             i = self.shaper.step(i_want, dt)

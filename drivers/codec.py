@@ -349,15 +349,19 @@ def _gen_checked(fl: FrameLayout):
     return "\n".join(lines)
 
 
-def _gen_encoder(fl: FrameLayout):
+def _gen_encoder(fl: FrameLayout, positional: bool = False):
     """Source of `enc(o, counter) -> (bytes, clipmask)`; clipmask bit i = i-th payload signal
-    clamped or NaN."""
-    lines = ["def enc(o, counter):", "    clip = 0", "    u = (counter & 15) << 8"]
+    clamped or NaN. `positional`: `encv(<the dataclass's fields but counter, in order>, counter)`,
+    the same body on values instead of an object's attributes (the loop's valve command: no frame
+    object)."""
+    params = [f.name for f in dataclasses.fields(fl.cls) if f.name != "counter"]
+    head = f"def encv({', '.join(params)}, counter):" if positional else "def enc(o, counter):"
+    lines = [head, "    clip = 0", "    u = (counter & 15) << 8"]
     for i, s in enumerate(fl.signals[2:]):
         lo_p = s.raw_min * s.scale + s.offset
         hi_p = s.raw_max * s.scale + s.offset
         nan_p = min(max(0.0, lo_p), hi_p)      # NaN goes out as 0 (or the nearest limit)
-        lines.append(f"    v = o.{s.field}")
+        lines.append(f"    v = {s.field}" if positional else f"    v = o.{s.field}")
         lines.append(f"    if v > {hi_p!r}: v = {hi_p!r}; clip |= {1 << i}")
         lines.append(f"    elif v < {lo_p!r}: v = {lo_p!r}; clip |= {1 << i}")
         lines.append(f"    elif v != v: v = {nan_p!r}; clip |= {1 << i}")
@@ -382,6 +386,7 @@ class _Spec:
     enc: Any
     crc0: int
     chk: Any = None
+    encv: Any = None
 
 
 def _compile(fl: FrameLayout) -> _Spec:
@@ -392,8 +397,10 @@ def _compile(fl: FrameLayout) -> _Spec:
     dec = ns.pop("dec")
     exec(compile(_gen_encoder(fl), f"<codec enc {fl.name}>", "exec"), ns)
     enc = ns.pop("enc")
+    exec(compile(_gen_encoder(fl, True), f"<codec encv {fl.name}>", "exec"), ns)
+    encv = ns.pop("encv")
     exec(compile(_gen_checked(fl), f"<codec chk {fl.name}>", "exec"), ns)
-    return _Spec(fl, dec, enc, crc0, ns["chk"])
+    return _Spec(fl, dec, enc, crc0, ns["chk"], encv)
 
 
 LAYOUT: dict[str, FrameLayout] = load_layout()
@@ -492,6 +499,16 @@ class Encoder:
         data, _ = spec.enc(obj, self._next(fid))
         return fid, data
 
+    def valve_command(self, current_mA: float, enable: bool, mode: int, force_N: float,
+                      tick: int) -> tuple[int, bytes]:
+        """VALVE_CMD from values: `encode(ValveCommandFrame(...))` without building the frame
+        (the loop sends one every cycle). Same conversions, same bytes."""
+        c = self._counters.get(ID_VALVE_CMD, -1) + 1 & 15
+        self._counters[ID_VALVE_CMD] = c
+        data, _ = _VALVE_ENCV(float(current_mA), bool(enable), int(mode), float(force_N),
+                              tick & 0xFFFF, c)
+        return ID_VALVE_CMD, data
+
     def sensor(self, s: SensorSample) -> tuple[tuple[int, bytes], tuple[int, bytes]]:
         """Both sensor frames of one sample; channels clipped to range are flagged in Clipped."""
         sample = s.sample % SAMPLE_MODULO
@@ -508,6 +525,7 @@ class Encoder:
 
 
 _ACC = _SPECS_BY_NAME["SENSOR_ACC"]
+_VALVE_ENCV = _SPECS_BY_NAME["VALVE_CMD"].encv
 _FS = _SPECS_BY_NAME["SENSOR_FS"]
 
 

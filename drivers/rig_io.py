@@ -22,7 +22,7 @@ from drivers import codec
 from drivers.calibration import Calibration
 from drivers.canerr import CtrlState, state_from_error_frame
 from drivers.codec import (SAMPLE_MODULO, FrameError, RigCommand, RigStatus, SensorAcc,
-                           SensorForceStroke, SensorSample, ValveCommandFrame, ValveStatus)
+                           SensorForceStroke, SensorSample, ValveStatus)
 
 _RIG_COMMANDS = {"none": codec.CMD_NONE, "arm": codec.CMD_ARM, "release": codec.CMD_RELEASE,
                  "reset": codec.CMD_RESET, "abort": codec.CMD_ABORT, "disarm": codec.CMD_DISARM}
@@ -202,9 +202,8 @@ class RigIO:
         if tick is None:
             tick = self._tick
         self._tick = (tick + 1) & 0xFFFF
-        frame = ValveCommandFrame(float(current_mA), bool(enable), int(mode), float(force_N),
-                                  tick & 0xFFFF)
-        fid, data = self.encoder.encode(frame)
+        # = encoder.encode(ValveCommandFrame(...)) without the frame object (every cycle)
+        fid, data = self.encoder.valve_command(current_mA, enable, mode, force_N, tick)
         return self._send(fid, data)
 
     def send_rig_command(self, command: int | str, drop_height: float = 0.0) -> bool:

@@ -259,3 +259,24 @@ def test_fused_hot_path_decoder_agrees_with_the_checked_path():
                 assert got == ref and type(got) is type(ref), (name, data.hex())
                 seen["ok"] += 1
         assert seen["ok"] and seen["crc"] and seen["dlc"], (name, seen)
+
+
+def test_valve_command_from_values_is_the_frame_encoding():
+    # Encoder.valve_command (RigIO.send_valve, every cycle) skips the frame object: the bytes
+    # and the rolling counter must be those of encode(ValveCommandFrame(...)), also for values
+    # to clamp, NaN, and ticks to wrap
+    rng = random.Random(5)
+    fast, ref = Encoder(), Encoder()
+    specials = [float("nan"), float("inf"), -float("inf"), -1.0, 3000.049, 4000.0, 1e9]
+    for i in range(400):
+        cur = rng.choice(specials) if i % 7 == 0 else rng.uniform(-100.0, 3200.0)
+        force = rng.choice(specials) if i % 11 == 0 else rng.uniform(-25000.0, 25000.0)
+        enable, mode = rng.random() < 0.5, rng.choice((0, 1, 2, 3, -1))
+        tick = rng.choice((0, 1, 65535, 65536, 70000, rng.randrange(1 << 20)))
+        got = fast.valve_command(cur, enable, mode, force, tick)
+        want = ref.encode(ValveCommandFrame(float(cur), bool(enable), int(mode), float(force),
+                                            tick & 0xFFFF))
+        assert got == want, (cur, enable, mode, force, tick)
+        if i % 5 == 0:   # both share the encoder's per-ID counter with encode()
+            assert fast.encode(ValveCommandFrame(1.0, True, 1)) == \
+                ref.encode(ValveCommandFrame(1.0, True, 1))

@@ -214,3 +214,50 @@ def test_property_pairing_never_mixes_samples(n, lost, garbage):
     gaps = [b - a for a, b in zip(delivered, delivered[1:])]
     if delivered and all(g < codec.SAMPLE_MODULO // 2 for g in gaps):
         assert [s.index - out[0].index for s in out] == [k - delivered[0] for k in delivered]
+
+
+def test_a_calibrated_value_that_overflows_reaches_the_law_as_an_invalid_sample():
+    # The finite check on the hot path (bench.pipeline, inline arithmetic instead of
+    # math.isfinite per value) must still flag inf and NaN on any channel: the law then holds
+    # the valve fail-safe for that tick instead of integrating garbage.
+    import dataclasses
+    import math
+
+    from bench.offline import plant_model_from_rig, valve_params_from_rig
+    from bench.pipeline import Pipeline, _ListBus, measurement
+    from controller.registry import make_stack
+    from controller.types import FAILSAFE
+    from drivers.calibration import Calibration
+    from sim_plant.rig import load_rig
+
+    rig = load_rig()
+    for ch in CHANNELS:
+        cal = Calibration.identity()
+        chans = dict(cal.channels)
+        # finite coefficients whose result overflows to inf for every reading used here
+        chans[ch] = dataclasses.replace(chans[ch], coeffs=(1.79e308, 1e308))
+        bus = _ListBus()
+        io = RigIO(bus, calibration=Calibration(chans, "overflowing"))
+        stack = make_stack("pid-mq", "semi-active", None, plant_model_from_rig(rig),
+                           valve_params_from_rig(rig))
+        pipe = Pipeline(stack, 1000.0, (0.4,) * 3)
+        pipe.release()
+        enc = Encoder()
+        fid, data = enc.encode(RigStatus(codec.RIG_RELEASED, True))
+        frames = [can.Message(arbitration_id=fid, data=data, is_extended_id=False)]
+        steps = []
+        for k in range(3):
+            for f, d in enc.sensor(SensorSample(k, 9.0, 9.0, 9.0, 50.0, 0.01)):
+                frames.append(can.Message(arbitration_id=f, data=d, is_extended_id=False))
+            bus.frames.extend(frames)
+            steps += pipe.observe(io.poll().samples, frames)
+            frames = []
+        assert len(steps) == 3, ch
+        for s in steps:
+            assert math.isinf(getattr(s.m, ch)) and s.m.valid is False, ch
+            assert s.cmd == FAILSAFE, ch
+            assert measurement(io.latest_sample, 0.0).valid is False
+    # and NaN / finite through the function form
+    s = SensorSample(0, 9.0, 9.0, 9.0, float("nan"), 0.0)
+    assert measurement(s, 0.0).valid is False
+    assert measurement(dataclasses.replace(s, force=-1e300), 0.0).valid is True
