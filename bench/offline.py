@@ -103,6 +103,17 @@ def make_control(name: str, actuator: str, rig: Rig, config: Mapping[str, Any] |
         cmd = step(m, dt, state)
         if log is not None:
             log.append(dict(stack.internals))
-        return ActuatorCommand(cmd.current_mA, cmd.force_N, cmd.enable)
+        return _command(cmd.current_mA, cmd.force_N, cmd.enable)
 
     return control
+
+
+_new, _set = object.__new__, object.__setattr__
+
+
+def _command(current_mA: float, force_N: float, enable: bool) -> ActuatorCommand:
+    """ActuatorCommand(current_mA, force_N, enable), its __dict__ filled at once (the frozen
+    dataclass's __init__ pays an object.__setattr__ per field: ~3 % of an offline drop)."""
+    c = _new(ActuatorCommand)
+    _set(c, "__dict__", {"current_mA": current_mA, "force_N": force_N, "enable": enable})
+    return c

@@ -87,6 +87,14 @@ def _ticks(x, t, h, n, n_ticks, i_eff, u, p, defl, force, mode, have_impact):
     return out, x, t, imp_t, imp_v, flags
 
 
+def _tick(x, t, h, n, i_eff, u, p, defl, force, mode, have_impact):
+    """`_substeps` plus the accelerations (d2Z/dt2 of mq, ms, mns) at the end state: what the
+    truth of the tick reports, computed here so the Python side needs no right-hand side call."""
+    x, t, imp_t, imp_v, flags = _substeps(x, t, h, n, i_eff, u, p, defl, force, mode, have_impact)
+    d = _deriv(x, i_eff, u, p, defl, force, mode)
+    return x, t, imp_t, imp_v, flags, (d[3], d[4], d[5])
+
+
 def _substeps(x, t, h, n, i_eff, u, p, defl, force, mode, have_impact):
     """n RK4 substeps of length h from state x (9-tuple) at t, input (i_eff, u) held.
     Returns (x, t, impact_time, impact_speed, flags): flags as FLAG_*; the impact is only looked
@@ -248,7 +256,7 @@ def _damper_nl(s, v, p):
     return f
 
 
-_COMPILED = ("_tire_nl", "_damper_nl", "_deriv", "_held", "_substeps", "_ticks")
+_COMPILED = ("_tire_nl", "_damper_nl", "_deriv", "_held", "_substeps", "_tick", "_ticks")
 
 
 def _compile():
@@ -273,21 +281,20 @@ def _compile():
 
     for name in _COMPILED:
         env[name] = jit(name)
-    k = types.SimpleNamespace(substeps=env["_substeps"], ticks=env["_ticks"],
-                              held=env["_held"])
+    k = types.SimpleNamespace(tick=env["_tick"], ticks=env["_ticks"], held=env["_held"])
     # Compile (or load from the cache) the per-tick loops now, never at the first real step: a
     # 1 ms tick. `ticks` (offline, `Plant.advance`) compiles or loads at its first call.
     p = np.zeros(N_PARAMS)
     p[1] = p[2] = p[3] = p[17] = p[29] = 1.0
     tab = np.array([0.0, 1.0])
     mode = MODE_NONLINEAR | MODE_SEMI
-    k.substeps((1.0,) * 9, 0.0, 1e-4, 1, 0.0, 0.0, p, tab, tab, mode, False)
+    k.tick((1.0,) * 9, 0.0, 1e-4, 1, 0.0, 0.0, p, tab, tab, mode, False)
     k.held((1.0,) * 9, 1e-4, 1, 0.0, 0.0, p, tab, tab, mode)
     return k
 
 
 def kernel():
-    """The compiled functions (`.substeps`, `.ticks`, `.held`: the module's functions of the same
+    """The compiled functions (`.tick`, `.ticks`, `.held`: the module's functions of the same
     names), compiled / loaded on the first call; or None: pure Python."""
     global _kernel
     with _lock:

@@ -31,7 +31,7 @@ MODELS = ("linear", "nonlinear")
 ACTUATORS = ("passive", "semi-active", "active")
 N_STATE = 9
 # The entries of `System.observe`'s tuple, in order.
-OBSERVED = ("acc_mq", "acc_ms", "acc_mns", "stroke", "v_rel", "damper_force", "valve_force",
+OBSERVED = ("acc", "stroke", "v_rel", "damper_force", "valve_force",
             "active_force", "endstop_force", "endstop", "suspension_force", "tyre_force", "contact",
             "kinetic", "gravity", "spring", "total")
 
@@ -240,8 +240,8 @@ class System:
 
     `deriv(x, i_eff, u)`: i_eff = valve current after dead band/hysteresis handling (mA, used only
     with the semi-active actuator), u = active force (N, only with the active actuator). Returns the
-    9 derivatives as a tuple. `observe(x, i_eff, u)`: the outputs and energy terms at x as one
-    tuple, indexed as `OBSERVED`.
+    9 derivatives as a tuple. `observe(x, i_eff, u, acc=None)`: the outputs and energy terms at x
+    as one tuple, named by `OBSERVED` (acc: the accelerations at x when the caller has them).
     """
 
     def __init__(self, rig: Rig, model: str = "linear", actuator: str = "passive"):
@@ -280,9 +280,11 @@ class System:
         K, ao = vp.K, vp.area_open_m2
         span, inv_ao2 = ao - vp.area_min_m2, 1.0 / ao ** 2
 
-        def observe(x, i_eff=0.0, u=0.0):
+        def observe(x, i_eff=0.0, u=0.0, acc=None):
             zq, zs, zn, vq, vs, vn, y, dy, ediss = x
-            d = deriv(x, i_eff, u)
+            if acc is None:
+                d = deriv(x, i_eff, u)
+                acc = (d[3], d[4], d[5])
             s, vr = zn - zs, vn - vs
             # The same expressions as the element laws and `valve_force`, inlined.
             fd = (cc * vr if vr > 0.0 else ce * vr) if lin else damper(s, vr)
@@ -309,7 +311,7 @@ class System:
             kin = 0.5 * (mq * vq * vq + ms * vs * vs + mns * vn * vn)
             grav = g * (mq * zq + ms * zs + mns * zn)
             spring = hkq * (zs - zq) ** 2 + hks * s * s + et + hkes * pos * pos
-            return (d[3], d[4], d[5], s, vr, fd + fv + fa, fv, fa, fes, pen > 0.0,
+            return (acc, s, vr, fd + fv + fa, fv, fa, fes, pen > 0.0,
                     ks * s + fd + fv + fa + fes, ft, zn < 0.0,
                     kin, grav, spring, kin + grav + spring + ediss)
 
@@ -317,17 +319,13 @@ class System:
 
     def outputs(self, x, i_eff: float = 0.0, u: float = 0.0) -> dict:
         """Forces and accelerations at state x (for truth, traces and energy)."""
-        o = self.observe(x, i_eff, u)
-        return {"acc": o[0:3], "stroke": o[3], "v_rel": o[4], "damper_force": o[5],
-                "valve_force": o[6], "active_force": o[7], "endstop_force": o[8],
-                "endstop": o[9], "suspension_force": o[10], "tyre_force": o[11],
-                "contact": o[12]}
+        return dict(zip(OBSERVED[:11], self.observe(x, i_eff, u)))
 
     def energy(self, x) -> dict:
         """Energy terms (J); potential reference Z = 0. total = kinetic + potential + dissipated."""
-        o = self.observe(x)
-        return {"kinetic": o[13], "gravity": o[14], "spring": o[15], "dissipated": x[8],
-                "total": o[16]}
+        o = dict(zip(OBSERVED[11:], self.observe(x)[11:]))
+        o["dissipated"] = x[8]
+        return o
 
 
 def valve_force(vp, y: float, v: float) -> float:

@@ -62,6 +62,8 @@ class SensorSuite:
         self.stroke = _Channel(sp.stroke, fs)
         self._noise: list = []  # the current block, consumed 5 at a time from _next
         self._next = 0
+        self._acc_k, self._force_k, self._stroke_k = (
+            (c.lo, c.hi, c.sigma, c.q, c.bias) for c in (self.acc, self.force, self.stroke))
 
     def sample(self, truth) -> SensorReading:
         a = truth.acc
@@ -75,10 +77,28 @@ class SensorSuite:
             n = self._noise = self.rng.standard_normal(5 * NOISE_BLOCK).tolist()
             i = 0
         self._next = i + 5
-        ac = self.acc.read
+        # _Channel.read's arithmetic inlined (5 calls were a third of a sample; the tests check
+        # both agree): value + bias + sigma * noise, clipped to the range, quantised.
+        lo, hi, sg, q, b = self._acc_k
+        v0 = a[0] + g + b + sg * n[i]
+        v1 = a[1] + g + b + sg * n[i + 1]
+        v2 = a[2] + g + b + sg * n[i + 2]
+        v0 = lo if v0 < lo else (hi if v0 > hi else v0)
+        v1 = lo if v1 < lo else (hi if v1 > hi else v1)
+        v2 = lo if v2 < lo else (hi if v2 > hi else v2)
+        if q > 0.0:
+            v0, v1, v2 = round(v0 / q) * q, round(v1 / q) * q, round(v2 / q) * q
+        lo, hi, sg, q, b = self._force_k
+        v3 = truth.damper_force + b + sg * n[i + 3]
+        v3 = lo if v3 < lo else (hi if v3 > hi else v3)
+        if q > 0.0:
+            v3 = round(v3 / q) * q
+        lo, hi, sg, q, b = self._stroke_k
+        v4 = truth.stroke + b + sg * n[i + 4]
+        v4 = lo if v4 < lo else (hi if v4 > hi else v4)
+        if q > 0.0:
+            v4 = round(v4 / q) * q
         r = _new(SensorReading)  # the frozen __init__'s per-field object.__setattr__ is the cost
-        _set(r, "__dict__", {
-            "t": truth.t, "acc_mq": ac(a[0] + g, n[i]), "acc_ms": ac(a[1] + g, n[i + 1]),
-            "acc_mns": ac(a[2] + g, n[i + 2]), "force": self.force.read(truth.damper_force, n[i + 3]),
-            "stroke": self.stroke.read(truth.stroke, n[i + 4])})
+        _set(r, "__dict__", {"t": truth.t, "acc_mq": v0, "acc_ms": v1, "acc_mns": v2,
+                             "force": v3, "stroke": v4})
         return r

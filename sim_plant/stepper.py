@@ -93,6 +93,7 @@ class Plant(_Actuated):
         self.bounced = False
         self.endstop_hit = False
         self._truth = None
+        self._acc = None
 
     def hold(self) -> None:
         self._reset()
@@ -116,11 +117,16 @@ class Plant(_Actuated):
         else:
             n = self.substeps
             k = self._kernel
-            fn, (p, defl, force, mode) = ((k.substeps, self._kargs) if k is not None
-                                          else (_rk4jit._substeps, self._pargs))
-            self.x, self.t, imp_t, imp_v, flags = fn(
-                self.x, self.t, dt / n, n, float(self.i_eff), float(self.u), p, defl, force,
-                mode, self.impact_time is not None)
+            if k is not None:
+                fn, (p, defl, force, mode) = k.tick, self._kargs
+            else:
+                fn, (p, defl, force, mode) = _rk4jit._tick, self._pargs
+            i_eff, u = float(self.i_eff), float(self.u)
+            x, self.t, imp_t, imp_v, flags, acc = fn(
+                self.x, self.t, dt / n, n, i_eff, u, p, defl, force, mode,
+                self.impact_time is not None)
+            self.x = x
+            self._acc = (x, i_eff, u, acc)  # the accelerations at x, for the truth
             if flags:
                 self._flags(flags, imp_t, imp_v)
         self._truth = None
@@ -175,25 +181,28 @@ class Plant(_Actuated):
 
     def truth_at(self, t: float) -> Truth:
         """The truth now, stamped t (the offline loop pins it to the tick: summed substeps drift)."""
-        return make_truth(self.system.observe, self.x, t, self.i_eff, self.u, self.held, self,
-                          self.e0)
+        x, i_eff, u = self.x, self.i_eff, self.u
+        c = self._acc
+        acc = c[3] if c is not None and c[0] is x and c[1] == i_eff and c[2] == u else None
+        return make_truth(self.system.observe, x, t, i_eff, u, self.held, self, self.e0, acc)
 
 
 _new = object.__new__
 _set = object.__setattr__
 
 
-def make_truth(observe, x, t, i_eff, u, held, flags, e0) -> Truth:
-    """Truth at state x from `System.observe`; flags: an object with the event attributes
-    (impact_time, impact_speed, bounced, endstop_hit). Fills the frozen dataclass's __dict__ in
-    one go: its generated __init__ pays an object.__setattr__ per field, 20 per tick."""
-    (a0, a1, a2, stroke, v_rel, fdamp, _fv, fact, _fes, endstop, fsus, ftyre, contact,
-     _kin, _grav, _spring, total) = observe(x, i_eff, u)
+def make_truth(observe, x, t, i_eff, u, held, flags, e0, acc=None) -> Truth:
+    """Truth at state x from `System.observe` (acc: the accelerations at x if already known);
+    flags: an object with the event attributes (impact_time, impact_speed, bounced,
+    endstop_hit). Fills the frozen dataclass's __dict__ in one go: its generated __init__ pays an
+    object.__setattr__ per field, 20 per tick."""
+    (acc, stroke, v_rel, fdamp, _fv, fact, _fes, endstop, fsus, ftyre, contact,
+     _kin, _grav, _spring, total) = observe(x, i_eff, u, acc)
     y = x[6]
     y = y if y > 0.0 else 0.0
     tr = _new(Truth)
     _set(tr, "__dict__", {
-        "t": t, "x": x[:6], "acc": (0.0, 0.0, 0.0) if held else (a0, a1, a2), "stroke": stroke,
+        "t": t, "x": x[:6], "acc": (0.0, 0.0, 0.0) if held else acc, "stroke": stroke,
         "v_rel": v_rel, "damper_force": fdamp, "suspension_force": fsus, "tyre_force": ftyre,
         "contact": contact, "endstop": endstop, "endstop_hit": flags.endstop_hit,
         "spool": y if y < 1.0 else 1.0, "i_eff_mA": i_eff, "active_force": fact, "held": held,

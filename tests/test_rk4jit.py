@@ -178,17 +178,17 @@ def test_one_code_and_no_compile_inside_a_tick():
     compiled (or loaded) the per-tick loops for the very types a tick passes, so stepping in every
     phase (held, free fall, contact, valve on) adds no signature, i.e. never compiles."""
     k = _rk4jit.kernel()
-    for name in ("substeps", "ticks", "held"):
+    for name in ("tick", "ticks", "held"):
         assert getattr(k, name).py_func.__code__ is getattr(_rk4jit, "_" + name).__code__
     for model in ("linear", "nonlinear"):
         p = Plant(RIG, 0.4, model=model, actuator="semi-active", held=True)
-        before = (len(k.substeps.signatures), len(k.held.signatures))
+        before = (len(k.tick.signatures), len(k.held.signatures))
         for i in range(400):
             if i == 20:
                 p.release()
             p.step(1e-3, ActuatorCommand(current_mA=float(i % 30), enable=i > 100))
         assert p.impact_time is not None
-        assert (len(k.substeps.signatures), len(k.held.signatures)) == before == (1, 1)
+        assert (len(k.tick.signatures), len(k.held.signatures)) == before == (1, 1)
 
 
 def test_processes_that_do_not_step_do_not_import_numba():

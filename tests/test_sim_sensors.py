@@ -64,16 +64,25 @@ def test_seeded():
     assert b != a[0]
 
 
-def test_block_noise_is_the_per_sample_sequence():
+def _unquantised(rig):
+    sp = rig.sensors
+    return dataclasses.replace(rig, sensors=dataclasses.replace(
+        sp, accelerometer=dataclasses.replace(sp.accelerometer, resolution=0.0),
+        stroke=dataclasses.replace(sp.stroke, resolution=0.0)))
+
+
+@pytest.mark.parametrize("rig", [RIG, _unquantised(RIG)], ids=["default", "no-quantisation"])
+def test_block_noise_is_the_per_sample_sequence(rig):
     """Noise drawn a block at a time gives, sample for sample, the readings of one draw of 5 per
     sample from the same seed (the sequence seeded results and replays were recorded with), across
-    block boundaries, with the truth changing every sample."""
+    block boundaries, with the truth changing every sample (clipped at the end); the inlined
+    arithmetic of `sample` is each channel's `read`."""
     from sim_plant import sensors
-    s = SensorSuite(RIG, seed=42)
+    s = SensorSuite(rig, seed=42)
     rng = np.random.default_rng(42)
     g = RIG.g
     for k in range(2 * sensors.NOISE_BLOCK + 7):
-        tr = _truth(acc=(0.01 * k - g, 0.5, -3.0), force=10.0 * k, stroke=1e-4 * k)
+        tr = _truth(acc=(0.01 * k - g, 0.5, -3.0), force=30.0 * k, stroke=8e-4 * k)
         n = rng.standard_normal(5).tolist()
         want = (tr.t, s.acc.read(tr.acc[0] + g, n[0]), s.acc.read(tr.acc[1] + g, n[1]),
                 s.acc.read(tr.acc[2] + g, n[2]), s.force.read(tr.damper_force, n[3]),
@@ -81,5 +90,6 @@ def test_block_noise_is_the_per_sample_sequence():
         got = s.sample(tr)
         assert dataclasses.astuple(got) == want, k
         assert type(got) is sensors.SensorReading and got == sensors.SensorReading(*want)
+    assert got.stroke == s.stroke.read(1.0, 0.0)  # the last samples are clipped
     with pytest.raises(dataclasses.FrozenInstanceError):
         got.force = 0.0
