@@ -81,9 +81,11 @@ class FixedRateLoop:
         self._stop = True
 
     def run(self, cycle: Callable[[CycleInfo], bool], max_cycles: int | None = None,
-            k0: int = 0) -> LoopStats:
+            k0: int = 0, idle: Callable[[float], None] | None = None) -> LoopStats:
         """`k0`: resume the deadline numbering after a pause (the first deadline is one period
-        from now either way); statistics accumulate over calls."""
+        from now either way); statistics accumulate over calls. `idle(next_deadline)` runs after
+        each cycle's timing is taken, before the wait: work for the slack (the log writer), which
+        must return before the deadline (clock time) it is given."""
         clock, period, st = self.clock, self.period, self.stats
         self._stop = False
         k = k0
@@ -114,6 +116,8 @@ class FixedRateLoop:
             self.next_k = k
             if keep is False:
                 break
+            if idle is not None:
+                idle(t0 + k * period)
         return st
 
 

@@ -1,9 +1,19 @@
 """MCAP run log: JSON-schema channels (Foxglove plots them), written on a thread.
 
-The loop calls `log(topic, t_ns, obj)`, which only does a `put_nowait` on a bounded queue: a full
-queue drops the record and counts it, it never blocks the loop. The writer thread serialises to JSON
-and closes a chunk every `flush_s` of log time (and on size), flushing it to the OS, so a crash or a
+The loop calls `log(topic, t_s, obj)` / `log_many(records)`, which only append to a bounded deque
+(no lock, no thread wake-up): a full queue drops the record and counts it, it never blocks the loop.
+Records are serialised to JSON and written in chunks closed every `flush_s` of log time (and every
+`chunk_messages` messages, so that closing one is short), each flushed to the OS, so a crash or a
 kill -9 loses at most the last chunk (~flush_s).
+
+Who writes: a real-time loop calls `drain(until)` in its slack after each cycle (bench.run passes it
+to `FixedRateLoop.run` as `idle`): the records are written there, one at a time, only while each
+fits before `until`, so the writing never competes with the loop for the GIL or a CPU (a writer
+thread holding the GIL when the loop wakes cost it up to a switch interval, 200 us, and waking the
+thread for every cycle cost a cross-CPU wake-up). The writer thread writes whatever nobody drains:
+everything when no loop paces the log (tests, lockstep, replay tools), and while paced, a backlog
+the loop's slack did not absorb (a loop with too little slack) or one the loop left alone for more
+than two `flush_s` (paused, or stopped).
 
 `read_log` reads a log back, tolerating a truncated file (everything up to the last complete chunk)
 and refusing hostile ones (bad magic, huge records, decompression bombs) with a one-line `LogError`,
@@ -11,9 +21,9 @@ in bounded memory.
 """
 from __future__ import annotations
 
+import collections
 import json
 import os
-import queue
 import struct
 import threading
 import time
@@ -81,7 +91,7 @@ class McapLog:
     def __init__(self, path: str, metadata: dict[str, dict[str, str]] | None = None,
                  queue_size: int = 50_000, flush_s: float = 0.05,
                  chunk_size: int = 256 * 1024, t0_ns: int | None = None,
-                 thread_priority: int = 0):
+                 thread_priority: int = 0, chunk_messages: int = 16):
         self.path = os.fspath(path)
         self._f = open(self.path, "wb")
         # No compression: the writer thread shares the GIL with the loop, and a crash then loses
@@ -101,16 +111,36 @@ class McapLog:
         self._f.flush()
         self.t0_ns = time.time_ns() if t0_ns is None else int(t0_ns)
         self.flush_s = float(flush_s)
-        self._q: queue.Queue = queue.Queue(maxsize=queue_size)
+        self.chunk_messages = int(chunk_messages)
+        self.queue_size = int(queue_size)
+        # items: one cycle's record list each (or a 1-tuple from log()); appended by the loop,
+        # popped by whoever holds _lock (deque append/popleft are atomic under the GIL)
+        self._q: collections.deque = collections.deque()
+        self._lock = threading.Lock()  # one writer at a time: the loop's drain or the thread
+        self._cur: list | tuple = ()  # the item being written and the position in it
+        self._pos = 0
         self.dropped = 0
         self.written = 0
-        self.error: str | None = None  # set if the writer thread failed (disk full...)
+        self.thread_written = 0  # of which by the writer thread (the rest: the loop's drain)
+        self.error: str | None = None  # set if writing failed (disk full...)
         self._closed = False
+        self._closing = False
         self._seq: dict[str, int] = {t: 0 for t in TOPICS}
+        self._chunk_n = 0  # messages in the open chunk
+        self._chunk_t0: int | None = None  # log time (ns) of its first message
+        self._chunk_wall = 0.0  # perf_counter when it was opened
+        self._chunk_due = False  # flush_s of log time in it
+        # running costs (s) of one record and of closing a chunk: drain() starts one only if it
+        # fits before its `until`
+        self._rec_cost = 20e-6
+        self._fin_cost = 40e-6
+        self._paced_at: float | None = None  # perf_counter of the loop's last drain()
+        self._empty_at = time.perf_counter()  # when the queue was last written to the end
         # With a SCHED_FIFO loop the writer must be real-time too (just below it): a normal thread
         # preempted while it holds the GIL would stall the loop behind every other process.
         self.thread_priority = int(thread_priority)
         self.priority_error: str | None = None
+        self._wake = threading.Event()  # close() only: the loop never signals the thread
         self._thread = threading.Thread(target=self._run, name="mcap-writer", daemon=True)
         self._thread.start()
 
@@ -118,25 +148,102 @@ class McapLog:
     def log(self, topic: str, t_s: float, obj) -> bool:
         """Queue one record at time `t_s` (s since the log's t0). False if dropped.
 
-        `obj` is a dict, or a `(fn, arg)` pair the writer thread turns into one (`fn(arg)`), so
+        `obj` is a dict, or a `(fn, arg)` pair turned into one (`fn(arg)`) only when written, so
         the loop does not pay for the conversion."""
-        try:
-            self._q.put_nowait(((topic, t_s, obj),))
-            return True
-        except queue.Full:
+        if len(self._q) >= self.queue_size:
             self.dropped += 1
             return False
+        self._q.append(((topic, t_s, obj),))
+        return True
 
     def log_many(self, records: list) -> bool:
-        """Queue a cycle's records `[(topic, t_s, obj), ...]` in one go (one lock, one slot)."""
+        """Queue a cycle's records `[(topic, t_s, obj), ...]` in one go (one slot). The list is
+        the log's from here on: the caller must not change it."""
         if not records:
             return True
-        try:
-            self._q.put_nowait(records)
-            return True
-        except queue.Full:
+        if len(self._q) >= self.queue_size:
             self.dropped += len(records)
             return False
+        self._q.append(records)
+        return True
+
+    def drain(self, until: float) -> None:
+        """Write queued records while each fits before `until` (time.perf_counter seconds); the
+        loop calls it in its slack. Never raises, never waits (skips if the thread is writing)."""
+        self._paced_at = now = time.perf_counter()
+        if not self._q and self._pos >= len(self._cur) and not (
+                self._chunk_n and now - self._chunk_wall >= self.flush_s):
+            return
+        if not self._lock.acquire(False):
+            return
+        try:
+            self._write(until, True)
+        except Exception as e:  # a bug here must not reach the loop
+            self.error = self.error or f"{type(e).__name__}: {e}"
+        finally:
+            self._lock.release()
+
+    def unpace(self) -> None:
+        """The loop stops calling drain(): the thread writes everything again."""
+        self._paced_at = None
+
+    # --- writing (under _lock) ---------------------------------------------------------------
+    def _write(self, until: float | None, measure: bool = False) -> bool:
+        """Write queued records, in order, until none is left (True) or the next step would not
+        fit before `until` (perf_counter s; None = no limit). `measure`: update the cost
+        estimates (the loop's drain only: the thread's timings include waits for the GIL)."""
+        pc = time.perf_counter
+        now = pc()
+        dumps = json.dumps
+        q = self._q
+        while True:
+            n = self._chunk_n
+            if n and (n >= self.chunk_messages or self._chunk_due
+                      or now - self._chunk_wall >= self.flush_s):
+                if until is None or now + self._fin_cost <= until:
+                    self._flush_chunk()
+                    t = pc()
+                    if measure:  # clipped: one preempted call must not shut the slack for good
+                        self._fin_cost += 0.1 * (min(t - now, 2 * self._fin_cost)
+                                                 - self._fin_cost)
+                    now = t
+                elif n >= 4 * self.chunk_messages or now - self._chunk_wall >= 2 * self.flush_s:
+                    return False  # overdue: nothing more until a slack has room to close it
+                # else no room to close it now: a few more records first (it grows a little)
+            cur = self._cur
+            if self._pos >= len(cur):
+                if not q:
+                    self._empty_at = now
+                    return True
+                self._cur = cur = q.popleft()
+                self._pos = 0
+                continue
+            if until is not None and now + 1.5 * self._rec_cost > until:
+                return False
+            topic, t_s, obj = cur[self._pos]
+            self._pos += 1
+            if self.error is not None:
+                continue  # keep draining so the loop never sees a full queue because of us
+            try:
+                if type(obj) is tuple:
+                    obj = obj[0](obj[1])
+                log_ns = self.t0_ns + max(0, int(round(t_s * 1e9)))
+                seq = self._seq[topic] = self._seq[topic] + 1
+                self._w.add_message(channel_id=self._channels[topic], log_time=log_ns,
+                                    data=dumps(obj).encode(), publish_time=log_ns,
+                                    sequence=seq)
+                self.written += 1
+                if self._chunk_n == 0:
+                    self._chunk_t0, self._chunk_wall = log_ns, now
+                elif log_ns - self._chunk_t0 >= self.flush_s * 1e9:
+                    self._chunk_due = True  # close by log time as well
+                self._chunk_n += 1
+            except Exception as e:  # disk full, closed fd...: report, keep the loop alive
+                self.error = f"{type(e).__name__}: {e}"
+            t = pc()
+            if measure:
+                self._rec_cost += 0.05 * (min(t - now, 2 * self._rec_cost) - self._rec_cost)
+            now = t
 
     # --- writer thread ----------------------------------------------------------------------
     def _run(self) -> None:
@@ -145,51 +252,53 @@ class McapLog:
                 os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(self.thread_priority))
             except (OSError, AttributeError) as e:
                 self.priority_error = str(e)
-        last_chunk = None
-        dumps = json.dumps
+        pc = time.perf_counter
+        backlog = max(64, self.queue_size // 4)
+        behind = False
+        wake = self._wake
         while True:
-            try:
-                item = self._q.get(timeout=self.flush_s)
-            except queue.Empty:
-                item = ()
-            if item is None:
-                break
-            if self.error is not None:
-                continue  # keep draining so the loop never sees a full queue because of us
-            try:
-                for topic, t_s, obj in item:
-                    if type(obj) is tuple:
-                        obj = obj[0](obj[1])
-                    log_ns = self.t0_ns + max(0, int(round(t_s * 1e9)))
-                    seq = self._seq[topic] = self._seq[topic] + 1
-                    self._w.add_message(channel_id=self._channels[topic], log_time=log_ns,
-                                        data=dumps(obj).encode(), publish_time=log_ns,
-                                        sequence=seq)
-                    self.written += 1
-                    if last_chunk is None:
-                        last_chunk = log_ns
-                    elif log_ns - last_chunk >= self.flush_s * 1e9:
-                        self._flush_chunk()
-                        last_chunk = log_ns
-                if not item and self.written:
-                    self._flush_chunk()  # idle: push what we have to disk
-            except Exception as e:  # disk full, closed fd...: report, keep the loop alive
-                self.error = f"{type(e).__name__}: {e}"
+            closing = self._closing
+            paced = self._paced_at
+            now = pc()
+            # While paced, writing here contests the GIL with the loop (its syscalls hand the
+            # GIL over, and it waits up to a switch interval to get it back): only for a loop
+            # that left the log alone (paused, stopped) or whose slack fell far behind (then in
+            # slices, handing back to its drain once the backlog is halved).
+            free = closing or paced is None or now - paced > 2 * self.flush_s
+            n_q = len(self._q)
+            behind = n_q > (backlog // 2 if behind else backlog)
+            if free or behind:
+                with self._lock:
+                    n = self.written
+                    # (closes a chunk open for flush_s: the idle flush)
+                    done = self._write(None if free else now + 0.01)
+                    self.thread_written += self.written - n
+                if closing and done:
+                    return
+                wake.wait(0.001)  # polling, not a wake-up per record: 1 ms costs nothing
+            else:
+                wake.wait(self.flush_s / 2)
 
     def _flush_chunk(self) -> None:
-        # mcap's Writer closes chunks by size only; close the open one by time as well (private
-        # method, guarded: with another mcap version we fall back to the size limit alone).
-        fin = getattr(self._w, "_Writer__finalize_chunk", None)
-        if fin is not None:
-            fin()
-        self._f.flush()
+        # mcap's Writer closes chunks by size only; close the open one by time and count as well
+        # (private method, guarded: with another mcap version we fall back to the size limit).
+        self._chunk_n = 0
+        self._chunk_due = False
+        try:
+            fin = getattr(self._w, "_Writer__finalize_chunk", None)
+            if fin is not None:
+                fin()
+            self._f.flush()
+        except Exception as e:
+            self.error = self.error or f"{type(e).__name__}: {e}"
 
     def close(self) -> dict:
         """Drain the queue, write the summary, fsync, close. Returns counts."""
         if self._closed:
             return self.stats()
         self._closed = True
-        self._q.put(None)  # blocking put: closing is not on the loop's clock
+        self._closing = True  # the thread writes what is left, then ends
+        self._wake.set()
         self._thread.join()
         try:
             if self.error is None:  # a writer that lost records must not write a footer: the

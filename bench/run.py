@@ -51,6 +51,11 @@ _RUN_IDS = itertools.count()
 ECHO_START = 0.25  # fraction of the preflight window after which the test current is sent
 ARM_TIMEOUT_S = 0.5
 END_CYCLES_AFTER_FAULT = 3  # fail-safe frames sent before a pre-release fault ends the run
+# A SCHED_FIFO loop that spins its whole period is 100 % busy, and the kernel's RT throttling
+# (sched_rt_runtime_us 950000 of 1000000) then stops it for 50 ms every second (5 % of the
+# deadlines at once): the spin-wait is capped at this share of the period.
+MAX_SPIN_FRACTION = 0.5
+LOG_GUARD_S = 40e-6  # the log writing in the slack ends this long before the next deadline
 
 
 class RunError(Exception):
@@ -463,7 +468,8 @@ class DropRun:
         pipe = Pipeline(stack, self.fs, (self.drop,) * 3, tare_n=tare_n)
         mon = Monitor(fc, self.rate_hz, self.fs)
         rules = FaultRules()  # bench/faults.py: flagged samples, valve not following
-        clock = LockstepClock() if self.lockstep else WallClock(lc["spin_us"] * 1e-6)
+        clock = LockstepClock() if self.lockstep else WallClock(
+            min(lc["spin_us"] * 1e-6, MAX_SPIN_FRACTION / self.rate_hz))
         getattr(bus, "attach_clock", lambda c: None)(clock)  # drivers.faultbus: lockstep CPU hog
         loop = FixedRateLoop(clock, self.rate_hz)
         period = loop.period
@@ -662,6 +668,13 @@ class DropRun:
                                     rt["gc_freeze"])
         if self.lockstep:
             settings = RealtimeSettings(0, (), False, rt["gc_freeze"])
+        # Real time: the log is written in each cycle's slack, up to LOG_GUARD_S before the next
+        # deadline, by the loop's own thread (bench/mcap_log.py: no GIL contest with a writer
+        # thread). Lockstep: simulated time has no slack; the writer thread does it.
+        idle = None
+        if not self.lockstep:
+            def idle(deadline, drain=log.drain):
+                drain(deadline - LOG_GUARD_S)
         old_switch = sys.getswitchinterval()
         with RealtimeSession(settings) as rts:
             for w in rts.warnings:
@@ -683,7 +696,7 @@ class DropRun:
                         r = cycle(info)
                         ret[0] = r
                         return r is True
-                    loop.run(wrapped, k0=loop.next_k)
+                    loop.run(wrapped, k0=loop.next_k, idle=idle)
                     if ret[0] == "confirm":
                         ok = self.confirm(f"Release the rig from {self.drop:g} m "
                                           f"with {self.controller} ({self.actuator})? [y/N] ")
@@ -697,6 +710,7 @@ class DropRun:
                         continue
                     break
             finally:
+                log.unpace()
                 sys.setswitchinterval(old_switch)
                 # fail-safe on the way out, whatever happened
                 for _ in range(3):

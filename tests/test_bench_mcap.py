@@ -106,3 +106,67 @@ def test_huge_record_length_is_refused_in_bounded_memory(tmp_path):
 def test_missing_file(tmp_path):
     with pytest.raises(LogError, match="cannot open log"):
         read_log(str(tmp_path / "nope.mcap"))
+
+
+def _records(n):
+    return [[("/sensors", k * 1e-3, {"t": k * 1e-3, "cycle": k, "acc_mq": k / 7.0}),
+             ("/timing", k * 1e-3, (dict, {"t": k * 1e-3, "cycle": k}))] for k in range(n)]
+
+
+def test_a_paced_log_is_written_by_the_loop_in_its_slack_only(tmp_path):
+    import time
+    p = tmp_path / "paced.mcap"
+    # flush_s long: the thread leaves a paced log alone for the whole test
+    log = McapLog(str(p), flush_s=10.0, chunk_messages=8)
+    log.drain(time.perf_counter() - 1.0)  # paced from here; no slack: nothing to do anyway
+    for rec in _records(100):
+        assert log.log_many(rec)
+    log.drain(time.perf_counter() - 1.0)  # a slack already over: nothing written
+    assert log.written == 0
+    log.drain(time.perf_counter() + 60.0)  # room for everything: all of it, by the caller
+    assert log.written == 200 and log.thread_written == 0
+    log.unpace()
+    assert log.close() == {"written": 200, "dropped": 0, "error": None}
+    d = read_log(str(p))
+    assert not d.truncated
+    assert [o["cycle"] for o in d.topic("/sensors")] == list(range(100))
+    assert d.topic("/timing")[5] == {"t": 5e-3, "cycle": 5}  # converted when written
+    with open(p, "rb") as f:
+        # chunks closed by count as well (short to close in a slack), not by time alone
+        assert make_reader(f).get_summary().statistics.chunk_count >= 200 // 8
+
+
+def test_a_paced_log_the_loop_leaves_alone_is_written_by_the_thread(tmp_path):
+    import time
+    log = McapLog(str(tmp_path / "left.mcap"), flush_s=0.01)
+    log.drain(time.perf_counter() - 1.0)
+    for rec in _records(50):
+        log.log_many(rec)
+    t_end = time.monotonic() + 10.0  # (a bound for a stuck thread, not a speed requirement)
+    while log.written < 100 and time.monotonic() < t_end:
+        time.sleep(0.01)
+    assert log.written == 100 and log.thread_written == 100  # before close(), by the thread
+    log.close()
+
+
+def test_the_fixed_rate_loop_drains_the_log_after_each_cycle(tmp_path):
+    from bench.clock import LockstepClock
+    from bench.loop import FixedRateLoop
+    log = McapLog(str(tmp_path / "loop.mcap"), flush_s=10.0)
+    seen, deadlines = [], []
+    loop = FixedRateLoop(LockstepClock(), 1000.0)
+
+    def cycle(info):
+        seen.append(log.written)  # what the previous cycles' idle calls wrote
+        log.log_many(_records(info.k + 1)[info.k])
+        return info.k < 9
+
+    def idle(deadline):
+        deadlines.append(deadline)
+        log.drain(float("inf"))  # (simulated time: any slack is enough)
+
+    loop.run(cycle, idle=idle)
+    assert seen == [2 * k for k in range(10)]
+    # once per cycle that goes on, with the next deadline; not after the last one
+    assert deadlines == pytest.approx([1e-3 * (k + 2) for k in range(9)])
+    assert log.close()["written"] == 20
