@@ -79,7 +79,7 @@ class ValveParams:
 
 class OrificeValve:
     __slots__ = ("p", "v_eps", "_K", "_ao", "_span", "_inv_ao2", "_cmax", "_idb", "_ispan",
-                 "_isat")
+                 "_isat", "_driver_limited")
 
     def __init__(self, params: ValveParams, v_eps: float = 0.01):
         self.p = params
@@ -92,10 +92,11 @@ class OrificeValve:
         self._idb = params.i_deadband_mA
         self._isat = min(params.i_sat_mA, params.i_max_mA)
         self._ispan = params.i_sat_mA - params.i_deadband_mA
+        self._driver_limited = self._isat < params.i_sat_mA   # i_max below full closure
 
     def f_closed(self, v_rel: float) -> float:
         """Largest added force magnitude at v_rel (valve closed as far as the driver allows)."""
-        if self._isat < self.p.i_sat_mA:
+        if self._driver_limited:
             return abs(self.force(self._isat, v_rel))
         return self._cmax * v_rel * v_rel
 

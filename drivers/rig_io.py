@@ -106,20 +106,38 @@ class RigIO:
                 other = fs_pending.pop(k, None)
                 if other is None:
                     acc_pending[k] = (r, ts)
-                else:
-                    self._complete(k, r, other[0], ts, other[1], res)
+                    continue
+                acc, fs = r, other[0]
             elif t is SensorForceStroke:
                 k = r.sample
                 other = acc_pending.pop(k, None)
                 if other is None:
                     fs_pending[k] = (r, ts)
-                else:
-                    self._complete(k, other[0], r, ts, other[1], res)
-            elif t is ValveStatus:
-                res.valve_status = self.latest_valve_status = r
-            elif t is RigStatus:
-                res.rig_status = self.latest_rig_status = r
-            # VALVE_CMD / RIG_CMD from another loop on the bus: decoded (counted), ignored
+                    continue
+                acc, fs = other[0], r
+            else:
+                if t is ValveStatus:
+                    res.valve_status = self.latest_valve_status = r
+                elif t is RigStatus:
+                    res.rig_status = self.latest_rig_status = r
+                # VALVE_CMD / RIG_CMD from another loop on the bus: decoded (counted), ignored
+                continue
+            # both halves of sample k: unwrap the counter
+            if self._last_sample is None:
+                self._index = k
+            else:
+                self._index += (k - self._last_sample) % SAMPLE_MODULO
+            self._last_sample = k
+            if acc_pending or fs_pending:
+                self._evict_older(k)
+            ts2 = other[1]
+            s = SensorSample(k, acc.acc_mq, acc.acc_ms, acc.acc_mns, fs.force, fs.stroke,
+                             fs.clipped, self._index, ts2 if ts2 > ts else ts)  # max(ts, ts2)
+            if self.calibration is not None:
+                s = self.calibration.apply(s)
+            self.samples_received += 1
+            self.latest_sample = s
+            res.samples.append(s)
         res.frames = n
         res.bus_state = self.bus_state
         return res
@@ -138,24 +156,6 @@ class RigIO:
         else:
             res.errors.append(self.decoder.count(FrameError(
                 "dlc", msg.arbitration_id, "remote frame carries no data")))
-
-    def _complete(self, k: int, acc: SensorAcc, fs: SensorForceStroke, ts: float, ts2: float,
-                  res: PollResult) -> None:
-        # both halves: unwrap the counter
-        if self._last_sample is None:
-            self._index = k
-        else:
-            self._index += (k - self._last_sample) % SAMPLE_MODULO
-        self._last_sample = k
-        if self._acc or self._fs:
-            self._evict_older(k)
-        s = SensorSample(k, acc.acc_mq, acc.acc_ms, acc.acc_mns, fs.force, fs.stroke, fs.clipped,
-                         self._index, ts2 if ts2 > ts else ts)  # = max(ts, ts2)
-        if self.calibration is not None:
-            s = self.calibration.apply(s)
-        self.samples_received += 1
-        self.latest_sample = s
-        res.samples.append(s)
 
     def _evict_older(self, k: int) -> None:
         # One sender sends both halves of sample k before any of k+1: once k is complete, an
@@ -204,7 +204,14 @@ class RigIO:
         self._tick = (tick + 1) & 0xFFFF
         # = encoder.encode(ValveCommandFrame(...)) without the frame object (every cycle)
         fid, data = self.encoder.valve_command(current_mA, enable, mode, force_N, tick)
-        return self._send(fid, data)
+        try:   # = self._send(fid, data), inline (every cycle)
+            self.bus.send(can.Message(arbitration_id=fid, data=data, is_extended_id=False,
+                                      check=False))
+        except can.CanError:
+            self.tx_errors += 1
+            return False
+        self.tx_frames += 1
+        return True
 
     def send_rig_command(self, command: int | str, drop_height: float = 0.0) -> bool:
         """RIG_CMD: command is a codec.CMD_* value or one of arm, release, reset, abort, disarm."""
