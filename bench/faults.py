@@ -13,6 +13,7 @@ here; the reaction (latched FAULT, fail-safe, abort, message, event) is `bench.r
 """
 from __future__ import annotations
 
+import collections
 from dataclasses import dataclass, field
 
 from drivers import faultbus
@@ -103,13 +104,13 @@ class FaultRules:
     def __init__(self, window: int = 10, tol_mA: float = 5.0, tol_rel: float = 0.1,
                  frames: int = 3):
         self.window, self.tol_mA, self.tol_rel, self.frames = window, tol_mA, tol_rel, frames
-        self.sent_log: list = []  # the last `window` commands sent (oldest first)
+        # the last `window` commands sent (oldest first)
+        self.sent_log: collections.deque = collections.deque(maxlen=window)
         self.misses = 0
 
     def sent(self, cmd) -> None:
         """The VALVE_CMD of this cycle (the valve's answer comes in a later VALVE_STATUS)."""
         self.sent_log.append((bool(cmd.enable), float(cmd.current_mA)))
-        del self.sent_log[:-self.window]
 
     def check(self, res, t_run: float, cycle: int, released: bool) -> list[Fault]:
         out = check_samples(res, t_run, cycle, released)

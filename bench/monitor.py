@@ -47,16 +47,17 @@ class Monitor:
         def fault(code, channel="", detail=""):
             out.append(Fault(code, t_run, channel, detail, cycle, not released))
 
+        last_seen = self.last_seen
         for m in frames:
             if not m.is_error_frame:
-                self.last_seen[m.arbitration_id] = now
+                last_seen[m.arbitration_id] = now
         # bus state
         if res.bus_state is CtrlState.BUS_OFF:
             fault(FaultCode.BUS_OFF, "bus")
         elif res.bus_state is CtrlState.PASSIVE:
             fault(FaultCode.BUS_ERROR_PASSIVE, "bus")
         # frame errors
-        for e in res.errors:
+        for e in res.errors:  # (usually none)
             kind = e.kind
             self.errors[kind] = self.errors.get(kind, 0) + 1
             ch = _NAME.get(e.frame_id, f"0x{e.frame_id:03X}")
@@ -75,14 +76,18 @@ class Monitor:
                         fault(FaultCode.SENSOR_STALE, ch, f"counter repeated {n} times")
                     continue
                 fault(FaultCode.SENSOR_COUNTER, ch, e.detail)
+        errors = res.errors
         for fid in _SENSOR_IDS:
-            if fid in self.last_seen and not any(
+            if fid in self.last_seen and not (errors and any(
                     e.kind == "counter" and e.frame is None and e.frame_id == fid
-                    for e in res.errors):
+                    for e in errors)):
                 self.stale_run[fid] = 0
+        isfinite = math.isfinite
         for s in res.samples:
-            vals = (s.acc_mq, s.acc_ms, s.acc_mns, s.force, s.stroke)
-            if not all(math.isfinite(v) for v in vals):
+            # the sum is finite when every value is (the per-value test only for the rare
+            # other case: a sum of huge finite values may overflow)
+            if not isfinite(s.acc_mq + s.acc_ms + s.acc_mns + s.force + s.stroke) and not all(
+                    isfinite(v) for v in (s.acc_mq, s.acc_ms, s.acc_mns, s.force, s.stroke)):
                 fault(FaultCode.SENSOR_RANGE, "sensors", "non-finite calibrated value")
                 break
         # silence (only once a channel has been heard: preflight reports never-seen channels)

@@ -207,6 +207,17 @@ class UnixCanBus(can.BusABC):
             self._out.pop(path).close()
 
     # ---------------------------------------------------------------- rx
+    def recv(self, timeout: float | None = None) -> can.Message | None:
+        """python-can's `recv`, without its per-frame debug-logging call and clock reads:
+        `_recv_internal` filters and keeps the time limit itself (the loop calls this a few
+        times per cycle, 1-5 kHz)."""
+        rx = self._rx
+        while rx:  # frames already read off the sockets: no syscall
+            m = rx.popleft()
+            if self._matches_filters(m):
+                return m
+        return self._recv_internal(timeout)[0]
+
     def _recv_internal(self, timeout):
         deadline = None if timeout is None else time.monotonic() + timeout
         while True:
@@ -220,7 +231,8 @@ class UnixCanBus(can.BusABC):
                     self._clear_local()
                 if self._matches_filters(m):
                     return m, True
-            wait = -1 if deadline is None else max(0.0, deadline - time.monotonic())
+            wait = -1 if deadline is None else 0.0 if timeout == 0 else \
+                max(0.0, deadline - time.monotonic())
             events = self._ep.poll(wait)
             got = False
             for fd, _ev in events:
@@ -251,7 +263,8 @@ class UnixCanBus(can.BusABC):
                 break                    # the other ready peers stay readable in epoll
             if self._rx or self._pending:
                 continue
-            if not got and deadline is not None and time.monotonic() >= deadline:
+            if not got and deadline is not None and (timeout == 0
+                                                     or time.monotonic() >= deadline):
                 return None, True
 
     def _accept(self) -> None:
