@@ -27,7 +27,8 @@ _NAMES = ("g", "inv_mq", "inv_ms", "inv_mns", "kq", "cq", "ks", "smax", "kes", "
           "Kv", "a_open", "a_span", "inv_ao2", "wn2", "zw2", "i_db", "i_span",
           "cc", "ce", "kp",
           "cl_c", "cl_e", "kh_c", "kh_e", "v_knee", "f_bo", "bo_slope", "f_fric", "v_fric",
-          "pos_gain", "abo_c", "abo_e", "k_end")
+          "pos_gain", "abo_c", "abo_e", "k_end",
+          "mq", "ms", "mns", "hkq", "hks", "hkes", "hkp", "inv_ao2p", "two")
 N_PARAMS = len(_NAMES)
 
 MODE_NONLINEAR, MODE_SEMI, MODE_ACTIVE = 1, 2, 4   # bit flags of `mode`
@@ -37,9 +38,15 @@ _kernel = None      # the compiled functions once built, False once known to be 
 _lock = threading.Lock()
 
 
+def param_vector(values: dict) -> list:
+    """The parameter vector (by `_NAMES`) of a mapping name -> value; absent names are 0."""
+    return [float(values.get(k, 0.0)) for k in _NAMES]
+
+
 def params(system, compiled: bool = True):
-    """(params, tyre deflections, tyre forces, mode) of a `models.System`: numpy arrays for the
-    compiled functions, lists (faster to index in Python) for the pure-Python path."""
+    """(params, tab, mode) of a `models.System`: tab = the nonlinear tyre table (deflections,
+    forces, energies at its nodes); numpy arrays for the compiled functions, lists (faster to index
+    in Python) for the pure-Python path."""
     from .models import LinearDamperTyre
     r, el = system.rig, system.el
     vp = r.valve
@@ -49,35 +56,35 @@ def params(system, compiled: bool = True):
              ks=r.ks, smax=r.stroke_max, kes=r.endstop_k, ces=r.endstop_c, Kv=vp.K,
              a_open=a_open, a_span=a_open - vp.area_min_m2, inv_ao2=1.0 / (a_open * a_open),
              wn2=wn * wn, zw2=2.0 * vp.damping * wn, i_db=vp.i_deadband_mA,
-             i_span=vp.i_sat_mA - vp.i_deadband_mA)
+             i_span=vp.i_sat_mA - vp.i_deadband_mA,
+             mq=r.mq, ms=r.ms, mns=r.mns, hkq=0.5 * r.kq, hks=0.5 * r.ks, hkes=0.5 * r.endstop_k,
+             inv_ao2p=1.0 / a_open ** 2, two=2.0)
     mode = 0
     if isinstance(el, LinearDamperTyre):
-        v.update(cc=el.c_comp, ce=el.c_ext, kp=el.kp)
-        defl = force = [0.0, 0.0]
+        v.update(cc=el.c_comp, ce=el.c_ext, kp=el.kp, hkp=0.5 * el.kp)
+        tab = [[0.0, 1.0], [0.0, 0.0], [0.0, 0.0]]
     else:
         mode |= MODE_NONLINEAR
-        v.update(cl_c=el.cl_c, cl_e=el.cl_e, kh_c=el.kh_c, kh_e=el.kh_e, v_knee=el.v_knee,
-                 f_bo=el.f_bo, bo_slope=el.bo_slope, f_fric=el.f_fric, v_fric=el.v_fric,
-                 pos_gain=el.pos_gain, abo_c=el.abo_c, abo_e=el.abo_e, k_end=el.k_end)
-        defl, force = [float(d) for d in el.defl], [float(f) for f in el.force]
+        v.update(el.law_params())
+        tab = [list(col) for col in el._tab]
     if system.actuator == "semi-active":
         mode |= MODE_SEMI
     elif system.actuator == "active":
         mode |= MODE_ACTIVE
-    p = [float(v.get(k, 0.0)) for k in _NAMES]
+    p = param_vector(v)
     if compiled:
-        return np.array(p), np.array(defl), np.array(force), mode
-    return p, list(defl), list(force), mode
+        return np.array(p), np.array(tab), mode
+    return p, tab, mode
 
 
-def _ticks(x, t, h, n, n_ticks, i_eff, u, p, defl, force, mode, have_impact):
+def _ticks(x, t, h, n, n_ticks, i_eff, u, p, tab, mode, have_impact):
     """n_ticks ticks of n substeps each (input held): `_substeps` n_ticks times, the state at each
     tick end in an (n_ticks, 9) array. Returns (states, x, t, impact_time, impact_speed, flags)."""
     out = np.empty((n_ticks, 9))
     imp_t = imp_v = 0.0
     flags = 0
     for k in range(n_ticks):
-        x, t, it, iv, f = _substeps(x, t, h, n, i_eff, u, p, defl, force, mode, have_impact)
+        x, t, it, iv, f = _substeps(x, t, h, n, i_eff, u, p, tab, mode, have_impact)
         if f & FLAG_IMPACT:
             imp_t, imp_v = it, iv
             have_impact = True
@@ -87,15 +94,58 @@ def _ticks(x, t, h, n, n_ticks, i_eff, u, p, defl, force, mode, have_impact):
     return out, x, t, imp_t, imp_v, flags
 
 
-def _tick(x, t, h, n, i_eff, u, p, defl, force, mode, have_impact):
-    """`_substeps` plus the accelerations (d2Z/dt2 of mq, ms, mns) at the end state: what the
-    truth of the tick reports, computed here so the Python side needs no right-hand side call."""
-    x, t, imp_t, imp_v, flags = _substeps(x, t, h, n, i_eff, u, p, defl, force, mode, have_impact)
-    d = _deriv(x, i_eff, u, p, defl, force, mode)
-    return x, t, imp_t, imp_v, flags, (d[3], d[4], d[5])
+def _tick(x, t, h, n, i_eff, u, p, tab, mode, have_impact):
+    """`_substeps` plus `_observe` at the end state: what the truth of the tick reports, computed
+    here so the Python side needs no second call."""
+    x, t, imp_t, imp_v, flags = _substeps(x, t, h, n, i_eff, u, p, tab, mode, have_impact)
+    return x, t, imp_t, imp_v, flags, _observe(x, i_eff, u, p, tab, mode)
 
 
-def _substeps(x, t, h, n, i_eff, u, p, defl, force, mode, have_impact):
+def _observe(x, i_eff, u, p, tab, mode):
+    """`models.System.observe`: (acc, stroke, v_rel, damper_force, valve_force, active_force,
+    endstop_force, endstop, suspension_force, tyre_force, contact, kinetic, gravity, spring,
+    total energy) at x; the forces as the element laws and `models.valve_force` compute them."""
+    zq, zs, zn, vq, vs, vn, y, dy, ediss = x
+    d = _deriv(x, i_eff, u, p, tab, mode)
+    s, vr = zn - zs, vn - vs
+    nonlin = (mode & MODE_NONLINEAR) != 0
+    if nonlin:
+        fd = _damper_nl(s, vr, p)
+    else:
+        fd = p[18] * vr if vr > 0.0 else p[19] * vr
+    fv = 0.0
+    if (mode & MODE_SEMI) and vr != 0.0:
+        yc = y if y > 0.0 else 0.0
+        yc = yc if yc < 1.0 else 1.0
+        a = p[11] - yc * p[12]
+        fv = math.copysign(p[10] * vr * vr * (1.0 / (a * a) - p[41]), vr)
+    fa = u if mode & MODE_ACTIVE else 0.0
+    pen = s - p[7]
+    if pen > 0.0:
+        fes = p[8] * pen + p[9] * vr
+        fes = fes if fes > 0.0 else 0.0
+        pos = pen
+    else:
+        fes = pos = 0.0
+    dt = -zn
+    if nonlin:
+        ft = _tire_nl(dt, p, tab)
+        et = _tire_energy_nl(dt, p, tab)
+    else:
+        ft = p[20] * dt if dt > 0.0 else 0.0
+        et = p[40] * dt * dt if dt > 0.0 else 0.0
+    mq, ms, mns = p[34], p[35], p[36]
+    kin = 0.5 * (mq * vq * vq + ms * vs * vs + mns * vn * vn)
+    grav = p[0] * (mq * zq + ms * zs + mns * zn)
+    # ** with the exponent read at run time: the C library's pow, as CPython's float ** computes
+    # it (numba would turn a literal 2 into a product, which differs in the last bit at times).
+    spring = p[37] * (zs - zq) ** p[42] + p[38] * s * s + et + p[39] * pos * pos
+    return ((d[3], d[4], d[5]), s, vr, fd + fv + fa, fv, fa, fes, pen > 0.0,
+            p[6] * s + fd + fv + fa + fes, ft, zn < 0.0,
+            kin, grav, spring, kin + grav + spring + ediss)
+
+
+def _substeps(x, t, h, n, i_eff, u, p, tab, mode, have_impact):
     """n RK4 substeps of length h from state x (9-tuple) at t, input (i_eff, u) held.
     Returns (x, t, impact_time, impact_speed, flags): flags as FLAG_*; the impact is only looked
     for when have_impact is False (the first crossing of Zmns = 0 is interpolated)."""
@@ -107,19 +157,19 @@ def _substeps(x, t, h, n, i_eff, u, p, defl, force, mode, have_impact):
     for _ in range(n):
         # Unrolled RK4 on plain floats: no per-stage comprehensions or arrays.
         p0, p1, p2, p3, p4, p5, p6, p7, p8 = _deriv(
-            (a0, a1, a2, a3, a4, a5, a6, a7, a8), i_eff, u, p, defl, force, mode)
+            (a0, a1, a2, a3, a4, a5, a6, a7, a8), i_eff, u, p, tab, mode)
         q0, q1, q2, q3, q4, q5, q6, q7, q8 = _deriv(
             (a0 + h2 * p0, a1 + h2 * p1, a2 + h2 * p2, a3 + h2 * p3, a4 + h2 * p4,
              a5 + h2 * p5, a6 + h2 * p6, a7 + h2 * p7, a8 + h2 * p8),
-            i_eff, u, p, defl, force, mode)
+            i_eff, u, p, tab, mode)
         r0, r1, r2, r3, r4, r5, r6, r7, r8 = _deriv(
             (a0 + h2 * q0, a1 + h2 * q1, a2 + h2 * q2, a3 + h2 * q3, a4 + h2 * q4,
              a5 + h2 * q5, a6 + h2 * q6, a7 + h2 * q7, a8 + h2 * q8),
-            i_eff, u, p, defl, force, mode)
+            i_eff, u, p, tab, mode)
         s0, s1, s2, s3, s4, s5, s6, s7, s8 = _deriv(
             (a0 + h * r0, a1 + h * r1, a2 + h * r2, a3 + h * r3, a4 + h * r4,
              a5 + h * r5, a6 + h * r6, a7 + h * r7, a8 + h * r8),
-            i_eff, u, p, defl, force, mode)
+            i_eff, u, p, tab, mode)
         zn_old, vn_old = a2, a5
         a0 += h6 * (p0 + 2.0 * (q0 + r0) + s0)
         a1 += h6 * (p1 + 2.0 * (q1 + r1) + s1)
@@ -146,23 +196,23 @@ def _substeps(x, t, h, n, i_eff, u, p, defl, force, mode, have_impact):
     return (a0, a1, a2, a3, a4, a5, a6, a7, a8), t, imp_t, imp_v, flags
 
 
-def _held(x, h, n, i_eff, u, p, defl, force, mode):
+def _held(x, h, n, i_eff, u, p, tab, mode):
     """n RK4 substeps of the hanging rig: mechanics frozen, only the spool (states 6, 7) moves."""
     a0, a1, a2, a3, a4, a5, y, dy, a8 = x
     for _ in range(n):
-        k1 = _deriv((a0, a1, a2, a3, a4, a5, y, dy, a8), i_eff, u, p, defl, force, mode)
+        k1 = _deriv((a0, a1, a2, a3, a4, a5, y, dy, a8), i_eff, u, p, tab, mode)
         k2 = _deriv((a0, a1, a2, a3, a4, a5, y + 0.5 * h * k1[6], dy + 0.5 * h * k1[7], a8),
-                    i_eff, u, p, defl, force, mode)
+                    i_eff, u, p, tab, mode)
         k3 = _deriv((a0, a1, a2, a3, a4, a5, y + 0.5 * h * k2[6], dy + 0.5 * h * k2[7], a8),
-                    i_eff, u, p, defl, force, mode)
+                    i_eff, u, p, tab, mode)
         k4 = _deriv((a0, a1, a2, a3, a4, a5, y + h * k3[6], dy + h * k3[7], a8),
-                    i_eff, u, p, defl, force, mode)
+                    i_eff, u, p, tab, mode)
         y, dy = (y + h / 6.0 * (k1[6] + 2.0 * (k2[6] + k3[6]) + k4[6]),
                  dy + h / 6.0 * (k1[7] + 2.0 * (k2[7] + k3[7]) + k4[7]))
     return (a0, a1, a2, a3, a4, a5, y, dy, a8)
 
 
-def _deriv(x, i_eff, u, p, defl, force, mode):
+def _deriv(x, i_eff, u, p, tab, mode):
     """The 9 state derivatives at x (`models.System.deriv`; docs/physics.md)."""
     zq, zs, zn, vq, vs, vn, y, dy, _ = x
     g, inv_mq, inv_ms, inv_mns, kq, cq, ks = p[0], p[1], p[2], p[3], p[4], p[5], p[6]
@@ -206,7 +256,7 @@ def _deriv(x, i_eff, u, p, defl, force, mode):
         fsus += fes
         pdiss += (fes - kes * pen) * vr
     if nonlin:
-        ft = _tire_nl(-zn, p, defl, force)
+        ft = _tire_nl(-zn, p, tab)
     else:
         ft = -p[20] * zn if zn < 0.0 else 0.0
     return (vq, vs, vn,
@@ -216,22 +266,41 @@ def _deriv(x, i_eff, u, p, defl, force, mode):
             dy, ddy, pdiss)
 
 
-def _tire_nl(d, p, xs, fs):
-    """models.NonlinearDamperTyre.tire."""
+def _tire_nl(d, p, tab):
+    """models.NonlinearDamperTyre.tire (tab: deflections, forces, energies at the nodes)."""
     if d <= 0.0:
         return 0.0
+    xs, fs = tab[0], tab[1]
     last = len(xs) - 1
     if d >= xs[last]:
         return fs[last] + p[33] * (d - xs[last])
-    lo, hi = 0, last
+    i = _segment(xs, d)
+    return fs[i] + (fs[i + 1] - fs[i]) * (d - xs[i]) / (xs[i + 1] - xs[i])
+
+
+def _tire_energy_nl(d, p, tab):
+    """models.NonlinearDamperTyre.tire_energy."""
+    if d <= 0.0:
+        return 0.0
+    xs, fs, es = tab[0], tab[1], tab[2]
+    last = len(xs) - 1
+    if d >= xs[last]:
+        x0 = xs[last]
+        return es[last] + (fs[last] + 0.5 * p[33] * (d - x0)) * (d - x0)
+    i = _segment(xs, d)
+    return es[i] + 0.5 * (fs[i] + _tire_nl(d, p, tab)) * (d - xs[i])
+
+
+def _segment(xs, d):
+    """Bisection: the table segment holding d (xs[0] <= d < xs[-1])."""
+    lo, hi = 0, len(xs) - 1
     while hi - lo > 1:
         mid = (lo + hi) >> 1
         if xs[mid] <= d:
             lo = mid
         else:
             hi = mid
-    i = lo
-    return fs[i] + (fs[i + 1] - fs[i]) * (d - xs[i]) / (xs[i + 1] - xs[i])
+    return lo
 
 
 def _damper_nl(s, v, p):
@@ -256,7 +325,8 @@ def _damper_nl(s, v, p):
     return f
 
 
-_COMPILED = ("_tire_nl", "_damper_nl", "_deriv", "_held", "_substeps", "_tick", "_ticks")
+_COMPILED = ("_segment", "_tire_nl", "_tire_energy_nl", "_damper_nl", "_deriv", "_observe",
+             "_held", "_substeps", "_tick", "_ticks")
 
 
 def _compile():
@@ -281,21 +351,22 @@ def _compile():
 
     for name in _COMPILED:
         env[name] = jit(name)
-    k = types.SimpleNamespace(tick=env["_tick"], ticks=env["_ticks"], held=env["_held"])
+    k = types.SimpleNamespace(tick=env["_tick"], ticks=env["_ticks"], held=env["_held"],
+                              observe=env["_observe"], deriv=env["_deriv"])
     # Compile (or load from the cache) the per-tick loops now, never at the first real step: a
     # 1 ms tick. `ticks` (offline, `Plant.advance`) compiles or loads at its first call.
     p = np.zeros(N_PARAMS)
-    p[1] = p[2] = p[3] = p[17] = p[29] = 1.0
-    tab = np.array([0.0, 1.0])
+    p[1] = p[2] = p[3] = p[17] = p[29] = p[42] = 1.0
+    tab = np.array([[0.0, 1.0], [0.0, 1.0], [0.0, 0.5]])
     mode = MODE_NONLINEAR | MODE_SEMI
-    k.tick((1.0,) * 9, 0.0, 1e-4, 1, 0.0, 0.0, p, tab, tab, mode, False)
-    k.held((1.0,) * 9, 1e-4, 1, 0.0, 0.0, p, tab, tab, mode)
+    k.tick((1.0,) * 9, 0.0, 1e-4, 1, 0.0, 0.0, p, tab, mode, False)
+    k.held((1.0,) * 9, 1e-4, 1, 0.0, 0.0, p, tab, mode)
     return k
 
 
 def kernel():
-    """The compiled functions (`.tick`, `.ticks`, `.held`: the module's functions of the same
-    names), compiled / loaded on the first call; or None: pure Python."""
+    """The compiled functions (`.tick`, `.ticks`, `.held`, `.observe`, `.deriv`: the module's
+    functions of the same names), compiled / loaded on the first call; or None: pure Python."""
     global _kernel
     with _lock:
         if _kernel is None:

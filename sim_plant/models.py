@@ -148,42 +148,22 @@ class NonlinearDamperTyre:
         self.pos_gain = nl.position_gain
         self.abo_c = self._blowoff_speed(self.cl_c, self.kh_c)
         self.abo_e = self._blowoff_speed(self.cl_e, self.kh_e)
+        self._p = _rk4jit.param_vector(self.law_params())
+        self._tab = [list(self.defl), list(self.force), list(self.energy_nodes)]
 
-    def _segment(self, d: float) -> int:
-        xs = self.defl
-        lo, hi = 0, len(xs) - 1
-        while hi - lo > 1:  # bisection on a short list beats numpy per call
-            mid = (lo + hi) >> 1
-            if xs[mid] <= d:
-                lo = mid
-            else:
-                hi = mid
-        return lo
+    def law_params(self) -> dict:
+        """The laws' constants by `_rk4jit` parameter name (the damper, tyre and tyre energy below
+        are `_rk4jit`'s functions, which the compiled plant runs too)."""
+        return dict(cl_c=self.cl_c, cl_e=self.cl_e, kh_c=self.kh_c, kh_e=self.kh_e,
+                    v_knee=self.v_knee, f_bo=self.f_bo, bo_slope=self.bo_slope,
+                    f_fric=self.f_fric, v_fric=self.v_fric, pos_gain=self.pos_gain,
+                    abo_c=self.abo_c, abo_e=self.abo_e, k_end=self.k_end)
 
     def tire(self, d: float) -> float:
-        if d <= 0.0:
-            return 0.0
-        xs, fs = self.defl, self.force
-        if d >= xs[-1]:
-            return fs[-1] + self.k_end * (d - xs[-1])
-        i = self._segment(d)
-        return fs[i] + (fs[i + 1] - fs[i]) * (d - xs[i]) / (xs[i + 1] - xs[i])
+        return _rk4jit._tire_nl(d, self._p, self._tab)
 
     def tire_energy(self, d: float) -> float:
-        if d <= 0.0:
-            return 0.0
-        xs = self.defl
-        if d >= xs[-1]:
-            i, x0 = len(xs) - 1, xs[-1]
-            f0 = self.force[-1]
-            return self.energy_nodes[-1] + (f0 + 0.5 * self.k_end * (d - x0)) * (d - x0)
-        i = self._segment(d)
-        f = self.tire(d)
-        return self.energy_nodes[i] + 0.5 * (self.force[i] + f) * (d - xs[i])
-
-    def _raw(self, a: float, cl: float, kh: float) -> float:
-        vk = self.v_knee
-        return cl * a if a <= vk else cl * a + kh * (a * a - vk * vk)
+        return _rk4jit._tire_energy_nl(d, self._p, self._tab)
 
     def _blowoff_speed(self, cl: float, kh: float) -> float:
         """Speed at which the bleed/orifice law reaches the relief setting (inf: never)."""
@@ -199,22 +179,7 @@ class NonlinearDamperTyre:
         return (-cl + math.sqrt(cl * cl - 4.0 * kh * c)) / (2.0 * kh)
 
     def damper(self, s: float, v: float) -> float:
-        if v > 0.0:
-            a, cl, kh, abo = v, self.cl_c, self.kh_c, self.abo_c
-        else:
-            a, cl, kh, abo = -v, self.cl_e, self.kh_e, self.abo_e
-        if a > abo:
-            f = self.f_bo + self.bo_slope * (a - abo)  # relief open: continuous, monotone
-        else:
-            f = self._raw(a, cl, kh)
-        if self.pos_gain != 0.0:
-            m = 1.0 + self.pos_gain * s
-            f *= m if m > 0.0 else 0.0
-        if v < 0.0:
-            f = -f
-        if self.f_fric > 0.0:
-            f += self.f_fric * math.tanh(v / self.v_fric)
-        return f
+        return _rk4jit._damper_nl(s, v, self._p)
 
 
 def make_elements(rig: Rig, model: str, actuator: str):
@@ -240,82 +205,28 @@ class System:
 
     `deriv(x, i_eff, u)`: i_eff = valve current after dead band/hysteresis handling (mA, used only
     with the semi-active actuator), u = active force (N, only with the active actuator). Returns the
-    9 derivatives as a tuple. `observe(x, i_eff, u, acc=None)`: the outputs and energy terms at x
-    as one tuple, named by `OBSERVED` (acc: the accelerations at x when the caller has them).
+    9 derivatives as a tuple. `observe(x, i_eff, u)`: the outputs and energy terms at x as one
+    tuple, named by `OBSERVED`.
     """
 
     def __init__(self, rig: Rig, model: str = "linear", actuator: str = "passive"):
         self.rig, self.model, self.actuator = rig, model, actuator
         self.el = make_elements(rig, model, actuator)
-        self.deriv = self._build()
-        self.observe = self._build_observe()
+        self.deriv, self.observe = self._build()
 
     def _build(self):
-        # The one right-hand side (`_rk4jit._deriv`, which the compiled RK4 loop also runs), here
-        # in Python on the rig's constants.
-        p, defl, force, mode = _rk4jit.params(self, compiled=False)
-        f = _rk4jit._deriv
+        # The one right-hand side and observation (`_rk4jit`'s, which the compiled RK4 loop also
+        # runs), here in Python on the rig's constants.
+        p, tab, mode = _rk4jit.params(self, compiled=False)
+        f, o = _rk4jit._deriv, _rk4jit._observe
 
         def deriv(x, i_eff=0.0, u=0.0):
-            return f(x, i_eff, u, p, defl, force, mode)
+            return f(x, i_eff, u, p, tab, mode)
 
-        return deriv
+        def observe(x, i_eff=0.0, u=0.0):
+            return o(x, i_eff, u, p, tab, mode)
 
-    def _build_observe(self):
-        """observe(x, i_eff, u) -> OBSERVED tuple: the forces, accelerations and energy terms at x
-        in one pass on plain floats (the plant's truth every tick)."""
-        r, el = self.rig, self.el
-        deriv = self.deriv
-        semi = self.actuator == "semi-active"
-        active = self.actuator == "active"
-        ks, smax, kes, ces = r.ks, r.stroke_max, r.endstop_k, r.endstop_c
-        mq, ms, mns, g = r.mq, r.ms, r.mns, r.g
-        hkq, hks, hkes = 0.5 * r.kq, 0.5 * r.ks, 0.5 * r.endstop_k
-        vp = r.valve
-        lin = isinstance(el, LinearDamperTyre)
-        damper, tire, tire_energy = el.damper, el.tire, el.tire_energy
-        cc, ce, kp = (el.c_comp, el.c_ext, el.kp) if lin else (0.0, 0.0, 0.0)
-        hkp = 0.5 * kp
-        copysign = math.copysign
-        K, ao = vp.K, vp.area_open_m2
-        span, inv_ao2 = ao - vp.area_min_m2, 1.0 / ao ** 2
-
-        def observe(x, i_eff=0.0, u=0.0, acc=None):
-            zq, zs, zn, vq, vs, vn, y, dy, ediss = x
-            if acc is None:
-                d = deriv(x, i_eff, u)
-                acc = (d[3], d[4], d[5])
-            s, vr = zn - zs, vn - vs
-            # The same expressions as the element laws and `valve_force`, inlined.
-            fd = (cc * vr if vr > 0.0 else ce * vr) if lin else damper(s, vr)
-            fv = 0.0
-            if semi and vr != 0.0:
-                yc = y if y > 0.0 else 0.0
-                yc = yc if yc < 1.0 else 1.0
-                a = ao - yc * span
-                fv = copysign(K * vr * vr * (1.0 / (a * a) - inv_ao2), vr)
-            fa = u if active else 0.0
-            pen = s - smax
-            if pen > 0.0:
-                fes = kes * pen + ces * vr
-                fes = fes if fes > 0.0 else 0.0
-                pos = pen
-            else:
-                fes = pos = 0.0
-            dt = -zn
-            if lin:
-                ft = kp * dt if dt > 0.0 else 0.0
-                et = hkp * dt * dt if dt > 0.0 else 0.0
-            else:
-                ft, et = tire(dt), tire_energy(dt)
-            kin = 0.5 * (mq * vq * vq + ms * vs * vs + mns * vn * vn)
-            grav = g * (mq * zq + ms * zs + mns * zn)
-            spring = hkq * (zs - zq) ** 2 + hks * s * s + et + hkes * pos * pos
-            return (acc, s, vr, fd + fv + fa, fv, fa, fes, pen > 0.0,
-                    ks * s + fd + fv + fa + fes, ft, zn < 0.0,
-                    kin, grav, spring, kin + grav + spring + ediss)
-
-        return observe
+        return deriv, observe
 
     def outputs(self, x, i_eff: float = 0.0, u: float = 0.0) -> dict:
         """Forces and accelerations at state x (for truth, traces and energy)."""

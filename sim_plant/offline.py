@@ -134,7 +134,8 @@ class AdaptivePlant(_Actuated):
 
 def truth_at(system: System, x, t: float, i_eff: float, u: float, src) -> Truth:
     """The truth of a released rig at state x, time t; event flags and e0 from src."""
-    return make_truth(system.observe, tuple(x), t, i_eff, u, False, src, src.e0)
+    x = tuple(x)
+    return make_truth(system.observe(x, i_eff, u), x, t, i_eff, False, src, src.e0)
 
 
 @dataclass

@@ -93,7 +93,7 @@ class Plant(_Actuated):
         self.bounced = False
         self.endstop_hit = False
         self._truth = None
-        self._acc = None
+        self._obs = None
 
     def hold(self) -> None:
         self._reset()
@@ -118,15 +118,15 @@ class Plant(_Actuated):
             n = self.substeps
             k = self._kernel
             if k is not None:
-                fn, (p, defl, force, mode) = k.tick, self._kargs
+                fn, (p, tab, mode) = k.tick, self._kargs
             else:
-                fn, (p, defl, force, mode) = _rk4jit._tick, self._pargs
+                fn, (p, tab, mode) = _rk4jit._tick, self._pargs
             i_eff, u = float(self.i_eff), float(self.u)
-            x, self.t, imp_t, imp_v, flags, acc = fn(
-                self.x, self.t, dt / n, n, i_eff, u, p, defl, force, mode,
+            x, self.t, imp_t, imp_v, flags, obs = fn(
+                self.x, self.t, dt / n, n, i_eff, u, p, tab, mode,
                 self.impact_time is not None)
             self.x = x
-            self._acc = (x, i_eff, u, acc)  # the accelerations at x, for the truth
+            self._obs = (x, i_eff, u, obs)  # System.observe at x, for the truth
             if flags:
                 self._flags(flags, imp_t, imp_v)
         self._truth = None
@@ -147,11 +147,11 @@ class Plant(_Actuated):
         else:
             n = self.substeps
             k = self._kernel
-            fn, (p, defl, force, mode) = ((k.ticks, self._kargs) if k is not None
-                                          else (_rk4jit._ticks, self._pargs))
+            fn, (p, tab, mode) = ((k.ticks, self._kargs) if k is not None
+                                  else (_rk4jit._ticks, self._pargs))
             out, self.x, self.t, imp_t, imp_v, flags = fn(
-                self.x, self.t, dt / n, n, n_ticks, float(self.i_eff), float(self.u), p, defl,
-                force, mode, self.impact_time is not None)
+                self.x, self.t, dt / n, n, n_ticks, float(self.i_eff), float(self.u), p, tab,
+                mode, self.impact_time is not None)
             if flags:
                 self._flags(flags, imp_t, imp_v)
         self._truth = None
@@ -169,9 +169,9 @@ class Plant(_Actuated):
         """Mechanics frozen; only the spool (states 6, 7) moves."""
         n = self.substeps
         k = self._kernel
-        fn, (p, defl, force, mode) = ((k.held, self._kargs) if k is not None
-                                      else (_rk4jit._held, self._pargs))
-        self.x = fn(self.x, dt / n, n, float(self.i_eff), float(self.u), p, defl, force, mode)
+        fn, (p, tab, mode) = ((k.held, self._kargs) if k is not None
+                              else (_rk4jit._held, self._pargs))
+        self.x = fn(self.x, dt / n, n, float(self.i_eff), float(self.u), p, tab, mode)
 
     @property
     def truth(self) -> Truth:
@@ -182,22 +182,23 @@ class Plant(_Actuated):
     def truth_at(self, t: float) -> Truth:
         """The truth now, stamped t (the offline loop pins it to the tick: summed substeps drift)."""
         x, i_eff, u = self.x, self.i_eff, self.u
-        c = self._acc
-        acc = c[3] if c is not None and c[0] is x and c[1] == i_eff and c[2] == u else None
-        return make_truth(self.system.observe, x, t, i_eff, u, self.held, self, self.e0, acc)
+        c = self._obs  # computed by the compiled tick, if it is of this state and input
+        obs = c[3] if c is not None and c[0] is x and c[1] == i_eff and c[2] == u else \
+            self.system.observe(x, i_eff, u)
+        return make_truth(obs, x, t, i_eff, self.held, self, self.e0)
 
 
 _new = object.__new__
 _set = object.__setattr__
 
 
-def make_truth(observe, x, t, i_eff, u, held, flags, e0, acc=None) -> Truth:
-    """Truth at state x from `System.observe` (acc: the accelerations at x if already known);
-    flags: an object with the event attributes (impact_time, impact_speed, bounced,
-    endstop_hit). Fills the frozen dataclass's __dict__ in one go: its generated __init__ pays an
-    object.__setattr__ per field, 20 per tick."""
+def make_truth(obs, x, t, i_eff, held, flags, e0) -> Truth:
+    """Truth at state x from its `System.observe` tuple obs; flags: an object with the event
+    attributes (impact_time, impact_speed, bounced, endstop_hit). Fills the frozen dataclass's
+    __dict__ in one go: its generated __init__ pays an object.__setattr__ per field, 20 per
+    tick."""
     (acc, stroke, v_rel, fdamp, _fv, fact, _fes, endstop, fsus, ftyre, contact,
-     _kin, _grav, _spring, total) = observe(x, i_eff, u, acc)
+     _kin, _grav, _spring, total) = obs
     y = x[6]
     y = y if y > 0.0 else 0.0
     tr = _new(Truth)
