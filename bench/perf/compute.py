@@ -1,13 +1,19 @@
 """Section 2: per-cycle compute budget of the loop's hot path, stage by stage, on a real drop.
 
 A closed-loop offline drop (sim_plant, default rig) gives the sensor samples of every tick. They are
-encoded into CAN frames once, then replayed cycle by cycle through the code the loop runs:
-`RigIO.poll` (decode + pairing) -> `bench.pipeline.Pipeline.observe` (Measurement -> the control
-stack's `step`) -> `RigIO.send_valve` (encode + send) -> `McapLog.log_many` (enqueue). Inside the
-stack, the estimator, the impact detector, the law and the valve inverse (f_closed, current_for,
-current shaper) are timed by wrapping the stack's own objects' methods, so each stage is timed on
-the inputs it really gets (the law only inside its window, the detector only until the impact).
-The whole cycle is timed too (one span, no inner timers: the inner wrappers add their own cost).
+encoded into CAN frames once, then replayed cycle by cycle through the code the loop runs, as
+`bench.run.DropRun`'s cycle runs it: `RigIO.poll` (decode + pairing, through the loop's `TapBus`)
+-> `bench.pipeline.Pipeline.observe` (Measurement -> the control stack's `step`) ->
+`RigIO.send_valve` (encode + send) -> the cycle's log records (/can/rx, /sensors, /controller,
+/estimator, /can/tx, /timing with bench.run's converters, built lazily as the loop builds them) and
+`McapLog.log_many` (enqueue). Paced like the loop: after each cycle the log is written in the slack
+(`McapLog.drain` up to `bench.run.LOG_GUARD_S` before the next deadline, DropRun's `idle`), then
+the bench clock waits with the loop's spin (`loop.spin_us` of bench/default.yaml, capped at
+`bench.run.MAX_SPIN_FRACTION` of the period, as DropRun caps it). Inside the stack, the estimator,
+the impact detector, the law and the valve inverse (f_closed, current_for, current shaper) are
+timed by wrapping the stack's own objects' methods, so each stage is timed on the inputs it really
+gets (the law only inside its window, the detector only until the impact). The whole cycle is
+timed too (one span, no inner timers: the inner wrappers add their own cost).
 """
 from __future__ import annotations
 
@@ -28,7 +34,7 @@ from ..clock import WallClock
 from ..loop import RealtimeSession, RealtimeSettings
 from ..mcap_log import McapLog
 from ..offline import make_control, plant_model_from_rig, tare_samples, valve_params_from_rig
-from ..pipeline import Pipeline
+from ..pipeline import Pipeline, TapBus
 from .stats import pcts
 
 _ns = time.perf_counter_ns
@@ -110,15 +116,25 @@ def drop_frames(drop: float = 0.4, duration: float = 1.5, rate_hz: float = 1000.
     return rig, ticks, release
 
 
-def _replay(rig, ticks, release, law: str, actuator: str, rate_hz: float, log: McapLog,
-            inner: bool, paced: bool, spin_s: float = 200e-6) -> dict:
-    """One replay of the drop through the loop's path; `inner` wraps the stack's stages."""
+def _spin_s(rate_hz: float) -> float:
+    """The loop's spin-wait: bench/default.yaml's loop.spin_us, capped as DropRun caps it."""
+    from ..config import load_config
+    from ..run import MAX_SPIN_FRACTION
+    return min(load_config(None)["loop"]["spin_us"] * 1e-6, MAX_SPIN_FRACTION / rate_hz)
+
+
+def _replay(rig, ticks, release, law: str, actuator: str, rate_hz: float, log,
+            inner: bool, paced: bool, spin_s: float | None = None) -> dict:
+    """One replay of the drop through the loop's path; `inner` wraps the stack's stages. `log`:
+    an McapLog, drained in the slack when paced (as DropRun does), or _NullLog."""
+    from .. import run as r
     vp = valve_params_from_rig(rig) if actuator == "semi-active" else None
     stack = make_stack(law, actuator, None, plant_model_from_rig(rig), vp)
     stack.tare(tare_samples(rig, 0.4))
     drop = 0.4
     pipe = Pipeline(stack, rate_hz, (drop,) * 3)
-    bus = _FeedBus()
+    feed = _FeedBus()
+    bus = TapBus(feed)
     io = RigIO(bus)
     t = {k: [] for k in ("decode", "estimate", "impact", "law", "valve_inverse", "step",
                          "encode_send", "log_enqueue", "cycle")}
@@ -132,24 +148,48 @@ def _replay(rig, ticks, release, law: str, actuator: str, rate_hz: float, log: M
             stack.shaper = _Proxy(stack.shaper, vi, "step")
     pipe.release()
     first = True
-    clock = WallClock(spin_s)
-    t_next = clock.now()
+    clock = WallClock(_spin_s(rate_hz) if spin_s is None else spin_s)
+    period = 1.0 / rate_hz
+    drain = getattr(log, "drain", None) if paced else None
+    sensor_json, controller_json, estimator_json = r._sensor_json, r._controller_json, \
+        r._estimator_json
+    frames_record = r._frames_record
+    t0 = clock.now() + period
     for k, frames in enumerate(ticks):
-        # paced at the loop rate like the real loop: the log writer drains in the idle time
+        # paced at the loop rate like the real loop: the log is written in the slack first
         if paced:
-            t_next += 1.0 / rate_hz
-            clock.sleep_until(t_next)
-        bus.frames = ([release] + frames) if first else frames
-        bus.pos = 0
+            deadline = t0 + k * period
+            if drain is not None:
+                drain(deadline - r.LOG_GUARD_S)
+            wake = clock.sleep_until(deadline)
+        else:
+            deadline = wake = 0.0
+        feed.frames = ([release] + frames) if first else frames
+        feed.pos = 0
+        t_loop = k * period
         c0 = _ns()
         res = io.poll()
+        rx, _ = bus.take()
         c1 = _ns()
-        steps = pipe.observe(res.samples, bus.frames)
+        steps = pipe.observe(res.samples, rx)
         c2 = _ns()
-        io.send_valve(pipe.last_cmd)
+        cmd = pipe.last_cmd
+        io.send_valve(cmd)
         c3 = _ns()
-        batch = [("/sensors", k * 1e-3, (dict, ())), ("/controller", k * 1e-3, (dict, ())),
-                 ("/timing", k * 1e-3, {"t": k * 1e-3, "cycle": k})]
+        # the cycle's records as DropRun builds them (converted in the slack, not here)
+        batch = [("/can/rx", t_loop, (frames_record, (t_loop, k, rx, None)))]
+        for s in steps:
+            m = s.m
+            batch.append(("/sensors", t_loop, (sensor_json, (m, k, s.index))))
+            batch.append(("/controller", t_loop,
+                          (controller_json, (m, s.cmd, s.internals, k, s.index, "control"))))
+            batch.append(("/estimator", t_loop, (estimator_json, (m, s.internals, k))))
+        _, tx = bus.take()
+        batch.append(("/can/tx", t_loop, (frames_record, (t_loop, k, tx, cmd))))
+        batch.append(("/timing", t_loop, {"t": t_loop, "cycle": k,
+                                          "lateness_us": (wake - deadline) * 1e6,
+                                          "compute_us": (clock.now() - wake) * 1e6 if paced
+                                          else 0.0, "skipped": 0, "log_dropped": 0}))
         log.log_many(batch)
         c4 = _ns()
         first = False
