@@ -8,12 +8,11 @@ encoded into CAN frames once, then replayed cycle by cycle through the code the 
 /estimator, /can/tx, /timing with bench.run's converters, built lazily as the loop builds them) and
 `McapLog.log_many` (enqueue). Paced like the loop: after each cycle the log is written in the slack
 (`McapLog.drain` up to `bench.run.LOG_GUARD_S` before the next deadline, DropRun's `idle`), then
-the bench clock waits with the loop's spin (`loop.spin_us` of bench/default.yaml, capped at
-`bench.run.MAX_SPIN_FRACTION` of the period, as DropRun caps it). Inside the stack, the estimator,
-the impact detector, the law and the valve inverse (f_closed, current_for, current shaper) are
-timed by wrapping the stack's own objects' methods, so each stage is timed on the inputs it really
-gets (the law only inside its window, the detector only until the impact). The whole cycle is
-timed too (one span, no inner timers: the inner wrappers add their own cost).
+the bench clock waits with the loop's spin (`loop.spin_us` of bench/default.yaml). Inside the
+stack, the estimator, the impact detector, the law and the valve inverse (f_closed, current_for,
+current shaper) are timed by wrapping the stack's own objects' methods, so each stage is timed on
+the inputs it really gets (the law only inside its window, the detector only until the impact).
+The whole cycle is timed too (one span, no inner timers: the inner wrappers add their own cost).
 """
 from __future__ import annotations
 
@@ -117,10 +116,10 @@ def drop_frames(drop: float = 0.4, duration: float = 1.5, rate_hz: float = 1000.
 
 
 def _spin_s(rate_hz: float) -> float:
-    """The loop's spin-wait: bench/default.yaml's loop.spin_us, capped as DropRun caps it."""
+    """The loop's spin-wait: bench/default.yaml's loop.spin_us (DropRun caps it for fast loops so
+    a SCHED_FIFO loop still sleeps; the cap does not bind at 1 kHz with the default 200 us)."""
     from ..config import load_config
-    from ..run import MAX_SPIN_FRACTION
-    return min(load_config(None)["loop"]["spin_us"] * 1e-6, MAX_SPIN_FRACTION / rate_hz)
+    return min(load_config(None)["loop"]["spin_us"] * 1e-6, 1.0 / rate_hz)
 
 
 def _replay(rig, ticks, release, law: str, actuator: str, rate_hz: float, log,
