@@ -109,9 +109,10 @@ def batch(n_drops: int = 1000, workers: int | None = None, serial_drops: int = 3
     serial = ref[substeps][0]
     dev = max(abs(a - b) / abs(b) for a, b in zip(ref[substeps][1], ref[10][1]))
     t0 = time.perf_counter()
+    # Small chunks (32 per worker): the last one is all a worker can idle at the end.
     with ProcessPoolExecutor(max_workers=workers, initializer=_init) as ex:
         peaks = list(ex.map(sweep_drop, gains, [substeps] * n_drops,
-                            chunksize=max(1, n_drops // (workers * 8))))
+                            chunksize=max(1, n_drops // (workers * 32))))
     wall = time.perf_counter() - t0
     best = int(np.argmin(peaks))
     return {"drops": n_drops, "workers": workers, "substeps": substeps,
