@@ -81,6 +81,9 @@ TOPICS: dict[str, tuple[str, dict]] = {
 }
 
 
+_FIN_PER_MSG_S = 1e-6  # closing a chunk: its share per message
+
+
 class LogError(ValueError):
     """A log file that cannot be read (one-line message naming the file)."""
 
@@ -133,7 +136,7 @@ class McapLog:
         # running costs (s) of one record and of closing a chunk: drain() starts one only if it
         # fits before its `until`
         self._rec_cost = 20e-6
-        self._fin_cost = 40e-6
+        self._fin_cost = 30e-6  # the fixed part
         self._paced_at: float | None = None  # perf_counter of the loop's last drain()
         self._empty_at = time.perf_counter()  # when the queue was last written to the end
         # With a SCHED_FIFO loop the writer must be real-time too (just below it): a normal thread
@@ -200,12 +203,14 @@ class McapLog:
             n = self._chunk_n
             if n and (n >= self.chunk_messages or self._chunk_due
                       or now - self._chunk_wall >= self.flush_s):
-                if until is None or now + self._fin_cost <= until:
+                # closing costs a fixed part (estimated) + ~1 us per message (mcap's index):
+                # a chunk that grew while waiting for room is predicted dearer, not the next ones
+                if until is None or now + self._fin_cost + n * _FIN_PER_MSG_S <= until:
                     self._flush_chunk()
                     t = pc()
                     if measure:  # clipped: one preempted call must not shut the slack for good
-                        self._fin_cost += 0.1 * (min(t - now, 2 * self._fin_cost)
-                                                 - self._fin_cost)
+                        c = t - now - n * _FIN_PER_MSG_S
+                        self._fin_cost += 0.1 * (min(c, 2 * self._fin_cost) - self._fin_cost)
                     now = t
                 elif n >= 4 * self.chunk_messages or now - self._chunk_wall >= 2 * self.flush_s:
                     return False  # overdue: nothing more until a slack has room to close it
@@ -264,17 +269,20 @@ class McapLog:
             # GIL over, and it waits up to a switch interval to get it back): only for a loop
             # that left the log alone (paused, stopped) or whose slack fell far behind (then in
             # slices, handing back to its drain once the backlog is halved).
-            free = closing or paced is None or now - paced > 2 * self.flush_s
+            free = paced is None or now - paced > 2 * self.flush_s
             n_q = len(self._q)
             behind = n_q > (backlog // 2 if behind else backlog)
-            if free or behind:
+            if closing or free or behind:
                 with self._lock:
                     n = self.written
+                    # in slices, so that a loop pacing again gets the log back at once
                     # (closes a chunk open for flush_s: the idle flush)
-                    done = self._write(None if free else now + 0.01)
+                    done = self._write(None if closing else now + 0.005)
                     self.thread_written += self.written - n
                 if closing and done:
                     return
+                if not done and free:
+                    continue  # more, and nobody else writes it
                 wake.wait(0.001)  # polling, not a wake-up per record: 1 ms costs nothing
             else:
                 wake.wait(self.flush_s / 2)

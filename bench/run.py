@@ -51,11 +51,12 @@ _RUN_IDS = itertools.count()
 ECHO_START = 0.25  # fraction of the preflight window after which the test current is sent
 ARM_TIMEOUT_S = 0.5
 END_CYCLES_AFTER_FAULT = 3  # fail-safe frames sent before a pre-release fault ends the run
-# A SCHED_FIFO loop that spins its whole period is 100 % busy, and the kernel's RT throttling
+# A SCHED_FIFO loop that spins most of its period is ~100 % busy, and the kernel's RT throttling
 # (sched_rt_runtime_us 950000 of 1000000) then stops it for 50 ms every second (5 % of the
-# deadlines at once): the spin-wait is capped at this share of the period.
-MAX_SPIN_FRACTION = 0.5
-LOG_GUARD_S = 40e-6  # the log writing in the slack ends this long before the next deadline
+# deadlines at once; seen at 5 kHz with the 200 us spin): the spin-wait leaves at least this
+# much of each period to the cycle, the log and a real sleep (no effect up to 2 kHz).
+SPIN_RESERVE_S = 150e-6
+LOG_GUARD_S = 25e-6  # the log writing in the slack ends this long before the next deadline
 
 
 class RunError(Exception):
@@ -118,12 +119,15 @@ def _valve_json(a) -> dict:
 def _jsonable(d: dict) -> dict:
     out = {}
     for k, v in d.items():
-        if isinstance(v, bool) or v is None or isinstance(v, (int, str)):
+        t = type(v)
+        if t is bool or t is int or t is str or v is None:
             out[k] = v
-        elif isinstance(v, float):
+        elif t is float:
+            out[k] = v if v - v == 0.0 else None if v != v else str(v)  # finite, nan, +-inf
+        elif isinstance(v, float):  # float subclasses (np.float64)
             out[k] = v if math.isfinite(v) else None if math.isnan(v) else str(v)
         else:
-            out[k] = float(v)
+            out[k] = v if isinstance(v, (bool, int, str)) else float(v)
     return out
 
 
@@ -469,7 +473,7 @@ class DropRun:
         mon = Monitor(fc, self.rate_hz, self.fs)
         rules = FaultRules()  # bench/faults.py: flagged samples, valve not following
         clock = LockstepClock() if self.lockstep else WallClock(
-            min(lc["spin_us"] * 1e-6, MAX_SPIN_FRACTION / self.rate_hz))
+            min(lc["spin_us"] * 1e-6, max(0.0, 1.0 / self.rate_hz - SPIN_RESERVE_S)))
         getattr(bus, "attach_clock", lambda c: None)(clock)  # drivers.faultbus: lockstep CPU hog
         loop = FixedRateLoop(clock, self.rate_hz)
         period = loop.period
