@@ -75,27 +75,32 @@ class StateEstimator:
     def step(self, m, dt: float) -> None:
         if not self.released:
             return
-        g = self.g
-        if m.valid:
+        # x - x == 0.0 is math.isfinite(x) for a float (inf - inf and NaN - NaN are NaN), without
+        # a call: this runs every control tick.
+        valid = m.valid
+        paq, pas, pan = self.aq, self.as_, self.an
+        if valid:
+            g = self.g
             aq = m.acc_mq - self.bias_q - g
             as_ = m.acc_ms - self.bias_s - g
             an = m.acc_mns - self.bias_n - g
-            if not (math.isfinite(aq) and math.isfinite(as_) and math.isfinite(an)):
-                aq, as_, an = self.aq, self.as_, self.an
+            if not (aq - aq == 0.0 and as_ - as_ == 0.0 and an - an == 0.0):
+                aq, as_, an = paq, pas, pan
         else:
-            aq, as_, an = self.aq, self.as_, self.an
+            aq, as_, an = paq, pas, pan
         h = 0.5 * dt
-        vq = self.vq + h * (aq + self.aq)
-        vs = self.vs + h * (as_ + self.as_)
-        self.zq += h * (vq + self.vq)
-        self.zs += h * (vs + self.vs)
+        vq0, vs0, w0 = self.vq, self.vs, self.w
+        vq = vq0 + h * (aq + paq)
+        vs = vs0 + h * (as_ + pas)
+        self.zq += h * (vq + vq0)
+        self.zs += h * (vs + vs0)
         self.vq, self.vs = vq, vs
-        arel = 0.5 * ((an - as_) + (self.an - self.as_))
-        r = self.r + dt * self.w + h * dt * arel
-        w = self.w + dt * arel
-        if m.valid:
+        arel = 0.5 * ((an - as_) + (pan - pas))
+        r = self.r + dt * w0 + h * dt * arel
+        w = w0 + dt * arel
+        if valid:
             s = m.stroke - self.stroke0
-            if math.isfinite(s):
+            if s - s == 0.0:
                 innov = s - r
                 r += dt * self.k1c * innov
                 w += dt * self.k2c * innov
@@ -104,9 +109,10 @@ class StateEstimator:
 
     @property
     def x(self) -> tuple:
-        zs = self.z0[1] + self.zs
-        return (self.z0[0] + self.zq, zs, zs + (self.z0[2] - self.z0[1]) + self.r,
-                self.vq, self.vs, self.vs + self.w)
+        z0 = self.z0
+        zs = z0[1] + self.zs
+        vs = self.vs
+        return (z0[0] + self.zq, zs, zs + (z0[2] - z0[1]) + self.r, self.vq, vs, vs + self.w)
 
     @property
     def stroke(self) -> float:

@@ -82,21 +82,22 @@ class PID:
         hi = self.u_max if hi > self.u_max else hi
         if lo > hi:
             lo = hi = 0.5 * (lo + hi)
-        de = self._ci * (e + self.e_prev)
-        self.deriv = self._beta * self.deriv + self._cd * (e - self.e_prev)
+        e_prev, integ0 = self.e_prev, self.integ
+        de = self._ci * (e + e_prev)
+        deriv = self.deriv = self._beta * self.deriv + self._cd * (e - e_prev)
         self.e_prev = e
-        pd = self.kp * e + self.deriv
-        integ = self.integ + de
+        pd = self.kp * e + deriv
+        integ = integ0 + de
         u = pd + integ
         if u > hi:
             if de > 0.0:
-                integ = self.integ  # do not wind further into the upper limit
+                integ = integ0  # do not wind further into the upper limit
             u = hi
         elif u < lo:
             if de < 0.0:
-                integ = self.integ
+                integ = integ0
             u = lo
-        if u != u or integ - integ != 0.0 or self.deriv - self.deriv != 0.0:
+        if u != u or integ - integ != 0.0 or deriv - deriv != 0.0:
             # overflow from absurd (finite) inputs: restart the states rather than emit NaN
             integ, self.deriv = 0.0, 0.0
             u = 0.0 if lo <= 0.0 <= hi else (lo if lo > 0.0 else hi)

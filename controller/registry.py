@@ -148,16 +148,19 @@ class _PidLaw:
                        else math.inf)
         self.fade = float(c["handover_s"])
         self.pid = PID(c["kp"], c["ti"], c["td"], c["a"], lo, hi)
+        self._on_ms = which == "ms"
+        self._pid_step = self.pid.step
 
     def _error(self, st):
-        a = st.est.acc_ms if self.which == "ms" else st.est.acc_mq
-        return self.setpoint - a
+        est = st.est
+        return self.setpoint - (est.as_ if self._on_ms else est.aq)
 
     def start(self, st):
         self.pid.start(self._error(st), 0.0)
 
     def force(self, st, m, tau, dt, lo, hi):
-        return self.pid.step(self._error(st), dt, lo, hi)
+        est = st.est
+        return self._pid_step(self.setpoint - (est.as_ if self._on_ms else est.aq), dt, lo, hi)
 
     def reset(self):
         self.pid.reset()
@@ -191,6 +194,7 @@ class _SmcLaw:
 # Plausibility limits of a sample: far beyond any sensor range of the rig, so only faults hit them.
 _ACC_MAX = 1.0e4        # m/s^2 (about 1000 g)
 _FORCE_MAX = 1.0e6      # N
+_ACC_MIN, _FORCE_MIN = -_ACC_MAX, -_FORCE_MAX
 _DT_MAX = 1.0           # s: a control period longer than this is a clock fault
 
 _INTERNAL_KEYS = ("t", "released", "implausible", "impact", "impact_time", "impact_fallback",
@@ -234,6 +238,8 @@ class ControlStack:
         self.preset_v = float(cfg["semi_active"]["preset_speed_mps"])
         self._stroke_lim = 10.0 * model.stroke_max
         self.internals = dict.fromkeys(_INTERNAL_KEYS, 0.0)
+        self._smc = self.law.smc if isinstance(self.law, _SmcLaw) else None  # x2d, s each tick
+        self._passive = name == "passive"
         self.reset()
 
     # -- lifecycle -------------------------------------------------------------------------------
@@ -278,10 +284,10 @@ class ControlStack:
         if not 0.0 < dt <= _DT_MAX:
             it["implausible"] += 1.0
             return self._failsafe()  # a clock fault: do not integrate over it
-        if m.valid and not (-_ACC_MAX <= m.acc_mq <= _ACC_MAX and -_ACC_MAX <= m.acc_ms <= _ACC_MAX
-                            and -_ACC_MAX <= m.acc_mns <= _ACC_MAX
-                            and -self._stroke_lim <= m.stroke <= self._stroke_lim
-                            and -_FORCE_MAX <= m.force <= _FORCE_MAX):
+        sl = self._stroke_lim
+        if m.valid and not (_ACC_MIN <= m.acc_mq <= _ACC_MAX and _ACC_MIN <= m.acc_ms <= _ACC_MAX
+                            and _ACC_MIN <= m.acc_mns <= _ACC_MAX and -sl <= m.stroke <= sl
+                            and _FORCE_MIN <= m.force <= _FORCE_MAX):
             # physically impossible (or NaN): a sensor fault, handled like an invalid sample
             it["implausible"] += 1.0
             m = Measurement(m.t, m.acc_mq, m.acc_ms, m.acc_mns, m.force, m.stroke, False)
@@ -372,7 +378,7 @@ class ControlStack:
             i = self.shaper.step(i_want, dt)
             cmd = Command(i, fv, True, MODE_SEMI, u + d_nom, ok and ok2)
         else:
-            if self.name == "passive":
+            if self._passive:
                 cmd = FAILSAFE
             else:
                 f, ok = clip_active(u, self.fmax)
@@ -381,8 +387,9 @@ class ControlStack:
         it["clipped_force"] = cmd.force_N
         it["current"] = cmd.current_mA
         it["reachable"] = cmd.reachable
-        if isinstance(self.law, _SmcLaw):
-            it["x2d"], it["s"] = self.law.smc.x2d, self.law.smc.s
+        smc = self._smc
+        if smc is not None:
+            it["x2d"], it["s"] = smc.x2d, smc.s
         return cmd
 
 
