@@ -62,8 +62,9 @@ class SensorSuite:
         self.stroke = _Channel(sp.stroke, fs)
         self._noise: list = []  # the current block, consumed 5 at a time from _next
         self._next = 0
-        self._acc_k, self._force_k, self._stroke_k = (
-            (c.lo, c.hi, c.sigma, c.q, c.bias) for c in (self.acc, self.force, self.stroke))
+        # (lo, hi, sigma, q, bias) of the accelerometers, the force, the stroke: one unpack a sample
+        self._k = tuple(v for c in (self.acc, self.force, self.stroke)
+                        for v in (c.lo, c.hi, c.sigma, c.q, c.bias))
 
     def sample(self, truth) -> SensorReading:
         a = truth.acc
@@ -79,7 +80,7 @@ class SensorSuite:
         self._next = i + 5
         # _Channel.read's arithmetic inlined (5 calls were a third of a sample; the tests check
         # both agree): value + bias + sigma * noise, clipped to the range, quantised.
-        lo, hi, sg, q, b = self._acc_k
+        lo, hi, sg, q, b, flo, fhi, fsg, fq, fb, slo, shi, ssg, sq, sb = self._k
         v0 = a[0] + g + b + sg * n[i]
         v1 = a[1] + g + b + sg * n[i + 1]
         v2 = a[2] + g + b + sg * n[i + 2]
@@ -88,16 +89,14 @@ class SensorSuite:
         v2 = lo if v2 < lo else (hi if v2 > hi else v2)
         if q > 0.0:
             v0, v1, v2 = round(v0 / q) * q, round(v1 / q) * q, round(v2 / q) * q
-        lo, hi, sg, q, b = self._force_k
-        v3 = truth.damper_force + b + sg * n[i + 3]
-        v3 = lo if v3 < lo else (hi if v3 > hi else v3)
-        if q > 0.0:
-            v3 = round(v3 / q) * q
-        lo, hi, sg, q, b = self._stroke_k
-        v4 = truth.stroke + b + sg * n[i + 4]
-        v4 = lo if v4 < lo else (hi if v4 > hi else v4)
-        if q > 0.0:
-            v4 = round(v4 / q) * q
+        v3 = truth.damper_force + fb + fsg * n[i + 3]
+        v3 = flo if v3 < flo else (fhi if v3 > fhi else v3)
+        if fq > 0.0:
+            v3 = round(v3 / fq) * fq
+        v4 = truth.stroke + sb + ssg * n[i + 4]
+        v4 = slo if v4 < slo else (shi if v4 > shi else v4)
+        if sq > 0.0:
+            v4 = round(v4 / sq) * sq
         r = _new(SensorReading)  # the frozen __init__'s per-field object.__setattr__ is the cost
         _set(r, "__dict__", {"t": truth.t, "acc_mq": v0, "acc_ms": v1, "acc_mns": v2,
                              "force": v3, "stroke": v4})

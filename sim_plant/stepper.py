@@ -79,6 +79,9 @@ class Plant(_Actuated):
         self._kernel = _rk4jit.kernel()
         self._kargs = _rk4jit.params(self.system, compiled=True)
         self._pargs = _rk4jit.params(self.system, compiled=False)
+        k = self._kernel  # the per-tick loop and its arguments, picked once
+        self._tick = ((k.tick,) + self._kargs if k is not None
+                      else (_rk4jit._tick,) + self._pargs)
         self._reset()
         self.held = bool(held)
 
@@ -116,11 +119,7 @@ class Plant(_Actuated):
             self._step_held(dt)
         else:
             n = self.substeps
-            k = self._kernel
-            if k is not None:
-                fn, (p, tab, mode) = k.tick, self._kargs
-            else:
-                fn, (p, tab, mode) = _rk4jit._tick, self._pargs
+            fn, p, tab, mode = self._tick
             i_eff, u = float(self.i_eff), float(self.u)
             x, self.t, imp_t, imp_v, flags, obs = fn(
                 self.x, self.t, dt / n, n, i_eff, u, p, tab, mode,

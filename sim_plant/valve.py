@@ -67,15 +67,21 @@ class ServoValve:
         i = cmd.current_mA if cmd.enable else 0.0
         if not math.isfinite(i):
             i = 0.0  # a garbage command is a lost command: fail safe
-        i = min(max(i, 0.0), p.i_max_mA)
+        # min(max(i, 0.0), i_max) and max(i_eff, 0.0) as the builtins pick (the first argument
+        # unless the second is strictly beyond it), without their calls: this runs every tick
+        i = 0.0 if 0.0 > i else i
+        imax = p.i_max_mA
+        i = imax if imax < i else i
         half = 0.5 * p.hysteresis_mA
-        if i > self.i_eff + half:
-            self.i_eff = i - half
-        elif i < self.i_eff - half:
-            self.i_eff = i + half
+        i_eff = self.i_eff
+        if i > i_eff + half:
+            i_eff = i - half
+        elif i < i_eff - half:
+            i_eff = i + half
         if i == 0.0:
-            self.i_eff = 0.0  # de-energised: the spring returns the spool fully open
-        return max(self.i_eff, 0.0)
+            i_eff = 0.0  # de-energised: the spring returns the spool fully open
+        self.i_eff = i_eff
+        return 0.0 if 0.0 > i_eff else i_eff
 
 
 class ActiveActuator:
