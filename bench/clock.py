@@ -27,9 +27,11 @@ class WallClock:
     def now(self) -> float:
         return self._now()
 
-    def sleep_until(self, deadline: float) -> float:
+    def sleep_until(self, deadline: float, min_sleep: float = 0.0) -> float:
+        """`min_sleep`: sleep at least this long, even past the deadline (the spin gives way): a
+        SCHED_FIFO thread that never sleeps is stopped by the kernel's RT throttling."""
         now = self._now()
-        coarse = deadline - now - self.spin_s
+        coarse = max(deadline - now - self.spin_s, min_sleep)
         if coarse > 0:
             time.sleep(coarse)
         now = self._now()
@@ -58,7 +60,7 @@ class LockstepClock:
             raise ValueError("time does not run backwards")
         self._t += dt
 
-    def sleep_until(self, deadline: float) -> float:
-        if deadline > self._t:
+    def sleep_until(self, deadline: float, min_sleep: float = 0.0) -> float:
+        if deadline > self._t:  # (min_sleep: a wall-clock matter; simulated time has no CPU)
             self._t = deadline
         return self._t

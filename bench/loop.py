@@ -4,6 +4,12 @@ Deadline k is `t0 + k * period` (the integer form of `next += period`: no accumu
 A cycle that wakes a full period or more late skips the deadlines it missed (counted in `missed`)
 instead of running them back to back: a control law fed stale data in a burst is worse than one
 fed fresh data late.
+
+Busy budget (`sleep_share`): the loop sleeps at least that share of each period on average: the
+spin-wait gives way to it, and a late cycle skips it only while earlier cycles slept more than
+their share (credit, at most SLEEP_CREDIT_S; else it sleeps it even past the deadline). The kernel stops SCHED_FIFO threads that use more than sched_rt_runtime_us of each
+second (950 ms of 1 s: 50 ms without a single deadline); a share of every period slept keeps the
+loop's thread well below that at any rate.
 """
 from __future__ import annotations
 
@@ -16,6 +22,9 @@ from dataclasses import dataclass, field
 from typing import Callable
 
 import numpy as np
+
+
+SLEEP_CREDIT_S = 5e-3  # sleep beyond the share that late cycles may spend (per second: ~0.5 %)
 
 
 @dataclass
@@ -66,12 +75,15 @@ class FixedRateLoop:
     The loop does no I/O itself; the cycle callback drains frames, computes and sends.
     """
 
-    def __init__(self, clock, rate_hz: float):
+    def __init__(self, clock, rate_hz: float, sleep_share: float = 0.0):
+        if not (0.0 <= sleep_share < 1.0):
+            raise ValueError(f"sleep_share must be in [0, 1), got {sleep_share!r}")
         if not (isinstance(rate_hz, (int, float)) and math.isfinite(rate_hz) and rate_hz > 0):
             raise ValueError(f"rate_hz must be a positive number, got {rate_hz!r}")
         self.clock = clock
         self.rate_hz = float(rate_hz)
         self.period = 1.0 / self.rate_hz
+        self.min_sleep = sleep_share * self.period
         self.stats = LoopStats(rate_hz=self.rate_hz)
         self._stop = False
         self.next_k = 0
@@ -85,15 +97,27 @@ class FixedRateLoop:
         """`k0`: resume the deadline numbering after a pause (the first deadline is one period
         from now either way); statistics accumulate over calls. `idle(next_deadline)` runs after
         each cycle's timing is taken, before the wait: work for the slack (the log writer), which
-        must return before the deadline (clock time) it is given."""
+        must return before `next_deadline - min_sleep`, less the spin it wants to keep."""
         clock, period, st = self.clock, self.period, self.stats
+        min_sleep = self.min_sleep
+        credit = 0.0
+        spin = getattr(clock, "spin_s", 0.0)
         self._stop = False
         k = k0
         t0 = clock.now() + period - k0 * period
         prev_k = -1
         while not self._stop and (max_cycles is None or st.cycles < max_cycles):
             deadline = t0 + k * period
-            wake = clock.sleep_until(deadline)
+            if min_sleep:
+                left = deadline - clock.now()
+                if left < min_sleep and credit > min_sleep - max(left, 0.0):
+                    credit -= min_sleep - max(left, 0.0)  # late: from earlier cycles' credit
+                    wake = clock.sleep_until(deadline, 0.0)
+                else:  # what this sleep gives beyond the share (the spin is not sleep)
+                    credit = min(SLEEP_CREDIT_S, credit + max(0.0, left - spin - min_sleep))
+                    wake = clock.sleep_until(deadline, min_sleep)
+            else:
+                wake = clock.sleep_until(deadline)
             skipped = 0
             if wake - deadline >= period:
                 # Woke past later deadlines: run the most recent one, count the rest as missed.

@@ -11,9 +11,14 @@ to `FixedRateLoop.run` as `idle`): the records are written there, one at a time,
 fits before `until`, so the writing never competes with the loop for the GIL or a CPU (a writer
 thread holding the GIL when the loop wakes cost it up to a switch interval, 200 us, and waking the
 thread for every cycle cost a cross-CPU wake-up). The writer thread writes whatever nobody drains:
-everything when no loop paces the log (tests, lockstep, replay tools), and while paced, a backlog
-the loop's slack did not absorb (a loop with too little slack) or one the loop left alone for more
-than two `flush_s` (paused, or stopped).
+everything when no loop paces the log (tests, lockstep, replay tools) or when the loop left it
+alone for more than two `flush_s` (paused, or stopped); while paced, only what the loop's slack
+left, and only while the loop sleeps: the loop, about to sleep with records left, `lend`s the
+time to its wake-up (one futex wake, only then), and the thread writes until just before it, so
+it never holds the GIL when the loop wakes. The thread then runs on the other CPU (the loop's is
+busy with the loop when it is woken), which keeps the loop's CPU below the RT throttle. Unpaced,
+a real-time writer sleeps 1 ms after every 5 ms written (a long backlog at close, or a loop that
+paused, must not run it into the RT throttle either).
 
 `read_log` reads a log back, tolerating a truncated file (everything up to the last complete chunk)
 and refusing hostile ones (bad magic, huge records, decompression bombs) with a one-line `LogError`,
@@ -82,6 +87,8 @@ TOPICS: dict[str, tuple[str, dict]] = {
 
 
 _FIN_PER_MSG_S = 1e-6  # closing a chunk: its share per message
+LEND_MARGIN_S = 30e-6  # the writer thread's lent time ends this long before the loop wakes
+_SLICE_S, _REST_S = 5e-3, 1e-3  # unpaced real-time writer: written, then slept (83 % of a CPU)
 
 
 class LogError(ValueError):
@@ -144,6 +151,12 @@ class McapLog:
         self.thread_priority = int(thread_priority)
         self.priority_error: str | None = None
         self._wake = threading.Event()  # close() only: the loop never signals the thread
+        # the loop lends its sleep: released (by the loop) for a window, acquired by the thread
+        self._go = threading.Lock()
+        self._go.acquire()
+        self._lend_until = 0.0
+        self._want = False  # the thread waits for lent time
+        self.lent = 0  # windows lent by the loop
         self._thread = threading.Thread(target=self._run, name="mcap-writer", daemon=True)
         self._thread.start()
 
@@ -185,6 +198,15 @@ class McapLog:
             self.error = self.error or f"{type(e).__name__}: {e}"
         finally:
             self._lock.release()
+
+    def lend(self, wake_at: float) -> None:
+        """The loop sleeps now until `wake_at` (perf_counter s): if records are left, the thread
+        may write until then. Nothing left (the usual case up to 2 kHz): no cost but this test."""
+        if (self._q or self._pos < len(self._cur)) and self._want:
+            self._lend_until = wake_at - LEND_MARGIN_S
+            if self._go.locked():  # (else a window is pending: it now ends at this wake-up)
+                self.lent += 1
+                self._go.release()
 
     def unpace(self) -> None:
         """The loop stops calling drain(): the thread writes everything again."""
@@ -258,34 +280,42 @@ class McapLog:
             except (OSError, AttributeError) as e:
                 self.priority_error = str(e)
         pc = time.perf_counter
-        backlog = max(64, self.queue_size // 4)
-        behind = False
-        wake = self._wake
+        rt = self.thread_priority > 0 and self.priority_error is None
+        go = self._go
         while True:
             closing = self._closing
             paced = self._paced_at
             now = pc()
-            # While paced, writing here contests the GIL with the loop (its syscalls hand the
-            # GIL over, and it waits up to a switch interval to get it back): only for a loop
-            # that left the log alone (paused, stopped) or whose slack fell far behind (then in
-            # slices, handing back to its drain once the backlog is halved).
-            free = paced is None or now - paced > 2 * self.flush_s
-            n_q = len(self._q)
-            behind = n_q > (backlog // 2 if behind else backlog)
-            if closing or free or behind:
+            if closing or paced is None or now - paced > 2 * self.flush_s:
+                # nobody paces the log (or the loop left it alone, or closed it): write it all, in
+                # slices (a loop that paces again gets it back at once; the idle flush closes a
+                # chunk open for flush_s), resting after each one when real-time
+                self._want = False
                 with self._lock:
                     n = self.written
-                    # in slices, so that a loop pacing again gets the log back at once
-                    # (closes a chunk open for flush_s: the idle flush)
-                    done = self._write(None if closing else now + 0.005)
+                    done = self._write(now + _SLICE_S)
                     self.thread_written += self.written - n
                 if closing and done:
                     return
-                if not done and free:
-                    continue  # more, and nobody else writes it
-                wake.wait(0.001)  # polling, not a wake-up per record: 1 ms costs nothing
-            else:
-                wake.wait(self.flush_s / 2)
+                if not done:
+                    if rt:
+                        self._wake.wait(_REST_S)
+                    continue
+                self._wake.wait(0.001 if closing else self.flush_s / 2)
+                continue
+            # paced: only in the time the loop lends while it sleeps (the GIL is free then)
+            self._want = True
+            if go.acquire(timeout=self.flush_s / 2):
+                until = self._lend_until
+                if pc() < until and self._lock.acquire(False):
+                    try:
+                        n = self.written
+                        self._write(until)
+                        self.thread_written += self.written - n
+                    except Exception as e:  # (as drain: never kills the thread)
+                        self.error = self.error or f"{type(e).__name__}: {e}"
+                    finally:
+                        self._lock.release()
 
     def _flush_chunk(self) -> None:
         # mcap's Writer closes chunks by size only; close the open one by time and count as well
@@ -307,6 +337,8 @@ class McapLog:
         self._closed = True
         self._closing = True  # the thread writes what is left, then ends
         self._wake.set()
+        if self._go.locked():
+            self._go.release()  # (a thread waiting for lent time)
         self._thread.join()
         try:
             if self.error is None:  # a writer that lost records must not write a footer: the

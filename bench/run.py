@@ -56,7 +56,11 @@ END_CYCLES_AFTER_FAULT = 3  # fail-safe frames sent before a pre-release fault e
 # deadlines at once; seen at 5 kHz with the 200 us spin): the spin-wait leaves at least this
 # much of each period to the cycle, the log and a real sleep (no effect up to 2 kHz).
 SPIN_RESERVE_S = 150e-6
-LOG_GUARD_S = 25e-6  # the log writing in the slack ends this long before the next deadline
+# Busy budget: the loop sleeps at least this share of every period (the spin gives way, then the
+# log's drain), so its SCHED_FIFO thread stays well below the RT throttle (95 % of a CPU) at any
+# rate: at 5 kHz a log drained to the deadline and a spin kept it near 100 % (throttled 50 ms/s).
+SLEEP_SHARE = 0.25
+LOG_GUARD_S = 25e-6  # the log writing in the slack ends this long before the loop's sleep share
 
 
 class RunError(Exception):
@@ -221,13 +225,19 @@ class _PlantHost:
                                          text=True, start_new_session=True)
         except OSError as e:
             raise RunError(f"cannot start the plant process: {e}") from None
-        if pc["priority"]:
-            try:
-                os.sched_setscheduler(self.proc.pid, os.SCHED_FIFO,
-                                      os.sched_param(pc["priority"]))
-            except (OSError, AttributeError) as e:
-                self.warnings.append(f"plant SCHED_FIFO priority {pc['priority']} not applied: "
-                                     f"{e}")
+
+    def realtime(self) -> list:
+        """SCHED_FIFO for the plant process, once it is heard: its start-up (imports, numba's
+        compile when the cache is cold: seconds of CPU) at SCHED_FIFO ran into the RT throttle.
+        Returns warnings."""
+        pc = self.cfg["plant"]
+        if self.proc is None or not pc["priority"]:
+            return []
+        try:
+            os.sched_setscheduler(self.proc.pid, os.SCHED_FIFO, os.sched_param(pc["priority"]))
+        except (OSError, AttributeError) as e:
+            return [f"plant SCHED_FIFO priority {pc['priority']} not applied: {e}"]
+        return []
 
     def pump(self):
         """Lockstep: let the in-process node handle what the loop just sent (one tick)."""
@@ -460,6 +470,8 @@ class DropRun:
         pf, fc = cfg["preflight"], cfg["faults"]
         timeout = cfg["plant"]["startup_timeout_s"] if cfg["plant"] else 5.0
         self._wait_plant(io, plant, timeout)
+        if plant is not None:
+            self.warnings.extend(plant.realtime())
         bus.take()
         # A fresh RigIO from here: no half-paired sample or counter state from unlogged frames,
         # so a replay of the log starts from exactly the same decoder state.
@@ -475,7 +487,7 @@ class DropRun:
         clock = LockstepClock() if self.lockstep else WallClock(
             min(lc["spin_us"] * 1e-6, max(0.0, 1.0 / self.rate_hz - SPIN_RESERVE_S)))
         getattr(bus, "attach_clock", lambda c: None)(clock)  # drivers.faultbus: lockstep CPU hog
-        loop = FixedRateLoop(clock, self.rate_hz)
+        loop = FixedRateLoop(clock, self.rate_hz, 0.0 if self.lockstep else SLEEP_SHARE)
         period = loop.period
         log = self.log
         pre_cycles = max(2, int(round(pf["window_s"] * self.rate_hz)))
@@ -672,13 +684,18 @@ class DropRun:
                                     rt["gc_freeze"])
         if self.lockstep:
             settings = RealtimeSettings(0, (), False, rt["gc_freeze"])
-        # Real time: the log is written in each cycle's slack, up to LOG_GUARD_S before the next
-        # deadline, by the loop's own thread (bench/mcap_log.py: no GIL contest with a writer
-        # thread). Lockstep: simulated time has no slack; the writer thread does it.
+        # Real time: the log is written in each cycle's slack by the loop's own thread, up to
+        # its spin-wait and sleep share (bench/mcap_log.py: no GIL contest with a writer
+        # thread); what is left, the writer thread writes while the loop sleeps (lend), on the
+        # other CPU. Lockstep: simulated time has no slack; the writer thread does it.
         idle = None
         if not self.lockstep:
-            def idle(deadline, drain=log.drain):
-                drain(deadline - LOG_GUARD_S)
+            reserve = loop.min_sleep + max(clock.spin_s, LOG_GUARD_S)  # (the spin's kept)
+
+            def idle(deadline, drain=log.drain, lend=log.lend, now=time.perf_counter,
+                     spin=clock.spin_s, min_sleep=loop.min_sleep):
+                drain(deadline - reserve)
+                lend(max(deadline - spin, now() + min_sleep))  # when the loop wakes
         old_switch = sys.getswitchinterval()
         with RealtimeSession(settings) as rts:
             for w in rts.warnings:

@@ -170,3 +170,77 @@ def test_the_fixed_rate_loop_drains_the_log_after_each_cycle(tmp_path):
     # once per cycle that goes on, with the next deadline; not after the last one
     assert deadlines == pytest.approx([1e-3 * (k + 2) for k in range(9)])
     assert log.close()["written"] == 20
+
+
+def test_time_the_loop_lends_is_written_by_the_thread(tmp_path):
+    import time
+    log = McapLog(str(tmp_path / "lent.mcap"), flush_s=10.0)
+    log.drain(time.perf_counter() - 1.0)  # paced
+    t_end = time.monotonic() + 10.0  # (bounds for a stuck thread, not speed requirements)
+    while not log._want and time.monotonic() < t_end:
+        time.sleep(0.001)  # the thread waits for lent time
+    log.lend(time.perf_counter() + 60.0)  # nothing queued: nothing lent
+    assert log.lent == 0
+    for rec in _records(50):
+        log.log_many(rec)
+    log.lend(time.perf_counter() + 60.0)  # the loop "sleeps" a minute with 100 records left
+    assert log.lent == 1
+    while log.written < 100 and time.monotonic() < t_end:
+        time.sleep(0.01)
+    assert log.written == 100 and log.thread_written == 100  # before close(), by the thread
+    assert log.close()["dropped"] == 0
+
+
+def test_a_lent_window_that_is_over_writes_nothing(tmp_path):
+    import time
+    log = McapLog(str(tmp_path / "over.mcap"), flush_s=10.0)
+    log.drain(time.perf_counter() - 1.0)
+    t_end = time.monotonic() + 10.0
+    while not log._want and time.monotonic() < t_end:
+        time.sleep(0.001)
+    for rec in _records(20):
+        log.log_many(rec)
+    log.lend(time.perf_counter() - 1.0)  # the loop is already awake again
+    time.sleep(0.05)
+    assert log.written == 0
+    log.unpace()
+    assert log.close() == {"written": 40, "dropped": 0, "error": None}
+
+
+def test_the_log_is_complete_after_a_high_rate_run_with_a_slow_writer(tmp_path):
+    """5 kHz on the wall clock as DropRun drives it (drain in the slack, then lend), with records
+    too slow to convert to all fit in the slack: nothing dropped, every record in the file."""
+    import time
+    from bench.clock import WallClock
+    from bench.loop import FixedRateLoop
+    from bench.run import LOG_GUARD_S, SLEEP_SHARE
+
+    def slow(k):
+        t = time.perf_counter() + 40e-6  # a record dearer than the loop's slack allows
+        while time.perf_counter() < t:
+            pass
+        return {"t": k * 2e-4, "cycle": k}
+
+    p = tmp_path / "fast.mcap"
+    log = McapLog(str(p), flush_s=0.05)
+    clock = WallClock(50e-6)
+    loop = FixedRateLoop(clock, 5000.0, SLEEP_SHARE)
+    n = 1000
+
+    def cycle(info):
+        k = info.k
+        log.log_many([("/timing", k * 2e-4, (slow, k)) for _ in range(3)]
+                     + [("/sensors", k * 2e-4, {"t": k * 2e-4, "cycle": k})] * 3)
+        return st.cycles + 1 < n
+
+    def idle(deadline):
+        log.drain(deadline - loop.min_sleep - max(clock.spin_s, LOG_GUARD_S))
+        log.lend(max(deadline - clock.spin_s, time.perf_counter() + loop.min_sleep))
+
+    st = loop.stats
+    loop.run(cycle, idle=idle)
+    log.unpace()
+    assert log.close() == {"written": 6 * n, "dropped": 0, "error": None}
+    d = read_log(str(p))
+    assert not d.truncated and d.has_summary
+    assert len(d.topic("/timing")) == 3 * n and len(d.topic("/sensors")) == 3 * n

@@ -106,8 +106,12 @@ def floor_python_sleep(rate_hz: float, seconds: float, priority: int = 0) -> dic
 
 def floor_bench_clock(rate_hz: float, seconds: float, spin_us: float = 200.0,
                       priority: int = 0) -> dict:
-    """The bench's own FixedRateLoop + WallClock with an empty cycle."""
-    loop = FixedRateLoop(WallClock(spin_us * 1e-6), rate_hz)
+    """The bench's own FixedRateLoop + WallClock with an empty cycle, with DropRun's spin cap and
+    busy budget (an uncapped spin at 5 kHz is ~100 % busy: RT-throttled, not a floor)."""
+    from ..run import SLEEP_SHARE, SPIN_RESERVE_S
+    period = 1.0 / rate_hz
+    spin = min(spin_us * 1e-6, max(0.0, period - SPIN_RESERVE_S))
+    loop = FixedRateLoop(WallClock(spin), rate_hz, SLEEP_SHARE)
     with RealtimeSession(RealtimeSettings(priority=priority)):
         st = loop.run(lambda info: True, max_cycles=int(seconds * rate_hz))
     out = pcts(st.lateness_s)
@@ -246,13 +250,15 @@ def loop_run(kind: str, rate_hz: float, seconds: float, priority: int = 0,
             out_json = os.path.join(tmp, "plant.json")
             proc = subprocess.Popen(
                 [sys.executable, "-m", "bench.perf.plant_probe", "--bus", f"unixcan:{tag}",
-                 "--out", out_json, "--seconds", str(seconds + 30),
-                 "--priority", str(plant_priority(priority))],
+                 "--out", out_json, "--seconds", str(seconds + 30)],
                 stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env,
                 start_new_session=True)
             line = proc.stdout.readline()
             if line.strip() != "ready":
                 raise RuntimeError(f"plant probe did not start: {proc.stderr.read().strip()}")
+            if plant_priority(priority):  # once started, as bench-run does (start-up at FIFO:
+                os.sched_setscheduler(      # numba's compile ran into the RT throttle)
+                    proc.pid, os.SCHED_FIFO, os.sched_param(plant_priority(priority)))
             bus = {"interface": "unixcan", "channel": tag, "bitrate": 1_000_000}
         elif kind == "virtual":
             from .plant_probe import Probe
