@@ -46,18 +46,20 @@ class StateEstimator:
         n = 0
         sq = ss = sn = sl = 0.0
         nl = 0
+        isfinite = math.isfinite
         for m in samples:
             if not m.valid:
                 continue
-            vals = (m.acc_mq, m.acc_ms, m.acc_mns)
-            if not all(math.isfinite(v) for v in vals):
+            aq, as_, an = m.acc_mq, m.acc_ms, m.acc_mns
+            if not (isfinite(aq) and isfinite(as_) and isfinite(an)):
                 continue
-            sq += m.acc_mq
-            ss += m.acc_ms
-            sn += m.acc_mns
+            sq += aq
+            ss += as_
+            sn += an
             n += 1
-            if math.isfinite(m.stroke):
-                sl += m.stroke
+            st = m.stroke
+            if isfinite(st):
+                sl += st
                 nl += 1
         if n == 0:
             raise ValueError("estimator.tare: no valid sample to tare on")

@@ -52,15 +52,24 @@ class ConfigError(ValueError):
     """Bad controller config: one line naming the key."""
 
 
-_DEFAULTS_PARSED: dict[str, dict] = {}  # defaults.yaml text -> parsed (YAML parsing is ~5 ms)
+_DEFAULTS_PARSED: dict[str, tuple] = {}  # defaults.yaml text -> (parsed, sections of scalars only)
+# (YAML parsing is ~5 ms)
+_SCALARS = (str, int, float, bool, type(None))
 
 
 def default_config() -> dict:
     text = (resources.files("controller") / "defaults.yaml").read_text()
-    parsed = _DEFAULTS_PARSED.get(text)
-    if parsed is None:
-        parsed = _DEFAULTS_PARSED[text] = yaml.safe_load(text)
-    return copy.deepcopy(parsed)  # callers fill it in: each gets its own copy
+    hit = _DEFAULTS_PARSED.get(text)
+    if hit is None:
+        parsed = yaml.safe_load(text)
+        flat = isinstance(parsed, dict) and all(
+            isinstance(body, dict) and all(isinstance(v, _SCALARS) for v in body.values())
+            for body in parsed.values())
+        hit = _DEFAULTS_PARSED[text] = (parsed, flat)
+    parsed, flat = hit
+    # callers fill it in: each gets its own copy (sections of scalars: a copy of each section
+    # is a deep copy, at a fraction of copy.deepcopy's cost, which is paid per offline drop)
+    return {sec: dict(body) for sec, body in parsed.items()} if flat else copy.deepcopy(parsed)
 
 
 def load_config(path: str | Path) -> dict:
