@@ -325,8 +325,36 @@ def _damper_nl(s, v, p):
     return f
 
 
+def _sense(a0, a1, a2, fd, st, n0, n1, n2, n3, n4, k):
+    """`sensors.SensorSuite.sample`'s arithmetic, each channel's `_Channel.read`: value + bias +
+    sigma * noise, clipped to the range, quantised to the resolution. a0..a2: the kinematic
+    accelerations (the accelerometers read a + g), fd the damper force, st the stroke, n0..n4 the
+    sample's noise; k = (g, then lo, hi, sigma, q, bias of the accelerometers, the force, the
+    stroke). round() rounds half to even in both paths (numba: llvm.rint)."""
+    g, lo, hi, sg, q, b = k[0], k[1], k[2], k[3], k[4], k[5]
+    v0 = a0 + g + b + sg * n0
+    v1 = a1 + g + b + sg * n1
+    v2 = a2 + g + b + sg * n2
+    v0 = lo if v0 < lo else (hi if v0 > hi else v0)
+    v1 = lo if v1 < lo else (hi if v1 > hi else v1)
+    v2 = lo if v2 < lo else (hi if v2 > hi else v2)
+    if q > 0.0:
+        v0, v1, v2 = round(v0 / q) * q, round(v1 / q) * q, round(v2 / q) * q
+    lo, hi, sg, q, b = k[6], k[7], k[8], k[9], k[10]
+    v3 = fd + b + sg * n3
+    v3 = lo if v3 < lo else (hi if v3 > hi else v3)
+    if q > 0.0:
+        v3 = round(v3 / q) * q
+    lo, hi, sg, q, b = k[11], k[12], k[13], k[14], k[15]
+    v4 = st + b + sg * n4
+    v4 = lo if v4 < lo else (hi if v4 > hi else v4)
+    if q > 0.0:
+        v4 = round(v4 / q) * q
+    return v0, v1, v2, v3, v4
+
+
 _COMPILED = ("_segment", "_tire_nl", "_tire_energy_nl", "_damper_nl", "_deriv", "_observe",
-             "_held", "_substeps", "_tick", "_ticks")
+             "_held", "_substeps", "_tick", "_ticks", "_sense")
 
 
 def _compile():
@@ -352,7 +380,7 @@ def _compile():
     for name in _COMPILED:
         env[name] = jit(name)
     k = types.SimpleNamespace(tick=env["_tick"], ticks=env["_ticks"], held=env["_held"],
-                              observe=env["_observe"], deriv=env["_deriv"])
+                              observe=env["_observe"], deriv=env["_deriv"], sense=env["_sense"])
     # Compile (or load from the cache) the per-tick loops now, never at the first real step: a
     # 1 ms tick. `ticks` (offline, `Plant.advance`) compiles or loads at its first call.
     p = np.zeros(N_PARAMS)
@@ -361,11 +389,12 @@ def _compile():
     mode = MODE_NONLINEAR | MODE_SEMI
     k.tick((1.0,) * 9, 0.0, 1e-4, 1, 0.0, 0.0, p, tab, mode, False)
     k.held((1.0,) * 9, 1e-4, 1, 0.0, 0.0, p, tab, mode)
+    k.sense(0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, np.ones(16))
     return k
 
 
 def kernel():
-    """The compiled functions (`.tick`, `.ticks`, `.held`, `.observe`, `.deriv`: the module's
+    """The compiled functions (`.tick`, `.ticks`, `.held`, `.observe`, `.deriv`, `.sense`: the module's
     functions of the same names), compiled / loaded on the first call; or None: pure Python."""
     global _kernel
     with _lock:

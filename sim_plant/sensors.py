@@ -11,6 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from . import _rk4jit
 from .rig import Rig, SensorSpec
 
 
@@ -62,9 +63,13 @@ class SensorSuite:
         self.stroke = _Channel(sp.stroke, fs)
         self._noise: list = []  # the current block, consumed 5 at a time from _next
         self._next = 0
-        # (lo, hi, sigma, q, bias) of the accelerometers, the force, the stroke: one unpack a sample
-        self._k = tuple(v for c in (self.acc, self.force, self.stroke)
-                        for v in (c.lo, c.hi, c.sigma, c.q, c.bias))
+        # g, then (lo, hi, sigma, q, bias) of the accelerometers, the force, the stroke
+        k = (float(self.g),) + tuple(float(v) for c in (self.acc, self.force, self.stroke)
+                                     for v in (c.lo, c.hi, c.sigma, c.q, c.bias))
+        # The sample arithmetic is `_rk4jit._sense`, compiled with the plant's kernel (the same
+        # function in Python without numba / with DROPBENCH_NO_NUMBA=1).
+        kern = _rk4jit.kernel()
+        self._sense, self._k = (kern.sense, np.array(k)) if kern is not None else (_rk4jit._sense, k)
 
     def sample(self, truth) -> SensorReading:
         a = truth.acc
@@ -78,25 +83,8 @@ class SensorSuite:
             n = self._noise = self.rng.standard_normal(5 * NOISE_BLOCK).tolist()
             i = 0
         self._next = i + 5
-        # _Channel.read's arithmetic inlined (5 calls were a third of a sample; the tests check
-        # both agree): value + bias + sigma * noise, clipped to the range, quantised.
-        lo, hi, sg, q, b, flo, fhi, fsg, fq, fb, slo, shi, ssg, sq, sb = self._k
-        v0 = a[0] + g + b + sg * n[i]
-        v1 = a[1] + g + b + sg * n[i + 1]
-        v2 = a[2] + g + b + sg * n[i + 2]
-        v0 = lo if v0 < lo else (hi if v0 > hi else v0)
-        v1 = lo if v1 < lo else (hi if v1 > hi else v1)
-        v2 = lo if v2 < lo else (hi if v2 > hi else v2)
-        if q > 0.0:
-            v0, v1, v2 = round(v0 / q) * q, round(v1 / q) * q, round(v2 / q) * q
-        v3 = truth.damper_force + fb + fsg * n[i + 3]
-        v3 = flo if v3 < flo else (fhi if v3 > fhi else v3)
-        if fq > 0.0:
-            v3 = round(v3 / fq) * fq
-        v4 = truth.stroke + sb + ssg * n[i + 4]
-        v4 = slo if v4 < slo else (shi if v4 > shi else v4)
-        if sq > 0.0:
-            v4 = round(v4 / sq) * sq
+        v0, v1, v2, v3, v4 = self._sense(a[0], a[1], a[2], truth.damper_force, truth.stroke,
+                                         n[i], n[i + 1], n[i + 2], n[i + 3], n[i + 4], self._k)
         r = _new(SensorReading)  # the frozen __init__'s per-field object.__setattr__ is the cost
         _set(r, "__dict__", {"t": truth.t, "acc_mq": v0, "acc_ms": v1, "acc_mns": v2,
                              "force": v3, "stroke": v4})
