@@ -234,10 +234,24 @@ class _PlantHost:
         if self.proc is None or not pc["priority"]:
             return []
         try:
-            os.sched_setscheduler(self.proc.pid, os.SCHED_FIFO, os.sched_param(pc["priority"]))
+            set_fifo(self.proc.pid, pc["priority"])
         except (OSError, AttributeError) as e:
             return [f"plant SCHED_FIFO priority {pc['priority']} not applied: {e}"]
         return []
+
+
+def set_fifo(pid: int, priority: int) -> None:
+    """SCHED_FIFO for every thread of process `pid` (sched_setscheduler(pid) sets one thread:
+    threads started before keep their policy). Raises OSError if refused."""
+    try:
+        tids = [int(t) for t in os.listdir(f"/proc/{pid}/task")]
+    except OSError:
+        tids = [pid]
+    for tid in tids or [pid]:
+        try:
+            os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(priority))
+        except ProcessLookupError:
+            pass  # (a thread that just ended)
 
     def pump(self):
         """Lockstep: let the in-process node handle what the loop just sent (one tick)."""

@@ -257,8 +257,8 @@ def loop_run(kind: str, rate_hz: float, seconds: float, priority: int = 0,
             if line.strip() != "ready":
                 raise RuntimeError(f"plant probe did not start: {proc.stderr.read().strip()}")
             if plant_priority(priority):  # once started, as bench-run does (start-up at FIFO:
-                os.sched_setscheduler(      # numba's compile ran into the RT throttle)
-                    proc.pid, os.SCHED_FIFO, os.sched_param(plant_priority(priority)))
+                from ..run import set_fifo  # numba's compile ran into the RT throttle)
+                set_fifo(proc.pid, plant_priority(priority))
             bus = {"interface": "unixcan", "channel": tag, "bitrate": 1_000_000}
         elif kind == "virtual":
             from .plant_probe import Probe
