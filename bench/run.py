@@ -167,6 +167,20 @@ def _restart_noise_at_release():
     return hook
 
 
+def set_fifo(pid: int, priority: int) -> None:
+    """SCHED_FIFO for every thread of process `pid` (sched_setscheduler(pid) sets one thread:
+    threads started before keep their policy). Raises OSError if refused."""
+    try:
+        tids = [int(t) for t in os.listdir(f"/proc/{pid}/task")]
+    except OSError:
+        tids = [pid]
+    for tid in tids or [pid]:
+        try:
+            os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(priority))
+        except ProcessLookupError:
+            pass  # (a thread that just ended)
+
+
 class _PlantHost:
     """Starts and stops the simulated plant (in-process or a sim-plant process)."""
 
@@ -238,20 +252,6 @@ class _PlantHost:
         except (OSError, AttributeError) as e:
             return [f"plant SCHED_FIFO priority {pc['priority']} not applied: {e}"]
         return []
-
-
-def set_fifo(pid: int, priority: int) -> None:
-    """SCHED_FIFO for every thread of process `pid` (sched_setscheduler(pid) sets one thread:
-    threads started before keep their policy). Raises OSError if refused."""
-    try:
-        tids = [int(t) for t in os.listdir(f"/proc/{pid}/task")]
-    except OSError:
-        tids = [pid]
-    for tid in tids or [pid]:
-        try:
-            os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(priority))
-        except ProcessLookupError:
-            pass  # (a thread that just ended)
 
     def pump(self):
         """Lockstep: let the in-process node handle what the loop just sent (one tick)."""
