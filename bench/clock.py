@@ -27,11 +27,13 @@ class WallClock:
     def now(self) -> float:
         return self._now()
 
-    def sleep_until(self, deadline: float, min_sleep: float = 0.0) -> float:
-        """`min_sleep`: sleep at least this long, even past the deadline (the spin gives way): a
-        SCHED_FIFO thread that never sleeps is stopped by the kernel's RT throttling."""
+    def sleep(self, dt: float) -> None:
+        """A real sleep (no spin): the loop's busy budget."""
+        time.sleep(dt)
+
+    def sleep_until(self, deadline: float) -> float:
         now = self._now()
-        coarse = max(deadline - now - self.spin_s, min_sleep)
+        coarse = deadline - now - self.spin_s
         if coarse > 0:
             time.sleep(coarse)
         now = self._now()
@@ -60,7 +62,10 @@ class LockstepClock:
             raise ValueError("time does not run backwards")
         self._t += dt
 
-    def sleep_until(self, deadline: float, min_sleep: float = 0.0) -> float:
-        if deadline > self._t:  # (min_sleep: a wall-clock matter; simulated time has no CPU)
+    def sleep(self, dt: float) -> None:
+        pass  # (the busy budget is a wall-clock matter: simulated time has no CPU to spare)
+
+    def sleep_until(self, deadline: float) -> float:
+        if deadline > self._t:
             self._t = deadline
         return self._t

@@ -5,9 +5,10 @@ A cycle that wakes a full period or more late skips the deadlines it missed (cou
 instead of running them back to back: a control law fed stale data in a burst is worse than one
 fed fresh data late.
 
-Busy budget (`sleep_share`): the loop sleeps at least that share of each period on average: the
-spin-wait gives way to it, and a late cycle skips it only while earlier cycles slept more than
-their share (credit, at most SLEEP_CREDIT_S; else it sleeps it even past the deadline). The kernel stops SCHED_FIFO threads that use more than sched_rt_runtime_us of each
+Busy budget (`sleep_share`): the loop sleeps at least that share of each period on average, right
+after each cycle (before the idle work and the spin-wait, which get what is left); a late cycle
+skips it only while earlier cycles slept more than their share (credit, at most SLEEP_CREDIT_S;
+else it sleeps it even past the deadline). The kernel stops SCHED_FIFO threads that use more than sched_rt_runtime_us of each
 second (950 ms of 1 s: 50 ms without a single deadline); a share of every period slept keeps the
 loop's thread well below that at any rate.
 """
@@ -93,11 +94,14 @@ class FixedRateLoop:
         self._stop = True
 
     def run(self, cycle: Callable[[CycleInfo], bool], max_cycles: int | None = None,
-            k0: int = 0, idle: Callable[[float], None] | None = None) -> LoopStats:
+            k0: int = 0, idle: Callable[[float], None] | None = None,
+            lend: Callable[[float], None] | None = None) -> LoopStats:
         """`k0`: resume the deadline numbering after a pause (the first deadline is one period
         from now either way); statistics accumulate over calls. `idle(next_deadline)` runs after
-        each cycle's timing is taken, before the wait: work for the slack (the log writer), which
-        must return before `next_deadline - min_sleep`, less the spin it wants to keep."""
+        each cycle's timing is taken and the sleep share, before the wait: work for the slack (the
+        log writer), which must return before the deadline (clock time) it is given.
+        `lend(wake_at)`: called before the sleep share with its end (the log's writer thread
+        may write meanwhile)."""
         clock, period, st = self.clock, self.period, self.stats
         min_sleep = self.min_sleep
         credit = 0.0
@@ -108,16 +112,9 @@ class FixedRateLoop:
         prev_k = -1
         while not self._stop and (max_cycles is None or st.cycles < max_cycles):
             deadline = t0 + k * period
-            if min_sleep:
-                left = deadline - clock.now()
-                if left < min_sleep and credit > min_sleep - max(left, 0.0):
-                    credit -= min_sleep - max(left, 0.0)  # late: from earlier cycles' credit
-                    wake = clock.sleep_until(deadline, 0.0)
-                else:  # what this sleep gives beyond the share (the spin is not sleep)
-                    credit = min(SLEEP_CREDIT_S, credit + max(0.0, left - spin - min_sleep))
-                    wake = clock.sleep_until(deadline, min_sleep)
-            else:
-                wake = clock.sleep_until(deadline)
+            if min_sleep:  # the wait's real sleep (not its spin): credit for late cycles
+                credit = min(SLEEP_CREDIT_S, credit + max(0.0, deadline - clock.now() - spin))
+            wake = clock.sleep_until(deadline)
             skipped = 0
             if wake - deadline >= period:
                 # Woke past later deadlines: run the most recent one, count the rest as missed.
@@ -140,8 +137,18 @@ class FixedRateLoop:
             self.next_k = k
             if keep is False:
                 break
+            nxt = t0 + k * period
+            if min_sleep:
+                # The share first, right after the cycle: its wake-up overshoot then costs the
+                # slack, not the deadline. A cycle that left less than it skips it on credit.
+                if nxt - done < min_sleep and credit >= min_sleep:
+                    credit -= min_sleep
+                else:
+                    if lend is not None:
+                        lend(done + min_sleep)
+                    clock.sleep(min_sleep)
             if idle is not None:
-                idle(t0 + k * period)
+                idle(nxt)
         return st
 
 

@@ -87,7 +87,9 @@ TOPICS: dict[str, tuple[str, dict]] = {
 
 
 _FIN_PER_MSG_S = 1e-6  # closing a chunk: its share per message
-LEND_MARGIN_S = 30e-6  # the writer thread's lent time ends this long before the loop wakes
+# the writer thread's lent time ends this long before the loop wakes (from its sleep share: an
+# overrun costs the loop's slack, not its deadline)
+LEND_MARGIN_S = 10e-6
 _SLICE_S, _REST_S = 5e-3, 1e-3  # unpaced real-time writer: written, then slept (83 % of a CPU)
 
 
@@ -144,6 +146,7 @@ class McapLog:
         # fits before its `until`
         self._rec_cost = 20e-6
         self._fin_cost = 30e-6  # the fixed part
+        self._thr_cost = 20e-6  # one record written by the thread in lent time
         self._paced_at: float | None = None  # perf_counter of the loop's last drain()
         self._empty_at = time.perf_counter()  # when the queue was last written to the end
         # With a SCHED_FIFO loop the writer must be real-time too (just below it): a normal thread
@@ -200,9 +203,11 @@ class McapLog:
             self._lock.release()
 
     def lend(self, wake_at: float) -> None:
-        """The loop sleeps now until `wake_at` (perf_counter s): if records are left, the thread
-        may write until then. Nothing left (the usual case up to 2 kHz): no cost but this test."""
-        if (self._q or self._pos < len(self._cur)) and self._want:
+        """The loop sleeps now until `wake_at` (perf_counter s): with a backlog, the thread may
+        write until then (one futex wake). Else no cost but this test."""
+        # only for a backlog: more than the cycle just queued (the usual case up to 2 kHz: the
+        # loop's drain writes it; another thread touching the same objects slows the loop's cycle)
+        if (len(self._q) > 1 or self._pos < len(self._cur)) and self._want:
             self._lend_until = wake_at - LEND_MARGIN_S
             if self._go.locked():  # (else a window is pending: it now ends at this wake-up)
                 self.lent += 1
@@ -213,10 +218,11 @@ class McapLog:
         self._paced_at = None
 
     # --- writing (under _lock) ---------------------------------------------------------------
-    def _write(self, until: float | None, measure: bool = False) -> bool:
+    def _write(self, until: float | None, measure: bool = False, lent: bool = False) -> bool:
         """Write queued records, in order, until none is left (True) or the next step would not
         fit before `until` (perf_counter s; None = no limit). `measure`: update the cost
-        estimates (the loop's drain only: the thread's timings include waits for the GIL)."""
+        estimates (the loop's drain only: the thread's timings include waits for the GIL);
+        `lent`: the thread in lent time (the GIL is its own): its own record cost estimate."""
         pc = time.perf_counter
         now = pc()
         dumps = json.dumps
@@ -245,7 +251,8 @@ class McapLog:
                 self._cur = cur = q.popleft()
                 self._pos = 0
                 continue
-            if until is not None and now + 1.5 * self._rec_cost > until:
+            if until is not None and now + 1.5 * (
+                    self._thr_cost if lent else self._rec_cost) > until:
                 return False
             topic, t_s, obj = cur[self._pos]
             self._pos += 1
@@ -270,6 +277,8 @@ class McapLog:
             t = pc()
             if measure:
                 self._rec_cost += 0.05 * (min(t - now, 2 * self._rec_cost) - self._rec_cost)
+            elif lent:  # (its CPU's caches are warm with the log: a few times cheaper)
+                self._thr_cost += 0.05 * (min(t - now, 2 * self._thr_cost) - self._thr_cost)
             now = t
 
     # --- writer thread ----------------------------------------------------------------------
@@ -310,7 +319,7 @@ class McapLog:
                 if pc() < until and self._lock.acquire(False):
                     try:
                         n = self.written
-                        self._write(until)
+                        self._write(until, lent=True)
                         self.thread_written += self.written - n
                     except Exception as e:  # (as drain: never kills the thread)
                         self.error = self.error or f"{type(e).__name__}: {e}"

@@ -56,11 +56,12 @@ END_CYCLES_AFTER_FAULT = 3  # fail-safe frames sent before a pre-release fault e
 # deadlines at once; seen at 5 kHz with the 200 us spin): the spin-wait leaves at least this
 # much of each period to the cycle, the log and a real sleep (no effect up to 2 kHz).
 SPIN_RESERVE_S = 150e-6
-# Busy budget: the loop sleeps at least this share of every period (the spin gives way, then the
-# log's drain), so its SCHED_FIFO thread stays well below the RT throttle (95 % of a CPU) at any
-# rate: at 5 kHz a log drained to the deadline and a spin kept it near 100 % (throttled 50 ms/s).
+# Busy budget: the loop sleeps at least this share of every period (before the log's drain and
+# the spin, which get what is left), so its SCHED_FIFO thread stays well below the RT throttle
+# (95 % of a CPU) at any rate: at 5 kHz a log drained to the deadline and a spin kept it near
+# 100 % (throttled 50 ms/s).
 SLEEP_SHARE = 0.25
-LOG_GUARD_S = 25e-6  # the log writing in the slack ends this long before the loop's sleep share
+LOG_GUARD_S = 25e-6  # the log writing in the slack ends this long before the next deadline
 
 
 class RunError(Exception):
@@ -698,18 +699,15 @@ class DropRun:
                                     rt["gc_freeze"])
         if self.lockstep:
             settings = RealtimeSettings(0, (), False, rt["gc_freeze"])
-        # Real time: the log is written in each cycle's slack by the loop's own thread, up to
-        # its spin-wait and sleep share (bench/mcap_log.py: no GIL contest with a writer
-        # thread); what is left, the writer thread writes while the loop sleeps (lend), on the
-        # other CPU. Lockstep: simulated time has no slack; the writer thread does it.
-        idle = None
+        # Real time: the log is written in each cycle's slack, up to LOG_GUARD_S before the next
+        # deadline, by the loop's own thread (bench/mcap_log.py: no GIL contest with a writer
+        # thread); what it leaves, the writer thread writes in the loop's sleep share (lend), on
+        # the other CPU. Lockstep: simulated time has no slack; the writer thread does it.
+        idle = lend = None
         if not self.lockstep:
-            reserve = loop.min_sleep + max(clock.spin_s, LOG_GUARD_S)  # (the spin's kept)
-
-            def idle(deadline, drain=log.drain, lend=log.lend, now=time.perf_counter,
-                     spin=clock.spin_s, min_sleep=loop.min_sleep):
-                drain(deadline - reserve)
-                lend(max(deadline - spin, now() + min_sleep))  # when the loop wakes
+            def idle(deadline, drain=log.drain):
+                drain(deadline - LOG_GUARD_S)
+            lend = log.lend
         old_switch = sys.getswitchinterval()
         with RealtimeSession(settings) as rts:
             for w in rts.warnings:
@@ -731,7 +729,7 @@ class DropRun:
                         r = cycle(info)
                         ret[0] = r
                         return r is True
-                    loop.run(wrapped, k0=loop.next_k, idle=idle)
+                    loop.run(wrapped, k0=loop.next_k, idle=idle, lend=lend)
                     if ret[0] == "confirm":
                         ok = self.confirm(f"Release the rig from {self.drop:g} m "
                                           f"with {self.controller} ({self.actuator})? [y/N] ")

@@ -84,21 +84,24 @@ def test_realtime_knobs_warn_instead_of_failing():
 
 
 class _RecordingClock:
-    """Wall-clock-like (not lockstep): records the minimal sleep of every wait."""
+    """Wall-clock-like (not lockstep): records the sleep share's sleeps and the waits."""
     lockstep = False
     spin_s = 0.0
 
     def __init__(self):
         self.t = 0.0
-        self.sleeps = []
+        self.sleeps = []  # (k of the cycle before, slept)
+        self.k = -1
 
     def now(self):
         return self.t
 
-    def sleep_until(self, deadline, min_sleep=0.0):
-        slept = max(deadline - self.t, min_sleep)
-        self.sleeps.append((min_sleep, slept))
-        self.t += slept
+    def sleep(self, dt):
+        self.sleeps.append((self.k, dt))
+        self.t += dt
+
+    def sleep_until(self, deadline):
+        self.t = max(self.t, deadline)
         return self.t
 
 
@@ -108,13 +111,21 @@ def test_the_busy_budget_sleeps_a_share_of_every_period_even_when_late():
     assert loop.min_sleep == pytest.approx(0.25e-3)
 
     def cycle(info):
+        clock.k = info.k
         clock.t += 0.9e-3  # leaves 0.1 ms of the period: less than the share
         return info.k < 50
 
-    st = loop.run(cycle)
+    order = []
+    st = loop.run(cycle, idle=lambda d: order.append(("idle", clock.t)),
+                  lend=lambda t: order.append(("lend", t)))
     # (the first wait, a whole period, gives a little credit: spent within a few cycles)
-    assert all(ms == pytest.approx(0.25e-3) and slept >= ms for ms, slept in clock.sleeps[10:])
+    assert all(dt == pytest.approx(0.25e-3) for _, dt in clock.sleeps)
+    # after nearly every cycle (a few on the credit the waits that skipped ahead gave)
+    assert 0.75 * (st.cycles - 1) <= len(clock.sleeps) <= st.cycles - 1
     assert st.missed > 0  # the budget costs deadlines, not the kernel's throttle
+    # lent the share's time, then the idle work (the log) after it
+    i = next(i for i, (what, _) in enumerate(order) if what == "lend")
+    assert order[i + 1][0] == "idle" and order[i + 1][1] == pytest.approx(order[i][1])
 
 
 def test_the_busy_budget_lets_a_late_cycle_use_the_sleep_earlier_cycles_had_spare():
@@ -122,25 +133,26 @@ def test_the_busy_budget_lets_a_late_cycle_use_the_sleep_earlier_cycles_had_spar
     loop = FixedRateLoop(clock, 1000.0, sleep_share=0.25)
 
     def cycle(info):
+        clock.k = info.k
         clock.t += 0.9e-3 if info.k == 20 else 0.1e-3  # one late cycle among idle ones
         return info.k < 30
 
     st = loop.run(cycle)
-    # the cycle after the late one sleeps only to its deadline (credit from the others)
-    assert clock.sleeps[21] == (0.0, pytest.approx(0.1e-3))
+    ks = [k for k, _ in clock.sleeps]
+    assert 20 not in ks and ks == [k for k in range(30) if k != 20]  # on credit
     assert st.missed == 0
 
 
 def test_no_busy_budget_by_default_and_a_bad_share_is_refused():
     clock = _RecordingClock()
     FixedRateLoop(clock, 1000.0).run(lambda info: info.k < 3)
-    assert all(ms == 0.0 for ms, _ in clock.sleeps)
+    assert clock.sleeps == []
     for bad in (-0.1, 1.0):
         with pytest.raises(ValueError, match="sleep_share"):
             FixedRateLoop(clock, 1000.0, sleep_share=bad)
 
-
-def test_wall_clock_min_sleep_sleeps_even_past_the_deadline():
+def test_wall_clock_sleep_is_a_real_sleep():
     c = WallClock(spin_s=1e-3)
     t0 = c.now()
-    assert c.sleep_until(t0 - 1.0, min_sleep=2e-3) - t0 >= 2e-3
+    c.sleep(2e-3)
+    assert c.now() - t0 >= 2e-3

@@ -180,14 +180,16 @@ def test_time_the_loop_lends_is_written_by_the_thread(tmp_path):
     while not log._want and time.monotonic() < t_end:
         time.sleep(0.001)  # the thread waits for lent time
     log.lend(time.perf_counter() + 60.0)  # nothing queued: nothing lent
+    log.log_many(_records(1)[0])
+    log.lend(time.perf_counter() + 60.0)  # only what the cycle just queued: the loop's drain's
     assert log.lent == 0
     for rec in _records(50):
         log.log_many(rec)
-    log.lend(time.perf_counter() + 60.0)  # the loop "sleeps" a minute with 100 records left
+    log.lend(time.perf_counter() + 60.0)  # the loop "sleeps" a minute with a backlog
     assert log.lent == 1
-    while log.written < 100 and time.monotonic() < t_end:
+    while log.written < 102 and time.monotonic() < t_end:
         time.sleep(0.01)
-    assert log.written == 100 and log.thread_written == 100  # before close(), by the thread
+    assert log.written == 102 and log.thread_written == 102  # before close(), by the thread
     assert log.close()["dropped"] == 0
 
 
@@ -208,7 +210,7 @@ def test_a_lent_window_that_is_over_writes_nothing(tmp_path):
 
 
 def test_the_log_is_complete_after_a_high_rate_run_with_a_slow_writer(tmp_path):
-    """5 kHz on the wall clock as DropRun drives it (drain in the slack, then lend), with records
+    """5 kHz on the wall clock as DropRun drives it (sleep share lent, drain in the slack), records
     too slow to convert to all fit in the slack: nothing dropped, every record in the file."""
     import time
     from bench.clock import WallClock
@@ -233,12 +235,8 @@ def test_the_log_is_complete_after_a_high_rate_run_with_a_slow_writer(tmp_path):
                      + [("/sensors", k * 2e-4, {"t": k * 2e-4, "cycle": k})] * 3)
         return st.cycles + 1 < n
 
-    def idle(deadline):
-        log.drain(deadline - loop.min_sleep - max(clock.spin_s, LOG_GUARD_S))
-        log.lend(max(deadline - clock.spin_s, time.perf_counter() + loop.min_sleep))
-
     st = loop.stats
-    loop.run(cycle, idle=idle)
+    loop.run(cycle, idle=lambda deadline: log.drain(deadline - LOG_GUARD_S), lend=log.lend)
     log.unpace()
     assert log.close() == {"written": 6 * n, "dropped": 0, "error": None}
     d = read_log(str(p))
