@@ -17,8 +17,8 @@ left, and only while the loop sleeps: the loop, about to sleep with records left
 time to its wake-up (one futex wake, only then), and the thread writes until just before it, so
 it never holds the GIL when the loop wakes. The thread then runs on the other CPU (the loop's is
 busy with the loop when it is woken), which keeps the loop's CPU below the RT throttle. Unpaced,
-a real-time writer sleeps 1 ms after every 5 ms written (a long backlog at close, or a loop that
-paused, must not run it into the RT throttle either).
+a real-time writer rests 20 ms after every 80 ms written without a break (a long backlog at
+close, or a loop that paused, must not run it into the RT throttle either).
 
 `read_log` reads a log back, tolerating a truncated file (everything up to the last complete chunk)
 and refusing hostile ones (bad magic, huge records, decompression bombs) with a one-line `LogError`,
@@ -90,7 +90,10 @@ _FIN_PER_MSG_S = 1e-6  # closing a chunk: its share per message
 # the writer thread's lent time ends this long before the loop wakes (from its sleep share: an
 # overrun costs the loop's slack, not its deadline)
 LEND_MARGIN_S = 10e-6
-_SLICE_S, _REST_S = 5e-3, 1e-3  # unpaced real-time writer: written, then slept (83 % of a CPU)
+_SLICE_S = 5e-3  # unpaced writer: slices (a loop that paces again gets the log back at once)
+# an unpaced real-time writer sleeps _REST_S after _BUSY_S written without a break (80 % of a CPU:
+# the RT throttle stops at 95 %); rarely (a rest timer ending in a loop's spin costs it the GIL)
+_BUSY_S, _REST_S = 80e-3, 20e-3
 
 
 class LogError(ValueError):
@@ -291,14 +294,14 @@ class McapLog:
         pc = time.perf_counter
         rt = self.thread_priority > 0 and self.priority_error is None
         go = self._go
+        busy_from = None  # since when the unpaced thread writes without a break
         while True:
             closing = self._closing
             paced = self._paced_at
             now = pc()
             if closing or paced is None or now - paced > 2 * self.flush_s:
                 # nobody paces the log (or the loop left it alone, or closed it): write it all, in
-                # slices (a loop that paces again gets it back at once; the idle flush closes a
-                # chunk open for flush_s), resting after each one when real-time
+                # slices (the idle flush closes a chunk open for flush_s)
                 self._want = False
                 with self._lock:
                     n = self.written
@@ -307,10 +310,14 @@ class McapLog:
                 if closing and done:
                     return
                 if not done:
-                    if rt:
+                    if busy_from is None:
+                        busy_from = now
+                    elif rt and pc() - busy_from >= _BUSY_S:
                         self._wake.wait(_REST_S)
+                        busy_from = None
                     continue
-                self._wake.wait(0.001 if closing else self.flush_s / 2)
+                busy_from = None
+                self._wake.wait(0.001)  # polling, not a wake-up per record: 1 ms costs nothing
                 continue
             # paced: only in the time the loop lends while it sleeps (the GIL is free then)
             self._want = True

@@ -5,11 +5,12 @@ control stack's internals), /timing, queued with `McapLog.log_many` as (converte
 conversion to JSON happening on the writer thread (bench.run's converters).
 
 - throughput: `cycles` cycle batches queued at once, then `close()`: records/s and MB/s to disk.
-- stall: the bench's FixedRateLoop at 1 kHz for `seconds` twice in a row, first building the
-  batch and dropping it (reference), then building it and enqueuing it (the writer thread runs,
-  serialises and writes). The writer may only cost the loop GIL hand-overs (sys.setswitchinterval
-  0.2 ms, as bench.run sets it): lateness p99/max with the writer against without, and the longest
-  enqueue. Dropped records are counted.
+- stall: the bench's FixedRateLoop at 1 kHz for `seconds` twice in a row, as DropRun runs it (its
+  spin cap and busy budget), first building the batch and dropping it (reference), then building
+  it and enqueuing it, the log written as DropRun writes it: drained in the loop's slack, a backlog
+  by the writer thread in the sleep share the loop lends it (sys.setswitchinterval 0.2 ms, as
+  bench.run sets it): lateness p99/max with the log against without, and the longest enqueue.
+  Dropped records are counted.
 """
 from __future__ import annotations
 
@@ -90,11 +91,15 @@ def stall(seconds: float = 3.0, rate_hz: float = 1000.0, priority: int = 0) -> d
     rts = RealtimeSession(RealtimeSettings(priority=priority))
     try:
         rts.__enter__()
-        ref = FixedRateLoop(WallClock(), rate_hz)
+        from ..config import load_config
+        from ..run import LOG_GUARD_S, SLEEP_SHARE, SPIN_RESERVE_S
+        spin = min(load_config(None)["loop"]["spin_us"] * 1e-6,
+                   max(0.0, 1.0 / rate_hz - SPIN_RESERVE_S))
+        ref = FixedRateLoop(WallClock(spin), rate_hz, SLEEP_SHARE)
         ref.run(lambda info: _cycle_records(info.k, frames, internals) is not None, max_cycles=n)
         # the writer just below a real-time loop, as bench.run sets it
         log = McapLog(path, queue_size=50_000, thread_priority=max(0, priority - 1))
-        loop = FixedRateLoop(WallClock(), rate_hz)
+        loop = FixedRateLoop(WallClock(spin), rate_hz, SLEEP_SHARE)
         now = time.perf_counter
 
         def cycle(info):
@@ -103,7 +108,9 @@ def stall(seconds: float = 3.0, rate_hz: float = 1000.0, priority: int = 0) -> d
             log.log_many(b)
             enq.append(now() - t0)
             return True
-        loop.run(cycle, max_cycles=n)
+        loop.run(cycle, max_cycles=n, lend=log.lend,
+                 idle=lambda deadline: log.drain(deadline - LOG_GUARD_S))
+        log.unpace()
         st = log.close()
     finally:
         rts.__exit__(None, None, None)
