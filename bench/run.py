@@ -64,6 +64,14 @@ SLEEP_SHARE = 0.25
 LOG_GUARD_S = 25e-6  # the log writing in the slack ends this long before the next deadline
 
 
+def realtime_loop(rate_hz: float, spin_us: float) -> FixedRateLoop:
+    """The real-time loop as DropRun paces it (bench-perf times its figures on the same one):
+    the wall clock's spin-wait capped to leave SPIN_RESERVE_S of each period, busy budget
+    SLEEP_SHARE."""
+    spin = min(spin_us * 1e-6, max(0.0, 1.0 / rate_hz - SPIN_RESERVE_S))
+    return FixedRateLoop(WallClock(spin), rate_hz, SLEEP_SHARE)
+
+
 class RunError(Exception):
     """A run that could not start (plant, bus, log path): one line for the operator."""
 
@@ -499,10 +507,10 @@ class DropRun:
         pipe = Pipeline(stack, self.fs, (self.drop,) * 3, tare_n=tare_n)
         mon = Monitor(fc, self.rate_hz, self.fs)
         rules = FaultRules()  # bench/faults.py: flagged samples, valve not following
-        clock = LockstepClock() if self.lockstep else WallClock(
-            min(lc["spin_us"] * 1e-6, max(0.0, 1.0 / self.rate_hz - SPIN_RESERVE_S)))
+        loop = (FixedRateLoop(LockstepClock(), self.rate_hz) if self.lockstep
+                else realtime_loop(self.rate_hz, lc["spin_us"]))
+        clock = loop.clock
         getattr(bus, "attach_clock", lambda c: None)(clock)  # drivers.faultbus: lockstep CPU hog
-        loop = FixedRateLoop(clock, self.rate_hz, 0.0 if self.lockstep else SLEEP_SHARE)
         period = loop.period
         log = self.log
         pre_cycles = max(2, int(round(pf["window_s"] * self.rate_hz)))

@@ -135,6 +135,15 @@ def test_compute_stages_of_one_law():
     assert r["cycle_p99_worst_us"] == st["cycle"]["p99"]
 
 
+def test_compute_paced_on_the_loops_own_pacing_replays_every_tick():
+    # paced: each replay runs on bench.run.realtime_loop (sleep share, drain, spin); every tick of
+    # the drop is replayed once, and the back-to-back reference is there for each one
+    r = compute.run(duration=0.3, laws=("passive",), paced=True)
+    st = r["stacks"]["passive/semi-active"]
+    n = r["ticks_per_drop"]
+    assert st["cycle"]["n"] == n and st["cycle_hot"]["n"] == n and st["decode"]["n"] == n
+
+
 def test_log_throughput_writes_every_record():
     t = logbench.throughput(cycles=300)
     assert t["records"] == 4 * 300 and t["dropped"] == 0 and t["error"] is None

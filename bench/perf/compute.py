@@ -6,9 +6,9 @@ encoded into CAN frames once, then replayed cycle by cycle through the code the 
 -> `bench.pipeline.Pipeline.observe` (Measurement -> the control stack's `step`) ->
 `RigIO.send_valve` (encode + send) -> the cycle's log records (/can/rx, /sensors, /controller,
 /estimator, /can/tx, /timing with bench.run's converters, built lazily as the loop builds them) and
-`McapLog.log_many` (enqueue). Paced like the loop: after each cycle the log is written in the slack
-(`McapLog.drain` up to `bench.run.LOG_GUARD_S` before the next deadline, DropRun's `idle`), then
-the bench clock waits with the loop's spin (`loop.spin_us` of bench/default.yaml). Inside the
+`McapLog.log_many` (enqueue). Paced on DropRun's own loop (`bench.run.realtime_loop`: the sleep
+share right after each cycle, the log written in the slack up to `bench.run.LOG_GUARD_S` before
+the next deadline, the rest lent to the writer thread, the capped spin of `loop.spin_us`). Inside the
 stack, the estimator, the impact detector, the law and the valve inverse (f_closed, current_for,
 current shaper) are timed by wrapping the stack's own objects' methods, so each stage is timed on
 the inputs it really gets (the law only inside its window, the detector only until the impact).
@@ -29,7 +29,6 @@ from drivers.rig_io import RigIO
 from sim_plant.offline import run_drop
 from sim_plant.rig import load_rig
 
-from ..clock import WallClock
 from ..loop import RealtimeSession, RealtimeSettings
 from ..mcap_log import McapLog
 from ..offline import make_control, plant_model_from_rig, tare_samples, valve_params_from_rig
@@ -115,15 +114,15 @@ def drop_frames(drop: float = 0.4, duration: float = 1.5, rate_hz: float = 1000.
     return rig, ticks, release
 
 
-def _spin_s(rate_hz: float) -> float:
-    """The loop's spin-wait: bench/default.yaml's loop.spin_us (DropRun caps it for fast loops so
-    a SCHED_FIFO loop still sleeps; the cap does not bind at 1 kHz with the default 200 us)."""
+def _spin_us() -> float:
+    """The loop's spin-wait: bench/default.yaml's loop.spin_us (capped by bench.run.realtime_loop
+    as DropRun caps it)."""
     from ..config import load_config
-    return min(load_config(None)["loop"]["spin_us"] * 1e-6, 1.0 / rate_hz)
+    return load_config(None)["loop"]["spin_us"]
 
 
 def _replay(rig, ticks, release, law: str, actuator: str, rate_hz: float, log,
-            inner: bool, paced: bool, spin_s: float | None = None) -> dict:
+            inner: bool, paced: bool, spin_us: float | None = None) -> dict:
     """One replay of the drop through the loop's path; `inner` wraps the stack's stages. `log`:
     an McapLog, drained in the slack when paced (as DropRun does), or _NullLog."""
     from .. import run as r
@@ -146,24 +145,20 @@ def _replay(rig, ticks, release, law: str, actuator: str, rate_hz: float, log,
             stack.valve = _Proxy(stack.valve, vi, "f_closed", "current_for")
             stack.shaper = _Proxy(stack.shaper, vi, "step")
     pipe.release()
-    first = True
-    clock = WallClock(_spin_s(rate_hz) if spin_s is None else spin_s)
-    period = 1.0 / rate_hz
-    drain = getattr(log, "drain", None) if paced else None
     sensor_json, controller_json, estimator_json = r._sensor_json, r._controller_json, \
         r._estimator_json
     frames_record = r._frames_record
-    t0 = clock.now() + period
-    for k, frames in enumerate(ticks):
-        # paced at the loop rate like the real loop: the log is written in the slack first
-        if paced:
-            deadline = t0 + k * period
-            if drain is not None:
-                drain(deadline - r.LOG_GUARD_S)
-            wake = clock.sleep_until(deadline)
-        else:
-            deadline = wake = 0.0
-        feed.frames = ([release] + frames) if first else frames
+    period = 1.0 / rate_hz
+    clock = loop = None
+    if paced:
+        # DropRun's own loop: the spin cap, the sleep share, the log drained in the slack up to
+        # LOG_GUARD_S before the next deadline and the rest lent to the writer thread
+        loop = r.realtime_loop(rate_hz, _spin_us() if spin_us is None else spin_us)
+        clock = loop.clock
+
+    def cycle(k: int, wake: float, deadline: float) -> None:
+        frames = ticks[k]
+        feed.frames = ([release] + frames) if k == 0 else frames
         feed.pos = 0
         t_loop = k * period
         c0 = _ns()
@@ -191,7 +186,6 @@ def _replay(rig, ticks, release, law: str, actuator: str, rate_hz: float, log,
                                           else 0.0, "skipped": 0, "log_dropped": 0}))
         log.log_many(batch)
         c4 = _ns()
-        first = False
         if inner:
             t["decode"].append(c1 - c0)
             t["step"].append(c2 - c1)
@@ -201,6 +195,21 @@ def _replay(rig, ticks, release, law: str, actuator: str, rate_hz: float, log,
             t["cycle"].append(c4 - c0)
         if not steps:
             raise RuntimeError(f"replay of {law}: tick {k} produced no control step")
+
+    if paced:
+        drain, lend = getattr(log, "drain", None), getattr(log, "lend", None)
+        idle = None if drain is None else (lambda deadline: drain(deadline - r.LOG_GUARD_S))
+        pos = [0]
+
+        def paced_cycle(info) -> bool:
+            # one tick of the drop per executed deadline (a missed deadline replays no tick)
+            cycle(pos[0], info.wake, info.deadline)
+            pos[0] += 1
+            return pos[0] < len(ticks)
+        loop.run(paced_cycle, idle=idle, lend=lend)
+    else:
+        for k in range(len(ticks)):
+            cycle(k, 0.0, 0.0)
     return t
 
 

@@ -24,8 +24,7 @@ import can
 from controller.types import Command, Measurement
 from drivers import codec
 
-from ..clock import WallClock
-from ..loop import FixedRateLoop, RealtimeSession, RealtimeSettings
+from ..loop import RealtimeSession, RealtimeSettings
 from ..mcap_log import McapLog
 from .stats import pcts, ratio
 
@@ -92,14 +91,13 @@ def stall(seconds: float = 3.0, rate_hz: float = 1000.0, priority: int = 0) -> d
     try:
         rts.__enter__()
         from ..config import load_config
-        from ..run import LOG_GUARD_S, SLEEP_SHARE, SPIN_RESERVE_S
-        spin = min(load_config(None)["loop"]["spin_us"] * 1e-6,
-                   max(0.0, 1.0 / rate_hz - SPIN_RESERVE_S))
-        ref = FixedRateLoop(WallClock(spin), rate_hz, SLEEP_SHARE)
+        from ..run import LOG_GUARD_S, realtime_loop
+        spin_us = load_config(None)["loop"]["spin_us"]
+        ref = realtime_loop(rate_hz, spin_us)
         ref.run(lambda info: _cycle_records(info.k, frames, internals) is not None, max_cycles=n)
         # the writer just below a real-time loop, as bench.run sets it
         log = McapLog(path, queue_size=50_000, thread_priority=max(0, priority - 1))
-        loop = FixedRateLoop(WallClock(spin), rate_hz, SLEEP_SHARE)
+        loop = realtime_loop(rate_hz, spin_us)
         now = time.perf_counter
 
         def cycle(info):

@@ -29,8 +29,7 @@ import numpy as np
 from drivers import codec
 from drivers.bus import open_bus
 
-from ..clock import WallClock
-from ..loop import FixedRateLoop, RealtimeSession, RealtimeSettings
+from ..loop import RealtimeSession, RealtimeSettings
 from .stats import pcts, ratio
 
 _mono = time.monotonic_ns
@@ -108,10 +107,8 @@ def floor_bench_clock(rate_hz: float, seconds: float, spin_us: float = 200.0,
                       priority: int = 0) -> dict:
     """The bench's own FixedRateLoop + WallClock with an empty cycle, with DropRun's spin cap and
     busy budget (an uncapped spin at 5 kHz is ~100 % busy: RT-throttled, not a floor)."""
-    from ..run import SLEEP_SHARE, SPIN_RESERVE_S
-    period = 1.0 / rate_hz
-    spin = min(spin_us * 1e-6, max(0.0, period - SPIN_RESERVE_S))
-    loop = FixedRateLoop(WallClock(spin), rate_hz, SLEEP_SHARE)
+    from ..run import realtime_loop
+    loop = realtime_loop(rate_hz, spin_us)
     with RealtimeSession(RealtimeSettings(priority=priority)):
         st = loop.run(lambda info: True, max_cycles=int(seconds * rate_hz))
     out = pcts(st.lateness_s)
