@@ -8,7 +8,9 @@
 
 A sample is complete when SENSOR_ACC and SENSOR_FS with the same sample counter have arrived;
 a half whose partner never comes is dropped (counted as `incomplete`). The sample counter
-(mod 1024) is unwrapped into a monotonic `index`. A counter error after lost frames still
+(mod SAMPLE_MODULO: 128, from the DBC) is unwrapped into a monotonic `index` (a gap of 128 or more
+lost samples is beyond it: the sensor-silence fault, `faults.sensor_timeout_cycles`, ends such a
+run first). A counter error after lost frames still
 delivers the (CRC-valid) frame; a repeated (stale) frame is dropped.
 """
 from __future__ import annotations
