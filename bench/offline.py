@@ -92,19 +92,26 @@ def make_control(name: str, actuator: str, rig: Rig, config: Mapping[str, Any] |
     released = False
     step = stack.step
 
-    def control(t, reading, truth):
+    def step_values(t, acc_mq, acc_ms, acc_mns, force, stroke, state=None):
+        """One tick from the sensor values -> the stack's Command (run_drop calls this directly
+        when the control needs no truth, i.e. without ideal_state)."""
         nonlocal released
         if not released:
             stack.release(t, z0)
             released = True
-        m = Measurement(t, reading.acc_mq, reading.acc_ms, reading.acc_mns, reading.force,
-                        reading.stroke)
-        state = (tuple(truth.x), truth.stroke, truth.v_rel) if ideal_state else None
-        cmd = step(m, dt, state)
+        cmd = step(Measurement(t, acc_mq, acc_ms, acc_mns, force, stroke), dt, state)
         if log is not None:
             log.append(dict(stack.internals))
+        return cmd
+
+    def control(t, reading, truth):
+        state = (tuple(truth.x), truth.stroke, truth.v_rel) if ideal_state else None
+        cmd = step_values(t, reading.acc_mq, reading.acc_ms, reading.acc_mns, reading.force,
+                          reading.stroke, state)
         return _command(cmd.current_mA, cmd.force_N, cmd.enable)
 
+    if not ideal_state:
+        control.step_values = step_values
     return control
 
 

@@ -101,6 +101,44 @@ def _tick(x, t, h, n, i_eff, u, p, tab, mode, have_impact):
     return x, t, imp_t, imp_v, flags, _observe(x, i_eff, u, p, tab, mode)
 
 
+def _drop_tick(rows, k, s, noise, n, i_eff, u, cur, force, p, tab, mode, ks):
+    """One tick of an offline drop (`offline.run_drop`) in one call: for k > 0, `_substeps` over
+    tick k - 1 (n substeps, input held) and the command (cur, force) of tick k - 1 into row k - 1;
+    then `_observe` and `_sense` at the state, row k of the trace written (but its time and
+    command) and the sensor reading returned. s: the run's state, x (9), then t, have_impact,
+    impact time, impact speed, flags, the substep length, e0; noise: the drop's sensor noise, 5 a
+    tick; ks: `_sense`'s channel constants. Row layout: `offline.TRACE_KEYS`."""
+    x = (s[0], s[1], s[2], s[3], s[4], s[5], s[6], s[7], s[8])
+    if k > 0:
+        x, t, imp_t, imp_v, f = _substeps(x, s[9], s[14], n, i_eff, u, p, tab, mode, s[10] != 0.0)
+        for j in range(9):
+            s[j] = x[j]
+        s[9] = t
+        if f & FLAG_IMPACT:
+            s[10], s[11], s[12] = 1.0, imp_t, imp_v
+        s[13] = float(int(s[13]) | f)
+        rows[k - 1, 17] = cur
+        rows[k - 1, 18] = force
+    (acc, stroke, v_rel, fdamp, _fv, _fa, _fes, _es, fsus, ftyre, contact,
+     _kin, _grav, _spring, total) = _observe(x, i_eff, u, p, tab, mode)
+    r = rows[k]
+    for j in range(6):
+        r[1 + j] = x[j]
+    r[7], r[8], r[9] = acc
+    r[10], r[11], r[12], r[13], r[14] = stroke, v_rel, fdamp, fsus, ftyre
+    r[15] = 1.0 if contact else 0.0
+    y = x[6]
+    y = y if y > 0.0 else 0.0
+    r[16] = y if y < 1.0 else 1.0
+    r[19] = total - s[15]
+    i = 5 * k
+    v = _sense(acc[0], acc[1], acc[2], fdamp, stroke, noise[i], noise[i + 1], noise[i + 2],
+               noise[i + 3], noise[i + 4], ks)
+    for j in range(5):
+        r[20 + j] = v[j]
+    return v
+
+
 def _observe(x, i_eff, u, p, tab, mode):
     """`models.System.observe`: (acc, stroke, v_rel, damper_force, valve_force, active_force,
     endstop_force, endstop, suspension_force, tyre_force, contact, kinetic, gravity, spring,
@@ -354,7 +392,7 @@ def _sense(a0, a1, a2, fd, st, n0, n1, n2, n3, n4, k):
 
 
 _COMPILED = ("_segment", "_tire_nl", "_tire_energy_nl", "_damper_nl", "_deriv", "_observe",
-             "_held", "_substeps", "_tick", "_ticks", "_sense")
+             "_held", "_substeps", "_tick", "_ticks", "_sense", "_drop_tick")
 
 
 def _compile():
@@ -380,7 +418,8 @@ def _compile():
     for name in _COMPILED:
         env[name] = jit(name)
     k = types.SimpleNamespace(tick=env["_tick"], ticks=env["_ticks"], held=env["_held"],
-                              observe=env["_observe"], deriv=env["_deriv"], sense=env["_sense"])
+                              observe=env["_observe"], deriv=env["_deriv"], sense=env["_sense"],
+                              drop_tick=env["_drop_tick"])
     # Compile (or load from the cache) the per-tick loops now, never at the first real step: a
     # 1 ms tick. `ticks` (offline, `Plant.advance`) compiles or loads at its first call.
     p = np.zeros(N_PARAMS)

@@ -11,6 +11,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.integrate import solve_ivp
 
+from . import _rk4jit
 from .metrics import drop_metrics
 from .models import System, initial_state
 from .rig import Rig
@@ -195,6 +196,10 @@ def run_drop(rig: Rig, drop_height: float, model: str = "linear", integrator: st
             x = initial_state(drop_height) if k == 0 else tuple(states[k - 1].tolist())
             tr = truth_at(sysm, x, tl[k], 0.0, 0.0, src)
             record(k, tr, sample(tr), FAILSAFE)
+    elif integrator == "rk4" and not sensors.perfect and not plant.held and (
+            control is None or hasattr(control, "step_values")):
+        _fast_drop(plant, sensors, None if control is None else control.step_values, tl, rows,
+                   dt)
     else:
         truth, step = plant.truth_at, plant.step
         last = n - 1
@@ -216,6 +221,54 @@ def run_drop(rig: Rig, drop_height: float, model: str = "linear", integrator: st
     info = {"n_ticks": n, "endstop_hit": final.endstop_hit,
             "n_fev": getattr(plant, "n_fev", None)}
     return DropResult(traces, m, rig, model, actuator, integrator, info)
+
+
+def _fast_drop(plant: Plant, sensors: SensorSuite, values, tl: list, rows: np.ndarray,
+               dt: float) -> None:
+    """run_drop's tick loop for a control that needs no Truth: `values(t, acc_mq, acc_ms, acc_mns,
+    force, stroke)` -> a command (anything with current_mA, force_N, enable) from the sensor
+    values alone; None: the fail-safe command (passive). The plant's substeps, the observation, the sensor arithmetic and the
+    trace row are one `_rk4jit._drop_tick` call a tick: the same numbers as the Truth /
+    SensorReading loop, bit for bit; the plant is left as `step` would leave it."""
+    n = len(tl)
+    kern = plant._kernel
+    fn, (p, tab, mode) = ((kern.drop_tick, plant._kargs) if kern is not None
+                          else (_rk4jit._drop_tick, plant._pargs))
+    ks = sensors._k
+    noise = sensors.noise(n)
+    st = list(plant.x) + [plant.t, float(plant.impact_time is not None), 0.0, 0.0, 0.0,
+                          dt / plant.substeps, plant.e0]
+    if kern is not None:
+        noise, st = np.array(noise), np.array(st)
+    rows[:, 0] = tl
+    nsub = plant.substeps
+    act = plant.actuator
+    valve = plant.valve.command if act == "semi-active" else None
+    active = plant.active.command if act == "active" else None
+    i_eff, u = float(plant.i_eff), float(plant.u)
+    cur = force = 0.0
+    last = n - 1
+    cmd = FAILSAFE
+    for k, tk in enumerate(tl):
+        r = fn(rows, k, st, noise, nsub, i_eff, u, cur, force, p, tab, mode, ks)
+        if values is not None:
+            cmd = values(tk, *r)
+        if cmd.enable:
+            cur, force = cmd.current_mA, cmd.force_N
+        else:
+            cur = force = 0.0
+        if k < last:  # the plant's _apply: the command held over the coming tick
+            if valve is not None:
+                i_eff = valve(cmd)
+            elif active is not None:
+                u = active(cmd)
+    rows[last, 17], rows[last, 18] = cur, force
+    st = [float(v) for v in st]
+    plant.x, plant.t = tuple(st[:9]), st[9]
+    plant.i_eff, plant.u = i_eff, u
+    plant._truth = plant._obs = None
+    if st[13]:
+        plant._flags(int(st[13]), st[11], st[12])
 
 
 class _Flags:

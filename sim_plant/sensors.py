@@ -71,6 +71,26 @@ class SensorSuite:
         kern = _rk4jit.kernel()
         self._sense, self._k = (kern.sense, np.array(k)) if kern is not None else (_rk4jit._sense, k)
 
+    def _refill(self) -> list:
+        n = self._noise = self.rng.standard_normal(5 * NOISE_BLOCK).tolist()
+        return n
+
+    def noise(self, n_samples: int) -> list:
+        """The noise of the next n_samples samples (5 each, in `_sense`'s order), consumed from the
+        generator exactly as n_samples calls of `sample` would: the suite is left in the same state
+        (`offline.run_drop` senses in its compiled tick from these)."""
+        out: list = []
+        i, buf, need = self._next, self._noise, 5 * int(n_samples)
+        while need > 0:
+            if i >= len(buf):
+                buf, i = self._refill(), 0
+            take = min(need, len(buf) - i)
+            out += buf[i:i + take]
+            i += take
+            need -= take
+        self._next = i
+        return out
+
     def sample(self, truth) -> SensorReading:
         a = truth.acc
         g = self.g
@@ -80,7 +100,7 @@ class SensorSuite:
         i = self._next
         n = self._noise
         if i >= len(n):
-            n = self._noise = self.rng.standard_normal(5 * NOISE_BLOCK).tolist()
+            n = self._refill()
             i = 0
         self._next = i + 5
         v0, v1, v2, v3, v4 = self._sense(a[0], a[1], a[2], truth.damper_force, truth.stroke,

@@ -107,3 +107,64 @@ def test_bad_arguments():
         run_drop(RIG, 0.4, integrator="euler")
     with pytest.raises(ValueError, match="drop_height"):
         run_drop(RIG, -0.1)
+
+
+@pytest.mark.parametrize("name,act,cfg,sub,model", [
+    ("pid-mq", "semi-active", None, 2, "linear"),
+    ("pid-mq", "semi-active", {"pid-mq": {"kp": 2.0}}, 10, "linear"),
+    ("smc", "active", None, 2, "linear"),
+    ("passive", "semi-active", None, 2, "linear"),
+    ("smc", "semi-active", None, 2, "nonlinear"),
+])
+def test_fast_loop_is_the_truth_loop_bit_for_bit(name, act, cfg, sub, model):
+    """A control carrying `step_values` (make_control without ideal_state) runs in run_drop's
+    compiled-tick loop; wrapped in a plain callback it runs the Truth / SensorReading loop: every
+    trace, command, internals value, metric and the plant's and the sensors' end state agree."""
+    from bench.offline import make_control
+    from sim_plant import offline
+
+    runs = []
+    for fast in (True, False):
+        log, cmds, plants, sens = [], [], [], SensorSuite(RIG, seed=3)
+        ctl = make_control(name, act, RIG, config=cfg, drop_height=0.4, log=log)
+        sv = ctl.step_values
+
+        def values(*a):
+            c = sv(*a)
+            cmds.append((c.current_mA, c.force_N, c.enable))
+            return c
+
+        def wrapped(t, rd, tr):
+            c = ctl(t, rd, tr)
+            cmds.append((c.current_mA, c.force_N, c.enable))
+            return c
+        if fast:
+            wrapped.step_values = values
+        real = offline.Plant
+
+        def plant(*a, **k):
+            plants.append(real(*a, **k))
+            return plants[-1]
+        offline.Plant = plant
+        try:
+            res = run_drop(RIG, 0.4, model=model, control=wrapped, actuator=act, substeps=sub,
+                           sensors=sens)
+        finally:
+            offline.Plant = real
+        p = plants[0]
+        runs.append((res, cmds, repr(log), repr(sorted(res.metrics.items())), p.x, p.t, p.i_eff, p.u,
+                     p.valve.i_eff, repr(p.truth), sens._next, sens._noise))
+    (a, *ra), (b, *rb) = runs
+    for k in a.traces:
+        assert a.traces[k].dtype == b.traces[k].dtype
+        assert np.array_equal(a.traces[k], b.traces[k], equal_nan=True), k
+    assert ra == rb
+
+
+def test_fast_loop_passive_without_control():
+    res = run_drop(RIG, 0.4, actuator="semi-active", substeps=2)
+    ref = run_drop(RIG, 0.4, actuator="semi-active", substeps=2,
+                   control=lambda t, rd, tr: ActuatorCommand())
+    for k in res.traces:
+        assert np.array_equal(res.traces[k], ref.traces[k]), k
+    assert repr(res.metrics) == repr(ref.metrics)

@@ -93,3 +93,20 @@ def test_block_noise_is_the_per_sample_sequence(rig):
     assert got.stroke == s.stroke.read(1.0, 0.0)  # the last samples are clipped
     with pytest.raises(dataclasses.FrozenInstanceError):
         got.force = 0.0
+
+
+def test_noise_is_what_the_samples_would_consume():
+    """`noise(n)` hands out the next n samples' noise and leaves the suite where n samples would."""
+    a, b = SensorSuite(RIG, seed=7), SensorSuite(RIG, seed=7)
+    tr = _truth(acc=(0.0, 0.0, 0.0), force=0.0, stroke=0.0)
+    for n in (3, 250, 1, 0, 600):
+        got = b.noise(n)
+        want = []
+        for _ in range(n):
+            want += a._noise[a._next:a._next + 5] if a._next < len(a._noise) else []
+            a.sample(tr)
+            if len(want) < 5 * (_ + 1):  # the block was refilled by this sample
+                want += a._noise[a._next - 5:a._next]
+        assert got == want and len(got) == 5 * n
+        assert (a._next, a._noise) == (b._next, b._noise)
+    assert a.sample(tr) == b.sample(tr)
