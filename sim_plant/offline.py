@@ -3,6 +3,10 @@
 The control callback `control(t, reading, truth) -> ActuatorCommand` is called at `rate_hz`
 (t = k / rate_hz, k = 0, 1, ...); its command is held until the next tick (ZOH). Traces are sampled
 at the ticks: sample k is the state at t_k and the command applied over [t_k, t_k+1).
+A callback that needs no truth may carry `step_values(t, acc_mq, acc_ms, acc_mns, force, stroke)`
+-> command (`bench.offline.make_control` without ideal_state does): with the rk4 plant and real
+sensors run_drop then calls that instead, and builds no Truth / SensorReading per tick (same
+results, bit for bit; about half the time of a drop).
 """
 from __future__ import annotations
 
