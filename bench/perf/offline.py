@@ -101,6 +101,7 @@ def batch(n_drops: int = 1000, workers: int | None = None, serial_drops: int = 3
     kp0 = float(default_config()["pid-mq"]["kp"])
     gains = np.linspace(0.25, 2.0, n_drops) * kp0
     _init()
+    sweep_drop(gains[0], substeps)  # untimed: the process's first-drop costs (JIT cache load, tare)
     ref = {}
     for n in sorted({substeps, 10}):
         t0 = time.perf_counter()
