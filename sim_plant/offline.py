@@ -231,9 +231,10 @@ def _fast_drop(plant: Plant, sensors: SensorSuite, values, tl: list, rows: np.nd
                dt: float) -> None:
     """run_drop's tick loop for a control that needs no Truth: `values(t, acc_mq, acc_ms, acc_mns,
     force, stroke)` -> a command (anything with current_mA, force_N, enable) from the sensor
-    values alone; None: the fail-safe command (passive). The plant's substeps, the observation, the sensor arithmetic and the
-    trace row are one `_rk4jit._drop_tick` call a tick: the same numbers as the Truth /
-    SensorReading loop, bit for bit; the plant is left as `step` would leave it."""
+    values alone; None: the fail-safe command (passive). The plant's substeps, the observation,
+    the sensor arithmetic and the trace row are one `_rk4jit._drop_tick` call a tick: the same
+    numbers as the Truth / SensorReading loop, bit for bit (tests/test_sim_offline.py); the plant
+    is left as `step` would leave it."""
     n = len(tl)
     kern = plant._kernel
     fn, (p, tab, mode) = ((kern.drop_tick, plant._kargs) if kern is not None
