@@ -36,6 +36,7 @@ from sim_plant.rig import load_rig
 from sim_plant.sensors import SensorSuite
 
 from .clock import LockstepClock, WallClock
+from .config import load_config
 from .faults import FaultRules, Injection
 from .loop import FixedRateLoop, RealtimeSession, RealtimeSettings
 from .mcap_log import McapLog
@@ -64,12 +65,25 @@ SLEEP_SHARE = 0.25
 LOG_GUARD_S = 25e-6  # the log writing in the slack ends this long before the next deadline
 
 
-def realtime_loop(rate_hz: float, spin_us: float) -> FixedRateLoop:
+def realtime_loop(rate_hz: float, spin_us: float | None = None) -> FixedRateLoop:
     """The real-time loop as DropRun paces it (bench-perf times its figures on the same one):
-    the wall clock's spin-wait capped to leave SPIN_RESERVE_S of each period, busy budget
-    SLEEP_SHARE."""
+    the wall clock's spin-wait (`spin_us`, None: bench/default.yaml's loop.spin_us) capped to
+    leave SPIN_RESERVE_S of each period, busy budget SLEEP_SHARE."""
+    if spin_us is None:
+        spin_us = load_config(None)["loop"]["spin_us"]
     spin = min(spin_us * 1e-6, max(0.0, 1.0 / rate_hz - SPIN_RESERVE_S))
     return FixedRateLoop(WallClock(spin), rate_hz, SLEEP_SHARE)
+
+
+def log_pacing(log: McapLog) -> dict:
+    """`FixedRateLoop.run`'s `idle` and `lend` for a real-time loop writing `log`: drained in each
+    cycle's slack up to LOG_GUARD_S before the next deadline, what that leaves written by the
+    writer thread in the sleep share the loop lends it."""
+    drain = log.drain
+
+    def idle(deadline):
+        drain(deadline - LOG_GUARD_S)
+    return {"idle": idle, "lend": log.lend}
 
 
 class RunError(Exception):
@@ -711,11 +725,7 @@ class DropRun:
         # deadline, by the loop's own thread (bench/mcap_log.py: no GIL contest with a writer
         # thread); what it leaves, the writer thread writes in the loop's sleep share (lend), on
         # the other CPU. Lockstep: simulated time has no slack; the writer thread does it.
-        idle = lend = None
-        if not self.lockstep:
-            def idle(deadline, drain=log.drain):
-                drain(deadline - LOG_GUARD_S)
-            lend = log.lend
+        pacing = {} if self.lockstep else log_pacing(log)
         old_switch = sys.getswitchinterval()
         with RealtimeSession(settings) as rts:
             for w in rts.warnings:
@@ -737,7 +747,7 @@ class DropRun:
                         r = cycle(info)
                         ret[0] = r
                         return r is True
-                    loop.run(wrapped, k0=loop.next_k, idle=idle, lend=lend)
+                    loop.run(wrapped, k0=loop.next_k, **pacing)
                     if ret[0] == "confirm":
                         ok = self.confirm(f"Release the rig from {self.drop:g} m "
                                           f"with {self.controller} ({self.actuator})? [y/N] ")

@@ -114,13 +114,6 @@ def drop_frames(drop: float = 0.4, duration: float = 1.5, rate_hz: float = 1000.
     return rig, ticks, release
 
 
-def _spin_us() -> float:
-    """The loop's spin-wait: bench/default.yaml's loop.spin_us (capped by bench.run.realtime_loop
-    as DropRun caps it)."""
-    from ..config import load_config
-    return load_config(None)["loop"]["spin_us"]
-
-
 def _replay(rig, ticks, release, law: str, actuator: str, rate_hz: float, log,
             inner: bool, paced: bool, spin_us: float | None = None) -> dict:
     """One replay of the drop through the loop's path; `inner` wraps the stack's stages. `log`:
@@ -153,7 +146,7 @@ def _replay(rig, ticks, release, law: str, actuator: str, rate_hz: float, log,
     if paced:
         # DropRun's own loop: the spin cap, the sleep share, the log drained in the slack up to
         # LOG_GUARD_S before the next deadline and the rest lent to the writer thread
-        loop = r.realtime_loop(rate_hz, _spin_us() if spin_us is None else spin_us)
+        loop = r.realtime_loop(rate_hz, spin_us)
         clock = loop.clock
 
     def cycle(k: int, wake: float, deadline: float) -> None:
@@ -197,8 +190,6 @@ def _replay(rig, ticks, release, law: str, actuator: str, rate_hz: float, log,
             raise RuntimeError(f"replay of {law}: tick {k} produced no control step")
 
     if paced:
-        drain, lend = getattr(log, "drain", None), getattr(log, "lend", None)
-        idle = None if drain is None else (lambda deadline: drain(deadline - r.LOG_GUARD_S))
         pos = [0]
 
         def paced_cycle(info) -> bool:
@@ -206,7 +197,7 @@ def _replay(rig, ticks, release, law: str, actuator: str, rate_hz: float, log,
             cycle(pos[0], info.wake, info.deadline)
             pos[0] += 1
             return pos[0] < len(ticks)
-        loop.run(paced_cycle, idle=idle, lend=lend)
+        loop.run(paced_cycle, **r.log_pacing(log))
     else:
         for k in range(len(ticks)):
             cycle(k, 0.0, 0.0)

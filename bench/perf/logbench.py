@@ -90,14 +90,12 @@ def stall(seconds: float = 3.0, rate_hz: float = 1000.0, priority: int = 0) -> d
     rts = RealtimeSession(RealtimeSettings(priority=priority))
     try:
         rts.__enter__()
-        from ..config import load_config
-        from ..run import LOG_GUARD_S, realtime_loop
-        spin_us = load_config(None)["loop"]["spin_us"]
-        ref = realtime_loop(rate_hz, spin_us)
+        from ..run import log_pacing, realtime_loop
+        ref = realtime_loop(rate_hz)
         ref.run(lambda info: _cycle_records(info.k, frames, internals) is not None, max_cycles=n)
         # the writer just below a real-time loop, as bench.run sets it
         log = McapLog(path, queue_size=50_000, thread_priority=max(0, priority - 1))
-        loop = realtime_loop(rate_hz, spin_us)
+        loop = realtime_loop(rate_hz)
         now = time.perf_counter
 
         def cycle(info):
@@ -106,8 +104,7 @@ def stall(seconds: float = 3.0, rate_hz: float = 1000.0, priority: int = 0) -> d
             log.log_many(b)
             enq.append(now() - t0)
             return True
-        loop.run(cycle, max_cycles=n, lend=log.lend,
-                 idle=lambda deadline: log.drain(deadline - LOG_GUARD_S))
+        loop.run(cycle, max_cycles=n, **log_pacing(log))
         log.unpace()
         st = log.close()
     finally:
