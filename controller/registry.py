@@ -168,8 +168,7 @@ class _PidLaw:
         self.pid.start(self._error(st), 0.0)
 
     def force(self, st, m, tau, dt, lo, hi):
-        est = st.est
-        return self._pid_step(self.setpoint - (est.as_ if self._on_ms else est.aq), dt, lo, hi)
+        return self._pid_step(self._error(st), dt, lo, hi)
 
     def reset(self):
         self.pid.reset()
