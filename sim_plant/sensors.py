@@ -72,8 +72,8 @@ class SensorSuite:
         self._sense, self._k = (kern.sense, np.array(k)) if kern is not None else (_rk4jit._sense, k)
 
     def _refill(self) -> list:
-        n = self._noise = self.rng.standard_normal(5 * NOISE_BLOCK).tolist()
-        return n
+        self._noise = self.rng.standard_normal(5 * NOISE_BLOCK).tolist()
+        return self._noise
 
     def noise(self, n_samples: int) -> list:
         """The noise of the next n_samples samples (5 each, in `_sense`'s order), consumed from the
