@@ -246,7 +246,7 @@ def _run(argv) -> int:
 
 
 def summary_trace(res, run) -> dict:
-    rest = getattr(run, "rest", None) or {"acc_mq": 9.80665}
+    rest = res.rest or {"acc_mq": 9.80665}
     tr = res.traces
     return {"label": f"{run.controller} ({run.actuator})", "t": tr["t"],
             "acc_mq": tr["acc_mq"] - rest["acc_mq"], "stroke": tr["stroke"],
@@ -266,9 +266,9 @@ def build_summary(res, run, controller, actuator, lockstep, baseline) -> dict:
         "outcome": res.outcome,
         "loop": res.loop, "faults": res.faults, "warnings": res.warnings,
         "run_dir": str(res.out_dir), "log": str(res.log_path),
-        "log_records": run.log.written if run.log else 0,
-        "log_dropped": run.log.dropped if run.log else 0,
-        "truth": (getattr(run, "_truth", None) or {}).get("truth_metrics"),
+        "log_records": res.log_records,
+        "log_dropped": res.log_dropped,
+        "truth": (res.truth or {}).get("truth_metrics"),
         "rig_io": res.rig_io,
     })
     return s

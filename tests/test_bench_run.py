@@ -509,10 +509,10 @@ def test_replay_of_a_run_refused_before_release_has_nothing_to_compare(tmp_path,
 def test_controller_internals_are_logged_as_plain_json_values():
     import json
     import numpy as np
-    from bench.run import _jsonable
+    from bench.run.records import jsonable
     d = {"f": 1.5, "nan": float("nan"), "inf": float("inf"), "ninf": -float("inf"),
          "flag": True, "n": 3, "none": None, "s": "x", "np": np.float64(2.5),
          "np_nan": np.float64("nan"), "np_bool": np.bool_(True), "np_int": np.int64(4)}
-    assert json.loads(json.dumps(_jsonable(d))) == {
+    assert json.loads(json.dumps(jsonable(d))) == {
         "f": 1.5, "nan": None, "inf": "inf", "ninf": "-inf", "flag": True, "n": 3,
         "none": None, "s": "x", "np": 2.5, "np_nan": None, "np_bool": 1.0, "np_int": 4.0}

@@ -118,7 +118,8 @@ def _replay(rig, ticks, release, law: str, actuator: str, rate_hz: float, log,
             inner: bool, paced: bool, spin_us: float | None = None) -> dict:
     """One replay of the drop through the loop's path; `inner` wraps the stack's stages. `log`:
     an McapLog, drained in the slack when paced (as DropRun does), or _NullLog."""
-    from .. import run as r
+    from ..run import log_pacing, realtime_loop
+    from ..run.records import controller_record, estimator_record, frames_record, sensor_record
     vp = valve_params_from_rig(rig) if actuator == "semi-active" else None
     stack = make_stack(law, actuator, None, plant_model_from_rig(rig), vp)
     stack.tare(tare_samples(rig, 0.4))
@@ -138,15 +139,12 @@ def _replay(rig, ticks, release, law: str, actuator: str, rate_hz: float, log,
             stack.valve = _Proxy(stack.valve, vi, "f_closed", "current_for")
             stack.shaper = _Proxy(stack.shaper, vi, "step")
     pipe.release()
-    sensor_json, controller_json, estimator_json = r._sensor_json, r._controller_json, \
-        r._estimator_json
-    frames_record = r._frames_record
     period = 1.0 / rate_hz
     clock = loop = None
     if paced:
         # DropRun's own loop: the spin cap, the sleep share, the log drained in the slack up to
         # LOG_GUARD_S before the next deadline and the rest lent to the writer thread
-        loop = r.realtime_loop(rate_hz, spin_us)
+        loop = realtime_loop(rate_hz, spin_us)
         clock = loop.clock
 
     def cycle(k: int, wake: float, deadline: float) -> None:
@@ -167,10 +165,10 @@ def _replay(rig, ticks, release, law: str, actuator: str, rate_hz: float, log,
         batch = [("/can/rx", t_loop, (frames_record, (t_loop, k, rx, None)))]
         for s in steps:
             m = s.m
-            batch.append(("/sensors", t_loop, (sensor_json, (m, k, s.index))))
+            batch.append(("/sensors", t_loop, (sensor_record, (m, k, s.index))))
             batch.append(("/controller", t_loop,
-                          (controller_json, (m, s.cmd, s.internals, k, s.index, "control"))))
-            batch.append(("/estimator", t_loop, (estimator_json, (m, s.internals, k))))
+                          (controller_record, (m, s.cmd, s.internals, k, s.index, "control"))))
+            batch.append(("/estimator", t_loop, (estimator_record, (m, s.internals, k))))
         _, tx = bus.take()
         batch.append(("/can/tx", t_loop, (frames_record, (t_loop, k, tx, cmd))))
         batch.append(("/timing", t_loop, {"t": t_loop, "cycle": k,
@@ -197,7 +195,7 @@ def _replay(rig, ticks, release, law: str, actuator: str, rate_hz: float, log,
             cycle(pos[0], info.wake, info.deadline)
             pos[0] += 1
             return pos[0] < len(ticks)
-        loop.run(paced_cycle, **r.log_pacing(log))
+        loop.run(paced_cycle, **log_pacing(log))
     else:
         for k in range(len(ticks)):
             cycle(k, 0.0, 0.0)

@@ -30,13 +30,13 @@ from .stats import pcts, ratio
 
 
 def _cycle_records(k: int, frames, internals: dict):
-    from .. import run as r
+    from ..run.records import controller_record, frames_record, sensor_record
     t = k * 1e-3
     m = Measurement(t, 9.8, 9.8, 9.8, 10.0, 0.001)
     c = Command(20.0, 0.0, True, 1, 0.0)
-    return [("/can/rx", t, (r._frames_record, (t, k, frames, None))),
-            ("/sensors", t, (r._sensor_json, (m, k, k))),
-            ("/controller", t, (r._controller_json, (m, c, internals, k, k, "control"))),
+    return [("/can/rx", t, (frames_record, (t, k, frames, None))),
+            ("/sensors", t, (sensor_record, (m, k, k))),
+            ("/controller", t, (controller_record, (m, c, internals, k, k, "control"))),
             ("/timing", t, {"t": t, "cycle": k, "lateness_us": 1.0, "compute_us": 30.0,
                             "skipped": 0, "log_dropped": 0})]
 

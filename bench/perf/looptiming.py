@@ -232,11 +232,10 @@ def loop_run(kind: str, rate_hz: float, seconds: float, priority: int = 0,
              controller: str = "pid-mq", spin_us: float | None = None) -> dict:
     """One DropRun at `rate_hz` with the plant on `kind` ("unixcan": other process, "virtual":
     a thread of this process). Returns loop stats, E2E latency and the plant's tick lateness."""
-    from .. import run as runmod
+    from ..run import DropRun, set_fifo
     tmp = tempfile.mkdtemp(prefix="bench-perf-")
     tag = f"perf-{os.getpid()}-{int(time.monotonic() * 1e3) % 100000}"
     loop_rx, loop_tx = [], []
-    orig_open = runmod.open_bus
     proc = probe = plant_bus = None
     env = dict(os.environ)
     env["DROPBENCH_UNIXCAN_DIR"] = os.path.join(tmp, "ucan")
@@ -254,7 +253,7 @@ def loop_run(kind: str, rate_hz: float, seconds: float, priority: int = 0,
             if line.strip() != "ready":
                 raise RuntimeError(f"plant probe did not start: {proc.stderr.read().strip()}")
             if plant_priority(priority):  # once started, as bench-run does (start-up at FIFO:
-                from ..run import set_fifo  # numba's compile ran into the RT throttle)
+                # numba's compile ran into the RT throttle)
                 set_fifo(proc.pid, plant_priority(priority))
             bus = {"interface": "unixcan", "channel": tag, "bitrate": 1_000_000}
         elif kind == "virtual":
@@ -266,17 +265,13 @@ def loop_run(kind: str, rate_hz: float, seconds: float, priority: int = 0,
         else:
             raise ValueError(f"bus kind: {kind!r} (known: unixcan, virtual)")
 
-        def stamped_open(*a, **k):
-            return _StampBus(orig_open(*a, **k), loop_rx, loop_tx)
-
-        runmod.open_bus = stamped_open
         cfg = _cfg(bus, rate_hz, seconds, priority, tmp, spin_us)
         t0 = time.perf_counter()
-        res = runmod.DropRun(cfg, 0.4, controller, "semi-active",
-                             os.path.join(tmp, "run")).execute()
+        run = DropRun(cfg, 0.4, controller, "semi-active", os.path.join(tmp, "run"))
+        run.wrap_bus = lambda bus: _StampBus(bus, loop_rx, loop_tx)  # the loop's bus, stamped
+        res = run.execute()
         wall = time.perf_counter() - t0
     finally:
-        runmod.open_bus = orig_open
         if old_dir is None:
             os.environ.pop("DROPBENCH_UNIXCAN_DIR", None)
         else:

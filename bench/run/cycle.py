@@ -1,0 +1,139 @@
+"""One control cycle of a drop: read -> supervise -> update -> write -> record.
+
+ros2_control's read/update/write is the model, with the health checks between the read and the
+law: the fault found in a cycle already gets that cycle's fail-safe command.
+
+- read: poll the bus (decode, pair samples: drivers.rig_io.RigIO), keep what preflight counts;
+- supervise: the health monitor and its rules (bench/monitor.py, bench/faults.py), the
+  operator's interrupt, the plant process;
+- update: the law on every new sample (bench/pipeline.py, also while faulted: the log shows
+  what it wanted), the state's procedure (procedure.py), the valve command the state allows;
+- write: RIG_CMD (arm, release, abort on the first fault), VALVE_CMD, the lockstep plant's tick;
+- record: the cycle's records to the log (records.py), the status line.
+"""
+from __future__ import annotations
+
+from ..state import FaultCode, RunState
+from . import records
+
+
+class Cycle:
+    def __init__(self, run, io, bus, plant, pipe, mon, rules, procedure, loop, traces):
+        self.run, self.sm, self.p = run, run.sm, run.progress
+        self.io, self.bus, self.plant = io, bus, plant
+        self.pipe, self.mon, self.rules, self.proc = pipe, mon, rules, procedure
+        self.loop, self.clock, self.period = loop, loop.clock, loop.period
+        self.log, self.traces = run.log, traces
+        self.raw_frames = run.cfg["log"]["raw_frames"]
+        self.status_every = max(1, int(run.rate_hz / run.cfg["loop"]["status_hz"]))
+        self.leave = None  # what the last cycle said: True go on, False over, "confirm"
+
+    def __call__(self, info) -> bool:
+        """`FixedRateLoop.run`'s cycle: True to go on."""
+        k = info.k
+        p = self.p
+        p.cycle = k
+        p.t_loop = t_loop = k * self.period
+        batch = []
+        res, rx = self.read(k, t_loop, batch)
+        self.supervise(info, k, res, rx)
+        cmd, send_rig = self.update(k, t_loop, res, rx, batch)
+        self.write(k, cmd, send_rig)
+        self.record(info, k, t_loop, cmd, batch)
+        self.leave = self.proc.end(k, t_loop)
+        return self.leave is True
+
+    def read(self, k, t_loop, batch):
+        p = self.p
+        res = self.io.poll()
+        rx, _ = self.bus.take()
+        if self.raw_frames and rx:
+            batch.append(("/can/rx", t_loop, (records.frames_record, (t_loop, k, rx, None))))
+        if res.valve_status is not None:
+            p.vs_count += 1
+            batch.append(("/valve_status", t_loop,
+                          (records.valve_record, (t_loop, k, res.valve_status))))
+        if res.samples and p.released_at is not None:
+            # the longest wait for a sample after release: how steady the rig/plant was
+            if p.last_sample_k is not None:
+                p.max_gap = max(p.max_gap, k - p.last_sample_k)
+            p.last_sample_k = k
+        if res.rig_status is not None:
+            p.rs_count += 1
+        return res, rx
+
+    def supervise(self, info, k, res, rx) -> None:
+        run, sm = self.run, self.sm
+        released = self.p.released_at is not None
+        t_run, _ = run.run_time()
+        for f in self.mon.check(self.clock.now(), t_run, res, rx, k,
+                                sm.state is RunState.CONTROL, info, released):
+            run.raise_fault(f)
+        for f in self.rules.check(res, t_run, k, released):
+            run.raise_fault(f)
+        if run.interrupted and not (sm.faults and sm.faults[-1].code is FaultCode.ABORT):
+            run.fault(FaultCode.ABORT, "operator", run.interrupted)
+        plant = self.plant
+        if plant is not None and not plant.alive() and not sm.faulted:
+            run.fault(FaultCode.PLANT_LOST, "plant", plant.stderr_tail())
+
+    def update(self, k, t_loop, res, rx, batch):
+        try:
+            steps = self.pipe.observe(res.samples, rx)
+        except Exception as e:
+            steps = []
+            self.run.fault(FaultCode.CONTROLLER_ERROR, self.run.controller,
+                           f"{type(e).__name__}: {e}")
+        self.record_steps(steps, k, t_loop, batch)
+        send_rig = self.proc.step(k, t_loop, res,
+                                  lambda more: self.record_steps(more, k, t_loop, batch))
+        return self.proc.command(k), send_rig
+
+    def write(self, k, cmd, send_rig) -> None:
+        sm, p, run = self.sm, self.p, self.run
+        if sm.faulted:
+            if run.status:
+                for f in sm.faults[p.faults_shown:]:
+                    run.status(f.message(), final=True)
+            p.faults_shown = len(sm.faults)
+            if p.first_fault_cycle is None:
+                p.first_fault_cycle = k
+                send_rig = ("abort", 0.0)
+                p.aborted = True
+        if send_rig is not None:
+            self.io.send_rig_command(send_rig[0], send_rig[1])
+        self.io.send_valve(cmd)
+        self.rules.sent(cmd)
+        self.pump()
+
+    def pump(self) -> None:
+        """Lockstep: the in-process plant handles what was just sent (one tick)."""
+        if self.plant is not None:
+            self.plant.pump()
+
+    def record(self, info, k, t_loop, cmd, batch) -> None:
+        log, p, run = self.log, self.p, self.run
+        _, tx = self.bus.take()
+        if self.raw_frames and tx:
+            batch.append(("/can/tx", t_loop, (records.frames_record, (t_loop, k, tx, cmd))))
+        batch.append(("/timing", t_loop, records.timing_record(
+            t_loop, k, info.lateness, self.clock.now() - info.wake, info.skipped, log.dropped)))
+        log.log_many(batch)
+        if log.error and not p.log_error_reported:
+            p.log_error_reported = True
+            run.warnings.append(f"log writer failed mid-run ({log.error}); control "
+                                "continued, the log is incomplete")
+        if run.status and k % self.status_every == 0:
+            run.status_line(self.pipe, cmd, self.loop)
+
+    def record_steps(self, steps, k, t_loop, batch) -> None:
+        """/sensors, /controller, /estimator for each control step, and the traces."""
+        state_name = self.sm.state.value
+        for s in steps:
+            m, c = s.m, s.cmd
+            batch.append(("/sensors", t_loop, (records.sensor_record, (m, k, s.index))))
+            batch.append(("/controller", t_loop, (records.controller_record,
+                                                  (m, c, s.internals, k, s.index, state_name))))
+            batch.append(("/estimator", t_loop,
+                          (records.estimator_record, (m, s.internals, k))))
+            self.traces.add(m, c.current_mA, k)

@@ -1,0 +1,204 @@
+"""The drop's procedure, one handler per state of bench/state.py's machine:
+
+- preflight: count what the window hears, check the valve's echo of the test current, then the
+  verdict (bus, rates, frames, echo, rig ready, tare, top-out), tare and arm;
+- arm: wait for the rig's armed status (the operator's confirmation first, if any), release;
+- release: wait for the impact the controller detects;
+- settle: control for `loop.settle_s` after the impact.
+
+A handler returns the RIG_CMD (command, drop height) to send this cycle, or None. `command`
+picks the valve command the state allows, `end` says whether the loop goes on.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from controller.types import FAILSAFE, MODE_SEMI, Command
+from drivers import codec
+from drivers.canerr import CtrlState
+
+from ..state import FaultCode, RunState
+
+ECHO_START = 0.25  # fraction of the preflight window after which the test current is sent
+ARM_TIMEOUT_S = 0.5
+END_CYCLES_AFTER_FAULT = 3  # fail-safe frames sent before a pre-release fault ends the run
+# the preflight's bad frames: the fault code for the most frequent kind
+_ERROR_CODES = {"crc": FaultCode.SENSOR_CRC, "counter": FaultCode.SENSOR_COUNTER,
+                "dlc": FaultCode.SENSOR_DLC, "range": FaultCode.SENSOR_RANGE,
+                "unknown_id": FaultCode.UNKNOWN_IDS}
+
+
+class Procedure:
+    def __init__(self, run, pipe, stack, io, period: float):
+        cfg = run.cfg
+        pf = cfg["preflight"]
+        self.run, self.sm, self.p = run, run.sm, run.progress
+        self.pipe, self.stack, self.io = pipe, stack, io
+        self.pf, self.period = pf, period
+        self.duration_s, self.settle_s = cfg["loop"]["duration_s"], cfg["loop"]["settle_s"]
+        self.pre_cycles = max(2, int(round(pf["window_s"] * run.rate_hz)))
+        self.echo_from = int(self.pre_cycles * ECHO_START)
+        self.i_test = pf["valve_test_mA"]
+        self.test_cmd = Command(self.i_test, 0.0, True, MODE_SEMI, 0.0) \
+            if run.actuator == "semi-active" else FAILSAFE
+        self.i_max = run.rig.valve.i_max_mA
+        self.handlers = {RunState.PREFLIGHT: self.preflight, RunState.ARMED: self.arm,
+                         RunState.RELEASED: self.release, RunState.CONTROL: self.settle}
+
+    def step(self, k: int, t_loop: float, res, record) -> tuple | None:
+        """The current state's handler; `record(steps)` logs a control step taken here."""
+        if self.sm.state is RunState.IDLE:
+            self.sm.to(RunState.PREFLIGHT, t_loop, "start")
+        handler = self.handlers.get(self.sm.state)
+        return handler(k, t_loop, res, record) if handler is not None else None
+
+    # ------------------------------------------------------------------ handlers
+    def preflight(self, k, t_loop, res, record):
+        p = self.p
+        p.samples_pre += len(res.samples)
+        p.errors_pre += len(res.errors)
+        for e in res.errors:
+            p.error_kinds[e.kind] = p.error_kinds.get(e.kind, 0) + 1
+        vs = res.valve_status
+        if k >= self.echo_from and vs is not None and self.test_cmd.enable \
+                and abs(vs.current_mA - self.i_test) <= self.pf["valve_echo_tol_mA"]:
+            p.echo_ok = True
+        if vs is not None and k >= self.echo_from:
+            p.echo_seen = vs.current_mA
+        if k < self.pre_cycles:
+            return None
+        self.verdict(res)
+        if self.sm.faulted:
+            return None
+        n = self.pipe.tare()
+        self.run.event("tare", f"tared on {n} samples at rest", n=n, rest=self.run.rest)
+        self.sm.to(RunState.ARMED, t_loop, "preflight passed")
+        p.armed_at = k
+        return ("arm", self.run.drop)
+
+    def arm(self, k, t_loop, res, record):
+        p = self.p
+        rs = self.io.latest_rig_status
+        if rs is not None and rs.armed:
+            if p.confirm_pending:
+                p.confirm_pending = False
+                p.ask = True  # finish this cycle (fail-safe), then ask
+                return None
+            step = self.pipe.release()
+            p.released_at = t_loop
+            self.sm.to(RunState.RELEASED, 0.0, "release")
+            if step is not None:
+                record([step])
+            return ("release", self.run.drop)
+        if k - p.armed_at > ARM_TIMEOUT_S * self.run.rate_hz:
+            self.run.fault(FaultCode.RIG_NOT_READY, "RIG_STATUS",
+                           "not armed within %.1f s" % ARM_TIMEOUT_S)
+        return None
+
+    def release(self, k, t_loop, res, record):
+        if self.stack.internals.get("impact"):
+            self.p.impact_t = self.stack.internals.get("impact_time")
+            self.sm.to(RunState.CONTROL, self.pipe.t_last, "impact detected")
+        return None
+
+    def settle(self, k, t_loop, res, record):
+        if self.pipe.t_last >= (self.p.impact_t or 0.0) + self.settle_s:
+            self.sm.to(RunState.SETTLED, self.pipe.t_last, "settled")
+        return None
+
+    # ------------------------------------------------------------------ the valve, the end
+    def command(self, k: int) -> Command:
+        """Fail-safe unless the state allows the valve: the test current in preflight (after
+        ECHO_START of the window), the law's command after release if it is a valid one."""
+        sm = self.sm
+        if not sm.valve_enabled:
+            return FAILSAFE
+        if sm.state is RunState.PREFLIGHT:
+            return self.test_cmd if k >= self.echo_from else FAILSAFE
+        cmd = self.pipe.last_cmd
+        if not (math.isfinite(cmd.current_mA) and math.isfinite(cmd.force_N)
+                and -1e-9 <= cmd.current_mA <= self.i_max + 1e-9):
+            self.run.fault(FaultCode.COMMAND_INVALID, self.run.controller,
+                           f"current {cmd.current_mA!r} mA, force {cmd.force_N!r} N")
+            return FAILSAFE
+        return cmd
+
+    def end(self, k: int, t_loop: float):
+        """True: go on; False: the run is over; "confirm": leave the loop to ask the operator."""
+        p, sm = self.p, self.sm
+        if sm.faulted:
+            # After release: keep logging (fail-safe) to the end of the drop; before: stop.
+            if self.run.interrupted or p.released_at is None:
+                if k - p.first_fault_cycle >= END_CYCLES_AFTER_FAULT:
+                    return False
+            elif t_loop - p.released_at >= self.duration_s:
+                return False
+        elif p.released_at is not None and t_loop - p.released_at >= self.duration_s:
+            if sm.state is RunState.RELEASED:
+                self.run.warnings.append("no impact detected before the end of the drop")
+                sm.to(RunState.SETTLED, self.pipe.t_last, "end of drop without impact")
+            elif sm.state is RunState.CONTROL:
+                sm.to(RunState.SETTLED, self.pipe.t_last, "end of drop")
+            return False
+        if p.ask:
+            p.ask = False
+            return "confirm"
+        return True
+
+    # ------------------------------------------------------------------ the verdict
+    def verdict(self, res) -> None:
+        """The end of the preflight window: the first check that fails raises its fault; all
+        passed: the readings at rest (run.rest)."""
+        fault, p, pf = self.run.fault, self.p, self.pf
+        fs = self.run.fs
+        window = self.pre_cycles * self.period
+        need = pf["min_rate_fraction"] * window
+        if res.bus_state is not CtrlState.ACTIVE:
+            return fault(FaultCode.BUS_ERROR_PASSIVE, "bus", f"bus {res.bus_state.value}")
+        if p.samples_pre < need * fs:
+            return fault(FaultCode.SENSOR_RATE, "sensors",
+                         f"{p.samples_pre} samples in {window:.2f} s, expected "
+                         f"{fs * window:.0f}")
+        vs_period = (codec.LAYOUT["VALVE_STATUS"].cycle_time_ms or 10) * 1e-3
+        if p.vs_count < need / vs_period * 0.5:
+            return fault(FaultCode.VALVE_SILENT, "VALVE_STATUS",
+                         f"{p.vs_count} status frames in {window:.2f} s")
+        if p.errors_pre:
+            # any bad frame refuses the drop; the code names the most frequent kind
+            kind = max(p.error_kinds, key=p.error_kinds.get)
+            return fault(_ERROR_CODES.get(kind, FaultCode.SENSOR_CRC), "sensors",
+                         f"{p.errors_pre} bad frames during preflight ({p.error_kinds})")
+        if self.run.actuator == "semi-active" and not p.echo_ok:
+            return fault(FaultCode.VALVE_ECHO, "VALVE_STATUS",
+                         f"sent {pf['valve_test_mA']:g} mA, valve reports "
+                         f"{p.echo_seen if p.echo_seen is not None else 'nothing'}")
+        rs = self.io.latest_rig_status
+        if rs is None or rs.state != codec.RIG_HELD or rs.estop or not rs.interlock_ok:
+            return fault(FaultCode.RIG_NOT_READY, "RIG_STATUS",
+                         "no rig status" if rs is None else
+                         f"state {rs.state}, estop {rs.estop}, interlock {rs.interlock_ok}")
+        self.rest_verdict(list(self.pipe.pre))
+
+    def rest_verdict(self, pre: list) -> None:
+        """The samples at rest: present, tare within limits, stroke at top-out."""
+        fault, pf = self.run.fault, self.pf
+        if not pre:
+            return fault(FaultCode.SENSOR_SILENT, "sensors", "no sample at rest")
+        g = self.run.rig.g
+        for name in ("acc_mq", "acc_ms", "acc_mns"):
+            mean = float(np.mean([getattr(s, name) for s in pre]))
+            if abs(mean - g) > pf["tare_tol_mps2"]:
+                return fault(FaultCode.TARE, name, f"reads {mean:.3f} m/s^2 at rest, expected "
+                             f"{g:.3f} +/- {pf['tare_tol_mps2']:g}")
+        fmean = float(np.mean([s.force for s in pre]))
+        if abs(fmean) > pf["tare_force_tol_N"]:
+            return fault(FaultCode.TARE, "force", f"reads {fmean:.1f} N at rest")
+        smean = float(np.mean([s.stroke for s in pre]))
+        if abs(smean) > pf["top_out_max_m"]:
+            return fault(FaultCode.NOT_TOP_OUT, "stroke",
+                         f"reads {smean * 1e3:.2f} mm, top-out within "
+                         f"{pf['top_out_max_m'] * 1e3:g} mm")
+        self.run.rest = {n: float(np.mean([getattr(s, n) for s in pre]))
+                         for n in ("acc_mq", "acc_ms", "acc_mns", "force", "stroke")}
