@@ -8,22 +8,23 @@ Config (`faults.inject`, a list of `NAME[:ARG][@t=T]`, T in s after release):
 Names of `sim_plant.faults.CATALOGUE` are plant-side (installed on the in-process plant node, or
 passed as `--fault` to the sim-plant process; they need `plant:`); names of
 `drivers.faultbus.CATALOGUE` are loop-side (the loop's bus is wrapped in a `FaultBus`, which also
-works on the real rig). The run's detection is `bench.monitor.Monitor` plus `check_samples`
-here; the reaction (latched FAULT, fail-safe, abort, message, event) is `bench.run.DropRun`'s.
+works on the real rig). The run's detection is `bench.monitor.Monitor.supervise`: its own checks
+plus the rules here (`FaultRules`); the reaction (latched FAULT, fail-safe, abort, message,
+event) is the run's (bench/run/drop.py, bench/run/cycle.py).
 """
 from __future__ import annotations
 
 import collections
 from dataclasses import dataclass, field
 
-from drivers import faultbus
+from drivers import codec, faultbus
 from sim_plant import faults as plant_faults
 from sim_plant.node import parse_fault
 
 from .state import Fault, FaultCode
 
-# SENSOR_FS.Clipped bit -> channel
-_CLIPPED = ("acc_mq", "acc_ms", "acc_mns", "force", "stroke")
+# SENSOR_FS.Clipped (the DBC's VAL_ table): bit -> channel name
+_CLIPPED = {int(b): b.name.lower() for b in codec.ClippedBits}
 
 
 def side_of(name: str) -> str | None:
@@ -141,7 +142,7 @@ def check_samples(res, t_run: float, cycle: int, released: bool) -> list[Fault]:
     out = []
     for s in res.samples:
         if s.clipped:
-            chans = [c for b, c in enumerate(_CLIPPED) if s.clipped >> b & 1]
+            chans = [c for b, c in _CLIPPED.items() if s.clipped & b]
             out.append(Fault(FaultCode.SENSOR_RANGE, t_run, ",".join(chans) or "sensors",
                              f"sample {s.index} flagged clipped or not a number by the sender",
                              cycle, not released))
@@ -153,7 +154,6 @@ def check_dbc(path: str, where: str) -> None:
     """The DBC the config names (the rig's, e.g. from its firmware) must describe the same frames
     as drivers/dropbench.dbc, from which the codec is generated; ValueError naming the first
     difference otherwise."""
-    from drivers import codec
     try:
         theirs = codec.load_layout(path)
     except FileNotFoundError:

@@ -1,28 +1,37 @@
 """Health monitor: turns what a poll saw (frames, errors, bus state, timing) into named faults.
 
-Called once per loop cycle with the poll result and the cycle's raw frames; returns the faults
-found this cycle (the run latches the first one and sends the fail-safe command in the same cycle).
-Thresholds come from the `faults:` section of the bench config.
+The one place that decides what the rig and the bus report is a fault: `supervise`, called once
+per loop cycle with the poll result and the cycle's raw frames, runs the monitor's own checks
+(`check`) and its rules (bench/faults.py FaultRules), and marks `expected` what our own abort
+makes the rig report (the run logs those as the fail-safe's confirmation, not as faults). The
+run latches the first fault and sends the fail-safe command in the same cycle. Thresholds come
+from the `faults:` section of the bench config.
 """
 from __future__ import annotations
 
+import dataclasses
 import math
 
 from drivers import codec
 from drivers.canerr import CtrlState
 
+from .faults import FaultRules
 from .state import Fault, FaultCode
 
 _NAME = {codec.ID_SENSOR_ACC: "SENSOR_ACC", codec.ID_SENSOR_FS: "SENSOR_FS",
          codec.ID_VALVE_STATUS: "VALVE_STATUS", codec.ID_RIG_STATUS: "RIG_STATUS"}
 _SENSOR_IDS = (codec.ID_SENSOR_ACC, codec.ID_SENSOR_FS)
 _VALVE_SILENT_PERIODS = 5  # VALVE_STATUS cycle times without one -> silent
-_RIG_FAULT_STATES = (codec.RIG_FAULT, codec.RIG_ESTOP)
+_RIG_FAULT_STATES = (codec.RigState.FAULT, codec.RigState.ESTOP)
 
 
 class Monitor:
-    def __init__(self, fcfg: dict, loop_rate_hz: float, sample_rate_hz: float):
+    def __init__(self, fcfg: dict, loop_rate_hz: float, sample_rate_hz: float,
+                 rules: FaultRules | None = None):
         self.cfg = fcfg
+        self.rules = FaultRules() if rules is None else rules
+        self.aborted = False  # the run sent RIG_CMD abort: the rig's report of it is expected
+        self._confirmed: set = set()  # codes whose expected report was given once
         period = 1.0 / loop_rate_hz
         # Silent: no frame for `sensor_timeout_cycles` loop periods, and never less than two
         # sample periods (a loop faster than the sensors sees empty cycles normally).
@@ -37,15 +46,45 @@ class Monitor:
         self.started_at: float | None = None
         self.armed = False  # silence checks only once every channel has been seen once
 
+    def supervise(self, now: float, t_run: float, res, frames, cycle: int, controlling: bool,
+                  info=None, released: bool = True) -> list[Fault]:
+        """This cycle's faults: the monitor's checks, then its rules'. After our abort, the
+        rig's forced fail-safe (RIG_STATUS.FaultCode ABORTED, VALVE_STATUS.Faults exactly
+        FORCED_FAILSAFE) comes back `expected`, once per code; its repeats are dropped."""
+        found = self.check(now, t_run, res, frames, cycle, controlling, info, released)
+        found += self.rules.check(res, t_run, cycle, released)
+        if not self.aborted:
+            return found
+        out = []
+        for f in found:
+            if not self.confirms_abort(f):
+                out.append(f)
+            elif f.code not in self._confirmed:
+                self._confirmed.add(f.code)
+                out.append(dataclasses.replace(f, expected=True))
+        return out
+
+    @staticmethod
+    def confirms_abort(f: Fault) -> bool:
+        """What the rig reports after an abort command: the fail-safe it was asked for."""
+        return (f.code is FaultCode.RIG_FAULT and f.rig_code == codec.RigFaultCode.ABORTED) or (
+            f.code is FaultCode.VALVE_FAULT and f.bits == codec.ValveFaultBits.FORCED_FAILSAFE)
+
+    def sent(self, cmd) -> None:
+        """The VALVE_CMD of this cycle (the rules compare the valve's answer with it)."""
+        self.rules.sent(cmd)
+
     def check(self, now: float, t_run: float, res, frames, cycle: int, controlling: bool,
               info=None, released: bool = True) -> list[Fault]:
+        """The monitor's own checks (no rules, no abort): bus state, frame errors, values,
+        silence, the valve's and the rig's fault reports, the overrun budget."""
         c = self.cfg
         out: list[Fault] = []
         if self.started_at is None:
             self.started_at = now
 
-        def fault(code, channel="", detail=""):
-            out.append(Fault(code, t_run, channel, detail, cycle, not released))
+        def fault(code, channel="", detail="", **values):
+            out.append(Fault(code, t_run, channel, detail, cycle, not released, **values))
 
         last_seen = self.last_seen
         for m in frames:
@@ -103,11 +142,12 @@ class Monitor:
         vs = res.valve_status
         if vs is not None and (vs.faults or vs.watchdog):
             fault(FaultCode.VALVE_FAULT, "VALVE_STATUS",
-                  f"fault bits 0x{vs.faults:02X}{' watchdog' if vs.watchdog else ''}")
+                  f"fault bits 0x{vs.faults:02X}{' watchdog' if vs.watchdog else ''}",
+                  bits=int(vs.faults | (codec.ValveFaultBits.WATCHDOG if vs.watchdog else 0)))
         rs = res.rig_status
         if rs is not None and (rs.state in _RIG_FAULT_STATES or rs.estop):
             fault(FaultCode.RIG_FAULT, "RIG_STATUS",
-                  f"rig state {rs.state}, fault code {rs.fault_code}")
+                  f"rig state {rs.state}, fault code {rs.fault_code}", rig_code=rs.fault_code)
         # timing while controlling
         if controlling and info is not None and info.skipped:
             self.late_in_control += info.skipped

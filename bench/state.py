@@ -70,12 +70,18 @@ class FaultCode(str, Enum):
 
 @dataclass(frozen=True)
 class Fault:
+    """A fault: what (code), where (channel), when, the reported values as fields. `detail` is
+    the operator's text only: nothing decides on it."""
     code: FaultCode
     t: float  # s since release, or since the run started when `before_release`
     channel: str = ""
     detail: str = ""
     cycle: int = -1
     before_release: bool = False
+    bits: int = 0  # VALVE_FAULT: VALVE_STATUS.Faults (codec.ValveFaultBits), WATCHDOG also set
+    # when its Watchdog signal is
+    rig_code: int = 0  # RIG_FAULT: RIG_STATUS.FaultCode (codec.RigFaultCode)
+    expected: bool = False  # the rig's report of our own abort: confirms the fail-safe
 
     def message(self) -> str:
         """One operator line: what, which channel, when."""

@@ -4,7 +4,9 @@ The layout (ids, start bits, lengths, signedness, scales, offsets, ranges, E2E d
 is read from `drivers/dropbench.dbc` once at import with cantools; from it we generate one small
 Python function per frame (shift/mask integer arithmetic on the little-endian 64-bit payload), so
 the loop never calls cantools. The only thing written here by hand is which dataclass field
-carries which DBC signal (`_FIELDS`).
+carries which DBC signal (`_FIELDS`). The enumerations (rig commands and states, valve modes, the
+rig's fault codes, the valve's fault bits, the clipped-channel bits) are the DBC's `VAL_` tables,
+as IntEnum / IntFlag classes (`RigState.HELD`, `ValveFaultBits.WATCHDOG`, ...).
 
 E2E protection (AUTOSAR E2E profile 1 style): byte 0 is a CRC8 SAE J1850 (poly 0x1D, init 0xFF,
 xorout 0xFF, not reflected) over the frame's 16-bit data ID (low byte, then high byte) followed by
@@ -20,6 +22,7 @@ from __future__ import annotations
 
 import collections
 import dataclasses
+import enum
 import math
 import pathlib
 from dataclasses import dataclass, field
@@ -135,39 +138,25 @@ class ValveStatus:
     counter: int = 0
 
 
-# Valve fault bits (VALVE_STATUS.Faults)
-FAULT_WATCHDOG = 0x01
-FAULT_OPEN_COIL = 0x02
-FAULT_OVERCURRENT = 0x04
-FAULT_BAD_COMMAND = 0x08
-FAULT_SUPPLY = 0x10
-FAULT_FORCED_FAILSAFE = 0x20
-
-
 @dataclass(slots=True)
 class RigStatus:
-    state: int                # see RIG_* below
+    state: int                # RigState
     released: bool
     estop: bool = False
     armed: bool = False
     interlock_ok: bool = True
     drop_height: float = 0.0
     time_since_release: float = 0.0
-    fault_code: int = 0
+    fault_code: int = 0       # RigFaultCode
     counter: int = 0
-
-
-RIG_HELD, RIG_ARMED, RIG_RELEASED, RIG_DONE, RIG_FAULT, RIG_ESTOP = range(6)
 
 
 @dataclass(slots=True)
 class RigCommand:
-    command: int              # see CMD_* below
+    command: int              # RigCommandCode
     drop_height: float = 0.0  # 0 = the rig's configured height
     counter: int = 0
 
-
-CMD_NONE, CMD_ARM, CMD_RELEASE, CMD_RESET, CMD_ABORT, CMD_DISARM = range(6)
 
 ERROR_KINDS = ("dlc", "crc", "counter", "unknown_id", "range")
 
@@ -220,6 +209,7 @@ class SignalLayout:
     maximum: float
     raw_min: int              # smallest raw value inside [minimum, maximum]
     raw_max: int
+    choices: tuple = ()       # the DBC's VAL_ table: ((value, name), ...)
 
     @property
     def is_integer(self) -> bool:
@@ -267,8 +257,9 @@ def load_layout(path: str | pathlib.Path = DBC_PATH) -> dict[str, FrameLayout]:
             # tiny tolerance: 490.5/0.06 is 8175.000000000001 in floating point
             raw_min = max(lo_bits, math.ceil((mn - s.offset) / s.scale - 1e-9))
             raw_max = min(hi_bits, math.floor((mx - s.offset) / s.scale + 1e-9))
+            choices = tuple((int(v), str(n)) for v, n in (s.choices or {}).items())
             sigs.append(SignalLayout(s.name, fmap.get(s.name), s.start, s.length, s.is_signed,
-                                     s.scale, s.offset, mn, mx, raw_min, raw_max))
+                                     s.scale, s.offset, mn, mx, raw_min, raw_max, choices))
         names = [s.name for s in sigs]
         if names[:2] != ["CRC", "Counter"] or sigs[0].start != 0 or sigs[0].length != 8 \
                 or sigs[1].start != 8 or sigs[1].length != 4 or msg.length != 8:
@@ -420,6 +411,42 @@ BENCH_IDS: tuple[int, ...] = tuple(sorted(ID.values()))
 SAMPLE_MODULO = 1 << next(s.length for s in LAYOUT["SENSOR_ACC"].signals if s.name == "Sample")
 RIG_TO_LOOP_IDS = tuple(fl.frame_id for fl in LAYOUT.values() if "RIG" in fl.senders)
 LOOP_TO_RIG_IDS = tuple(fl.frame_id for fl in LAYOUT.values() if "LOOP" in fl.senders)
+
+
+# ---------------------------------------------------------------------------- enumerations
+
+def value_table(frame: str, signal: str) -> dict[str, int]:
+    """The DBC's VAL_ table of `frame`.`signal`: name -> value."""
+    sl = next(x for x in LAYOUT[frame].signals if x.name == signal)
+    if not sl.choices:
+        raise ValueError(f"{DBC_PATH}: {frame}.{signal} has no VAL_ table")
+    return {name: value for value, name in sl.choices}
+
+
+def _enum(cls_name: str, frame: str, signal: str, base=enum.IntEnum):
+    return base(cls_name, value_table(frame, signal), module=__name__)
+
+
+RigCommandCode = _enum("RigCommandCode", "RIG_CMD", "Command")
+RigState = _enum("RigState", "RIG_STATUS", "State")
+RigFaultCode = _enum("RigFaultCode", "RIG_STATUS", "FaultCode")
+ValveMode = _enum("ValveMode", "VALVE_CMD", "Mode")  # VALVE_STATUS.Mode: the same table
+ValveFaultBits = _enum("ValveFaultBits", "VALVE_STATUS", "Faults", enum.IntFlag)
+ClippedBits = _enum("ClippedBits", "SENSOR_FS", "Clipped", enum.IntFlag)
+
+# short names for the values the stack uses most
+RIG_HELD, RIG_ARMED, RIG_RELEASED, RIG_DONE, RIG_FAULT, RIG_ESTOP = (
+    RigState.HELD, RigState.ARMED, RigState.RELEASED, RigState.DONE, RigState.FAULT,
+    RigState.ESTOP)
+CMD_NONE, CMD_ARM, CMD_RELEASE, CMD_RESET, CMD_ABORT, CMD_DISARM = (
+    RigCommandCode.NONE, RigCommandCode.ARM, RigCommandCode.RELEASE, RigCommandCode.RESET,
+    RigCommandCode.ABORT, RigCommandCode.DISARM)
+FAULT_WATCHDOG = ValveFaultBits.WATCHDOG
+FAULT_OPEN_COIL = ValveFaultBits.OPEN_COIL
+FAULT_OVERCURRENT = ValveFaultBits.OVERCURRENT
+FAULT_BAD_COMMAND = ValveFaultBits.BAD_COMMAND
+FAULT_SUPPLY = ValveFaultBits.SUPPLY
+FAULT_FORCED_FAILSAFE = ValveFaultBits.FORCED_FAILSAFE
 
 
 # ---------------------------------------------------------------------------- stateless API

@@ -26,8 +26,7 @@ from drivers.canerr import CtrlState, state_from_error_frame
 from drivers.codec import (SAMPLE_MODULO, FrameError, RigCommand, RigStatus, SensorAcc,
                            SensorForceStroke, SensorSample, ValveStatus)
 
-_RIG_COMMANDS = {"none": codec.CMD_NONE, "arm": codec.CMD_ARM, "release": codec.CMD_RELEASE,
-                 "reset": codec.CMD_RESET, "abort": codec.CMD_ABORT, "disarm": codec.CMD_DISARM}
+_RIG_COMMANDS = {c.name.lower(): c for c in codec.RigCommandCode}  # "arm" -> ARM, ...
 
 
 @dataclass(slots=True)

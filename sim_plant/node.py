@@ -49,13 +49,11 @@ from .sensors import SensorSuite
 from .stepper import Plant
 from .valve import FAILSAFE, ActuatorCommand
 
-# RIG_STATUS.FaultCode
-FC_NONE = 0
-FC_RELEASE_REFUSED = 1     # release while not armed
-FC_BAD_HEIGHT = 2          # requested drop height outside (0, drop_max]
-FC_ABORTED = 3
-FC_WATCHDOG = 4
-FC_ESTOP = 5
+# RIG_STATUS.FaultCode (the DBC's VAL_ table): release while not armed, a requested drop height
+# outside (0, drop_max], ...
+FC_NONE, FC_RELEASE_REFUSED, FC_BAD_HEIGHT, FC_ABORTED, FC_WATCHDOG, FC_ESTOP = (
+    codec.RigFaultCode.NONE, codec.RigFaultCode.RELEASE_REFUSED, codec.RigFaultCode.BAD_HEIGHT,
+    codec.RigFaultCode.ABORTED, codec.RigFaultCode.WATCHDOG, codec.RigFaultCode.ESTOP)
 
 DEFAULT_DROP_M = 0.4
 ACTUATORS = ("semi-active", "active", "passive")

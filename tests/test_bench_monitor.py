@@ -99,3 +99,49 @@ def test_overrun_budget_counts_only_while_controlling():
     assert m.check(0, 0, PollResult(), [], 0, False, late) == []  # preflight: not counted
     got = m.check(0, 0, PollResult(), [], 1, True, late)
     assert codes(got) == [(FaultCode.OVERRUN_BUDGET, "loop")]
+
+
+def test_faults_carry_the_reported_bits_and_rig_code():
+    m = _mon()
+    vs = ValveStatus(0.0, 0.0, 0, False, True, codec.FAULT_OPEN_COIL)
+    rs = codec.RigStatus(codec.RIG_FAULT, False, fault_code=codec.RigFaultCode.WATCHDOG)
+    v, r = m.check(0, 0, PollResult(valve_status=vs, rig_status=rs), [], 0, True)
+    assert v.bits == codec.FAULT_OPEN_COIL | codec.FAULT_WATCHDOG  # the Watchdog signal too
+    assert r.rig_code == codec.RigFaultCode.WATCHDOG and r.bits == 0
+
+
+def _after_abort(m, vs=None, rs=None, k=0):
+    return m.supervise(k * 1e-3, 0, PollResult(valve_status=vs, rig_status=rs), [], k, True)
+
+
+def test_our_abort_reported_back_is_expected_once_and_nothing_else_is():
+    forced = ValveStatus(0.0, 0.0, 0, False, False, codec.FAULT_FORCED_FAILSAFE)
+    aborted = codec.RigStatus(codec.RIG_FAULT, False, fault_code=codec.RigFaultCode.ABORTED)
+    m = _mon()
+    # before the abort the same reports are faults
+    assert [f.expected for f in _after_abort(m, forced, aborted)] == [False, False]
+    m = _mon()
+    m.aborted = True
+    got = _after_abort(m, forced, aborted)
+    assert codes(got) == [(FaultCode.VALVE_FAULT, "VALVE_STATUS"),
+                          (FaultCode.RIG_FAULT, "RIG_STATUS")] and all(f.expected for f in got)
+    assert _after_abort(m, forced, aborted, 1) == []  # confirmed once per code
+    # decided on the values, not the text: fault code 30 reads "fault code 30", the E-stop and
+    # the watchdog on top of the forced fail-safe are faults of their own
+    m = _mon()
+    m.aborted = True
+    other = codec.RigStatus(codec.RIG_FAULT, False, fault_code=30)
+    estop = codec.RigStatus(codec.RIG_ESTOP, False, estop=True,
+                            fault_code=codec.RigFaultCode.ESTOP)
+    wd = ValveStatus(0.0, 0.0, 0, False, True, codec.FAULT_FORCED_FAILSAFE)
+    assert [f.expected for f in _after_abort(m, wd, other)] == [False, False]
+    assert [f.expected for f in _after_abort(m, None, estop, 1)] == [False]
+
+
+def test_supervise_runs_the_rules_after_the_checks():
+    from drivers.codec import SensorSample
+    m = _mon()
+    s = SensorSample(0, 9.8, 9.8, 9.8, 0.0, 0.0, clipped=int(codec.ClippedBits.FORCE))
+    got = m.supervise(0, 0, PollResult(samples=[s]), [], 0, True)
+    assert codes(got) == [(FaultCode.SENSOR_RANGE, "force")]
+    assert m.check(0, 0, PollResult(samples=[s]), [], 1, True) == []  # the rule, not check

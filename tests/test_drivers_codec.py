@@ -280,3 +280,24 @@ def test_valve_command_from_values_is_the_frame_encoding():
         if i % 5 == 0:   # both share the encoder's per-ID counter with encode()
             assert fast.encode(ValveCommandFrame(1.0, True, 1)) == \
                 ref.encode(ValveCommandFrame(1.0, True, 1))
+
+
+def test_enumerations_are_the_dbc_value_tables():
+    from controller import types
+    from sim_plant import node
+    tables = {(m.name, s.name): {str(n): int(v) for v, n in s.choices.items()}
+              for m in DB.messages for s in m.signals if s.choices}
+    for cls, key in ((codec.RigCommandCode, ("RIG_CMD", "Command")),
+                     (codec.RigState, ("RIG_STATUS", "State")),
+                     (codec.RigFaultCode, ("RIG_STATUS", "FaultCode")),
+                     (codec.ValveMode, ("VALVE_CMD", "Mode")),
+                     (codec.ValveFaultBits, ("VALVE_STATUS", "Faults")),
+                     (codec.ClippedBits, ("SENSOR_FS", "Clipped"))):
+        assert {e.name: int(e) for e in cls} == tables[key], key
+    assert tables[("VALVE_CMD", "Mode")] == tables[("VALVE_STATUS", "Mode")]
+    # the controller (which imports nothing of ours) writes the same mode values
+    assert (types.MODE_PASSIVE, types.MODE_SEMI, types.MODE_ACTIVE) == tuple(codec.ValveMode)
+    # the plant node's fault codes are the DBC's
+    assert node.FC_ABORTED is codec.RigFaultCode.ABORTED
+    with pytest.raises(ValueError, match="no VAL_ table"):
+        codec.value_table("VALVE_CMD", "Current")

@@ -4,8 +4,9 @@ ros2_control's read/update/write is the model, with the health checks between th
 law: the fault found in a cycle already gets that cycle's fail-safe command.
 
 - read: poll the bus (decode, pair samples: drivers.rig_io.RigIO), keep what preflight counts;
-- supervise: the health monitor and its rules (bench/monitor.py, bench/faults.py), the
-  operator's interrupt, the plant process;
+- supervise: the health monitor with its rules (bench/monitor.py `supervise`, bench/faults.py),
+  which decides what the rig and the bus report is a fault; the operator's interrupt, the plant
+  process;
 - update: the law on every new sample (bench/pipeline.py, also while faulted: the log shows
   what it wanted), the state's procedure (procedure.py), the valve command the state allows;
 - write: RIG_CMD (arm, release, abort on the first fault), VALVE_CMD, the lockstep plant's tick;
@@ -18,10 +19,10 @@ from . import records
 
 
 class Cycle:
-    def __init__(self, run, io, bus, plant, pipe, mon, rules, procedure, loop, traces):
+    def __init__(self, run, io, bus, plant, pipe, mon, procedure, loop, traces):
         self.run, self.sm, self.p = run, run.sm, run.progress
         self.io, self.bus, self.plant = io, bus, plant
-        self.pipe, self.mon, self.rules, self.proc = pipe, mon, rules, procedure
+        self.pipe, self.mon, self.proc = pipe, mon, procedure
         self.loop, self.clock, self.period = loop, loop.clock, loop.period
         self.log, self.traces = run.log, traces
         self.raw_frames = run.cfg["log"]["raw_frames"]
@@ -66,10 +67,8 @@ class Cycle:
         run, sm = self.run, self.sm
         released = self.p.released_at is not None
         t_run, _ = run.run_time()
-        for f in self.mon.check(self.clock.now(), t_run, res, rx, k,
-                                sm.state is RunState.CONTROL, info, released):
-            run.raise_fault(f)
-        for f in self.rules.check(res, t_run, k, released):
+        for f in self.mon.supervise(self.clock.now(), t_run, res, rx, k,
+                                    sm.state is RunState.CONTROL, info, released):
             run.raise_fault(f)
         if run.interrupted and not (sm.faults and sm.faults[-1].code is FaultCode.ABORT):
             run.fault(FaultCode.ABORT, "operator", run.interrupted)
@@ -99,11 +98,11 @@ class Cycle:
             if p.first_fault_cycle is None:
                 p.first_fault_cycle = k
                 send_rig = ("abort", 0.0)
-                p.aborted = True
+                self.mon.aborted = True  # what the rig reports of it is expected
         if send_rig is not None:
             self.io.send_rig_command(send_rig[0], send_rig[1])
         self.io.send_valve(cmd)
-        self.rules.sent(cmd)
+        self.mon.sent(cmd)
         self.pump()
 
     def pump(self) -> None:

@@ -30,7 +30,7 @@ from sim_plant.metrics import drop_metrics
 from sim_plant.rig import load_rig
 
 from ..clock import LockstepClock
-from ..faults import FaultRules, Injection
+from ..faults import Injection
 from ..loop import FixedRateLoop, RealtimeSession, RealtimeSettings
 from ..mcap_log import McapLog
 from ..monitor import Monitor
@@ -45,7 +45,6 @@ from .progress import Progress, Traces
 from .realtime import log_pacing, realtime_loop
 from .result import RunError, RunResult
 
-FC_ABORTED = 3  # RIG_STATUS.FaultCode after an abort command (sim_plant.node / the rig)
 VERSION = "0.1.0"
 
 
@@ -115,16 +114,10 @@ class DropRun:
         self.raise_fault(Fault(code, t, channel, detail, self.progress.cycle, not rel))
 
     def raise_fault(self, f: Fault) -> None:
-        """Each (code, channel) is reported once; repeats are counted. What our own abort makes
-        the rig report (forced fail-safe) confirms the fail-safe: an event, not a new fault."""
-        if self.progress.aborted and (
-                (f.code is FaultCode.RIG_FAULT and f"fault code {FC_ABORTED}" in f.detail)
-                or (f.code is FaultCode.VALVE_FAULT and f.detail.startswith("fault bits 0x20")
-                    and "watchdog" not in f.detail)):
-            key = ("confirmed", f.code)
-            if key not in self._fault_keys:
-                self._fault_keys[key] = 0
-                self.event("failsafe_confirmed", f"{f.channel}: {f.detail}")
+        """Each (code, channel) is reported once; repeats are counted. A fault the monitor marks
+        `expected` (what our own abort makes the rig report) confirms the fail-safe: an event."""
+        if f.expected:
+            self.event("failsafe_confirmed", f"{f.channel}: {f.detail}")
             return
         key = (f.code, f.channel)
         if key in self._fault_keys:
@@ -271,13 +264,12 @@ class DropRun:
         stack = make_stack(self.controller, self.actuator, cfg["controller"], model, vp)
         tare_n = max(1, int(cfg["preflight"]["window_s"] * self.fs * 0.5))
         pipe = Pipeline(stack, self.fs, (self.drop,) * 3, tare_n=tare_n)
-        mon = Monitor(cfg["faults"], self.rate_hz, self.fs)
-        rules = FaultRules()  # bench/faults.py: flagged samples, valve not following
+        mon = Monitor(cfg["faults"], self.rate_hz, self.fs)  # with bench/faults.py's rules
         loop = (FixedRateLoop(LockstepClock(), self.rate_hz) if self.lockstep
                 else realtime_loop(self.rate_hz, cfg["loop"]["spin_us"]))
         getattr(bus, "attach_clock", lambda c: None)(loop.clock)  # faultbus: lockstep CPU hog
         traces = Traces()
-        cycle = Cycle(self, io, bus, plant, pipe, mon, rules,
+        cycle = Cycle(self, io, bus, plant, pipe, mon,
                       Procedure(self, pipe, stack, io, loop.period), loop, traces)
         self._loop(cycle)
         return self._finish(pipe, loop, io, traces, log_path)

@@ -11,7 +11,6 @@ class Progress:
     cycle: int = 0  # the current loop cycle
     t_loop: float = 0.0  # its time, s since the loop started
     released_at: float | None = None  # t_loop of the release
-    aborted: bool = False  # RIG_CMD abort sent (after the first fault)
     first_fault_cycle: int | None = None
     faults_shown: int = 0  # faults already given to the status line
     # preflight: what the window saw
