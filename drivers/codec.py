@@ -8,9 +8,9 @@ carries which DBC signal (`_FIELDS`). The enumerations (rig commands and states,
 rig's fault codes, the valve's fault bits, the clipped-channel bits) are the DBC's `VAL_` tables,
 as IntEnum / IntFlag classes (`RigState.HELD`, `ValveFaultBits.WATCHDOG`, ...).
 
-E2E protection (AUTOSAR E2E profile 1 style): byte 0 is a CRC8 SAE J1850 (poly 0x1D, init 0xFF,
-xorout 0xFF, not reflected) over the frame's 16-bit data ID (low byte, then high byte) followed by
-data bytes 1..7; bits 8..11 are a rolling counter 0..15 per frame ID.
+E2E protection (drivers/e2e.py, AUTOSAR E2E profile 1 style): byte 0 is a CRC8 SAE J1850 over
+the frame's 16-bit data ID and data bytes 1..7; bits 8..11 are a rolling counter 0..15 per frame
+ID. The typed frames are drivers/frames.py's (re-exported here).
 
 Decoding never raises: it returns a typed frame or a `FrameError` (kind dlc, crc, counter,
 unknown_id, range); `Decoder` counts them per kind and per ID. Encoding never raises either: it
@@ -30,149 +30,12 @@ from typing import Any
 
 import cantools
 
+from .e2e import CRC8_INIT, CRC8_POLY, CRC8_XOROUT, crc8_j1850, e2e_crc  # noqa: F401
+from .e2e import CRC_TABLE as _CRC_TABLE, crc_state_after_id as _crc_state_after_id
+from .frames import (ERROR_KINDS, FrameError, RigCommand, RigStatus, SensorAcc,  # noqa: F401
+                     SensorForceStroke, SensorSample, ValveCommandFrame, ValveStatus)
+
 DBC_PATH = pathlib.Path(__file__).with_name("dropbench.dbc")
-
-# ---------------------------------------------------------------------------- CRC8 SAE J1850
-
-CRC8_POLY = 0x1D
-CRC8_INIT = 0xFF
-CRC8_XOROUT = 0xFF
-
-
-def _make_table(poly: int) -> tuple[int, ...]:
-    table = []
-    for byte in range(256):
-        c = byte
-        for _ in range(8):
-            c = ((c << 1) ^ poly) & 0xFF if c & 0x80 else (c << 1) & 0xFF
-        table.append(c)
-    return tuple(table)
-
-
-_CRC_TABLE = _make_table(CRC8_POLY)
-
-
-def crc8_j1850(data: bytes, init: int = CRC8_INIT) -> int:
-    """CRC8 SAE J1850 of `data` (check value of b"123456789" is 0x4B)."""
-    c = init
-    t = _CRC_TABLE
-    for b in data:
-        c = t[c ^ b]
-    return c ^ CRC8_XOROUT
-
-
-def _crc_state_after_id(data_id: int) -> int:
-    # The data ID is never sent; it only seeds the CRC so a frame cannot be mistaken for another.
-    t = _CRC_TABLE
-    c = t[CRC8_INIT ^ (data_id & 0xFF)]
-    return t[c ^ (data_id >> 8)]
-
-
-def e2e_crc(data_id: int, payload7: bytes) -> int:
-    """The CRC byte of a frame: J1850 over data ID (lo, hi) + data bytes 1..7."""
-    c = _crc_state_after_id(data_id)
-    t = _CRC_TABLE
-    for b in payload7:
-        c = t[c ^ b]
-    return c ^ CRC8_XOROUT
-
-
-# ---------------------------------------------------------------------------- typed frames
-
-@dataclass(slots=True)
-class SensorAcc:
-    """SENSOR_ACC: accelerometers (specific force, m/s^2: 0 in free fall, +g at rest)."""
-    sample: int
-    acc_mq: float
-    acc_ms: float
-    acc_mns: float
-    counter: int = 0
-
-
-@dataclass(slots=True)
-class SensorForceStroke:
-    """SENSOR_FS: damper force (N, + pushes ms up) and LVDT stroke (m, + in compression)."""
-    sample: int
-    force: float
-    stroke: float
-    clipped: int = 0
-    counter: int = 0
-
-
-@dataclass(slots=True)
-class SensorSample:
-    """One complete sensor sample (both frames of one sample counter), SI.
-
-    `raw` keeps the values as they came off the wire when calibration has been applied."""
-    sample: int
-    acc_mq: float
-    acc_ms: float
-    acc_mns: float
-    force: float
-    stroke: float
-    clipped: int = 0          # bit per channel: 0 acc_mq, 1 acc_ms, 2 acc_mns, 3 force, 4 stroke
-    index: int = 0            # sample counter unwrapped by RigIO (monotonic)
-    timestamp: float = 0.0    # bus receive time of the later of the two frames
-    raw: "SensorSample | None" = None
-
-
-@dataclass(slots=True)
-class ValveCommandFrame:
-    current_mA: float
-    enable: bool
-    mode: int                 # 0 fail-safe, 1 semi-active current, 2 active force (sim only)
-    force_N: float = 0.0
-    tick: int = 0
-    counter: int = 0
-
-
-@dataclass(slots=True)
-class ValveStatus:
-    current_mA: float
-    spool: float
-    mode: int
-    enable: bool
-    watchdog: bool
-    faults: int = 0
-    cmd_errors: int = 0
-    counter: int = 0
-
-
-@dataclass(slots=True)
-class RigStatus:
-    state: int                # RigState
-    released: bool
-    estop: bool = False
-    armed: bool = False
-    interlock_ok: bool = True
-    drop_height: float = 0.0
-    time_since_release: float = 0.0
-    fault_code: int = 0       # RigFaultCode
-    counter: int = 0
-
-
-@dataclass(slots=True)
-class RigCommand:
-    command: int              # RigCommandCode
-    drop_height: float = 0.0  # 0 = the rig's configured height
-    counter: int = 0
-
-
-ERROR_KINDS = ("dlc", "crc", "counter", "unknown_id", "range")
-
-
-@dataclass(slots=True)
-class FrameError:
-    """A frame that failed a check. For kind 'counter' after frames were lost, the CRC-valid
-    decoded frame is in `frame`, so the caller can still use it."""
-    kind: str
-    frame_id: int
-    detail: str
-    frame: Any = None
-
-    def __str__(self) -> str:
-        return f"{self.kind} error on 0x{self.frame_id:03X}: {self.detail}"
-
 
 # DBC message -> (dataclass, {DBC signal: field}). CRC and Counter are handled generically.
 _FIELDS: dict[str, tuple[type, dict[str, str]]] = {
