@@ -9,7 +9,8 @@ Names of `sim_plant.faults.CATALOGUE` are plant-side (installed on the in-proces
 passed as `--fault` to the sim-plant process; they need `plant:`); names of
 `drivers.faultbus.CATALOGUE` are loop-side (the loop's bus is wrapped in a `FaultBus`, which also
 works on the real rig). The run's detection is `bench.monitor.Monitor.supervise`: its own checks
-plus the rules here (`FaultRules`); the reaction (latched FAULT, fail-safe, abort, message,
+plus the rules here (`FaultRules`), and at the end of the preflight window `preflight_fault` and
+`rest_fault` here; the reaction (latched FAULT, fail-safe, abort, message,
 event) is the run's (bench/run/drop.py, bench/run/cycle.py).
 """
 from __future__ import annotations
@@ -17,7 +18,10 @@ from __future__ import annotations
 import collections
 from dataclasses import dataclass, field
 
+import numpy as np
+
 from drivers import codec, faultbus
+from drivers.canerr import CtrlState
 from sim_plant import faults as plant_faults
 from sim_plant.node import parse_fault
 
@@ -148,6 +152,65 @@ def check_samples(res, t_run: float, cycle: int, released: bool) -> list[Fault]:
                              cycle, not released))
             break
     return out
+
+
+# the preflight's bad frames: the fault code for the most frequent kind
+_ERROR_CODES = {"crc": FaultCode.SENSOR_CRC, "counter": FaultCode.SENSOR_COUNTER,
+                "dlc": FaultCode.SENSOR_DLC, "range": FaultCode.SENSOR_RANGE,
+                "unknown_id": FaultCode.UNKNOWN_IDS}
+
+
+def preflight_fault(counts, pf: dict, fs: float, window: float, semi_active: bool, bus_state,
+                    rs) -> tuple | None:
+    """The preflight window's verdict on what it heard: (code, channel, detail) of the first
+    check that fails, or None. `counts`: samples_pre, vs_count, errors_pre, error_kinds,
+    echo_ok, echo_seen (bench.run.progress.Progress); `pf` the `preflight:` config; `rs` the
+    latest RIG_STATUS."""
+    need = pf["min_rate_fraction"] * window
+    if bus_state is not CtrlState.ACTIVE:
+        return FaultCode.BUS_ERROR_PASSIVE, "bus", f"bus {bus_state.value}"
+    if counts.samples_pre < need * fs:
+        return (FaultCode.SENSOR_RATE, "sensors",
+                f"{counts.samples_pre} samples in {window:.2f} s, expected {fs * window:.0f}")
+    vs_period = (codec.LAYOUT["VALVE_STATUS"].cycle_time_ms or 10) * 1e-3
+    if counts.vs_count < need / vs_period * 0.5:
+        return (FaultCode.VALVE_SILENT, "VALVE_STATUS",
+                f"{counts.vs_count} status frames in {window:.2f} s")
+    if counts.errors_pre:
+        # any bad frame refuses the drop; the code names the most frequent kind
+        kinds = counts.error_kinds
+        kind = max(kinds, key=kinds.get)
+        return (_ERROR_CODES.get(kind, FaultCode.SENSOR_CRC), "sensors",
+                f"{counts.errors_pre} bad frames during preflight ({kinds})")
+    if semi_active and not counts.echo_ok:
+        seen = counts.echo_seen
+        return (FaultCode.VALVE_ECHO, "VALVE_STATUS",
+                f"sent {pf['valve_test_mA']:g} mA, valve reports "
+                f"{seen if seen is not None else 'nothing'}")
+    if rs is None or rs.state != codec.RigState.HELD or rs.estop or not rs.interlock_ok:
+        return (FaultCode.RIG_NOT_READY, "RIG_STATUS", "no rig status" if rs is None else
+                f"state {rs.state}, estop {rs.estop}, interlock {rs.interlock_ok}")
+    return None
+
+
+def rest_fault(pre: list, pf: dict, g: float) -> tuple | None:
+    """The samples of the hanging rig: present, tare within limits, stroke at top-out;
+    (code, channel, detail) of the first check that fails, or None."""
+    if not pre:
+        return FaultCode.SENSOR_SILENT, "sensors", "no sample at rest"
+    for name in ("acc_mq", "acc_ms", "acc_mns"):
+        mean = float(np.mean([getattr(s, name) for s in pre]))
+        if abs(mean - g) > pf["tare_tol_mps2"]:
+            return (FaultCode.TARE, name, f"reads {mean:.3f} m/s^2 at rest, expected "
+                    f"{g:.3f} +/- {pf['tare_tol_mps2']:g}")
+    fmean = float(np.mean([s.force for s in pre]))
+    if abs(fmean) > pf["tare_force_tol_N"]:
+        return FaultCode.TARE, "force", f"reads {fmean:.1f} N at rest"
+    smean = float(np.mean([s.stroke for s in pre]))
+    if abs(smean) > pf["top_out_max_m"]:
+        return (FaultCode.NOT_TOP_OUT, "stroke", f"reads {smean * 1e3:.2f} mm, top-out within "
+                f"{pf['top_out_max_m'] * 1e3:g} mm")
+    return None
 
 
 def check_dbc(path: str, where: str) -> None:

@@ -16,18 +16,13 @@ import math
 import numpy as np
 
 from controller.types import FAILSAFE, MODE_SEMI, Command
-from drivers import codec
-from drivers.canerr import CtrlState
 
+from ..faults import preflight_fault, rest_fault
 from ..state import FaultCode, RunState
 
 ECHO_START = 0.25  # fraction of the preflight window after which the test current is sent
 ARM_TIMEOUT_S = 0.5
 END_CYCLES_AFTER_FAULT = 3  # fail-safe frames sent before a pre-release fault ends the run
-# the preflight's bad frames: the fault code for the most frequent kind
-_ERROR_CODES = {"crc": FaultCode.SENSOR_CRC, "counter": FaultCode.SENSOR_COUNTER,
-                "dlc": FaultCode.SENSOR_DLC, "range": FaultCode.SENSOR_RANGE,
-                "unknown_id": FaultCode.UNKNOWN_IDS}
 
 
 class Procedure:
@@ -149,56 +144,15 @@ class Procedure:
 
     # ------------------------------------------------------------------ the verdict
     def verdict(self, res) -> None:
-        """The end of the preflight window: the first check that fails raises its fault; all
-        passed: the readings at rest (run.rest)."""
-        fault, p, pf = self.run.fault, self.p, self.pf
-        fs = self.run.fs
+        """The end of the preflight window (bench/faults.py's preflight rules): the first check
+        that fails raises its fault; all passed: the readings at rest (run.rest)."""
+        run = self.run
         window = self.pre_cycles * self.period
-        need = pf["min_rate_fraction"] * window
-        if res.bus_state is not CtrlState.ACTIVE:
-            return fault(FaultCode.BUS_ERROR_PASSIVE, "bus", f"bus {res.bus_state.value}")
-        if p.samples_pre < need * fs:
-            return fault(FaultCode.SENSOR_RATE, "sensors",
-                         f"{p.samples_pre} samples in {window:.2f} s, expected "
-                         f"{fs * window:.0f}")
-        vs_period = (codec.LAYOUT["VALVE_STATUS"].cycle_time_ms or 10) * 1e-3
-        if p.vs_count < need / vs_period * 0.5:
-            return fault(FaultCode.VALVE_SILENT, "VALVE_STATUS",
-                         f"{p.vs_count} status frames in {window:.2f} s")
-        if p.errors_pre:
-            # any bad frame refuses the drop; the code names the most frequent kind
-            kind = max(p.error_kinds, key=p.error_kinds.get)
-            return fault(_ERROR_CODES.get(kind, FaultCode.SENSOR_CRC), "sensors",
-                         f"{p.errors_pre} bad frames during preflight ({p.error_kinds})")
-        if self.run.actuator == "semi-active" and not p.echo_ok:
-            return fault(FaultCode.VALVE_ECHO, "VALVE_STATUS",
-                         f"sent {pf['valve_test_mA']:g} mA, valve reports "
-                         f"{p.echo_seen if p.echo_seen is not None else 'nothing'}")
-        rs = self.io.latest_rig_status
-        if rs is None or rs.state != codec.RIG_HELD or rs.estop or not rs.interlock_ok:
-            return fault(FaultCode.RIG_NOT_READY, "RIG_STATUS",
-                         "no rig status" if rs is None else
-                         f"state {rs.state}, estop {rs.estop}, interlock {rs.interlock_ok}")
-        self.rest_verdict(list(self.pipe.pre))
-
-    def rest_verdict(self, pre: list) -> None:
-        """The samples at rest: present, tare within limits, stroke at top-out."""
-        fault, pf = self.run.fault, self.pf
-        if not pre:
-            return fault(FaultCode.SENSOR_SILENT, "sensors", "no sample at rest")
-        g = self.run.rig.g
-        for name in ("acc_mq", "acc_ms", "acc_mns"):
-            mean = float(np.mean([getattr(s, name) for s in pre]))
-            if abs(mean - g) > pf["tare_tol_mps2"]:
-                return fault(FaultCode.TARE, name, f"reads {mean:.3f} m/s^2 at rest, expected "
-                             f"{g:.3f} +/- {pf['tare_tol_mps2']:g}")
-        fmean = float(np.mean([s.force for s in pre]))
-        if abs(fmean) > pf["tare_force_tol_N"]:
-            return fault(FaultCode.TARE, "force", f"reads {fmean:.1f} N at rest")
-        smean = float(np.mean([s.stroke for s in pre]))
-        if abs(smean) > pf["top_out_max_m"]:
-            return fault(FaultCode.NOT_TOP_OUT, "stroke",
-                         f"reads {smean * 1e3:.2f} mm, top-out within "
-                         f"{pf['top_out_max_m'] * 1e3:g} mm")
-        self.run.rest = {n: float(np.mean([getattr(s, n) for s in pre]))
-                         for n in ("acc_mq", "acc_ms", "acc_mns", "force", "stroke")}
+        found = preflight_fault(self.p, self.pf, run.fs, window, run.actuator == "semi-active",
+                                res.bus_state, self.io.latest_rig_status)
+        pre = list(self.pipe.pre)
+        found = found or rest_fault(pre, self.pf, run.rig.g)
+        if found is not None:
+            return run.fault(*found)
+        run.rest = {n: float(np.mean([getattr(s, n) for s in pre]))
+                    for n in ("acc_mq", "acc_ms", "acc_mns", "force", "stroke")}
