@@ -76,8 +76,7 @@ class Monitor:
 
     def check(self, now: float, t_run: float, res, frames, cycle: int, controlling: bool,
               info=None, released: bool = True) -> list[Fault]:
-        """The monitor's own checks (no rules, no abort): bus state, frame errors, values,
-        silence, the valve's and the rig's fault reports, the overrun budget."""
+        """The monitor's own checks (bus, frames, values, silence, valve, rig, overruns)."""
         c = self.cfg
         out: list[Fault] = []
         if self.started_at is None:
