@@ -516,3 +516,21 @@ def test_controller_internals_are_logged_as_plain_json_values():
     assert json.loads(json.dumps(jsonable(d))) == {
         "f": 1.5, "nan": None, "inf": "inf", "ninf": "-inf", "flag": True, "n": 3,
         "none": None, "s": "x", "np": 2.5, "np_nan": None, "np_bool": 1.0, "np_int": 4.0}
+
+
+def test_log_tee_reaches_the_log_only_when_given(tmp_path, monkeypatch):
+    import bench.run.drop as drop_mod
+    from bench.mcap_log import McapLog
+    seen = []
+
+    class Log(McapLog):
+        def __init__(self, *a, **kw):
+            seen.append(kw.pop("tee", "absent"))
+            super().__init__(*a, **kw)
+    monkeypatch.setattr(drop_mod, "McapLog", Log)
+    tee = object()
+    cfg = validate({"loop": {"duration_s": 0.2}})
+    DropRun(cfg, 0.4, "passive", "semi-active", tmp_path / "a", lockstep=True,
+            log_tee=tee).execute()
+    DropRun(cfg, 0.4, "passive", "semi-active", tmp_path / "b", lockstep=True).execute()
+    assert seen == [tee, "absent"]  # today's McapLog never gets an unknown keyword
