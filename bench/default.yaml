@@ -1,10 +1,13 @@
 # bench-run default: the simulated plant (sim-plant, a separate process) on the unixcan bus
 # (Unix domain sockets, no kernel CAN support needed, nothing leaves the machine), real time.
-# Every key is optional; unknown keys are errors. See bench/config.py for types and ranges.
+# This file holds every default of the bench config: a user config (bench/lab.yaml, --config) is
+# read over it key by key; unknown keys are errors. Types and ranges: SCHEMA in bench/config.py.
 bus:
   interface: unixcan
   channel: dropbench
   bitrate: 1000000
+  receive_own_messages: false
+  dbc: null           # the rig's DBC (must describe the frames of drivers/dropbench.dbc)
 plant:
   process: true        # the plant in its own process: it does not steal the loop's time (GIL)
   rig: null            # null = sim_plant's packaged default rig
@@ -12,6 +15,7 @@ plant:
   substeps: 10
   seed: 0
   perfect_sensors: false
+  startup_timeout_s: 10.0
   priority: 40         # SCHED_FIFO for the plant process (warned about, not fatal, when refused)
 rig: null              # the controller's model of the rig (null = same as the plant's)
 calibration: null      # drivers' default calibration
@@ -21,6 +25,7 @@ loop:
   spin_us: 200
   duration_s: 1.5      # logged after release
   settle_s: 1.0
+  status_hz: 10
 realtime:
   priority: 50         # SCHED_FIFO priority of the loop (0 = off); warned about when refused
   cpus: []
@@ -34,12 +39,26 @@ run:
   real_rig: false
 preflight:
   window_s: 0.2
+  min_rate_fraction: 0.8
+  tare_tol_mps2: 1.0     # |reading - g| at rest
+  tare_force_tol_N: 500.0
+  top_out_max_m: 0.003
+  valve_test_mA: 20.0
+  valve_echo_tol_mA: 2.0
+  valve_echo_timeout_s: 0.2
   max_drop_m: 0.76
 faults:
   # The simulated plant is a Python process sharing 2 cores with the loop (and whatever else runs):
   # it can stall for a few ms. 10 ms of silence is a fault here; the lab config keeps 3 cycles.
   sensor_timeout_cycles: 10
   overrun_budget: 25   # missed cycles allowed while controlling (lab: 5), same reason
+  stale_cycles: 3
+  crc_errors_max: 2
+  unknown_ids_max: 20
+  degraded_lvdt: false # not implemented: refused if true
+  inject: []           # NAME[:ARG][@t=T], bench/faults.py
 log:
   queue_size: 50000
   flush_ms: 50
+  raw_frames: true
+controller: {}         # over controller/defaults.yaml (validated by the controller's schema)

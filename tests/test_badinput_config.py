@@ -36,15 +36,17 @@ def _refused(rc, err, *what):
     ("loop:\n  rate_hz: 1000\n  bogus: 1\n", "loop.bogus: unknown key"),
     ("lopp:\n  rate_hz: 1000\n", "lopp: unknown key"),
     ("loop:\n  rate_hz: fast\n", "loop.rate_hz: expected a number"),
-    ("loop:\n  rate_hz: 1000000.0\n", "loop.rate_hz: 1000000.0 out of range"),
+    ("loop:\n  rate_hz: 1000000.0\n", "loop.rate_hz: must be <= 10000, got 1000000.0"),
     ("loop:\n  duration_s: -1.0\n", "loop.duration_s"),
-    ("preflight:\n  max_drop_m: 0.9\n", "preflight.max_drop_m: 0.9 out of range"),
+    ("preflight:\n  max_drop_m: 0.9\n", "preflight.max_drop_m: must be <= 0.76, got 0.9"),
     ("realtime:\n  cpus: [0, -1]\n", "realtime.cpus[1]"),
     ("bus:\n  interface: udp_multicast\n", "bus.interface"),
     ("faults:\n  stale_cycles: 0\n", "faults.stale_cycles"),
     ("faults:\n  inject: [nonsense@t=0.3]\n", "faults.inject[0]"),
     ("- a\n- b\n", "top level: expected a mapping"),
-    ("loop: [\n", "YAML error"),
+    ("loop: [\n", "invalid YAML"),
+    ("loop:\n  spin_us: 2e2\n", "loop.spin_us: expected a number (YAML 1.1 reads 2e2 as a string: "
+     "write 2.0e2), got '2e2'"),
 ])
 def test_bad_bench_config(tmp_path, capsys, text, what):
     rc, err = _bench_run(tmp_path, capsys, config=text)

@@ -24,13 +24,23 @@ def test_defaults_fill_missing_keys():
     ("lop: {}\n", "lop", "unknown key"),
     ("loop:\n  rate_hz: fast\n", "loop.rate_hz", "expected a number"),
     ("loop:\n  rate_hz: true\n", "loop.rate_hz", "expected a number"),
-    ("loop:\n  rate_hz: 0\n", "loop.rate_hz", "out of range"),
+    ("loop:\n  rate_hz: 0\n", "loop.rate_hz", "must be >= 50, got 0"),
     ("loop:\n  rate_hz: .nan\n", "loop.rate_hz", "finite"),
-    ("bus:\n  interface: udp_multicast\n", "bus.interface", "not one of"),
+    ("bus:\n  interface: udp_multicast\n", "bus.interface", "expected one of unixcan, virtual, "
+     "socketcan, got 'udp_multicast'"),
     ("realtime:\n  priority: 1.5\n", "realtime.priority", "expected an integer"),
-    ("realtime:\n  cpus: [a]\n", "realtime.cpus[0]", "non-negative integer"),
-    ("preflight:\n  max_drop_m: 0.9\n", "preflight.max_drop_m", "out of range"),
-    ("run:\n  controller: lqr\n", "run.controller", "not one of"),
+    ("realtime:\n  cpus: [a]\n", "realtime.cpus[0]", "expected an integer, got 'a'"),
+    ("preflight:\n  max_drop_m: 0.9\n", "preflight.max_drop_m", "must be <= 0.76, got 0.9"),
+    ("run:\n  controller: lqr\n", "run.controller", "expected one of passive, pid-ms, pid-mq, smc"),
+    ("loop:\n  rate_hz: 1e3\n", "loop.rate_hz", "YAML 1.1 reads 1e3 as a string: write 1.0e3"),
+    ("log:\n  queue_size: 5e4\n", "log.queue_size", "write 5.0e4"),
+    ("run:\n  out_dir: no\n", "run.out_dir", "quote it"),
+    ("loop:\n  lockstep: 1\n", "loop.lockstep", "expected true or false, got 1"),
+    ("realtime:\n  cpus: 1\n", "realtime.cpus", "expected a list"),
+    ("plant:\n  seed: -1\n", "plant.seed", "must be >= 0, got -1"),
+    ("rig: 5\n", "rig", "expected a string, got 5"),
+    ("bus:\n  channel: null\n", "bus.channel", "must not be null"),
+    ("controller: 3\n", "controller", "expected a mapping"),
     ("loop: 5\n", "loop", "expected a mapping"),
     ("- 1\n- 2\n", "top level", "expected a mapping"),
     ("run:\n  real_rig: true\n", "plant", "must be null"),
@@ -51,8 +61,43 @@ def test_unreadable_and_invalid_yaml(tmp_path):
         load_config(str(tmp_path / "missing.yaml"))
     p = tmp_path / "broken.yaml"
     p.write_text("loop: [1,\n")
-    with pytest.raises(ConfigError, match=r"broken.yaml: line \d+: YAML error"):
+    with pytest.raises(ConfigError, match=r"broken.yaml: line \d+: invalid YAML"):
         load_config(str(p))
+
+
+def test_not_utf8_names_the_file(tmp_path):
+    p = tmp_path / "latin1.yaml"
+    p.write_bytes("run:\n  out_dir: r\xe9sultats\n".encode("latin-1"))
+    with pytest.raises(ConfigError) as e:
+        load_config(str(p))
+    msg = str(e.value)
+    assert msg.startswith(f"{p}: not UTF-8 text (byte 0xe9") and "\n" not in msg
+
+
+def test_validate_of_nothing_is_the_packaged_default():
+    """One place for each default: bench/default.yaml (the schema holds none of its own)."""
+    cfg = load_config()
+    cfg.pop("_source")
+    assert validate({}) == validate(None) == cfg
+    assert cfg["faults"]["sensor_timeout_cycles"] == 10 and cfg["faults"]["overrun_budget"] == 25
+    assert cfg["realtime"]["priority"] == 50 and cfg["plant"]["priority"] == 40
+    # a partial config gets the packaged values for every key it does not set
+    part = validate({"loop": {"rate_hz": 2000}})
+    assert part["faults"] == cfg["faults"] and part["loop"]["rate_hz"] == 2000.0
+
+
+def test_every_schema_key_has_its_default_in_the_yaml():
+    import yaml
+    from bench.config import SCHEMA, default_path
+    from bench.schema import Section
+    doc = yaml.safe_load(open(default_path()))
+
+    def walk(sec, d, prefix):
+        for k, spec in sec.fields.items():
+            assert k in d, f"{prefix}{k} has no default in bench/default.yaml"
+            if isinstance(spec, Section):
+                walk(spec, d[k], f"{prefix}{k}.")
+    walk(SCHEMA, doc, "")
 
 
 def test_file_paths_are_relative_to_the_config_file(tmp_path):
