@@ -38,8 +38,7 @@ class SchemaError(ValueError):
 
 
 _NOGOT = object()
-_NUMBERISH = re.compile(r"^[-+]?(\d+\.?\d*|\.\d+)[eE][-+]?\d+$")
-_YAML11_BOOL = {"yes", "no", "on", "off", "y", "n"}
+_NUMBERISH = re.compile(r"^([-+]?(?:\d+\.?\d*|\.\d+))[eE]([-+]?\d+)$")
 
 
 def fail(err: type[SchemaError], where: str, key: str, what: str, got: Any = _NOGOT):
@@ -58,14 +57,20 @@ def _show(v: Any) -> str:
 
 
 def _hint(v: Any) -> str:
-    """What YAML 1.1 (PyYAML) did to a value the author meant otherwise, if that is likely."""
-    if isinstance(v, str) and _NUMBERISH.match(v):
-        mant, _, exp = v.lower().partition("e")
-        fixed = (mant if "." in mant else mant + ".0") + "e" + exp
-        return f" (YAML 1.1 reads {v} as a string: write {fixed})"
-    if isinstance(v, bool):
-        return " (YAML 1.1 reads yes/no/on/off as true/false: quote it)"
-    return ""
+    """What YAML 1.1 (PyYAML) did to a number the author wrote: an exponent without a dot in the
+    mantissa or a sign of its own (`1e12`, `2.0e4`) is a string there."""
+    m = isinstance(v, str) and _NUMBERISH.match(v.strip())
+    if not m:
+        return ""
+    mant, exp = m.group(1), m.group(2)
+    mant = mant if "." in mant else mant + ".0"
+    exp = exp if exp[:1] in "+-" else "+" + exp
+    return f" (YAML 1.1 reads {v.strip()} as a string: write {mant}e{exp})"
+
+
+def _text_hint(v: Any) -> str:
+    """... and to a word: yes/no/on/off are booleans."""
+    return " (YAML 1.1 reads yes/no/on/off as true/false: quote it)" if isinstance(v, bool) else ""
 
 
 @dataclass(frozen=True)
@@ -125,7 +130,7 @@ def _bool(f: Field, v, key, where, err):
 
 def _str(f: Field, v, key, where, err):
     if not isinstance(v, str):
-        fail(err, where, key, "expected a string" + _hint(v), v)
+        fail(err, where, key, "expected a string" + _text_hint(v), v)
     return v
 
 
@@ -203,7 +208,7 @@ def check(schema: Section, data: Any, where: str, err: type[SchemaError],
         fail(err, where, prefix[:-1] or "top level", "expected a mapping", data)
     for key in data:
         if not isinstance(key, str) or key not in schema.fields:
-            hint = _hint(key) if isinstance(key, bool) else ""
+            hint = _text_hint(key)
             fail(err, where, f"{prefix}{key}",
                  f"unknown key{hint} (known: {', '.join(schema.fields)})")
     out = {}

@@ -13,10 +13,10 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
-import yaml
+from bench.schema import REQUIRED, Num, Section, SchemaError, Str, check, fail, read_yaml
 
 
-class RigError(ValueError):
+class RigError(SchemaError):
     """Bad rig file: the message names the file and the key."""
 
 
@@ -133,158 +133,82 @@ class Rig:
                 "tire": self.m_total * self.g / self.kp}
 
 
-_REQUIRED = ("masses", "upper", "suspension", "tire")
+_POS, _NONNEG, _ANY = Num(gt=0), Num(ge=0), Num()
 _OPTIONAL = ("name", "gravity", "endstop", "limits", "valve", "active", "sensors", "nonlinear")
-_POSITIVE, _NONNEG, _ANY = "positive", "non-negative", "any"
+_SENSOR = Section({"range": _POS, "noise_density": _NONNEG, "resolution": _NONNEG, "bias": _ANY},
+                  default=REQUIRED)
 
-_SECTION_KEYS: dict[str, dict[str, str]] = {
-    "masses": {"mq": _POSITIVE, "ms": _POSITIVE, "mns": _POSITIVE},
-    "suspension": {"ks": _POSITIVE, "xi_compression": _NONNEG, "xi_extension": _NONNEG,
-                   "stroke_max": _POSITIVE},
-    "tire": {"kp": _POSITIVE},
-    "endstop": {"k": _POSITIVE, "c": _NONNEG},
-    "limits": {"drop_max": _POSITIVE},
-    "active": {"force_max": _POSITIVE},
-    "valve": {"i_deadband_mA": _NONNEG, "i_sat_mA": _POSITIVE, "i_max_mA": _POSITIVE,
-              "hysteresis_mA": _NONNEG, "bandwidth_hz": _POSITIVE, "damping": _POSITIVE,
-              "piston_area_m2": _POSITIVE, "area_open_m2": _POSITIVE, "area_min_m2": _POSITIVE,
-              "rho_kg_m3": _POSITIVE, "cd": _POSITIVE, "base_xi_compression": _NONNEG,
-              "base_xi_extension": _NONNEG},
-    "nonlinear": {"tire_table": "str", "tire_pressure_bar": _POSITIVE,
-                  "c_low_compression": _NONNEG, "c_low_extension": _NONNEG,
-                  "k_high_compression": _NONNEG, "k_high_extension": _NONNEG,
-                  "v_knee": _NONNEG, "blowoff_force": _NONNEG, "blowoff_slope": _NONNEG,
-                  "friction_N": _NONNEG, "friction_v": _POSITIVE, "position_gain": _ANY},
-}
-_SENSOR_KEYS = {"range": _POSITIVE, "noise_density": _NONNEG, "resolution": _NONNEG, "bias": _ANY}
+
+def _sec(fields: dict) -> Section:
+    return Section(fields, default=REQUIRED)
+
+
+SCHEMA = Section({
+    "name": Str(),
+    "gravity": _POS,
+    "masses": _sec({"mq": _POS, "ms": _POS, "mns": _POS}),
+    # {kq, xi} or {f_q, xi}: exactly one of kq / f_q
+    "upper": _sec({"kq": Num(None, gt=0), "f_q": Num(None, gt=0), "xi": _NONNEG}),
+    "suspension": _sec({"ks": _POS, "xi_compression": _NONNEG, "xi_extension": _NONNEG,
+                        "stroke_max": _POS}),
+    "tire": _sec({"kp": _POS}),
+    "endstop": _sec({"k": _POS, "c": _NONNEG}),
+    "limits": _sec({"drop_max": _POS}),
+    "active": _sec({"force_max": _POS}),
+    "valve": _sec({"i_deadband_mA": _NONNEG, "i_sat_mA": _POS, "i_max_mA": _POS,
+                   "hysteresis_mA": _NONNEG, "bandwidth_hz": _POS, "damping": _POS,
+                   "piston_area_m2": _POS, "area_open_m2": _POS, "area_min_m2": _POS,
+                   "rho_kg_m3": _POS, "cd": _POS, "base_xi_compression": _NONNEG,
+                   "base_xi_extension": _NONNEG}),
+    "sensors": _sec({"sample_rate_hz": _POS, "accelerometer": _SENSOR, "force": _SENSOR,
+                     "stroke": _SENSOR}),
+    "nonlinear": _sec({"tire_table": Str(), "tire_pressure_bar": _POS,
+                       "c_low_compression": _NONNEG, "c_low_extension": _NONNEG,
+                       "k_high_compression": _NONNEG, "k_high_extension": _NONNEG,
+                       "v_knee": _NONNEG, "blowoff_force": _NONNEG, "blowoff_slope": _NONNEG,
+                       "friction_N": _NONNEG, "friction_v": _POS, "position_gain": _ANY}),
+})
 
 
 def default_rig_path() -> Path:
     return Path(str(resources.files("sim_plant") / "rigs" / "default.yaml"))
 
 
-def _read_yaml(path: Path) -> dict:
-    try:
-        text = path.read_text()
-    except OSError as e:
-        raise RigError(f"{path}: cannot read rig file: {e.strerror or e}") from None
-    try:
-        doc = yaml.safe_load(text)
-    except yaml.YAMLError as e:
-        mark = getattr(e, "problem_mark", None)
-        where = f" (line {mark.line + 1})" if mark is not None else ""
-        raise RigError(f"{path}: not valid YAML{where}: {getattr(e, 'problem', e)}") from None
-    if not isinstance(doc, dict):
-        raise RigError(f"{path}: a rig file must be a mapping of sections, got {type(doc).__name__}")
-    return doc
-
-
-class _Reader:
-    def __init__(self, path: Path):
-        self.path = path
-
-    def fail(self, key: str, msg: str):
-        raise RigError(f"{self.path}: {key}: {msg}")
-
-    def number(self, key: str, value: Any, kind: str) -> float:
-        if isinstance(value, bool) or not isinstance(value, (int, float)):
-            self.fail(key, f"expected a number, got {value!r}")
-        v = float(value)
-        if not math.isfinite(v):
-            self.fail(key, f"must be finite, got {value!r}")
-        if kind == _POSITIVE and v <= 0:
-            self.fail(key, f"must be > 0, got {value!r}")
-        if kind == _NONNEG and v < 0:
-            self.fail(key, f"must be >= 0, got {value!r}")
-        return v
-
-    def section(self, doc: dict, key: str, spec: dict[str, str], need: set[str] | None = None,
-                prefix: str = "") -> dict[str, Any]:
-        sec = doc[key]
-        name = prefix + key
-        if not isinstance(sec, dict):
-            self.fail(name, f"expected a mapping, got {type(sec).__name__}")
-        unknown = sorted(set(sec) - set(spec))
-        if unknown:
-            self.fail(f"{name}.{unknown[0]}", f"unknown key (known: {', '.join(spec)})")
-        need = set(spec) if need is None else need
-        missing = [k for k in spec if k in need and k not in sec]
-        if missing:
-            self.fail(f"{name}.{missing[0]}", "missing key")
-        out = {}
-        for k, kind in spec.items():
-            if k not in sec:
-                continue
-            if kind == "str":
-                if not isinstance(sec[k], str) or not sec[k]:
-                    self.fail(f"{name}.{k}", f"expected a file name, got {sec[k]!r}")
-                out[k] = sec[k]
-            else:
-                out[k] = self.number(f"{name}.{k}", sec[k], kind)
-        return out
-
-
-def _parse(doc: dict, path: Path, defaults: dict | None) -> Rig:
-    r = _Reader(path)
-    unknown = sorted(set(doc) - set(_REQUIRED) - set(_OPTIONAL), key=str)
-    if unknown:
-        r.fail(str(unknown[0]), f"unknown section (known: {', '.join(_REQUIRED + _OPTIONAL)})")
-    for name in _REQUIRED:
-        if name not in doc:
-            r.fail(name, "missing section")
-    if defaults is not None:
-        # Optional sections not given come from the packaged default rig (already validated).
+def _parse(doc: Any, path: Path, defaults: dict | None) -> Rig:
+    where = str(path)
+    if defaults is not None and isinstance(doc, dict):
+        # Optional sections not given come from the packaged default rig (a section given is
+        # checked in full: half a valve is an error, not a valve patched from the default).
         doc = {**{k: v for k, v in defaults.items() if k in _OPTIONAL}, **doc}
-    for name in _OPTIONAL:
-        if name not in doc:
-            r.fail(name, "missing section")
-
-    m = r.section(doc, "masses", _SECTION_KEYS["masses"])
-    # upper: {kq, xi} or {f_q, xi}, exactly one of kq / f_q.
-    up_spec = {"kq": _POSITIVE, "f_q": _POSITIVE, "xi": _NONNEG}
-    up = r.section(doc, "upper", up_spec, need={"xi"})
-    if ("kq" in up) == ("f_q" in up):
-        r.fail("upper.kq", "give exactly one of kq or f_q")
-    kq = up["kq"] if "kq" in up else m["mq"] * (2.0 * math.pi * up["f_q"]) ** 2
-    s = r.section(doc, "suspension", _SECTION_KEYS["suspension"])
-    t = r.section(doc, "tire", _SECTION_KEYS["tire"])
-    es = r.section(doc, "endstop", _SECTION_KEYS["endstop"])
-    lim = r.section(doc, "limits", _SECTION_KEYS["limits"])
-    act = r.section(doc, "active", _SECTION_KEYS["active"])
-    v = r.section(doc, "valve", _SECTION_KEYS["valve"])
+    d = check(SCHEMA, doc, where, RigError)
+    m, up, v = d["masses"], d["upper"], d["valve"]
+    if (up["kq"] is None) == (up["f_q"] is None):
+        fail(RigError, where, "upper.kq", "give exactly one of kq or f_q")
+    kq = up["kq"] if up["kq"] is not None else m["mq"] * (2.0 * math.pi * up["f_q"]) ** 2
     if v["i_sat_mA"] <= v["i_deadband_mA"]:
-        r.fail("valve.i_sat_mA", f"must exceed i_deadband_mA ({v['i_deadband_mA']:g})")
+        fail(RigError, where, "valve.i_sat_mA", f"must exceed i_deadband_mA "
+                                                f"({v['i_deadband_mA']:g})", v["i_sat_mA"])
     if v["i_max_mA"] < v["i_sat_mA"]:
-        r.fail("valve.i_max_mA", f"must be >= i_sat_mA ({v['i_sat_mA']:g})")
+        fail(RigError, where, "valve.i_max_mA", f"must be >= i_sat_mA ({v['i_sat_mA']:g})",
+             v["i_max_mA"])
     if v["area_min_m2"] >= v["area_open_m2"]:
-        r.fail("valve.area_min_m2", f"must be < area_open_m2 ({v['area_open_m2']:g})")
-    nl = r.section(doc, "nonlinear", _SECTION_KEYS["nonlinear"])
+        fail(RigError, where, "valve.area_min_m2",
+             f"must be < area_open_m2 ({v['area_open_m2']:g})", v["area_min_m2"])
+    if not d["nonlinear"]["tire_table"]:
+        fail(RigError, where, "nonlinear.tire_table", "expected a file name", "")
+    s, es, sens = d["suspension"], d["endstop"], d["sensors"]
+    specs = {k: SensorSpec(**sens[k]) for k in ("accelerometer", "force", "stroke")}
+    return Rig(name=d["name"], source=where, g=d["gravity"], mq=m["mq"], ms=m["ms"],
+               mns=m["mns"], kq=kq, xi_q=up["xi"], ks=s["ks"], xi_compression=s["xi_compression"],
+               xi_extension=s["xi_extension"], stroke_max=s["stroke_max"], kp=d["tire"]["kp"],
+               endstop_k=es["k"], endstop_c=es["c"], drop_max=d["limits"]["drop_max"],
+               valve=ValveParams(**v), active_force_max=d["active"]["force_max"],
+               sensors=SensorParams(sample_rate_hz=sens["sample_rate_hz"], **specs),
+               nonlinear=NonlinearParams(**d["nonlinear"]), nonlinear_dir=str(path.parent))
 
-    sens = doc["sensors"]
-    if not isinstance(sens, dict):
-        r.fail("sensors", f"expected a mapping, got {type(sens).__name__}")
-    sens_keys = ("sample_rate_hz", "accelerometer", "force", "stroke")
-    for k in sens:
-        if k not in sens_keys:
-            r.fail(f"sensors.{k}", f"unknown key (known: {', '.join(sens_keys)})")
-    for k in sens_keys:
-        if k not in sens:
-            r.fail(f"sensors.{k}", "missing key")
-    specs = {k: SensorSpec(**r.section(sens, k, _SENSOR_KEYS, prefix="sensors."))
-             for k in sens_keys[1:]}
-    rate = r.number("sensors.sample_rate_hz", sens["sample_rate_hz"], _POSITIVE)
 
-    g = r.number("gravity", doc["gravity"], _POSITIVE)
-    name = doc["name"]
-    if not isinstance(name, str):
-        r.fail("name", f"expected a string, got {name!r}")
-    return Rig(name=name, source=str(path), g=g, mq=m["mq"], ms=m["ms"], mns=m["mns"], kq=kq,
-               xi_q=up["xi"], ks=s["ks"], xi_compression=s["xi_compression"],
-               xi_extension=s["xi_extension"], stroke_max=s["stroke_max"], kp=t["kp"],
-               endstop_k=es["k"], endstop_c=es["c"], drop_max=lim["drop_max"],
-               valve=ValveParams(**v), active_force_max=act["force_max"],
-               sensors=SensorParams(sample_rate_hz=rate, **specs),
-               nonlinear=NonlinearParams(**nl), nonlinear_dir=str(path.parent))
+def _read_yaml(path: Path) -> Any:
+    return read_yaml(path, RigError, "rig file")
 
 
 def load_rig(path: str | Path | None = None) -> Rig:

@@ -46,7 +46,7 @@ def _refused(rc, err, *what):
     ("- a\n- b\n", "top level: expected a mapping"),
     ("loop: [\n", "invalid YAML"),
     ("loop:\n  spin_us: 2e2\n", "loop.spin_us: expected a number (YAML 1.1 reads 2e2 as a string: "
-     "write 2.0e2), got '2e2'"),
+     "write 2.0e+2), got '2e2'"),
 ])
 def test_bad_bench_config(tmp_path, capsys, text, what):
     rc, err = _bench_run(tmp_path, capsys, config=text)

@@ -70,11 +70,11 @@ def test_missing_file(tmp_path):
 
 
 def test_invalid_yaml(tmp_path):
-    assert "not valid YAML (line 2)" in _error(tmp_path, "masses: {mq: 1\n  bad: [\n")
+    assert "line 2: invalid YAML" in _error(tmp_path, "masses: {mq: 1\n  bad: [\n")
 
 
 def test_not_a_mapping(tmp_path):
-    assert "must be a mapping" in _error(tmp_path, "- 1\n- 2\n")
+    assert "top level: expected a mapping, got a list" in _error(tmp_path, "- 1\n- 2\n")
 
 
 def test_missing_section(tmp_path):
@@ -83,7 +83,7 @@ def test_missing_section(tmp_path):
 
 
 def test_unknown_section(tmp_path):
-    assert "wheels: unknown section" in _error(tmp_path, dict(MINIMAL, wheels={}))
+    assert "wheels: unknown key (known: name, gravity, masses" in _error(tmp_path, dict(MINIMAL, wheels={}))
 
 
 def test_unknown_key(tmp_path):
@@ -133,3 +133,33 @@ def test_sensor_key_is_named_in_full(tmp_path):
     s = yaml.safe_load(default_rig_path().read_text())["sensors"]
     s["force"] = dict(s["force"], range=-1.0)
     assert "sensors.force.range: must be > 0" in _error(tmp_path, dict(MINIMAL, sensors=s))
+
+
+def test_yaml11_exponent_without_a_dot(tmp_path):
+    """PyYAML reads `kp: 1e12` as the string '1e12' (YAML 1.1): the message says how to write it."""
+    msg = _error(tmp_path, "masses: {mq: 10.0, ms: 50.0, mns: 10.0}\nupper: {kq: 20000.0, xi: 0.05}\n"
+                           "suspension: {ks: 10000.0, xi_compression: 0.5, xi_extension: 0.8, "
+                           "stroke_max: 0.25}\ntire: {kp: 1e12}\n")
+    assert msg.endswith("tire.kp: expected a number (YAML 1.1 reads 1e12 as a string: write "
+                        "1.0e+12), got '1e12'")
+    # the advice is right: what it says to write is a number to PyYAML, and so is the rig then
+    assert yaml.safe_load("kp: 1.0e+12") == {"kp": 1.0e12}
+    p = _write(tmp_path, dict(MINIMAL, tire={"kp": 1.0e12}))
+    assert load_rig(p).kp == 1.0e12
+
+
+def test_not_utf8_text(tmp_path):
+    p = tmp_path / "rig.yaml"
+    p.write_bytes(b"\x89PNG\r\n\x1a\n")
+    with pytest.raises(RigError) as e:
+        load_rig(p)
+    assert str(e.value).startswith(f"{p}: not UTF-8 text (byte 0x89 at offset 0)")
+
+
+def test_partial_optional_section_is_refused_not_patched(tmp_path):
+    """A section given is checked in full: half a valve is an error, not the default's other half."""
+    assert "valve.i_sat_mA: missing key" in _error(tmp_path, dict(MINIMAL, valve={"i_deadband_mA": 1}))
+
+
+def test_string_where_a_name_belongs(tmp_path):
+    assert "name: expected a string, got 5" in _error(tmp_path, dict(MINIMAL, name=5))
