@@ -182,6 +182,10 @@ def Str(default=REQUIRED, **kw) -> Field:
     return Field("str", default, **kw)
 
 
+def Text(default=REQUIRED, **kw) -> Field:
+    return Field("text", default, **kw)
+
+
 def Choice(choices: tuple, default=REQUIRED, **kw) -> Field:
     return Field("str", default, choices=tuple(choices), **kw)
 
@@ -193,7 +197,8 @@ def ListOf(item: Field | None, default=REQUIRED, **kw) -> Field:
 @dataclass(frozen=True)
 class Section:
     """A mapping of named fields and sub-sections. `nullable`: the whole section may be null
-    (`plant: null`); `default`: a missing section is this (REQUIRED: an error)."""
+    (`plant: null`); `default`: a missing section is this mapping checked (None: None;
+    REQUIRED: an error)."""
     fields: Mapping[str, "Field | Section"]
     nullable: bool = False
     default: Any = field(default_factory=dict)
@@ -225,6 +230,8 @@ def check(schema: Section, data: Any, where: str, err: type[SchemaError],
             elif isinstance(dflt, Mapping) or (dflt is None and spec.nullable):
                 out[key] = None if dflt is None else check(spec, dflt, where, err, None,
                                                            full + ".")
+            elif spec.default is None:
+                out[key] = None
             elif spec.default is REQUIRED:
                 fail(err, where, full, "missing section")
             else:

@@ -16,14 +16,13 @@ CHANNELS must be present.
 from __future__ import annotations
 
 import dataclasses
-import datetime
 import math
 import pathlib
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 
-import yaml
-
+from bench.schema import (REQUIRED, ListOf, Num, SchemaError, Section, Str, Text, check, fail,
+                          read_yaml)
 from drivers.codec import SensorSample
 
 CHANNELS = ("acc_mq", "acc_ms", "acc_mns", "force", "stroke")
@@ -36,7 +35,7 @@ G = 9.80665
 REST_VALUES = {"acc_mq": G, "acc_ms": G, "acc_mns": G, "force": 0.0, "stroke": 0.0}
 
 
-class CalibrationError(ValueError):
+class CalibrationError(SchemaError):
     """Bad calibration file or data; one line naming file and key."""
 
 
@@ -105,88 +104,53 @@ class Calibration:
                              for n, c in self.channels.items()}}
 
 
-def _num(v, where: str) -> float:
-    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-        raise CalibrationError(f"{where}: expected a finite number, got {v!r}")
-    return float(v)
+_CHANNEL = Section({
+    "unit": Str(None), "serial": Text(""), "date": Text(""),
+    "gain": Num(None), "offset": Num(None),
+    "two_point": Section({"raw": ListOf(Num(), length=(2, 2)),
+                          "value": ListOf(Num(), length=(2, 2))}, default=None),
+    "poly": ListOf(Num(), None, length=(1, 6)),
+    "tare": Num(0.0),
+}, default=REQUIRED)
+SCHEMA = Section({"channels": Section({n: _CHANNEL for n in CHANNELS}, default=REQUIRED)})
+
+
+def _coeffs(c: dict, where: str, key: str) -> tuple[float, ...]:
+    forms = [k for k in ("gain", "two_point", "poly") if c[k] is not None]
+    if len(forms) > 1 or (c["offset"] is not None and c["gain"] is None):
+        fail(CalibrationError, where, key, "give exactly one of gain(/offset), two_point, poly")
+    if not forms:
+        return (0.0, 1.0)
+    if forms[0] == "gain":
+        return (c["offset"] or 0.0, c["gain"])
+    if forms[0] == "two_point":
+        (r1, r2), (v1, v2) = c["two_point"]["raw"], c["two_point"]["value"]
+        if r1 == r2:
+            fail(CalibrationError, where, f"{key}.two_point.raw", "the two points must differ",
+                 [r1, r2])
+        gain = (v2 - v1) / (r2 - r1)
+        return (v1 - gain * r1, gain)
+    coeffs = tuple(c["poly"])
+    return coeffs + (0.0,) if len(coeffs) == 1 else coeffs
 
 
 def from_mapping(data, source: str = "<mapping>") -> Calibration:
-    if not isinstance(data, Mapping) or not isinstance(data.get("channels"), Mapping):
-        raise CalibrationError(f"{source}: channels: expected a mapping of channel -> calibration")
-    chans = data["channels"]
-    extra = sorted(set(data) - {"channels"})
-    if extra:
-        raise CalibrationError(f"{source}: unknown key {extra[0]!r} (expected only 'channels')")
+    d = check(SCHEMA, data, source, CalibrationError)
     out = {}
     for name in CHANNELS:
-        where = f"{source}: channels.{name}"
-        c = chans.get(name)
-        if c is None:
-            raise CalibrationError(f"{where}: missing")
-        if not isinstance(c, Mapping):
-            raise CalibrationError(f"{where}: expected a mapping")
-        allowed = {"unit", "serial", "date", "gain", "offset", "two_point", "poly", "tare"}
-        bad = sorted(set(c) - allowed)
-        if bad:
-            raise CalibrationError(f"{where}.{bad[0]}: unknown key (allowed: "
-                                   f"{', '.join(sorted(allowed))})")
-        forms = [k for k in ("gain", "two_point", "poly") if k in c]
-        if len(forms) > 1 or ("offset" in c and "gain" not in c):
-            raise CalibrationError(f"{where}: give exactly one of gain(/offset), two_point, poly")
-        if not forms:
-            coeffs = (0.0, 1.0)
-        elif forms[0] == "gain":
-            coeffs = (_num(c.get("offset", 0.0), f"{where}.offset"), _num(c["gain"], f"{where}.gain"))
-        elif forms[0] == "two_point":
-            tp = c["two_point"]
-            if not isinstance(tp, Mapping) or set(tp) != {"raw", "value"}:
-                raise CalibrationError(f"{where}.two_point: expected {{raw: [r1, r2], value: [v1, v2]}}")
-            r = tp["raw"]
-            v = tp["value"]
-            if not (isinstance(r, list) and isinstance(v, list) and len(r) == len(v) == 2):
-                raise CalibrationError(f"{where}.two_point: raw and value must be lists of 2")
-            r1, r2 = (_num(x, f"{where}.two_point.raw") for x in r)
-            v1, v2 = (_num(x, f"{where}.two_point.value") for x in v)
-            if r1 == r2:
-                raise CalibrationError(f"{where}.two_point.raw: the two points must differ")
-            gain = (v2 - v1) / (r2 - r1)
-            coeffs = (v1 - gain * r1, gain)
-        else:
-            p = c["poly"]
-            if not isinstance(p, list) or not 1 <= len(p) <= 6:
-                raise CalibrationError(f"{where}.poly: expected a list of 1..6 coefficients")
-            coeffs = tuple(_num(x, f"{where}.poly") for x in p)
-            if len(coeffs) == 1:
-                coeffs = coeffs + (0.0,)
-        if len(coeffs) >= 2 and all(x == 0 for x in coeffs[1:]):
-            raise CalibrationError(f"{where}: zero gain (the channel would read a constant)")
-        unit = c.get("unit", UNITS[name])
+        c, key = d["channels"][name], f"channels.{name}"
+        coeffs = _coeffs(c, source, key)
+        if all(x == 0 for x in coeffs[1:]):
+            fail(CalibrationError, source, key, "zero gain (the channel would read a constant)")
+        unit = UNITS[name] if c["unit"] is None else c["unit"]
         if unit != UNITS[name]:
-            raise CalibrationError(f"{where}.unit: {unit!r}, the loop works in {UNITS[name]!r}")
-        date = c.get("date", "")
-        if isinstance(date, (datetime.date, datetime.datetime)):
-            date = date.isoformat()
-        out[name] = ChannelCal(name, coeffs, unit, str(c.get("serial", "")), str(date),
-                               _num(c.get("tare", 0.0), f"{where}.tare"))
-    unknown = sorted(set(chans) - set(CHANNELS))
-    if unknown:
-        raise CalibrationError(f"{source}: channels.{unknown[0]}: unknown channel "
-                               f"(expected {', '.join(CHANNELS)})")
+            fail(CalibrationError, source, f"{key}.unit", f"the loop works in {UNITS[name]!r}",
+                 unit)
+        out[name] = ChannelCal(name, coeffs, unit, c["serial"], c["date"], c["tare"])
     return Calibration(out, source)
 
 
 def load_calibration(path: str | pathlib.Path | None = None) -> Calibration:
     """Load a calibration YAML (None = the packaged identity calibration)."""
     p = pathlib.Path(path) if path is not None else DEFAULT_PATH
-    try:
-        text = p.read_text()
-    except OSError as e:
-        raise CalibrationError(f"{p}: cannot read calibration file: {e.strerror}") from None
-    try:
-        data = yaml.safe_load(text)
-    except yaml.YAMLError as e:
-        mark = getattr(e, "problem_mark", None)
-        at = f" line {mark.line + 1}" if mark else ""
-        raise CalibrationError(f"{p}:{at} invalid YAML: {getattr(e, 'problem', e)}") from None
-    return from_mapping(data, str(p))
+    return from_mapping(read_yaml(p, CalibrationError, "calibration file"), str(p))

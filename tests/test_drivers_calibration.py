@@ -56,14 +56,19 @@ def test_tare_makes_rest_read_g_and_zero():
 @pytest.mark.parametrize("text,where", [
     ("channels: [1, 2]", "channels"),
     ("channels: {acc_mq: {gain: 1.0}}", "channels.acc_ms: missing"),
-    ("foo: 1\nchannels: {}", "unknown key 'foo'"),
+    ("foo: 1\nchannels: {}", "foo: unknown key (known: channels)"),
+    ("channels:\n  acc_mq: {poly: [1, 2, 3, 4, 5, 6, 7]}\n", "channels.acc_mq.poly: expected a list of 1..6"),
+    ("channels:\n  acc_mq: {two_point: {raw: [1], value: [0, 1]}}\n", "two_point.raw: expected a list of 2"),
+    ("channels:\n  acc_mq: {gain: 1e3}\n", "channels.acc_mq.gain: expected a number (YAML 1.1"),
+    ("channels:\n  acc_mq: {tare: .inf}\n", "channels.acc_mq.tare: must be finite, got inf"),
+    ("channels:\n  acc_xx: {gain: 1.0}\n", "channels.acc_xx: unknown key"),
     ("channels:\n  acc_mq: {gain: x}\n", "channels.acc_mq.gain"),
     ("channels:\n  acc_mq: {gian: 1.0}\n", "channels.acc_mq.gian: unknown key"),
     ("channels:\n  acc_mq: {gain: 1.0, poly: [0, 1]}\n", "exactly one"),
     ("channels:\n  acc_mq: {two_point: {raw: [1, 1], value: [0, 1]}}\n", "must differ"),
     ("channels:\n  acc_mq: {gain: 0.0}\n", "zero gain"),
     ("channels:\n  acc_mq: {gain: 1.0, unit: g}\n", "acc_mq.unit"),
-    ("channels: {acc_mq: [", "invalid YAML"),
+    ("channels: {acc_mq: [", "line 1: invalid YAML"),
 ])
 def test_bad_files_one_line_error_naming_file_and_key(tmp_path, text, where):
     full = {n: "{gain: 1.0}" for n in CHANNELS}
@@ -77,6 +82,19 @@ def test_bad_files_one_line_error_naming_file_and_key(tmp_path, text, where):
         load_calibration(p)
     msg = str(ei.value)
     assert str(p) in msg and where in msg and "\n" not in msg
+
+
+def test_not_utf8_names_the_file(tmp_path):
+    p = tmp_path / "cal.yaml"
+    p.write_bytes(b"channels:\n  acc_mq: {serial: \xff\xfe}\n")
+    with pytest.raises(CalibrationError) as ei:
+        load_calibration(p)
+    assert str(ei.value).startswith(f"{p}: not UTF-8 text (byte 0xff at offset 29)")
+
+
+def test_dates_and_numeric_serials_are_kept_as_text():
+    cal = _cal(force={"gain": 2.0, "serial": 1234, "date": __import__("datetime").date(2026, 11, 2)})
+    assert cal.channels["force"].serial == "1234" and cal.channels["force"].date == "2026-11-02"
 
 
 def test_missing_file(tmp_path):
