@@ -121,7 +121,7 @@ def _cross_check(cfg: dict, where: str) -> None:
     # at load (naming this file), not after the plant has started
     from controller.registry import ConfigError as ControllerConfigError, validate_config
     try:
-        validate_config(cfg["controller"], where=f"{where}: controller")
+        validate_config(cfg["controller"], where, "controller.")
     except ControllerConfigError as e:
         raise ConfigError(str(e).splitlines()[0]) from None
     if cfg["bus"]["dbc"] is not None:

@@ -17,13 +17,15 @@ of (Measurement, dt) gives the same commands bit for bit.
 """
 from __future__ import annotations
 
-import copy
 import math
 from importlib import resources
 from pathlib import Path
 from typing import Any, Mapping
 
 import yaml
+
+from bench.schema import (CONTROLLERS, STACK_ACTUATORS, Bool, Choice, Int, Num, SchemaError,
+                          Section, Str, check, fail, read_yaml)
 
 from .estimator import StateEstimator
 from .impact import ImpactDetector
@@ -34,98 +36,67 @@ from .smc import SlidingMode
 from .types import FAILSAFE, MODE_ACTIVE, MODE_PASSIVE, MODE_SEMI, Command, Measurement
 from .valve_inverse import CurrentShaper, OrificeValve, TableValve, ValveParams
 
-NAMES = ("passive", "pid-ms", "pid-mq", "smc")
-ACTUATORS = ("active", "semi-active")
-_CHOICES = {("semi_active", "valve_model"): ("orifice", "table"),
-            ("smc", "mode"): ("windowed", "always")}
-_POSITIVE = {("impact", "threshold_m"), ("impact", "debounce"), ("estimator", "crossover_hz"),
-             ("estimator", "damping"), ("active", "force_max_N"), ("semi_active", "v_eps_mps"),
-             ("semi_active", "slew_mA_per_s"), ("pid-ms", "ti"), ("pid-mq", "ti"),
-             ("pid-ms", "a"), ("pid-mq", "a"), ("smc", "lambda"), ("smc", "phi"),
-             ("smc", "ramp_s"), ("smc", "travel_m"), ("smc", "window_periods")}
-# window_periods of the PIDs may be 0 (always on)
-_ANY_SIGN = {("active", "min_suspension_force_N"), ("pid-ms", "kp"), ("pid-mq", "kp"),
-             ("pid-ms", "setpoint_mps2"), ("pid-mq", "setpoint_mps2")}
+NAMES = CONTROLLERS
+ACTUATORS = STACK_ACTUATORS
+
+# Types and bounds of every key; the values themselves live in defaults.yaml (one place).
+_P, _NN, _ANY = Num(gt=0), Num(ge=0), Num()
+_PID = {"kp": _ANY, "ti": Num(gt=0, finite=False),  # ti: .inf = no integral
+        "td": _NN, "a": _P, "setpoint_mps2": _ANY,
+        "window_periods": _NN,  # 0: always on
+        "handover_s": _NN}
+SCHEMA = Section({
+    "impact": Section({"threshold_m": _P, "hysteresis_m": _NN, "debounce": Int(gt=0),
+                       "acc_threshold_mps2": _NN, "acc_fallback_delay_s": _NN}),
+    "estimator": Section({"crossover_hz": _P, "damping": _P}),
+    "active": Section({"force_max_N": _P, "min_suspension_force_N": _ANY, "relief_fraction": _NN,
+                       "stroke_guard_m": _NN}),
+    "semi_active": Section({"valve_model": Choice(("orifice", "table")), "table": Str(),
+                            "v_eps_mps": _P, "preset_speed_mps": _NN, "slew_mA_per_s": _P,
+                            "compensate_hysteresis": Bool()}),
+    "pid-ms": Section(_PID),
+    "pid-mq": Section(_PID),
+    "smc": Section({"lambda": _P, "k": _NN, "phi": _P, "ramp_s": _P, "travel_m": _P,
+                    "use_f5": Bool(), "mode": Choice(("windowed", "always")),
+                    "window_periods": _P, "handover_s": _NN, "end_at_rest": Bool()}),
+})
 
 
-class ConfigError(ValueError):
+class ConfigError(SchemaError):
     """Bad controller config: one line naming the key."""
 
 
-_DEFAULTS_PARSED: dict[str, tuple] = {}  # defaults.yaml text -> (parsed, sections of scalars only)
+_DEFAULTS_PARSED: dict[str, dict] = {}  # defaults.yaml text -> checked defaults
 # (YAML parsing is ~5 ms)
-_SCALARS = (str, int, float, bool, type(None))
 
 
 def default_config() -> dict:
     text = (resources.files("controller") / "defaults.yaml").read_text()
-    hit = _DEFAULTS_PARSED.get(text)
-    if hit is None:
-        parsed = yaml.safe_load(text)
-        flat = isinstance(parsed, dict) and all(
-            isinstance(body, dict) and all(isinstance(v, _SCALARS) for v in body.values())
-            for body in parsed.values())
-        hit = _DEFAULTS_PARSED[text] = (parsed, flat)
-    parsed, flat = hit
+    parsed = _DEFAULTS_PARSED.get(text)
+    if parsed is None:
+        parsed = _DEFAULTS_PARSED[text] = check(SCHEMA, yaml.safe_load(text),
+                                                "controller/defaults.yaml", ConfigError)
     # callers fill it in: each gets its own copy (sections of scalars: a copy of each section
     # is a deep copy, at a fraction of copy.deepcopy's cost, which is paid per offline drop)
-    return {sec: dict(body) for sec, body in parsed.items()} if flat else copy.deepcopy(parsed)
+    return {sec: dict(body) for sec, body in parsed.items()}
 
 
 def load_config(path: str | Path) -> dict:
     """Read a YAML controller config (a subset of defaults.yaml) -> validated full config."""
-    path = Path(path)
-    try:
-        doc = yaml.safe_load(path.read_text())
-    except OSError as e:
-        raise ConfigError(f"{path}: cannot read controller config: {e.strerror or e}") from None
-    except yaml.YAMLError as e:
-        raise ConfigError(f"{path}: not valid YAML: {getattr(e, 'problem', e)}") from None
+    doc = read_yaml(path, ConfigError, "controller config")
     return validate_config(doc or {}, where=str(path))
 
 
-def validate_config(cfg: Mapping[str, Any] | None, where: str = "controller config") -> dict:
-    """Merge `cfg` over the defaults and check every key; ConfigError names the first bad one."""
-    out = default_config()
+def validate_config(cfg: Mapping[str, Any] | None, where: str = "controller config",
+                    prefix: str = "") -> dict:
+    """Merge `cfg` over the defaults and check every key; ConfigError names the first bad one
+    (`prefix`: where the section sits in the file, e.g. "controller.")."""
     if cfg is None:
-        return out
-    if not isinstance(cfg, Mapping):
-        raise ConfigError(f"{where}: expected a mapping of sections, got {type(cfg).__name__}")
-    for sec, body in cfg.items():
-        if sec not in out:
-            raise ConfigError(f"{where}: {sec}: unknown section (known: {', '.join(out)})")
-        if not isinstance(body, Mapping):
-            raise ConfigError(f"{where}: {sec}: expected a mapping, got {type(body).__name__}")
-        for key, val in body.items():
-            if key not in out[sec]:
-                raise ConfigError(f"{where}: {sec}.{key}: unknown key "
-                                  f"(known: {', '.join(out[sec])})")
-            ref = out[sec][key]
-            name = f"{sec}.{key}"
-            if isinstance(ref, bool):
-                if not isinstance(val, bool):
-                    raise ConfigError(f"{where}: {name}: expected true or false, got {val!r}")
-            elif isinstance(ref, (int, float)):
-                if isinstance(val, bool) or not isinstance(val, (int, float)) or val != val:
-                    raise ConfigError(f"{where}: {name}: expected a number, got {val!r}")
-                if isinstance(ref, int) and int(val) != val:
-                    raise ConfigError(f"{where}: {name}: expected an integer, got {val!r}")
-                if (sec, key) in _POSITIVE and not val > 0:
-                    raise ConfigError(f"{where}: {name}: must be > 0, got {val!r}")
-                if (sec, key) not in _POSITIVE | _ANY_SIGN and val < 0:
-                    raise ConfigError(f"{where}: {name}: must be >= 0, got {val!r}")
-                if math.isinf(val) and not (key == "ti"):
-                    raise ConfigError(f"{where}: {name}: must be finite, got {val!r}")
-            elif isinstance(ref, str):
-                if not isinstance(val, str):
-                    raise ConfigError(f"{where}: {name}: expected a string, got {val!r}")
-                choices = _CHOICES.get((sec, key))
-                if choices and val not in choices:
-                    raise ConfigError(f"{where}: {name}: expected one of {', '.join(choices)}, "
-                                      f"got {val!r}")
-            out[sec][key] = val
+        return default_config()
+    out = check(SCHEMA, cfg, where, ConfigError, default_config(), prefix)
     if out["impact"]["hysteresis_m"] > out["impact"]["threshold_m"]:
-        raise ConfigError(f"{where}: impact.hysteresis_m: must be <= impact.threshold_m")
+        fail(ConfigError, where, f"{prefix}impact.hysteresis_m",
+             f"must be <= {prefix}impact.threshold_m", out["impact"]["hysteresis_m"])
     return out
 
 

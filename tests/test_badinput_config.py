@@ -81,13 +81,15 @@ def test_calibration_missing_a_sensor(tmp_path, capsys, channel):
 
 
 @pytest.mark.parametrize("text,what", [
-    ("controller:\n  pid-mq:\n    kq: 1\n", "controller: pid-mq.kq: unknown key"),
-    ("controller:\n  pid-mq:\n    kp: .nan\n", "controller: pid-mq.kp"),
-    ("controller:\n  pid-mq:\n    ti: 0\n", "controller: pid-mq.ti: must be > 0"),
-    ("controller:\n  smc:\n    lambda: -5\n", "controller: smc.lambda: must be > 0"),
-    ("controller:\n  smc:\n    phi: 0\n", "controller: smc.phi: must be > 0"),
-    ("controller:\n  pid-ms:\n    td: -0.01\n", "controller: pid-ms.td: must be >= 0"),
-    ("controller:\n  impact:\n    hysteresis_m: 0.01\n", "impact.hysteresis_m"),
+    ("controller:\n  pid-mq:\n    kq: 1\n", "controller.pid-mq.kq: unknown key"),
+    ("controller:\n  pid-mq:\n    kp: .nan\n", "controller.pid-mq.kp: must be finite, got nan"),
+    ("controller:\n  pid-mq:\n    ti: 0\n", "controller.pid-mq.ti: must be > 0, got 0"),
+    ("controller:\n  smc:\n    lambda: -5\n", "controller.smc.lambda: must be > 0, got -5"),
+    ("controller:\n  smc:\n    phi: 0\n", "controller.smc.phi: must be > 0"),
+    ("controller:\n  pid-ms:\n    td: -0.01\n", "controller.pid-ms.td: must be >= 0"),
+    ("controller:\n  impact:\n    hysteresis_m: 0.01\n", "controller.impact.hysteresis_m: must be <="),
+    ("controller:\n  smc:\n    k: 3e1\n", "controller.smc.k: expected a number (YAML 1.1 reads 3e1"),
+    ("controller:\n  pid-mq: 5\n", "controller.pid-mq: expected a mapping, got 5"),
 ])
 def test_controller_gains_refused_at_load(tmp_path, capsys, text, what):
     """Gains the law cannot run with (a negative sliding-surface slope is an unstable surface, a

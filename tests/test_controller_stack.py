@@ -134,7 +134,8 @@ def test_semi_active_passive_emulates_the_nominal_damper():
 # ---- config ---------------------------------------------------------------------------------
 @pytest.mark.parametrize("cfg,msg", [
     ({"pid-ms": {"kpp": 1.0}}, "pid-ms.kpp: unknown key"),
-    ({"pidms": {}}, "pidms: unknown section"),
+    ({"pidms": {}}, "pidms: unknown key"),
+    ({"pid-mq": {"ti": float("inf")}}, None),  # no integral: accepted
     ({"smc": {"lambda": "fast"}}, "smc.lambda: expected a number"),
     ({"smc": {"lambda": 0.0}}, "smc.lambda: must be > 0"),
     ({"smc": {"mode": "sometimes"}}, "smc.mode: expected one of windowed, always"),
@@ -146,6 +147,9 @@ def test_semi_active_passive_emulates_the_nominal_damper():
     ([1, 2], "expected a mapping"),
 ])
 def test_bad_config_one_line_naming_the_key(cfg, msg):
+    if msg is None:
+        assert validate_config(cfg)["pid-mq"]["ti"] == float("inf")
+        return
     with pytest.raises(ConfigError, match=msg) as e:
         validate_config(cfg)
     assert "\n" not in str(e.value)
@@ -154,7 +158,7 @@ def test_bad_config_one_line_naming_the_key(cfg, msg):
 def test_config_file_errors_name_the_file(tmp_path):
     p = tmp_path / "c.yaml"
     p.write_text("smc: {k: [1}\n")
-    with pytest.raises(ConfigError, match="c.yaml: not valid YAML"):
+    with pytest.raises(ConfigError, match="c.yaml: line 1: invalid YAML"):
         load_config(p)
     p.write_text("smc: {k: 3.0}\npid-mq: {kp: -5}\n")
     cfg = load_config(p)
