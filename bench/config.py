@@ -10,7 +10,7 @@ import os
 from importlib import resources
 from typing import Any
 
-from .schema import (BUS_INTERFACES, CONTROLLERS, PLANT_MODELS, STACK_ACTUATORS, SUBSTEPS, Bool,
+from .schema import (BUS_FIELDS, CONTROLLERS, PLANT_MODELS, STACK_ACTUATORS, SUBSTEPS, Bool,
                      Choice, Field, Int, ListOf, Num, Section, SchemaError, Str, check, read_yaml)
 
 MAX_DROP_M = 0.76  # the rig's mechanical limit (3.9 m/s at impact)
@@ -25,10 +25,7 @@ _COUNT = dict(ge=0, le=1_000_000)
 
 SCHEMA = Section({
     "bus": Section({
-        "interface": Choice(BUS_INTERFACES),
-        "channel": Str(),
-        "bitrate": Int(ge=10_000, le=8_000_000),
-        "receive_own_messages": Bool(),
+        **{k: BUS_FIELDS[k] for k in ("interface", "channel", "bitrate", "receive_own_messages")},
         "dbc": _PATH,  # the rig's DBC: must match drivers/dropbench.dbc
     }),
     # The simulated plant; `plant: null` on the real rig.

@@ -268,3 +268,15 @@ def read_yaml(path: str | os.PathLike, err: type[SchemaError], what: str = "file
         at = f"line {mark.line + 1}" if mark is not None else ""
         problem = getattr(e, "problem", None) or str(e).splitlines()[0]
         fail(err, where, at, f"invalid YAML: {problem}")
+
+
+# The keys of a CAN bus section (drivers.bus.open_bus; bench.config's `bus:` takes its own here).
+BUS_FIELDS = {
+    "interface": Choice(BUS_INTERFACES),
+    "channel": Str(),
+    "bitrate": Int(None, ge=10_000, le=8_000_000),   # bit/s, classic CAN up to CAN FD data rates
+    "receive_own_messages": Bool(False),
+    "fd": Bool(False),
+    "filters": Bool(True),
+    "node": Str(None),
+}

@@ -18,20 +18,22 @@ from collections.abc import Mapping
 
 import can
 
+from bench.schema import BUS_FIELDS, BUS_INTERFACES, SchemaError, Section, check, fail
 from drivers import codec
 
-INTERFACES = ("socketcan", "virtual", "unixcan")
-# `bitrate` is accepted everywhere for bus-load figures; it is not applied (a SocketCAN
-# device's bitrate is set with `ip link`, virtual and unixcan have none).
+INTERFACES = BUS_INTERFACES
+FIELDS = BUS_FIELDS   # bitrate is accepted everywhere for bus-load figures, never applied (a
+# SocketCAN device's bitrate is set with `ip link`, virtual and unixcan have none)
 _KEYS = {
-    "socketcan": {"interface", "channel", "fd", "filters", "receive_own_messages", "bitrate"},
-    "virtual": {"interface", "channel", "receive_own_messages", "bitrate"},
-    "unixcan": {"interface", "channel", "node", "filters", "receive_own_messages", "bitrate"},
+    "socketcan": ("interface", "channel", "fd", "filters", "receive_own_messages", "bitrate"),
+    "virtual": ("interface", "channel", "receive_own_messages", "bitrate"),
+    "unixcan": ("interface", "channel", "node", "filters", "receive_own_messages", "bitrate"),
 }
+_SCHEMAS = {iface: Section({k: FIELDS[k] for k in keys}) for iface, keys in _KEYS.items()}
 ROLES = (None, "loop", "rig")
 
 
-class BusConfigError(ValueError):
+class BusConfigError(SchemaError):
     """Bad bus configuration; the message is one line naming the key and where it came from."""
 
 
@@ -57,29 +59,15 @@ def filters_for(role: str | None) -> list[dict]:
 
 
 def validate_bus_config(cfg: Mapping, where: str = "bus config") -> dict:
+    """The bus section checked (bench.schema) for its interface's keys; defaults filled."""
     if not isinstance(cfg, Mapping):
-        raise BusConfigError(f"{where}: expected a mapping with interface and channel, "
-                             f"got {type(cfg).__name__}")
-    iface = cfg.get("interface")
-    if iface not in INTERFACES:
-        raise BusConfigError(f"{where}: interface: {iface!r} is not one of {', '.join(INTERFACES)}")
-    unknown = sorted(set(cfg) - _KEYS[iface])
-    if unknown:
-        raise BusConfigError(f"{where}: unknown key {unknown[0]!r} for interface {iface} "
-                             f"(allowed: {', '.join(sorted(_KEYS[iface]))})")
-    channel = cfg.get("channel")
-    if not isinstance(channel, str) or not channel:
-        raise BusConfigError(f"{where}: channel: expected a non-empty string, got {channel!r}")
-    out = dict(cfg)
-    for key in ("fd", "filters", "receive_own_messages"):
-        if key in out and not isinstance(out[key], bool):
-            raise BusConfigError(f"{where}: {key}: expected true or false, got {out[key]!r}")
-    if "bitrate" in out and (isinstance(out["bitrate"], bool)
-                             or not isinstance(out["bitrate"], int) or out["bitrate"] <= 0):
-        raise BusConfigError(f"{where}: bitrate: expected a positive integer (bit/s), "
-                             f"got {out['bitrate']!r}")
-    if "node" in out and not isinstance(out["node"], str):
-        raise BusConfigError(f"{where}: node: expected a string, got {out['node']!r}")
+        fail(BusConfigError, where, "", "expected a mapping with interface and channel", cfg)
+    if "interface" not in cfg:
+        fail(BusConfigError, where, "interface", "missing key")
+    iface = FIELDS["interface"].check(cfg["interface"], "interface", where, BusConfigError)
+    out = check(_SCHEMAS[iface], cfg, where, BusConfigError)
+    if not out["channel"]:
+        fail(BusConfigError, where, "channel", "expected a non-empty string", out["channel"])
     return out
 
 
@@ -91,7 +79,7 @@ def open_bus(cfg: Mapping | str, role: str | None = None, where: str = "bus conf
         cfg = parse_bus_spec(cfg, where)
     cfg = validate_bus_config(cfg, where)
     iface, channel = cfg["interface"], cfg["channel"]
-    own = cfg.get("receive_own_messages", False)
+    own = cfg["receive_own_messages"]
     filters = filters_for(role) if cfg.get("filters", True) else None
     if iface == "socketcan":
         return can.Bus(interface="socketcan", channel=channel, fd=cfg.get("fd", False),

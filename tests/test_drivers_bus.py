@@ -45,8 +45,11 @@ def test_bad_bus_spec(spec, err):
 @pytest.mark.parametrize("cfg,err", [
     ({"interface": "pcan", "channel": "x"}, "interface"),
     ({"interface": "virtual"}, "channel"),
-    ({"interface": "virtual", "channel": "x", "bitrat": 5}, "unknown key 'bitrat'"),
-    ({"interface": "virtual", "channel": "x", "bitrate": -5}, "bitrate: expected a positive"),
+    ({"interface": "virtual", "channel": "x", "bitrat": 5}, "bench.yaml: bus: bitrat: unknown key"),
+    ({"interface": "virtual", "channel": "x", "fd": True}, "fd: unknown key \\(known: interface, "
+                                                          "channel, receive_own_messages, bitrate\\)"),
+    ({"interface": "virtual", "channel": ""}, "channel: expected a non-empty string"),
+    ({"interface": "virtual", "channel": "x", "bitrate": -5}, "bitrate: must be >= 10000, got -5"),
     ({"interface": "socketcan", "channel": "vcan0", "fd": "yes"}, "fd: expected true or false"),
     ({"interface": "unixcan", "channel": "a/b"}, "channel"),
     ("not a mapping", "INTERFACE:CHANNEL"),
