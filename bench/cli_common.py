@@ -1,11 +1,25 @@
-"""What every bench CLI shares: bad arguments and bad input files are one line and exit 2."""
+"""What every console script shares: the one-line error (exit 2) and the shared arguments.
+
+    p = Parser(prog="bench-x", description="...")
+    add_drop(p); add_rig(p); add_config(p, "bench"); add_bus(p); add_json(p)
+    def body(argv): a = p.parse_args(argv); ...; return 0
+    def main(argv=None): return run_cli("bench-x", body, argv)
+
+Bad arguments (`--no-such-flag`, `--drop x`) and bad input files (any `bench.schema.SchemaError`:
+bench config, rig, calibration, controller config, bus; plus the `input_errors` given) are one
+line on stderr, `PROG: error: ...`, and exit code 2, never a usage block or a traceback.
+"""
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 from typing import Callable, Sequence
 
-from controller.registry import NAMES as CONTROLLERS  # noqa: F401  (the CLIs' --controller choices)
+from .schema import CONTROLLERS, STACK_ACTUATORS, SchemaError
+
+__all__ = ["CONTROLLERS", "UsageError", "Parser", "run_cli", "number", "add_drop", "add_rig",
+           "add_config", "add_bus", "add_json", "add_controller", "add_actuator"]
 
 
 class UsageError(Exception):
@@ -19,14 +33,71 @@ class Parser(argparse.ArgumentParser):
 
 def run_cli(prog: str, body: Callable[[list], int], argv: Sequence[str] | None,
             input_errors: tuple[type[BaseException], ...] = ()) -> int:
-    """Run a CLI body; UsageError and the given input-file errors become `prog: error: <first
-    line>` on stderr and exit 2, never a traceback."""
+    """Run a CLI body; UsageError, every SchemaError and the given input-file errors become
+    `prog: error: <first line>` on stderr and exit 2, never a traceback."""
     try:
         return body(list(sys.argv[1:] if argv is None else argv))
     except UsageError as e:
         print(f"{prog}: error: {e}", file=sys.stderr)
         return 2
-    except input_errors as e:
+    except (SchemaError, *input_errors) as e:
         msg = str(e).splitlines()[0] if str(e) else type(e).__name__
         print(f"{prog}: error: {msg}", file=sys.stderr)
         return 2
+
+
+def number(name: str, gt: float | None = None, ge: float | None = None,
+           integer: bool = False) -> Callable[[str], float]:
+    """argparse type: a finite number (an integer with `integer`), > gt / >= ge."""
+    def conv(text: str):
+        try:
+            v = int(text) if integer else float(text)
+        except ValueError:
+            kind = "an integer" if integer else "a number"
+            raise argparse.ArgumentTypeError(f"{name}: expected {kind}, got {text!r}") from None
+        if not math.isfinite(v) or (gt is not None and v <= gt) or (ge is not None and v < ge):
+            bound = f"> {gt:g}" if gt is not None else f">= {ge:g}" if ge is not None else "finite"
+            raise argparse.ArgumentTypeError(f"{name}: must be {bound}, got {text!r}")
+        return v
+    return conv
+
+
+def add_drop(p: argparse.ArgumentParser, required: bool = True, default: float | None = None,
+             limit: str = "the rig's limit") -> None:
+    p.add_argument("--drop", type=number("--drop", gt=0.0), required=required, default=default,
+                   metavar="M", help=f"drop height in m, up to {limit}"
+                   + (f" (default {default:g})" if default is not None else ""))
+
+
+def add_rig(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--rig", metavar="FILE", default=None,
+                   help="rig YAML (default: the packaged sim_plant/rigs/default.yaml)")
+
+
+_CONFIG_HELP = {"bench": "bench YAML over bench/default.yaml (default: bench/default.yaml)",
+                "controller": "controller config YAML over controller/defaults.yaml"}
+
+
+def add_config(p: argparse.ArgumentParser, kind: str = "bench") -> None:
+    """`--config FILE`: a bench config (bench-run) or a controller config (offline tools)."""
+    p.add_argument("--config", metavar="FILE", default=None, help=_CONFIG_HELP[kind])
+
+
+def add_bus(p: argparse.ArgumentParser, default: str | None = None) -> None:
+    p.add_argument("--bus", metavar="INTERFACE:CHANNEL", default=default,
+                   help="unixcan / virtual / socketcan and a channel"
+                   + (f" (default {default})" if default else ""))
+
+
+def add_json(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+
+
+def add_controller(p: argparse.ArgumentParser, default: str | None = None, help: str = "") -> None:
+    p.add_argument("--controller", choices=CONTROLLERS, default=default,
+                   help=help or "control law")
+
+
+def add_actuator(p: argparse.ArgumentParser, choices: Sequence[str] = STACK_ACTUATORS,
+                 default: str | None = None, help: str = "") -> None:
+    p.add_argument("--actuator", choices=tuple(choices), default=default, help=help or None)

@@ -21,40 +21,23 @@ import sys
 import time
 from pathlib import Path
 
-from .cli_common import CONTROLLERS, Parser as _Parser, UsageError, run_cli
-from .config import MAX_DROP_M, ConfigError, load_config
-
-ACTUATORS = ("semi-active", "active")
-
-
-def _number(name, lo=None, lo_open=True):
-    def conv(text):
-        try:
-            v = float(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"{name}: expected a number, got {text!r}") from None
-        if not math.isfinite(v) or (lo is not None and (v <= lo if lo_open else v < lo)):
-            raise argparse.ArgumentTypeError(f"{name}: must be {'>' if lo_open else '>='} {lo}, "
-                                             f"got {text!r}")
-        return v
-    return conv
+from .cli_common import (Parser as _Parser, UsageError, add_actuator, add_config, add_controller,
+                         add_drop, add_json, number, run_cli)
+from .config import MAX_DROP_M, load_config
 
 
 def build_parser() -> argparse.ArgumentParser:
     p = _Parser(prog="bench-run", description="One drop test (rig or simulated plant).")
-    p.add_argument("--drop", type=_number("--drop", 0.0), required=True, metavar="M",
-                   help=f"drop height in m, up to the rig's limit ({MAX_DROP_M} m)")
-    p.add_argument("--controller", choices=CONTROLLERS, default=None,
-                   help="control law (default: the config's run.controller)")
-    p.add_argument("--actuator", choices=ACTUATORS, default=None,
-                   help="semi-active valve (the rig) or ideal active force (simulation only)")
-    p.add_argument("--config", metavar="FILE", help="bench YAML (default: bench/default.yaml)")
+    add_drop(p, limit=f"the rig's limit ({MAX_DROP_M} m)")
+    add_controller(p, help="control law (default: the config's run.controller)")
+    add_actuator(p, help="semi-active valve (the rig) or ideal active force (simulation only)")
+    add_config(p, "bench")
     p.add_argument("--lockstep", action="store_true",
                    help="simulated time, in-process plant: deterministic")
-    p.add_argument("--rate", type=_number("--rate", 0.0), metavar="HZ", help="loop rate")
+    p.add_argument("--rate", type=number("--rate", gt=0.0), metavar="HZ", help="loop rate")
     p.add_argument("--out", metavar="DIR",
                    help="run folder (default: <run.out_dir>/<UTC timestamp>-<controller>)")
-    p.add_argument("--json", action="store_true", help="print the summary as one JSON object")
+    add_json(p)
     p.add_argument("--yes", action="store_true", help="do not ask before release (real rig)")
     p.add_argument("--baseline", metavar="LOG", help="a previous run's log.mcap to compare with")
     return p
@@ -275,13 +258,9 @@ def build_summary(res, run, controller, actuator, lockstep, baseline) -> dict:
 
 
 def main(argv=None) -> int:
-    from drivers.bus import BusConfigError
-    from drivers.calibration import CalibrationError
-    from sim_plant.rig import RigError
-    from controller.registry import ConfigError as ControllerConfigError
     from .mcap_log import LogError
-    return run_cli("bench-run", _run, argv, (ConfigError, RigError, CalibrationError,
-                                             BusConfigError, LogError, ControllerConfigError))
+    # config, rig, calibration, controller and bus errors are bench.schema.SchemaErrors
+    return run_cli("bench-run", _run, argv, (LogError,))
 
 
 if __name__ == "__main__":

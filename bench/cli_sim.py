@@ -11,50 +11,35 @@ from __future__ import annotations
 import argparse
 import csv
 import json
-import math
 import sys
 
-from sim_plant.models import MODELS
 from sim_plant.offline import INTEGRATORS, TRACE_KEYS, run_drop
 from sim_plant.rig import load_rig
 from sim_plant.sensors import SensorSuite
 
-
-from .cli_common import CONTROLLERS, Parser as _Parser, UsageError as _UsageError, run_cli
-
-
-def _positive(name):
-    def conv(text):
-        try:
-            v = float(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"{name} must be a number, got {text!r}") from None
-        if not math.isfinite(v) or v <= 0:
-            raise argparse.ArgumentTypeError(f"{name} must be > 0, got {text!r}")
-        return v
-    return conv
+from .cli_common import (Parser as _Parser, UsageError as _UsageError, add_actuator, add_controller,
+                         add_drop, add_json, add_rig, number, run_cli)
+from .schema import PLANT_MODELS, STACK_ACTUATORS
 
 
 def build_parser() -> argparse.ArgumentParser:
     p = _Parser(prog="bench-sim", description="Offline simulated drop of the test rig.")
-    p.add_argument("--drop", type=_positive("--drop"), required=True, metavar="M",
-                   help="drop height in m (tyre bottom to ground), up to the rig's limit")
-    p.add_argument("--rig", metavar="FILE", help="rig YAML (default: the packaged rig)")
-    p.add_argument("--model", choices=MODELS, default="linear")
-    p.add_argument("--controller", choices=CONTROLLERS, default="passive")
-    p.add_argument("--actuator", choices=("active", "semi-active"), default=None,
-                   help="default: semi-active with a controller; the nominal passive damper "
-                        "with --controller passive")
+    add_drop(p, limit="the rig's limit (tyre bottom to ground)")
+    add_rig(p)
+    p.add_argument("--model", choices=PLANT_MODELS, default="linear")
+    add_controller(p, default="passive")
+    add_actuator(p, STACK_ACTUATORS, help="default: semi-active with a controller; the nominal "
+                                          "passive damper with --controller passive")
     p.add_argument("--ideal-state", action="store_true",
                    help="feed the true state to the control law (simulation only)")
     p.add_argument("--integrator", choices=INTEGRATORS, default="rk23")
-    p.add_argument("--rate", type=_positive("--rate"), default=1000.0, metavar="HZ",
+    p.add_argument("--rate", type=number("--rate", gt=0), default=1000.0, metavar="HZ",
                    help="control rate (Hz), also the trace sample rate")
     p.add_argument("--substeps", type=int, default=10, help="RK4 substeps per control tick")
-    p.add_argument("--duration", type=_positive("--duration"), default=1.5, metavar="S")
+    p.add_argument("--duration", type=number("--duration", gt=0), default=1.5, metavar="S")
     p.add_argument("--seed", type=int, default=0, help="sensor noise seed")
     p.add_argument("--perfect-sensors", action="store_true")
-    p.add_argument("--json", action="store_true", help="print one JSON object")
+    add_json(p)
     p.add_argument("--plot", metavar="FILE.png")
     p.add_argument("--csv", metavar="FILE")
     return p

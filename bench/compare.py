@@ -1,7 +1,5 @@
-"""`bench-compare`: the control laws side by side on one rig, offline (no CAN, no wall clock).
-
-    bench-compare [--drop 0.4] [--actuator active|semi-active] [--rig FILE] [--config FILE]
-                  [--duration 1.5] [--ideal-state] [--json] [--markdown]
+"""The control laws side by side on one rig, offline (no CAN, no wall clock): the tables of
+`bench-compare` (its CLI: bench/cli_compare.py).
 
 Every run: closed loop at 1 kHz, zero-order hold, fixed-step RK4 plant (10 substeps), seeded sensor
 models, through the controller's estimator (true states only with --ideal-state). The metric is
@@ -15,23 +13,14 @@ softer base setting of the rig, tracking "nominal passive force + law target".
 """
 from __future__ import annotations
 
-import argparse
-import json
-import math
-import sys
 from dataclasses import replace
 
 import numpy as np
 
-from controller.registry import ConfigError, load_config, validate_config
-from controller.model import ModelError
-from controller.valve_inverse import ValveModelError
 from sim_plant.offline import run_drop
-from sim_plant.rig import RigError, load_rig
 
 from .offline import make_control
-
-LAWS = ("passive", "pid-ms", "pid-mq", "smc")
+from .schema import CONTROLLERS as LAWS
 
 
 def _row(label, res, ref, extra=None):
@@ -160,101 +149,3 @@ def plain(rows: list[dict]) -> str:
                    f"{'-' if red is None else f'{red:+.0f} %':>10}  {r['max_stroke_m']:6.3f}  "
                    f"{_fmt(r['bounce'], 0):>6}")
     return "\n".join(out)
-
-
-def _sweep(rig, a, cfg) -> int:
-    try:
-        hs = [float(x) for x in a.sweep.split(",") if x.strip()]
-    except ValueError:
-        raise ValueError(f"--sweep: expected comma-separated heights in m, got {a.sweep!r}") \
-            from None
-    if not hs or any(not (math.isfinite(h) and 0 < h <= rig.drop_max) for h in hs):
-        raise ValueError(f"--sweep: heights must be in (0, {rig.drop_max}] m, got {a.sweep!r}")
-    out = {}
-    for h in hs:
-        dur = max(a.duration, 0.3 + math.sqrt(2 * h / rig.g))
-        out[h] = active_table(rig, h, cfg, a.ideal_state, dur)
-    if a.json:
-        print(json.dumps({"sweep": {str(h): rows for h, rows in out.items()}}, indent=1))
-        return 0
-    print("| drop (m) | " + " | ".join(LAWS) + " |\n|---|" + "---|" * len(LAWS))
-    for h, rows in out.items():
-        cells = []
-        for r in rows:
-            red = r["reduction_pct"]
-            cells.append(f"{r['first_peak_mq_mps2']:.1f}" + ("" if r is rows[0] else
-                         f" ({red:+.0f} %)") + f" / {r['max_stroke_m']:.3f}"
-                         + (" B" if r["bounce"] else ""))
-        print(f"| {h:g} | " + " | ".join(cells) + " |")
-    return 0
-
-
-class _Parser(argparse.ArgumentParser):
-    def error(self, message):  # one line, exit 2, no usage dump
-        sys.stderr.write(f"bench-compare: {message}\n")
-        sys.exit(2)
-
-
-def main(argv=None) -> int:
-    p = _Parser(prog="bench-compare", description=__doc__.split("\n\n")[0])
-    p.add_argument("--drop", type=float, default=0.4, help="drop height (m), default 0.4")
-    p.add_argument("--actuator", choices=("active", "semi-active"), default=None,
-                   help="one table only (default: both)")
-    p.add_argument("--rig", default=None, help="rig YAML (default: the packaged default rig)")
-    p.add_argument("--config", default=None, help="controller config YAML over the defaults")
-    p.add_argument("--duration", type=float, default=1.5, help="simulated time after release (s)")
-    p.add_argument("--ideal-state", action="store_true", help="laws on true states")
-    p.add_argument("--json", action="store_true", help="one JSON object on stdout")
-    p.add_argument("--markdown", action="store_true", help="markdown tables")
-    p.add_argument("--sweep", default=None, metavar="H1,H2,...",
-                   help="active laws at several drop heights: one compact table")
-    p.add_argument("--timing", action="store_true",
-                   help="also time each stack's step (p50/p99/max, microseconds)")
-    a = p.parse_args(argv)
-    try:
-        rig = load_rig(a.rig)
-        if not (math.isfinite(a.drop) and 0 < a.drop <= rig.drop_max):
-            raise ValueError(f"--drop: must be in (0, {rig.drop_max}] m, got {a.drop!r}")
-        if not (math.isfinite(a.duration) and a.duration >= 0.3 + math.sqrt(2 * a.drop / rig.g)):
-            raise ValueError("--duration: must cover the impact and its first period "
-                             f"(>= {0.3 + math.sqrt(2 * a.drop / rig.g):.2f} s), got {a.duration!r}")
-        cfg = load_config(a.config) if a.config else validate_config(None)
-        if a.sweep is not None:
-            return _sweep(rig, a, cfg)
-        tables = {}
-        kw = dict(h=a.drop, config=cfg, ideal=a.ideal_state, duration=a.duration)
-        if a.actuator in (None, "active"):
-            tables["active"] = active_table(rig, **kw)
-        if a.actuator in (None, "semi-active"):
-            tables["semi-active"] = semi_active_table(rig, **kw)
-        timing = step_timing(rig, a.drop, cfg) if a.timing else None
-    except (RigError, ConfigError, ModelError, ValveModelError, ValueError) as e:
-        sys.stderr.write(f"bench-compare: {e}\n")
-        return 2
-    if a.json:
-        print(json.dumps({"drop_height_m": a.drop, "rig": rig.name,
-                          "active_force_max_N": cfg["active"]["force_max_N"],
-                          "ideal_state": a.ideal_state, "tables": tables,
-                          "step_timing_us": timing}, indent=1))
-        return 0
-    for name, rows in tables.items():
-        title = (f"{name}: {rig.name} rig, {a.drop} m drop, 1 kHz, "
-                 + (f"active force <= {cfg['active']['force_max_N']:.0f} N"
-                    if name == "active" else "servo valve"))
-        print(f"\n### {title}\n" if a.markdown else f"\n{title}")
-        print(markdown(rows) if a.markdown else plain(rows))
-    if timing:
-        print("\n### step time per law (pure Python, this machine)\n" if a.markdown
-              else "\nstep time per law (pure Python, this machine)")
-        if a.markdown:
-            print("| law | actuator | p50 (us) | p99 (us) | max (us) |\n|---|---|---|---|---|")
-        for r in timing:
-            print(f"| {r['law']} | {r['actuator']} | {r['p50_us']:.1f} | {r['p99_us']:.1f} | "
-                  f"{r['max_us']:.1f} |" if a.markdown else
-                  f"{r['law']:<8} {r['actuator']:<12} p50 {r['p50_us']:6.1f}  "
-                  f"p99 {r['p99_us']:6.1f}  max {r['max_us']:7.1f} us")
-    return 0
-
-
-if __name__ == "__main__":
-    sys.exit(main())

@@ -3,7 +3,7 @@ import json
 
 import pytest
 
-from bench.compare import main
+from bench.cli_compare import main
 
 
 def test_json_table_is_consistent(capsys):

@@ -61,13 +61,13 @@ def test_controller_runs_on_the_semi_active_rig(capsys):
 
 
 @pytest.mark.parametrize("argv,msg", [
-    (["--drop", "0"], "--drop must be > 0"),
-    (["--drop", "-0.2"], "--drop must be > 0"),
-    (["--drop", "abc"], "--drop must be a number"),
+    (["--drop", "0"], "--drop: must be > 0"),
+    (["--drop", "-0.2"], "--drop: must be > 0"),
+    (["--drop", "abc"], "--drop: expected a number, got 'abc'"),
     (["--drop", "0.8"], "above the rig's limit of 0.76 m"),
     (["--drop", "0.4", "--model", "quadratic"], "--model"),
     (["--drop", "0.4", "--integrator", "euler"], "--integrator"),
-    (["--drop", "0.4", "--rate", "0"], "--rate must be > 0"),
+    (["--drop", "0.4", "--rate", "0"], "--rate: must be > 0"),
     (["--drop", "0.4", "--bogus"], "unrecognized arguments: --bogus"),
     ([], "--drop"),
 ])

@@ -1,0 +1,127 @@
+"""bench-compare: the control laws side by side on one rig, offline (no CAN, no wall clock).
+
+    bench-compare [--drop 0.4] [--actuator active|semi-active] [--rig FILE] [--config FILE]
+                  [--duration 1.5] [--ideal-state] [--json] [--markdown] [--sweep H1,H2,...]
+                  [--timing]
+
+The tables and what each row means: bench/compare.py. `--config` is a controller config over
+controller/defaults.yaml. Bad arguments or input files: one line on stderr, exit code 2.
+"""
+from __future__ import annotations
+
+import json
+import math
+import sys
+
+from .cli_common import (Parser, UsageError, add_actuator, add_config, add_drop, add_json, add_rig,
+                         number, run_cli)
+from .schema import STACK_ACTUATORS
+
+
+def build_parser() -> Parser:
+    p = Parser(prog="bench-compare", description="The control laws side by side on one rig, "
+                                                 "offline.")
+    add_drop(p, required=False, default=0.4)
+    add_actuator(p, STACK_ACTUATORS, help="one table only (default: both)")
+    add_rig(p)
+    add_config(p, "controller")
+    p.add_argument("--duration", type=number("--duration", gt=0), default=1.5,
+                   help="simulated time after release (s)")
+    p.add_argument("--ideal-state", action="store_true", help="laws on true states")
+    add_json(p)
+    p.add_argument("--markdown", action="store_true", help="markdown tables")
+    p.add_argument("--sweep", default=None, metavar="H1,H2,...",
+                   help="active laws at several drop heights: one compact table")
+    p.add_argument("--timing", action="store_true",
+                   help="also time each stack's step (p50/p99/max, microseconds)")
+    return p
+
+
+def _sweep(rig, a, cfg) -> int:
+    from .compare import LAWS, active_table
+    try:
+        hs = [float(x) for x in a.sweep.split(",") if x.strip()]
+    except ValueError:
+        raise UsageError(f"--sweep: expected comma-separated heights in m, got {a.sweep!r}") \
+            from None
+    if not hs or any(not (math.isfinite(h) and 0 < h <= rig.drop_max) for h in hs):
+        raise UsageError(f"--sweep: heights must be in (0, {rig.drop_max}] m, got {a.sweep!r}")
+    out = {}
+    for h in hs:
+        dur = max(a.duration, 0.3 + math.sqrt(2 * h / rig.g))
+        out[h] = active_table(rig, h, cfg, a.ideal_state, dur)
+    if a.json:
+        print(json.dumps({"sweep": {str(h): rows for h, rows in out.items()}}, indent=1))
+        return 0
+    print("| drop (m) | " + " | ".join(LAWS) + " |\n|---|" + "---|" * len(LAWS))
+    for h, rows in out.items():
+        cells = []
+        for r in rows:
+            red = r["reduction_pct"]
+            cells.append(f"{r['first_peak_mq_mps2']:.1f}" + ("" if r is rows[0] else
+                         f" ({red:+.0f} %)") + f" / {r['max_stroke_m']:.3f}"
+                         + (" B" if r["bounce"] else ""))
+        print(f"| {h:g} | " + " | ".join(cells) + " |")
+    return 0
+
+
+def _run(argv) -> int:
+    a = build_parser().parse_args(argv)
+    from controller.registry import load_config, validate_config
+    from sim_plant.rig import load_rig
+
+    from .compare import active_table, semi_active_table, step_timing
+    rig = load_rig(a.rig)
+    if a.drop > rig.drop_max:
+        raise UsageError(f"--drop: must be in (0, {rig.drop_max}] m, got {a.drop!r}")
+    need = 0.3 + math.sqrt(2 * a.drop / rig.g)
+    if a.duration < need:
+        raise UsageError("--duration: must cover the impact and its first period "
+                         f"(>= {need:.2f} s), got {a.duration!r}")
+    cfg = load_config(a.config) if a.config else validate_config(None)
+    if a.sweep is not None:
+        return _sweep(rig, a, cfg)
+    tables = {}
+    kw = dict(h=a.drop, config=cfg, ideal=a.ideal_state, duration=a.duration)
+    if a.actuator in (None, "active"):
+        tables["active"] = active_table(rig, **kw)
+    if a.actuator in (None, "semi-active"):
+        tables["semi-active"] = semi_active_table(rig, **kw)
+    timing = step_timing(rig, a.drop, cfg) if a.timing else None
+    if a.json:
+        print(json.dumps({"drop_height_m": a.drop, "rig": rig.name,
+                          "active_force_max_N": cfg["active"]["force_max_N"],
+                          "ideal_state": a.ideal_state, "tables": tables,
+                          "step_timing_us": timing}, indent=1))
+        return 0
+    _print_tables(a, rig, cfg, tables, timing)
+    return 0
+
+
+def _print_tables(a, rig, cfg, tables, timing) -> None:
+    from .compare import markdown, plain
+    for name, rows in tables.items():
+        title = (f"{name}: {rig.name} rig, {a.drop} m drop, 1 kHz, "
+                 + (f"active force <= {cfg['active']['force_max_N']:.0f} N"
+                    if name == "active" else "servo valve"))
+        print(f"\n### {title}\n" if a.markdown else f"\n{title}")
+        print(markdown(rows) if a.markdown else plain(rows))
+    if timing:
+        print("\n### step time per law (pure Python, this machine)\n" if a.markdown
+              else "\nstep time per law (pure Python, this machine)")
+        if a.markdown:
+            print("| law | actuator | p50 (us) | p99 (us) | max (us) |\n|---|---|---|---|---|")
+        for r in timing:
+            print(f"| {r['law']} | {r['actuator']} | {r['p50_us']:.1f} | {r['p99_us']:.1f} | "
+                  f"{r['max_us']:.1f} |" if a.markdown else
+                  f"{r['law']:<8} {r['actuator']:<12} p50 {r['p50_us']:6.1f}  "
+                  f"p99 {r['p99_us']:6.1f}  max {r['max_us']:7.1f} us")
+
+
+def main(argv=None) -> int:
+    # bad rig / controller config: SchemaError; a model the laws cannot use: ValueError
+    return run_cli("bench-compare", _run, argv, (ValueError,))
+
+
+if __name__ == "__main__":
+    sys.exit(main())
