@@ -46,9 +46,9 @@ def run_cli(prog: str, body: Callable[[list], int], argv: Sequence[str] | None,
         return 2
 
 
-def number(name: str, gt: float | None = None, ge: float | None = None,
+def number(name: str, gt: float | None = None, ge: float | None = None, le: float | None = None,
            integer: bool = False) -> Callable[[str], float]:
-    """argparse type: a finite number (an integer with `integer`), > gt / >= ge."""
+    """argparse type: a finite number (an integer with `integer`), > gt / >= ge, <= le."""
     def conv(text: str):
         try:
             v = int(text) if integer else float(text)
@@ -58,6 +58,8 @@ def number(name: str, gt: float | None = None, ge: float | None = None,
         if not math.isfinite(v) or (gt is not None and v <= gt) or (ge is not None and v < ge):
             bound = f"> {gt:g}" if gt is not None else f">= {ge:g}" if ge is not None else "finite"
             raise argparse.ArgumentTypeError(f"{name}: must be {bound}, got {text!r}")
+        if le is not None and v > le:
+            raise argparse.ArgumentTypeError(f"{name}: must be <= {le:g}, got {text!r}")
         return v
     return conv
 

@@ -11,13 +11,10 @@ EOF, intermission):
 Frames with DB_Timing "tick" are sent once per loop tick, "fixed" ones every GenMsgCycleTime ms
 whatever the loop rate, "event" ones (RIG_CMD) are not periodic and left out (a few per run).
 
-    bench-busload [--rate HZ] [--bitrate BPS] [--json]
+The `bench-busload` CLI: bench/cli_busload.py.
 """
 from __future__ import annotations
 
-import argparse
-import json
-import sys
 from dataclasses import asdict, dataclass
 
 from drivers.codec import LAYOUT, FrameLayout
@@ -91,45 +88,3 @@ def bus_load(rate_hz: float = 1000.0, bitrate: float = 1_000_000.0,
         warning = (f"bus load {100 * load:.1f} % above {100 * WARN_LOAD:.0f} % at {rate_hz:g} Hz "
                    f"(keep the loop below {max_70:.0f} Hz at {bitrate:g} bit/s)")
     return BusLoad(rate_hz, bitrate, frames, total, load, max_rate, max_70, warning)
-
-
-class _Parser(argparse.ArgumentParser):
-    def error(self, message):           # one line, exit 2
-        sys.stderr.write(f"{self.prog}: error: {message}\n")
-        raise SystemExit(2)
-
-
-def _positive(s: str) -> float:
-    try:
-        v = float(s)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number, got {s!r}") from None
-    if not v > 0 or v == float("inf"):
-        raise argparse.ArgumentTypeError(f"must be a finite number > 0, got {s!r}")
-    return v
-
-
-def main(argv=None) -> int:
-    p = _Parser(prog="bench-busload", description="CAN bus load of the dropbench frames")
-    p.add_argument("--rate", type=_positive, default=1000.0, help="loop rate in Hz (1000)")
-    p.add_argument("--bitrate", type=_positive, default=1_000_000.0, help="bit/s (1000000)")
-    p.add_argument("--json", action="store_true", help="print the figures as JSON")
-    a = p.parse_args(argv)
-    r = bus_load(a.rate, a.bitrate)
-    if a.json:
-        print(json.dumps(r.to_dict(), indent=1))
-    else:
-        print(f"{'frame':<14}{'id':>6}{'timing':>8}{'bits':>6}{'frames/s':>10}{'bit/s':>10}")
-        for f in r.frames:
-            print(f"{f.name:<14}{f.frame_id:>#6x}{f.timing:>8}{f.bits:>6}{f.per_s:>10.1f}"
-                  f"{f.bits_per_s:>10.0f}")
-        print(f"total {r.bits_per_s:.0f} bit/s = {100 * r.load:.1f} % of {r.bitrate:g} bit/s at "
-              f"{r.rate_hz:g} Hz; max loop rate {r.max_rate_hz:.0f} Hz (100 %), "
-              f"{r.max_rate_70_hz:.0f} Hz (70 %)")
-    if r.warning:
-        print(f"bench-busload: warning: {r.warning}", file=sys.stderr)
-    return 0
-
-
-if __name__ == "__main__":
-    sys.exit(main())

@@ -25,12 +25,7 @@ that installs hooks; the bus itself can be wrapped (`node.bus`).
 """
 from __future__ import annotations
 
-import argparse
 import dataclasses
-import json
-import math
-import signal
-import sys
 import threading
 import time
 from collections.abc import Callable
@@ -39,12 +34,11 @@ import can
 import numpy as np
 
 from drivers import codec
-from drivers.bus import BusConfigError, open_bus, parse_bus_spec
 from drivers.codec import (FAULT_BAD_COMMAND, FAULT_FORCED_FAILSAFE, FAULT_WATCHDOG, FrameError,
                            RigCommand, RigStatus, SensorSample, ValveCommandFrame, ValveStatus)
 
 from .metrics import drop_metrics
-from .rig import Rig, RigError, load_rig
+from .rig import Rig, load_rig
 from .sensors import SensorSuite
 from .stepper import Plant
 from .valve import FAILSAFE, ActuatorCommand
@@ -445,18 +439,7 @@ class PlantNode:
                 "p99": float(np.percentile(a, 99)), "max": float(a.max())}
 
 
-# ---------------------------------------------------------------------- CLI
-
-class _Parser(argparse.ArgumentParser):
-    def error(self, message):
-        sys.stderr.write(f"{self.prog}: error: {message}\n")
-        raise SystemExit(2)
-
-
-def _fail(msg: str) -> int:
-    sys.stderr.write(f"sim-plant: error: {msg}\n")
-    return 2
-
+# ------------------------------------------------------------- fault specs (the CLI: bench/cli_plant.py)
 
 def parse_fault(spec: str) -> tuple[str, float | None, str | None]:
     """NAME[:ARG][@t=T] -> (name, t, arg)."""
@@ -473,88 +456,8 @@ def parse_fault(spec: str) -> tuple[str, float | None, str | None]:
     return name, t, arg or None
 
 
-def main(argv=None) -> int:
-    p = _Parser(prog="sim-plant", description="Simulated drop test rig on a CAN bus")
-    p.add_argument("--bus", default="unixcan:bench",
-                   help="INTERFACE:CHANNEL, socketcan / virtual / unixcan (unixcan:bench)")
-    p.add_argument("--rig", help="rig YAML (default: the packaged default rig)")
-    p.add_argument("--drop", type=float, default=DEFAULT_DROP_M,
-                   help="drop height in m (a RIG_CMD with a height overrides it)")
-    p.add_argument("--lockstep", action="store_true",
-                   help="advance one period per VALVE_CMD frame instead of real time")
-    p.add_argument("--rate", type=float, default=None, help="sensor rate in Hz (rig's)")
-    p.add_argument("--seed", type=int, default=0, help="sensor noise seed")
-    p.add_argument("--perfect-sensors", action="store_true", help="no sensor noise/bias")
-    p.add_argument("--duration", type=float, default=0.0,
-                   help="stop after this many seconds (0: until interrupted)")
-    p.add_argument("--model", choices=("linear", "nonlinear"), default="linear")
-    p.add_argument("--actuator", choices=ACTUATORS, default="semi-active")
-    p.add_argument("--substeps", type=int, default=10, help="RK4 substeps per period (10)")
-    p.add_argument("--watchdog-ms", type=float, default=20.0)
-    p.add_argument("--fault", action="append", default=[], metavar="NAME[@t=T]",
-                   help="inject a fault (see sim_plant.node.FAULTS)")
-    a = p.parse_args(argv)
-    if a.rate is not None and not (math.isfinite(a.rate) and a.rate > 0):
-        return _fail(f"--rate: must be > 0, got {a.rate}")
-    if not (math.isfinite(a.duration) and a.duration >= 0):
-        return _fail(f"--duration: must be >= 0, got {a.duration}")
-    if a.substeps < 1:
-        return _fail(f"--substeps: must be >= 1, got {a.substeps}")
-    if not (math.isfinite(a.watchdog_ms) and a.watchdog_ms > 0):
-        return _fail(f"--watchdog-ms: must be > 0, got {a.watchdog_ms}")
-    try:
-        rig = load_rig(a.rig)
-    except RigError as e:
-        return _fail(str(e))
-    from . import faults as _faults
-    _faults.register(FAULTS)  # this module may be __main__ (python -m): fill its own registry
-    faults = []
-    for spec in a.fault:
-        try:
-            name, t_at, arg = parse_fault(spec)
-        except ValueError as e:
-            return _fail(str(e))
-        if name not in FAULTS:
-            return _fail(f"--fault: unknown fault {name!r} (available: "
-                         f"{', '.join(sorted(FAULTS)) or 'none'})")
-        faults.append((name, t_at, arg))
-    try:
-        cfg = parse_bus_spec(a.bus)
-        if cfg["interface"] == "unixcan":
-            cfg["node"] = "plant"
-        bus = open_bus(cfg, role="rig", where="--bus")
-    except BusConfigError as e:
-        return _fail(str(e))
-    except (can.CanError, OSError) as e:
-        return _fail(f"--bus {a.bus}: cannot open: {e}")
-    try:
-        try:
-            node = PlantNode(bus, rig, a.drop, model=a.model, actuator=a.actuator,
-                             rate_hz=a.rate, seed=a.seed, perfect_sensors=a.perfect_sensors,
-                             substeps=a.substeps, watchdog_ms=a.watchdog_ms)
-        except ValueError as e:
-            return _fail(str(e))
-        for name, t_at, arg in faults:
-            try:
-                FAULTS[name](node, t_at, arg)
-            except ValueError as e:
-                return _fail(f"--fault {name}: {e}")
-        stop = threading.Event()
-        for sig in (signal.SIGINT, signal.SIGTERM):
-            signal.signal(sig, lambda *_: stop.set())
-        mode = "lockstep" if a.lockstep else "real time"
-        sys.stderr.write(f"sim-plant: rig {rig.name}, drop {node.h} m, {node.rate_hz:g} Hz "
-                         f"{mode} on {a.bus}\n")
-        duration = a.duration or None
-        if a.lockstep:
-            node.run_lockstep(duration, stop)
-        else:
-            node.run_realtime(duration, stop)
-        print(json.dumps(node.summary()))
-        return 0
-    finally:
-        bus.shutdown()
-
-
 if __name__ == "__main__":
-    sys.exit(main())
+    # `python -m sim_plant.node` until bench/run starts `-m bench.cli_plant`: the CLI lives in
+    # bench (nothing in sim_plant imports bench; runpy runs it by name)
+    import runpy
+    runpy.run_module("bench.cli_plant", run_name="__main__", alter_sys=True)

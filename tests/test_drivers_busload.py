@@ -4,7 +4,8 @@ import json
 import cantools
 import pytest
 
-from drivers.busload import WARN_LOAD, bus_load, frame_bits, main
+from bench.cli_busload import main
+from drivers.busload import WARN_LOAD, bus_load, frame_bits
 from drivers.codec import DBC_PATH
 
 
@@ -44,8 +45,20 @@ def test_cli(capsys):
     assert d["load"] == pytest.approx(bus_load().load)
     assert main(["--bitrate", "250000"]) == 0
     assert "warning" in capsys.readouterr().err
-    with pytest.raises(SystemExit) as e:
-        main(["--rate", "fast"])
-    assert e.value.code == 2
+    assert main(["--rate", "fast"]) == 2
     err = capsys.readouterr().err
-    assert "--rate" in err and err.count("\n") == 1
+    assert err.startswith("bench-busload: error:") and "--rate" in err and err.count("\n") == 1
+    assert main(["--no-such-flag"]) == 2
+    assert capsys.readouterr().err.count("\n") == 1
+
+
+def test_cli_reads_rate_and_bitrate_from_a_config(tmp_path, capsys):
+    p = tmp_path / "c.yaml"
+    p.write_text("loop:\n  rate_hz: 2000\nbus:\n  bitrate: 500000\n")
+    assert main(["--config", str(p), "--json"]) == 0
+    d = json.loads(capsys.readouterr().out)
+    assert d["load"] == pytest.approx(bus_load(2000.0, 5e5).load)
+    p.write_text("bus:\n  bitrate: 5e5\n")
+    assert main(["--config", str(p)]) == 2
+    err = capsys.readouterr().err
+    assert f"{p}: bus.bitrate: expected an integer (YAML 1.1" in err and err.count("\n") == 1

@@ -11,7 +11,8 @@ from drivers.canerr import CtrlState
 from drivers.faultbus import FaultBus
 from drivers.rig_io import RigIO
 from sim_plant import faults
-from sim_plant.node import FAULTS, PlantNode, main
+from bench.cli_plant import main
+from sim_plant.node import FAULTS, PlantNode
 from sim_plant.rig import load_rig
 
 RIG = load_rig()

@@ -15,7 +15,8 @@ from hypothesis import given, settings, strategies as st
 from drivers import codec
 from drivers.rig_io import RigIO
 from sim_plant.metrics import drop_metrics
-from sim_plant.node import FC_BAD_HEIGHT, FC_RELEASE_REFUSED, PlantNode, main
+from bench.cli_plant import main
+from sim_plant.node import FC_BAD_HEIGHT, FC_RELEASE_REFUSED, PlantNode
 from sim_plant.rig import load_rig
 from sim_plant.valve import FAILSAFE as FAILSAFE_CMD
 
@@ -233,7 +234,7 @@ def test_unixcan_round_trip_with_the_node_in_another_process(ucan_dir, monkeypat
     monkeypatch.setenv("DROPBENCH_UNIXCAN_DIR", ucan_dir)
     n_ticks = 600
     proc = subprocess.Popen(
-        [sys.executable, "-m", "sim_plant.node", "--bus", "unixcan:rt", "--lockstep",
+        [sys.executable, "-m", "bench.cli_plant", "--bus", "unixcan:rt", "--lockstep",
          "--perfect-sensors", "--duration", str(n_ticks / 1000.0)],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=dict(os.environ))
     from drivers.bus import open_bus
@@ -278,6 +279,10 @@ def test_unixcan_round_trip_with_the_node_in_another_process(ucan_dir, monkeypat
     (["--fault", "gremlins", "--bus", "virtual:cli"], "unknown fault 'gremlins'"),
     (["--rig", "/nonexistent/rig.yaml", "--bus", "virtual:cli"], "rig.yaml"),
     (["--bus", "socketcan:nosuchcan0"], "cannot open"),
+    (["--substeps", "0", "--bus", "virtual:cli"], "--substeps: must be >= 1, got '0'"),
+    (["--seed", "1.5", "--bus", "virtual:cli"], "--seed: expected an integer"),
+    (["--actuator", "hydraulic", "--bus", "virtual:cli"], "--actuator"),
+    (["--no-such-flag"], "unrecognized arguments: --no-such-flag"),
 ])
 def test_cli_bad_input_exit_2_one_line(args, err, capsys):
     assert main(args) == 2
@@ -314,6 +319,14 @@ def test_fault_hooks_reach_the_wire(buses):
     node.rx_hooks.append(corrupt)
     _drive(node, io, 5, current=30.0, enable=True, mode=1)
     assert node.cmd_errors == 5 and node.ticks == 17      # still a clock tick each
+
+
+def test_the_old_module_entry_still_starts_the_cli():
+    """`python -m sim_plant.node` (what bench/run starts until it names bench.cli_plant)."""
+    r = subprocess.run([sys.executable, "-m", "sim_plant.node", "--no-such-flag"],
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == 2 and r.stderr.startswith("sim-plant: error: unrecognized arguments")
+    assert r.stderr.count("\n") == 1
 
 
 def test_cli_fault_registry(monkeypatch, capsys):
