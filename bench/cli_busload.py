@@ -16,9 +16,9 @@ from .cli_common import Parser, add_config, add_json, number, run_cli
 
 def build_parser() -> Parser:
     p = Parser(prog="bench-busload", description="CAN bus load of the dropbench frames")
-    p.add_argument("--rate", type=number("--rate", gt=0), default=None,
+    p.add_argument("--rate", type=number(gt=0), default=None,
                    help="loop rate in Hz (1000, or the config's loop.rate_hz)")
-    p.add_argument("--bitrate", type=number("--bitrate", gt=0), default=None,
+    p.add_argument("--bitrate", type=number(gt=0), default=None,
                    help="bit/s (1000000, or the config's bus.bitrate)")
     add_config(p, "bench")
     add_json(p)

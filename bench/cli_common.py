@@ -46,27 +46,28 @@ def run_cli(prog: str, body: Callable[[list], int], argv: Sequence[str] | None,
         return 2
 
 
-def number(name: str, gt: float | None = None, ge: float | None = None, le: float | None = None,
+def number(gt: float | None = None, ge: float | None = None, le: float | None = None,
            integer: bool = False) -> Callable[[str], float]:
-    """argparse type: a finite number (an integer with `integer`), > gt / >= ge, <= le."""
+    """argparse type: a finite number (an integer with `integer`), > gt / >= ge, <= le
+    (argparse names the argument: `argument --drop: must be > 0, got '-1'`)."""
     def conv(text: str):
         try:
             v = int(text) if integer else float(text)
         except ValueError:
             kind = "an integer" if integer else "a number"
-            raise argparse.ArgumentTypeError(f"{name}: expected {kind}, got {text!r}") from None
+            raise argparse.ArgumentTypeError(f"expected {kind}, got {text!r}") from None
         if not math.isfinite(v) or (gt is not None and v <= gt) or (ge is not None and v < ge):
             bound = f"> {gt:g}" if gt is not None else f">= {ge:g}" if ge is not None else "finite"
-            raise argparse.ArgumentTypeError(f"{name}: must be {bound}, got {text!r}")
+            raise argparse.ArgumentTypeError(f"must be {bound}, got {text!r}")
         if le is not None and v > le:
-            raise argparse.ArgumentTypeError(f"{name}: must be <= {le:g}, got {text!r}")
+            raise argparse.ArgumentTypeError(f"must be <= {le:g}, got {text!r}")
         return v
     return conv
 
 
 def add_drop(p: argparse.ArgumentParser, required: bool = True, default: float | None = None,
              limit: str = "the rig's limit") -> None:
-    p.add_argument("--drop", type=number("--drop", gt=0.0), required=required, default=default,
+    p.add_argument("--drop", type=number(gt=0.0), required=required, default=default,
                    metavar="M", help=f"drop height in m, up to {limit}"
                    + (f" (default {default:g})" if default is not None else ""))
 

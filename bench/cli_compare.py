@@ -25,7 +25,7 @@ def build_parser() -> Parser:
     add_actuator(p, STACK_ACTUATORS, help="one table only (default: both)")
     add_rig(p)
     add_config(p, "controller")
-    p.add_argument("--duration", type=number("--duration", gt=0), default=1.5,
+    p.add_argument("--duration", type=number(gt=0), default=1.5,
                    help="simulated time after release (s)")
     p.add_argument("--ideal-state", action="store_true", help="laws on true states")
     add_json(p)

@@ -30,19 +30,19 @@ def build_parser() -> Parser:
              limit="the rig's limit (a RIG_CMD with a height overrides it)")
     p.add_argument("--lockstep", action="store_true",
                    help="advance one period per VALVE_CMD frame instead of real time")
-    p.add_argument("--rate", type=number("--rate", gt=0), default=None,
+    p.add_argument("--rate", type=number(gt=0), default=None,
                    help="sensor rate in Hz (rig's)")
-    p.add_argument("--seed", type=number("--seed", ge=0, integer=True), default=0,
+    p.add_argument("--seed", type=number(ge=0, integer=True), default=0,
                    help="sensor noise seed")
     p.add_argument("--perfect-sensors", action="store_true", help="no sensor noise/bias")
-    p.add_argument("--duration", type=number("--duration", ge=0), default=0.0,
+    p.add_argument("--duration", type=number(ge=0), default=0.0,
                    help="stop after this many seconds (0: until interrupted)")
     p.add_argument("--model", choices=PLANT_MODELS, default="linear")
     add_actuator(p, PLANT_ACTUATORS, default="semi-active")
-    p.add_argument("--substeps", type=number("--substeps", ge=SUBSTEPS[0], le=SUBSTEPS[1],
+    p.add_argument("--substeps", type=number(ge=SUBSTEPS[0], le=SUBSTEPS[1],
                                              integer=True), default=10,
                    help="RK4 substeps per period (10)")
-    p.add_argument("--watchdog-ms", type=number("--watchdog-ms", gt=0), default=20.0)
+    p.add_argument("--watchdog-ms", type=number(gt=0), default=20.0)
     p.add_argument("--fault", action="append", default=[], metavar="NAME[@t=T]",
                    help="inject a fault (see sim_plant.node.FAULTS)")
     return p

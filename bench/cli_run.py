@@ -34,7 +34,7 @@ def build_parser() -> argparse.ArgumentParser:
     add_config(p, "bench")
     p.add_argument("--lockstep", action="store_true",
                    help="simulated time, in-process plant: deterministic")
-    p.add_argument("--rate", type=number("--rate", gt=0.0), metavar="HZ", help="loop rate")
+    p.add_argument("--rate", type=number(gt=0.0), metavar="HZ", help="loop rate")
     p.add_argument("--out", metavar="DIR",
                    help="run folder (default: <run.out_dir>/<UTC timestamp>-<controller>)")
     add_json(p)

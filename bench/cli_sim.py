@@ -33,10 +33,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--ideal-state", action="store_true",
                    help="feed the true state to the control law (simulation only)")
     p.add_argument("--integrator", choices=INTEGRATORS, default="rk23")
-    p.add_argument("--rate", type=number("--rate", gt=0), default=1000.0, metavar="HZ",
+    p.add_argument("--rate", type=number(gt=0), default=1000.0, metavar="HZ",
                    help="control rate (Hz), also the trace sample rate")
     p.add_argument("--substeps", type=int, default=10, help="RK4 substeps per control tick")
-    p.add_argument("--duration", type=number("--duration", gt=0), default=1.5, metavar="S")
+    p.add_argument("--duration", type=number(gt=0), default=1.5, metavar="S")
     p.add_argument("--seed", type=int, default=0, help="sensor noise seed")
     p.add_argument("--perfect-sensors", action="store_true")
     add_json(p)

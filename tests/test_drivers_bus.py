@@ -305,7 +305,7 @@ def test_unixcan_removes_stale_socket_of_a_dead_node(ucan_dir):
 
 
 def test_latency_script_of_docs_runs(ucan_dir, capsys, monkeypatch):
-    from drivers import latency
+    from bench.perf import can_latency as latency
     real_cost, real_speed = latency._rig_io_poll_cost, latency.codec_speed
     monkeypatch.setattr(latency, "_rig_io_poll_cost", lambda n=0: real_cost(200))
     monkeypatch.setattr(latency, "codec_speed", lambda n=0: real_speed(2000))

@@ -1,7 +1,7 @@
 """Section 5: offline speed. The fixed-step RK4 `Plant` against `solve_ivp` RK23 at equal accuracy,
 and the throughput of a batch of closed-loop drops (a gain sweep) on a process pool.
 
-Accuracy (as `sim_plant.bench_speed`, whose integration helpers this reuses): max |d2Zq/dt2 - ref|
+Accuracy (as `bench.perf.plant_speed`, whose integration helpers this reuses): max |d2Zq/dt2 - ref|
 on the 1 kHz tick grid relative to the reference's peak; reference DOP853 at rtol 1e-12. Each RK4
 setting (substeps per 1 ms tick) is compared with RK23 (one continuous solve, restarted only at the
 contact / end-stop events: its most favourable mode) interpolated log-log on its tolerance ladder to
@@ -15,9 +15,10 @@ from concurrent.futures import ProcessPoolExecutor
 
 import numpy as np
 
-from sim_plant import bench_speed as bs
 from sim_plant.models import System
 from sim_plant.rig import load_rig
+
+from . import plant_speed as bs
 
 RATE = 1000.0
 

@@ -1,6 +1,6 @@
 """Latency and codec speed figures for docs/can.md.
 
-    python -m drivers.latency [--n 5000] [--rate 1000]
+    python -m bench.perf.can_latency [--n 5000] [--rate 1000]
 
 - unixcan: one-way send -> recv latency between two OS processes (the sender puts
   time.monotonic_ns() in the payload; CLOCK_MONOTONIC is shared by all processes), frames sent at
@@ -11,7 +11,6 @@ Prints p50 / p99 / max in microseconds.
 """
 from __future__ import annotations
 
-import argparse
 import multiprocessing as mp
 import os
 import shutil
@@ -22,6 +21,8 @@ import time
 import timeit
 
 import can
+
+from ..cli_common import Parser, number, run_cli
 
 
 def _pct(xs, q):
@@ -147,9 +148,13 @@ def codec_speed(n: int = 50_000) -> dict[str, float]:
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m drivers.latency")
-    ap.add_argument("--n", type=int, default=5000)
-    ap.add_argument("--rate", type=float, default=1000.0)
+    return run_cli("can_latency", _main, argv)
+
+
+def _main(argv) -> int:
+    ap = Parser(prog="python -m bench.perf.can_latency")
+    ap.add_argument("--n", type=number(ge=1, integer=True), default=5000)
+    ap.add_argument("--rate", type=number(gt=0), default=1000.0)
     a = ap.parse_args(argv)
     print(f"python {sys.version.split()[0]}, {os.cpu_count()} CPUs, {a.n} frames at {a.rate:g} Hz")
     print(_fmt("unixcan (2 processes)", measure_unixcan(a.n, a.rate)))

@@ -1,6 +1,6 @@
 """Benchmark: fixed-step RK4 Plant vs solve_ivp RK23 on a 1.5 s drop, at equal accuracy.
 
-    python -m sim_plant.bench_speed [--drop 0.4] [--model linear|nonlinear] [--repeat 3]
+    python -m bench.perf.plant_speed [--drop 0.4] [--model linear|nonlinear] [--repeat 3]
 
 First prints the time of one Plant.step (the real-time plant node's budget is 1 ms) per model and
 actuator.
@@ -14,16 +14,19 @@ tick (what a control callback needs). Prints figures, asserts nothing.
 """
 from __future__ import annotations
 
-import argparse
+import sys
 import time
 
 import numpy as np
 
-from .models import System, initial_state
-from .offline import AdaptivePlant
-from .rig import load_rig
-from .stepper import Plant
-from .valve import FAILSAFE
+from sim_plant.models import System, initial_state
+from sim_plant.offline import AdaptivePlant
+from sim_plant.rig import load_rig
+from sim_plant.stepper import Plant
+from sim_plant.valve import FAILSAFE
+
+from ..cli_common import Parser, number, run_cli
+from ..schema import PLANT_MODELS
 
 
 def _acc_mq(system: System, states) -> np.ndarray:
@@ -86,11 +89,16 @@ def step_times(rig, batches: int = 7, steps: int = 300) -> list[tuple[str, str, 
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m sim_plant.bench_speed")
-    ap.add_argument("--drop", type=float, default=0.4)
-    ap.add_argument("--model", choices=("linear", "nonlinear"), default="linear")
-    ap.add_argument("--duration", type=float, default=1.5)
-    ap.add_argument("--repeat", type=int, default=3, help="best of N wall times")
+    return run_cli("plant_speed", _main, argv)
+
+
+def _main(argv) -> int:
+    ap = Parser(prog="python -m bench.perf.plant_speed")
+    ap.add_argument("--drop", type=number(gt=0, le=0.76), default=0.4)
+    ap.add_argument("--model", choices=PLANT_MODELS, default="linear")
+    ap.add_argument("--duration", type=number(gt=0), default=1.5)
+    ap.add_argument("--repeat", type=number(ge=1, integer=True), default=3,
+                    help="best of N wall times")
     a = ap.parse_args(argv)
     rig = load_rig()
     rate, substeps = 1000.0, 10
@@ -150,4 +158,4 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    sys.exit(main())
