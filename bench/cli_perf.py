@@ -24,7 +24,7 @@ import json
 import math
 import sys
 
-from .cli_common import Parser, run_cli
+from .cli_common import Parser, add_json, run_cli
 
 SECTIONS = ("loop", "e2e", "compute", "bus", "offline", "log")
 
@@ -295,7 +295,7 @@ def main(argv=None) -> int:
 
 def _main(argv: list) -> int:
     p = Parser(prog="bench-perf", description="performance figures against the machine's limits")
-    p.add_argument("--json", action="store_true", help="print the results as JSON")
+    add_json(p)
     p.add_argument("--seconds", type=_seconds, default=5.0,
                    help="duration of each timed loop run and its floors (5)")
     p.add_argument("--only", choices=SECTIONS, help="run one section")

@@ -12,15 +12,14 @@ import json
 import math
 import sys
 
-from .cli_common import CONTROLLERS, Parser as _Parser, UsageError, run_cli
+from .cli_common import Parser as _Parser, UsageError, add_controller, add_json, run_cli
 
 
 def build_parser():
     p = _Parser(prog="bench-replay", description="Replay a bench-run log through a controller.")
     p.add_argument("log", metavar="LOG", help="a bench-run log.mcap")
-    p.add_argument("--controller", choices=CONTROLLERS,
-                   help="controller to replay (default: the logged one: bit-for-bit check)")
-    p.add_argument("--json", action="store_true", help="print one JSON object")
+    add_controller(p, help="controller to replay (default: the logged one: bit-for-bit check)")
+    add_json(p)
     p.add_argument("--csv", metavar="FILE", help="write every replayed step as CSV")
     return p
 

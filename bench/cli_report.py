@@ -11,7 +11,7 @@ import os
 import sys
 
 
-from .cli_common import Parser as _Parser, UsageError, run_cli
+from .cli_common import Parser as _Parser, UsageError, add_json, run_cli
 
 
 def build_parser():
@@ -19,7 +19,7 @@ def build_parser():
     p.add_argument("logs", nargs="+", metavar="LOG", help="bench-run log.mcap files")
     p.add_argument("--out", metavar="FILE.png",
                    help="plot file (default: report.png next to the first log)")
-    p.add_argument("--json", action="store_true", help="print the table as one JSON object")
+    add_json(p)
     return p
 
 
