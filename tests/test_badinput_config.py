@@ -179,3 +179,46 @@ def test_full_disk_is_refused_at_preflight(tmp_path, capsys, monkeypatch):
     err = capsys.readouterr().err
     _refused(rc, err, "--out", "1.0 MB free", "a run logs up to")
     assert not (tmp_path / "run" / "log.mcap").exists()
+
+
+def _loaders():
+    from bench.config import load_config
+    from controller.registry import load_config as load_controller_config
+    from drivers.calibration import load_calibration
+    return {"bench config": load_config, "rig file": load_rig,
+            "calibration file": load_calibration, "controller config": load_controller_config}
+
+
+@pytest.mark.parametrize("what", ["bench config", "rig file", "calibration file",
+                                  "controller config"])
+@pytest.mark.parametrize("raw,byte,at", [(b"\x89PNG\r\n\x1a\n", "0x89", 0),
+                                         ("run:\n  out_dir: r\xe9s\n".encode("latin-1"), "0xe9", 17)])
+def test_every_loader_names_a_file_that_is_not_utf8_text(tmp_path, what, raw, byte, at):
+    """One engine reads them all: the same one line for a binary or Latin-1 file."""
+    from bench.schema import SchemaError
+    p = tmp_path / "f.yaml"
+    p.write_bytes(raw)
+    with pytest.raises(SchemaError) as e:
+        _loaders()[what](p)
+    msg = str(e.value)
+    assert msg.startswith(f"{p}: not UTF-8 text (byte {byte} at offset {at})") and "\n" not in msg
+
+
+@pytest.mark.parametrize("what", ["bench config", "rig file", "calibration file",
+                                  "controller config"])
+def test_every_loader_says_the_same_for_missing_and_broken_files(tmp_path, what):
+    from bench.schema import SchemaError
+    with pytest.raises(SchemaError, match=r"none.yaml: cannot read [a-z ]+: No such file"):
+        _loaders()[what](tmp_path / "none.yaml")
+    p = tmp_path / "broken.yaml"
+    p.write_text("a: [1,\n")
+    with pytest.raises(SchemaError, match=r"broken.yaml: line 2: invalid YAML: "):
+        _loaders()[what](p)
+
+
+def test_bench_run_names_a_config_that_is_not_utf8(tmp_path, capsys):
+    p = tmp_path / "cfg.yaml"
+    p.write_bytes(b"\xff\xfe")
+    rc = cli_run.main(["--drop", "0.4", "--lockstep", "--out", str(tmp_path / "run"), "--config",
+                       str(p)])
+    _refused(rc, capsys.readouterr().err, f"{p}: not UTF-8 text")

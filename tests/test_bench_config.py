@@ -66,15 +66,6 @@ def test_unreadable_and_invalid_yaml(tmp_path):
         load_config(str(p))
 
 
-def test_not_utf8_names_the_file(tmp_path):
-    p = tmp_path / "latin1.yaml"
-    p.write_bytes("run:\n  out_dir: r\xe9sultats\n".encode("latin-1"))
-    with pytest.raises(ConfigError) as e:
-        load_config(str(p))
-    msg = str(e.value)
-    assert msg.startswith(f"{p}: not UTF-8 text (byte 0xe9") and "\n" not in msg
-
-
 def test_validate_of_nothing_is_the_packaged_default():
     """One place for each default: bench/default.yaml (the schema holds none of its own)."""
     cfg = load_config()

@@ -84,14 +84,6 @@ def test_bad_files_one_line_error_naming_file_and_key(tmp_path, text, where):
     assert str(p) in msg and where in msg and "\n" not in msg
 
 
-def test_not_utf8_names_the_file(tmp_path):
-    p = tmp_path / "cal.yaml"
-    p.write_bytes(b"channels:\n  acc_mq: {serial: \xff\xfe}\n")
-    with pytest.raises(CalibrationError) as ei:
-        load_calibration(p)
-    assert str(ei.value).startswith(f"{p}: not UTF-8 text (byte 0xff at offset 29)")
-
-
 def test_dates_and_numeric_serials_are_kept_as_text():
     cal = _cal(force={"gain": 2.0, "serial": 1234, "date": __import__("datetime").date(2026, 11, 2)})
     assert cal.channels["force"].serial == "1234" and cal.channels["force"].date == "2026-11-02"

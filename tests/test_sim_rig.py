@@ -148,14 +148,6 @@ def test_yaml11_exponent_without_a_dot(tmp_path):
     assert load_rig(p).kp == 1.0e12
 
 
-def test_not_utf8_text(tmp_path):
-    p = tmp_path / "rig.yaml"
-    p.write_bytes(b"\x89PNG\r\n\x1a\n")
-    with pytest.raises(RigError) as e:
-        load_rig(p)
-    assert str(e.value).startswith(f"{p}: not UTF-8 text (byte 0x89 at offset 0)")
-
-
 def test_partial_optional_section_is_refused_not_patched(tmp_path):
     """A section given is checked in full: half a valve is an error, not the default's other half."""
     assert "valve.i_sat_mA: missing key" in _error(tmp_path, dict(MINIMAL, valve={"i_deadband_mA": 1}))
