@@ -132,6 +132,51 @@ def _print_summary(s: dict) -> None:
         print(f"warning: {w}")
 
 
+def _out_dir(a, cfg, controller, rate) -> Path:
+    """The run folder, made and checked writable with room for the log: refused (UsageError)
+    before anything starts."""
+    stamp = time.strftime("%Y%m%dT%H%M%SZ", time.gmtime())
+    out = Path(a.out) if a.out else Path(cfg["run"]["out_dir"]) / f"{stamp}-{controller}"
+    if a.out is None and out.exists():
+        out = out.with_name(f"{out.name}-{os.getpid()}")
+    try:  # an unwritable run folder is bad input: refused before anything starts
+        out.mkdir(parents=True, exist_ok=True)
+        if not os.access(out, os.W_OK | os.X_OK):
+            raise PermissionError(13, "Permission denied")
+    except OSError as e:
+        raise UsageError(f"--out {out}: log folder not writable: {e.strerror or e}") from None
+    # a full disk is refused before anything moves: ~1.5 kB of log per cycle, twice over
+    need = 3e3 * rate * (cfg["preflight"]["window_s"] + cfg["loop"]["duration_s"] + 2.0)
+    free = shutil.disk_usage(out).free
+    if free < need:
+        raise UsageError(f"--out {out}: {free / 1e6:.1f} MB free on its file system, a run "
+                         f"logs up to {need / 1e6:.0f} MB")
+    return out
+
+
+def _confirm(cfg, yes: bool):
+    """The question before release (the lab config asks), or None."""
+    if not cfg["run"]["confirm_arm"] or yes:
+        return None
+    if not sys.stdin.isatty():
+        raise UsageError("the lab config asks before release: run it on a terminal or pass "
+                         "--yes")
+
+    def confirm(prompt):
+        sys.stderr.write("\n")
+        # Ctrl-C at the question means no (the run's handler only sets a flag, and input()
+        # would keep waiting for Enter)
+        old_int = signal.signal(signal.SIGINT, signal.default_int_handler)
+        try:
+            return input(prompt).strip().lower() in ("y", "yes")
+        except (EOFError, KeyboardInterrupt):
+            return False
+        finally:
+            signal.signal(signal.SIGINT, old_int)
+
+    return confirm
+
+
 def _run(argv) -> int:
     a = build_parser().parse_args(argv)
     cfg = load_config(a.config)
@@ -159,40 +204,8 @@ def _run(argv) -> int:
     if a.drop > rig.drop_max:
         raise UsageError(f"--drop {a.drop:g}: above the rig's limit of {rig.drop_max:g} m "
                          f"({rig.source}: limits.drop_max)")
-    stamp = time.strftime("%Y%m%dT%H%M%SZ", time.gmtime())
-    out = Path(a.out) if a.out else Path(cfg["run"]["out_dir"]) / f"{stamp}-{controller}"
-    if a.out is None and out.exists():
-        out = out.with_name(f"{out.name}-{os.getpid()}")
-    try:  # an unwritable run folder is bad input: refused before anything starts
-        out.mkdir(parents=True, exist_ok=True)
-        if not os.access(out, os.W_OK | os.X_OK):
-            raise PermissionError(13, "Permission denied")
-    except OSError as e:
-        raise UsageError(f"--out {out}: log folder not writable: {e.strerror or e}") from None
-    # a full disk is refused before anything moves: ~1.5 kB of log per cycle, twice over
-    need = 3e3 * rate * (cfg["preflight"]["window_s"] + cfg["loop"]["duration_s"] + 2.0)
-    free = shutil.disk_usage(out).free
-    if free < need:
-        raise UsageError(f"--out {out}: {free / 1e6:.1f} MB free on its file system, a run "
-                         f"logs up to {need / 1e6:.0f} MB")
-    confirm = None
-    if cfg["run"]["confirm_arm"] and not a.yes:
-        if not sys.stdin.isatty():
-            raise UsageError("the lab config asks before release: run it on a terminal or pass "
-                             "--yes")
-
-        def confirm(prompt):
-            sys.stderr.write("\n")
-            # Ctrl-C at the question means no (the run's handler only sets a flag, and input()
-            # would keep waiting for Enter)
-            old_int = signal.signal(signal.SIGINT, signal.default_int_handler)
-            try:
-                return input(prompt).strip().lower() in ("y", "yes")
-            except (EOFError, KeyboardInterrupt):
-                return False
-            finally:
-                signal.signal(signal.SIGINT, old_int)
-
+    out = _out_dir(a, cfg, controller, rate)
+    confirm = _confirm(cfg, a.yes)
     from .run import DropRun, RunError
     status = _status_writer(not a.json)
     run = DropRun(cfg, a.drop, controller, actuator, out, lockstep=lockstep, rate_hz=rate,
