@@ -19,7 +19,7 @@ from sim_plant.sensors import SensorSuite
 
 from .cli_common import (Parser as _Parser, UsageError as _UsageError, add_actuator, add_controller,
                          add_drop, add_json, add_rig, number, run_cli)
-from .schema import PLANT_MODELS, STACK_ACTUATORS
+from .schema import PLANT_MODELS, STACK_ACTUATORS, SUBSTEPS
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -35,7 +35,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--integrator", choices=INTEGRATORS, default="rk23")
     p.add_argument("--rate", type=number(gt=0), default=1000.0, metavar="HZ",
                    help="control rate (Hz), also the trace sample rate")
-    p.add_argument("--substeps", type=int, default=10, help="RK4 substeps per control tick")
+    p.add_argument("--substeps", type=number(ge=SUBSTEPS[0], le=SUBSTEPS[1], integer=True),
+                   default=10, help="RK4 substeps per control tick")
     p.add_argument("--duration", type=number(gt=0), default=1.5, metavar="S")
     p.add_argument("--seed", type=int, default=0, help="sensor noise seed")
     p.add_argument("--perfect-sensors", action="store_true")
@@ -88,8 +89,6 @@ def _run(argv) -> int:
     if args.drop > rig.drop_max:
         raise _UsageError(f"--drop {args.drop:g}: above the rig's limit of {rig.drop_max:g} m "
                           f"({rig.source}: limits.drop_max)")
-    if args.substeps < 1:
-        raise _UsageError(f"--substeps must be >= 1, got {args.substeps}")
     if args.controller == "passive" and args.actuator is None:
         actuator = "passive"  # the nominal passive damper, no valve fitted
         control = None

@@ -69,6 +69,8 @@ def test_controller_runs_on_the_semi_active_rig(capsys):
     (["--drop", "0.4", "--integrator", "euler"], "--integrator"),
     (["--drop", "0.4", "--rate", "0"], "--rate: must be > 0"),
     (["--drop", "0.4", "--bogus"], "unrecognized arguments: --bogus"),
+    (["--drop", "0.4", "--substeps", "0"], "--substeps: must be >= 1, got '0'"),
+    (["--drop", "0.4", "--substeps", "2000"], "--substeps: must be <= 1000"),
     ([], "--drop"),
 ])
 def test_argument_errors(capsys, argv, msg):
