@@ -83,3 +83,25 @@ def test_the_vocabulary_is_defined_once():
     # they must at least agree
     assert tuple(models.MODELS) == schema.PLANT_MODELS
     assert set(models.ACTUATORS) == set(node.ACTUATORS) == set(schema.PLANT_ACTUATORS)
+
+
+def test_main_functions_live_with_the_clis():
+    """A console script's main() is a bench/cli_*.py (benchmarks: bench/perf/); the library
+    modules have none."""
+    pending = {"bench/reliability.py"}  # its CLI is being split out by another change
+    found = set()
+    for pkg in OURS:
+        for path in (ROOT / pkg).rglob("*.py"):
+            tree = ast.parse(path.read_text())
+            if any(isinstance(n, ast.FunctionDef) and n.name == "main" for n in tree.body):
+                found.add(path.relative_to(ROOT).as_posix())
+    allowed = {f for f in found if f.startswith(("bench/cli_", "bench/perf/"))}
+    assert found - allowed - pending == set()
+
+
+def test_console_scripts_point_at_cli_modules():
+    import tomllib
+    scripts = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]["scripts"]
+    for name, target in scripts.items():
+        module = target.split(":")[0]
+        assert module.startswith("bench.cli_") or module == "bench.reliability", (name, target)
