@@ -46,7 +46,7 @@ def fail(err: type[SchemaError], where: str, key: str, what: str, got: Any = _NO
     msg = f"{where}: {key}: {what}" if key else f"{where}: {what}"
     if got is not _NOGOT:
         msg += f", got {_show(got)}"
-    raise err(msg)
+    raise err(msg) from None  # the message says it all: no chained parser/OS error
 
 
 def _show(v: Any) -> str:
@@ -59,6 +59,10 @@ def _show(v: Any) -> str:
 def _hint(v: Any) -> str:
     """What YAML 1.1 (PyYAML) did to a number the author wrote: an exponent without a dot in the
     mantissa or a sign of its own (`1e12`, `2.0e4`) is a string there."""
+    word = v.strip().lower() if isinstance(v, str) else ""
+    if word.lstrip("+-") in ("inf", "infinity", "nan"):
+        sign = word[0] if word[0] in "+-" else ""
+        return f" (YAML spells it {sign}.{word.lstrip('+-')[:3]}, with the dot)"
     m = isinstance(v, str) and _NUMBERISH.match(v.strip())
     if not m:
         return ""

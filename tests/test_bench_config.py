@@ -34,6 +34,7 @@ def test_defaults_fill_missing_keys():
     ("run:\n  controller: lqr\n", "run.controller", "expected one of passive, pid-ms, pid-mq, smc"),
     ("loop:\n  rate_hz: 1e3\n", "loop.rate_hz", "YAML 1.1 reads 1e3 as a string: write 1.0e+3"),
     ("loop:\n  spin_us: 2.5e2\n", "loop.spin_us", "reads 2.5e2 as a string: write 2.5e+2"),
+    ("loop:\n  spin_us: nan\n", "loop.spin_us", "(YAML spells it .nan, with the dot), got 'nan'"),
     ("log:\n  queue_size: 5e4\n", "log.queue_size", "write 5.0e+4"),
     ("run:\n  out_dir: no\n", "run.out_dir", "quote it"),
     ("loop:\n  lockstep: 1\n", "loop.lockstep", "expected true or false, got 1"),
