@@ -58,7 +58,7 @@ def _show(v: Any) -> str:
 
 def _hint(v: Any) -> str:
     """What YAML 1.1 (PyYAML) did to a number the author wrote: an exponent without a dot in the
-    mantissa or a sign of its own (`1e12`, `2.0e4`) is a string there."""
+    mantissa or a sign of its own (`1e12`, `2.0e4`) is a string there, and so is `inf`."""
     word = v.strip().lower() if isinstance(v, str) else ""
     if word.lstrip("+-") in ("inf", "infinity", "nan"):
         sign = word[0] if word[0] in "+-" else ""
