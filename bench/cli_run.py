@@ -21,40 +21,23 @@ import sys
 import time
 from pathlib import Path
 
-from .cli_common import CONTROLLERS, Parser as _Parser, UsageError, run_cli
-from .config import MAX_DROP_M, ConfigError, load_config
-
-ACTUATORS = ("semi-active", "active")
-
-
-def _number(name, lo=None, lo_open=True):
-    def conv(text):
-        try:
-            v = float(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"{name}: expected a number, got {text!r}") from None
-        if not math.isfinite(v) or (lo is not None and (v <= lo if lo_open else v < lo)):
-            raise argparse.ArgumentTypeError(f"{name}: must be {'>' if lo_open else '>='} {lo}, "
-                                             f"got {text!r}")
-        return v
-    return conv
+from .cli_common import (Parser as _Parser, UsageError, add_actuator, add_config, add_controller,
+                         add_drop, add_json, number, run_cli)
+from .config import MAX_DROP_M, load_config
 
 
 def build_parser() -> argparse.ArgumentParser:
     p = _Parser(prog="bench-run", description="One drop test (rig or simulated plant).")
-    p.add_argument("--drop", type=_number("--drop", 0.0), required=True, metavar="M",
-                   help=f"drop height in m, up to the rig's limit ({MAX_DROP_M} m)")
-    p.add_argument("--controller", choices=CONTROLLERS, default=None,
-                   help="control law (default: the config's run.controller)")
-    p.add_argument("--actuator", choices=ACTUATORS, default=None,
-                   help="semi-active valve (the rig) or ideal active force (simulation only)")
-    p.add_argument("--config", metavar="FILE", help="bench YAML (default: bench/default.yaml)")
+    add_drop(p, limit=f"the rig's limit ({MAX_DROP_M} m)")
+    add_controller(p, help="control law (default: the config's run.controller)")
+    add_actuator(p, help="semi-active valve (the rig) or ideal active force (simulation only)")
+    add_config(p, "bench")
     p.add_argument("--lockstep", action="store_true",
                    help="simulated time, in-process plant: deterministic")
-    p.add_argument("--rate", type=_number("--rate", 0.0), metavar="HZ", help="loop rate")
+    p.add_argument("--rate", type=number(gt=0.0), metavar="HZ", help="loop rate")
     p.add_argument("--out", metavar="DIR",
                    help="run folder (default: <run.out_dir>/<UTC timestamp>-<controller>)")
-    p.add_argument("--json", action="store_true", help="print the summary as one JSON object")
+    add_json(p)
     p.add_argument("--yes", action="store_true", help="do not ask before release (real rig)")
     p.add_argument("--baseline", metavar="LOG", help="a previous run's log.mcap to compare with")
     return p
@@ -149,6 +132,51 @@ def _print_summary(s: dict) -> None:
         print(f"warning: {w}")
 
 
+def _out_dir(a, cfg, controller, rate) -> Path:
+    """The run folder, made and checked writable with room for the log: refused (UsageError)
+    before anything starts."""
+    stamp = time.strftime("%Y%m%dT%H%M%SZ", time.gmtime())
+    out = Path(a.out) if a.out else Path(cfg["run"]["out_dir"]) / f"{stamp}-{controller}"
+    if a.out is None and out.exists():
+        out = out.with_name(f"{out.name}-{os.getpid()}")
+    try:  # an unwritable run folder is bad input: refused before anything starts
+        out.mkdir(parents=True, exist_ok=True)
+        if not os.access(out, os.W_OK | os.X_OK):
+            raise PermissionError(13, "Permission denied")
+    except OSError as e:
+        raise UsageError(f"--out {out}: log folder not writable: {e.strerror or e}") from None
+    # a full disk is refused before anything moves: ~1.5 kB of log per cycle, twice over
+    need = 3e3 * rate * (cfg["preflight"]["window_s"] + cfg["loop"]["duration_s"] + 2.0)
+    free = shutil.disk_usage(out).free
+    if free < need:
+        raise UsageError(f"--out {out}: {free / 1e6:.1f} MB free on its file system, a run "
+                         f"logs up to {need / 1e6:.0f} MB")
+    return out
+
+
+def _confirm(cfg, yes: bool):
+    """The question before release (the lab config asks), or None."""
+    if not cfg["run"]["confirm_arm"] or yes:
+        return None
+    if not sys.stdin.isatty():
+        raise UsageError("the lab config asks before release: run it on a terminal or pass "
+                         "--yes")
+
+    def confirm(prompt):
+        sys.stderr.write("\n")
+        # Ctrl-C at the question means no (the run's handler only sets a flag, and input()
+        # would keep waiting for Enter)
+        old_int = signal.signal(signal.SIGINT, signal.default_int_handler)
+        try:
+            return input(prompt).strip().lower() in ("y", "yes")
+        except (EOFError, KeyboardInterrupt):
+            return False
+        finally:
+            signal.signal(signal.SIGINT, old_int)
+
+    return confirm
+
+
 def _run(argv) -> int:
     a = build_parser().parse_args(argv)
     cfg = load_config(a.config)
@@ -176,40 +204,8 @@ def _run(argv) -> int:
     if a.drop > rig.drop_max:
         raise UsageError(f"--drop {a.drop:g}: above the rig's limit of {rig.drop_max:g} m "
                          f"({rig.source}: limits.drop_max)")
-    stamp = time.strftime("%Y%m%dT%H%M%SZ", time.gmtime())
-    out = Path(a.out) if a.out else Path(cfg["run"]["out_dir"]) / f"{stamp}-{controller}"
-    if a.out is None and out.exists():
-        out = out.with_name(f"{out.name}-{os.getpid()}")
-    try:  # an unwritable run folder is bad input: refused before anything starts
-        out.mkdir(parents=True, exist_ok=True)
-        if not os.access(out, os.W_OK | os.X_OK):
-            raise PermissionError(13, "Permission denied")
-    except OSError as e:
-        raise UsageError(f"--out {out}: log folder not writable: {e.strerror or e}") from None
-    # a full disk is refused before anything moves: ~1.5 kB of log per cycle, twice over
-    need = 3e3 * rate * (cfg["preflight"]["window_s"] + cfg["loop"]["duration_s"] + 2.0)
-    free = shutil.disk_usage(out).free
-    if free < need:
-        raise UsageError(f"--out {out}: {free / 1e6:.1f} MB free on its file system, a run "
-                         f"logs up to {need / 1e6:.0f} MB")
-    confirm = None
-    if cfg["run"]["confirm_arm"] and not a.yes:
-        if not sys.stdin.isatty():
-            raise UsageError("the lab config asks before release: run it on a terminal or pass "
-                             "--yes")
-
-        def confirm(prompt):
-            sys.stderr.write("\n")
-            # Ctrl-C at the question means no (the run's handler only sets a flag, and input()
-            # would keep waiting for Enter)
-            old_int = signal.signal(signal.SIGINT, signal.default_int_handler)
-            try:
-                return input(prompt).strip().lower() in ("y", "yes")
-            except (EOFError, KeyboardInterrupt):
-                return False
-            finally:
-                signal.signal(signal.SIGINT, old_int)
-
+    out = _out_dir(a, cfg, controller, rate)
+    confirm = _confirm(cfg, a.yes)
     from .run import DropRun, RunError
     status = _status_writer(not a.json)
     run = DropRun(cfg, a.drop, controller, actuator, out, lockstep=lockstep, rate_hz=rate,
@@ -275,13 +271,9 @@ def build_summary(res, run, controller, actuator, lockstep, baseline) -> dict:
 
 
 def main(argv=None) -> int:
-    from drivers.bus import BusConfigError
-    from drivers.calibration import CalibrationError
-    from sim_plant.rig import RigError
-    from controller.registry import ConfigError as ControllerConfigError
     from .mcap_log import LogError
-    return run_cli("bench-run", _run, argv, (ConfigError, RigError, CalibrationError,
-                                             BusConfigError, LogError, ControllerConfigError))
+    # config, rig, calibration, controller and bus errors are bench.schema.SchemaErrors
+    return run_cli("bench-run", _run, argv, (LogError,))
 
 
 if __name__ == "__main__":
