@@ -223,11 +223,11 @@ def _run(argv) -> int:
     finally:
         for s, h in old.items():
             signal.signal(s, h)
-    summary = build_summary(res, run, controller, actuator, lockstep, baseline)
+    summary = build_summary(res, lockstep, baseline)
     (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     try:
         from .report import plot_runs
-        plot_runs([summary_trace(res, run)], str(out / "plot.png"))
+        plot_runs([summary_trace(res)], str(out / "plot.png"))
     except Exception as e:  # a plot failure must not hide the run's result
         summary["warnings"].append(f"plot not written: {e}")
     if a.json:
@@ -241,24 +241,24 @@ def _run(argv) -> int:
     return 1 if res.faults else 0
 
 
-def summary_trace(res, run) -> dict:
+def summary_trace(res) -> dict:
     rest = res.rest or {"acc_mq": 9.80665}
     tr = res.traces
-    return {"label": f"{run.controller} ({run.actuator})", "t": tr["t"],
+    return {"label": f"{res.controller} ({res.actuator})", "t": tr["t"],
             "acc_mq": tr["acc_mq"] - rest["acc_mq"], "stroke": tr["stroke"],
             "force": tr["force"], "current": tr["current"],
-            "impact_time_s": res.metrics.get("impact_time_s"), "f_q": run.rig.f_q}
+            "impact_time_s": res.metrics.get("impact_time_s"), "f_q": res.f_q_hz}
 
 
-def build_summary(res, run, controller, actuator, lockstep, baseline) -> dict:
+def build_summary(res, lockstep, baseline) -> dict:
     s = dict(res.metrics)
     if baseline is not None and s.get("first_peak_mq_mps2") is not None:
         s["baseline_first_peak_mq_mps2"] = baseline
         s["reduction_vs_baseline_pct"] = 100.0 * (1.0 - s["first_peak_mq_mps2"] / baseline)
     s.update({
-        "controller": controller, "actuator": actuator, "lockstep": lockstep,
-        "rate_hz": run.rate_hz, "rig": str(run.rig.source or run.rig.name), "f_q_hz": run.rig.f_q,
-        "free_fall_speed_mps": math.sqrt(2 * run.rig.g * run.drop),
+        "controller": res.controller, "actuator": res.actuator, "lockstep": lockstep,
+        "rate_hz": res.rate_hz, "rig": res.rig, "f_q_hz": res.f_q_hz,
+        "free_fall_speed_mps": res.free_fall_speed_mps,
         "outcome": res.outcome,
         "loop": res.loop, "faults": res.faults, "warnings": res.warnings,
         "run_dir": str(res.out_dir), "log": str(res.log_path),

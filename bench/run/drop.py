@@ -14,6 +14,7 @@ One cycle is cycle.py's, the per-state procedure procedure.py's, the plant plant
 from __future__ import annotations
 
 import json
+import math
 import os
 import sys
 import time
@@ -339,7 +340,10 @@ class DropRun:
         self._result = RunResult(self.out_dir, log_path, metrics, lsum, outcome,
                                  [f.as_dict() for f in sm.faults], self.warnings, {},
                                  interrupted=self.interrupted, rig_io=io.stats, traces=tr,
-                                 rest=self.rest)
+                                 rest=self.rest, controller=self.controller,
+                                 actuator=self.actuator, rate_hz=self.rate_hz,
+                                 rig=str(self.rig.source or self.rig.name), f_q_hz=self.rig.f_q,
+                                 free_fall_speed_mps=math.sqrt(2 * self.rig.g * self.drop))
         return self._result
 
     def status_line(self, pipe, cmd, loop) -> None:

@@ -26,3 +26,11 @@ class RunResult:
     rest: dict | None = None  # mean readings at rest (the tare), None before it
     log_records: int = 0  # written to the log
     log_dropped: int = 0  # dropped by a full log queue
+    # what was run: law, actuator, loop rate (Hz), rig (its file, or name), its upper mode (Hz),
+    # the free-fall speed at impact for the drop height (m/s)
+    controller: str = ""
+    actuator: str = ""
+    rate_hz: float = 0.0
+    rig: str = ""
+    f_q_hz: float = 0.0
+    free_fall_speed_mps: float = 0.0
