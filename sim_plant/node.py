@@ -453,9 +453,3 @@ def parse_fault(spec: str) -> tuple[str, float | None, str | None]:
     name, _, arg = spec.partition(":")
     return name, t, arg or None
 
-
-if __name__ == "__main__":
-    # `python -m sim_plant.node` until bench/run starts `-m bench.cli_plant`: the CLI lives in
-    # bench (nothing in sim_plant imports bench; runpy runs it by name)
-    import runpy
-    runpy.run_module("bench.cli_plant", run_name="__main__", alter_sys=True)

@@ -321,14 +321,6 @@ def test_fault_hooks_reach_the_wire(buses):
     assert node.cmd_errors == 5 and node.ticks == 17      # still a clock tick each
 
 
-def test_the_old_module_entry_still_starts_the_cli():
-    """`python -m sim_plant.node` (what bench/run starts until it names bench.cli_plant)."""
-    r = subprocess.run([sys.executable, "-m", "sim_plant.node", "--no-such-flag"],
-                       capture_output=True, text=True, timeout=120)
-    assert r.returncode == 2 and r.stderr.startswith("sim-plant: error: unrecognized arguments")
-    assert r.stderr.count("\n") == 1
-
-
 def test_cli_fault_registry(monkeypatch, capsys):
     from sim_plant import node as node_mod
     seen = []

@@ -83,7 +83,7 @@ class PlantHost:
                 self.node.start(lockstep=False)
             return
         iface = self.bus_cfg["interface"]
-        cmd = [sys.executable, "-m", "sim_plant.node", "--bus",
+        cmd = [sys.executable, "-m", "bench.cli_plant", "--bus",
                f"{iface}:{self.bus_cfg['channel']}", "--drop", repr(self.drop),
                "--actuator", act, "--model", pc["model"], "--seed", str(pc["seed"]),
                "--substeps", str(pc["substeps"]),
