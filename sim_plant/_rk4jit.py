@@ -2,9 +2,15 @@
 
 One piece of code serves both paths: the plain-Python functions below are what `models.System.deriv`
 and `stepper.Plant`'s pure-Python loop call, and `kernel()` compiles the very same functions
-(`@njit(cache=True)`) for the default path. Why compiled: in Python the right-hand side costs
-~0.5-1 us per call and RK4 calls it 4 times per substep, which kept the offline tools (gain sweeps,
-the RK23 comparison of issue 8) well below their speed targets.
+(`@njit(cache=True)`) for the default path. The force laws (damper, valve, end stop, tyre) are
+written once (`_damper`, `_valve`, `_endstop`, `_tyre`), for the right-hand side, the observation
+and `models`' element objects alike; one RK4 substep loop (`_substeps`) serves the released and
+the hanging rig (`MODE_HELD`: mechanics frozen, the spool moves). This module imports nothing of
+ours but the trace row layout; `models.System.params` builds the parameter vector.
+
+Why compiled: in Python the right-hand side costs ~0.5-1 us per call and RK4 calls it 4 times per
+substep, which kept the offline tools (gain sweeps, the RK23 comparison of issue 8) well below
+their speed targets.
 
 numba is a dependency, imported only by `kernel()` (the first `Plant` of a process), so processes
 that never step do not pay its import. DROPBENCH_NO_NUMBA=1, or numba not importable: `kernel()`
@@ -22,16 +28,29 @@ import types
 
 import numpy as np
 
-# Parameter vector layout (`params(system)`); the functions read it by these indices.
+from .trace import (R_ACC, R_CONTACT, R_CURRENT, R_DAMPER, R_ENERGY, R_FORCE_CMD, R_MEAS,
+                    R_SPOOL, R_STATE, R_STROKE, R_SUSPENSION, R_T, R_TYRE, R_V_REL)
+
+# Parameter vector layout (`models.System.params`). The functions read it through the P_*
+# indices: module-level ints, which numba freezes into the compiled code as constants.
 _NAMES = ("g", "inv_mq", "inv_ms", "inv_mns", "kq", "cq", "ks", "smax", "kes", "ces",
           "Kv", "a_open", "a_span", "inv_ao2", "wn2", "zw2", "i_db", "i_span",
           "cc", "ce", "kp",
           "cl_c", "cl_e", "kh_c", "kh_e", "v_knee", "f_bo", "bo_slope", "f_fric", "v_fric",
           "pos_gain", "abo_c", "abo_e", "k_end",
-          "mq", "ms", "mns", "hkq", "hks", "hkes", "hkp", "inv_ao2p", "two")
+          "mq", "ms", "mns", "hkq", "hks", "hkes", "hkp")
+(P_G, P_INV_MQ, P_INV_MS, P_INV_MNS, P_KQ, P_CQ, P_KS, P_SMAX, P_KES, P_CES,
+ P_KV, P_A_OPEN, P_A_SPAN, P_INV_AO2, P_WN2, P_ZW2, P_I_DB, P_I_SPAN,
+ P_CC, P_CE, P_KP,
+ P_CL_C, P_CL_E, P_KH_C, P_KH_E, P_V_KNEE, P_F_BO, P_BO_SLOPE, P_F_FRIC, P_V_FRIC,
+ P_POS_GAIN, P_ABO_C, P_ABO_E, P_K_END,
+ P_MQ, P_MS, P_MNS, P_HKQ, P_HKS, P_HKES, P_HKP) = range(len(_NAMES))
 N_PARAMS = len(_NAMES)
+for _i, _name in enumerate(_NAMES):  # the two lists above are one layout
+    if globals()["P_" + _name.upper()] != _i:
+        raise AssertionError(f"_rk4jit: P_{_name.upper()} is not index {_i}")
 
-MODE_NONLINEAR, MODE_SEMI, MODE_ACTIVE = 1, 2, 4   # bit flags of `mode`
+MODE_NONLINEAR, MODE_SEMI, MODE_ACTIVE, MODE_HELD = 1, 2, 4, 8   # bit flags of `mode`
 FLAG_IMPACT, FLAG_BOUNCED, FLAG_ENDSTOP = 1, 2, 4  # bit flags of the loops' result
 
 _kernel = None      # the compiled functions once built, False once known to be unavailable
@@ -41,40 +60,6 @@ _lock = threading.Lock()
 def param_vector(values: dict) -> list:
     """The parameter vector (by `_NAMES`) of a mapping name -> value; absent names are 0."""
     return [float(values.get(k, 0.0)) for k in _NAMES]
-
-
-def params(system, compiled: bool = True):
-    """(params, tab, mode) of a `models.System`: tab = the nonlinear tyre table (deflections,
-    forces, energies at its nodes); numpy arrays for the compiled functions, lists (faster to index
-    in Python) for the pure-Python path."""
-    from .models import LinearDamperTyre
-    r, el = system.rig, system.el
-    vp = r.valve
-    a_open = vp.area_open_m2
-    wn = 2.0 * math.pi * vp.bandwidth_hz
-    v = dict(g=r.g, inv_mq=1.0 / r.mq, inv_ms=1.0 / r.ms, inv_mns=1.0 / r.mns, kq=r.kq, cq=r.cq,
-             ks=r.ks, smax=r.stroke_max, kes=r.endstop_k, ces=r.endstop_c, Kv=vp.K,
-             a_open=a_open, a_span=a_open - vp.area_min_m2, inv_ao2=1.0 / (a_open * a_open),
-             wn2=wn * wn, zw2=2.0 * vp.damping * wn, i_db=vp.i_deadband_mA,
-             i_span=vp.i_sat_mA - vp.i_deadband_mA,
-             mq=r.mq, ms=r.ms, mns=r.mns, hkq=0.5 * r.kq, hks=0.5 * r.ks, hkes=0.5 * r.endstop_k,
-             inv_ao2p=1.0 / a_open ** 2, two=2.0)
-    mode = 0
-    if isinstance(el, LinearDamperTyre):
-        v.update(cc=el.c_comp, ce=el.c_ext, kp=el.kp, hkp=0.5 * el.kp)
-        tab = [[0.0, 1.0], [0.0, 0.0], [0.0, 0.0]]
-    else:
-        mode |= MODE_NONLINEAR
-        v.update(el.law_params())
-        tab = [list(col) for col in el._tab]
-    if system.actuator == "semi-active":
-        mode |= MODE_SEMI
-    elif system.actuator == "active":
-        mode |= MODE_ACTIVE
-    p = param_vector(v)
-    if compiled:
-        return np.array(p), np.array(tab), mode
-    return p, tab, mode
 
 
 def _ticks(x, t, h, n, n_ticks, i_eff, u, p, tab, mode, have_impact):
@@ -101,13 +86,36 @@ def _tick(x, t, h, n, i_eff, u, p, tab, mode, have_impact):
     return x, t, imp_t, imp_v, flags, _observe(x, i_eff, u, p, tab, mode)
 
 
+def _fill_row(r, t, x, acc, stroke, v_rel, fdamp, fsus, ftyre, contact, spool, cur, force,
+              e_res, m0, m1, m2, m3, m4):
+    """Write one trace row (`trace.TRACE_KEYS`, through its R_* indices): the compiled drop tick
+    and run_drop's Python loop both fill their rows here."""
+    r[R_T] = t
+    for j in range(6):
+        r[R_STATE + j] = x[j]
+    r[R_ACC], r[R_ACC + 1], r[R_ACC + 2] = acc[0], acc[1], acc[2]
+    r[R_STROKE], r[R_V_REL], r[R_DAMPER] = stroke, v_rel, fdamp
+    r[R_SUSPENSION], r[R_TYRE] = fsus, ftyre
+    r[R_CONTACT] = 1.0 if contact else 0.0
+    r[R_SPOOL] = spool
+    r[R_CURRENT], r[R_FORCE_CMD] = cur, force
+    r[R_ENERGY] = e_res
+    r[R_MEAS], r[R_MEAS + 1], r[R_MEAS + 2], r[R_MEAS + 3], r[R_MEAS + 4] = m0, m1, m2, m3, m4
+
+
+def _spool(y):
+    """The spool position the truth reports: y clipped to [0, 1]."""
+    y = y if y > 0.0 else 0.0
+    return y if y < 1.0 else 1.0
+
+
 def _drop_tick(rows, k, s, noise, n, i_eff, u, cur, force, p, tab, mode, ks):
     """One tick of an offline drop (`offline.run_drop`) in one call: for k > 0, `_substeps` over
     tick k - 1 (n substeps, input held) and the command (cur, force) of tick k - 1 into row k - 1;
-    then `_observe` and `_sense` at the state, row k of the trace written (but its time and
-    command) and the sensor reading returned. s: the run's state, x (9), then t, have_impact,
-    impact time, impact speed, flags, the substep length, e0; noise: the drop's sensor noise, 5 a
-    tick; ks: `_sense`'s channel constants. Row layout: `offline.TRACE_KEYS`."""
+    then `_observe` and `_sense` at the state, row k of the trace written (its command: 0 until
+    the next call) and the sensor reading returned. s: the run's state, x (9), then t,
+    have_impact, impact time, impact speed, flags, the substep length, e0; noise: the drop's
+    sensor noise, 5 a tick; ks: `_sense`'s channel constants. rows[k, R_T] is the tick's time."""
     x = (s[0], s[1], s[2], s[3], s[4], s[5], s[6], s[7], s[8])
     if k > 0:
         x, t, imp_t, imp_v, f = _substeps(x, s[9], s[14], n, i_eff, u, p, tab, mode, s[10] != 0.0)
@@ -117,79 +125,136 @@ def _drop_tick(rows, k, s, noise, n, i_eff, u, cur, force, p, tab, mode, ks):
         if f & FLAG_IMPACT:
             s[10], s[11], s[12] = 1.0, imp_t, imp_v
         s[13] = float(int(s[13]) | f)
-        rows[k - 1, 17] = cur
-        rows[k - 1, 18] = force
+        rows[k - 1, R_CURRENT] = cur
+        rows[k - 1, R_FORCE_CMD] = force
     (acc, stroke, v_rel, fdamp, _fv, _fa, _fes, _es, fsus, ftyre, contact,
      _kin, _grav, _spring, total) = _observe(x, i_eff, u, p, tab, mode)
-    r = rows[k]
-    for j in range(6):
-        r[1 + j] = x[j]
-    r[7], r[8], r[9] = acc
-    r[10], r[11], r[12], r[13], r[14] = stroke, v_rel, fdamp, fsus, ftyre
-    r[15] = 1.0 if contact else 0.0
-    y = x[6]
-    y = y if y > 0.0 else 0.0
-    r[16] = y if y < 1.0 else 1.0
-    r[19] = total - s[15]
     i = 5 * k
     v = _sense(acc[0], acc[1], acc[2], fdamp, stroke, noise[i], noise[i + 1], noise[i + 2],
                noise[i + 3], noise[i + 4], ks)
-    for j in range(5):
-        r[20 + j] = v[j]
+    _fill_row(rows[k], rows[k, R_T], x, acc, stroke, v_rel, fdamp, fsus, ftyre, contact,
+              _spool(x[6]), 0.0, 0.0, total - s[15], v[0], v[1], v[2], v[3], v[4])
     return v
 
+
+# ------------------------------------------------------------------ the force laws, once
+
+def _damper(s, vr, p, mode):
+    """Passive damper force at stroke s, v_rel vr: the linear rates or `_damper_nl`."""
+    if mode & MODE_NONLINEAR:
+        return _damper_nl(s, vr, p)
+    return p[P_CC] * vr if vr > 0.0 else p[P_CE] * vr
+
+
+def _valve(y, vr, p):
+    """Orifice law (docs/architecture.md): sign(v) Kv v^2 (1/A(y)^2 - 1/A_open^2), y clipped to
+    [0, 1]; exactly 0 when the spool is open or v = 0 (the fail-safe leaves the damper alone)."""
+    yc = 0.0 if y < 0.0 else (1.0 if y > 1.0 else y)
+    if yc > 0.0 and vr != 0.0:
+        a = p[P_A_OPEN] - yc * p[P_A_SPAN]
+        return p[P_KV] * vr * (vr if vr > 0.0 else -vr) * (1.0 / (a * a) - p[P_INV_AO2])
+    return 0.0
+
+
+def _spool_target(i_eff, p):
+    """Steady-state spool position for a current: dead band, linear, saturation."""
+    if i_eff <= p[P_I_DB]:
+        return 0.0
+    yss = (i_eff - p[P_I_DB]) / p[P_I_SPAN]
+    return yss if yss < 1.0 else 1.0
+
+
+def _endstop(s, vr, p):
+    """(force, penetration) of the end stop: stiff, damped, never pulls; (0, pen) outside it."""
+    pen = s - p[P_SMAX]
+    if pen <= 0.0:
+        return 0.0, pen
+    fes = p[P_KES] * pen + p[P_CES] * vr
+    return (fes if fes > 0.0 else 0.0), pen
+
+
+def _tyre(d, p, tab, mode):
+    """Tyre force at deflection d (compression only): linear kp or the table (`_tire_nl`)."""
+    if mode & MODE_NONLINEAR:
+        return _tire_nl(d, p, tab)
+    return p[P_KP] * d if d > 0.0 else 0.0
+
+
+def _tyre_energy(d, p, tab, mode):
+    if mode & MODE_NONLINEAR:
+        return _tire_energy_nl(d, p, tab)
+    return p[P_HKP] * d * d if d > 0.0 else 0.0
+
+
+# ------------------------------------------------------------------ right-hand side, observation
 
 def _observe(x, i_eff, u, p, tab, mode):
     """`models.System.observe`: (acc, stroke, v_rel, damper_force, valve_force, active_force,
     endstop_force, endstop, suspension_force, tyre_force, contact, kinetic, gravity, spring,
-    total energy) at x; the forces as the element laws and `models.valve_force` compute them."""
+    total energy) at x, with the laws `_deriv` uses."""
     zq, zs, zn, vq, vs, vn, y, dy, ediss = x
     d = _deriv(x, i_eff, u, p, tab, mode)
     s, vr = zn - zs, vn - vs
-    nonlin = (mode & MODE_NONLINEAR) != 0
-    if nonlin:
-        fd = _damper_nl(s, vr, p)
-    else:
-        fd = p[18] * vr if vr > 0.0 else p[19] * vr
-    fv = 0.0
-    if (mode & MODE_SEMI) and vr != 0.0:
-        yc = y if y > 0.0 else 0.0
-        yc = yc if yc < 1.0 else 1.0
-        a = p[11] - yc * p[12]
-        fv = math.copysign(p[10] * vr * vr * (1.0 / (a * a) - p[41]), vr)
+    fd = _damper(s, vr, p, mode)
+    fv = _valve(y, vr, p) if mode & MODE_SEMI else 0.0
     fa = u if mode & MODE_ACTIVE else 0.0
-    pen = s - p[7]
-    if pen > 0.0:
-        fes = p[8] * pen + p[9] * vr
-        fes = fes if fes > 0.0 else 0.0
-        pos = pen
-    else:
-        fes = pos = 0.0
-    dt = -zn
-    if nonlin:
-        ft = _tire_nl(dt, p, tab)
-        et = _tire_energy_nl(dt, p, tab)
-    else:
-        ft = p[20] * dt if dt > 0.0 else 0.0
-        et = p[40] * dt * dt if dt > 0.0 else 0.0
-    mq, ms, mns = p[34], p[35], p[36]
+    fes, pen = _endstop(s, vr, p)
+    pos = pen if pen > 0.0 else 0.0
+    ft = _tyre(-zn, p, tab, mode)
+    mq, ms, mns = p[P_MQ], p[P_MS], p[P_MNS]
     kin = 0.5 * (mq * vq * vq + ms * vs * vs + mns * vn * vn)
-    grav = p[0] * (mq * zq + ms * zs + mns * zn)
-    # ** with the exponent read at run time: the C library's pow, as CPython's float ** computes
-    # it (numba would turn a literal 2 into a product, which differs in the last bit at times).
-    spring = p[37] * (zs - zq) ** p[42] + p[38] * s * s + et + p[39] * pos * pos
+    grav = p[P_G] * (mq * zq + ms * zs + mns * zn)
+    dq = zs - zq
+    spring = (p[P_HKQ] * (dq * dq) + p[P_HKS] * s * s + _tyre_energy(-zn, p, tab, mode)
+              + p[P_HKES] * pos * pos)
     return ((d[3], d[4], d[5]), s, vr, fd + fv + fa, fv, fa, fes, pen > 0.0,
-            p[6] * s + fd + fv + fa + fes, ft, zn < 0.0,
+            p[P_KS] * s + fd + fv + fa + fes, ft, zn < 0.0,
             kin, grav, spring, kin + grav + spring + ediss)
+
+
+def _deriv(x, i_eff, u, p, tab, mode):
+    """The 9 state derivatives at x (`models.System.deriv`; docs/physics.md). MODE_HELD: the
+    hanging rig, only the spool (states 6, 7) moves."""
+    zq, zs, zn, vq, vs, vn, y, dy, _ = x
+    ddy = p[P_WN2] * (_spool_target(i_eff, p) - y) - p[P_ZW2] * dy if mode & MODE_SEMI else 0.0
+    if mode & MODE_HELD:
+        return (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, dy, ddy, 0.0)
+    cq = p[P_CQ]
+    dvq = vs - vq
+    fq = p[P_KQ] * (zs - zq) + cq * dvq
+    s = zn - zs
+    vr = vn - vs
+    fd = _damper(s, vr, p, mode)
+    pdiss = fd * vr + cq * dvq * dvq
+    fsus = p[P_KS] * s + fd
+    if mode & MODE_SEMI:
+        fv = _valve(y, vr, p)
+        fsus += fv
+        pdiss += fv * vr
+    if mode & MODE_ACTIVE:
+        fsus += u
+        pdiss += u * vr
+    fes, pen = _endstop(s, vr, p)
+    if pen > 0.0:
+        fsus += fes
+        pdiss += (fes - p[P_KES] * pen) * vr
+    g = p[P_G]
+    return (vq, vs, vn,
+            fq * p[P_INV_MQ] - g,
+            (fsus - fq) * p[P_INV_MS] - g,
+            (_tyre(-zn, p, tab, mode) - fsus) * p[P_INV_MNS] - g,
+            dy, ddy, pdiss)
 
 
 def _substeps(x, t, h, n, i_eff, u, p, tab, mode, have_impact):
     """n RK4 substeps of length h from state x (9-tuple) at t, input (i_eff, u) held.
     Returns (x, t, impact_time, impact_speed, flags): flags as FLAG_*; the impact is only looked
-    for when have_impact is False (the first crossing of Zmns = 0 is interpolated)."""
+    for when have_impact is False (the first crossing of Zmns = 0 is interpolated). With
+    MODE_HELD the mechanics stay where they are (their derivatives are 0) and only the spool
+    moves: the hanging rig, the same loop."""
     a0, a1, a2, a3, a4, a5, a6, a7, a8 = x
     h2, h6 = 0.5 * h, h / 6.0
-    smax = p[7]
+    smax = p[P_SMAX]
     imp_t = imp_v = 0.0
     flags = 0
     for _ in range(n):
@@ -234,75 +299,7 @@ def _substeps(x, t, h, n, i_eff, u, p, tab, mode, have_impact):
     return (a0, a1, a2, a3, a4, a5, a6, a7, a8), t, imp_t, imp_v, flags
 
 
-def _held(x, h, n, i_eff, u, p, tab, mode):
-    """n RK4 substeps of the hanging rig: mechanics frozen, only the spool (states 6, 7) moves."""
-    a0, a1, a2, a3, a4, a5, y, dy, a8 = x
-    for _ in range(n):
-        k1 = _deriv((a0, a1, a2, a3, a4, a5, y, dy, a8), i_eff, u, p, tab, mode)
-        k2 = _deriv((a0, a1, a2, a3, a4, a5, y + 0.5 * h * k1[6], dy + 0.5 * h * k1[7], a8),
-                    i_eff, u, p, tab, mode)
-        k3 = _deriv((a0, a1, a2, a3, a4, a5, y + 0.5 * h * k2[6], dy + 0.5 * h * k2[7], a8),
-                    i_eff, u, p, tab, mode)
-        k4 = _deriv((a0, a1, a2, a3, a4, a5, y + h * k3[6], dy + h * k3[7], a8),
-                    i_eff, u, p, tab, mode)
-        y, dy = (y + h / 6.0 * (k1[6] + 2.0 * (k2[6] + k3[6]) + k4[6]),
-                 dy + h / 6.0 * (k1[7] + 2.0 * (k2[7] + k3[7]) + k4[7]))
-    return (a0, a1, a2, a3, a4, a5, y, dy, a8)
-
-
-def _deriv(x, i_eff, u, p, tab, mode):
-    """The 9 state derivatives at x (`models.System.deriv`; docs/physics.md)."""
-    zq, zs, zn, vq, vs, vn, y, dy, _ = x
-    g, inv_mq, inv_ms, inv_mns, kq, cq, ks = p[0], p[1], p[2], p[3], p[4], p[5], p[6]
-    dq = zs - zq
-    dvq = vs - vq
-    fq = kq * dq + cq * dvq
-    s = zn - zs
-    vr = vn - vs
-    nonlin = (mode & MODE_NONLINEAR) != 0
-    if nonlin:
-        fd = _damper_nl(s, vr, p)
-    else:
-        fd = p[18] * vr if vr > 0.0 else p[19] * vr
-    pdiss = fd * vr + cq * dvq * dvq
-    fsus = ks * s + fd
-    if mode & MODE_SEMI:
-        yc = 0.0 if y < 0.0 else (1.0 if y > 1.0 else y)
-        if yc > 0.0 and vr != 0.0:
-            a = p[11] - yc * p[12]
-            fv = p[10] * vr * (vr if vr > 0.0 else -vr) * (1.0 / (a * a) - p[13])
-            fsus += fv
-            pdiss += fv * vr
-        if i_eff <= p[16]:
-            yss = 0.0
-        else:
-            yss = (i_eff - p[16]) / p[17]
-            if yss > 1.0:
-                yss = 1.0
-        ddy = p[14] * (yss - y) - p[15] * dy
-    else:
-        ddy = 0.0
-    if mode & MODE_ACTIVE:
-        fsus += u
-        pdiss += u * vr
-    pen = s - p[7]
-    if pen > 0.0:
-        kes = p[8]
-        fes = kes * pen + p[9] * vr
-        if fes < 0.0:
-            fes = 0.0  # a contact force never pulls
-        fsus += fes
-        pdiss += (fes - kes * pen) * vr
-    if nonlin:
-        ft = _tire_nl(-zn, p, tab)
-    else:
-        ft = -p[20] * zn if zn < 0.0 else 0.0
-    return (vq, vs, vn,
-            fq * inv_mq - g,
-            (fsus - fq) * inv_ms - g,
-            (ft - fsus) * inv_mns - g,
-            dy, ddy, pdiss)
-
+# ------------------------------------------------------------------ the nonlinear laws
 
 def _tire_nl(d, p, tab):
     """models.NonlinearDamperTyre.tire (tab: deflections, forces, energies at the nodes)."""
@@ -311,7 +308,7 @@ def _tire_nl(d, p, tab):
     xs, fs = tab[0], tab[1]
     last = len(xs) - 1
     if d >= xs[last]:
-        return fs[last] + p[33] * (d - xs[last])
+        return fs[last] + p[P_K_END] * (d - xs[last])
     i = _segment(xs, d)
     return fs[i] + (fs[i + 1] - fs[i]) * (d - xs[i]) / (xs[i + 1] - xs[i])
 
@@ -324,7 +321,7 @@ def _tire_energy_nl(d, p, tab):
     last = len(xs) - 1
     if d >= xs[last]:
         x0 = xs[last]
-        return es[last] + (fs[last] + 0.5 * p[33] * (d - x0)) * (d - x0)
+        return es[last] + (fs[last] + 0.5 * p[P_K_END] * (d - x0)) * (d - x0)
     i = _segment(xs, d)
     return es[i] + 0.5 * (fs[i] + _tire_nl(d, p, tab)) * (d - xs[i])
 
@@ -344,22 +341,22 @@ def _segment(xs, d):
 def _damper_nl(s, v, p):
     """models.NonlinearDamperTyre.damper."""
     if v > 0.0:
-        a, cl, kh, abo = v, p[21], p[23], p[31]
+        a, cl, kh, abo = v, p[P_CL_C], p[P_KH_C], p[P_ABO_C]
     else:
-        a, cl, kh, abo = -v, p[22], p[24], p[32]
+        a, cl, kh, abo = -v, p[P_CL_E], p[P_KH_E], p[P_ABO_E]
     if a > abo:
-        f = p[26] + p[27] * (a - abo)
+        f = p[P_F_BO] + p[P_BO_SLOPE] * (a - abo)
     else:
-        vk = p[25]
+        vk = p[P_V_KNEE]
         f = cl * a if a <= vk else cl * a + kh * (a * a - vk * vk)
-    pos_gain = p[30]
+    pos_gain = p[P_POS_GAIN]
     if pos_gain != 0.0:
         m = 1.0 + pos_gain * s
         f *= m if m > 0.0 else 0.0
     if v < 0.0:
         f = -f
-    if p[28] > 0.0:
-        f += p[28] * math.tanh(v / p[29])
+    if p[P_F_FRIC] > 0.0:
+        f += p[P_F_FRIC] * math.tanh(v / p[P_V_FRIC])
     return f
 
 
@@ -391,8 +388,9 @@ def _sense(a0, a1, a2, fd, st, n0, n1, n2, n3, n4, k):
     return v0, v1, v2, v3, v4
 
 
-_COMPILED = ("_segment", "_tire_nl", "_tire_energy_nl", "_damper_nl", "_deriv", "_observe",
-             "_held", "_substeps", "_tick", "_ticks", "_sense", "_drop_tick")
+_COMPILED = ("_segment", "_tire_nl", "_tire_energy_nl", "_damper_nl", "_damper", "_valve",
+             "_spool_target", "_endstop", "_tyre", "_tyre_energy", "_deriv", "_observe",
+             "_substeps", "_tick", "_ticks", "_sense", "_spool", "_fill_row", "_drop_tick")
 
 
 def _compile():
@@ -417,24 +415,25 @@ def _compile():
 
     for name in _COMPILED:
         env[name] = jit(name)
-    k = types.SimpleNamespace(tick=env["_tick"], ticks=env["_ticks"], held=env["_held"],
+    k = types.SimpleNamespace(tick=env["_tick"], ticks=env["_ticks"], substeps=env["_substeps"],
                               observe=env["_observe"], deriv=env["_deriv"], sense=env["_sense"],
                               drop_tick=env["_drop_tick"])
     # Compile (or load from the cache) the per-tick loops now, never at the first real step: a
     # 1 ms tick. `ticks` (offline, `Plant.advance`) compiles or loads at its first call.
     p = np.zeros(N_PARAMS)
-    p[1] = p[2] = p[3] = p[17] = p[29] = p[42] = 1.0
+    p[P_INV_MQ] = p[P_INV_MS] = p[P_INV_MNS] = p[P_I_SPAN] = p[P_V_FRIC] = 1.0
     tab = np.array([[0.0, 1.0], [0.0, 1.0], [0.0, 0.5]])
     mode = MODE_NONLINEAR | MODE_SEMI
     k.tick((1.0,) * 9, 0.0, 1e-4, 1, 0.0, 0.0, p, tab, mode, False)
-    k.held((1.0,) * 9, 1e-4, 1, 0.0, 0.0, p, tab, mode)
+    k.substeps((1.0,) * 9, 0.0, 1e-4, 1, 0.0, 0.0, p, tab, mode | MODE_HELD, True)
     k.sense(0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, np.ones(16))
     return k
 
 
 def kernel():
-    """The compiled functions (`.tick`, `.ticks`, `.held`, `.observe`, `.deriv`, `.sense`: the module's
-    functions of the same names), compiled / loaded on the first call; or None: pure Python."""
+    """The compiled functions (`.tick`, `.ticks`, `.substeps`, `.observe`, `.deriv`, `.sense`,
+    `.drop_tick`: the module's functions of the same names), compiled / loaded on the first call;
+    or None: pure Python."""
     global _kernel
     with _lock:
         if _kernel is None:

@@ -41,19 +41,28 @@ class LinearDamperTyre:
 
     name = "linear"
 
+    mode = 0  # `_rk4jit` mode bits of these laws
+
     def __init__(self, rig: Rig, xi_compression: float, xi_extension: float):
         self.kp = rig.kp
         self.c_comp = rig.cs(xi_compression)
         self.c_ext = rig.cs(xi_extension)
+        self._p = _rk4jit.param_vector(self.law_params())
+        self._tab = [[0.0, 1.0], [0.0, 0.0], [0.0, 0.0]]  # unused by the linear tyre
+
+    def law_params(self) -> dict:
+        """The laws' constants by `_rk4jit` parameter name (the methods below run `_rk4jit`'s
+        laws, which the compiled plant runs too)."""
+        return dict(cc=self.c_comp, ce=self.c_ext, kp=self.kp, hkp=0.5 * self.kp)
 
     def damper(self, s: float, v: float) -> float:
-        return self.c_comp * v if v > 0.0 else self.c_ext * v
+        return _rk4jit._damper(s, v, self._p, self.mode)
 
     def tire(self, d: float) -> float:
-        return self.kp * d if d > 0.0 else 0.0
+        return _rk4jit._tyre(d, self._p, self._tab, self.mode)
 
     def tire_energy(self, d: float) -> float:
-        return 0.5 * self.kp * d * d if d > 0.0 else 0.0
+        return _rk4jit._tyre_energy(d, self._p, self._tab, self.mode)
 
 
 def load_tire_table(path: str | Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -111,6 +120,7 @@ class NonlinearDamperTyre:
     """
 
     name = "nonlinear"
+    mode = _rk4jit.MODE_NONLINEAR
 
     def __init__(self, rig: Rig, scale_compression: float = 1.0, scale_extension: float = 1.0):
         nl = rig.nonlinear
@@ -160,10 +170,10 @@ class NonlinearDamperTyre:
                     abo_c=self.abo_c, abo_e=self.abo_e, k_end=self.k_end)
 
     def tire(self, d: float) -> float:
-        return _rk4jit._tire_nl(d, self._p, self._tab)
+        return _rk4jit._tyre(d, self._p, self._tab, self.mode)
 
     def tire_energy(self, d: float) -> float:
-        return _rk4jit._tire_energy_nl(d, self._p, self._tab)
+        return _rk4jit._tyre_energy(d, self._p, self._tab, self.mode)
 
     def _blowoff_speed(self, cl: float, kh: float) -> float:
         """Speed at which the bleed/orifice law reaches the relief setting (inf: never)."""
@@ -179,7 +189,7 @@ class NonlinearDamperTyre:
         return (-cl + math.sqrt(cl * cl - 4.0 * kh * c)) / (2.0 * kh)
 
     def damper(self, s: float, v: float) -> float:
-        return _rk4jit._damper_nl(s, v, self._p)
+        return _rk4jit._damper(s, v, self._p, self.mode)
 
 
 def make_elements(rig: Rig, model: str, actuator: str):
@@ -214,10 +224,32 @@ class System:
         self.el = make_elements(rig, model, actuator)
         self.deriv, self.observe = self._build()
 
+    def params(self, compiled: bool = True):
+        """(params, tab, mode) of `_rk4jit`'s functions for this system: the parameter vector
+        (`_rk4jit._NAMES`), the element's tyre table (deflections, forces, energies at its nodes)
+        and the mode bits; numpy arrays for the compiled functions, lists (faster to index in
+        Python) for the pure-Python path."""
+        r, el = self.rig, self.el
+        v = dict(g=r.g, inv_mq=1.0 / r.mq, inv_ms=1.0 / r.ms, inv_mns=1.0 / r.mns, kq=r.kq,
+                 cq=r.cq, ks=r.ks, smax=r.stroke_max, kes=r.endstop_k, ces=r.endstop_c,
+                 mq=r.mq, ms=r.ms, mns=r.mns, hkq=0.5 * r.kq, hks=0.5 * r.ks,
+                 hkes=0.5 * r.endstop_k)
+        v.update(valve_law_params(r.valve))
+        v.update(el.law_params())
+        mode = el.mode
+        if self.actuator == "semi-active":
+            mode |= _rk4jit.MODE_SEMI
+        elif self.actuator == "active":
+            mode |= _rk4jit.MODE_ACTIVE
+        p, tab = _rk4jit.param_vector(v), [list(col) for col in el._tab]
+        if compiled:
+            return np.array(p), np.array(tab), mode
+        return p, tab, mode
+
     def _build(self):
         # The one right-hand side and observation (`_rk4jit`'s, which the compiled RK4 loop also
         # runs), here in Python on the rig's constants.
-        p, tab, mode = _rk4jit.params(self, compiled=False)
+        p, tab, mode = self.params(compiled=False)
         f, o = _rk4jit._deriv, _rk4jit._observe
 
         def deriv(x, i_eff=0.0, u=0.0):
@@ -239,11 +271,19 @@ class System:
         return o
 
 
+def valve_law_params(vp) -> dict:
+    """The valve's constants by `_rk4jit` parameter name: orifice law and spool dynamics."""
+    a_open = vp.area_open_m2
+    wn = 2.0 * math.pi * vp.bandwidth_hz
+    return dict(Kv=vp.K, a_open=a_open, a_span=a_open - vp.area_min_m2,
+                inv_ao2=1.0 / (a_open * a_open), wn2=wn * wn, zw2=2.0 * vp.damping * wn,
+                i_db=vp.i_deadband_mA, i_span=vp.i_sat_mA - vp.i_deadband_mA)
+
+
 def valve_force(vp, y: float, v: float) -> float:
-    """Steady-state orifice law of docs/architecture.md: added force at spool y, speed v."""
-    a = vp.area_open_m2 - y * (vp.area_open_m2 - vp.area_min_m2)
-    return math.copysign(vp.K * v * v * (1.0 / (a * a) - 1.0 / vp.area_open_m2 ** 2), v) \
-        if v != 0.0 else 0.0
+    """Orifice law of docs/architecture.md (`_rk4jit._valve`, the plant's): added force at spool
+    y, speed v."""
+    return _rk4jit._valve(y, v, _rk4jit.param_vector(valve_law_params(vp)))
 
 
 def initial_state(drop_height: float) -> tuple:

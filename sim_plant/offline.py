@@ -21,13 +21,11 @@ from .models import System, initial_state
 from .rig import Rig
 from .sensors import SensorReading, SensorSuite
 from .stepper import Plant, Truth, _Actuated, make_truth
+from .trace import N_TRACE, R_CURRENT, R_FORCE_CMD, R_T, TRACE_KEYS
 from .valve import FAILSAFE, ActiveActuator, ActuatorCommand, ServoValve
 
 INTEGRATORS = ("rk4", "rk23")
-TRACE_KEYS = ("t", "zq", "zms", "zmns", "vq", "vms", "vmns", "acc_mq", "acc_ms", "acc_mns",
-              "stroke", "v_rel", "damper_force", "suspension_force", "tyre_force", "contact",
-              "spool", "current_mA", "force_cmd_N", "energy_residual_J",
-              "meas_acc_mq", "meas_acc_ms", "meas_acc_mns", "meas_force", "meas_stroke")
+__all__ = ["AdaptivePlant", "DropResult", "INTEGRATORS", "TRACE_KEYS", "run_drop", "truth_at"]
 
 
 class AdaptivePlant(_Actuated):
@@ -48,6 +46,7 @@ class AdaptivePlant(_Actuated):
         self.system = System(rig, model, actuator)
         self.valve = ServoValve(rig.valve)
         self.active = ActiveActuator(rig)
+        self._input_laws = self._laws()
         self.rtol, self.atol = rtol, atol
         self.e0 = rig.g * rig.m_total * self.h
         self.x = initial_state(self.h)
@@ -172,7 +171,7 @@ def run_drop(rig: Rig, drop_height: float, model: str = "linear", integrator: st
     dt = 1.0 / rate_hz
     n = int(round(duration * rate_hz)) + 1
     tgrid = np.arange(n) * dt
-    rows = np.empty((n, len(TRACE_KEYS)))
+    rows = np.empty((n, N_TRACE))
     if integrator == "rk4":
         plant = Plant(rig, drop_height, model=model, actuator=actuator, substeps=substeps)
     else:
@@ -182,14 +181,16 @@ def run_drop(rig: Rig, drop_height: float, model: str = "linear", integrator: st
     tl = tgrid.tolist()  # the tick times as floats (the callback and the truths get these)
     sample = sensors.sample
 
+    row = [0.0] * N_TRACE
+    fill = _rk4jit._fill_row  # the compiled drop tick's row writer, in Python
+
     def record(k, tr: Truth, rd: SensorReading, cmd: ActuatorCommand):
-        x, a = tr.x, tr.acc
         on = cmd.enable
-        rows[k] = (tl[k], x[0], x[1], x[2], x[3], x[4], x[5], a[0], a[1], a[2],
-                   tr.stroke, tr.v_rel, tr.damper_force, tr.suspension_force, tr.tyre_force,
-                   tr.contact, tr.spool, cmd.current_mA if on else 0.0,
-                   cmd.force_N if on else 0.0, tr.energy_residual_J,
-                   rd.acc_mq, rd.acc_ms, rd.acc_mns, rd.force, rd.stroke)
+        fill(row, tl[k], tr.x, tr.acc, tr.stroke, tr.v_rel, tr.damper_force,
+             tr.suspension_force, tr.tyre_force, tr.contact, tr.spool,
+             cmd.current_mA if on else 0.0, cmd.force_N if on else 0.0, tr.energy_residual_J,
+             rd.acc_mq, rd.acc_ms, rd.acc_mns, rd.force, rd.stroke)
+        rows[k] = row
 
     if control is None and integrator == "rk23":
         # Passive: one continuous solve (restarted only at contact / end-stop events).
@@ -245,11 +246,9 @@ def _fast_drop(plant: Plant, sensors: SensorSuite, values, tl: list, rows: np.nd
                           dt / plant.substeps, plant.e0]
     if kern is not None:
         noise, st = np.array(noise), np.array(st)
-    rows[:, 0] = tl
+    rows[:, R_T] = tl
     nsub = plant.substeps
-    act = plant.actuator
-    valve = plant.valve.command if act == "semi-active" else None
-    active = plant.active.command if act == "active" else None
+    valve, active = plant._laws()  # what the plant's `_apply` runs
     i_eff, u = float(plant.i_eff), float(plant.u)
     cur = force = 0.0
     last = n - 1
@@ -267,7 +266,7 @@ def _fast_drop(plant: Plant, sensors: SensorSuite, values, tl: list, rows: np.nd
                 i_eff = valve(cmd)
             elif active is not None:
                 u = active(cmd)
-    rows[last, 17], rows[last, 18] = cur, force
+    rows[last, R_CURRENT], rows[last, R_FORCE_CMD] = cur, force
     st = [float(v) for v in st]
     plant.x, plant.t = tuple(st[:9]), st[9]
     plant.i_eff, plant.u = i_eff, u

@@ -48,11 +48,19 @@ class Truth:
 class _Actuated:
     """The actuator input both integrators hold over a control tick (zero-order hold)."""
 
+    def _laws(self):
+        """(valve law, active law): command -> i_eff (mA) / u (N); None where the actuator has
+        none. `_apply` and the offline drop loop (`offline._fast_drop`) both run these."""
+        act = self.actuator
+        return (self.valve.command if act == "semi-active" else None,
+                self.active.command if act == "active" else None)
+
     def _apply(self, cmd: ActuatorCommand) -> None:
-        if self.actuator == "semi-active":
-            self.i_eff = self.valve.command(cmd)
-        elif self.actuator == "active":
-            self.u = self.active.command(cmd)
+        valve, active = self._input_laws
+        if valve is not None:
+            self.i_eff = valve(cmd)
+        elif active is not None:
+            self.u = active(cmd)
 
 
 class Plant(_Actuated):
@@ -73,12 +81,13 @@ class Plant(_Actuated):
         self.system = System(rig, model, actuator)
         self.valve = ServoValve(rig.valve)
         self.active = ActiveActuator(rig)
+        self._input_laws = self._laws()
         self.e0 = rig.g * rig.m_total * self.h
         # Compiled substep loop, or None (pure Python). Built/loaded here, so a real-time node
         # pays the JIT (or cache load) at construction, never inside a tick.
         self._kernel = _rk4jit.kernel()
-        self._kargs = _rk4jit.params(self.system, compiled=True)
-        self._pargs = _rk4jit.params(self.system, compiled=False)
+        self._kargs = self.system.params(compiled=True)
+        self._pargs = self.system.params(compiled=False)
         k = self._kernel  # the per-tick loop and its arguments, picked once
         self._tick = ((k.tick,) + self._kargs if k is not None
                       else (_rk4jit._tick,) + self._pargs)
@@ -165,12 +174,14 @@ class Plant(_Actuated):
             self.endstop_hit = True
 
     def _step_held(self, dt: float) -> None:
-        """Mechanics frozen; only the spool (states 6, 7) moves."""
+        """Mechanics frozen; only the spool (states 6, 7) moves: the substep loop in MODE_HELD
+        (the time stays 0 until release)."""
         n = self.substeps
         k = self._kernel
-        fn, (p, tab, mode) = ((k.held, self._kargs) if k is not None
-                              else (_rk4jit._held, self._pargs))
-        self.x = fn(self.x, dt / n, n, float(self.i_eff), float(self.u), p, tab, mode)
+        fn, (p, tab, mode) = ((k.substeps, self._kargs) if k is not None
+                              else (_rk4jit._substeps, self._pargs))
+        self.x = fn(self.x, 0.0, dt / n, n, float(self.i_eff), float(self.u), p, tab,
+                    mode | _rk4jit.MODE_HELD, True)[0]
 
     @property
     def truth(self) -> Truth:

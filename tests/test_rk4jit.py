@@ -178,17 +178,17 @@ def test_one_code_and_no_compile_inside_a_tick():
     compiled (or loaded) the per-tick loops for the very types a tick passes, so stepping in every
     phase (held, free fall, contact, valve on) adds no signature, i.e. never compiles."""
     k = _rk4jit.kernel()
-    for name in ("tick", "ticks", "held", "observe", "deriv"):
+    for name in ("tick", "ticks", "substeps", "observe", "deriv", "drop_tick", "sense"):
         assert getattr(k, name).py_func.__code__ is getattr(_rk4jit, "_" + name).__code__
     for model in ("linear", "nonlinear"):
         p = Plant(RIG, 0.4, model=model, actuator="semi-active", held=True)
-        before = (len(k.tick.signatures), len(k.held.signatures))
+        before = (len(k.tick.signatures), len(k.substeps.signatures))
         for i in range(400):
             if i == 20:
                 p.release()
             p.step(1e-3, ActuatorCommand(current_mA=float(i % 30), enable=i > 100))
         assert p.impact_time is not None
-        assert (len(k.tick.signatures), len(k.held.signatures)) == before == (1, 1)
+        assert (len(k.tick.signatures), len(k.substeps.signatures)) == before == (1, 1)
 
 
 @needs_jit
@@ -197,12 +197,13 @@ def test_one_code_and_no_compile_inside_a_tick():
 def test_compiled_observation_and_derivative_are_python_bit_for_bit(model, actuator):
     """The truth of a tick comes from the compiled `_observe`: over random states (free fall,
     tyre contact beyond the table, end stop, spool outside 0..1) it equals the Python function
-    exactly, as does the right-hand side. (A literal `** 2` compiled to a product differs from
-    CPython's pow in ~1 of 1000 squares; this many states would catch it.)"""
+    exactly, as does the right-hand side. (A `** 2` compiled to a product differs from CPython's
+    pow in ~1 of 1000 squares, which is why the laws square by products; this many states would
+    catch one.)"""
     from sim_plant.models import System
     k = _rk4jit.kernel()
     sysm = System(RIG, model, actuator)
-    (pk, tk, mode), (pp, tp, _) = (_rk4jit.params(sysm, compiled=c) for c in (True, False))
+    (pk, tk, mode), (pp, tp, _) = (sysm.params(compiled=c) for c in (True, False))
     rng = np.random.default_rng(11)
     scale = np.array([0.1, 0.1, 0.05, 3.0, 3.0, 3.0, 0.8, 50.0, 100.0])
     for row in rng.standard_normal((3000, 9)) * scale + [0.0, 0.0, -0.01, 0, 0, 0, 0.5, 0, 50.0]:
