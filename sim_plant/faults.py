@@ -4,11 +4,13 @@
     install(node, "crc", 0.3, "fs")         # from a test or an in-process bench run
 
 `t` is plant time since release (s): the first faulty sample is the one at `t`; without `@t=` the
-fault is active from the start (the bench's preflight must then refuse to release). Every fault
-of this module is registered in `sim_plant.node.FAULTS` on import; the loop-side faults (bus
-state of the loop's own controller, CPU hog) are in `drivers.faultbus`.
+fault is active from the start (the bench's preflight must then refuse to release). The node
+registers every fault of this module in `sim_plant.node.FAULTS` (`register`); the loop-side faults
+(bus state of the loop's own controller, CPU hog) are in `drivers.faultbus`.
 
-Only the node talks to the drivers (layering): the codec comes through `sim_plant.node`.
+These faults work on frames, so this module is on the CAN side of sim_plant with the node: the
+two modules of sim_plant that import `drivers` (tests/test_layout.py). It imports no node: the
+node hands each fault itself (`install(node, ...)`).
 """
 from __future__ import annotations
 
@@ -20,8 +22,8 @@ from typing import Callable
 
 import can
 
-from . import node as _node
-from .node import codec
+from drivers import codec
+
 from .valve import FAILSAFE
 
 _CHANNEL_IDS = {"acc": (codec.ID_SENSOR_ACC,), "fs": (codec.ID_SENSOR_FS,),
@@ -309,5 +311,3 @@ def register(registry: dict) -> None:
     for name in CATALOGUE:
         registry.setdefault(name, (lambda nm: lambda node, t, arg: install(node, nm, t, arg))(name))
 
-
-register(_node.FAULTS)

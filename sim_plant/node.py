@@ -43,6 +43,7 @@ from drivers.bus import BusConfigError, open_bus, parse_bus_spec
 from drivers.codec import (FAULT_BAD_COMMAND, FAULT_FORCED_FAILSAFE, FAULT_WATCHDOG, FrameError,
                            RigCommand, RigStatus, SensorSample, ValveCommandFrame, ValveStatus)
 
+from . import faults as _plant_faults
 from .metrics import drop_metrics
 from .rig import Rig, RigError, load_rig
 from .sensors import SensorSuite
@@ -62,6 +63,7 @@ ACTUATORS = ("semi-active", "active", "passive")
 
 # fault name -> factory(node, t_at: float | None, arg: str | None) installing hooks on the node
 FAULTS: dict[str, Callable] = {}
+_plant_faults.register(FAULTS)
 
 
 def _cycle_ticks(name: str, rate_hz: float) -> int:
