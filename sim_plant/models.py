@@ -26,6 +26,7 @@ import numpy as np
 
 from . import _rk4jit
 from .rig import Rig, RigError
+from .valve import valve_force, valve_law_params  # noqa: F401  (valve_force: public here too)
 
 MODELS = ("linear", "nonlinear")
 ACTUATORS = ("passive", "semi-active", "active")
@@ -269,21 +270,6 @@ class System:
         o = dict(zip(OBSERVED[11:], self.observe(x)[11:]))
         o["dissipated"] = x[8]
         return o
-
-
-def valve_law_params(vp) -> dict:
-    """The valve's constants by `_rk4jit` parameter name: orifice law and spool dynamics."""
-    a_open = vp.area_open_m2
-    wn = 2.0 * math.pi * vp.bandwidth_hz
-    return dict(Kv=vp.K, a_open=a_open, a_span=a_open - vp.area_min_m2,
-                inv_ao2=1.0 / (a_open * a_open), wn2=wn * wn, zw2=2.0 * vp.damping * wn,
-                i_db=vp.i_deadband_mA, i_span=vp.i_sat_mA - vp.i_deadband_mA)
-
-
-def valve_force(vp, y: float, v: float) -> float:
-    """Orifice law of docs/architecture.md (`_rk4jit._valve`, the plant's): added force at spool
-    y, speed v."""
-    return _rk4jit._valve(y, v, _rk4jit.param_vector(valve_law_params(vp)))
 
 
 def initial_state(drop_height: float) -> tuple:

@@ -2,13 +2,15 @@
 
 The spool's second-order dynamics and the orifice force are integrated with the mechanics in
 `sim_plant.models.System` (states y, dy); this module holds the command, the per-tick current
-handling (driver limit, hysteresis) and the steady-state law of docs/architecture.md.
+handling (driver limit, hysteresis) and the steady-state law of docs/architecture.md, which is
+`_rk4jit`'s (`_spool_target`, `_valve`): the plant integrates the very same functions.
 """
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
 
+from . import _rk4jit
 from .rig import Rig, ValveParams
 
 
@@ -27,23 +29,34 @@ class ActuatorCommand:
 FAILSAFE = ActuatorCommand()
 
 
+def valve_law_params(vp: ValveParams) -> dict:
+    """The valve's constants by `_rk4jit` parameter name: orifice law and spool dynamics."""
+    a_open = vp.area_open_m2
+    wn = 2.0 * math.pi * vp.bandwidth_hz
+    return dict(Kv=vp.K, a_open=a_open, a_span=a_open - vp.area_min_m2,
+                inv_ao2=1.0 / (a_open * a_open), wn2=wn * wn, zw2=2.0 * vp.damping * wn,
+                i_db=vp.i_deadband_mA, i_span=vp.i_sat_mA - vp.i_deadband_mA)
+
+
+def _vector(vp: ValveParams) -> list:
+    return _rk4jit.param_vector(valve_law_params(vp))
+
+
 def y_steady(vp: ValveParams, i_mA: float) -> float:
     """Steady-state spool position for a current: dead band, linear, saturation at i_sat."""
-    if i_mA <= vp.i_deadband_mA:
-        return 0.0
-    return min(1.0, (i_mA - vp.i_deadband_mA) / (vp.i_sat_mA - vp.i_deadband_mA))
+    return _rk4jit._spool_target(i_mA, _vector(vp))
 
 
-def orifice_area(vp: ValveParams, y: float) -> float:
-    return vp.area_open_m2 - y * (vp.area_open_m2 - vp.area_min_m2)
+def valve_force(vp: ValveParams, y: float, v: float) -> float:
+    """Orifice law: added force at spool y (clipped to 0..1), speed v:
+    sign(v) K v^2 (1/A(y)^2 - 1/A_open^2)."""
+    return _rk4jit._valve(y, v, _vector(vp))
 
 
 def steady_force(vp: ValveParams, i_mA: float, v_rel: float) -> float:
-    """Added (dissipative) force once the spool has settled: sign(v) K v^2 (1/A^2 - 1/A_open^2)."""
-    if v_rel == 0.0:
-        return 0.0
-    a = orifice_area(vp, y_steady(vp, i_mA))
-    return math.copysign(vp.K * v_rel * v_rel * (1.0 / a ** 2 - 1.0 / vp.area_open_m2 ** 2), v_rel)
+    """Added (dissipative) force once the spool has settled at `y_steady(i)`."""
+    p = _vector(vp)
+    return _rk4jit._valve(_rk4jit._spool_target(i_mA, p), v_rel, p)
 
 
 class ServoValve:
