@@ -393,6 +393,12 @@ _COMPILED = ("_segment", "_tire_nl", "_tire_energy_nl", "_damper_nl", "_damper",
              "_substeps", "_tick", "_ticks", "_sense", "_spool", "_fill_row", "_drop_tick")
 
 
+# The functions a Plant calls, by the kernel's names: the Python ones (`kernel()` gives the
+# compiled ones under the same names).
+PURE = types.SimpleNamespace(tick=_tick, ticks=_ticks, substeps=_substeps, observe=_observe,
+                             deriv=_deriv, sense=_sense, drop_tick=_drop_tick)
+
+
 def _compile():
     try:
         import numba

@@ -237,14 +237,12 @@ def _fast_drop(plant: Plant, sensors: SensorSuite, values, tl: list, rows: np.nd
     numbers as the Truth / SensorReading loop, bit for bit (tests/test_sim_offline.py); the plant
     is left as `step` would leave it."""
     n = len(tl)
-    kern = plant._kernel
-    fn, (p, tab, mode) = ((kern.drop_tick, plant._kargs) if kern is not None
-                          else (_rk4jit._drop_tick, plant._pargs))
+    fn, (p, tab, mode) = plant._fns.drop_tick, plant._args
     ks = sensors._k
     noise = sensors.noise(n)
     st = list(plant.x) + [plant.t, float(plant.impact_time is not None), 0.0, 0.0, 0.0,
                           dt / plant.substeps, plant.e0]
-    if kern is not None:
+    if plant._kernel is not None:
         noise, st = np.array(noise), np.array(st)
     rows[:, R_T] = tl
     nsub = plant.substeps

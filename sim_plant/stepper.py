@@ -83,16 +83,21 @@ class Plant(_Actuated):
         self.active = ActiveActuator(rig)
         self._input_laws = self._laws()
         self.e0 = rig.g * rig.m_total * self.h
-        # Compiled substep loop, or None (pure Python). Built/loaded here, so a real-time node
-        # pays the JIT (or cache load) at construction, never inside a tick.
+        # Compiled functions, or None (pure Python). Built/loaded here, so a real-time node pays
+        # the JIT (or cache load) at construction, never inside a tick.
         self._kernel = _rk4jit.kernel()
-        self._kargs = self.system.params(compiled=True)
-        self._pargs = self.system.params(compiled=False)
-        k = self._kernel  # the per-tick loop and its arguments, picked once
-        self._tick = ((k.tick,) + self._kargs if k is not None
-                      else (_rk4jit._tick,) + self._pargs)
         self._reset()
         self.held = bool(held)
+
+    def _use(self, kern) -> None:
+        """Run the compiled functions `kern`, or (None) `_rk4jit`'s in Python: the functions,
+        their parameter arguments and the per-tick call, picked once."""
+        self._fns = kern if kern is not None else _rk4jit.PURE
+        self._args = self.system.params(compiled=kern is not None)
+        self._tick = (self._fns.tick,) + self._args
+
+    # the compiled functions in use, or None; assigning None switches the plant to pure Python
+    _kernel = property(lambda self: None if self._fns is _rk4jit.PURE else self._fns, _use)
 
     def _reset(self) -> None:
         self.x = initial_state(self.h)
@@ -154,10 +159,8 @@ class Plant(_Actuated):
                 out[k] = self.x
         else:
             n = self.substeps
-            k = self._kernel
-            fn, (p, tab, mode) = ((k.ticks, self._kargs) if k is not None
-                                  else (_rk4jit._ticks, self._pargs))
-            out, self.x, self.t, imp_t, imp_v, flags = fn(
+            p, tab, mode = self._args
+            out, self.x, self.t, imp_t, imp_v, flags = self._fns.ticks(
                 self.x, self.t, dt / n, n, n_ticks, float(self.i_eff), float(self.u), p, tab,
                 mode, self.impact_time is not None)
             if flags:
@@ -177,10 +180,8 @@ class Plant(_Actuated):
         """Mechanics frozen; only the spool (states 6, 7) moves: the substep loop in MODE_HELD
         (the time stays 0 until release)."""
         n = self.substeps
-        k = self._kernel
-        fn, (p, tab, mode) = ((k.substeps, self._kargs) if k is not None
-                              else (_rk4jit._substeps, self._pargs))
-        self.x = fn(self.x, 0.0, dt / n, n, float(self.i_eff), float(self.u), p, tab,
+        p, tab, mode = self._args
+        self.x = self._fns.substeps(self.x, 0.0, dt / n, n, float(self.i_eff), float(self.u), p, tab,
                     mode | _rk4jit.MODE_HELD, True)[0]
 
     @property

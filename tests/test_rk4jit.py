@@ -58,6 +58,8 @@ def _drop(model, actuator, jit, substeps=10):
 def test_compiled_and_pure_paths_agree_after_a_full_drop(model, actuator, substeps):
     a, b = _drop(model, actuator, True, substeps), _drop(model, actuator, False, substeps)
     assert a._kernel is not None and b._kernel is None
+    # the per-tick call really is the Python one on b (it is picked once, when the path is set)
+    assert b._tick[0] is _rk4jit._tick and a._tick[0] is not _rk4jit._tick
     assert all(isinstance(v, float) for v in a.x)
     assert a.x == pytest.approx(b.x, rel=1e-9, abs=1e-12)
     assert a.t == pytest.approx(b.t, rel=1e-12)
