@@ -399,6 +399,11 @@ PURE = types.SimpleNamespace(tick=_tick, ticks=_ticks, substeps=_substeps, obser
                              deriv=_deriv, sense=_sense, drop_tick=_drop_tick)
 
 
+# The force laws: small, called 4 times a substep; numba inlines them into the right-hand side
+# (as calls they cost the linear plant twice its time).
+_INLINED = ("_damper", "_valve", "_spool_target", "_endstop", "_tyre", "_tyre_energy", "_spool")
+
+
 def _compile():
     try:
         import numba
@@ -414,10 +419,11 @@ def _compile():
         fn = globals()[name]
         twin = types.FunctionType(fn.__code__, env, name, fn.__defaults__)
         twin.__qualname__, twin.__module__, twin.__doc__ = fn.__qualname__, fn.__module__, fn.__doc__
+        opts = {"inline": "always"} if name in _INLINED else {}
         try:
-            return numba.njit(cache=True)(twin)
+            return numba.njit(cache=True, **opts)(twin)
         except RuntimeError:  # no writable cache location: compile in every process instead
-            return numba.njit(twin)
+            return numba.njit(**opts)(twin)
 
     for name in _COMPILED:
         env[name] = jit(name)
