@@ -201,6 +201,7 @@ class Plant(_Actuated):
 
 _new = object.__new__
 _set = object.__setattr__
+_spool = _rk4jit._spool
 
 
 def make_truth(obs, x, t, i_eff, held, flags, e0) -> Truth:
@@ -210,14 +211,12 @@ def make_truth(obs, x, t, i_eff, held, flags, e0) -> Truth:
     tick."""
     (acc, stroke, v_rel, fdamp, _fv, fact, _fes, endstop, fsus, ftyre, contact,
      _kin, _grav, _spring, total) = obs
-    y = x[6]
-    y = y if y > 0.0 else 0.0
     tr = _new(Truth)
     _set(tr, "__dict__", {
         "t": t, "x": x[:6], "acc": (0.0, 0.0, 0.0) if held else acc, "stroke": stroke,
         "v_rel": v_rel, "damper_force": fdamp, "suspension_force": fsus, "tyre_force": ftyre,
         "contact": contact, "endstop": endstop, "endstop_hit": flags.endstop_hit,
-        "spool": y if y < 1.0 else 1.0, "i_eff_mA": i_eff, "active_force": fact, "held": held,
+        "spool": _spool(x[6]), "i_eff_mA": i_eff, "active_force": fact, "held": held,
         "impact_time": flags.impact_time, "impact_speed": flags.impact_speed,
         "bounced": flags.bounced, "dissipated_J": x[8], "energy_residual_J": total - e0})
     return tr
