@@ -24,12 +24,14 @@ from pathlib import Path
 
 import numpy as np
 
+from bench.schema import PLANT_ACTUATORS, PLANT_MODELS
+
 from . import _rk4jit
 from .rig import Rig, RigError
 from .valve import valve_force, valve_law_params  # noqa: F401  (valve_force: public here too)
 
-MODELS = ("linear", "nonlinear")
-ACTUATORS = ("passive", "semi-active", "active")
+MODELS = PLANT_MODELS        # the vocabulary is bench.schema's (the config leaf)
+ACTUATORS = PLANT_ACTUATORS
 N_STATE = 9
 # The entries of `System.observe`'s tuple, in order.
 OBSERVED = ("acc", "stroke", "v_rel", "damper_force", "valve_force",

@@ -33,6 +33,7 @@ from collections.abc import Callable
 import can
 import numpy as np
 
+from bench.schema import PLANT_ACTUATORS
 from drivers import codec
 from drivers.codec import (FAULT_BAD_COMMAND, FAULT_FORCED_FAILSAFE, FAULT_WATCHDOG, FrameError,
                            RigCommand, RigStatus, SensorSample, ValveCommandFrame, ValveStatus)
@@ -53,7 +54,7 @@ FC_WATCHDOG = 4
 FC_ESTOP = 5
 
 DEFAULT_DROP_M = 0.4
-ACTUATORS = ("semi-active", "active", "passive")
+ACTUATORS = PLANT_ACTUATORS
 
 # fault name -> factory(node, t_at: float | None, arg: str | None) installing hooks on the node
 FAULTS: dict[str, Callable] = {}

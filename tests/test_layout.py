@@ -102,10 +102,8 @@ def test_the_vocabulary_is_defined_once():
     from sim_plant import models, node
     assert registry.NAMES is schema.CONTROLLERS and registry.ACTUATORS is schema.STACK_ACTUATORS
     assert bus.INTERFACES is schema.BUS_INTERFACES
-    # sim_plant.models / node still spell theirs out (another change is open on those files):
-    # they must at least agree
-    assert tuple(models.MODELS) == schema.PLANT_MODELS
-    assert set(models.ACTUATORS) == set(node.ACTUATORS) == set(schema.PLANT_ACTUATORS)
+    assert models.MODELS is schema.PLANT_MODELS
+    assert models.ACTUATORS is node.ACTUATORS is schema.PLANT_ACTUATORS
 
 
 def test_main_functions_live_with_the_clis():
