@@ -1,6 +1,6 @@
 """The layering: nothing imports bench except its leaf bench.schema (the config engine), which
 imports nothing of ours; controller imports nothing of ours but that leaf; sim_plant imports
-drivers only from node.py."""
+drivers only from its CAN side (node.py and faults.py), and has no import circle."""
 import ast
 import pathlib
 
@@ -59,10 +59,33 @@ def test_controller_is_pure():
     assert _imports("controller") == {}
 
 
-def test_sim_plant_physics_imports_only_drivers_from_the_node():
+# sim_plant's CAN side: the plant node and the frame-level faults it installs
+CAN_SIDE = {"node.py", "faults.py"}
+
+
+def test_sim_plant_physics_imports_only_drivers_from_the_can_side():
     offenders = {top: files for top, files in _imports("sim_plant").items()
-                 if top != "drivers" or any(f != "node.py" for f in files)}
+                 if top != "drivers" or any(f not in CAN_SIDE for f in files)}
     assert offenders == {}
+
+
+def test_sim_plant_has_no_import_circle():
+    """Deferred imports included: a module that imports another inside a function still depends
+    on it."""
+    stems = {p.stem for p in (ROOT / "sim_plant").glob("*.py")}
+    graph = {p.stem: {n.split(".")[1] for n in _modules(p) if n.startswith("sim_plant.")} & stems
+             for p in (ROOT / "sim_plant").glob("*.py")}
+
+    def reach(start):
+        seen, todo = set(), list(graph[start])
+        while todo:
+            m = todo.pop()
+            if m not in seen:
+                seen.add(m)
+                todo.extend(graph.get(m, ()))
+        return seen
+    circles = sorted(m for m in graph if m in reach(m))
+    assert circles == []
 
 
 def test_the_checker_sees_relative_imports():
@@ -79,10 +102,8 @@ def test_the_vocabulary_is_defined_once():
     from sim_plant import models, node
     assert registry.NAMES is schema.CONTROLLERS and registry.ACTUATORS is schema.STACK_ACTUATORS
     assert bus.INTERFACES is schema.BUS_INTERFACES
-    # sim_plant.models / node still spell theirs out (another change is open on those files):
-    # they must at least agree
-    assert tuple(models.MODELS) == schema.PLANT_MODELS
-    assert set(models.ACTUATORS) == set(node.ACTUATORS) == set(schema.PLANT_ACTUATORS)
+    assert models.MODELS is schema.PLANT_MODELS
+    assert models.ACTUATORS is node.ACTUATORS is schema.PLANT_ACTUATORS
 
 
 def test_main_functions_live_with_the_clis():
