@@ -1,0 +1,114 @@
+"""bench-identify: fit the rig's linear model to its drop logs (docs/physics.md, "Identification").
+
+    bench-identify LOG [LOG...] --rig START.yaml [--out FITTED.yaml] [--json] [--plot FILE.png]
+                   [--free PARAM,...]
+
+Reads only what the rig's sensors gave and the valve commands sent. Prints the model-free
+estimates per log, the fitted parameters with standard errors, the correlated pairs and the
+residuals (or one JSON object with --json); --out writes the fitted rig file, --plot the
+validation plot. Bad arguments, logs or rig files: one line on stderr, exit code 2.
+"""
+from __future__ import annotations
+
+import json
+import sys
+
+from .cli_common import Parser, UsageError, run_cli
+
+
+def build_parser() -> Parser:
+    p = Parser(prog="bench-identify",
+               description="Fit the rig's linear model to bench-run drop logs.")
+    p.add_argument("logs", nargs="+", metavar="LOG", help="bench-run log.mcap files")
+    p.add_argument("--rig", required=True, metavar="START.yaml",
+                   help="start rig: masses and everything not fitted are taken from it")
+    p.add_argument("--out", metavar="FITTED.yaml", help="write the fitted rig file")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.add_argument("--plot", metavar="FILE.png", help="validation plot")
+    p.add_argument("--free", metavar="PARAM,...",
+                   help="rig keys to fit (default: upper.f_q (or upper.kq), upper.xi, "
+                        "suspension.ks, the damper rates in effect, tire.kp)")
+    return p
+
+
+def _print(idn, rep: dict) -> None:
+    f = idn.fit
+    for path, m in rep["model_free"].items():
+        imp, ring, base, st = m["impact"], m["upper_mode"], m["upper_on_base"], m["static"]
+        print(f"{path}")
+        print(f"  impact       t = {imp['time_s']:.4f} s ({imp['time_error_s'] * 1e3:+.2f} ms vs "
+              f"free fall), {imp['speed_mps']:.3f} m/s ({imp['speed_error_pct']:+.2f} % vs "
+              f"sqrt(2gh))")
+        ld = ring["log_decrement_damping_ratio"]
+        print(f"  upper mode   {ring['frequency_hz']:.3f} +/- {ring['frequency_se_hz']:.3f} Hz, "
+              f"zeta {ring['damping_ratio']:.4f} +/- {ring['damping_ratio_se']:.4f} "
+              f"(log decrement: {'n/a' if ld is None else f'{ld:.4f}'}), as it rings on ms")
+        print(f"  upper system f_q {base['f_q_hz']:.4f} +/- {base['f_q_se_hz']:.4f} Hz, xi "
+              f"{base['xi']:.4f} +/- {base['xi_se']:.4f} (mq's response to ms)")
+        ks = st["ks_static_N_per_m"]
+        print(f"  static       stroke {st['static_stroke_m'] * 1e3:.2f} mm"
+              f"{'' if st['settled'] else ' (not settled)'}"
+              + (f" -> ks {ks:.0f} N/m" if ks else ""))
+    print(f"fit ({f.nfev} simulations, {f.seconds:.1f} s, reduced chi-square "
+          f"{f.reduced_chi2:.3g}):")
+    for k, v in f.values.items():
+        print(f"  {k:28s} {v:12.6g} +/- {f.stderr[k]:.3g}   (start {f.start[k]:.6g})")
+    for c in rep["correlated"]:
+        a, b = c["parameters"]
+        print(f"  correlated: {a} / {b} ({c['correlation']:+.3f})")
+    print("NRMSE start -> fitted: " + ", ".join(
+        f"{k} {idn.nrmse_start[k]:.4f} -> {v:.4f}" for k, v in idn.nrmse.items()
+        if v is not None))
+    for row in idn.validation:
+        if row["first_peak_error"] is not None:
+            print(f"first peak   {row['first_peak_measured_mps2']:.2f} m/s^2 measured, "
+                  f"{row['first_peak_predicted_mps2']:.2f} predicted "
+                  f"({100 * row['first_peak_error']:+.2f} %)  {row['log']}")
+    for w in idn.warnings:
+        print(f"warning: {w}")
+
+
+def _run(argv) -> int:
+    a = build_parser().parse_args(argv)
+    from sim_plant.rig import load_rig
+
+    from .identify import output, plot, procedure
+    start = load_rig(a.rig)
+    names = None
+    if a.free is not None:
+        names = [n.strip() for n in a.free.split(",") if n.strip()]
+        if not names:
+            raise UsageError("--free: no parameter named")
+    idn = procedure.identify(a.logs, start, names, output.upper_key(start))
+    rep = output.report(idn)
+    if a.out:
+        text = output.rig_yaml(idn)
+        try:
+            with open(a.out, "w") as fh:
+                fh.write(text)
+        except OSError as e:
+            raise UsageError(f"--out {a.out}: cannot write: {e.strerror or e}") from None
+    if a.plot:
+        try:
+            plot.plot_validation(idn, a.plot)
+        except OSError as e:
+            raise UsageError(f"--plot {a.plot}: cannot write: {e.strerror or e}") from None
+    if a.json:
+        print(json.dumps(rep, default=float))
+    else:
+        _print(idn, rep)
+    for w in idn.warnings if a.json else ():
+        print(f"bench-identify: warning: {w}", file=sys.stderr)
+    return 0
+
+
+def main(argv=None) -> int:
+    from sim_plant.rig import RigError
+
+    from .identify.logdata import IdentifyError
+    from .mcap_log import LogError
+    return run_cli("bench-identify", _run, argv, (RigError, LogError, IdentifyError))
+
+
+if __name__ == "__main__":
+    sys.exit(main())

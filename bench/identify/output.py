@@ -1,0 +1,87 @@
+"""What bench-identify hands over: the fitted rig file (the start rig's text with the fitted
+values, a header naming the logs, the date and the residuals; `sim_plant.rig.load_rig` reads it
+as any rig) and the JSON report."""
+from __future__ import annotations
+
+import dataclasses
+import os
+import time
+from pathlib import Path
+
+import yaml
+
+from sim_plant.rig import Rig, default_rig_path
+
+from .procedure import Identification
+
+
+def _start_doc(start: Rig) -> dict:
+    path = Path(start.source) if start.source else default_rig_path()
+    doc = yaml.safe_load(path.read_text())
+    return doc if isinstance(doc, dict) else {}
+
+
+def upper_key(start: Rig) -> str:
+    """`upper.kq` if the start rig file gives kq, else `upper.f_q`."""
+    up = _start_doc(start).get("upper")
+    return "upper.kq" if isinstance(up, dict) and "kq" in up else "upper.f_q"
+
+
+def _sig(v: float) -> float:
+    return float(f"{v:.6g}")
+
+
+def rig_yaml(idn: Identification) -> str:
+    start = idn.start
+    doc = _start_doc(start)
+    vals = idn.fit.values
+    for key, v in vals.items():
+        sec, name = key.split(".")
+        if sec == "valve" and not isinstance(doc.get("valve"), dict):
+            # a section given is validated in full: write all of it
+            doc["valve"] = {f.name: getattr(start.valve, f.name)
+                            for f in dataclasses.fields(start.valve)}
+        section = doc.setdefault(sec, {})
+        if sec == "upper" and name in ("kq", "f_q"):  # exactly one of kq / f_q
+            section.pop("kq" if name == "f_q" else "f_q", None)
+        section[name] = _sig(v)
+    nl = doc.get("nonlinear")
+    if isinstance(nl, dict) and start.nonlinear_dir:
+        local = Path(start.nonlinear_dir) / str(nl.get("tire_table", ""))
+        if local.is_file():  # a table next to the start rig: keep pointing at it
+            nl["tire_table"] = str(local.resolve())
+    doc["name"] = f"{doc.get('name', start.name)}-fitted"
+    return header(idn) + yaml.safe_dump(doc, sort_keys=False, default_flow_style=None)
+
+
+def header(idn: Identification) -> str:
+    f = idn.fit
+    lines = [f"Fitted by bench-identify, {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}, "
+             f"from the start rig {idn.start.source or idn.start.name}",
+             "logs: " + ", ".join(os.path.abspath(lg.path) for lg in idn.logs),
+             "fitted: " + ", ".join(f"{k} = {v:.5g} +/- {f.stderr[k]:.2g}"
+                                    for k, v in f.values.items()),
+             f"reduced chi-square {f.reduced_chi2:.3g}; NRMSE start -> fitted: "
+             + ", ".join(f"{k} {idn.nrmse_start[k]:.4f} -> {idn.nrmse[k]:.4f}"
+                         for k in idn.nrmse if idn.nrmse[k] is not None)]
+    if idn.first_peak_error is not None:
+        lines.append(f"first peak of mq, fitted vs measured: {100 * idn.first_peak_error:+.2f} % "
+                     "(worst log)")
+    lines += [f"warning: {w}" for w in idn.warnings]
+    lines.append("Everything not fitted (masses, valve, sensors, ...) is the start rig's.")
+    return "".join(f"# {ln}\n" for ln in lines)
+
+
+def report(idn: Identification) -> dict:
+    f = idn.fit
+    return {
+        "parameters": dict(f.values),
+        "stderr": dict(f.stderr),
+        "correlated": [{"parameters": [a, b], "correlation": r} for a, b, r in f.correlated],
+        "model_free": idn.model_free,
+        "fit": {"nrmse": dict(idn.nrmse), "first_peak_error": idn.first_peak_error,
+                "nrmse_start": dict(idn.nrmse_start), "reduced_chi2": f.reduced_chi2,
+                "start": dict(f.start), "seed": dict(f.seed), "evaluations": f.nfev,
+                "seconds": f.seconds, "termination": f.status, "logs": idn.validation,
+                "warnings": list(idn.warnings)},
+    }

@@ -1,0 +1,53 @@
+"""The validation plot: per log and channel, measured against the start rig and the fitted rig
+simulated with the same commands, NRMSE before -> after in each title, and the first peak of mq
+measured vs predicted marked."""
+from __future__ import annotations
+
+import numpy as np
+
+from .logdata import CHANNELS
+from .procedure import Identification
+
+_UNITS = {"acc_mq": "mq acc (m/s²)", "acc_ms": "ms acc (m/s²)", "acc_mns": "mns acc (m/s²)",
+          "force": "damper force (N)", "stroke": "stroke (m)"}
+
+
+def plot_validation(idn: Identification, path: str) -> None:
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    n = len(idn.logs)
+    fig, ax = plt.subplots(len(CHANNELS), n, sharex="col", squeeze=False,
+                           figsize=(5.5 * n, 2.3 * len(CHANNELS)))
+    for j, (lg, row) in enumerate(zip(idn.logs, idn.validation)):
+        ti = idn.model_free[lg.path]["impact"]["time_s"]
+        sel = lg.t >= ti - 0.02
+        for i, k in enumerate(CHANNELS):
+            a = ax[i][j]
+            a.plot(lg.t[sel], lg.channels[k][sel], color="0.55", lw=1.4, label="measured")
+            a.plot(lg.t[sel], idn.sims["start"][j][k][sel], "--", color="tab:orange", lw=0.9,
+                   label="start rig")
+            a.plot(lg.t[sel], idn.sims["fitted"][j][k][sel], color="tab:blue", lw=0.9,
+                   label="fitted rig")
+            b, f = row["nrmse_start"][k], row["nrmse_fitted"][k]
+            a.set_title(f"{k}: NRMSE {b:.4f} -> {f:.4f}" if b is not None else k, fontsize=8)
+            a.set_ylabel(_UNITS[k], fontsize=8)
+            a.grid(True, alpha=0.3)
+        pm, pp = row["first_peak_measured_mps2"], row["first_peak_predicted_mps2"]
+        if pm is not None and pp is not None:
+            a = ax[0][j]
+            for v, c, lbl in ((pm, "0.3", "measured"), (pp, "tab:blue", "predicted")):
+                a.axhline(v if np.max(lg.channels["acc_mq"][sel]) >= v else -v, color=c,
+                          lw=0.6, ls=":")
+            a.text(0.98, 0.95, f"first peak {pm:.2f} measured, {pp:.2f} predicted "
+                   f"({100 * row['first_peak_error']:+.2f} %)", transform=a.transAxes,
+                   ha="right", va="top", fontsize=7)
+        ax[0][j].legend(fontsize=7, loc="lower right")
+        ax[-1][j].set_xlabel(f"time since release (s)\n{lg.path} ({lg.controller}, "
+                             f"{lg.actuator})", fontsize=7)
+    fig.suptitle("bench-identify: " + ", ".join(f"{k} {v:.4g}" for k, v in
+                                                 idn.fit.values.items()), fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)

@@ -1,0 +1,139 @@
+"""The identification as a lab runs it: read the logs, the model-free estimates of each, seed the
+grey-box fit from them, fit all logs together, then validate (start and fitted rig simulated
+against every log: NRMSE per channel, the first peak of mq measured vs predicted)."""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from sim_plant.rig import Rig
+
+from . import greybox
+from .logdata import CHANNELS, DropLog, IdentifyError, load_drop_log
+from .modal import model_free
+
+CHI2_MISMATCH = 4.0  # reduced chi-square above this: the model does not explain the data
+
+
+@dataclass
+class Identification:
+    logs: list
+    start: Rig
+    model_free: dict            # log path -> estimates
+    fit: greybox.FitResult
+    validation: list            # per log: nrmse start / fitted, first peaks
+    nrmse_start: dict
+    nrmse: dict
+    first_peak_error: float | None
+    warnings: list = field(default_factory=list)
+    sims: dict = field(default_factory=dict)  # "start" / "fitted" -> [channels per log]
+
+
+def read_logs(paths: list[str]) -> list[DropLog]:
+    logs = []
+    for p in paths:
+        lg = load_drop_log(p)
+        if lg.faults:
+            raise IdentifyError(f"{lg.path}: the run faulted ({lg.faults[0]}"
+                                f"{' and more' if len(lg.faults) > 1 else ''}): a drop with "
+                                "faults is not identification data")
+        logs.append(lg)
+    return logs
+
+
+def seed_values(names: list[str], start: Rig, mfs: list[dict], logs: list[DropLog]) -> dict:
+    """Start values: the model-free estimates where they measure the parameter, else the start
+    rig's values."""
+    seed = greybox.values_of(start, names)
+    base = [m["upper_on_base"] for m in mfs]
+    f_q = float(np.mean([b["f_q_hz"] for b in base]))
+    if "upper.f_q" in seed:
+        seed["upper.f_q"] = f_q
+    if "upper.kq" in seed:
+        seed["upper.kq"] = start.mq * (2.0 * math.pi * f_q) ** 2
+    if "upper.xi" in seed:
+        seed["upper.xi"] = max(1e-3, float(np.mean([b["xi"] for b in base])))
+    ks = [m["static"]["ks_static_N_per_m"] for m in mfs
+          if m["static"]["settled"] and m["static"]["ks_static_N_per_m"]]
+    if "suspension.ks" in seed and ks:
+        seed["suspension.ks"] = float(np.mean(ks))
+    ks_seed = seed.get("suspension.ks", start.ks)
+    for act, keys in greybox.DAMPER_KEYS.items():
+        for key, phase in zip(keys, ("compression", "extension")):
+            cs = [m["damper"][f"c_{phase}_Ns_per_m"] for m, lg in zip(mfs, logs)
+                  if lg.actuator == act and m["damper"][f"{phase}_samples"] >= 10]
+            if key in seed and cs and np.mean(cs) > 0:
+                seed[key] = float(np.mean(cs)) / (2.0 * math.sqrt(ks_seed * start.ms))
+    return seed
+
+
+def identify(paths: list[str], start: Rig, names: list[str] | None = None,
+             upper_key: str = "upper.f_q") -> Identification:
+    logs = read_logs(paths)
+    mfs = [model_free(lg, start) for lg in logs]
+    names = names or greybox.default_free(logs, upper_key)
+    greybox.check_free(names, logs)
+    warnings = []
+    for lg, m in zip(logs, mfs):
+        dt = m["impact"]["time_error_s"]
+        if abs(dt) > 2.0 / lg.rate_hz:
+            warnings.append(f"{lg.path}: impact {dt * 1e3:+.1f} ms off the free fall from "
+                            f"{lg.drop_height:g} m: release timing or drop height off, the "
+                            "model's impact does not line up with the log's")
+    impacts = [m["impact"]["time_s"] for m in mfs]
+    seed = seed_values(names, start, mfs, logs)
+    res = greybox.fit(logs, start, names, seed, impacts)
+    idn = Identification(logs, start, {lg.path: m for lg, m in zip(logs, mfs)}, res, [], {}, {},
+                         None, warnings)
+    _validate(idn, impacts)
+    if res.reduced_chi2 > CHI2_MISMATCH:
+        models = sorted({lg.plant_model for lg in logs if lg.plant_model})
+        why = f" (the logs' plant: {', '.join(models)} model)" if models and models != [
+            "linear"] else ""
+        warnings.append(f"the linear model does not explain these logs to the sensor noise "
+                        f"(reduced chi-square {res.reduced_chi2:.3g}){why}: the values are its "
+                        "best linear equivalent, and their standard errors are scaled up by "
+                        "the misfit")
+    for a, b, r in res.correlated:
+        warnings.append(f"{a} and {b} cannot be told apart by these logs (correlation "
+                        f"{r:+.3f}): fix one (--free) or add drops that separate them")
+    return idn
+
+
+def _validate(idn: Identification, impacts: list[float]) -> None:
+    """Start and fitted rig against every log; pooled NRMSE per channel (the range of each
+    channel over all logs); the first peak of mq, measured vs predicted by the fitted rig."""
+    f_q = idn.fit.rig.f_q
+    pooled = {"start": {k: [] for k in CHANNELS}, "fitted": {k: [] for k in CHANNELS}}
+    meas_all = {k: [] for k in CHANNELS}
+    worst = None
+    for lg, ti in zip(idn.logs, impacts):
+        sel = greybox._target(lg, ti).sel
+        row = {"log": lg.path, "actuator": lg.actuator, "controller": lg.controller}
+        for label, rig in (("start", idn.start), ("fitted", idn.fit.rig)):
+            sim = greybox.simulate(rig, lg)
+            idn.sims.setdefault(label, []).append(sim)
+            row[f"nrmse_{label}"] = greybox.nrmse(lg.channels, sim, sel)
+            for k in CHANNELS:
+                pooled[label][k].append(sim[k][sel] - lg.channels[k][sel])
+            if label == "fitted":
+                pred = greybox.first_peak(lg.t, sim["acc_mq"], sim["stroke"], ti, f_q,
+                                          lg.drop_height)
+        for k in CHANNELS:
+            meas_all[k].append(lg.channels[k][sel])
+        meas = greybox.first_peak(lg.t, lg.channels["acc_mq"], lg.channels["stroke"], ti, f_q,
+                                  lg.drop_height)
+        err = (pred / meas - 1.0) if meas and pred is not None else None
+        row.update(first_peak_measured_mps2=meas, first_peak_predicted_mps2=pred,
+                   first_peak_error=err)
+        if err is not None and (worst is None or abs(err) > abs(worst)):
+            worst = err
+        idn.validation.append(row)
+    for label, out in (("start", idn.nrmse_start), ("fitted", idn.nrmse)):
+        for k in CHANNELS:
+            r = np.concatenate(pooled[label][k])
+            span = float(np.ptp(np.concatenate(meas_all[k])))
+            out[k] = float(np.sqrt(np.mean(r * r)) / span) if span > 0 else None
+    idn.first_peak_error = worst
