@@ -52,7 +52,8 @@ def _print(idn, rep: dict) -> None:
     print(f"fit ({f.nfev} simulations, {f.seconds:.1f} s, reduced chi-square "
           f"{f.reduced_chi2:.3g}):")
     for k, v in f.values.items():
-        print(f"  {k:28s} {v:12.6g} +/- {f.stderr[k]:.3g}   (start {f.start[k]:.6g})")
+        se = "n/a" if f.stderr[k] is None else f"{f.stderr[k]:.3g}"
+        print(f"  {k:28s} {v:12.6g} +/- {se}   (start {f.start[k]:.6g})")
     for c in rep["correlated"]:
         a, b = c["parameters"]
         print(f"  correlated: {a} / {b} ({c['correlation']:+.3f})")

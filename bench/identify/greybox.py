@@ -162,7 +162,7 @@ class FitResult:
     nfev: int
     seconds: float
     status: str
-    predictions: dict = field(default_factory=dict)  # "start"/"fitted" -> [per-log channels]
+    blind: list = field(default_factory=list)  # parameters the residuals do not depend on
 
 
 def fit(logs: list[DropLog], start: Rig, names: list[str], seed: dict, impacts: list[float],
@@ -188,23 +188,35 @@ def fit(logs: list[DropLog], start: Rig, names: list[str], seed: dict, impacts: 
 
     sol = least_squares(resid, np.ones(len(names)), bounds=(0.05, 20.0), x_scale=1.0,
                         diff_step=1e-6, max_nfev=max_nfev, method="trf")
-    J = sol.jac
-    dof = max(1, sol.fun.size - len(names))
-    chi2 = float(np.dot(sol.fun, sol.fun) / dof)
-    try:
-        cov = np.linalg.inv(J.T @ J) * chi2
-    except np.linalg.LinAlgError:
-        cov = np.linalg.pinv(J.T @ J) * chi2
-    se_u = np.sqrt(np.clip(np.diag(cov), 0.0, None))
-    d = np.where(se_u > 0, se_u, 1.0)
-    corr = cov / np.outer(d, d)
+    cov, corr, chi2 = covariance(sol.jac, sol.fun)
+    se_u = np.sqrt(np.diag(cov))
     values = dict(zip(names, (sol.x * scale).tolist()))
     stderr = dict(zip(names, (se_u * scale).tolist()))
+    col = np.linalg.norm(sol.jac, axis=0)
+    blind = [n for n, c in zip(names, col) if not c > 1e-9 * col.max()]
+    for n in blind:  # the data do not depend on it: no value, no error bar
+        stderr[n] = None
     pairs = [[names[i], names[j], float(corr[i, j])] for i in range(len(names))
              for j in range(i + 1, len(names)) if abs(corr[i, j]) > CORRELATED]
     rig = with_values(start, values)
     return FitResult(names, values_of(start, names), dict(seed), values, stderr, corr, pairs,
-                     rig, chi2, n_fev[0], time.perf_counter() - t0, sol.message)
+                     rig, chi2, n_fev[0], time.perf_counter() - t0, sol.message, blind=blind)
+
+
+def covariance(jac: np.ndarray, fun: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
+    """(cov, correlation, reduced chi-square) of a least-squares solution from its Jacobian and
+    residuals: cov = s^2 (J^T J)^-1 (pseudo-inverse when singular), s^2 = |r|^2 / (m - n)."""
+    m, n = jac.shape
+    chi2 = float(np.dot(fun, fun) / max(1, m - n))
+    jtj = jac.T @ jac
+    try:
+        cov = np.linalg.inv(jtj) * chi2
+    except np.linalg.LinAlgError:
+        cov = np.linalg.pinv(jtj) * chi2
+    se = np.sqrt(np.clip(np.diag(cov), 0.0, None))
+    cov[np.diag_indices(n)] = se ** 2
+    d = np.where(se > 0, se, 1.0)
+    return cov, np.clip(cov / np.outer(d, d), -1.0, 1.0), chi2
 
 
 def nrmse(meas: dict, sim: dict, sel: np.ndarray) -> dict:

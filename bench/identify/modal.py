@@ -144,14 +144,17 @@ def log_decrement(t: np.ndarray, y: np.ndarray, f: float) -> dict:
             "peak_frequency_hz": float((pk.size - 1) / (2.0 * (t[pk[-1]] - t[pk[0]])))}
 
 
-def static_stroke(t: np.ndarray, stroke: np.ndarray, m_sprung: float, g: float) -> dict:
+def static_stroke(t: np.ndarray, stroke: np.ndarray, m_sprung: float, g: float,
+                  tol_m: float = 0.5e-3) -> dict:
     """The stroke at rest after the drop (mean over the last SETTLE_TAIL_S), whether it has
-    settled (its two halves within 1 mm), and the suspension stiffness it implies with the
+    settled (its 20 ms means within `tol_m` of each other there: else the body mode still
+    swings and the mean is no static value), and the suspension stiffness it implies with the
     masses known: (mq + ms) g / stroke."""
     tail = (t >= t[-1] - SETTLE_TAIL_S) & np.isfinite(stroke)
     s = stroke[tail]
-    half = s.size // 2
-    settled = bool(s.size >= 4 and abs(s[:half].mean() - s[half:].mean()) < 1e-3)
+    w = max(1, int(round(0.02 / (t[1] - t[0]))))
+    means = np.convolve(s, np.ones(w) / w, mode="valid") if s.size >= w else s
+    settled = bool(s.size >= 2 * w and np.ptp(means) < tol_m)
     mean = float(s.mean()) if s.size else float("nan")
     return {"static_stroke_m": mean, "settled": settled,
             "ks_static_N_per_m": m_sprung * g / mean if mean > 0 else None}

@@ -59,8 +59,9 @@ def header(idn: Identification) -> str:
     lines = [f"Fitted by bench-identify, {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}, "
              f"from the start rig {idn.start.source or idn.start.name}",
              "logs: " + ", ".join(os.path.abspath(lg.path) for lg in idn.logs),
-             "fitted: " + ", ".join(f"{k} = {v:.5g} +/- {f.stderr[k]:.2g}"
-                                    for k, v in f.values.items()),
+             "fitted: " + ", ".join(f"{k} = {v:.5g} +/- " + (
+                 f"{f.stderr[k]:.2g}" if f.stderr[k] is not None else "n/a")
+                 for k, v in f.values.items()),
              f"reduced chi-square {f.reduced_chi2:.3g}; NRMSE start -> fitted: "
              + ", ".join(f"{k} {idn.nrmse_start[k]:.4f} -> {idn.nrmse[k]:.4f}"
                          for k in idn.nrmse if idn.nrmse[k] is not None)]

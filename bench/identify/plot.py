@@ -37,9 +37,10 @@ def plot_validation(idn: Identification, path: str) -> None:
         pm, pp = row["first_peak_measured_mps2"], row["first_peak_predicted_mps2"]
         if pm is not None and pp is not None:
             a = ax[0][j]
-            for v, c, lbl in ((pm, "0.3", "measured"), (pp, "tab:blue", "predicted")):
-                a.axhline(v if np.max(lg.channels["acc_mq"][sel]) >= v else -v, color=c,
-                          lw=0.6, ls=":")
+            y = lg.channels["acc_mq"][sel]
+            sign = 1.0 if np.nanmax(y) >= -np.nanmin(y) else -1.0  # the peak is |acc|
+            for v, c in ((pm, "0.3"), (pp, "tab:blue")):
+                a.axhline(sign * v, color=c, lw=0.6, ls=":")
             a.text(0.98, 0.95, f"first peak {pm:.2f} measured, {pp:.2f} predicted "
                    f"({100 * row['first_peak_error']:+.2f} %)", transform=a.transAxes,
                    ha="right", va="top", fontsize=7)

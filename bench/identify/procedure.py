@@ -96,6 +96,9 @@ def identify(paths: list[str], start: Rig, names: list[str] | None = None,
                         f"(reduced chi-square {res.reduced_chi2:.3g}){why}: the values are its "
                         "best linear equivalent, and their standard errors are scaled up by "
                         "the misfit")
+    for n in res.blind:
+        warnings.append(f"{n}: these logs do not depend on it (not identifiable): left at its "
+                        "start value, no standard error")
     for a, b, r in res.correlated:
         warnings.append(f"{a} and {b} cannot be told apart by these logs (correlation "
                         f"{r:+.3f}): fix one (--free) or add drops that separate them")
