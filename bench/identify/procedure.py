@@ -72,9 +72,9 @@ def seed_values(names: list[str], start: Rig, mfs: list[dict], logs: list[DropLo
 def identify(paths: list[str], start: Rig, names: list[str] | None = None,
              upper_key: str = "upper.f_q") -> Identification:
     logs = read_logs(paths)
-    mfs = [model_free(lg, start) for lg in logs]
     names = names or greybox.default_free(logs, upper_key)
     greybox.check_free(names, logs)
+    mfs = [model_free(lg, start) for lg in logs]
     warnings = []
     for lg, m in zip(logs, mfs):
         dt = m["impact"]["time_error_s"]
