@@ -14,7 +14,7 @@ from bench.replay import load_run
 from sim_plant.models import contact_state_matrix
 from sim_plant.rig import load_rig
 
-from identify_logs import TRUTH, make_log
+from identify_logs import DROPS, TRUTH, make_log
 
 START = None  # the packaged default rig
 
@@ -22,10 +22,9 @@ START = None  # the packaged default rig
 @pytest.fixture(scope="module")
 def logs(tmp_path_factory):
     root = tmp_path_factory.mktemp("identify")
-    return {"passive": make_log(root, "passive", "passive", "semi-active", duration=1.5),
-            "pid": make_log(root, "pid", "pid-mq", "semi-active"),
-            "active": make_log(root, "active", "smc", "active"),
-            "truth": load_rig(root / "truth.yaml")}
+    # passive and pid-mq on the semi-active rig, smc on the active actuator (the benchmark's set)
+    out = {d[0]: make_log(root, *d) for d in DROPS}
+    return {**out, "truth": load_rig(root / "truth.yaml")}
 
 
 @pytest.fixture(scope="module")

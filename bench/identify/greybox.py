@@ -187,7 +187,7 @@ def fit(logs: list[DropLog], start: Rig, names: list[str], seed: dict, impacts: 
         return np.where(np.isfinite(r), r, 1e6)
 
     sol = least_squares(resid, np.ones(len(names)), bounds=(0.05, 20.0), x_scale=1.0,
-                        diff_step=1e-6, max_nfev=max_nfev, method="trf")
+                        diff_step=1e-6, max_nfev=max_nfev, method="trf", ftol=1e-6, xtol=1e-7)
     cov, corr, chi2 = covariance(sol.jac, sol.fun)
     se_u = np.sqrt(np.diag(cov))
     values = dict(zip(names, (sol.x * scale).tolist()))

@@ -11,7 +11,7 @@ import math
 
 import numpy as np
 from scipy.optimize import curve_fit
-from scipy.signal import find_peaks, lsim, savgol_filter
+from scipy.signal import cont2discrete, find_peaks, lfilter, savgol_filter
 
 from .logdata import DropLog, IdentifyError
 
@@ -106,13 +106,19 @@ def upper_on_base(t: np.ndarray, acc_mq: np.ndarray, acc_ms: np.ndarray, t_impac
     input; whatever the suspension, tyre or valve do, they act through acc_ms."""
     ok = np.isfinite(acc_mq) & np.isfinite(acc_ms)
     u = np.interp(t, t[ok], acc_ms[ok]) + g
+    u[t <= 0.0] = 0.0  # (the sample at release is the hanging rig's; the fall starts from rest)
     sel = ok & (t >= t_impact)
     y_meas = acc_mq[sel] + g
 
+    dt = float(t[1] - t[0])
+
     def model(_, f, xi):
+        # exact for an input linear between samples (first-order hold): lsim's answer, as a
+        # recursive filter
         w = 2.0 * math.pi * f
-        _, y, _ = lsim(([2.0 * xi * w, w * w], [1.0, 2.0 * xi * w, w * w]), u, t)
-        return y[sel]
+        num, den, _ = cont2discrete(([2.0 * xi * w, w * w], [1.0, 2.0 * xi * w, w * w]), dt,
+                                    method="foh")
+        return lfilter(np.ravel(num), den, u)[sel]
 
     try:
         p, cov = curve_fit(model, t[sel], y_meas, p0=[f_guess, 0.05],
