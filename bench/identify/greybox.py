@@ -6,10 +6,12 @@ the log's sample rate, from release at the log's drop height); the residuals are
 channels (accelerometers as kinematic accelerations, force transducer, LVDT) from just before
 the impact to the log's end, each divided by its noise level measured in the free fall (so the
 fit weighs the channels by what they can tell, and the reduced chi-square is 1 when the model
-explains the data to the noise). Parameters are scaled by their start values; scipy's
-`least_squares` (trust region reflective, bounded positive) finds the minimum; standard errors
-and correlations come from its Jacobian there: cov = s^2 (J^T J)^-1, s^2 the reduced chi-square
-(so a model that does not fit widens them rather than hiding it).
+explains the data to the noise). The unknowns are the logarithms of the parameters over their
+start values (positive, and alike in scale); scipy's `least_squares` (Levenberg-Marquardt:
+12 iterations on the benchmark where the bounded trust-region method took 15) finds the minimum;
+standard errors and correlations come from its Jacobian there: cov = s^2 (J^T J)^-1, s^2 the
+reduced chi-square (so a model that does not fit widens them rather than hiding it), mapped to
+the parameters by dp = p d(ln p).
 """
 from __future__ import annotations
 
@@ -163,6 +165,7 @@ class FitResult:
     seconds: float
     status: str
     blind: list = field(default_factory=list)  # parameters the residuals do not depend on
+    converged: bool = True
 
 
 def fit(logs: list[DropLog], start: Rig, names: list[str], seed: dict, impacts: list[float],
@@ -176,7 +179,7 @@ def fit(logs: list[DropLog], start: Rig, names: list[str], seed: dict, impacts: 
     n_fev = [0]
 
     def resid(u):
-        rig = with_values(start, dict(zip(names, (u * scale).tolist())))
+        rig = with_values(start, dict(zip(names, (np.exp(u) * scale).tolist())))
         n_fev[0] += 1
         out = []
         for tg in targets:
@@ -186,12 +189,13 @@ def fit(logs: list[DropLog], start: Rig, names: list[str], seed: dict, impacts: 
         r = np.concatenate(out)
         return np.where(np.isfinite(r), r, 1e6)
 
-    sol = least_squares(resid, np.ones(len(names)), bounds=(0.05, 20.0), x_scale=1.0,
-                        diff_step=1e-6, max_nfev=max_nfev, method="trf", ftol=1e-6, xtol=1e-7)
+    sol = least_squares(resid, np.zeros(len(names)), diff_step=1e-6, max_nfev=max_nfev,
+                        method="lm")
     cov, corr, chi2 = covariance(sol.jac, sol.fun)
     se_u = np.sqrt(np.diag(cov))
-    values = dict(zip(names, (sol.x * scale).tolist()))
-    stderr = dict(zip(names, (se_u * scale).tolist()))
+    p = np.exp(sol.x) * scale
+    values = dict(zip(names, p.tolist()))
+    stderr = dict(zip(names, (se_u * p).tolist()))  # d p = p d(ln p)
     col = np.linalg.norm(sol.jac, axis=0)
     blind = [n for n, c in zip(names, col) if not c > 1e-9 * col.max()]
     for n in blind:  # the data do not depend on it: no value, no error bar
@@ -200,7 +204,8 @@ def fit(logs: list[DropLog], start: Rig, names: list[str], seed: dict, impacts: 
              for j in range(i + 1, len(names)) if abs(corr[i, j]) > CORRELATED]
     rig = with_values(start, values)
     return FitResult(names, values_of(start, names), dict(seed), values, stderr, corr, pairs,
-                     rig, chi2, n_fev[0], time.perf_counter() - t0, sol.message, blind=blind)
+                     rig, chi2, n_fev[0], time.perf_counter() - t0, sol.message, blind=blind,
+                     converged=sol.status > 0)
 
 
 def covariance(jac: np.ndarray, fun: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:

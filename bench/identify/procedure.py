@@ -96,6 +96,9 @@ def identify(paths: list[str], start: Rig, names: list[str] | None = None,
                         f"(reduced chi-square {res.reduced_chi2:.3g}){why}: the values are its "
                         "best linear equivalent, and their standard errors are scaled up by "
                         "the misfit")
+    if not res.converged:
+        warnings.append(f"the fit stopped before converging ({res.status}): the values are "
+                        "where it stopped")
     for n in res.blind:
         warnings.append(f"{n}: these logs do not depend on it (not identifiable): left at its "
                         "start value, no standard error")
