@@ -186,3 +186,16 @@ def test_free_subset_fits_only_those_and_copies_the_rest(logs, tmp_path, capsys)
     rig, start = load_rig(out), load_rig(START)
     assert (rig.ks, rig.kp, rig.valve.base_xi_compression) == (
         start.ks, start.kp, start.valve.base_xi_compression)
+
+
+@pytest.mark.parametrize("which", ["pid", "active"])
+def test_commands_from_frames_and_from_the_controller_topic_agree(logs, which):
+    """A log without raw frames falls back to /controller (the law's command while it drove the
+    valve): the same commands, to the frame's resolution (0.05 mA; the force is a float)."""
+    a = load_drop_log(str(logs[which])).commands
+    b = load_drop_log(str(logs[which]), frames=False).commands
+    assert len(a) == len(b) and sum(c.enable for c in a) > 100
+    for x, y in zip(a, b):
+        assert x.enable == y.enable
+        assert abs(x.current_mA - y.current_mA) <= 0.025 + 1e-9
+        assert abs(x.force_N - y.force_N) <= 1e-3 * max(1.0, abs(y.force_N))

@@ -73,9 +73,9 @@ def _num(d: dict, key: str, where: str) -> float:
     return v
 
 
-def load_drop_log(path: str) -> DropLog:
+def load_drop_log(path: str, frames: bool = True) -> DropLog:
     """Read one bench-run log for identification; IdentifyError / LogError (one line) if it
-    cannot serve."""
+    cannot serve. frames=False: the commands from `/controller` even when frames were logged."""
     data = read_log(path, topics=_TOPICS)
     where = data.path
     run = data.metadata.get("run")
@@ -88,7 +88,7 @@ def load_drop_log(path: str) -> DropLog:
         raise IdentifyError(f"{where}: run metadata: unknown actuator {actuator!r}")
     rest = _rest(data, where)
     t, ch, cyc = _samples(data, where, fs, rest)
-    cmds = _commands(data, cyc, where, actuator)
+    cmds = _commands(data, cyc, where, actuator, frames)
     plant_model = ""
     cfg = data.metadata.get("config", {}).get("json")
     if cfg:
@@ -163,10 +163,10 @@ def _frame_command(data_hex: str, actuator: str) -> ActuatorCommand | None:
     return FAILSAFE  # (the valve refuses an active force: fail-safe)
 
 
-def _commands(data, cyc: np.ndarray, where: str, actuator: str) -> list:
+def _commands(data, cyc: np.ndarray, where: str, actuator: str, frames: bool = True) -> list:
     """The command in force after each sample: the last VALVE_CMD sent in the cycle that
     received the sample (the loop answers each sample in its cycle)."""
-    tx = data.topic("/can/tx")
+    tx = data.topic("/can/tx") if frames else []
     by_cycle: dict[int, ActuatorCommand] = {}
     for rec in tx:
         c = rec.get("cycle")
