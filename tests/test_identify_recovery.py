@@ -199,3 +199,21 @@ def test_commands_from_frames_and_from_the_controller_topic_agree(logs, which):
         assert x.enable == y.enable
         assert abs(x.current_mA - y.current_mA) <= 0.025 + 1e-9
         assert abs(x.force_N - y.force_N) <= 1e-3 * max(1.0, abs(y.force_N))
+
+
+def test_fit_names_a_pair_the_data_cannot_tell_apart(logs, monkeypatch):
+    """Two parameters that act only through their product (f_q and a gain on kq): the fit must
+    name the pair, not return two confident values."""
+    gain = (lambda r: 1.0, lambda r, v: __import__("dataclasses").replace(r, kq=r.kq * v))
+    monkeypatch.setitem(greybox.PARAMS, "upper.kq_gain", gain)
+    lg = load_drop_log(str(logs["pid"]))
+    start = load_rig(START)
+    ti = impact(lg.t, lg.channels["acc_mns"], start.g, lg.drop_height)["time_s"]
+    names = ["upper.f_q", "upper.kq_gain", "upper.xi"]
+    res = greybox.fit([lg], start, names, {"upper.f_q": 8.9, "upper.kq_gain": 1.0,
+                                            "upper.xi": TRUTH["xi_q"]}, [ti], max_nfev=30)
+    pairs = {tuple(sorted(p[:2])) for p in res.correlated}
+    assert ("upper.f_q", "upper.kq_gain") in pairs
+    # what the data do tell: the product, i.e. the frequency they make together
+    f_eff = res.values["upper.f_q"] * math.sqrt(res.values["upper.kq_gain"])
+    assert abs(f_eff / TRUTH["f_q"] - 1) < 0.01
