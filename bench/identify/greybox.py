@@ -82,10 +82,10 @@ def check_free(names: list[str], logs: list[DropLog]) -> None:
                                 f"{', '.join(PARAMS)})")
         for act, keys in DAMPER_KEYS.items():
             if n in keys and act not in acts:
-                other = DAMPER_KEYS["active" if act == "semi-active" else "semi-active"]
-                raise IdentifyError(
-                    f"--free: {n}: no {act} log given, and only those run on it (the "
-                    f"{'semi-active rig runs on ' + ', '.join(other) if act == 'active' else 'other damper is ' + ', '.join(other)})")
+                rig = "the semi-active rig runs on" if act == "active" else "these logs tell"
+                other = DAMPER_KEYS["semi-active" if act == "active" else "active"]
+                raise IdentifyError(f"--free: {n}: no {act} log given, and only those run on "
+                                    f"it ({rig} {', '.join(other)})")
     if len(set(names)) != len(names):
         raise IdentifyError("--free: a parameter is named twice")
 
@@ -134,7 +134,7 @@ class _Target:
     t_impact: float
 
 
-def _target(log: DropLog, t_impact: float) -> _Target:
+def target(log: DropLog, t_impact: float) -> _Target:
     ch = log.channels
     ok = np.ones(log.n, bool)
     for k in CHANNELS:
@@ -172,7 +172,7 @@ def fit(logs: list[DropLog], start: Rig, names: list[str], seed: dict, impacts: 
         max_nfev: int = 60) -> FitResult:
     """Least squares of `names` (rig key paths) from `seed` over all logs."""
     t0 = time.perf_counter()
-    targets = [_target(lg, ti) for lg, ti in zip(logs, impacts)]
+    targets = [target(lg, ti) for lg, ti in zip(logs, impacts)]
     scale = np.array([seed[n] for n in names], float)
     if np.any(scale <= 0):
         raise IdentifyError(f"start values must be > 0: {dict(zip(names, scale.tolist()))}")

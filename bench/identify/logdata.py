@@ -192,9 +192,16 @@ def _commands(data, cyc: np.ndarray, where: str, actuator: str, frames: bool = T
                 by_cycle[c] = ActuatorCommand(force_N=force, enable=True)
             else:
                 by_cycle[c] = ActuatorCommand(current_mA=cur, enable=True)
+    if not by_cycle:
+        raise IdentifyError(f"{where}: no valve commands logged (neither VALVE_CMD frames nor "
+                            "/controller records)")
     out, last = [], FAILSAFE
-    for c in cyc.tolist():
-        last = by_cycle.get(c, last)
+    cl = cyc.tolist()
+    for i, c in enumerate(cl):
+        # several samples in one cycle (real time): the cycle's command reached the valve
+        # after the last of them; the earlier ones ran under the previous command
+        if i + 1 == len(cl) or cl[i + 1] != c:
+            last = by_cycle.get(c, last)
         out.append(last)
     return out
 

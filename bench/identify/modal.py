@@ -35,7 +35,9 @@ def impact(t: np.ndarray, acc_mns: np.ndarray, g: float, h: float, where: str = 
     y0, y1 = a[i - 1], a[i]
     w = (-g + CONTACT_MPS2 - y0) / (y1 - y0) if y1 != y0 else 1.0
     ti = float(t[i - 1] + w * (t[i] - t[i - 1]))
-    v = -float(np.trapezoid(a[:i], t[:i]) + 0.5 * (a[i - 1] + (-g + CONTACT_MPS2)) * (ti - t[i - 1]))
+    # speed: the acceleration integrated from release up to the contact instant
+    v = -float(np.trapezoid(a[:i], t[:i])
+               + 0.5 * (a[i - 1] + (-g + CONTACT_MPS2)) * (ti - t[i - 1]))
     t_ff, v_ff = math.sqrt(2.0 * h / g), math.sqrt(2.0 * g * h)
     return {"time_s": ti, "speed_mps": v, "index": i,
             "free_fall_time_s": t_ff, "free_fall_speed_mps": v_ff,

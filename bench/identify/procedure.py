@@ -82,6 +82,9 @@ def identify(paths: list[str], start: Rig, names: list[str] | None = None,
             warnings.append(f"{lg.path}: impact {dt * 1e3:+.1f} ms off the free fall from "
                             f"{lg.drop_height:g} m: release timing or drop height off, the "
                             "model's impact does not line up with the log's")
+        if lg.truncated:
+            warnings.append(f"{lg.path}: the file is cut (no footer, a crash?): fitted on its "
+                            f"{lg.duration:.3f} s after release")
     impacts = [m["impact"]["time_s"] for m in mfs]
     seed = seed_values(names, start, mfs, logs)
     res = greybox.fit(logs, start, names, seed, impacts)
@@ -116,7 +119,7 @@ def _validate(idn: Identification, impacts: list[float]) -> None:
     meas_all = {k: [] for k in CHANNELS}
     worst = None
     for lg, ti in zip(idn.logs, impacts):
-        sel = greybox._target(lg, ti).sel
+        sel = greybox.target(lg, ti).sel
         row = {"log": lg.path, "actuator": lg.actuator, "controller": lg.controller}
         for label, rig in (("start", idn.start), ("fitted", idn.fit.rig)):
             sim = greybox.simulate(rig, lg)
