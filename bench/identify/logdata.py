@@ -73,11 +73,17 @@ def _num(d: dict, key: str, where: str) -> float:
     return v
 
 
-def load_drop_log(path: str, frames: bool = True) -> DropLog:
+def load_drop_log(path: str, frames: bool = True, allow_faults: bool = False) -> DropLog:
     """Read one bench-run log for identification; IdentifyError / LogError (one line) if it
-    cannot serve. frames=False: the commands from `/controller` even when frames were logged."""
+    cannot serve (a run that faulted, unless allow_faults). frames=False: the commands from
+    `/controller` even when frames were logged."""
     data = read_log(path, topics=_TOPICS)
     where = data.path
+    faults = _faults(data)
+    if faults and not allow_faults:
+        raise IdentifyError(f"{where}: the run faulted ({faults[0]}"
+                            f"{' and more' if len(faults) > 1 else ''}): a drop with faults is "
+                            "not identification data")
     run = data.metadata.get("run")
     if not isinstance(run, dict):
         raise IdentifyError(f"{where}: no run metadata (not a bench-run log)")
@@ -98,7 +104,7 @@ def load_drop_log(path: str, frames: bool = True) -> DropLog:
         except (ValueError, AttributeError):
             plant_model = ""
     return DropLog(where, h, fs, actuator, str(run.get("controller", "")), t, ch, cmds, rest,
-                   _faults(data), data.truncated, plant_model)
+                   faults, data.truncated, plant_model)
 
 
 def _rest(data, where: str) -> dict:

@@ -11,7 +11,7 @@ import numpy as np
 from sim_plant.rig import Rig
 
 from . import greybox
-from .logdata import CHANNELS, DropLog, IdentifyError, load_drop_log
+from .logdata import CHANNELS, DropLog, load_drop_log
 from .modal import model_free
 
 CHI2_MISMATCH = 4.0  # reduced chi-square above this: the model does not explain the data
@@ -32,15 +32,8 @@ class Identification:
 
 
 def read_logs(paths: list[str]) -> list[DropLog]:
-    logs = []
-    for p in paths:
-        lg = load_drop_log(p)
-        if lg.faults:
-            raise IdentifyError(f"{lg.path}: the run faulted ({lg.faults[0]}"
-                                f"{' and more' if len(lg.faults) > 1 else ''}): a drop with "
-                                "faults is not identification data")
-        logs.append(lg)
-    return logs
+    """The logs, each refused (IdentifyError, one line) if it faulted or cannot serve."""
+    return [load_drop_log(p) for p in paths]
 
 
 def seed_values(names: list[str], start: Rig, mfs: list[dict], logs: list[DropLog]) -> dict:
