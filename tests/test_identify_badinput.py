@@ -1,6 +1,5 @@
 """bench-identify on data it cannot fit from: one line naming the file and what is missing,
 exit 2, never a traceback."""
-
 import pytest
 
 from bench import cli_identify

@@ -124,8 +124,8 @@ def test_model_free_estimates_against_known_answers(logs):
     lg = load_drop_log(str(logs["passive"]))
     ch = lg.channels
     imp = impact(lg.t, ch["acc_mns"], truth.g, 0.4)
-    assert abs(imp["time_s"] - math.sqrt(2 * 0.4 / truth.g)) < 1e-3
-    assert abs(imp["speed_mps"] / math.sqrt(2 * truth.g * 0.4) - 1) < 0.01
+    assert abs(imp["time_s"] - math.sqrt(2 * 0.4 / truth.g)) < 1e-4  # a tenth of a sample
+    assert abs(imp["speed_mps"] / math.sqrt(2 * truth.g * 0.4) - 1) < 0.003
     base = upper_on_base(lg.t, ch["acc_mq"], ch["acc_ms"], imp["time_s"], 10.0, truth.g)
     assert abs(base["f_q_hz"] / TRUTH["f_q"] - 1) < 0.005
     assert abs(base["xi"] - TRUTH["xi_q"]) < 0.002

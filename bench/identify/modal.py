@@ -23,8 +23,9 @@ SETTLE_TAIL_S = 0.2   # the static stroke is the mean over the log's last 0.2 s
 
 def impact(t: np.ndarray, acc_mns: np.ndarray, g: float, h: float, where: str = "") -> dict:
     """First tyre contact from mns's accelerometer leaving free fall (kinematic acceleration
-    above -g + CONTACT_MPS2, interpolated between samples); speed = the integral of that
-    acceleration from release. Raises IdentifyError when the log shows no impact."""
+    above -g + CONTACT_MPS2), located between the samples on the tyre force's ramp; speed = the
+    integral of that acceleration from release. Raises IdentifyError when the log shows no
+    impact."""
     a = np.nan_to_num(acc_mns, nan=-g)
     free = np.flatnonzero((a < -g + CONTACT_MPS2) & (t > 0.0))
     hit = np.flatnonzero(a[free[0]:] > -g + CONTACT_MPS2) + free[0] if free.size else free
@@ -32,12 +33,21 @@ def impact(t: np.ndarray, acc_mns: np.ndarray, g: float, h: float, where: str = 
         raise IdentifyError(f"{where}: no impact: the unsprung mass's accelerometer never leaves "
                             f"free fall in the log's {t[-1]:.3f} s after release")
     i = int(hit[0])
-    y0, y1 = a[i - 1], a[i]
-    w = (-g + CONTACT_MPS2 - y0) / (y1 - y0) if y1 != y0 else 1.0
-    ti = float(t[i - 1] + w * (t[i] - t[i - 1]))
-    # speed: the acceleration integrated from release up to the contact instant
-    v = -float(np.trapezoid(a[:i], t[:i])
-               + 0.5 * (a[i - 1] + (-g + CONTACT_MPS2)) * (ti - t[i - 1]))
+    dt = float(t[i] - t[i - 1])
+    a_ff = float(np.mean(a[max(free[0], i - 20):i]))  # the free-fall reading just before
+    if i + 1 < a.size and a[i + 1] > a[i]:
+        # the tyre force ramps up from contact: back along the first two contact samples'
+        # slope to the free-fall level (a threshold crossing would read it up to a sample late
+        # or early: the ramp is steep, 50 m/s^2 per ms at 2.8 m/s)
+        ti = float(t[i] - (a[i] - a_ff) / (a[i + 1] - a[i]) * dt)
+    else:
+        ti = float(t[i] - dt * (a[i] - (-g + CONTACT_MPS2)) / (a[i] - a[i - 1]))
+    ti = min(max(ti, float(t[i - 1])), float(t[i]))
+    # speed: the acceleration integrated from release up to the contact instant (the sample at
+    # t = 0 is the hanging rig's; the fall starts right after it)
+    a0 = a[:i].copy()
+    a0[t[:i] <= 0.0] = a_ff
+    v = -float(np.trapezoid(a0, t[:i]) + a_ff * (ti - t[i - 1]))
     t_ff, v_ff = math.sqrt(2.0 * h / g), math.sqrt(2.0 * g * h)
     return {"time_s": ti, "speed_mps": v, "index": i,
             "free_fall_time_s": t_ff, "free_fall_speed_mps": v_ff,
