@@ -1,3 +1,3 @@
 """Drop logs for the bench-identify tests: the benchmark's "real" rig and drop maker (lockstep,
 in-process, deterministic), so tests and benchmark measure the same case."""
-from bench.identify.benchmark import DROPS, TRUTH, make_log, truth_rig_doc  # noqa: F401
+from bench.perf.identify_fit import DROPS, TRUTH, make_log, truth_rig_doc  # noqa: F401

@@ -1,6 +1,6 @@
 """Benchmark: bench-identify's fit of three logs (issue 13: under 30 s on this machine).
 
-    python -m bench.identify.benchmark [--repeat 2] [--dir DIR]
+    python -m bench.perf.identify_fit [--repeat 2] [--dir DIR]
 
 Makes three `bench-run --lockstep` drops from 0.4 m on a rig 20-40 % off the packaged default
 (passive and pid-mq on the semi-active rig, 1.5 / 1.0 s; smc on the active actuator, 1.0 s: the
@@ -74,13 +74,13 @@ def _make_logs(root: Path) -> list[str]:
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(prog="python -m bench.identify.benchmark")
+    p = argparse.ArgumentParser(prog="python -m bench.perf.identify_fit")
     p.add_argument("--repeat", type=int, default=2)
     p.add_argument("--dir", help="keep the logs here (default: a temporary folder)")
     a = p.parse_args(argv)
     from sim_plant.rig import load_rig
 
-    from . import greybox, procedure
+    from bench.identify import greybox, procedure
     with tempfile.TemporaryDirectory() as tmp:
         root = Path(a.dir or tmp)
         root.mkdir(parents=True, exist_ok=True)
