@@ -36,54 +36,15 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from mcap.exceptions import McapError
-from mcap.records import Chunk, Footer, Message, Metadata, Schema, Channel, Statistics
+from mcap.records import (Attachment, Channel, Chunk, Footer, Message, Metadata, Schema,
+                          Statistics)
 from mcap.stream_reader import StreamReader, breakup_chunk
 from mcap.writer import CompressionType, Writer
 
+# the topics and their schemas have one owner (re-exported here: bench.mcap_log.TOPICS)
+from .log_schema import TOPICS  # noqa: F401
+
 PROFILE = ""  # plain JSON messages; no ROS profile
-
-_NUM = {"type": "number"}
-_INT = {"type": "integer"}
-_BOOL = {"type": "boolean"}
-_STR = {"type": "string"}
-
-
-def _obj(props: dict, extra: bool = False) -> dict:
-    s = {"type": "object", "properties": props}
-    if extra:
-        s["additionalProperties"] = True
-    return s
-
-
-_FRAME = _obj({"ts": _NUM, "id": _INT, "dlc": _INT, "data": _STR})
-
-# topic -> (schema name, JSON schema). Every message also carries `t` (run time, s, 0 = release).
-TOPICS: dict[str, tuple[str, dict]] = {
-    "/can/rx": ("dropbench.CanFrames",
-                _obj({"t": _NUM, "cycle": _INT, "frames": {"type": "array", "items": _FRAME}})),
-    "/can/tx": ("dropbench.CanFrames",
-                _obj({"t": _NUM, "cycle": _INT, "frames": {"type": "array", "items": _FRAME}})),
-    "/sensors": ("dropbench.Sensors",
-                 _obj({"t": _NUM, "cycle": _INT, "acc_mq": _NUM, "acc_ms": _NUM,
-                       "acc_mns": _NUM, "force": _NUM, "stroke": _NUM, "valid": _BOOL,
-                       "acc_mq_kin": _NUM})),
-    "/controller": ("dropbench.Controller",
-                    _obj({"t": _NUM, "cycle": _INT, "dt": _NUM, "state": _STR,
-                          "current_mA": _NUM, "force_N": _NUM, "enable": _BOOL, "mode": _INT,
-                          "target_force_N": _NUM, "internals": _obj({}, extra=True)}, True)),
-    "/timing": ("dropbench.Timing",
-                _obj({"t": _NUM, "cycle": _INT, "lateness_us": _NUM, "compute_us": _NUM,
-                      "skipped": _INT, "log_dropped": _INT})),
-    "/state": ("dropbench.State", _obj({"t": _NUM, "from": _STR, "to": _STR, "reason": _STR})),
-    "/events": ("dropbench.Event",
-                _obj({"t": _NUM, "kind": _STR, "code": _STR, "channel": _STR,
-                      "message": _STR}, True)),
-    "/estimator": ("dropbench.Estimator",
-                   _obj({"t": _NUM, "cycle": _INT, "x1": _NUM, "x2": _NUM, "x3": _NUM,
-                         "x4": _NUM, "x5": _NUM, "x6": _NUM, "stroke_hat": _NUM,
-                         "v_rel_hat": _NUM})),
-    "/valve_status": ("dropbench.ValveStatus", _obj({"t": _NUM}, True)),
-}
 
 
 _FIN_PER_MSG_S = 1e-6  # closing a chunk: its share per message
@@ -96,6 +57,32 @@ _SLICE_S = 5e-3  # unpaced writer: slices (a loop that paces again gets the log 
 _BUSY_S, _REST_S = 80e-3, 20e-3
 
 
+# the tee: records handed over at most this late when the loop paces the log (it lends its sleep
+# for them no more often), and at most this many waiting (more: dropped from the tee only)
+TEE_BATCH_S = 10e-3
+TEE_QUEUE = 20_000
+
+
+def _attachment(name: str, data, media_type: str) -> tuple[str, bytes, str]:
+    if not isinstance(data, (bytes, bytearray)):
+        with open(data, "rb") as f:
+            data = f.read()
+    return str(name), bytes(data), str(media_type)
+
+
+def run_attachments(rig_source, calibration_source, dbc=None) -> list:
+    """The files a run's log carries (McapLog's `attachments`): the DBC the frames were coded
+    with (drivers/dropbench.dbc), the rig file and the calibration file, each only if it is a
+    file (the identity calibration has none)."""
+    if dbc is None:
+        from drivers.codec import DBC_PATH as dbc
+    out = [("dropbench.dbc", dbc, "text/x-dbc")]
+    for name, src in (("rig.yaml", rig_source), ("calibration.yaml", calibration_source)):
+        if src and os.path.isfile(src):
+            out.append((name, src, "application/yaml"))
+    return out
+
+
 class LogError(ValueError):
     """A log file that cannot be read (one-line message naming the file)."""
 
@@ -106,8 +93,14 @@ class McapLog:
     def __init__(self, path: str, metadata: dict[str, dict[str, str]] | None = None,
                  queue_size: int = 50_000, flush_s: float = 0.05,
                  chunk_size: int = 256 * 1024, t0_ns: int | None = None,
-                 thread_priority: int = 0, chunk_messages: int = 16):
+                 thread_priority: int = 0, chunk_messages: int = 16,
+                 attachments=(), tee=None):
+        """`attachments`: `(name, path or bytes, media_type)` written beside the metadata (the
+        files a reader needs years later: `run_attachments`). `tee`: a callable
+        `tee(topic, log_time_ns, json_bytes)` given every record written, called by the writer
+        thread only (bench.live: the live view), None = none."""
         self.path = os.fspath(path)
+        atts = [_attachment(*a) for a in attachments]  # (unreadable file: raised before opening)
         self._f = open(self.path, "wb")
         # No compression: the writer thread shares the GIL with the loop, and a crash then loses
         # only what was not yet flushed, never a chunk that cannot be decoded.
@@ -123,8 +116,10 @@ class McapLog:
                 topic=topic, message_encoding="json", schema_id=schema_ids[name])
         for name, data in (metadata or {}).items():
             self._w.add_metadata(name, {str(k): str(v) for k, v in data.items()})
-        self._f.flush()
         self.t0_ns = time.time_ns() if t0_ns is None else int(t0_ns)
+        for name, data, media_type in atts:
+            self._w.add_attachment(self.t0_ns, self.t0_ns, name, media_type, data)
+        self._f.flush()
         self.flush_s = float(flush_s)
         self.chunk_messages = int(chunk_messages)
         self.queue_size = int(queue_size)
@@ -163,6 +158,13 @@ class McapLog:
         self._lend_until = 0.0
         self._want = False  # the thread waits for lent time
         self.lent = 0  # windows lent by the loop
+        # the tee: records written go to _tee_q (an append, whoever writes), the thread hands
+        # them to the tee (in lent time when paced: never on the loop's thread)
+        self._tee = tee
+        self._tee_q: collections.deque | None = collections.deque() if tee else None
+        self._tee_since = 0.0  # perf_counter when _tee_q last became non-empty
+        self.tee_dropped = 0
+        self.tee_error: str | None = None
         self._thread = threading.Thread(target=self._run, name="mcap-writer", daemon=True)
         self._thread.start()
 
@@ -210,7 +212,8 @@ class McapLog:
         write until then (one futex wake). Else no cost but this test."""
         # only for a backlog: more than the cycle just queued (the usual case up to 2 kHz: the
         # loop's drain writes it; another thread touching the same objects slows the loop's cycle)
-        if (len(self._q) > 1 or self._pos < len(self._cur)) and self._want:
+        if (len(self._q) > 1 or self._pos < len(self._cur) or (
+                self._tee_q and wake_at - self._tee_since >= TEE_BATCH_S)) and self._want:
             self._lend_until = wake_at - LEND_MARGIN_S
             if self._go.locked():  # (else a window is pending: it now ends at this wake-up)
                 self.lent += 1
@@ -266,10 +269,18 @@ class McapLog:
                     obj = obj[0](obj[1])
                 log_ns = self.t0_ns + max(0, int(round(t_s * 1e9)))
                 seq = self._seq[topic] = self._seq[topic] + 1
+                data = dumps(obj).encode()
                 self._w.add_message(channel_id=self._channels[topic], log_time=log_ns,
-                                    data=dumps(obj).encode(), publish_time=log_ns,
-                                    sequence=seq)
+                                    data=data, publish_time=log_ns, sequence=seq)
                 self.written += 1
+                tq = self._tee_q
+                if tq is not None:
+                    if not tq:
+                        self._tee_since = now
+                    if len(tq) < TEE_QUEUE:
+                        tq.append((topic, log_ns, data))
+                    else:
+                        self.tee_dropped += 1
                 if self._chunk_n == 0:
                     self._chunk_t0, self._chunk_wall = log_ns, now
                 elif log_ns - self._chunk_t0 >= self.flush_s * 1e9:
@@ -307,7 +318,10 @@ class McapLog:
                     n = self.written
                     done = self._write(now + _SLICE_S)
                     self.thread_written += self.written - n
+                if self._tee_q:
+                    self._tee_out(pc() + _SLICE_S)
                 if closing and done:
+                    self._tee_out(None)
                     return
                 if not done:
                     if busy_from is None:
@@ -332,6 +346,19 @@ class McapLog:
                         self.error = self.error or f"{type(e).__name__}: {e}"
                     finally:
                         self._lock.release()
+                    if self._tee_q:
+                        self._tee_out(until)
+
+    def _tee_out(self, until: float | None) -> None:
+        """The writer thread hands the written records to the tee, while before `until`. A tee
+        that raises is dropped (reported in `tee_error`): the log goes on."""
+        q, tee, pc = self._tee_q, self._tee, time.perf_counter
+        try:
+            while q and (until is None or pc() < until):
+                tee(*q.popleft())
+        except Exception as e:
+            self.tee_error = f"{type(e).__name__}: {e}"
+            self._tee = lambda *a: None
 
     def _flush_chunk(self) -> None:
         # mcap's Writer closes chunks by size only; close the open one by time and count as well
@@ -368,7 +395,10 @@ class McapLog:
         return self.stats()
 
     def stats(self) -> dict:
-        return {"written": self.written, "dropped": self.dropped, "error": self.error}
+        out = {"written": self.written, "dropped": self.dropped, "error": self.error}
+        if self._tee_q is not None:
+            out.update(tee_dropped=self.tee_dropped, tee_error=self.tee_error)
+        return out
 
     def __enter__(self):
         return self
@@ -388,6 +418,7 @@ class LogData:
     truncated: bool = False  # the file ended before its footer (crash): read up to that point
     has_summary: bool = False
     schemas: dict = field(default_factory=dict)  # topic -> schema name
+    attachments: dict = field(default_factory=dict)  # name -> (media_type, bytes)
 
     def topic(self, name: str) -> list:
         return [obj for _, obj in self.messages.get(name, [])]
@@ -437,6 +468,8 @@ def read_log(path: str, max_file_bytes: int = 1 << 30, max_record_bytes: int = 6
                         _add_message(out, r, channels, schemas, topics, where)
                     elif isinstance(r, Metadata):
                         out.metadata[r.name] = dict(r.metadata)
+                    elif isinstance(r, Attachment):
+                        out.attachments[r.name] = (r.media_type, bytes(r.data))
                     elif isinstance(r, Statistics):
                         out.has_summary = True
                     elif isinstance(r, Footer):

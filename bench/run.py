@@ -39,7 +39,7 @@ from .clock import LockstepClock, WallClock
 from .config import load_config
 from .faults import FaultRules, Injection
 from .loop import FixedRateLoop, RealtimeSession, RealtimeSettings
-from .mcap_log import McapLog
+from .mcap_log import McapLog, run_attachments
 from .monitor import Monitor
 from .offline import plant_model_from_rig, valve_params_from_rig
 from .pipeline import Pipeline, TapBus
@@ -320,7 +320,8 @@ class _PlantHost:
 class DropRun:
     def __init__(self, cfg: dict, drop: float, controller: str, actuator: str,
                  out_dir: str | os.PathLike, lockstep: bool = False, rate_hz: float | None = None,
-                 confirm=None, status=None, rig_file: str | None = None, plant_setup=None):
+                 confirm=None, status=None, rig_file: str | None = None, plant_setup=None,
+                 log_tee=None):
         self.cfg = cfg
         self.drop = float(drop)
         self.controller = controller
@@ -331,6 +332,7 @@ class DropRun:
         self.confirm = confirm  # callable(prompt) -> bool, None = no confirmation
         self.status = status  # callable(line, final=False) for the status line, or None
         self.plant_setup = plant_setup  # callable(PlantNode): in-process plants only
+        self.log_tee = log_tee  # McapLog's tee (bench.live: the live view), None = none
         self.injection = Injection.from_specs(cfg["faults"]["inject"])  # bench/faults.py
         if self.injection.plant:
             self.plant_setup = lambda node, user=plant_setup: (
@@ -434,6 +436,8 @@ class DropRun:
             self.out_dir.mkdir(parents=True, exist_ok=True)
             log_path = self.out_dir / "log.mcap"
             self.log = McapLog(str(log_path), metadata=self._metadata(cal),
+                               attachments=run_attachments(self.rig.source, cal.source),
+                               tee=self.log_tee,
                                queue_size=cfg["log"]["queue_size"],
                                flush_s=cfg["log"]["flush_ms"] * 1e-3,
                                thread_priority=0 if self.lockstep else
