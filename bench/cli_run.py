@@ -2,7 +2,7 @@
 
     bench-run --drop 0.4 [--controller passive|pid-ms|pid-mq|smc] [--actuator semi-active|active]
               [--config FILE] [--lockstep] [--rate HZ] [--out DIR] [--json] [--yes]
-              [--baseline LOG]
+              [--baseline LOG] [--live [HOST:PORT]] [--live-rate HZ]
 
 Writes one run folder (log.mcap, plot.png, summary.json), prints a summary (or one JSON object with
 --json). Bad arguments or config: one line on stderr, exit code 2. A fault during the run: the
@@ -57,6 +57,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", action="store_true", help="print the summary as one JSON object")
     p.add_argument("--yes", action="store_true", help="do not ask before release (real rig)")
     p.add_argument("--baseline", metavar="LOG", help="a previous run's log.mcap to compare with")
+    from .live import add_arguments as add_live_arguments
+    add_live_arguments(p)  # --live [HOST:PORT], --live-rate HZ (bench/live.py)
     return p
 
 
@@ -210,10 +212,24 @@ def _run(argv) -> int:
             finally:
                 signal.signal(signal.SIGINT, old_int)
 
+    from .live import open_live
+    live = open_live(a)  # a port taken: LiveError, exit 2, before the drop starts
+    try:
+        return _execute(a, cfg, out, controller, actuator, lockstep, rate, confirm, baseline,
+                        live)
+    finally:
+        if live is not None:
+            st = live.close()
+            if st["error"] or st["dropped"]:
+                print(f"bench-run: live view: {st['error'] or ''} {st['dropped']} messages "
+                      "dropped (the log is complete)", file=sys.stderr)
+
+
+def _execute(a, cfg, out, controller, actuator, lockstep, rate, confirm, baseline, live) -> int:
     from .run import DropRun, RunError
     status = _status_writer(not a.json)
     run = DropRun(cfg, a.drop, controller, actuator, out, lockstep=lockstep, rate_hz=rate,
-                  confirm=confirm, status=status)
+                  confirm=confirm, status=status, log_tee=live)
 
     def on_signal(signum, frame):
         run.interrupt(signal.Signals(signum).name)
@@ -280,8 +296,10 @@ def main(argv=None) -> int:
     from sim_plant.rig import RigError
     from controller.registry import ConfigError as ControllerConfigError
     from .mcap_log import LogError
+    from .live import LiveError
     return run_cli("bench-run", _run, argv, (ConfigError, RigError, CalibrationError,
-                                             BusConfigError, LogError, ControllerConfigError))
+                                             BusConfigError, LogError, ControllerConfigError,
+                                             LiveError))
 
 
 if __name__ == "__main__":

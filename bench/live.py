@@ -1,0 +1,197 @@
+"""The live view: the run's records streamed to Foxglove while it runs, off the loop's path.
+
+    view = LiveView("127.0.0.1", 8765, rate_hz=100.0)   # LiveError if the port is taken
+    DropRun(..., log_tee=view)   # McapLog(tee=view): its writer thread hands each record over
+    ...
+    view.close()
+
+The Foxglove WebSocket server (`foxglove-sdk`) runs in a process of its own
+(`python -m bench.live_server`): its threads never share the loop's GIL or scheduling class, and a
+client that connects, stalls or leaves touches only that process. This side is the tee McapLog's
+writer thread calls with each record written (topic, log_time ns, the JSON bytes already encoded
+for the log): it keeps one record per topic every 1/rate_hz of log time (/state and /events all),
+and writes it, framed, to the server's stdin without ever blocking: a full pipe keeps the frames
+in a bounded buffer, beyond that they are dropped and counted (the log is never affected). The
+server exits when that pipe closes, so a bench-run killed -9 leaves no server behind.
+"""
+from __future__ import annotations
+
+import os
+import select
+import struct
+import subprocess
+import sys
+import time
+
+from .log_schema import TOPICS
+
+DEFAULT_ADDRESS = "127.0.0.1:8765"
+DEFAULT_RATE_HZ = 100.0
+UNDECIMATED = frozenset(("/state", "/events"))
+TOPIC_LIST = tuple(TOPICS)
+FRAME = struct.Struct("<BQI")  # topic index in TOPIC_LIST, log_time (ns), payload bytes
+PENDING_MAX = 4 << 20  # frames kept while the server's pipe is full (bytes)
+
+
+class LiveError(Exception):
+    """The live view cannot start (bad address, port taken, no server): one line, exit 2."""
+
+
+def parse_address(text: str, what: str = "--live") -> tuple[str, int]:
+    """`HOST:PORT` (`[v6]:PORT`), `:PORT` or `PORT` (host 127.0.0.1)."""
+    host, sep, port = str(text).rpartition(":")
+    if not sep:
+        host, port = "", text
+    host = host.strip("[]") or "127.0.0.1"
+    try:
+        p = int(port)
+    except ValueError:
+        raise LiveError(f"{what} {text}: expected HOST:PORT, got port {port!r}") from None
+    if not 0 <= p <= 65535:
+        raise LiveError(f"{what} {text}: port {p} outside 0..65535")
+    return host, p
+
+
+class LiveView:
+    """The server process and the decimating tee that feeds it (callable: McapLog's `tee`)."""
+
+    def __init__(self, host: str = "127.0.0.1", port: int = 8765,
+                 rate_hz: float = DEFAULT_RATE_HZ, startup_timeout_s: float = 60.0):
+        if not rate_hz > 0:
+            raise LiveError(f"--live-rate {rate_hz!r}: must be > 0")
+        self.host, self.rate_hz = host, float(rate_hz)
+        self._period = int(round(1e9 / self.rate_hz))
+        self._next: dict[str, int] = {}
+        self._index = {t: i for i, t in enumerate(TOPIC_LIST)}
+        self._pending = bytearray()
+        self.sent = self.dropped = self.skipped = self.unsent = 0
+        self.error: str | None = None
+        where = f"--live {host}:{port}"
+        try:
+            self.proc = subprocess.Popen(
+                [sys.executable, "-m", "bench.live_server", "--host", host, "--port", str(port),
+                 "--parent", str(os.getpid())],
+                stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL)
+        except OSError as e:
+            raise LiveError(f"{where}: cannot start the live server: {e}") from None
+        line = self._first_line(startup_timeout_s)
+        if not line.startswith("ready "):
+            self._reap()
+            raise LiveError(f"{where}: {line or 'the live server did not start'}")
+        self.port = int(line.split()[1])
+        self.url = f"ws://{host}:{self.port}"
+        self._fd = self.proc.stdin.fileno()
+        os.set_blocking(self._fd, False)
+
+    def _first_line(self, timeout_s: float) -> str:
+        fd = self.proc.stdout.fileno()
+        buf = b""
+        t_end = time.monotonic() + timeout_s
+        while b"\n" not in buf:
+            left = t_end - time.monotonic()
+            if left <= 0 or not select.select([fd], [], [], left)[0]:
+                return "the live server did not answer within %g s" % timeout_s
+            chunk = os.read(fd, 4096)
+            if not chunk:
+                break
+            buf += chunk
+        self.proc.stdout.close()
+        return buf.decode(errors="replace").strip().splitlines()[0] if buf.strip() else ""
+
+    # --- the tee (McapLog's writer thread) ------------------------------------------------------
+    def __call__(self, topic: str, log_ns: int, data: bytes) -> None:
+        if topic not in UNDECIMATED:
+            nxt = self._next.get(topic)
+            if nxt is not None and log_ns < nxt:
+                self.skipped += 1
+                return
+            # the next slot one period on (back on the grid after a gap of more than a period)
+            self._next[topic] = log_ns + self._period if nxt is None or \
+                log_ns >= nxt + self._period else nxt + self._period
+        if self.error is not None:
+            return
+        if len(self._pending) > PENDING_MAX:
+            self.dropped += 1  # the server does not keep up: the live view loses, not the run
+            return
+        self._pending += FRAME.pack(self._index[topic], log_ns, len(data))
+        self._pending += data
+        self.sent += 1
+        self._flush()
+
+    send = __call__
+
+    def _flush(self) -> None:
+        try:
+            n = os.write(self._fd, self._pending)
+        except BlockingIOError:
+            return
+        except OSError as e:  # the server process is gone: the run goes on without it
+            self.error = f"live server lost: {e.strerror or e}"
+            self._pending.clear()
+            return
+        del self._pending[:n]
+
+    # --- end --------------------------------------------------------------------------------------
+    def close(self, timeout_s: float = 5.0) -> dict:
+        """Send what is left (briefly), close the pipe (the server then exits), reap it."""
+        if self.proc.stdin is not None and not self.proc.stdin.closed:
+            t_end = time.monotonic() + 1.0
+            while self._pending and self.error is None and time.monotonic() < t_end:
+                self._flush()
+                if self._pending:
+                    select.select([], [self._fd], [], 0.05)
+            self.unsent = len(self._pending)  # bytes the server did not take in time
+            try:
+                self.proc.stdin.close()
+            except OSError:
+                pass
+        self._reap(timeout_s)
+        return self.stats()
+
+    def _reap(self, timeout_s: float = 5.0) -> None:
+        try:
+            if self.proc.stdin and not self.proc.stdin.closed:
+                self.proc.stdin.close()
+        except OSError:
+            pass
+        try:
+            self.proc.wait(timeout_s)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+            self.proc.wait()
+
+    def stats(self) -> dict:
+        return {"url": getattr(self, "url", None), "sent": self.sent, "dropped": self.dropped,
+                "decimated": self.skipped, "error": self.error}
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+        return False
+
+
+# --- the CLIs' side -----------------------------------------------------------------------------
+
+def add_arguments(p) -> None:
+    """`--live [HOST:PORT]` and `--live-rate HZ` (bench-run, bench-replay, bench-campaign)."""
+    p.add_argument("--live", nargs="?", const=DEFAULT_ADDRESS, default=None, metavar="HOST:PORT",
+                   help=f"stream to Foxglove over WebSocket (default {DEFAULT_ADDRESS})")
+    p.add_argument("--live-rate", type=float, default=DEFAULT_RATE_HZ, metavar="HZ",
+                   help="live messages per topic and second (/state, /events: all); default "
+                        f"{DEFAULT_RATE_HZ:g}")
+
+
+def open_live(args) -> LiveView | None:
+    """The LiveView the parsed `args` ask for (None without --live); LiveError if it cannot
+    serve (port taken): raised before anything else starts."""
+    if args.live is None:
+        return None
+    if not (args.live_rate > 0 and args.live_rate < float("inf")):
+        raise LiveError(f"--live-rate {args.live_rate:g}: must be a positive number")
+    host, port = parse_address(args.live)
+    view = LiveView(host, port, args.live_rate)
+    print(f"live view: {view.url} (Foxglove: Open connection, Foxglove WebSocket)",
+          file=sys.stderr)
+    return view

@@ -1,0 +1,76 @@
+"""The live view's server process: `python -m bench.live_server --host H --port P`.
+
+Started by bench.live.LiveView. Serves the Foxglove WebSocket protocol (foxglove-sdk) with one
+channel per log topic, advertised with the log's own JSON schemas (bench/log_schema.py), and
+publishes the frames read from stdin (bench.live.FRAME + the JSON payload). First line on stdout:
+`ready PORT`, or one error line and exit 2 (port taken). Ends when stdin closes (the run's
+process closed it, or died), or when the parent process is gone.
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import select
+import sys
+
+
+def _serve(fd: int, channels: list, parent: int) -> None:
+    from .live import FRAME
+    buf = bytearray()
+    head = FRAME.size
+    while True:
+        # a timeout to notice a parent that died with the pipe still open somewhere
+        if not select.select([fd], [], [], 1.0)[0]:
+            if parent and os.getppid() != parent:
+                return
+            continue
+        chunk = os.read(fd, 1 << 16)
+        if not chunk:
+            return
+        buf += chunk
+        pos = 0
+        while len(buf) - pos >= head:
+            idx, log_ns, n = FRAME.unpack_from(buf, pos)
+            if len(buf) - pos - head < n:
+                break
+            data = bytes(buf[pos + head:pos + head + n])
+            pos += head + n
+            if idx < len(channels):
+                channels[idx].log(data, log_time=log_ns)
+        del buf[:pos]
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(prog="bench.live_server")
+    p.add_argument("--host", default="127.0.0.1")
+    p.add_argument("--port", type=int, default=8765)
+    p.add_argument("--parent", type=int, default=0)
+    a = p.parse_args(argv)
+    try:  # never in the way of the run's processes: lowest priority, any CPU
+        os.nice(10)
+        os.sched_setaffinity(0, range(os.cpu_count() or 1))
+    except (OSError, AttributeError):
+        pass
+    import foxglove
+
+    from .log_schema import TOPICS
+    foxglove.set_log_level("ERROR")
+    try:
+        server = foxglove.start_server(name="dropbench", host=a.host, port=a.port)
+    except Exception as e:  # FoxgloveError: "Failed to bind port: Address already in use"
+        msg = str(e).splitlines()[0] if str(e) else type(e).__name__
+        print(f"cannot serve the live view: {msg.replace('FoxgloveError: ', '')}", flush=True)
+        return 2
+    channels = [foxglove.Channel(topic, schema=schema) for topic, (_, schema) in TOPICS.items()]
+    print(f"ready {server.port}", flush=True)
+    try:
+        _serve(sys.stdin.fileno(), channels, a.parent)
+    except KeyboardInterrupt:
+        pass
+    finally:
+        server.stop()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
