@@ -1,4 +1,5 @@
 """bench-replay LOG [--controller NAME] [--json] [--csv FILE]
+   bench-replay LOG --live [HOST:PORT] [--speed X] [--live-rate HZ]
 
 Feeds a bench-run log's received frames through the controller stack offline. With the logged
 controller the commands must match the log bit for bit (exit 0; the first mismatch is reported and
@@ -22,7 +23,37 @@ def build_parser():
                    help="controller to replay (default: the logged one: bit-for-bit check)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--csv", metavar="FILE", help="write every replayed step as CSV")
+    from .live import add_arguments as add_live_arguments
+    add_live_arguments(p)  # --live [HOST:PORT], --live-rate HZ (bench/live.py)
+    p.add_argument("--speed", type=float, default=None, metavar="X",
+                   help="--live: X times the log's own pace (default 1)")
+    p.add_argument("--wait", type=float, default=None, metavar="S",
+                   help="--live: wait up to S s for a client to subscribe before playing "
+                        "(default: until one does; 0: do not wait)")
     return p
+
+
+def _stream(a) -> int:
+    """--live: the log streamed to Foxglove at its pace (a recorded drop plays like a live one)."""
+    from .live import open_live, play
+    from .mcap_log import read_log
+    speed = 1.0 if a.speed is None else a.speed
+    if not (speed > 0 and math.isfinite(speed)):
+        raise UsageError(f"--speed {a.speed:g}: must be a positive number")
+    log = read_log(a.log)
+    view = open_live(a)
+    try:
+        if a.wait is None or a.wait > 0:
+            print("waiting for a Foxglove client to subscribe...", file=sys.stderr)
+        if a.wait != 0 and not view.wait_for_client(a.wait):
+            print(f"no client within {a.wait:g} s: streaming anyway", file=sys.stderr)
+        st = play(log, view, speed)
+    finally:
+        vs = view.close()
+    print(json.dumps({"log": a.log, **st, "live": vs}) if a.json else
+          f"streamed     {st['messages']} messages ({st['log_s']:.3f} s of log) in "
+          f"{st['wall_s']:.3f} s to {vs['url']}")
+    return 0
 
 
 def _num(v):
@@ -31,6 +62,10 @@ def _num(v):
 
 def _run(argv) -> int:
     a = build_parser().parse_args(argv)
+    if a.live is not None:
+        return _stream(a)
+    if a.speed is not None:
+        raise UsageError("--speed: only with --live")
     from .replay import load_run, replay
     lr = load_run(a.log)
     res = replay(lr, a.controller)
@@ -104,7 +139,8 @@ def _run(argv) -> int:
 
 def main(argv=None) -> int:
     from .mcap_log import LogError
-    return run_cli("bench-replay", _run, argv, (LogError,))
+    from .live import LiveError
+    return run_cli("bench-replay", _run, argv, (LogError, LiveError))
 
 
 if __name__ == "__main__":

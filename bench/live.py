@@ -95,8 +95,24 @@ class LiveView:
             if not chunk:
                 break
             buf += chunk
-        self.proc.stdout.close()
+        self._rest = buf[buf.index(b"\n") + 1:] if b"\n" in buf else b""
         return buf.decode(errors="replace").strip().splitlines()[0] if buf.strip() else ""
+
+    def wait_for_client(self, timeout_s: float | None = None, settle_s: float = 0.5) -> bool:
+        """Until a client subscribes to a channel (True), then `settle_s` more (a client
+        subscribes to its topics one after the other), or `timeout_s` (None: no limit)."""
+        fd = self.proc.stdout.fileno()
+        t_end = None if timeout_s is None else time.monotonic() + timeout_s
+        while b"subscribed" not in self._rest:
+            left = None if t_end is None else max(0.0, t_end - time.monotonic())
+            if not select.select([fd], [], [], left)[0]:
+                return False
+            chunk = os.read(fd, 4096)
+            if not chunk:
+                return False  # the server ended
+            self._rest += chunk
+        time.sleep(settle_s)
+        return True
 
     # --- the tee (McapLog's writer thread) ------------------------------------------------------
     def __call__(self, topic: str, log_ns: int, data: bytes) -> None:
@@ -146,6 +162,7 @@ class LiveView:
             except OSError:
                 pass
         self._reap(timeout_s)
+        self.proc.stdout.close()
         return self.stats()
 
     def _reap(self, timeout_s: float = 5.0) -> None:
@@ -195,3 +212,28 @@ def open_live(args) -> LiveView | None:
     print(f"live view: {view.url} (Foxglove: Open connection, Foxglove WebSocket)",
           file=sys.stderr)
     return view
+
+
+def play(log, view: LiveView, speed: float = 1.0, sleep=time.sleep,
+         clock=time.perf_counter) -> dict:
+    """Stream a read log (bench.mcap_log.LogData) to `view` at its own pace (`speed` times it):
+    every channel merged in log_time order, each message sent when its log time comes, with
+    its log time (so Foxglove shows the drop's own clock)."""
+    import heapq
+    import json
+    if not (speed > 0 and speed < float("inf")):
+        raise LiveError(f"--speed {speed!r}: must be a positive number")
+    def stream(topic, msgs):
+        return ((ns, topic, obj) for ns, obj in msgs)
+    streams = [stream(topic, msgs) for topic, msgs in log.messages.items() if topic in TOPICS]
+    n, t0, ns0 = 0, None, None
+    for ns, topic, obj in heapq.merge(*streams, key=lambda r: r[0]):
+        if t0 is None:
+            t0, ns0 = clock(), ns
+        wait = t0 + (ns - ns0) * 1e-9 / speed - clock()
+        if wait > 0:
+            sleep(wait)
+        view(topic, ns, json.dumps(obj).encode())
+        n += 1
+    return {"messages": n, "wall_s": clock() - t0 if t0 is not None else 0.0,
+            "log_s": (ns - ns0) * 1e-9 if n else 0.0, "speed": speed}

@@ -3,7 +3,8 @@
 Started by bench.live.LiveView. Serves the Foxglove WebSocket protocol (foxglove-sdk) with one
 channel per log topic, advertised with the log's own JSON schemas (bench/log_schema.py), and
 publishes the frames read from stdin (bench.live.FRAME + the JSON payload). First line on stdout:
-`ready PORT`, or one error line and exit 2 (port taken). Ends when stdin closes (the run's
+`ready PORT`, or one error line and exit 2 (port taken); then `subscribed` when a client first
+subscribes. Ends when stdin closes (the run's
 process closed it, or died), or when the parent process is gone.
 """
 from __future__ import annotations
@@ -55,8 +56,19 @@ def main(argv=None) -> int:
 
     from .log_schema import TOPICS
     foxglove.set_log_level("ERROR")
+    class Listener:  # the first subscription: one line (bench-replay waits for a viewer)
+        told = False
+
+        def on_subscribe(self, client, channel):
+            if not Listener.told:
+                Listener.told = True
+                try:
+                    print("subscribed", flush=True)
+                except OSError:
+                    pass  # (nobody reads it)
     try:
-        server = foxglove.start_server(name="dropbench", host=a.host, port=a.port)
+        server = foxglove.start_server(name="dropbench", host=a.host, port=a.port,
+                                       server_listener=Listener())
     except Exception as e:  # FoxgloveError: "Failed to bind port: Address already in use"
         msg = str(e).splitlines()[0] if str(e) else type(e).__name__
         print(f"cannot serve the live view: {msg.replace('FoxgloveError: ', '')}", flush=True)

@@ -40,6 +40,7 @@ class Client(threading.Thread):
         self.channels: dict[int, dict] = {}  # channel id -> advertisement
         self.subs: dict[int, int] = {}  # subscription id -> channel id
         self.messages: dict[str, list] = {}  # topic -> [(log_time_ns, obj)]
+        self.received_at: dict[str, list] = {}  # topic -> [time.monotonic() at reception]
         self.n = 0
         self.connected = threading.Event()
         self.stop = threading.Event()
@@ -95,6 +96,7 @@ class Client(threading.Thread):
         sid, log_ns = struct.unpack_from("<IQ", msg, 1)
         topic = self.channels[self.subs[sid]]["topic"]
         self.messages.setdefault(topic, []).append((log_ns, json.loads(msg[13:])))
+        self.received_at.setdefault(topic, []).append(time.monotonic())
         self.n += 1
 
     def topics(self) -> set:
