@@ -13,6 +13,9 @@ import argparse
 import os
 import select
 import sys
+import time
+
+LINGER_S = 0.5  # after the end of the stream, before the server stops (no flush in the SDK)
 
 
 def _serve(fd: int, channels: list, parent: int) -> None:
@@ -27,6 +30,7 @@ def _serve(fd: int, channels: list, parent: int) -> None:
             continue
         chunk = os.read(fd, 1 << 16)
         if not chunk:
+            time.sleep(LINGER_S)  # the last messages still on their way to the clients
             return
         buf += chunk
         pos = 0
@@ -73,8 +77,8 @@ def main(argv=None) -> int:
         msg = str(e).splitlines()[0] if str(e) else type(e).__name__
         print(f"cannot serve the live view: {msg.replace('FoxgloveError: ', '')}", flush=True)
         return 2
+    print(f"ready {server.port}", flush=True)  # (first: no subscription before the channels)
     channels = [foxglove.Channel(topic, schema=schema) for topic, (_, schema) in TOPICS.items()]
-    print(f"ready {server.port}", flush=True)
     try:
         _serve(sys.stdin.fileno(), channels, a.parent)
     except KeyboardInterrupt:
