@@ -36,10 +36,21 @@ TARGETS = {
     "compute_p99": "per-cycle compute p99 <= 50 us for every law",
     "log_stall": "logging adds no stall (no deadline missed because of the writer, nothing "
                  "dropped, enqueue max < 1 period, lateness p99 up by < 10 % of the period)",
+    "live_stall": "the live view (--live, a viewer subscribed) adds no stall either (same "
+                  "rule as the log's, against the same reference)",
     "bus_rate": "achieved rate >= 90 % of the bus-limited rate",
     "rk4_vs_rk23": "fixed-step drop >= 50x faster than RK23 at equal accuracy",
     "batch": ">= 100 drops/s in a batch on 2 cores",
 }
+
+
+def _live_value(lv) -> str:
+    if not lv:
+        return ""
+    seen = (lv.get("viewer") or {}).get("messages")
+    return (f"; live: {lv['sent']} sent, {lv['dropped']} dropped, viewer "
+            + ("none (no websockets package)" if lv.get("viewer") is None
+               else f"received {seen}"))
 
 
 def _seconds(s: str) -> float:
@@ -119,19 +130,22 @@ def judge(res: dict) -> dict:
         out["compute_p99"].update(met=worst[0] <= 50.0, value=f"worst {worst[0]:.1f} us "
                                   f"({worst[1]})")
     lg = res.get("log")
-    if lg:
+    for key, sk in (("log_stall", "stall"), ("live_stall", "stall_live")):
         # Absolute, not a ratio: the reference p99 can be 0.1 us (a spinning loop on an idle
         # machine), where any GIL hand-over is a large ratio and still no stall.
-        s = lg["stall"]
+        s = (lg or {}).get(sk)
+        if not s:
+            continue
         period_us = 1e6 / s["rate_hz"]
         a, b = s["lateness_without_writer_us"], s["lateness_with_writer_us"]
         added = b["p99"] - a["p99"]
         ok = (s["missed_with"] <= s["missed_without"] and s["dropped"] == 0
               and s["enqueue_us"]["max"] < period_us and added < 0.1 * period_us)
-        out["log_stall"].update(
+        out[key].update(
             met=ok, value=f"p99 {a['p99']:.1f} -> {b['p99']:.1f} us, missed "
                           f"{s['missed_without']} -> {s['missed_with']}, enqueue max "
-                          f"{s['enqueue_us']['max']:.0f} us, dropped {s['dropped']}")
+                          f"{s['enqueue_us']['max']:.0f} us, dropped {s['dropped']}"
+                          + _live_value(s.get("live")))
     bb = res.get("bus")
     if bb and bb.get("achieved"):
         a = bb["achieved"]
@@ -250,11 +264,16 @@ def _print(res: dict, targets: dict) -> None:
         print(f"\n[log] {t['records_per_s']:.0f} records/s, {t['cycles_per_s']:.0f} cycles/s, "
               f"{t['MB_per_s']:.2f} MB/s ({t['bytes_per_cycle']:.0f} B per cycle)")
         a, b = s["lateness_without_writer_us"], s["lateness_with_writer_us"]
-        print(f"  1 kHz loop lateness p50/p99/max without writer {a['p50']:.1f}/{a['p99']:.1f}/"
-              f"{a['max']:.1f} us, with {b['p50']:.1f}/{b['p99']:.1f}/{b['max']:.1f} us; "
-              f"missed {s['missed_without']} / {s['missed_with']}; enqueue p50/p99/max "
-              f"{s['enqueue_us']['p50']:.1f}/{s['enqueue_us']['p99']:.1f}/"
-              f"{s['enqueue_us']['max']:.1f} us; dropped {s['dropped']}")
+        for what, s in (("", s), (" live", lg.get("stall_live"))):
+            if not s:
+                continue
+            a, b = s["lateness_without_writer_us"], s["lateness_with_writer_us"]
+            print(f"  1 kHz loop lateness p50/p99/max without writer {a['p50']:.1f}/"
+                  f"{a['p99']:.1f}/{a['max']:.1f} us, with{what} {b['p50']:.1f}/{b['p99']:.1f}/"
+                  f"{b['max']:.1f} us; missed {s['missed_without']} / {s['missed_with']}; "
+                  f"enqueue p50/p99/max {s['enqueue_us']['p50']:.1f}/{s['enqueue_us']['p99']:.1f}"
+                  f"/{s['enqueue_us']['max']:.1f} us; dropped {s['dropped']}"
+                  + _live_value(s.get("live")))
     print("\n[targets]")
     for k, t in targets.items():
         mark = {True: "MET ", False: "MISS", None: "n/a "}[t["met"]]

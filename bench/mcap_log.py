@@ -163,6 +163,7 @@ class McapLog:
         self._tee = tee
         self._tee_q: collections.deque | None = collections.deque() if tee else None
         self._tee_since = 0.0  # perf_counter when _tee_q last became non-empty
+        self._tee_cost = 5e-6  # one record handed to the tee (running estimate, s)
         self.tee_dropped = 0
         self.tee_error: str | None = None
         self._thread = threading.Thread(target=self._run, name="mcap-writer", daemon=True)
@@ -354,8 +355,12 @@ class McapLog:
         that raises is dropped (reported in `tee_error`): the log goes on."""
         q, tee, pc = self._tee_q, self._tee, time.perf_counter
         try:
-            while q and (until is None or pc() < until):
+            now = pc()
+            while q and (until is None or now + 1.5 * self._tee_cost < until):
                 tee(*q.popleft())
+                t = pc()
+                self._tee_cost += 0.05 * (min(t - now, 2 * self._tee_cost) - self._tee_cost)
+                now = t
         except Exception as e:
             self.tee_error = f"{type(e).__name__}: {e}"
             self._tee = lambda *a: None

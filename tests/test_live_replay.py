@@ -11,7 +11,7 @@ from bench.config import validate
 from bench.live import LiveError, play
 from bench.mcap_log import read_log
 from bench.run import DropRun
-from foxglove_ws import Client, free_port
+from bench.perf.ws_client import Client, free_port
 
 
 @pytest.fixture(scope="module")

@@ -17,7 +17,7 @@ from bench.live import LiveView
 from bench.log_schema import TOPICS
 from bench.mcap_log import read_log
 from bench.run import DropRun
-from foxglove_ws import Client, free_port
+from bench.perf.ws_client import Client, free_port
 
 DECIMATED = ("/sensors", "/controller", "/estimator", "/timing", "/can/rx", "/can/tx",
              "/valve_status")

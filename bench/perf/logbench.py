@@ -11,6 +11,9 @@ conversion to JSON happening on the writer thread (bench.run's converters).
   by the writer thread in the sleep share the loop lends it (sys.setswitchinterval 0.2 ms, as
   bench.run sets it): lateness p99/max with the log against without, and the longest enqueue.
   Dropped records are counted.
+- stall_live: the same with the live view on (bench-run --live): the log tees every record written
+  to a LiveView (decimated to 100 Hz per topic, its Foxglove server in its own process), with one
+  viewer subscribed to every channel (a `websockets` client process); what the viewer received.
 """
 from __future__ import annotations
 
@@ -79,7 +82,47 @@ def throughput(cycles: int = 20_000) -> dict:
             "bytes_per_cycle": size / cycles, "error": st["error"]}
 
 
-def stall(seconds: float = 3.0, rate_hz: float = 1000.0, priority: int = 0) -> dict:
+def _viewer(port: int):
+    """A Foxglove client subscribed to every channel, in its own process (None without the
+    `websockets` package: the live variant then runs with nobody watching, and says so)."""
+    import importlib.util
+    import subprocess
+    if importlib.util.find_spec("websockets") is None:
+        return None
+    return subprocess.Popen([sys.executable, "-m", "bench.perf.ws_client", str(port)],
+                            stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
+
+
+def stall(seconds: float = 3.0, rate_hz: float = 1000.0, priority: int = 0,
+          live: bool = False) -> dict:
+    """`live`: the log tees to a LiveView (bench-run --live: its server on 127.0.0.1, a free
+    port, one viewer subscribed to everything) during the logged run."""
+    view = viewer = None
+    if live:
+        from ..live import LiveView
+        view = LiveView("127.0.0.1", 0)
+        viewer = _viewer(view.port)
+        if viewer is not None and not view.wait_for_client(30.0):
+            viewer.kill()
+            viewer = None
+    try:
+        out = _stall(seconds, rate_hz, priority, view)
+    finally:
+        if view is not None:
+            out_live = view.close()
+    if view is not None:
+        seen = None
+        if viewer is not None:
+            try:
+                import json
+                seen = json.loads(viewer.communicate(timeout=30)[0].strip().splitlines()[-1])
+            except Exception as e:  # (a viewer that died: figures still stand)
+                seen = {"error": f"{type(e).__name__}: {e}"}
+        out["live"] = {**out_live, "viewer": seen}
+    return out
+
+
+def _stall(seconds: float, rate_hz: float, priority: int, tee) -> dict:
     frames, internals = _fixtures()
     n = int(seconds * rate_hz)
     d = tempfile.mkdtemp(prefix="bench-perf-")
@@ -94,7 +137,7 @@ def stall(seconds: float = 3.0, rate_hz: float = 1000.0, priority: int = 0) -> d
         ref = realtime_loop(rate_hz)
         ref.run(lambda info: _cycle_records(info.k, frames, internals) is not None, max_cycles=n)
         # the writer just below a real-time loop, as bench.run sets it
-        log = McapLog(path, queue_size=50_000, thread_priority=max(0, priority - 1))
+        log = McapLog(path, queue_size=50_000, thread_priority=max(0, priority - 1), tee=tee)
         loop = realtime_loop(rate_hz)
         now = time.perf_counter
 
@@ -121,8 +164,10 @@ def stall(seconds: float = 3.0, rate_hz: float = 1000.0, priority: int = 0) -> d
             "missed_without": ref.stats.missed, "missed_with": loop.stats.missed,
             "p99_ratio": ratio(b["p99"], a["p99"]),
             "max_added_us": b["max"] - a["max"],
-            "enqueue_us": pcts(enq), "written": st["written"], "dropped": st["dropped"]}
+            "enqueue_us": pcts(enq), "written": st["written"], "dropped": st["dropped"],
+            "tee_dropped": st.get("tee_dropped")}
 
 
 def run(seconds: float = 3.0, cycles: int = 20_000, priority: int = 0) -> dict:
-    return {"throughput": throughput(cycles), "stall": stall(seconds, priority=priority)}
+    return {"throughput": throughput(cycles), "stall": stall(seconds, priority=priority),
+            "stall_live": stall(seconds, priority=priority, live=True)}

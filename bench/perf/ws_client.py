@@ -1,5 +1,7 @@
-"""A minimal Foxglove WebSocket protocol client (ws-protocol v1), on `websockets`, for the live
-view's tests: it subscribes to every channel advertised and keeps what arrives.
+"""A minimal Foxglove WebSocket protocol client (ws-protocol v1), on `websockets` (test extra):
+it subscribes to every channel advertised and keeps what arrives. The live view's tests use it,
+and bench-perf's live stall variant runs it as the viewer (`python -m bench.perf.ws_client PORT`:
+one JSON line of counts when its server ends).
 
 The protocol is `foxglove.websocket.v1`; foxglove-sdk's server (0.30) accepts it only under its
 newer name `foxglove.sdk.v1` (the same messages): the client offers both, like the Foxglove app."""
@@ -101,3 +103,16 @@ class Client(threading.Thread):
 
     def topics(self) -> set:
         return {ch["topic"] for ch in self.channels.values()}
+
+
+def main(argv=None) -> int:
+    import sys
+    port = int((argv or sys.argv[1:])[0])
+    c = Client(port)
+    c.run()  # (in this thread: until the server ends)
+    print(json.dumps({"messages": c.n, "topics": sorted(c.topics()), "error": c.error}))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
