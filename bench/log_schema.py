@@ -7,11 +7,16 @@ validation (tests/test_log_schema.py validates every message of a drop against t
 `jsonschema`). The MCAP log registers them as its channels' schemas (encoding `jsonschema`) and the
 live view (bench.live) advertises the same ones to Foxglove.
 
+Attachments: the files a reader needs without the repository (`run_attachments`): the DBC the
+frames were coded with, the rig file, the calibration file.
+
 Times: every record's `t` is the loop's time in s (0 = the loop's first cycle, the drop's release
 is the /state transition to RELEASED); the MCAP `log_time` of a record is the log's start (Unix
 ns) + the loop time of the cycle that queued it, so one clock for every channel.
 """
 from __future__ import annotations
+
+import os
 
 SCHEMA_DIALECT = "https://json-schema.org/draft/2020-12/schema"
 
@@ -191,3 +196,24 @@ TOPICS: dict[str, tuple[str, dict]] = {
 for _name, _s in TOPICS.values():
     _s["$schema"] = SCHEMA_DIALECT
     _s["title"] = _name
+
+
+def attachment(name: str, data, media_type: str) -> tuple[str, bytes, str]:
+    """(name, bytes, media_type) from a path or bytes (an unreadable file: OSError)."""
+    if not isinstance(data, (bytes, bytearray)):
+        with open(data, "rb") as f:
+            data = f.read()
+    return str(name), bytes(data), str(media_type)
+
+
+def run_attachments(rig_source, calibration_source, dbc=None) -> list:
+    """The files a run's log carries (McapLog's `attachments`): the DBC the frames were coded
+    with (drivers/dropbench.dbc), the rig file and the calibration file, each only if it is a
+    file (the identity calibration has none)."""
+    if dbc is None:
+        from drivers.codec import DBC_PATH as dbc
+    out = [("dropbench.dbc", dbc, "text/x-dbc")]
+    for name, src in (("rig.yaml", rig_source), ("calibration.yaml", calibration_source)):
+        if src and os.path.isfile(src):
+            out.append((name, src, "application/yaml"))
+    return out

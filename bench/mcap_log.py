@@ -42,7 +42,7 @@ from mcap.stream_reader import StreamReader, breakup_chunk
 from mcap.writer import CompressionType, Writer
 
 # the topics and their schemas have one owner (re-exported here: bench.mcap_log.TOPICS)
-from .log_schema import TOPICS  # noqa: F401
+from .log_schema import TOPICS, attachment  # noqa: F401
 
 PROFILE = ""  # plain JSON messages; no ROS profile
 
@@ -63,26 +63,6 @@ TEE_BATCH_S = 10e-3
 TEE_QUEUE = 20_000
 
 
-def _attachment(name: str, data, media_type: str) -> tuple[str, bytes, str]:
-    if not isinstance(data, (bytes, bytearray)):
-        with open(data, "rb") as f:
-            data = f.read()
-    return str(name), bytes(data), str(media_type)
-
-
-def run_attachments(rig_source, calibration_source, dbc=None) -> list:
-    """The files a run's log carries (McapLog's `attachments`): the DBC the frames were coded
-    with (drivers/dropbench.dbc), the rig file and the calibration file, each only if it is a
-    file (the identity calibration has none)."""
-    if dbc is None:
-        from drivers.codec import DBC_PATH as dbc
-    out = [("dropbench.dbc", dbc, "text/x-dbc")]
-    for name, src in (("rig.yaml", rig_source), ("calibration.yaml", calibration_source)):
-        if src and os.path.isfile(src):
-            out.append((name, src, "application/yaml"))
-    return out
-
-
 class LogError(ValueError):
     """A log file that cannot be read (one-line message naming the file)."""
 
@@ -96,11 +76,11 @@ class McapLog:
                  thread_priority: int = 0, chunk_messages: int = 16,
                  attachments=(), tee=None):
         """`attachments`: `(name, path or bytes, media_type)` written beside the metadata (the
-        files a reader needs years later: `run_attachments`). `tee`: a callable
+        files a reader needs years later: bench.log_schema.run_attachments). `tee`: a callable
         `tee(topic, log_time_ns, json_bytes)` given every record written, called by the writer
         thread only (bench.live: the live view), None = none."""
         self.path = os.fspath(path)
-        atts = [_attachment(*a) for a in attachments]  # (unreadable file: raised before opening)
+        atts = [attachment(*a) for a in attachments]  # (unreadable file: raised before opening)
         self._f = open(self.path, "wb")
         # No compression: the writer thread shares the GIL with the loop, and a crash then loses
         # only what was not yet flushed, never a chunk that cannot be decoded.

@@ -39,7 +39,8 @@ from .clock import LockstepClock, WallClock
 from .config import load_config
 from .faults import FaultRules, Injection
 from .loop import FixedRateLoop, RealtimeSession, RealtimeSettings
-from .mcap_log import McapLog, run_attachments
+from .log_schema import run_attachments
+from .mcap_log import McapLog
 from .monitor import Monitor
 from .offline import plant_model_from_rig, valve_params_from_rig
 from .pipeline import Pipeline, TapBus

@@ -13,8 +13,8 @@ import pytest
 from mcap.reader import make_reader
 
 from bench.config import validate
-from bench.log_schema import TOPICS
-from bench.mcap_log import McapLog, read_log, run_attachments
+from bench.log_schema import TOPICS, run_attachments
+from bench.mcap_log import McapLog, read_log
 from bench.run import DropRun
 from drivers import codec
 
