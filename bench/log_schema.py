@@ -64,11 +64,11 @@ _FRAME = obj({"ts": num("reception/send timestamp of the frame (python-can)", "s
               "data": string("payload, hex")}, "one CAN frame")
 _FRAMES = {"type": "array", "items": _FRAME, "description": "the frames of this cycle"}
 
-_SENT = obj({"current_mA": num("valve current commanded", "mA"),
-             "force_N": num("active force commanded", "N"),
-             "enable": boolean("valve/actuator enabled (false = fail-safe)"),
-             "mode": integer("0 fail-safe/passive, 1 semi-active current, 2 active force")},
-            "the command sent in this cycle's VALVE_CMD")
+_COMMAND = {"current_mA": num("valve current commanded", "mA"),
+            "force_N": num("active force commanded", "N"),
+            "enable": boolean("valve/actuator enabled (false = fail-safe)"),
+            "mode": integer("0 fail-safe/passive, 1 semi-active current, 2 active force")}
+_SENT = obj(dict(_COMMAND), "the command sent in this cycle's VALVE_CMD")
 
 # controller.registry's ControlStack.internals, written through bench.run's _jsonable
 _INTERNALS = obj({
@@ -127,10 +127,7 @@ _SENSORS = obj({
 _CONTROLLER = obj({
     "t": T_SAMPLE, "cycle": CYCLE, "index": INDEX,
     "state": _state("run state when the step was taken"),
-    "current_mA": num("valve current commanded", "mA"),
-    "force_N": num("active force commanded", "N"),
-    "enable": boolean("valve/actuator enabled (false = fail-safe)"),
-    "mode": integer("0 fail-safe/passive, 1 semi-active current, 2 active force"),
+    **_COMMAND,
     "target_force_N": num("target damper force", "N"),
     "reachable": boolean("the target was reachable (not clipped)"),
     "internals": _INTERNALS,
