@@ -29,6 +29,7 @@ import argparse
 import dataclasses
 import json
 import math
+import os
 import signal
 import sys
 import threading
@@ -473,6 +474,20 @@ def parse_fault(spec: str) -> tuple[str, float | None, str | None]:
     return name, t, arg or None
 
 
+def _stop_with_parent(stop: threading.Event) -> None:
+    """Stop when the process that started this one is gone (bench-run killed -9 must not leave
+    its plant running): a re-parented process sees another parent pid."""
+    ppid = os.getppid()
+    if ppid <= 1:
+        return  # started by init/systemd: nothing to outlive
+
+    def watch():
+        while not stop.wait(0.25):
+            if os.getppid() != ppid:
+                stop.set()
+    threading.Thread(target=watch, name="parent-watch", daemon=True).start()
+
+
 def main(argv=None) -> int:
     p = _Parser(prog="sim-plant", description="Simulated drop test rig on a CAN bus")
     p.add_argument("--bus", default="unixcan:bench",
@@ -542,6 +557,7 @@ def main(argv=None) -> int:
         stop = threading.Event()
         for sig in (signal.SIGINT, signal.SIGTERM):
             signal.signal(sig, lambda *_: stop.set())
+        _stop_with_parent(stop)
         mode = "lockstep" if a.lockstep else "real time"
         sys.stderr.write(f"sim-plant: rig {rig.name}, drop {node.h} m, {node.rate_hz:g} Hz "
                          f"{mode} on {a.bus}\n")

@@ -165,50 +165,56 @@ def test_bad_live_address_is_one_line_exit_2(tmp_path, capsys, arg):
     assert len(err) == 1 and "--live" in err[0]
 
 
-def _servers_of(pid: int) -> list:
-    """The live server processes started by `pid` (their command line names it)."""
+def _started_by(pid: int) -> list:
+    """Processes a bench-run `pid` started: the live server (`--parent PID`) and the plant
+    process (its bus channel `dropbench-PID-N`): their command lines name it."""
     out = []
     for d in os.listdir("/proc"):
-        if not d.isdigit():
+        if not d.isdigit() or int(d) == pid:
             continue
         try:
             with open(f"/proc/{d}/cmdline", "rb") as f:
                 argv = f.read().split(b"\0")
         except OSError:
             continue
-        if b"bench.live_server" in argv and b"--parent" in argv and \
-                argv[argv.index(b"--parent") + 1] == str(pid).encode():
-            out.append(int(d))
+        live = b"bench.live_server" in argv and b"--parent" in argv and \
+            argv[argv.index(b"--parent") + 1] == str(pid).encode()
+        plant = any(f"dropbench-{pid}-".encode() in a for a in argv)
+        if live or plant:
+            out.append((int(d), b"live" if live else b"plant"))
     return out
 
 
-def test_kill_9_during_live_leaves_a_readable_log_and_no_server(tmp_path):
-    cfg = tmp_path / "long.yaml"
-    cfg.write_text("loop:\n  duration_s: 20\n")
+@pytest.mark.parametrize("mode", ["lockstep", "real time"])
+def test_kill_9_during_live_leaves_a_readable_log_and_no_process(tmp_path, mode):
+    cfg = tmp_path / "long.yaml"  # a long drop, tolerant of a loaded machine's stalls
+    cfg.write_text("loop:\n  duration_s: 20\nfaults:\n  sensor_timeout_cycles: 1000\n"
+                   "  overrun_budget: 1000000\npreflight:\n  min_rate_fraction: 0.1\n")
     out = tmp_path / "k9"
     port = free_port()
     c = Client(port)
     c.start()
-    p = subprocess.Popen(_bench_run(port, out, "--lockstep", "--config", str(cfg)),
+    extra = ["--lockstep"] if mode == "lockstep" else []
+    p = subprocess.Popen(_bench_run(port, out, *extra, "--config", str(cfg)),
                          stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
         for _ in range(1200):
             if c.n > 300 and (out / "log.mcap").exists() \
-                    and (out / "log.mcap").stat().st_size > 1_000_000:
+                    and (out / "log.mcap").stat().st_size > 500_000:
                 break
             time.sleep(0.05)
-        servers = _servers_of(p.pid)
-        assert len(servers) == 1 and c.n > 300
+        kids = {k for _, k in _started_by(p.pid)}
+        assert c.n > 300 and kids == ({b"live"} if extra else {b"live", b"plant"})
         p.kill()
         p.wait(timeout=10)
     finally:
         if p.poll() is None:
             p.kill()
-    for _ in range(100):  # the server sees its pipe close and ends
-        if not _servers_of(p.pid):
+    for _ in range(200):  # the server sees its pipe close and ends (the plant its bus)
+        if not _started_by(p.pid):
             break
         time.sleep(0.05)
-    assert not _servers_of(p.pid)
+    assert not _started_by(p.pid)
     c.stop.set()
     c.join(10)
     log = read_log(str(out / "log.mcap"))
