@@ -61,6 +61,7 @@ _BUSY_S, _REST_S = 80e-3, 20e-3
 # for them no more often), and at most this many waiting (more: dropped from the tee only)
 TEE_BATCH_S = 10e-3
 TEE_QUEUE = 20_000
+TEE_CLOSE_S = 1.0  # close() gives the tee this long for what is left
 
 
 class LogError(ValueError):
@@ -302,7 +303,8 @@ class McapLog:
                 if self._tee_q:
                     self._tee_out(pc() + _SLICE_S)
                 if closing and done:
-                    self._tee_out(None)
+                    self._tee_out(pc() + TEE_CLOSE_S)
+                    self.tee_dropped += len(self._tee_q or ())  # (a tee too slow to finish)
                     return
                 if not done:
                     if busy_from is None:
