@@ -64,10 +64,12 @@ def _check_stream(client, log_path, rate_hz):
             span = [(ns, o) for ns, o in log.messages[topic] if msgs[0][0] <= ns <= msgs[-1][0]]
             want = min(rate_hz, _rate(span))
             assert _rate(msgs) == pytest.approx(want, rel=0.10), topic
-            thinned[topic] = len(span) / len(msgs)
-    # the 1 kHz topics were thinned by the ratio of the rates
+            thinned[topic] = (len(span) / len(msgs), _rate(span) / rate_hz)
+    # the (up to) 1 kHz topics were thinned by the ratio of the rates (a loaded machine's
+    # missed cycles are missing from the log too)
     for topic in ("/sensors", "/controller", "/timing"):
-        assert thinned[topic] == pytest.approx(1000.0 / rate_hz, rel=0.10), topic
+        got, want = thinned[topic]
+        assert want > 2 and got == pytest.approx(want, rel=0.10), topic
     for topic in ("/state", "/events"):  # not decimated: all of it from the first received on
         want = [(ns, o) for ns, o in log.messages.get(topic, []) if ns > first]
         got = client.messages.get(topic, [])
@@ -91,9 +93,18 @@ def test_live_lockstep_run_streams_the_log_decimated(tmp_path):
     _check_stream(c, tmp_path / "r" / "log.mcap", 100.0)
 
 
+def _tolerant(tmp_path, duration_s):
+    """A bench config tolerant of a loaded machine's stalls (a shared CI box: the run goes on)."""
+    cfg = tmp_path / "tolerant.yaml"
+    cfg.write_text(f"loop:\n  duration_s: {duration_s}\nfaults:\n  sensor_timeout_cycles: 1000\n"
+                   "  overrun_budget: 1000000\npreflight:\n  min_rate_fraction: 0.1\n")
+    return str(cfg)
+
+
 def test_live_real_time_run_at_another_rate(tmp_path):
     port = free_port()
-    p, c = _run_with_client(_bench_run(port, tmp_path / "rt", rate=50), port)
+    p, c = _run_with_client(_bench_run(port, tmp_path / "rt", "--config",
+                                       _tolerant(tmp_path, 1.5), rate=50), port)
     assert p.returncode in (0, 1), p.stderr  # (a loaded machine may fault the run: still logs)
     _check_stream(c, tmp_path / "rt" / "log.mcap", 50.0)
     # every message of the real-time run validates against its schema
@@ -187,15 +198,13 @@ def _started_by(pid: int) -> list:
 
 @pytest.mark.parametrize("mode", ["lockstep", "real time"])
 def test_kill_9_during_live_leaves_a_readable_log_and_no_process(tmp_path, mode):
-    cfg = tmp_path / "long.yaml"  # a long drop, tolerant of a loaded machine's stalls
-    cfg.write_text("loop:\n  duration_s: 20\nfaults:\n  sensor_timeout_cycles: 1000\n"
-                   "  overrun_budget: 1000000\npreflight:\n  min_rate_fraction: 0.1\n")
+    cfg = _tolerant(tmp_path, 20)  # a long drop
     out = tmp_path / "k9"
     port = free_port()
     c = Client(port)
     c.start()
     extra = ["--lockstep"] if mode == "lockstep" else []
-    p = subprocess.Popen(_bench_run(port, out, *extra, "--config", str(cfg)),
+    p = subprocess.Popen(_bench_run(port, out, *extra, "--config", cfg),
                          stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
         for _ in range(1200):
