@@ -71,13 +71,18 @@ class LiveView:
             self.proc = subprocess.Popen(
                 [sys.executable, "-m", "bench.live_server", "--host", host, "--port", str(port),
                  "--parent", str(os.getpid())],
-                stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL)
+                stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
         except OSError as e:
             raise LiveError(f"{where}: cannot start the live server: {e}") from None
         line = self._first_line(startup_timeout_s)
         if not line.startswith("ready "):
             self._reap()
-            raise LiveError(f"{where}: {line or 'the live server did not start'}")
+            err = [ln for ln in self.proc.stderr.read().decode(errors="replace").splitlines()
+                   if ln.strip()]
+            self.proc.stderr.close()
+            raise LiveError(f"{where}: {line or 'the live server did not start'}"
+                            + (f": {err[-1].strip()}" if err and not line else ""))
+        self.proc.stderr.close()  # (the server sends it to /dev/null from here)
         self.port = int(line.split()[1])
         self.url = f"ws://{host}:{self.port}"
         self._fd = self.proc.stdin.fileno()

@@ -12,6 +12,7 @@ from __future__ import annotations
 import argparse
 import os
 import select
+import signal
 import sys
 import time
 
@@ -51,6 +52,9 @@ def main(argv=None) -> int:
     p.add_argument("--port", type=int, default=8765)
     p.add_argument("--parent", type=int, default=0)
     a = p.parse_args(argv)
+    # Ctrl-C at the terminal reaches the whole group: the run goes fail-safe and keeps logging,
+    # and the view must keep showing it; this process ends when the run closes its pipe
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
     try:  # never in the way of the run's processes: lowest priority, any CPU
         os.nice(10)
         os.sched_setaffinity(0, range(os.cpu_count() or 1))
@@ -78,11 +82,12 @@ def main(argv=None) -> int:
         print(f"cannot serve the live view: {msg.replace('FoxgloveError: ', '')}", flush=True)
         return 2
     print(f"ready {server.port}", flush=True)  # (first: no subscription before the channels)
+    # from here nobody reads our stderr (it told the run why a start failed)
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    os.dup2(devnull, 2)
     channels = [foxglove.Channel(topic, schema=schema) for topic, (_, schema) in TOPICS.items()]
     try:
         _serve(sys.stdin.fileno(), channels, a.parent)
-    except KeyboardInterrupt:
-        pass
     finally:
         server.stop()
     return 0
