@@ -229,3 +229,31 @@ def test_kill_9_during_live_leaves_a_readable_log_and_no_process(tmp_path, mode)
     log = read_log(str(out / "log.mcap"))
     assert log.truncated and len(log.topic("/controller")) > 300
     assert log.attachments.keys() >= {"dropbench.dbc", "rig.yaml"}
+
+
+def test_ctrl_c_at_the_terminal_the_view_shows_the_fail_safe_to_the_end(tmp_path):
+    import signal
+    port = free_port()
+    c = Client(port)
+    c.start()
+    p = subprocess.Popen(_bench_run(port, tmp_path / "int", "--lockstep", "--config",
+                                    _tolerant(tmp_path, 20)),
+                         stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                         start_new_session=True)
+    try:
+        for _ in range(1200):
+            if c.n > 300:
+                break
+            time.sleep(0.05)
+        os.killpg(p.pid, signal.SIGINT)  # what Ctrl-C does: the whole group
+        assert p.wait(timeout=60) == 130
+    finally:
+        if p.poll() is None:
+            p.kill()
+    c.stop.set()
+    c.join(10)
+    # the server outlived the interrupt: the abort, the fail-safe and the end reached the viewer
+    states = [o["to"] for _, o in c.messages.get("/state", [])]
+    assert states[-2:] == ["FAULT", "DONE"]
+    assert any(o["kind"] == "end" for _, o in c.messages["/events"])
+    assert not _started_by(p.pid)
