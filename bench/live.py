@@ -16,6 +16,8 @@ server exits when that pipe closes, so a bench-run killed -9 leaves no server be
 """
 from __future__ import annotations
 
+import heapq
+import json
 import os
 import select
 import struct
@@ -139,8 +141,6 @@ class LiveView:
         self.sent += 1
         self._flush()
 
-    send = __call__
-
     def _flush(self) -> None:
         try:
             n = os.write(self._fd, self._pending)
@@ -224,8 +224,6 @@ def play(log, view: LiveView, speed: float = 1.0, sleep=time.sleep,
     """Stream a read log (bench.mcap_log.LogData) to `view` at its own pace (`speed` times it):
     every channel merged in log_time order, each message sent when its log time comes, with
     its log time (so Foxglove shows the drop's own clock)."""
-    import heapq
-    import json
     if not (speed > 0 and speed < float("inf")):
         raise LiveError(f"--speed {speed!r}: must be a positive number")
     def stream(topic, msgs):
