@@ -29,6 +29,7 @@ def real(what: str, unit: str = "") -> dict:
     """A float that may be non-finite: NaN is written null, +-inf as "inf"/"-inf"."""
     d = num(what, unit)
     d["type"] = ["number", "null", "string"]
+    d["pattern"] = "^-?inf$"  # (applies to strings only)
     return d
 
 
