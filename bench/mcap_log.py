@@ -20,6 +20,11 @@ busy with the loop when it is woken), which keeps the loop's CPU below the RT th
 a real-time writer rests 20 ms after every 80 ms written without a break (a long backlog at
 close, or a loop that paused, must not run it into the RT throttle either).
 
+What a log holds is declared in bench/log_schema.py (topics, schemas, the attachments written
+beside the metadata). A `tee` (the live view, bench.live) is handed every record written, by the
+writer thread only: the loop's drain just appends it to a deque, and a paced loop lends its sleep
+for the tee no more often than every TEE_BATCH_S.
+
 `read_log` reads a log back, tolerating a truncated file (everything up to the last complete chunk)
 and refusing hostile ones (bad magic, huge records, decompression bombs) with a one-line `LogError`,
 in bounded memory.
