@@ -13,21 +13,21 @@ import json
 import math
 import sys
 
-from .cli_common import CONTROLLERS, Parser as _Parser, UsageError, run_cli
+from .cli_common import (Parser as _Parser, UsageError, add_controller, add_json, number,
+                         run_cli)
 
 
 def build_parser():
     p = _Parser(prog="bench-replay", description="Replay a bench-run log through a controller.")
     p.add_argument("log", metavar="LOG", help="a bench-run log.mcap")
-    p.add_argument("--controller", choices=CONTROLLERS,
-                   help="controller to replay (default: the logged one: bit-for-bit check)")
-    p.add_argument("--json", action="store_true", help="print one JSON object")
+    add_controller(p, help="controller to replay (default: the logged one: bit-for-bit check)")
+    add_json(p)
     p.add_argument("--csv", metavar="FILE", help="write every replayed step as CSV")
     from .live import add_arguments as add_live_arguments
     add_live_arguments(p)  # --live [HOST:PORT], --live-rate HZ (bench/live.py)
-    p.add_argument("--speed", type=float, default=None, metavar="X",
+    p.add_argument("--speed", type=number(gt=0.0), default=None, metavar="X",
                    help="--live: X times the log's own pace (default 1)")
-    p.add_argument("--wait", type=float, default=None, metavar="S",
+    p.add_argument("--wait", type=number(ge=0.0), default=None, metavar="S",
                    help="--live: wait up to S s for a client to subscribe before playing "
                         "(default: until one does; 0: do not wait)")
     return p
@@ -38,8 +38,6 @@ def _stream(a) -> int:
     from .live import open_live, play
     from .mcap_log import read_log
     speed = 1.0 if a.speed is None else a.speed
-    if not (speed > 0 and math.isfinite(speed)):
-        raise UsageError(f"--speed {a.speed:g}: must be a positive number")
     log = read_log(a.log)
     view = open_live(a)
     try:

@@ -79,11 +79,6 @@ def message_paths(obj) -> list[str]:
     return out
 
 
-def main() -> int:
+if __name__ == "__main__":  # (the generator of the shipped file, not a console script)
     json.dump(layout(), sys.stdout, indent=2)
     sys.stdout.write("\n")
-    return 0
-
-
-if __name__ == "__main__":
-    sys.exit(main())

@@ -200,7 +200,8 @@ def add_arguments(p) -> None:
     """`--live [HOST:PORT]` and `--live-rate HZ` (bench-run, bench-replay, bench-campaign)."""
     p.add_argument("--live", nargs="?", const=DEFAULT_ADDRESS, default=None, metavar="HOST:PORT",
                    help=f"stream to Foxglove over WebSocket (default {DEFAULT_ADDRESS})")
-    p.add_argument("--live-rate", type=float, default=DEFAULT_RATE_HZ, metavar="HZ",
+    from .cli_common import number
+    p.add_argument("--live-rate", type=number(gt=0.0), default=DEFAULT_RATE_HZ, metavar="HZ",
                    help="live messages per topic and second (/state, /events: all); default "
                         f"{DEFAULT_RATE_HZ:g}")
 
@@ -210,8 +211,6 @@ def open_live(args) -> LiveView | None:
     serve (port taken): raised before anything else starts."""
     if args.live is None:
         return None
-    if not (args.live_rate > 0 and args.live_rate < float("inf")):
-        raise LiveError(f"--live-rate {args.live_rate:g}: must be a positive number")
     host, port = parse_address(args.live)
     view = LiveView(host, port, args.live_rate)
     print(f"live view: {view.url} (Foxglove: Open connection, Foxglove WebSocket)",

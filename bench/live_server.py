@@ -46,7 +46,7 @@ def _serve(fd: int, channels: list, parent: int) -> None:
         del buf[:pos]
 
 
-def main(argv=None) -> int:
+def serve(argv=None) -> int:
     p = argparse.ArgumentParser(prog="bench.live_server")
     p.add_argument("--host", default="127.0.0.1")
     p.add_argument("--port", type=int, default=8765)
@@ -94,4 +94,4 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(serve())

@@ -36,15 +36,17 @@ def _refused(rc, err, *what):
     ("loop:\n  rate_hz: 1000\n  bogus: 1\n", "loop.bogus: unknown key"),
     ("lopp:\n  rate_hz: 1000\n", "lopp: unknown key"),
     ("loop:\n  rate_hz: fast\n", "loop.rate_hz: expected a number"),
-    ("loop:\n  rate_hz: 1000000.0\n", "loop.rate_hz: 1000000.0 out of range"),
+    ("loop:\n  rate_hz: 1000000.0\n", "loop.rate_hz: must be <= 10000, got 1000000.0"),
     ("loop:\n  duration_s: -1.0\n", "loop.duration_s"),
-    ("preflight:\n  max_drop_m: 0.9\n", "preflight.max_drop_m: 0.9 out of range"),
+    ("preflight:\n  max_drop_m: 0.9\n", "preflight.max_drop_m: must be <= 0.76, got 0.9"),
     ("realtime:\n  cpus: [0, -1]\n", "realtime.cpus[1]"),
     ("bus:\n  interface: udp_multicast\n", "bus.interface"),
     ("faults:\n  stale_cycles: 0\n", "faults.stale_cycles"),
     ("faults:\n  inject: [nonsense@t=0.3]\n", "faults.inject[0]"),
     ("- a\n- b\n", "top level: expected a mapping"),
-    ("loop: [\n", "YAML error"),
+    ("loop: [\n", "invalid YAML"),
+    ("loop:\n  spin_us: 2e2\n", "loop.spin_us: expected a number (YAML 1.1 reads 2e2 as a string: "
+     "write 2.0e+2), got '2e2'"),
 ])
 def test_bad_bench_config(tmp_path, capsys, text, what):
     rc, err = _bench_run(tmp_path, capsys, config=text)
@@ -79,13 +81,15 @@ def test_calibration_missing_a_sensor(tmp_path, capsys, channel):
 
 
 @pytest.mark.parametrize("text,what", [
-    ("controller:\n  pid-mq:\n    kq: 1\n", "controller: pid-mq.kq: unknown key"),
-    ("controller:\n  pid-mq:\n    kp: .nan\n", "controller: pid-mq.kp"),
-    ("controller:\n  pid-mq:\n    ti: 0\n", "controller: pid-mq.ti: must be > 0"),
-    ("controller:\n  smc:\n    lambda: -5\n", "controller: smc.lambda: must be > 0"),
-    ("controller:\n  smc:\n    phi: 0\n", "controller: smc.phi: must be > 0"),
-    ("controller:\n  pid-ms:\n    td: -0.01\n", "controller: pid-ms.td: must be >= 0"),
-    ("controller:\n  impact:\n    hysteresis_m: 0.01\n", "impact.hysteresis_m"),
+    ("controller:\n  pid-mq:\n    kq: 1\n", "controller.pid-mq.kq: unknown key"),
+    ("controller:\n  pid-mq:\n    kp: .nan\n", "controller.pid-mq.kp: must be finite, got nan"),
+    ("controller:\n  pid-mq:\n    ti: 0\n", "controller.pid-mq.ti: must be > 0, got 0"),
+    ("controller:\n  smc:\n    lambda: -5\n", "controller.smc.lambda: must be > 0, got -5"),
+    ("controller:\n  smc:\n    phi: 0\n", "controller.smc.phi: must be > 0"),
+    ("controller:\n  pid-ms:\n    td: -0.01\n", "controller.pid-ms.td: must be >= 0"),
+    ("controller:\n  impact:\n    hysteresis_m: 0.01\n", "controller.impact.hysteresis_m: must be <="),
+    ("controller:\n  smc:\n    k: 3e1\n", "controller.smc.k: expected a number (YAML 1.1 reads 3e1"),
+    ("controller:\n  pid-mq: 5\n", "controller.pid-mq: expected a mapping, got 5"),
 ])
 def test_controller_gains_refused_at_load(tmp_path, capsys, text, what):
     """Gains the law cannot run with (a negative sliding-surface slope is an unstable surface, a
@@ -175,3 +179,46 @@ def test_full_disk_is_refused_at_preflight(tmp_path, capsys, monkeypatch):
     err = capsys.readouterr().err
     _refused(rc, err, "--out", "1.0 MB free", "a run logs up to")
     assert not (tmp_path / "run" / "log.mcap").exists()
+
+
+def _loaders():
+    from bench.config import load_config
+    from controller.registry import load_config as load_controller_config
+    from drivers.calibration import load_calibration
+    return {"bench config": load_config, "rig file": load_rig,
+            "calibration file": load_calibration, "controller config": load_controller_config}
+
+
+@pytest.mark.parametrize("what", ["bench config", "rig file", "calibration file",
+                                  "controller config"])
+@pytest.mark.parametrize("raw,byte,at", [(b"\x89PNG\r\n\x1a\n", "0x89", 0),
+                                         ("run:\n  out_dir: r\xe9s\n".encode("latin-1"), "0xe9", 17)])
+def test_every_loader_names_a_file_that_is_not_utf8_text(tmp_path, what, raw, byte, at):
+    """One engine reads them all: the same one line for a binary or Latin-1 file."""
+    from bench.schema import SchemaError
+    p = tmp_path / "f.yaml"
+    p.write_bytes(raw)
+    with pytest.raises(SchemaError) as e:
+        _loaders()[what](p)
+    msg = str(e.value)
+    assert msg.startswith(f"{p}: not UTF-8 text (byte {byte} at offset {at})") and "\n" not in msg
+
+
+@pytest.mark.parametrize("what", ["bench config", "rig file", "calibration file",
+                                  "controller config"])
+def test_every_loader_says_the_same_for_missing_and_broken_files(tmp_path, what):
+    from bench.schema import SchemaError
+    with pytest.raises(SchemaError, match=r"none.yaml: cannot read [a-z ]+: No such file"):
+        _loaders()[what](tmp_path / "none.yaml")
+    p = tmp_path / "broken.yaml"
+    p.write_text("a: [1,\n")
+    with pytest.raises(SchemaError, match=r"broken.yaml: line 2: invalid YAML: "):
+        _loaders()[what](p)
+
+
+def test_bench_run_names_a_config_that_is_not_utf8(tmp_path, capsys):
+    p = tmp_path / "cfg.yaml"
+    p.write_bytes(b"\xff\xfe")
+    rc = cli_run.main(["--drop", "0.4", "--lockstep", "--out", str(tmp_path / "run"), "--config",
+                       str(p)])
+    _refused(rc, capsys.readouterr().err, f"{p}: not UTF-8 text")
