@@ -44,6 +44,37 @@ TARGETS = {
 }
 
 
+def _judge_stall(s: dict) -> dict:
+    """The log stall rule (with or without the live view): met and the figures."""
+    # Absolute, not a ratio: the reference p99 can be 0.1 us (a spinning loop on an idle
+    # machine), where any GIL hand-over is a large ratio and still no stall.
+    period_us = 1e6 / s["rate_hz"]
+    a, b = s["lateness_without_writer_us"], s["lateness_with_writer_us"]
+    added = b["p99"] - a["p99"]
+    ok = (s["missed_with"] <= s["missed_without"] and s["dropped"] == 0
+          and s["enqueue_us"]["max"] < period_us and added < 0.1 * period_us)
+    return {"met": ok, "value": f"p99 {a['p99']:.1f} -> {b['p99']:.1f} us, missed "
+                                f"{s['missed_without']} -> {s['missed_with']}, enqueue max "
+                                f"{s['enqueue_us']['max']:.0f} us, dropped {s['dropped']}"
+                                + _live_value(s.get("live"))}
+
+
+def _print_log(lg: dict) -> None:
+    t = lg["throughput"]
+    print(f"\n[log] {t['records_per_s']:.0f} records/s, {t['cycles_per_s']:.0f} cycles/s, "
+          f"{t['MB_per_s']:.2f} MB/s ({t['bytes_per_cycle']:.0f} B per cycle)")
+    for what, s in (("", lg["stall"]), (" live", lg.get("stall_live"))):
+        if not s:
+            continue
+        a, b = s["lateness_without_writer_us"], s["lateness_with_writer_us"]
+        print(f"  1 kHz loop lateness p50/p99/max without writer {a['p50']:.1f}/"
+              f"{a['p99']:.1f}/{a['max']:.1f} us, with{what} {b['p50']:.1f}/{b['p99']:.1f}/"
+              f"{b['max']:.1f} us; missed {s['missed_without']} / {s['missed_with']}; "
+              f"enqueue p50/p99/max {s['enqueue_us']['p50']:.1f}/{s['enqueue_us']['p99']:.1f}"
+              f"/{s['enqueue_us']['max']:.1f} us; dropped {s['dropped']}"
+              + _live_value(s.get("live")))
+
+
 def _live_value(lv) -> str:
     if not lv:
         return ""
@@ -131,21 +162,8 @@ def judge(res: dict) -> dict:
                                   f"({worst[1]})")
     lg = res.get("log")
     for key, sk in (("log_stall", "stall"), ("live_stall", "stall_live")):
-        # Absolute, not a ratio: the reference p99 can be 0.1 us (a spinning loop on an idle
-        # machine), where any GIL hand-over is a large ratio and still no stall.
-        s = (lg or {}).get(sk)
-        if not s:
-            continue
-        period_us = 1e6 / s["rate_hz"]
-        a, b = s["lateness_without_writer_us"], s["lateness_with_writer_us"]
-        added = b["p99"] - a["p99"]
-        ok = (s["missed_with"] <= s["missed_without"] and s["dropped"] == 0
-              and s["enqueue_us"]["max"] < period_us and added < 0.1 * period_us)
-        out[key].update(
-            met=ok, value=f"p99 {a['p99']:.1f} -> {b['p99']:.1f} us, missed "
-                          f"{s['missed_without']} -> {s['missed_with']}, enqueue max "
-                          f"{s['enqueue_us']['max']:.0f} us, dropped {s['dropped']}"
-                          + _live_value(s.get("live")))
+        if (lg or {}).get(sk):
+            out[key].update(_judge_stall(lg[sk]))
     bb = res.get("bus")
     if bb and bb.get("achieved"):
         a = bb["achieved"]
@@ -258,22 +276,8 @@ def _print(res: dict, targets: dict) -> None:
               f"{b['serial_drops_per_s_10_substeps']:.2f}; first peak within "
               f"{100 * b['first_peak_rel_dev_vs_10_substeps']:.3f} % of 10 substeps; pool speedup "
               f"{b['pool_speedup']:.2f}); best kp {b['best_kp']:.4g}")
-    lg = res.get("log")
-    if lg:
-        t, s = lg["throughput"], lg["stall"]
-        print(f"\n[log] {t['records_per_s']:.0f} records/s, {t['cycles_per_s']:.0f} cycles/s, "
-              f"{t['MB_per_s']:.2f} MB/s ({t['bytes_per_cycle']:.0f} B per cycle)")
-        a, b = s["lateness_without_writer_us"], s["lateness_with_writer_us"]
-        for what, s in (("", s), (" live", lg.get("stall_live"))):
-            if not s:
-                continue
-            a, b = s["lateness_without_writer_us"], s["lateness_with_writer_us"]
-            print(f"  1 kHz loop lateness p50/p99/max without writer {a['p50']:.1f}/"
-                  f"{a['p99']:.1f}/{a['max']:.1f} us, with{what} {b['p50']:.1f}/{b['p99']:.1f}/"
-                  f"{b['max']:.1f} us; missed {s['missed_without']} / {s['missed_with']}; "
-                  f"enqueue p50/p99/max {s['enqueue_us']['p50']:.1f}/{s['enqueue_us']['p99']:.1f}"
-                  f"/{s['enqueue_us']['max']:.1f} us; dropped {s['dropped']}"
-                  + _live_value(s.get("live")))
+    if res.get("log"):
+        _print_log(res["log"])
     print("\n[targets]")
     for k, t in targets.items():
         mark = {True: "MET ", False: "MISS", None: "n/a "}[t["met"]]
