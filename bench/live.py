@@ -86,7 +86,7 @@ class LiveView:
                             + (f": {err[-1].strip()}" if err and not line else ""))
         self.proc.stderr.close()  # (the server sends it to /dev/null from here)
         self.port = int(line.split()[1])
-        self.url = f"ws://{host}:{self.port}"
+        self.url = f"ws://{f'[{host}]' if ':' in host else host}:{self.port}"
         self._fd = self.proc.stdin.fileno()
         os.set_blocking(self._fd, False)
 

@@ -257,3 +257,13 @@ def test_ctrl_c_at_the_terminal_the_view_shows_the_fail_safe_to_the_end(tmp_path
     assert states[-2:] == ["FAULT", "DONE"]
     assert any(o["kind"] == "end" for _, o in c.messages["/events"])
     assert not _started_by(p.pid)
+
+
+def test_live_addresses():
+    from bench.live import LiveError, parse_address
+    assert parse_address("127.0.0.1:8765") == ("127.0.0.1", 8765)
+    assert parse_address(":9000") == parse_address("9000") == ("127.0.0.1", 9000)  # local only
+    assert parse_address("[::1]:9000") == ("::1", 9000)
+    for bad in ("h:x", "h:-1", "h:", "h:65536"):
+        with pytest.raises(LiveError, match="--live"):
+            parse_address(bad)
