@@ -133,15 +133,25 @@ def test_clients_that_stall_or_leave_change_nothing_in_the_run(tmp_path):
         c.start()
     for c in clients:
         assert c.connected.wait(60)
+    late = Client(view.port)  # one more that connects mid-run
+
+    def join_late():
+        while view.sent < 300:
+            time.sleep(0.005)
+        late.start()
+    import threading
+    threading.Thread(target=join_late, daemon=True).start()
     try:
         res, log = _lockstep(tmp_path, "live", view)
     finally:
         st = view.close()
-        for c in clients:
+        for c in clients + [late]:
             c.stop.set()
-            c.join(10)
+            if c.is_alive():
+                c.join(10)
     assert st["sent"] > 1000 and st["error"] is None
     assert clients[0].n > 1000 and clients[2].n >= 100
+    assert late.n > 0 and late.n < clients[0].n  # it saw the rest of the run
     assert res.metrics == ref.metrics and res.outcome == ref.outcome == "ok"
     # the run is deterministic: the same law's every step, sample and transition
     for topic in ("/sensors", "/controller", "/estimator", "/valve_status"):
