@@ -113,7 +113,7 @@ def _state(what: str) -> dict:
 
 _CAN_RX = obj({"t": T, "cycle": CYCLE, "frames": _FRAMES}, "CAN frames received in a cycle")
 _CAN_TX = obj({"t": T, "cycle": CYCLE, "frames": _FRAMES, "sent": _SENT},
-              "CAN frames sent in a cycle", optional=("sent",))
+              "CAN frames sent in a cycle, and the command they carried")
 
 _SENSORS = obj({
     "t": T_SAMPLE, "cycle": CYCLE, "index": INDEX,
