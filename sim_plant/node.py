@@ -33,10 +33,12 @@ from collections.abc import Callable
 import can
 import numpy as np
 
+from bench.schema import PLANT_ACTUATORS
 from drivers import codec
 from drivers.codec import (FAULT_BAD_COMMAND, FAULT_FORCED_FAILSAFE, FAULT_WATCHDOG, FrameError,
                            RigCommand, RigStatus, SensorSample, ValveCommandFrame, ValveStatus)
 
+from . import faults as _plant_faults
 from .metrics import drop_metrics
 from .rig import Rig, load_rig
 from .sensors import SensorSuite
@@ -50,10 +52,11 @@ FC_NONE, FC_RELEASE_REFUSED, FC_BAD_HEIGHT, FC_ABORTED, FC_WATCHDOG, FC_ESTOP = 
     codec.RigFaultCode.ABORTED, codec.RigFaultCode.WATCHDOG, codec.RigFaultCode.ESTOP)
 
 DEFAULT_DROP_M = 0.4
-ACTUATORS = ("semi-active", "active", "passive")
+ACTUATORS = PLANT_ACTUATORS
 
 # fault name -> factory(node, t_at: float | None, arg: str | None) installing hooks on the node
 FAULTS: dict[str, Callable] = {}
+_plant_faults.register(FAULTS)
 
 
 def _cycle_ticks(name: str, rate_hz: float) -> int:

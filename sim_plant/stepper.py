@@ -48,11 +48,19 @@ class Truth:
 class _Actuated:
     """The actuator input both integrators hold over a control tick (zero-order hold)."""
 
+    def _laws(self):
+        """(valve law, active law): command -> i_eff (mA) / u (N); None where the actuator has
+        none. `_apply` and the offline drop loop (`offline._fast_drop`) both run these."""
+        act = self.actuator
+        return (self.valve.command if act == "semi-active" else None,
+                self.active.command if act == "active" else None)
+
     def _apply(self, cmd: ActuatorCommand) -> None:
-        if self.actuator == "semi-active":
-            self.i_eff = self.valve.command(cmd)
-        elif self.actuator == "active":
-            self.u = self.active.command(cmd)
+        valve, active = self._input_laws
+        if valve is not None:
+            self.i_eff = valve(cmd)
+        elif active is not None:
+            self.u = active(cmd)
 
 
 class Plant(_Actuated):
@@ -73,17 +81,23 @@ class Plant(_Actuated):
         self.system = System(rig, model, actuator)
         self.valve = ServoValve(rig.valve)
         self.active = ActiveActuator(rig)
+        self._input_laws = self._laws()
         self.e0 = rig.g * rig.m_total * self.h
-        # Compiled substep loop, or None (pure Python). Built/loaded here, so a real-time node
-        # pays the JIT (or cache load) at construction, never inside a tick.
+        # Compiled functions, or None (pure Python). Built/loaded here, so a real-time node pays
+        # the JIT (or cache load) at construction, never inside a tick.
         self._kernel = _rk4jit.kernel()
-        self._kargs = _rk4jit.params(self.system, compiled=True)
-        self._pargs = _rk4jit.params(self.system, compiled=False)
-        k = self._kernel  # the per-tick loop and its arguments, picked once
-        self._tick = ((k.tick,) + self._kargs if k is not None
-                      else (_rk4jit._tick,) + self._pargs)
         self._reset()
         self.held = bool(held)
+
+    def _use(self, kern) -> None:
+        """Run the compiled functions `kern`, or (None) `_rk4jit`'s in Python: the functions,
+        their parameter arguments and the per-tick call, picked once."""
+        self._fns = kern if kern is not None else _rk4jit.PURE
+        self._args = self.system.params(compiled=kern is not None)
+        self._tick = (self._fns.tick,) + self._args
+
+    # the compiled functions in use, or None; assigning None switches the plant to pure Python
+    _kernel = property(lambda self: None if self._fns is _rk4jit.PURE else self._fns, _use)
 
     def _reset(self) -> None:
         self.x = initial_state(self.h)
@@ -145,10 +159,8 @@ class Plant(_Actuated):
                 out[k] = self.x
         else:
             n = self.substeps
-            k = self._kernel
-            fn, (p, tab, mode) = ((k.ticks, self._kargs) if k is not None
-                                  else (_rk4jit._ticks, self._pargs))
-            out, self.x, self.t, imp_t, imp_v, flags = fn(
+            p, tab, mode = self._args
+            out, self.x, self.t, imp_t, imp_v, flags = self._fns.ticks(
                 self.x, self.t, dt / n, n, n_ticks, float(self.i_eff), float(self.u), p, tab,
                 mode, self.impact_time is not None)
             if flags:
@@ -165,12 +177,12 @@ class Plant(_Actuated):
             self.endstop_hit = True
 
     def _step_held(self, dt: float) -> None:
-        """Mechanics frozen; only the spool (states 6, 7) moves."""
+        """Mechanics frozen; only the spool (states 6, 7) moves: the substep loop in MODE_HELD
+        (the time stays 0 until release)."""
         n = self.substeps
-        k = self._kernel
-        fn, (p, tab, mode) = ((k.held, self._kargs) if k is not None
-                              else (_rk4jit._held, self._pargs))
-        self.x = fn(self.x, dt / n, n, float(self.i_eff), float(self.u), p, tab, mode)
+        p, tab, mode = self._args
+        self.x = self._fns.substeps(self.x, 0.0, dt / n, n, float(self.i_eff), float(self.u), p, tab,
+                    mode | _rk4jit.MODE_HELD, True)[0]
 
     @property
     def truth(self) -> Truth:
@@ -189,6 +201,7 @@ class Plant(_Actuated):
 
 _new = object.__new__
 _set = object.__setattr__
+_spool = _rk4jit._spool
 
 
 def make_truth(obs, x, t, i_eff, held, flags, e0) -> Truth:
@@ -198,14 +211,12 @@ def make_truth(obs, x, t, i_eff, held, flags, e0) -> Truth:
     tick."""
     (acc, stroke, v_rel, fdamp, _fv, fact, _fes, endstop, fsus, ftyre, contact,
      _kin, _grav, _spring, total) = obs
-    y = x[6]
-    y = y if y > 0.0 else 0.0
     tr = _new(Truth)
     _set(tr, "__dict__", {
         "t": t, "x": x[:6], "acc": (0.0, 0.0, 0.0) if held else acc, "stroke": stroke,
         "v_rel": v_rel, "damper_force": fdamp, "suspension_force": fsus, "tyre_force": ftyre,
         "contact": contact, "endstop": endstop, "endstop_hit": flags.endstop_hit,
-        "spool": y if y < 1.0 else 1.0, "i_eff_mA": i_eff, "active_force": fact, "held": held,
+        "spool": _spool(x[6]), "i_eff_mA": i_eff, "active_force": fact, "held": held,
         "impact_time": flags.impact_time, "impact_speed": flags.impact_speed,
         "bounced": flags.bounced, "dissipated_J": x[8], "energy_residual_J": total - e0})
     return tr
