@@ -184,7 +184,7 @@ class LiveView:
 
     def stats(self) -> dict:
         return {"url": getattr(self, "url", None), "sent": self.sent, "dropped": self.dropped,
-                "decimated": self.skipped, "error": self.error}
+                "decimated": self.skipped, "unsent_bytes": self.unsent, "error": self.error}
 
     def __enter__(self):
         return self
@@ -225,6 +225,7 @@ def play(log, view: LiveView, speed: float = 1.0, sleep=time.sleep,
     its log time (so Foxglove shows the drop's own clock)."""
     if not (speed > 0 and speed < float("inf")):
         raise LiveError(f"--speed {speed!r}: must be a positive number")
+
     def stream(topic, msgs):
         return ((ns, topic, obj) for ns, obj in msgs)
     streams = [stream(topic, msgs) for topic, msgs in log.messages.items() if topic in TOPICS]

@@ -4,8 +4,8 @@ Started by bench.live.LiveView. Serves the Foxglove WebSocket protocol (foxglove
 channel per log topic, advertised with the log's own JSON schemas (bench/log_schema.py), and
 publishes the frames read from stdin (bench.live.FRAME + the JSON payload). First line on stdout:
 `ready PORT`, or one error line and exit 2 (port taken); then `subscribed` when a client first
-subscribes. Ends when stdin closes (the run's
-process closed it, or died), or when the parent process is gone.
+subscribes. Ends when stdin closes (the run's process closed it, or died), or when the parent
+process is gone; Ctrl-C at the terminal does not end it.
 """
 from __future__ import annotations
 
