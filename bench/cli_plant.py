@@ -12,6 +12,7 @@ arguments, rig file or bus: one line on stderr, exit code 2.
 from __future__ import annotations
 
 import json
+import os
 import signal
 import sys
 import threading
@@ -100,6 +101,7 @@ def _run(argv) -> int:
         stop = threading.Event()
         for sig in (signal.SIGINT, signal.SIGTERM):
             signal.signal(sig, lambda *_: stop.set())
+        _stop_with_parent(stop)
         mode = "lockstep" if a.lockstep else "real time"
         sys.stderr.write(f"sim-plant: rig {rig.name}, drop {node.h} m, {node.rate_hz:g} Hz "
                          f"{mode} on {a.bus}\n")
@@ -112,6 +114,20 @@ def _run(argv) -> int:
         return 0
     finally:
         bus.shutdown()
+
+
+def _stop_with_parent(stop: threading.Event) -> None:
+    """Stop when the process that started this one is gone (bench-run killed -9 must not leave
+    its plant running): a re-parented process sees another parent pid."""
+    ppid = os.getppid()
+    if ppid <= 1:
+        return  # started by init/systemd: nothing to outlive
+
+    def watch():
+        while not stop.wait(0.25):
+            if os.getppid() != ppid:
+                stop.set()
+    threading.Thread(target=watch, name="parent-watch", daemon=True).start()
 
 
 def main(argv=None) -> int:
