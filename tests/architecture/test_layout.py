@@ -4,7 +4,7 @@ drivers only from its CAN side (node.py and faults.py), and has no import circle
 import ast
 import pathlib
 
-ROOT = pathlib.Path(__file__).resolve().parents[1]
+ROOT = pathlib.Path(__file__).resolve().parents[2]
 OURS = {"sim_plant", "controller", "drivers", "bench"}
 LEAF = "bench.schema"
 

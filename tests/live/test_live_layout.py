@@ -9,7 +9,7 @@ import pytest
 from bench.foxglove_layout import LAYOUT_FILE, layout, message_paths
 from bench.log_schema import TOPICS
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 
 
 def _field(path: str) -> dict:
