@@ -65,6 +65,7 @@ def test_bad_rate_is_refused():
             FixedRateLoop(LockstepClock(), bad)
 
 
+@pytest.mark.realtime
 def test_wall_clock_wakes_at_or_after_the_deadline():
     c = WallClock(spin_s=1e-3)
     for _ in range(5):
@@ -151,6 +152,7 @@ def test_no_busy_budget_by_default_and_a_bad_share_is_refused():
         with pytest.raises(ValueError, match="sleep_share"):
             FixedRateLoop(clock, 1000.0, sleep_share=bad)
 
+@pytest.mark.realtime
 def test_wall_clock_sleep_is_a_real_sleep():
     c = WallClock(spin_s=1e-3)
     t0 = c.now()

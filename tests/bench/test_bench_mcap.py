@@ -209,6 +209,7 @@ def test_a_lent_window_that_is_over_writes_nothing(tmp_path):
     assert log.close() == {"written": 40, "dropped": 0, "error": None}
 
 
+@pytest.mark.realtime
 def test_the_log_is_complete_after_a_high_rate_run_with_a_slow_writer(tmp_path):
     """5 kHz on the wall clock as DropRun drives it (sleep share lent, drain in the slack), records
     too slow to convert to all fit in the slack: nothing dropped, every record in the file."""

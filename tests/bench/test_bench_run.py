@@ -192,6 +192,7 @@ def _disturbed(loop: dict) -> str:
     return ", ".join(why)
 
 
+@pytest.mark.realtime
 def test_real_time_run_within_2_percent_of_bench_sim(tmp_path, capsys):
     # Accuracy, not fault detection, is under test (relaxed fault thresholds). A run outside
     # 2 % that the host visibly starved (missed deadlines, plant stalls: other jobs on 2 cores)

@@ -1,8 +1,6 @@
 """Buses from config, and the unixcan interface: broadcast among OS processes, state injection."""
 import multiprocessing as mp
 import os
-import shutil
-import tempfile
 import time
 
 import can
@@ -12,14 +10,6 @@ from drivers import codec
 from drivers.bus import BusConfigError, filters_for, open_bus, parse_bus_spec
 from drivers.canerr import CtrlState, state_from_error_frame
 from drivers.unixbus import UnixCanBus, inject_bus_state
-
-
-@pytest.fixture
-def ucan_dir(monkeypatch):
-    d = tempfile.mkdtemp(prefix="ucan", dir="/tmp")      # short: sun_path is 108 bytes
-    monkeypatch.setenv("DROPBENCH_UNIXCAN_DIR", d)
-    yield d
-    shutil.rmtree(d, ignore_errors=True)
 
 
 def _recv_all(bus, timeout=1.0, n=1):
@@ -304,6 +294,7 @@ def test_unixcan_removes_stale_socket_of_a_dead_node(ucan_dir):
         a.shutdown()
 
 
+@pytest.mark.realtime
 def test_latency_script_of_docs_runs(ucan_dir, capsys, monkeypatch):
     from bench.perf import can_latency as latency
     real_cost, real_speed = latency._rig_io_poll_cost, latency.codec_speed

@@ -1,6 +1,4 @@
 """RigIO: the loop's view of the rig: pairing, calibration, bad frames, commands, bus state."""
-import shutil
-import tempfile
 
 import can
 import pytest
@@ -12,22 +10,12 @@ from drivers.rig_io import RigIO
 from drivers.unixbus import UnixCanBus
 
 
-@pytest.fixture
-def pair(request):
-    name = f"rigio-{request.node.name}"
-    rig = can.Bus(interface="virtual", channel=name)
-    loop = can.Bus(interface="virtual", channel=name)
-    yield rig, loop
-    rig.shutdown()
-    loop.shutdown()
-
-
 def _send(bus, fid, data):
     bus.send(can.Message(arbitration_id=fid, data=data, is_extended_id=False))
 
 
-def test_complete_samples_paired_and_unwrapped(pair):
-    rig, loop = pair
+def test_complete_samples_paired_and_unwrapped(buses):
+    rig, loop = buses
     io = RigIO(loop)
     enc = Encoder()
     n = 300                                  # > 2 wraps of the 7-bit sample counter
@@ -46,8 +34,8 @@ def test_complete_samples_paired_and_unwrapped(pair):
     assert io.poll().samples == []           # drained
 
 
-def test_lost_half_frame_is_dropped_not_mispaired(pair):
-    rig, loop = pair
+def test_lost_half_frame_is_dropped_not_mispaired(buses):
+    rig, loop = buses
     io = RigIO(loop)
     enc = Encoder()
     frames = [enc.sensor(SensorSample(k, float(k), 0, 0, float(k), 0.0)) for k in range(10)]
@@ -68,8 +56,8 @@ def test_lost_half_frame_is_dropped_not_mispaired(pair):
     assert io.incomplete == 1
 
 
-def test_calibration_applied_raw_kept(pair):
-    rig, loop = pair
+def test_calibration_applied_raw_kept(buses):
+    rig, loop = buses
     chans = {n: {"gain": 1.0} for n in CHANNELS}
     chans["force"] = {"gain": 2.0, "offset": 5.0}
     io = RigIO(loop, calibration=from_mapping({"channels": chans}))
@@ -79,8 +67,8 @@ def test_calibration_applied_raw_kept(pair):
     assert s.force == 205.0 and s.raw.force == 100.0 and s.acc_mq == s.raw.acc_mq
 
 
-def test_tare_at_rest_through_rigio(pair):
-    rig, loop = pair
+def test_tare_at_rest_through_rigio(buses):
+    rig, loop = buses
     io = RigIO(loop)
     enc = Encoder()
     for k in range(50):                       # held at rest, with sensor biases
@@ -97,8 +85,8 @@ def test_tare_at_rest_through_rigio(pair):
     assert s.raw.force == pytest.approx(114.0, abs=0.32)
 
 
-def test_bad_frames_counted_never_raise(pair):
-    rig, loop = pair
+def test_bad_frames_counted_never_raise(buses):
+    rig, loop = buses
     io = RigIO(loop)
     enc = Encoder()
     fid, good = enc.encode(ValveStatus(20.0, 0.4, 1, True, False))
@@ -123,8 +111,8 @@ def test_bad_frames_counted_never_raise(pair):
     assert st["errors_by_id"][f"0x{fid:03X}"] == {"dlc": 1, "crc": 1, "counter": 1}
 
 
-def test_commands_on_the_wire(pair):
-    rig, loop = pair
+def test_commands_on_the_wire(buses):
+    rig, loop = buses
     io = RigIO(loop)
     dec = codec.Decoder()
 
@@ -148,9 +136,7 @@ def test_commands_on_the_wire(pair):
         io.send_rig_command("jump")
 
 
-def test_bus_off_surfaced_and_send_fails_softly(monkeypatch):
-    d = tempfile.mkdtemp(prefix="ucan", dir="/tmp")
-    monkeypatch.setenv("DROPBENCH_UNIXCAN_DIR", d)
+def test_bus_off_surfaced_and_send_fails_softly(ucan_dir):
     loop_bus = UnixCanBus("rio", node="loop")
     rig_bus = UnixCanBus("rio", node="rig")
     try:
@@ -168,7 +154,6 @@ def test_bus_off_surfaced_and_send_fails_softly(monkeypatch):
     finally:
         loop_bus.shutdown()
         rig_bus.shutdown()
-        shutil.rmtree(d, ignore_errors=True)
 
 
 class _ListBus:

@@ -19,16 +19,6 @@ RIG = load_rig()
 T_AT = 0.005   # 5 plant ticks after release
 
 
-@pytest.fixture
-def buses(request):
-    ch = f"faults-{request.node.name}"
-    a = can.Bus(interface="virtual", channel=ch)
-    b = can.Bus(interface="virtual", channel=ch)
-    yield a, b
-    a.shutdown()
-    b.shutdown()
-
-
 def _released(buses, fault, arg=None, t_at=T_AT, loop_bus=None):
     node = PlantNode(buses[0], RIG, perfect_sensors=True, substeps=2)
     node.lockstep = True
@@ -250,6 +240,7 @@ def test_plant_faults_need_a_plant():
               "faults": {"inject": ["bus-off@t=0.3"]}})  # loop-side: fine on the real rig
 
 
+@pytest.mark.realtime
 def test_sim_plant_cli_injects_from_the_command_line(capsys):
     """`sim-plant --fault crc:fs` (no @t: from the start, rig still held) on a virtual bus:
     the loop side sees every SENSOR_FS with a bad CRC and every SENSOR_ACC intact."""

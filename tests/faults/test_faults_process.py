@@ -1,27 +1,17 @@
 """Process faults of bench-run itself: a signal mid-drop (fail-safe frame, log closed, replays),
 kill -9 mid-drop (the log reads and replays up to ~the kill), the disk filling up mid-run (control
 goes on, reported), an unwritable run folder (refused before anything starts)."""
-import shutil
 import signal
-import tempfile
 
 import pytest
 
 from bench import reliability as R
 from bench.mcap_log import read_log
 
-pytestmark = pytest.mark.faults
+pytestmark = [pytest.mark.faults, pytest.mark.usefixtures("ucan_dir")]
 
 
-@pytest.fixture(autouse=True)
-def _own_unixcan_dir(monkeypatch):
-    # short: a Unix socket path is limited to 107 bytes (pytest's tmp_path can be longer)
-    d = tempfile.mkdtemp(prefix="ucan-", dir="/tmp")
-    monkeypatch.setenv("DROPBENCH_UNIXCAN_DIR", d)
-    yield
-    shutil.rmtree(d, ignore_errors=True)
-
-
+@pytest.mark.realtime
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
 def test_signal_mid_drop_fails_safe_and_closes_the_log(tmp_path, sig):
     r = R.signal_case(tmp_path, sig)
@@ -36,6 +26,7 @@ def test_signal_mid_drop_fails_safe_and_closes_the_log(tmp_path, sig):
     assert r["replay_rc"] == 0 and r["replay_bit_exact"]
 
 
+@pytest.mark.realtime
 def test_kill_9_mid_drop_leaves_a_log_that_replays_up_to_the_kill(tmp_path):
     r = R.signal_case(tmp_path, signal.SIGKILL, at_t=0.35)
     assert r["returncode"] == -signal.SIGKILL

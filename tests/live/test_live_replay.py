@@ -22,6 +22,7 @@ def drop_log(tmp_path_factory):
     return DropRun(cfg, 0.4, "pid-mq", "semi-active", d / "r", lockstep=True).execute().log_path
 
 
+@pytest.mark.realtime
 @pytest.mark.parametrize("speed", [1.0, 3.0])
 def test_replay_live_plays_the_log_at_its_pace(drop_log, speed):
     port = free_port()

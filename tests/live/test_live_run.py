@@ -101,6 +101,7 @@ def _tolerant(tmp_path, duration_s):
     return str(cfg)
 
 
+@pytest.mark.realtime
 def test_live_real_time_run_at_another_rate(tmp_path):
     port = free_port()
     p, c = _run_with_client(_bench_run(port, tmp_path / "rt", "--config",
@@ -206,7 +207,7 @@ def _started_by(pid: int) -> list:
     return out
 
 
-@pytest.mark.parametrize("mode", ["lockstep", "real time"])
+@pytest.mark.parametrize("mode", ["lockstep", pytest.param("real time", marks=pytest.mark.realtime)])
 def test_kill_9_during_live_leaves_a_readable_log_and_no_process(tmp_path, mode):
     cfg = _tolerant(tmp_path, 20)  # a long drop
     out = tmp_path / "k9"

@@ -55,6 +55,7 @@ def test_miss_summary_follows_the_loops_skip_convention():
     assert s["max_raw"] == pytest.approx(2500.0)
 
 
+@pytest.mark.realtime
 def test_python_floor_runs_the_requested_cycles():
     s = looptiming.floor_python_sleep(2000.0, 0.1)
     assert s["cycles"] == 200 and s["p50"] is not None and s["p50"] >= 0.0
@@ -135,6 +136,7 @@ def test_compute_stages_of_one_law():
     assert r["cycle_p99_worst_us"] == st["cycle"]["p99"]
 
 
+@pytest.mark.realtime
 def test_compute_paced_on_the_loops_own_pacing_replays_every_tick():
     # paced: each replay runs on bench.run.realtime_loop (sleep share, drain, spin); every tick of
     # the drop is replayed once, and the back-to-back reference is there for each one

@@ -1,10 +1,8 @@
 """The plant node as the loop sees it: frames only. Round trips on virtual and unixcan."""
 import json
 import os
-import shutil
 import subprocess
 import sys
-import tempfile
 import time
 
 import can
@@ -23,16 +21,6 @@ from sim_plant.valve import FAILSAFE as FAILSAFE_CMD
 RIG = load_rig()
 G = RIG.g
 ACC_Q = 0.03 / 2          # half the wire quantum of the accelerometers
-
-
-@pytest.fixture
-def buses(request):
-    ch = f"node-{request.node.name}"
-    rig_bus = can.Bus(interface="virtual", channel=ch)
-    loop_bus = can.Bus(interface="virtual", channel=ch)
-    yield rig_bus, loop_bus
-    rig_bus.shutdown()
-    loop_bus.shutdown()
 
 
 def _lockstep(buses, **kw):
@@ -194,6 +182,7 @@ def test_height_from_the_release_command(buses):
     assert mf["impact_time_s"] == pytest.approx(np.sqrt(2 * node.h / G), abs=2e-3)
 
 
+@pytest.mark.realtime
 def test_realtime_thread_on_virtual(buses):
     rig_bus, loop_bus = buses
     node = PlantNode(rig_bus, RIG, perfect_sensors=True, watchdog_ms=200.0)
@@ -223,13 +212,7 @@ def test_realtime_thread_on_virtual(buses):
     assert io.stats["errors"] == {}
 
 
-@pytest.fixture
-def ucan_dir():
-    d = tempfile.mkdtemp(prefix="ucan", dir="/tmp")
-    yield d
-    shutil.rmtree(d, ignore_errors=True)
-
-
+@pytest.mark.realtime
 def test_unixcan_round_trip_with_the_node_in_another_process(ucan_dir, monkeypatch):
     monkeypatch.setenv("DROPBENCH_UNIXCAN_DIR", ucan_dir)
     n_ticks = 600
@@ -321,6 +304,7 @@ def test_fault_hooks_reach_the_wire(buses):
     assert node.cmd_errors == 5 and node.ticks == 17      # still a clock tick each
 
 
+@pytest.mark.realtime
 def test_cli_fault_registry(monkeypatch, capsys):
     from sim_plant import node as node_mod
     seen = []

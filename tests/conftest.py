@@ -1,0 +1,28 @@
+"""Fixtures shared by the test folders: a pair of buses on one virtual channel, and a short
+unixcan directory of the test's own."""
+import shutil
+import tempfile
+
+import can
+import pytest
+
+
+@pytest.fixture
+def buses(request):
+    """(rig side, loop side): two python-can virtual buses on a channel of this test's own."""
+    ch = f"pair-{request.node.nodeid}"
+    rig_bus = can.Bus(interface="virtual", channel=ch)
+    loop_bus = can.Bus(interface="virtual", channel=ch)
+    yield rig_bus, loop_bus
+    rig_bus.shutdown()
+    loop_bus.shutdown()
+
+
+@pytest.fixture
+def ucan_dir(monkeypatch):
+    """A unixcan directory of this test's own, in DROPBENCH_UNIXCAN_DIR (and child processes').
+    Under /tmp and short: a Unix socket path is limited to 107 bytes (tmp_path can be longer)."""
+    d = tempfile.mkdtemp(prefix="ucan-", dir="/tmp")
+    monkeypatch.setenv("DROPBENCH_UNIXCAN_DIR", d)
+    yield d
+    shutil.rmtree(d, ignore_errors=True)
