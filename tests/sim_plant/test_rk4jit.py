@@ -225,8 +225,8 @@ def test_processes_that_do_not_step_do_not_import_numba():
     assert out.strip() == "False"
 
 
-# The physics invariants (tests/test_sim_physics.py, test_sim_nonlinear.py run them on the default
-# path, compiled where numba is installed) once more on the pure-Python path.
+# The physics invariants (tests/sim_plant/test_sim_physics.py, test_sim_nonlinear.py run them on
+# the default path, compiled where numba is installed) once more on the pure-Python path.
 
 def test_physics_free_fall_pure(pure_python):
     phys_tests.test_free_fall_impact_time_and_speed(0.4)
