@@ -6,7 +6,7 @@ types (`foxglove.layouts`) from the log's own topics:
 Panels: mq and ms acceleration with the impact marked (the controller's impact flag, a step on
 the right axis), stroke, damper force (measured and the law's target), valve current commanded vs
 measured, the run state (transitions, and the state of each controller step), the events (faults).
-Every message path in it names a field declared in bench/log_schema.py (tests/test_layout_file.py).
+Every message path in it names a field declared in bench/log_schema.py (tests/live/test_live_layout.py).
 """
 from __future__ import annotations
 

@@ -3,7 +3,7 @@
 Every field a record builder of bench.run writes is declared here with its type and unit (in
 `description`), and nothing else: each object schema has `additionalProperties: false` and
 `required` = every field it declares, so a record with a field too many or too few fails
-validation (tests/test_log_schema.py validates every message of a drop against these with
+validation (tests/bench/test_log_schema.py validates every message of a drop against these with
 `jsonschema`). The MCAP log registers them as its channels' schemas (encoding `jsonschema`) and the
 live view (bench.live) advertises the same ones to Foxglove.
 

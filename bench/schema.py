@@ -6,7 +6,7 @@ fields below. Every error is one line, `FILE: key.path: what, got X`, raised as 
 exception class (`RigError`, `ConfigError`, ...: each a `SchemaError`).
 
 A LEAF module: standard library and PyYAML only, it imports nothing of ours, so every package
-may import it (tests/test_layout.py holds it to that). The vocabulary the files share (controller
+may import it (tests/architecture/test_layout.py holds it to that). The vocabulary the files share (controller
 names, actuators, models, bus interfaces, substeps) is defined here once.
 """
 from __future__ import annotations

@@ -7,7 +7,7 @@ the Tustin transform of H since the transform is linear:
     D[k] = beta D[k-1] + Kp 2 Td/(2 a Td + T) (e[k] - e[k-1]),  beta = (2 a Td - T)/(2 a Td + T)
     u[k] = Kp e[k] + I[k] + D[k]
 
-(tests/test_controller_pid.py checks this against scipy.signal.cont2discrete(..., "bilinear")).
+(tests/controller/test_controller_pid.py checks this against scipy.signal.cont2discrete(..., "bilinear")).
 Ti = inf removes the integral, Td = 0 the derivative; a > 0 is required when Td > 0 (a = 0 is an
 ideal differentiator whose Tustin image rings at Nyquist).
 

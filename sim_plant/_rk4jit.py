@@ -14,7 +14,7 @@ their speed targets.
 
 numba is a dependency, imported only by `kernel()` (the first `Plant` of a process), so processes
 that never step do not pay its import. DROPBENCH_NO_NUMBA=1, or numba not importable: `kernel()`
-returns None and the Plant runs these functions in Python (tests/test_rk4jit.py checks both agree).
+returns None and the Plant runs these functions in Python (tests/sim_plant/test_rk4jit.py checks both agree).
 
 The compiled copies get their own globals (`_compile`), so the module's functions stay plain Python
 whichever path a Plant takes.

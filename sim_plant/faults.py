@@ -9,7 +9,7 @@ registers every fault of this module in `sim_plant.node.FAULTS` (`register`); th
 (bus state of the loop's own controller, CPU hog) are in `drivers.faultbus`.
 
 These faults work on frames, so this module is on the CAN side of sim_plant with the node: the
-two modules of sim_plant that import `drivers` (tests/test_layout.py). It imports no node: the
+two modules of sim_plant that import `drivers` (tests/architecture/test_layout.py). It imports no node: the
 node hands each fault itself (`install(node, ...)`).
 """
 from __future__ import annotations

@@ -234,7 +234,7 @@ def _fast_drop(plant: Plant, sensors: SensorSuite, values, tl: list, rows: np.nd
     force, stroke)` -> a command (anything with current_mA, force_N, enable) from the sensor
     values alone; None: the fail-safe command (passive). The plant's substeps, the observation,
     the sensor arithmetic and the trace row are one `_rk4jit._drop_tick` call a tick: the same
-    numbers as the Truth / SensorReading loop, bit for bit (tests/test_sim_offline.py); the plant
+    numbers as the Truth / SensorReading loop, bit for bit (tests/sim_plant/test_sim_offline.py); the plant
     is left as `step` would leave it."""
     n = len(tl)
     fn, (p, tab, mode) = plant._fns.drop_tick, plant._args
