@@ -61,7 +61,7 @@ def params(system, compiled: bool = True):
              inv_ao2p=1.0 / a_open ** 2, two=2.0)
     mode = 0
     if isinstance(el, LinearDamperTyre):
-        v.update(cc=el.c_comp, ce=el.c_ext, kp=el.kp, hkp=0.5 * el.kp)
+        v.update(cc=el.c_comp, ce=el.c_ext, kp=el.kp, hkp=0.5 * el.kp, pos_gain=el.pos_gain)
         tab = [[0.0, 1.0], [0.0, 0.0], [0.0, 0.0]]
     else:
         mode |= MODE_NONLINEAR
@@ -150,7 +150,7 @@ def _observe(x, i_eff, u, p, tab, mode):
     if nonlin:
         fd = _damper_nl(s, vr, p)
     else:
-        fd = p[18] * vr if vr > 0.0 else p[19] * vr
+        fd = _damper_lin(s, vr, p)
     fv = 0.0
     if (mode & MODE_SEMI) and vr != 0.0:
         yc = y if y > 0.0 else 0.0
@@ -263,7 +263,7 @@ def _deriv(x, i_eff, u, p, tab, mode):
     if nonlin:
         fd = _damper_nl(s, vr, p)
     else:
-        fd = p[18] * vr if vr > 0.0 else p[19] * vr
+        fd = _damper_lin(s, vr, p)
     pdiss = fd * vr + cq * dvq * dvq
     fsus = ks * s + fd
     if mode & MODE_SEMI:
@@ -341,6 +341,15 @@ def _segment(xs, d):
     return lo
 
 
+def _damper_lin(s, v, p):
+    """models.LinearDamperTyre.damper: c v per direction, times max(0, 1 + pos_gain s)."""
+    f = p[18] * v if v > 0.0 else p[19] * v
+    if p[30] != 0.0:
+        m = 1.0 + p[30] * s
+        f *= m if m > 0.0 else 0.0
+    return f
+
+
 def _damper_nl(s, v, p):
     """models.NonlinearDamperTyre.damper."""
     if v > 0.0:
@@ -391,8 +400,8 @@ def _sense(a0, a1, a2, fd, st, n0, n1, n2, n3, n4, k):
     return v0, v1, v2, v3, v4
 
 
-_COMPILED = ("_segment", "_tire_nl", "_tire_energy_nl", "_damper_nl", "_deriv", "_observe",
-             "_held", "_substeps", "_tick", "_ticks", "_sense", "_drop_tick")
+_COMPILED = ("_segment", "_tire_nl", "_tire_energy_nl", "_damper_lin", "_damper_nl", "_deriv",
+             "_observe", "_held", "_substeps", "_tick", "_ticks", "_sense", "_drop_tick")
 
 
 def _compile():

@@ -37,7 +37,8 @@ OBSERVED = ("acc", "stroke", "v_rel", "damper_force", "valve_force",
 
 
 class LinearDamperTyre:
-    """Paper's linear model: viscous damper (rates per direction), linear compression-only tyre."""
+    """Paper's linear model: viscous damper (rates per direction, times the optional position
+    term max(0, 1 + position_gain s)), linear compression-only tyre."""
 
     name = "linear"
 
@@ -45,9 +46,12 @@ class LinearDamperTyre:
         self.kp = rig.kp
         self.c_comp = rig.cs(xi_compression)
         self.c_ext = rig.cs(xi_extension)
+        self.pos_gain = rig.position_gain
+        self._p = _rk4jit.param_vector(dict(cc=self.c_comp, ce=self.c_ext,
+                                            pos_gain=self.pos_gain))
 
     def damper(self, s: float, v: float) -> float:
-        return self.c_comp * v if v > 0.0 else self.c_ext * v
+        return _rk4jit._damper_lin(s, v, self._p)
 
     def tire(self, d: float) -> float:
         return self.kp * d if d > 0.0 else 0.0

@@ -99,6 +99,8 @@ class Rig:
     active_force_max: float
     sensors: SensorParams
     nonlinear: NonlinearParams
+    # linear model's damper: F *= max(0, 1 + position_gain * stroke) (1/m; optional, 0: off)
+    position_gain: float = 0.0
     nonlinear_dir: str = field(default="", compare=False)
 
     @property
@@ -140,7 +142,7 @@ _POSITIVE, _NONNEG, _ANY = "positive", "non-negative", "any"
 _SECTION_KEYS: dict[str, dict[str, str]] = {
     "masses": {"mq": _POSITIVE, "ms": _POSITIVE, "mns": _POSITIVE},
     "suspension": {"ks": _POSITIVE, "xi_compression": _NONNEG, "xi_extension": _NONNEG,
-                   "stroke_max": _POSITIVE},
+                   "stroke_max": _POSITIVE, "position_gain": _ANY},
     "tire": {"kp": _POSITIVE},
     "endstop": {"k": _POSITIVE, "c": _NONNEG},
     "limits": {"drop_max": _POSITIVE},
@@ -246,7 +248,8 @@ def _parse(doc: dict, path: Path, defaults: dict | None) -> Rig:
     if ("kq" in up) == ("f_q" in up):
         r.fail("upper.kq", "give exactly one of kq or f_q")
     kq = up["kq"] if "kq" in up else m["mq"] * (2.0 * math.pi * up["f_q"]) ** 2
-    s = r.section(doc, "suspension", _SECTION_KEYS["suspension"])
+    s = r.section(doc, "suspension", _SECTION_KEYS["suspension"],
+                  need=set(_SECTION_KEYS["suspension"]) - {"position_gain"})
     t = r.section(doc, "tire", _SECTION_KEYS["tire"])
     es = r.section(doc, "endstop", _SECTION_KEYS["endstop"])
     lim = r.section(doc, "limits", _SECTION_KEYS["limits"])
@@ -281,6 +284,7 @@ def _parse(doc: dict, path: Path, defaults: dict | None) -> Rig:
     return Rig(name=name, source=str(path), g=g, mq=m["mq"], ms=m["ms"], mns=m["mns"], kq=kq,
                xi_q=up["xi"], ks=s["ks"], xi_compression=s["xi_compression"],
                xi_extension=s["xi_extension"], stroke_max=s["stroke_max"], kp=t["kp"],
+               position_gain=s.get("position_gain", 0.0),
                endstop_k=es["k"], endstop_c=es["c"], drop_max=lim["drop_max"],
                valve=ValveParams(**v), active_force_max=act["force_max"],
                sensors=SensorParams(sample_rate_hz=rate, **specs),
