@@ -1,0 +1,359 @@
+"""The bound: the best open-loop force sequence over the control window, by sequential LP.
+
+One force value per control tick (held over the tick, as the laws' commands are), from the first
+tick in contact to one proper period of mq after the impact plus `margin_s` (the laws' window
+starts at their impact detection, a few ms late: the bound's window covers theirs), with the
+constraints the laws work under: on the active actuator |u| <= active.force_max_N, the relief
+u >= -relief_fraction x nominal damper force at the impact speed, the suspension never pulling
+(passive + u >= min_suspension_force_N); on the semi-active actuator the valve's force in the
+dissipative direction between 0 (open) and F_closed(v) = Kc v^2 (closed), over the whole drop (the
+laws' valve emulates the nominal damper after the window: inside that range). The tuning's hard
+constraints hold on every tick to the end of the drop: the tyre stays on the ground, stroke <=
+stroke_max - 0.02 m, |a_mq| after the window <= 1.005 x the first peak. Minimised: the first peak
+of |a_mq| over the ticks of the metric's window (`sim_plant.metrics`), as an epigraph variable.
+
+The linear model is linear but for the damper's direction (compression/extension rates) and, on
+the semi-active actuator, the valve's v^2 range. Sequential linear programming: fix the damper's
+direction per tick from a reference trajectory (and linearise the position term and F_closed's v^2
+around it), discretise each tick exactly (matrix exponential, force held), solve the LP with
+`scipy.optimize.linprog` (HiGHS), re-simulate the forces in the RK4 plant (semi-active: clipped to
+the valve's true range at the true v_rel), take that trajectory as the next reference; stop when
+the direction pattern repeats. The figure reported is the re-simulated first peak of the best
+re-simulated feasible iterate, measured as the laws' is. The LP with the pattern fixed is exact
+(a global optimum for that pattern); over the patterns it is a local search, so the bound is the
+best open-loop sequence found, checked against every law on the same scenario (tests).
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+from scipy.linalg import expm
+from scipy.optimize import linprog
+
+from controller.registry import validate_config
+from sim_plant.offline import run_drop
+from sim_plant.rig import Rig
+from sim_plant.sensors import SensorSuite
+from sim_plant.valve import ActuatorCommand
+
+from .objective import PEAK_RATIO, STROKE_MARGIN_M
+from .scenarios import DEFAULT_AFTER_S, Scenario
+
+_NX = 6   # [zq, zs, zn, vq, vs, vn]
+
+
+@dataclass
+class BoundResult:
+    actuator: str
+    drop_height_m: float
+    ms_scale: float
+    passive_first_peak_mq_mps2: float
+    bound_first_peak_mq_mps2: float | None
+    reduction: float | None          # (bound - passive) / passive, < 0 is better
+    force_N: list = field(default_factory=list)   # one per tick from t0_s
+    t0_s: float = 0.0
+    iterations: int = 0
+    feasible: bool = False
+    max_stroke_m: float | None = None
+    after_window_peak_mq_mps2: float | None = None
+    lp_first_peak_mq_mps2: float | None = None   # the LP's own prediction (exact discretisation)
+
+    def as_dict(self) -> dict:
+        return dict(self.__dict__)
+
+
+def _model_rig(rig: Rig, actuator: str) -> Rig:
+    """The plant the LP's force acts on: the nominal damper + an ideal force (active), or the
+    base damper + the valve's force through the same ideal-force input (semi-active)."""
+    if actuator == "active":
+        return rig
+    v = rig.valve
+    return replace(rig, xi_compression=v.base_xi_compression, xi_extension=v.base_xi_extension,
+                   active_force_max=1.0e12)
+
+
+class _Valve:
+    """The semi-active force range at v_rel, [0, Kc v^2] in the dissipative direction, and what
+    the laws' valve does after the window: emulate the nominal damper, (c_nom - c_base) v, within
+    that range."""
+
+    def __init__(self, rig: Rig):
+        v = rig.valve
+        self.kc = v.K * (1.0 / v.area_min_m2 ** 2 - 1.0 / v.area_open_m2 ** 2)
+        self.dc = rig.cs_compression - rig.cs(v.base_xi_compression)
+        self.de = rig.cs_extension - rig.cs(v.base_xi_extension)
+
+    def clip(self, f: float, v: float) -> float:
+        fc = self.kc * v * v
+        if v > 0.0:
+            return min(max(f, 0.0), fc)
+        if v < 0.0:
+            return max(min(f, 0.0), -fc)
+        return 0.0
+
+    def emulate(self, v: float) -> float:
+        return self.clip((self.dc if v > 0.0 else self.de) * v, v)
+
+    def emulate_linear(self, v0: float) -> tuple[float, float]:
+        """(dF/dv, F - dF/dv v) of `emulate` at v0: the nominal difference where the valve
+        reaches it, else the closed valve's sgn kc v^2 linearised; 0 where the difference is
+        negative (the valve cannot go below open)."""
+        d = self.dc if v0 > 0.0 else self.de
+        if d <= 0.0 or v0 == 0.0:
+            return 0.0, 0.0
+        if d * abs(v0) <= self.kc * v0 * v0:
+            return d, 0.0
+        sgn = 1.0 if v0 > 0.0 else -1.0
+        return 2.0 * self.kc * abs(v0), -sgn * self.kc * v0 * v0
+
+
+def _simulate(rig: Rig, h: float, duration: float, forces: dict, valve: _Valve | None,
+              k_after: int, dt: float):
+    """RK4 drop on the model rig, an open-loop force per tick index: the active force, or the
+    valve's (clipped to its true range at the true v_rel; from tick k_after on, the laws'
+    after-window emulation of the nominal damper)."""
+
+    def control(t, reading, truth):
+        k = int(round(t / dt))
+        f = forces.get(k, 0.0)
+        if valve is not None:
+            f = valve.emulate(truth.v_rel) if k >= k_after else valve.clip(f, truth.v_rel)
+        return ActuatorCommand(0.0, f, True)
+
+    return run_drop(rig, h, control=control, actuator="active", duration=duration,
+                    rate_hz=1.0 / dt, sensors=SensorSuite(rig, perfect=True))
+
+
+def _peaks(res, ti: float, f_q: float) -> tuple[float, float]:
+    t, a = res.traces["t"], res.traces["acc_mq"]
+    win = (t >= ti) & (t <= ti + 1.0 / f_q)
+    after = t > ti + 1.0 / f_q
+    return float(np.max(np.abs(a[win]))), float(np.max(np.abs(a[after]))) if np.any(after) else 0.0
+
+
+def _tick_systems(rig: Rig, X: np.ndarray, k0: int, K: int, dt: float, valve: _Valve | None,
+                  k_after: int):
+    """Exact ZOH discretisation per tick k in [k0, K) of the contact dynamics linearised at the
+    reference state X[k]: x+ = Ad x + Bd w + cd, with the suspension force on ms
+    Fs = ks_eff s + cv v_rel + f0 + w. Returns [(Ad, Bd, cd, (ks_eff, cv, f0))]."""
+    g, mq, ms, mns = rig.g, rig.mq, rig.ms, rig.mns
+    kq, cq, ks, kp, pg = rig.kq, rig.cq, rig.ks, rig.kp, rig.position_gain
+    cc, ce = rig.cs_compression, rig.cs_extension
+    cache: dict = {}
+    out = []
+    for k in range(k0, K):
+        s0, v0 = X[k, 2] - X[k, 1], X[k, 5] - X[k, 4]
+        c = cc if v0 > 0.0 else ce
+        m0 = 1.0 + pg * s0
+        if pg == 0.0 or m0 <= 0.0:
+            ks_eff, cv, f0 = ks, (c if m0 > 0.0 else 0.0), 0.0
+        else:  # c v (1 + pg s) linearised at (s0, v0)
+            ks_eff, cv, f0 = ks + c * pg * v0, c * m0, -c * pg * v0 * s0
+        if valve is not None and k >= k_after:
+            dv, df = valve.emulate_linear(v0)
+            cv, f0 = cv + dv, f0 + df
+        key = (ks_eff, cv, f0)
+        hit = cache.get(key)
+        if hit is None:
+            A = np.zeros((8, 8))
+            A[0:3, 3:6] = np.eye(3)
+            A[3, :] = [-kq / mq, kq / mq, 0, -cq / mq, cq / mq, 0, 0, -g]
+            A[4, :] = [kq / ms, (-kq - ks_eff) / ms, ks_eff / ms, cq / ms, (-cq - cv) / ms,
+                       cv / ms, 1.0 / ms, f0 / ms - g]
+            A[5, :] = [0, ks_eff / mns, (-ks_eff - kp) / mns, 0, cv / mns, -cv / mns,
+                       -1.0 / mns, -f0 / mns - g]
+            E = expm(A * dt)
+            hit = cache[key] = (E[:6, :6], E[:6, 6], E[:6, 7], key)
+        out.append(hit)
+    return out
+
+
+@dataclass
+class _Problem:
+    """One scenario's LP data besides the reference trajectory."""
+    rig: Rig            # the model rig (what the force acts on)
+    k0: int             # first tick in contact
+    kwin: int           # first tick after the control window
+    K: int              # last tick
+    dt: float
+    ti: float           # impact time
+    f_q: float
+    lim: float          # stroke limit
+    wlo: float          # active force range
+    whi: float
+    f_min: float        # the suspension's floor (active)
+    valve: _Valve | None
+
+
+def _rows(pb: _Problem, X: np.ndarray):
+    """The LP, condensed: the states are affine in the forces, x_k = P_k + G_k w (exact per-tick
+    discretisation), so the variables are the window's forces w and the epigraph z. Returns
+    (A, b, bounds, the first working set, the margin's coefficients) for `_solve`."""
+    k0, K, nw = pb.k0, pb.K, pb.kwin - pb.k0
+    sysk = _tick_systems(pb.rig, X, k0, K, pb.dt, pb.valve, pb.kwin)
+    n_t = K - k0 + 1
+    P = np.empty((n_t, _NX))
+    G = np.zeros((n_t, _NX, nw))
+    P[0] = X[k0, :_NX]
+    for j in range(n_t - 1):
+        Ad, Bd, cd, _ = sysk[j]
+        P[j + 1] = Ad @ P[j] + cd
+        G[j + 1] = Ad @ G[j]
+        if j < nw:
+            G[j + 1, :, j] += Bd
+    r = pb.rig
+    acc = np.array([-r.kq / r.mq, r.kq / r.mq, 0.0, -r.cq / r.mq, r.cq / r.mq, 0.0])
+    t = (k0 + np.arange(n_t)) * pb.dt
+    a_P, a_G = P @ acc - r.g, np.einsum("j,tjw->tw", acc, G)
+    inwin = (t >= pb.ti) & (t <= pb.ti + 1.0 / pb.f_q)
+    after = t > pb.ti + 1.0 / pb.f_q
+    sel = inwin | after
+    bz = np.where(inwin, 1.0, PEAK_RATIO)[sel]
+    zero = np.zeros((n_t, 1))
+    s_G, s_P = G[:, 2] - G[:, 1], P[:, 2] - P[:, 1]
+    v_G, v_P = G[:nw, 5] - G[:nw, 4], P[:nw, 5] - P[:nw, 4]
+    rows = [np.hstack([a_G[sel], -bz[:, None]]), np.hstack([-a_G[sel], -bz[:, None]]),
+            np.hstack([s_G, zero]), np.hstack([G[:, 2], zero])]
+    # |a_k| <= bz z; stroke <= lim; the tyre on the ground (zn <= 0), each with its margin
+    rhs = [-a_P[sel], a_P[sel], pb.lim - s_P, -P[:, 2]]
+    eye = np.eye(nw)
+    bounds = [(None, None)] * nw + [(0.0, None)]
+    if pb.valve is not None:
+        kc = pb.valve.kc
+        v0 = X[k0:k0 + nw, 5] - X[k0:k0 + nw, 4]
+        sgn = np.where(v0 > 1e-6, 1.0, np.where(v0 < -1e-6, -1.0, 0.0))
+        bounds[:nw] = [(0.0, None) if g > 0 else ((None, 0.0) if g < 0 else (0.0, 0.0))
+                       for g in sgn]
+        # |w| <= kc v^2, v^2 linearised at v0: sgn w - 2 kc v0 v <= -kc v0^2
+        rows.append(np.hstack([sgn[:, None] * eye - 2.0 * kc * v0[:, None] * v_G,
+                               np.zeros((nw, 1))]))
+        rhs.append(-kc * v0 * v0 + 2.0 * kc * v0 * v_P)
+    else:
+        bounds[:nw] = [(pb.wlo, pb.whi)] * nw
+        # the suspension never pulls: ks s + c v + f0 + w >= f_min
+        ke, cv, f0 = (np.array([sysk[j][3][i] for j in range(nw)]) for i in range(3))
+        rows.append(np.hstack([-(eye + ke[:, None] * s_G[:nw] + cv[:, None] * v_G),
+                               np.zeros((nw, 1))]))
+        rhs.append(ke * s_P[:nw] + cv * v_P + f0 - pb.f_min)
+    n_acc = 2 * int(sel.sum())
+    first = np.zeros(sum(len(x) for x in rhs), bool)
+    first[:n_acc] = np.tile(inwin[sel], 2)
+    # the margin mu (m) of the second LP: on the ground and the stroke rows, and (1 m/s^2 per
+    # mm) on the after-window acceleration rows
+    aft = np.where(inwin[sel], 0.0, 1.0e3)
+    mu = np.concatenate([aft, aft, np.ones(2 * n_t), np.zeros(nw)])
+    return np.vstack(rows), np.concatenate(rhs), bounds, first, mu
+
+
+def _cutting_planes(A: np.ndarray, b: np.ndarray, c: np.ndarray, bounds, first: np.ndarray,
+                    tol: float = 1e-7):
+    """min c x s.t. A x <= b, by row generation: solve on a working set of rows (`first` to
+    start), add every violated row and its neighbours in time (a binding tick moves), repeat
+    until none is violated: the optimum of the full LP (few of its thousands of rows bind) in a
+    fraction of its time. None if an LP fails."""
+    active = first.copy()
+    while True:
+        res = linprog(c, A_ub=A[active], b_ub=b[active], bounds=bounds, method="highs")
+        if res.status != 0:
+            return None
+        bad = (A @ res.x - b > tol * np.maximum(1.0, np.abs(b))) & ~active
+        if not bad.any():
+            return res.x, active
+        active |= bad | np.roll(bad, 1) | np.roll(bad, -1) | np.roll(bad, 2) | np.roll(bad, -2)
+
+
+def _solve(A, b, bounds, first, mu, mu_max: float = 5.0e-4):
+    """The LP (min z), then, z held at its optimum, the same rows with the largest margin mu
+    <= mu_max (m) to the ground, the stroke limit and the after-window peak: the optimum's
+    forces are not unique after the first peak, and the robust ones survive the re-simulation
+    (whose damper directions differ a little from the LP's). -> (w, z) or None."""
+    n = A.shape[1]
+    c = np.zeros(n)
+    c[-1] = 1.0
+    sol = _cutting_planes(A, b, c, bounds, first)
+    if sol is None:
+        return None
+    x, active = sol
+    z = float(x[-1])
+    A2 = np.hstack([A, mu[:, None]])
+    c2 = np.zeros(n + 1)
+    c2[-1] = -1.0
+    b2 = list(bounds[:-1]) + [(0.0, z * (1.0 + 1e-7) + 1e-9), (0.0, mu_max)]
+    sol2 = _cutting_planes(A2, b, c2, b2, active)
+    x = x if sol2 is None else sol2[0]
+    return x[:n - 1], z
+
+
+def _states(res) -> np.ndarray:
+    tr = res.traces
+    return np.column_stack([tr[k] for k in ("zq", "zms", "zmns", "vq", "vms", "vmns")])
+
+
+def bound(rig: Rig, scenario: Scenario | float, actuator: str = "active", config=None,
+          margin_s: float = 0.02, max_iter: int = 12, dt: float = 1.0e-3) -> BoundResult:
+    """The bound on one scenario (a Scenario, or a drop height at nominal ms)."""
+    if not isinstance(scenario, Scenario):
+        scenario = Scenario(float(scenario), 1.0, 0, DEFAULT_AFTER_S)
+    if actuator not in ("active", "semi-active"):
+        raise ValueError(f"actuator: expected active or semi-active, got {actuator!r}")
+    cfg = validate_config(config)
+    plant = scenario.rig(rig)
+    h, dur = scenario.height_m, scenario.duration(plant)
+    passive = run_drop(plant, h, actuator="passive", duration=dur, rate_hz=1.0 / dt,
+                       sensors=SensorSuite(plant, perfect=True))
+    fp0 = passive.metrics["first_peak_mq_mps2"]
+    ti, vi = passive.metrics["impact_time_s"], passive.metrics["impact_speed_mps"]
+    valve = _Valve(plant) if actuator == "semi-active" else None
+    model = _model_rig(plant, actuator)
+    fmax = cfg["active"]["force_max_N"]
+    pb = _Problem(model, int(math.ceil(ti / dt - 1e-9)),
+                  int(math.floor((ti + 1.0 / plant.f_q + margin_s) / dt)) + 1,
+                  len(passive.traces["t"]) - 1, dt, ti, plant.f_q,
+                  plant.stroke_max - STROKE_MARGIN_M,
+                  max(-fmax, -cfg["active"]["relief_fraction"] * plant.cs_compression * vi),
+                  fmax, cfg["active"]["min_suspension_force_N"], valve)
+    return _iterate(pb, passive if valve is None else
+                    _simulate(model, h, dur, {}, valve, pb.kwin, dt),
+                    BoundResult(actuator, h, scenario.ms_scale, fp0, None, None), h, dur,
+                    max_iter)
+
+
+def _iterate(pb: _Problem, ref, out: BoundResult, h: float, dur: float,
+             max_iter: int) -> BoundResult:
+    """The SLP loop: LP on the reference, re-simulate, next reference; a re-simulated iterate
+    that misses a constraint (its damper directions differ from the LP's) is not kept; the best
+    kept one is the result."""
+    X = _states(ref)
+    best, seen = None, set()
+    for it in range(1, max_iter + 1):
+        sol = _solve(*_rows(pb, X))
+        if sol is None:
+            break
+        w, z = sol
+        forces = {pb.k0 + j: float(f) for j, f in enumerate(w)}
+        res = _simulate(pb.rig, h, dur, forces, pb.valve, pb.kwin, pb.dt)
+        m = res.metrics
+        peak, after = _peaks(res, pb.ti, pb.f_q)
+        X = _states(res)
+        out.iterations = it
+        ok = (not m["bounce"] and not m["endstop_hit"] and m["max_stroke_m"] <= pb.lim
+              and after <= PEAK_RATIO * peak)
+        if ok and (best is None or peak < best[0]):
+            applied = res.traces["force_cmd_N"]
+            best = (peak, z, [float(applied[k]) for k in range(pb.k0, pb.kwin)], m, after)
+        if ok and peak <= z * (1.0 + 1e-3):
+            break  # the LP's optimum for this pattern reached in the plant
+        pattern = tuple(bool(v) for v in (X[pb.k0:pb.K, 5] - X[pb.k0:pb.K, 4]) > 0.0)
+        if pattern in seen and best is not None:
+            break
+        seen.add(pattern)
+    if best is not None:
+        peak, z, f, m, after = best
+        out.bound_first_peak_mq_mps2, out.lp_first_peak_mq_mps2 = peak, z
+        out.reduction = (peak - out.passive_first_peak_mq_mps2) / out.passive_first_peak_mq_mps2
+        out.force_N, out.t0_s = f, pb.k0 * pb.dt
+        out.feasible, out.max_stroke_m = True, m["max_stroke_m"]
+        out.after_window_peak_mq_mps2 = after
+    return out
