@@ -1,0 +1,92 @@
+"""The campaign index: one SQLite file (`DIR/campaign.sqlite`), a row per completed drop.
+
+Why SQLite (the standard library's sqlite3) and not DuckDB: the index is written one drop at a
+time, possibly for days on the rig PC, and must survive kill -9 and power cuts: SQLite's
+transactions (WAL journal, synchronous=FULL, one commit per drop or per finished chunk) are made
+for that, it needs no extra dependency, and any tool reads it (sqlite3 CLI, pandas.read_sql,
+DuckDB's sqlite scanner). DuckDB is a column store for analytics over millions of rows; a
+campaign has hundreds to tens of thousands, which the report reads in milliseconds either way.
+
+Table `drops`: primary key (configuration, height_m, repeat), so no drop can be recorded twice;
+`outcome` is ok | fault | error, `reason` the one-line cause of a failure, one REAL/INTEGER column
+per metric (METRIC_COLUMNS), `row_json` the whole result row. Table `meta`: the campaign file's
+text and its plan (resume refuses a different plan).
+"""
+from __future__ import annotations
+
+import json
+import sqlite3
+import time
+from pathlib import Path
+
+from bench.sweep.table import METRIC_COLUMNS
+
+INDEX_NAME = "campaign.sqlite"
+KEY_COLUMNS = ("configuration", "height_m", "repeat")
+COLUMNS = KEY_COLUMNS + ("seed", "outcome", "reason", "run_dir", "log", "finished_utc",
+                         "wall_s") + METRIC_COLUMNS
+_TYPES = {"configuration": "TEXT NOT NULL", "height_m": "REAL NOT NULL",
+          "repeat": "INTEGER NOT NULL", "seed": "INTEGER NOT NULL", "outcome": "TEXT NOT NULL",
+          "reason": "TEXT", "run_dir": "TEXT", "log": "TEXT", "finished_utc": "TEXT",
+          "wall_s": "REAL"}
+_QUOTED = ", ".join(f'"{c}"' for c in COLUMNS)
+
+
+class Index:
+    def __init__(self, path: str | Path):
+        self.path = Path(path)
+        self.db = sqlite3.connect(str(self.path), isolation_level=None)  # explicit transactions
+        self.db.execute("PRAGMA journal_mode=WAL")
+        self.db.execute("PRAGMA synchronous=FULL")
+        cols = ", ".join(f'"{c}" {_TYPES.get(c, "REAL")}' for c in COLUMNS)
+        self.db.execute(f"CREATE TABLE IF NOT EXISTS drops ({cols}, row_json TEXT NOT NULL, "
+                        "PRIMARY KEY (configuration, height_m, repeat))")
+        self.db.execute("CREATE TABLE IF NOT EXISTS meta (key TEXT PRIMARY KEY, value TEXT)")
+
+    def close(self) -> None:
+        self.db.close()
+
+    # ------------------------------------------------------------------ meta
+    def meta(self, key: str) -> str | None:
+        r = self.db.execute("SELECT value FROM meta WHERE key = ?", (key,)).fetchone()
+        return None if r is None else r[0]
+
+    def set_meta(self, items: dict) -> None:
+        with self.db:
+            self.db.execute("BEGIN")
+            self.db.executemany("INSERT OR REPLACE INTO meta VALUES (?, ?)", list(items.items()))
+
+    # ------------------------------------------------------------------ drops
+    def done(self) -> set[tuple]:
+        """Keys (configuration, height_m, repeat) of every recorded drop."""
+        return {tuple(r) for r in self.db.execute(
+            "SELECT configuration, height_m, repeat FROM drops")}
+
+    def add(self, rows: list[dict]) -> None:
+        """Record finished drops in one transaction (all or none after a crash)."""
+        stamp = time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())
+        q = (f"INSERT INTO drops ({_QUOTED}, row_json) "
+             f"VALUES ({', '.join('?' * (len(COLUMNS) + 1))})")
+        vals = []
+        for r in rows:
+            r = {**r, "finished_utc": r.get("finished_utc") or stamp}
+            vals.append([_sql(r.get(c)) for c in COLUMNS]
+                        + [json.dumps(r, sort_keys=True, default=str)])
+        with self.db:
+            self.db.execute("BEGIN IMMEDIATE")
+            self.db.executemany(q, vals)
+
+    def rows(self) -> list[dict]:
+        """Every recorded drop as its result row, in key order."""
+        return [json.loads(r[0]) for r in self.db.execute(
+            "SELECT row_json FROM drops ORDER BY configuration, height_m, repeat")]
+
+
+def _sql(v):
+    if isinstance(v, bool):
+        return int(v)
+    return v
+
+
+def open_index(out_dir: str | Path) -> Index:
+    return Index(Path(out_dir) / INDEX_NAME)

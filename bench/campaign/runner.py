@@ -1,0 +1,197 @@
+"""Run a campaign: every drop of the plan not yet in the index, each recorded as it completes.
+
+offline: the drops are sweep cases (bench.sweep) on the Dask engine; a finished chunk (~0.5 s of
+drops per worker) is committed in one transaction, so kill -9 loses at most the chunks in flight
+(rerun by --resume with the same seeds, so the same results). lockstep / realtime / rig: one drop
+at a time through bench.run.DropRun (as bench-run), a run folder per drop under DIR/runs/, one
+commit per drop; the rig mode asks the operator before each release. A drop that fails (a fault,
+the plant process died, a refused run) is recorded with its one-line reason and the campaign goes
+on; an interrupted drop (Ctrl-C, SIGTERM, the operator declining a release) is not recorded and the
+campaign stops there: `--resume` continues, another day if need be.
+"""
+from __future__ import annotations
+
+import random
+import signal
+import sys
+import time
+from pathlib import Path
+
+from .file import Campaign, drop_seed
+from .index import INDEX_NAME, Index
+
+CAMPAIGN_COPY = "campaign.yaml"
+
+
+class CampaignStateError(RuntimeError):
+    """The output folder cannot be used as asked (one line)."""
+
+
+def plan(c: Campaign) -> list[dict]:
+    """Every drop of the campaign: configuration, height_m, repeat, seed. Interleaved order
+    (repeat by repeat, every cell once per round) keeps the cells balanced when a campaign is
+    stopped half way; `shuffled` randomises the order with the campaign seed (drift on a rig)."""
+    drops = [{"configuration": conf["name"], "height_m": h, "repeat": k,
+              "seed": drop_seed(c.seed, conf["name"], h, k)}
+             for k in range(c.repeats) for h in c.heights for conf in c.configurations]
+    if c.order == "shuffled":
+        random.Random(c.seed).shuffle(drops)
+    return drops
+
+
+def offline_case(c: Campaign, d: dict) -> dict:
+    conf = c.config(d["configuration"])
+    return {**d, "controller": conf["controller"], "actuator": conf["actuator"],
+            "rig": conf["rig"], "rig_overrides": conf["rig_overrides"] or None,
+            "config": conf["config"], "config_overrides": conf["config_overrides"] or None,
+            **{k: v for k, v in c.offline.items()}}
+
+
+def _key(d: dict) -> tuple:
+    return (d["configuration"], float(d["height_m"]), int(d["repeat"]))
+
+
+def open_for_run(c: Campaign, out: Path, resume: bool, text: str) -> Index:
+    """The index of `out`, checked: a new folder, or --resume of the same plan."""
+    out.mkdir(parents=True, exist_ok=True)
+    exists = (out / INDEX_NAME).exists()
+    idx = Index(out / INDEX_NAME)
+    stored = idx.meta("plan")
+    if stored is not None and stored != c.plan_json():
+        idx.close()
+        raise CampaignStateError(f"{out}: its index holds another campaign plan (configurations, "
+                                 "heights, repeats, seed or files changed): use a new --out")
+    if exists and stored is not None and not resume:
+        n = len(idx.done())
+        idx.close()
+        raise CampaignStateError(f"{out}: a campaign index with {n} drops exists: --resume to "
+                                 "continue it, or a new --out")
+    if stored is None:
+        idx.set_meta({"plan": c.plan_json(), "name": c.name, "mode": c.mode,
+                      "campaign_file": c.source, "campaign_yaml": text,
+                      "baseline": c.baseline, "report_height": repr(c.report_height)})
+        (out / CAMPAIGN_COPY).write_text(text)
+    return idx
+
+
+class Runner:
+    """`Runner(campaign, out_dir, ...).run() -> summary dict` (what `bench-campaign run` prints).
+
+    progress: show a tqdm bar on stderr (and "drop i/N" lines in the loop modes); confirm:
+    callable(prompt) -> bool asked before each release in mode rig (None: release without
+    asking, `--yes`); workers / scheduler: the offline engine's."""
+
+    def __init__(self, campaign: Campaign, out_dir, *, resume: bool = False,
+                 workers: int | None = None, scheduler: str | None = None,
+                 progress: bool = True, confirm=None, text: str | None = None):
+        self.c, self.out = campaign, Path(out_dir)
+        self.resume, self.workers, self.scheduler = resume, workers, scheduler
+        self.progress, self.confirm = progress, confirm
+        self.text = text if text is not None else Path(campaign.source).read_text()
+        self.stopped: str | None = None
+        self._run = None  # the DropRun in flight (signals reach it)
+
+    def run(self) -> dict:
+        idx = open_for_run(self.c, self.out, self.resume, self.text)
+        try:
+            drops = plan(self.c)
+            done = idx.done()
+            todo = [d for d in drops if _key(d) not in done]
+            before = len(drops) - len(todo)
+            bar = self._bar(len(drops), before)
+            t0 = time.perf_counter()
+            try:
+                if self.c.mode == "offline":
+                    ran = self._offline(idx, todo, bar)
+                else:
+                    ran = self._loop(idx, todo, bar, before, len(drops))
+            finally:
+                if bar is not None:
+                    bar.close()
+            rows = idx.rows()
+        finally:
+            idx.close()
+        failed = sum(r["outcome"] != "ok" for r in rows)
+        return {"campaign": self.c.name, "mode": self.c.mode, "out": str(self.out),
+                "index": str(self.out / INDEX_NAME), "planned": len(drops),
+                "recorded_before": before, "ran": ran, "recorded": len(rows), "failed": failed,
+                "remaining": len(drops) - len(rows), "wall_s": time.perf_counter() - t0,
+                "stopped": self.stopped}
+
+    def _bar(self, total: int, initial: int):
+        if not self.progress:
+            return None
+        from tqdm import tqdm
+        return tqdm(total=total, initial=initial, unit="drop", file=sys.stderr,
+                    desc=self.c.name, dynamic_ncols=True, disable=None)
+
+    # ------------------------------------------------------------------ offline
+    def _offline(self, idx: Index, todo: list, bar) -> int:
+        from bench.sweep import Engine, run_case
+        cases = [offline_case(self.c, d) for d in todo]
+        ran = 0
+        if not cases:
+            return 0
+        # small chunks: a kill loses at most the chunks in flight (~0.5 s of work per worker)
+        eng = Engine(workers=self.workers, scheduler=self.scheduler, chunk_s=0.5)
+        try:
+            with eng:
+                for start, rows in eng.imap_chunks(run_case, cases):
+                    idx.add([_offline_row(r) for r in rows])
+                    ran += len(rows)
+                    if bar is not None:
+                        bar.update(len(rows))
+        except KeyboardInterrupt:
+            self.stopped = "interrupted (SIGINT)"
+        return ran
+
+    # ------------------------------------------------------------------ one drop at a time
+    def _loop(self, idx: Index, todo: list, bar, before: int, total: int) -> int:
+        from .loopdrop import LoopDrop
+        runner = LoopDrop(self.c, self.out, confirm=self.confirm)
+
+        def on_signal(signum, frame):
+            self.stopped = f"interrupted ({signal.Signals(signum).name})"
+            runner.interrupt(signal.Signals(signum).name)
+
+        old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+        ran = 0
+        try:
+            for i, d in enumerate(todo):
+                line = (f"drop {before + i + 1}/{total}: {d['configuration']} at "
+                        f"{d['height_m']:g} m, repeat {d['repeat'] + 1}/{self.c.repeats}")
+                _say(line, bar, self.progress)
+                row = runner.run(d, line)
+                if row is None:  # interrupted or declined: not a result
+                    self.stopped = self.stopped or runner.stopped
+                    break
+                idx.add([row])
+                ran += 1
+                if bar is not None:
+                    bar.update(1)
+                if row["outcome"] != "ok":
+                    _say(f"drop {before + i + 1}/{total} failed: {row['reason']}", bar,
+                         self.progress)
+                if self.stopped:
+                    break
+        finally:
+            for s, h in old.items():
+                signal.signal(s, h)
+        return ran
+
+
+def _say(line: str, bar, enabled: bool) -> None:
+    if not enabled:
+        return
+    if bar is not None and not bar.disable:
+        bar.write(line, file=sys.stderr)
+    else:
+        print(line, file=sys.stderr, flush=True)
+
+
+def _offline_row(r: dict) -> dict:
+    out = dict(r)
+    out["reason"] = r.get("error")
+    if r["outcome"] != "ok":
+        out["outcome"] = "error"
+    return out

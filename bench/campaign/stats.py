@@ -1,0 +1,95 @@
+"""The campaign statistics (scipy.stats), each a small function tested on fixed numbers.
+
+- `describe(x)`: n, mean, SD (n - 1), the 95 % Student t interval of the mean, and the BCa
+  bootstrap interval of the mean (`scipy.stats.bootstrap`, 9999 resamples, a fixed seed: the
+  same data give the same interval on every machine and every run).
+- `welch(a, b)`: Welch's unequal-variance t-test (`scipy.stats.ttest_ind(equal_var=False)`),
+  difference of means a - b and its Welch-Satterthwaite degrees of freedom.
+- `holm(p)`: Holm's step-down adjusted p-values over a family (all comparisons of a report).
+- `hedges_g(a, b)`: Cohen's d on the pooled SD with Hedges' small-sample correction
+  J = 1 - 3 / (4 (n_a + n_b) - 9).
+Degenerate samples (n < 2, zero spread) give None where a figure is undefined, never a NaN.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from scipy import stats
+
+BOOTSTRAP_SEED = 20240473  # fixed: reports are reproducible
+BOOTSTRAP_RESAMPLES = 9999
+LEVEL = 0.95
+
+
+def _f(v) -> float | None:
+    return None if v is None or not math.isfinite(float(v)) else float(v)
+
+
+def t_interval(x, level: float = LEVEL) -> list | None:
+    x = np.asarray(x, float)
+    n = x.size
+    if n < 2:
+        return None
+    m, s = float(x.mean()), float(x.std(ddof=1))
+    half = stats.t.ppf(0.5 + level / 2, n - 1) * s / math.sqrt(n)
+    return [float(m - half), float(m + half)]
+
+
+def bca_interval(x, level: float = LEVEL, seed: int = BOOTSTRAP_SEED,
+                 n_resamples: int = BOOTSTRAP_RESAMPLES) -> list | None:
+    x = np.asarray(x, float)
+    if x.size < 3 or float(np.ptp(x)) == 0.0:
+        return None  # BCa needs a jackknife spread
+    res = stats.bootstrap((x,), np.mean, confidence_level=level, method="BCa",
+                          n_resamples=n_resamples, rng=np.random.default_rng(seed))
+    lo, hi = _f(res.confidence_interval.low), _f(res.confidence_interval.high)
+    return None if lo is None or hi is None else [lo, hi]
+
+
+def describe(x, seed: int = BOOTSTRAP_SEED) -> dict:
+    x = np.asarray([v for v in x if v is not None], float)
+    n = int(x.size)
+    return {"n": n, "mean": float(x.mean()) if n else None,
+            "sd": float(x.std(ddof=1)) if n >= 2 else None,
+            "ci95_t": t_interval(x), "ci95_bca": bca_interval(x, seed=seed)}
+
+
+def welch(a, b) -> dict:
+    """a against b: {"difference", "t", "df", "p"} (None where undefined)."""
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    out = {"difference": float(a.mean() - b.mean()) if a.size and b.size else None,
+           "t": None, "df": None, "p": None}
+    if a.size < 2 or b.size < 2:
+        return out
+    va, vb = a.var(ddof=1) / a.size, b.var(ddof=1) / b.size
+    if va + vb == 0.0:
+        return out
+    r = stats.ttest_ind(a, b, equal_var=False)
+    out["t"], out["p"] = _f(r.statistic), _f(r.pvalue)
+    out["df"] = float((va + vb) ** 2 / (va ** 2 / (a.size - 1) + vb ** 2 / (b.size - 1)))
+    return out
+
+
+def holm(pvalues: list) -> list:
+    """Holm-adjusted p-values, in the input order; None entries stay None (not in the family).
+    Sorted ascending p_(1..m): adj_(i) = max_{j <= i} min(1, (m - j + 1) p_(j))."""
+    idx = [i for i, p in enumerate(pvalues) if p is not None]
+    m = len(idx)
+    out: list = [None] * len(pvalues)
+    running = 0.0
+    for rank, i in enumerate(sorted(idx, key=lambda i: pvalues[i])):
+        running = max(running, min(1.0, (m - rank) * pvalues[i]))
+        out[i] = running
+    return out
+
+
+def hedges_g(a, b) -> float | None:
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    na, nb = a.size, b.size
+    if na < 2 or nb < 2:
+        return None
+    sp = math.sqrt(((na - 1) * a.var(ddof=1) + (nb - 1) * b.var(ddof=1)) / (na + nb - 2))
+    if sp == 0.0:
+        return None
+    return float((a.mean() - b.mean()) / sp * (1.0 - 3.0 / (4.0 * (na + nb) - 9.0)))
