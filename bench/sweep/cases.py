@@ -38,7 +38,8 @@ RIG_KEYS = {
     "upper.xi": ("xi_q", _NONNEG), "suspension.ks": ("ks", _POS),
     "suspension.xi_compression": ("xi_compression", _NONNEG),
     "suspension.xi_extension": ("xi_extension", _NONNEG),
-    "suspension.stroke_max": ("stroke_max", _POS), "tire.kp": ("kp", _POS),
+    "suspension.stroke_max": ("stroke_max", _POS),
+    "suspension.position_gain": ("position_gain", _ANY), "tire.kp": ("kp", _POS),
     "endstop.k": ("endstop_k", _POS), "endstop.c": ("endstop_c", _NONNEG),
     "limits.drop_max": ("drop_max", _POS), "active.force_max": ("active_force_max", _POS),
 }

@@ -357,3 +357,18 @@ def _iterate(pb: _Problem, ref, out: BoundResult, h: float, dur: float,
         out.feasible, out.max_stroke_m = True, m["max_stroke_m"]
         out.after_window_peak_mq_mps2 = after
     return out
+
+
+def _bound_task(task: tuple) -> BoundResult:
+    rig, scenario, actuator, config = task
+    return bound(rig, scenario, actuator, config)
+
+
+def bound_scenarios(rig: Rig, scenarios, actuator: str, config=None, workers=None
+                    ) -> list[BoundResult]:
+    """The bound on each distinct (height, ms) of the scenarios (the sensor seed does not enter
+    an open-loop sequence on the true state), mapped over `workers` (a map-like callable)."""
+    uniq = list(dict.fromkeys(Scenario(s.height_m, s.ms_scale, 0, s.after_impact_s)
+                              for s in scenarios))
+    mapper = workers or (lambda f, it: list(map(f, it)))
+    return list(mapper(_bound_task, [(rig, s, actuator, config) for s in uniq]))

@@ -27,14 +27,13 @@ import math
 from dataclasses import dataclass
 from functools import lru_cache
 
-import numpy as np
-
 from controller.registry import validate_config
 from sim_plant.offline import run_drop
 from sim_plant.rig import Rig, load_rig
 from sim_plant.sensors import SensorSuite
 
 from ..offline import make_control
+from ..sweep.cases import metrics_of
 from .scenarios import Scenario
 from .targets import Target, apply_rig, config_mapping
 
@@ -61,21 +60,16 @@ def drop_row(rig: Rig, scenario: Scenario, controller: str | None, actuator: str
         control = make_control(controller, actuator, rig, config, drop_height=h)
     res = run_drop(plant, h, control=control, actuator=actuator,
                    duration=scenario.duration(plant), sensors=SensorSuite(plant, seed=scenario.seed))
-    m, tr = res.metrics, res.traces
+    m = metrics_of(res)
     fp = m["first_peak_mq_mps2"]
     row = {"height_m": h, "ms_scale": scenario.ms_scale, "seed": scenario.seed,
            "first_peak_mq_mps2": fp, "max_stroke_m": m["max_stroke_m"],
            "bounce": bool(m["bounce"]), "endstop_hit": bool(m["endstop_hit"]),
-           "peak_force_cmd_N": float(np.max(np.abs(tr["force_cmd_N"]))),
-           "peak_current_mA": float(np.max(tr["current_mA"]))}
-    ti = m["impact_time_s"]
-    if ti is None or fp is None:
-        row.update(after_window_peak_mq_mps2=None, feasible=False, violation=100.0,
-                   why="no impact")
+           "peak_force_cmd_N": m["peak_force_cmd_N"], "peak_current_mA": m["peak_current_mA"],
+           "after_window_peak_mq_mps2": m["peak_after_window_mq_mps2"] or 0.0}
+    if m["impact_time_s"] is None or fp is None:
+        row.update(feasible=False, violation=100.0, why="no impact")
         return row
-    after = tr["t"] > ti + 1.0 / rig.f_q
-    row["after_window_peak_mq_mps2"] = float(np.max(np.abs(tr["acc_mq"][after]))) \
-        if np.any(after) else 0.0
     fmax = validate_config(config)["active"]["force_max_N"] if actuator == "active" else math.inf
     row.update(_violation(row, rig.stroke_max - STROKE_MARGIN_M, fmax, rig.valve.i_max_mA))
     return row

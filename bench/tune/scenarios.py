@@ -9,7 +9,7 @@ Scenario file (YAML), either a grid (every key optional, defaults as above):
     heights_m: [0.171, 0.4, 0.474, 0.682]
     ms_scale: [0.9, 1.0, 1.1]
     seeds: [0, 1]
-    after_impact_s: 0.6        # simulated time after the impact (bounce, after-window peak)
+    after_impact_s: 0.5        # simulated time after the impact (bounce, after-window peak)
 
 or an explicit list (with the optional after_impact_s beside it):
 
@@ -32,7 +32,7 @@ from sim_plant.rig import Rig
 DEFAULT_HEIGHTS = (0.171, 0.4, 0.474, 0.682)
 DEFAULT_MS_SCALES = (0.9, 1.0, 1.1)
 DEFAULT_SEEDS = (0, 1)
-DEFAULT_AFTER_S = 0.6   # the rebound and any bounce come within ~0.3 s of the impact
+DEFAULT_AFTER_S = 0.5   # the rebound and any bounce come within ~0.3 s of the impact
 _GRID_KEYS = ("heights_m", "ms_scale", "seeds", "after_impact_s")
 _ITEM_KEYS = ("height_m", "ms_scale", "seed")
 

@@ -21,6 +21,8 @@ from typing import Any, Mapping
 
 from sim_plant.rig import Rig
 
+from ..sweep.cases import apply_rig_overrides
+
 TARGETS = ("passive-law", "pid-ms", "pid-mq", "smc", "semi-active", "bound")
 LAW_TARGETS = ("pid-ms", "pid-mq", "smc")
 ACTUATORS = ("active", "semi-active")
@@ -66,15 +68,6 @@ _PASSIVE = (Param("rig:suspension.xi_compression", 0.05, 1.2),
 _SEMI_BASE = (Param("rig:valve.base_xi_compression", 0.0, 0.6),
               Param("rig:valve.base_xi_extension", 0.3, 1.2),
               Param("config:semi_active.preset_speed_mps", 0.0, 4.0))
-
-# rig key paths a target (or a scenario) may set -> how they change a Rig
-_RIG_FIELDS = {"suspension.xi_compression": ("xi_compression", None),
-               "suspension.xi_extension": ("xi_extension", None),
-               "suspension.position_gain": ("position_gain", None),
-               "masses.ms": ("ms", None),
-               "valve.base_xi_compression": (None, "base_xi_compression"),
-               "valve.base_xi_extension": (None, "base_xi_extension")}
-
 
 @dataclass(frozen=True)
 class Target:
@@ -143,20 +136,8 @@ def _config_params(law: str) -> tuple[Param, ...]:
 
 
 def apply_rig(rig: Rig, overrides: Mapping[str, float]) -> Rig:
-    """The rig with key paths set (the ones targets and scenarios use)."""
-    top, valve = {}, {}
-    for path, v in overrides.items():
-        if path not in _RIG_FIELDS:
-            raise TargetError(f"rig override {path!r}: not supported "
-                              f"(known: {', '.join(_RIG_FIELDS)})")
-        f_rig, f_valve = _RIG_FIELDS[path]
-        if f_rig:
-            top[f_rig] = float(v)
-        else:
-            valve[f_valve] = float(v)
-    if valve:
-        top["valve"] = replace(rig.valve, **valve)
-    return replace(rig, **top) if top else rig
+    """The rig with the target's key paths set (the sweep engine's rule: the rig file's paths)."""
+    return apply_rig_overrides(rig, dict(overrides))
 
 
 def config_mapping(overrides: Mapping[str, Any]) -> dict:

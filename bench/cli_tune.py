@@ -1,0 +1,255 @@
+"""bench-tune: tune a damper law or a control law over the operating envelope; the bound.
+
+    bench-tune TARGET [--actuator active|semi-active] [--law pid-ms|pid-mq|smc] [--rig FILE]
+               [--scenarios FILE] [--objective worst|mean] [--budget N] [--seed S]
+               [--workers N | --scheduler ADDRESS] [--out FILE.yaml] [--json]
+    bench-tune bound --actuator active|semi-active [--drop H | --scenarios FILE] [--rig FILE]
+               [--config FILE] [--workers N | --scheduler ADDRESS] [--json]
+
+TARGET: passive-law (a rig file), pid-ms / pid-mq / smc on --actuator (a controller config),
+semi-active (--law's gains and the valve's base damper: a controller config and a rig file).
+Progress (a line per generation) goes to stderr; the result to stdout, the files to --out.
+Bad arguments or input files: one line on stderr, exit 2; no feasible candidate: exit 1.
+"""
+from __future__ import annotations
+
+import datetime as _dt
+import json
+import math
+import sys
+import time
+from pathlib import Path
+
+import yaml
+
+from sim_plant.rig import default_rig_path, load_rig
+
+from .cli_common import Parser, UsageError, run_cli
+from .tune.bound import bound_scenarios
+from .tune.objective import (OBJECTIVES, STROKE_MARGIN_M, Spec, evaluate_candidate,
+                             evaluate_scenario, scenario_order)
+from .tune.optimise import optimise
+from .tune.scenarios import Scenario, describe, load_scenarios
+from .tune.targets import TARGETS, config_mapping, make_target, rig_document
+
+DEFAULT_BUDGET = 10000
+
+
+def build_parser() -> Parser:
+    p = Parser(prog="bench-tune", description="Tune over the envelope; the open-loop bound.")
+    p.add_argument("target", choices=TARGETS, metavar="TARGET",
+                   help=f"one of {', '.join(TARGETS)}")
+    p.add_argument("--actuator", choices=("active", "semi-active"), default=None)
+    p.add_argument("--law", choices=("pid-ms", "pid-mq", "smc"), default=None,
+                   help="semi-active: the law tuned with the base damper (default smc)")
+    p.add_argument("--rig", metavar="FILE", help="rig YAML (default: the packaged rig)")
+    p.add_argument("--scenarios", metavar="FILE", help="scenario YAML (default: the envelope)")
+    p.add_argument("--objective", choices=OBJECTIVES, default="worst")
+    p.add_argument("--budget", type=int, default=DEFAULT_BUDGET, metavar="N",
+                   help=f"drops to spend (default {DEFAULT_BUDGET})")
+    p.add_argument("--seed", type=int, default=0, metavar="S", help="optimiser seed")
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("--workers", type=int, default=None, metavar="N",
+                   help="local worker processes (default: one per core; 0: in this process)")
+    g.add_argument("--scheduler", metavar="ADDRESS", help="an existing Dask scheduler")
+    p.add_argument("--out", metavar="FILE.yaml", help="write the tuned file(s) here")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.add_argument("--drop", type=float, default=None, metavar="H", help="bound: one height (m)")
+    p.add_argument("--config", metavar="FILE",
+                   help="bound: controller config for the force limits (default: the defaults)")
+    return p
+
+
+def _engine(args):
+    from .sweep import Engine
+    return Engine(workers=args.workers, scheduler=args.scheduler)
+
+
+def _check(args) -> None:
+    if args.budget < 1:
+        raise UsageError(f"--budget: must be >= 1, got {args.budget}")
+    if args.workers is not None and args.workers < 0:
+        raise UsageError(f"--workers: must be >= 0, got {args.workers}")
+    if args.target == "bound":
+        if args.actuator is None:
+            raise UsageError("bound: --actuator active|semi-active is required")
+        if args.drop is not None and args.scenarios:
+            raise UsageError("bound: give --drop or --scenarios, not both")
+        for opt in ("law", "out"):
+            if getattr(args, opt) is not None:
+                raise UsageError(f"bound: --{opt} is for the tuning targets")
+    else:
+        if args.drop is not None or args.config is not None:
+            raise UsageError(f"{args.target}: --drop and --config are for bound")
+        if args.out is not None and not args.out.endswith((".yaml", ".yml")):
+            raise UsageError(f"--out: expected a .yaml file name, got {args.out!r}")
+
+
+def _run(argv) -> int:
+    args = build_parser().parse_args(argv)
+    _check(args)
+    rig = load_rig(args.rig)
+    if args.target == "bound":
+        return _bound(args, rig)
+    target = make_target(args.target, args.actuator, args.law)
+    scenarios = load_scenarios(args.scenarios, rig)
+    spec = Spec(target, args.rig, tuple(scenario_order(scenarios)), args.objective)
+    say = (lambda line: print(line, file=sys.stderr, flush=True))
+    say(f"bench-tune {target.label}: {describe(scenarios)}; objective {args.objective}; "
+        f"budget {args.budget} drops, seed {args.seed}")
+    with _engine(args) as eng:
+        res = optimise(evaluate_candidate, lambda x: (spec, x), target.bounds,
+                       budget=args.budget, seed=args.seed, workers=eng.map, progress=say,
+                       unit="m/s^2")
+        best = res.outcome
+        if best is None or not best["feasible"]:
+            why = "" if best is None else f" (best: {best.get('why')})"
+            print(f"bench-tune: no feasible candidate within {res.drops} drops{why}; nothing "
+                  "written", file=sys.stderr)
+            return 1
+        # every scenario with the values as written (6 digits), in the file's order
+        rows = eng.map(evaluate_scenario, [(spec, res.x, spec.scenarios.index(sc))
+                                           for sc in scenarios])
+    summary = _summary(args, target, scenarios, res, rows, rig)
+    if args.out:
+        summary["out"] = _write(args, target, res.x, summary, rig)
+    if args.json:
+        print(json.dumps(summary, indent=1))
+    else:
+        _print(summary)
+        if not args.out:
+            for name, doc in _documents(args, target, res.x, summary, rig).items():
+                print(f"\n# --- {name} ---\n{doc}")
+    return 0
+
+
+def _summary(args, target, scenarios, res, rows, rig) -> dict:
+    peaks = [r["first_peak_mq_mps2"] for r in rows]
+    worst = max(range(len(rows)), key=lambda i: peaks[i])
+    return {"target": args.target, "label": target.label, "actuator": target.actuator,
+            "controller": target.controller, "rig": str(args.rig or default_rig_path()),
+            "scenarios": describe(scenarios), "objective": args.objective,
+            "value": max(peaks) if args.objective == "worst" else sum(peaks) / len(peaks),
+            "worst_first_peak_mq_mps2": peaks[worst],
+            "worst_scenario": _label(rows[worst]),
+            "mean_first_peak_mq_mps2": sum(peaks) / len(peaks),
+            "max_stroke_m": max(r["max_stroke_m"] for r in rows),
+            "stroke_limit_m": rig.stroke_max - STROKE_MARGIN_M,
+            "feasible": all(r["feasible"] for r in rows),
+            "params": {k.split(":", 1)[1]: v for k, v in target.values(res.x).items()},
+            "seed": args.seed, "budget": args.budget, "drops": res.drops,
+            "generations": res.generations, "elapsed_s": round(res.elapsed_s, 1),
+            "date": _dt.datetime.now(_dt.timezone.utc).strftime("%Y-%m-%d %H:%M UTC"),
+            "rows": rows, "history": res.history}
+
+
+def _label(r: dict) -> str:
+    return Scenario(r["height_m"], r["ms_scale"], r["seed"]).label
+
+
+def _header(args, s: dict, what: str) -> str:
+    cmd = "bench-tune " + " ".join(sys.argv[1:]) if sys.argv[0].endswith("bench-tune") else \
+        f"bench-tune {args.target}"
+    return "\n".join([
+        f"# {what}, written by bench-tune (dropbench): {cmd}",
+        f"# target: {s['label']} on rig {s['rig']}",
+        f"# scenarios: {s['scenarios']}",
+        f"# objective: {s['objective']} first peak of mq; hard constraints on every scenario: no "
+        f"bounce, stroke <= {s['stroke_limit_m']:.2f} m,",
+        "#   max |a_mq| after the window <= 1.005 x the first peak, actuator bounds",
+        f"# result: worst {s['worst_first_peak_mq_mps2']:.2f} m/s^2 ({s['worst_scenario']}), "
+        f"mean {s['mean_first_peak_mq_mps2']:.2f}, max stroke {s['max_stroke_m']:.3f} m, "
+        f"feasible on all",
+        f"# date: {s['date']}; optimiser seed {s['seed']}, {s['drops']} drops in "
+        f"{s['generations']} generations, {s['elapsed_s']:.0f} s", ""])
+
+
+def _documents(args, target, x, s: dict, rig) -> dict[str, str]:
+    """name -> file text: the controller config and/or the rig file of the result."""
+    rig_over, cfg_over = target.overrides(x)
+    out = {}
+    if cfg_over:
+        body = yaml.safe_dump(config_mapping(cfg_over), sort_keys=False)
+        use = (f"# use: bench-compare --config FILE{' --rig RIG' if rig_over else ''}; "
+               f"bench-run: as its config's controller: section; --controller "
+               f"{target.controller} --actuator {target.actuator}\n")
+        out["config"] = _header(args, s, "Controller config (over controller/defaults.yaml)") \
+            + use + body
+    if rig_over:
+        ddoc = yaml.safe_load(default_rig_path().read_text())
+        doc = yaml.safe_load(Path(args.rig).read_text()) if args.rig else ddoc
+        body = yaml.safe_dump(rig_document(doc, ddoc, rig_over), sort_keys=False)
+        out["rig"] = _header(args, s, "Rig file") + "# use: --rig FILE (bench-sim, bench-run, " \
+                                                    "bench-compare, bench-campaign)\n" + body
+    return out
+
+
+def _write(args, target, x, s: dict, rig) -> list[str]:
+    docs = _documents(args, target, x, s, rig)
+    out = Path(args.out)
+    paths = []
+    for name, text in docs.items():
+        p = out if (name == "config" or len(docs) == 1) else out.with_suffix(".rig.yaml")
+        try:
+            p.write_text(text)
+        except OSError as e:
+            raise UsageError(f"--out {p}: cannot write: {e.strerror or e}") from None
+        paths.append(str(p))
+    return paths
+
+
+def _print(s: dict) -> None:
+    print(f"{s['label']}: {s['objective']} first peak {s['value']:.2f} m/s^2 over "
+          f"{s['scenarios']} (worst {s['worst_first_peak_mq_mps2']:.2f} at {s['worst_scenario']})")
+    print("params: " + ", ".join(f"{k} {v:g}" for k, v in s["params"].items()))
+    print(f"{'scenario':<28} {'peak':>7} {'stroke':>7} {'after/peak':>10}")
+    for r in s["rows"]:
+        print(f"{_label(r):<28} {r['first_peak_mq_mps2']:7.2f} {r['max_stroke_m']:7.3f} "
+              f"{r['after_window_peak_mq_mps2'] / r['first_peak_mq_mps2']:10.3f}")
+    for p in s.get("out", []):
+        print(f"wrote {p}")
+
+
+def _bound(args, rig) -> int:
+    if args.drop is not None:
+        if not (math.isfinite(args.drop) and 0 < args.drop <= rig.drop_max):
+            raise UsageError(f"--drop: must be in (0, {rig.drop_max:g}] m, got {args.drop!r}")
+        scenarios = [Scenario(args.drop)]
+    else:
+        scenarios = load_scenarios(args.scenarios, rig)
+    from controller.registry import load_config, validate_config
+    cfg = load_config(args.config) if args.config else validate_config(None)
+    t0 = time.perf_counter()
+    with _engine(args) as eng:
+        results = bound_scenarios(rig, scenarios, args.actuator, cfg, eng.map)
+    worst = max(results, key=lambda r: (r.bound_first_peak_mq_mps2 or math.inf))
+    out = worst.as_dict()
+    out["elapsed_s"] = round(time.perf_counter() - t0, 2)
+    if len(results) > 1:
+        out["worst_scenario"] = Scenario(worst.drop_height_m, worst.ms_scale).label
+        out["passive_worst_first_peak_mq_mps2"] = max(r.passive_first_peak_mq_mps2
+                                                      for r in results)
+        out["scenarios"] = [r.as_dict() for r in results]
+    if args.json:
+        print(json.dumps(out, indent=1))
+    else:
+        for r in results:
+            b = r.bound_first_peak_mq_mps2
+            print(f"{Scenario(r.drop_height_m, r.ms_scale).label[:-8]:<22} passive "
+                  f"{r.passive_first_peak_mq_mps2:6.2f}  bound "
+                  + (f"{b:6.2f} ({100 * r.reduction:+.1f} %)  stroke {r.max_stroke_m:.3f}"
+                     if b is not None else "none found"))
+        if len(results) > 1:
+            print(f"worst case: bound {worst.bound_first_peak_mq_mps2:.2f} at "
+                  f"{out['worst_scenario'][:-8]}, passive worst "
+                  f"{out['passive_worst_first_peak_mq_mps2']:.2f}")
+    return 0 if all(r.feasible for r in results) else 1
+
+
+def main(argv=None) -> int:
+    # RigError, ScenarioError, TargetError, the controller's ConfigError: ValueErrors
+    return run_cli("bench-tune", _run, argv, (ValueError, OSError))
+
+
+if __name__ == "__main__":
+    sys.exit(main())
