@@ -1,8 +1,8 @@
 """The bound: the best open-loop force sequence over the control window, by sequential LP.
 
 One force value per control tick (held over the tick, as the laws' commands are), from the first
-tick in contact to one proper period of mq after the impact plus `margin_s` (the laws' window
-starts at their impact detection, a few ms late: the bound's window covers theirs), with the
+tick in contact to one proper period of mq after the impact plus 20 ms (the laws' window starts
+at their impact detection, a few ms late: the bound's window covers theirs), with the
 constraints the laws work under: on the active actuator |u| <= active.force_max_N, the relief
 u >= -relief_fraction x nominal damper force at the impact speed, the suspension never pulling
 (passive + u >= min_suspension_force_N); on the semi-active actuator the valve's force in the
@@ -135,39 +135,60 @@ def _peaks(res, ti: float, f_q: float) -> tuple[float, float]:
 
 def _tick_systems(rig: Rig, X: np.ndarray, k0: int, K: int, dt: float, valve: _Valve | None,
                   k_after: int):
-    """Exact ZOH discretisation per tick k in [k0, K) of the contact dynamics linearised at the
-    reference state X[k]: x+ = Ad x + Bd w + cd, with the suspension force on ms
-    Fs = ks_eff s + cv v_rel + f0 + w. Returns [(Ad, Bd, cd, (ks_eff, cv, f0))]."""
-    g, mq, ms, mns = rig.g, rig.mq, rig.ms, rig.mns
-    kq, cq, ks, kp, pg = rig.kq, rig.cq, rig.ks, rig.kp, rig.position_gain
-    cc, ce = rig.cs_compression, rig.cs_extension
+    """Exact ZOH discretisation per tick k in [k0, K) of the contact dynamics linearised along
+    the reference X: x+ = Ad x + Bd w + cd, the suspension force on ms Fs = ks_eff s + cv v_rel
+    + f0 + w. A tick in which the reference's v_rel changes sign is two pieces, each with its
+    damper direction, split where the reference crosses (so the LP is exact on the reference's
+    own switching times). Returns [(Ad, Bd, cd, (ks_eff, cv, f0) at the tick's start)]."""
     cache: dict = {}
-    out = []
-    for k in range(k0, K):
-        s0, v0 = X[k, 2] - X[k, 1], X[k, 5] - X[k, 4]
-        c = cc if v0 > 0.0 else ce
+
+    def law(s0, v0, k):
+        c = rig.cs_compression if v0 > 0.0 else rig.cs_extension
+        pg = rig.position_gain
         m0 = 1.0 + pg * s0
         if pg == 0.0 or m0 <= 0.0:
-            ks_eff, cv, f0 = ks, (c if m0 > 0.0 else 0.0), 0.0
+            ks_eff, cv, f0 = rig.ks, (c if m0 > 0.0 else 0.0), 0.0
         else:  # c v (1 + pg s) linearised at (s0, v0)
-            ks_eff, cv, f0 = ks + c * pg * v0, c * m0, -c * pg * v0 * s0
+            ks_eff, cv, f0 = rig.ks + c * pg * v0, c * m0, -c * pg * v0 * s0
         if valve is not None and k >= k_after:
             dv, df = valve.emulate_linear(v0)
             cv, f0 = cv + dv, f0 + df
-        key = (ks_eff, cv, f0)
-        hit = cache.get(key)
+        return ks_eff, cv, f0
+
+    def flow(key, tau):
+        hit = cache.get((key, tau))
         if hit is None:
-            A = np.zeros((8, 8))
-            A[0:3, 3:6] = np.eye(3)
-            A[3, :] = [-kq / mq, kq / mq, 0, -cq / mq, cq / mq, 0, 0, -g]
-            A[4, :] = [kq / ms, (-kq - ks_eff) / ms, ks_eff / ms, cq / ms, (-cq - cv) / ms,
-                       cv / ms, 1.0 / ms, f0 / ms - g]
-            A[5, :] = [0, ks_eff / mns, (-ks_eff - kp) / mns, 0, cv / mns, -cv / mns,
-                       -1.0 / mns, -f0 / mns - g]
-            E = expm(A * dt)
-            hit = cache[key] = (E[:6, :6], E[:6, 6], E[:6, 7], key)
-        out.append(hit)
+            hit = cache[(key, tau)] = expm(_augmented(rig, *key) * tau)
+        return hit
+
+    out = []
+    for k in range(k0, K):
+        s0, v0 = X[k, 2] - X[k, 1], X[k, 5] - X[k, 4]
+        v1 = X[k + 1, 5] - X[k + 1, 4]
+        key = law(s0, v0, k)
+        if (v0 > 0.0) != (v1 > 0.0):
+            tau = dt * v0 / (v0 - v1)   # the reference's crossing, linearly interpolated
+            w = tau / dt
+            key2 = law(s0 + w * (X[k + 1, 2] - X[k + 1, 1] - s0), v1, k)
+            E = flow(key2, dt - tau) @ flow(key, tau)
+        else:
+            E = flow(key, dt)
+        out.append((E[:6, :6], E[:6, 6], E[:6, 7], key))
     return out
+
+
+def _augmented(rig: Rig, ks_eff: float, cv: float, f0: float) -> np.ndarray:
+    """d/dt [x, w, 1] of the contact dynamics with Fs = ks_eff s + cv v_rel + f0 + w."""
+    g, mq, ms, mns = rig.g, rig.mq, rig.ms, rig.mns
+    kq, cq, kp = rig.kq, rig.cq, rig.kp
+    A = np.zeros((8, 8))
+    A[0:3, 3:6] = np.eye(3)
+    A[3, :] = [-kq / mq, kq / mq, 0, -cq / mq, cq / mq, 0, 0, -g]
+    A[4, :] = [kq / ms, (-kq - ks_eff) / ms, ks_eff / ms, cq / ms, (-cq - cv) / ms, cv / ms,
+               1.0 / ms, f0 / ms - g]
+    A[5, :] = [0, ks_eff / mns, (-ks_eff - kp) / mns, 0, cv / mns, -cv / mns, -1.0 / mns,
+               -f0 / mns - g]
+    return A
 
 
 @dataclass
@@ -185,6 +206,7 @@ class _Problem:
     whi: float
     f_min: float        # the suspension's floor (active)
     valve: _Valve | None
+    after_ratio: float | None   # after-window peak <= this x the first peak (None: free)
 
 
 def _rows(pb: _Problem, X: np.ndarray):
@@ -208,9 +230,9 @@ def _rows(pb: _Problem, X: np.ndarray):
     t = (k0 + np.arange(n_t)) * pb.dt
     a_P, a_G = P @ acc - r.g, np.einsum("j,tjw->tw", acc, G)
     inwin = (t >= pb.ti) & (t <= pb.ti + 1.0 / pb.f_q)
-    after = t > pb.ti + 1.0 / pb.f_q
+    after = (t > pb.ti + 1.0 / pb.f_q) & (pb.after_ratio is not None)
     sel = inwin | after
-    bz = np.where(inwin, 1.0, PEAK_RATIO)[sel]
+    bz = np.where(inwin, 1.0, pb.after_ratio or 0.0)[sel]
     zero = np.zeros((n_t, 1))
     s_G, s_P = G[:, 2] - G[:, 1], P[:, 2] - P[:, 1]
     v_G, v_P = G[:nw, 5] - G[:nw, 4], P[:nw, 5] - P[:nw, 4]
@@ -292,8 +314,12 @@ def _states(res) -> np.ndarray:
 
 
 def bound(rig: Rig, scenario: Scenario | float, actuator: str = "active", config=None,
-          margin_s: float = 0.02, max_iter: int = 12, dt: float = 1.0e-3) -> BoundResult:
-    """The bound on one scenario (a Scenario, or a drop height at nominal ms)."""
+          window_s: float | None = None, after_ratio: float | None = PEAK_RATIO,
+          max_iter: int = 12, dt: float = 1.0e-3) -> BoundResult:
+    """The bound on one scenario (a Scenario, or a drop height at nominal ms). window_s: the
+    force's window from the first tick in contact (None: one period of mq + 20 ms);
+    after_ratio: the after-window peak's limit relative to the first peak (None: not imposed,
+    a bound for laws that do not keep the first peak the largest)."""
     if not isinstance(scenario, Scenario):
         scenario = Scenario(float(scenario), 1.0, 0, DEFAULT_AFTER_S)
     if actuator not in ("active", "semi-active"):
@@ -308,12 +334,13 @@ def bound(rig: Rig, scenario: Scenario | float, actuator: str = "active", config
     valve = _Valve(plant) if actuator == "semi-active" else None
     model = _model_rig(plant, actuator)
     fmax = cfg["active"]["force_max_N"]
-    pb = _Problem(model, int(math.ceil(ti / dt - 1e-9)),
-                  int(math.floor((ti + 1.0 / plant.f_q + margin_s) / dt)) + 1,
+    k0 = int(math.ceil(ti / dt - 1e-9))
+    win = 1.0 / plant.f_q + (ti - k0 * dt) + 0.02 if window_s is None else window_s
+    pb = _Problem(model, k0, k0 + max(1, int(round(win / dt))),
                   len(passive.traces["t"]) - 1, dt, ti, plant.f_q,
                   plant.stroke_max - STROKE_MARGIN_M,
                   max(-fmax, -cfg["active"]["relief_fraction"] * plant.cs_compression * vi),
-                  fmax, cfg["active"]["min_suspension_force_N"], valve)
+                  fmax, cfg["active"]["min_suspension_force_N"], valve, after_ratio)
     return _iterate(pb, passive if valve is None else
                     _simulate(model, h, dur, {}, valve, pb.kwin, dt),
                     BoundResult(actuator, h, scenario.ms_scale, fp0, None, None), h, dur,
@@ -326,7 +353,8 @@ def _iterate(pb: _Problem, ref, out: BoundResult, h: float, dur: float,
     that misses a constraint (its damper directions differ from the LP's) is not kept; the best
     kept one is the result."""
     X = _states(ref)
-    best, seen = None, set()
+    best, seen, trail = None, set(), []
+    ref_pattern = tuple(bool(v) for v in (X[pb.k0:pb.K, 5] - X[pb.k0:pb.K, 4]) > 0.0)
     for it in range(1, max_iter + 1):
         sol = _solve(*_rows(pb, X))
         if sol is None:
@@ -339,16 +367,20 @@ def _iterate(pb: _Problem, ref, out: BoundResult, h: float, dur: float,
         X = _states(res)
         out.iterations = it
         ok = (not m["bounce"] and not m["endstop_hit"] and m["max_stroke_m"] <= pb.lim
-              and after <= PEAK_RATIO * peak)
+              and (pb.after_ratio is None or after <= pb.after_ratio * peak))
         if ok and (best is None or peak < best[0]):
             applied = res.traces["force_cmd_N"]
             best = (peak, z, [float(applied[k]) for k in range(pb.k0, pb.kwin)], m, after)
-        if ok and peak <= z * (1.0 + 1e-3):
-            break  # the LP's optimum for this pattern reached in the plant
         pattern = tuple(bool(v) for v in (X[pb.k0:pb.K, 5] - X[pb.k0:pb.K, 4]) > 0.0)
+        if ok and pattern == ref_pattern:
+            break  # the LP was solved on its own solution's damper directions: converged
         if pattern in seen and best is not None:
-            break
+            break  # a cycle
+        trail.append(best[0] if best is not None else math.inf)
+        if len(trail) >= 3 and trail[-3] - trail[-1] <= 1e-4 * trail[-1]:
+            break  # the directions still move late in the drop, the peak no longer does
         seen.add(pattern)
+        ref_pattern = pattern
     if best is not None:
         peak, z, f, m, after = best
         out.bound_first_peak_mq_mps2, out.lp_first_peak_mq_mps2 = peak, z

@@ -1,0 +1,92 @@
+"""bench-tune: bad scenario files, targets and arguments get one line and exit 2; the written
+files are accepted by the tools as they are."""
+import pytest
+
+from bench import cli_tune
+from bench.tune.scenarios import ScenarioError, default_scenarios, load_scenarios
+from controller.registry import load_config
+from sim_plant.rig import load_rig
+
+RIG = load_rig()
+
+
+def _one_line_exit_2(capsys, argv, needle):
+    assert cli_tune.main(argv) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1, err
+    assert err.startswith("bench-tune: error:") and needle in err, err
+
+
+@pytest.mark.parametrize("text, needle", [
+    ("heights_m: [0.4, 0.9]\n", "heights_m[1]: must be in"),
+    ("heights_m: 0.4\n", "heights_m: expected a non-empty list"),
+    ("heights_m: [0.4]\nms: [1.0]\n", "ms: unknown key"),
+    ("seeds: [0, 1.5]\n", "seeds[1]: expected an integer"),
+    ("scenarios: [{height_m: 0.4, mass: 2}]\n", "scenarios[0].mass: unknown key"),
+    ("scenarios: [{ms_scale: 1.0}]\n", "scenarios[0].height_m: missing key"),
+    ("scenarios: []\n", "scenarios: expected a non-empty list"),
+    ("heights_m: [0.4\n", "not valid YAML"),
+    ("- 0.4\n", "expected a mapping"),
+])
+def test_bad_scenario_file(tmp_path, capsys, text, needle):
+    f = tmp_path / "scen.yaml"
+    f.write_text(text)
+    _one_line_exit_2(capsys, ["pid-mq", "--scenarios", str(f), "--workers", "0"], needle)
+    _one_line_exit_2(capsys, ["bound", "--actuator", "active", "--scenarios", str(f),
+                              "--workers", "0"], needle)
+
+
+@pytest.mark.parametrize("argv, needle", [
+    (["pid-qq"], "invalid choice"),
+    (["passive-law", "--actuator", "active"], "passive-law tunes the passive damper"),
+    (["semi-active", "--actuator", "active"], "semi-active: the actuator is the valve"),
+    (["pid-mq", "--law", "smc"], "--law is for the semi-active target"),
+    (["bound"], "--actuator active|semi-active is required"),
+    (["bound", "--actuator", "active", "--drop", "0.9"], "--drop: must be in"),
+    (["bound", "--actuator", "active", "--drop", "0.4", "--scenarios", "x.yaml"],
+     "not both"),
+    (["pid-mq", "--drop", "0.4"], "--drop and --config are for bound"),
+    (["smc", "--budget", "0"], "--budget: must be >= 1"),
+    (["smc", "--out", "gains.txt"], "expected a .yaml file name"),
+    (["smc", "--workers", "2", "--scheduler", "tcp://127.0.0.1:1"], "not allowed with"),
+    (["smc", "--rig", "/nonexistent.yaml"], "cannot read rig file"),
+])
+def test_bad_target_or_argument(capsys, argv, needle):
+    _one_line_exit_2(capsys, argv, needle)
+
+
+def test_scenarios_default_and_grid(tmp_path):
+    assert len(default_scenarios()) == 24
+    f = tmp_path / "s.yaml"
+    f.write_text("heights_m: [0.3, 0.5]\nms_scale: [1.0]\nseeds: [4]\nafter_impact_s: 0.4\n")
+    sc = load_scenarios(f, RIG)
+    assert [(s.height_m, s.ms_scale, s.seed, s.after_impact_s) for s in sc] == \
+        [(0.5, 1.0, 4, 0.4), (0.3, 1.0, 4, 0.4)]
+    with pytest.raises(ScenarioError):
+        load_scenarios(tmp_path / "missing.yaml", RIG)
+
+
+def test_written_files_are_accepted_by_the_tools(tmp_path, capsys):
+    scen = tmp_path / "s.yaml"
+    scen.write_text("scenarios: [{height_m: 0.4, ms_scale: 1.1, seed: 0}]\n")
+    out = tmp_path / "semi.yaml"
+    rc = cli_tune.main(["semi-active", "--law", "pid-mq", "--scenarios", str(scen),
+                        "--budget", "60", "--workers", "0", "--out", str(out)])
+    assert rc == 0, capsys.readouterr().err
+    text = out.read_text()
+    assert text.startswith("# Controller config") and "# scenarios:" in text \
+        and "# objective:" in text and "# result:" in text and "# date:" in text
+    cfg = load_config(out)                     # as bench-compare --config reads it
+    rig = load_rig(tmp_path / "semi.rig.yaml")  # as --rig reads it
+    tuned = yaml_doc(out)
+    assert cfg["pid-mq"]["kp"] == tuned["pid-mq"]["kp"]
+    assert 0.0 <= rig.valve.base_xi_compression <= 0.6
+    from bench import compare
+    rc = compare.main(["--actuator", "semi-active", "--rig", str(tmp_path / "semi.rig.yaml"),
+                       "--config", str(out), "--json"])
+    assert rc == 0
+
+
+def yaml_doc(path):
+    import yaml
+    return yaml.safe_load(path.read_text())
