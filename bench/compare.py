@@ -60,16 +60,33 @@ def _drop(rig, h, law, stack_actuator, plant_actuator, config, ideal, duration):
     return run_drop(rig, h, control=ctl, actuator=plant_actuator, duration=duration)
 
 
-def active_table(rig, h=0.4, config=None, ideal=False, duration=1.5) -> list[dict]:
+def active_table(rig, h=0.4, config=None, ideal=False, duration=1.5,
+                 with_bound=True) -> list[dict]:
     ref = _drop(rig, h, None, "active", "passive", config, ideal, duration)
     fp0 = ref.metrics["first_peak_mq_mps2"]
     rows = [_row("passive (nominal 60/90 %)", ref, fp0)]
     for law in LAWS[1:]:
         rows.append(_row(law, _drop(rig, h, law, "active", "active", config, ideal, duration), fp0))
+    return _with_bound(rows, rig, h, "active", config, fp0) if with_bound else rows
+
+
+def _with_bound(rows, rig, h, actuator, config, fp0) -> list[dict]:
+    """Each row's reduction as a share of the bound's (bench-tune bound: the best open-loop
+    force sequence over the window; 100 %: as good as a windowed law can be)."""
+    from .tune.bound import bound
+    b = bound(rig, h, actuator, config)
+    if b.bound_first_peak_mq_mps2 is None:
+        return rows
+    red = 100.0 * (b.bound_first_peak_mq_mps2 - fp0) / fp0
+    for r in rows:
+        r["bound_first_peak_mq_mps2"], r["bound_reduction_pct"] = b.bound_first_peak_mq_mps2, red
+        r["share_of_bound_pct"] = (None if r["reduction_pct"] is None or red == 0.0
+                                   else 100.0 * r["reduction_pct"] / red)
     return rows
 
 
-def semi_active_table(rig, h=0.4, config=None, ideal=False, duration=1.5) -> list[dict]:
+def semi_active_table(rig, h=0.4, config=None, ideal=False, duration=1.5,
+                      with_bound=True) -> list[dict]:
     ref = _drop(rig, h, None, "semi-active", "passive", config, ideal, duration)
     fp0 = ref.metrics["first_peak_mq_mps2"]
     rows = [_row("passive (nominal 60/90 %)", ref, fp0)]
@@ -88,7 +105,7 @@ def semi_active_table(rig, h=0.4, config=None, ideal=False, duration=1.5) -> lis
         res = _drop(rig, h, law, "semi-active", "semi-active", config, ideal, duration)
         what = "valve emulating nominal" if law == "passive" else f"valve: nominal + {law}"
         rows.append(_row(f"soft base {base}, {what}", res, fp0))
-    return rows
+    return _with_bound(rows, rig, h, "semi-active", config, fp0) if with_bound else rows
 
 
 def step_timing(rig, h=0.4, config=None, repeat=3) -> list[dict]:
@@ -137,14 +154,21 @@ def _fmt(v, nd):
     return f"{v:.{nd}f}"
 
 
+def _share(r: dict) -> str:
+    sh = r.get("share_of_bound_pct")
+    return "-" if sh is None else f"{sh + 0.0:.0f} % of {r['bound_reduction_pct']:+.0f} %"
+
+
 def markdown(rows: list[dict]) -> str:
-    head = ("| case | first peak mq (m/s^2) | vs passive | max stroke (m) | bounce | end stop "
-            "| first peak ms (m/s^2) | peak force cmd (N) | peak current (mA) |")
-    out = [head, "|" + "---|" * 9]
+    head = ("| case | first peak mq (m/s^2) | vs passive | of the bound's | max stroke (m) "
+            "| bounce | end stop | first peak ms (m/s^2) | peak force cmd (N) "
+            "| peak current (mA) |")
+    out = [head, "|" + "---|" * 10]
     for r in rows:
         red = r["reduction_pct"]
         out.append(f"| {r['case']} | {_fmt(r['first_peak_mq_mps2'], 1)} | "
-                   f"{'-' if red is None else f'{red:+.0f} %'} | {_fmt(r['max_stroke_m'], 3)} | "
+                   f"{'-' if red is None else f'{red:+.0f} %'} | "
+                   f"{_share(r)} | {_fmt(r['max_stroke_m'], 3)} | "
                    f"{_fmt(r['bounce'], 0)} | {_fmt(r['endstop_hit'], 0)} | "
                    f"{_fmt(r.get('first_peak_ms_mps2'), 1)} | {_fmt(r.get('peak_cmd_force_N'), 0)} | "
                    f"{_fmt(r.get('peak_current_mA'), 1)} |")
@@ -153,11 +177,12 @@ def markdown(rows: list[dict]) -> str:
 
 def plain(rows: list[dict]) -> str:
     w = max(len(r["case"]) for r in rows)
-    out = [f"{'case':<{w}}  peak_mq  vs_passive  stroke  bounce"]
+    out = [f"{'case':<{w}}  peak_mq  vs_passive  of_the_bound's  stroke  bounce"]
     for r in rows:
         red = r["reduction_pct"]
         out.append(f"{r['case']:<{w}}  {r['first_peak_mq_mps2']:7.1f}  "
-                   f"{'-' if red is None else f'{red:+.0f} %':>10}  {r['max_stroke_m']:6.3f}  "
+                   f"{'-' if red is None else f'{red:+.0f} %':>10}  "
+                   f"{_share(r):>14}  {r['max_stroke_m']:6.3f}  "
                    f"{_fmt(r['bounce'], 0):>6}")
     return "\n".join(out)
 
@@ -173,7 +198,7 @@ def _sweep(rig, a, cfg) -> int:
     out = {}
     for h in hs:
         dur = max(a.duration, 0.3 + math.sqrt(2 * h / rig.g))
-        out[h] = active_table(rig, h, cfg, a.ideal_state, dur)
+        out[h] = active_table(rig, h, cfg, a.ideal_state, dur, with_bound=False)
     if a.json:
         print(json.dumps({"sweep": {str(h): rows for h, rows in out.items()}}, indent=1))
         return 0
