@@ -5,9 +5,13 @@
                [--workers N | --scheduler ADDRESS] [--out FILE.yaml] [--json]
     bench-tune bound --actuator active|semi-active [--drop H | --scenarios FILE] [--rig FILE]
                [--config FILE] [--workers N | --scheduler ADDRESS] [--json]
+    bench-tune check [--law passive|pid-ms|pid-mq|smc --actuator A] [--config FILE] [--rig FILE]
+               [--scenarios FILE] [--json]
 
 TARGET: passive-law (a rig file), pid-ms / pid-mq / smc on --actuator (a controller config),
 semi-active (--law's gains and the valve's base damper: a controller config and a rig file).
+check: nothing tuned, a law with its config (or the passive rig) judged on the scenarios, the same
+rows and constraints (exit 1 if it misses one).
 Progress (a line per generation) goes to stderr; the result to stdout, the files to --out.
 Bad arguments or input files: one line on stderr, exit 2; no feasible candidate: exit 1.
 """
@@ -40,8 +44,9 @@ def build_parser() -> Parser:
     p.add_argument("target", choices=TARGETS, metavar="TARGET",
                    help=f"one of {', '.join(TARGETS)}")
     p.add_argument("--actuator", choices=("active", "semi-active"), default=None)
-    p.add_argument("--law", choices=("pid-ms", "pid-mq", "smc"), default=None,
-                   help="semi-active: the law tuned with the base damper (default smc)")
+    p.add_argument("--law", choices=("passive", "pid-ms", "pid-mq", "smc"), default=None,
+                   help="semi-active: the law tuned with the base damper (default smc); "
+                        "check: the law judged")
     p.add_argument("--rig", metavar="FILE", help="rig YAML (default: the packaged rig)")
     p.add_argument("--scenarios", metavar="FILE", help="scenario YAML (default: the envelope)")
     p.add_argument("--objective", choices=OBJECTIVES, default="worst")
@@ -56,7 +61,7 @@ def build_parser() -> Parser:
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--drop", type=float, default=None, metavar="H", help="bound: one height (m)")
     p.add_argument("--config", metavar="FILE",
-                   help="bound: controller config for the force limits (default: the defaults)")
+                   help="bound, check: controller config (default: controller/defaults.yaml)")
     return p
 
 
@@ -78,9 +83,14 @@ def _check(args) -> None:
         for opt in ("law", "out"):
             if getattr(args, opt) is not None:
                 raise UsageError(f"bound: --{opt} is for the tuning targets")
+    elif args.target == "check":
+        if args.drop is not None or args.out is not None:
+            raise UsageError("check: --drop and --out are for bound and the tuning targets")
     else:
         if args.drop is not None or args.config is not None:
-            raise UsageError(f"{args.target}: --drop and --config are for bound")
+            raise UsageError(f"{args.target}: --drop and --config are for bound and check")
+        if args.law == "passive":
+            raise UsageError("--law passive: only for check")
         if args.out is not None and not args.out.endswith((".yaml", ".yml")):
             raise UsageError(f"--out: expected a .yaml file name, got {args.out!r}")
 
@@ -93,7 +103,10 @@ def _run(argv) -> int:
         return _bound(args, rig)
     target = make_target(args.target, args.actuator, args.law)
     scenarios = load_scenarios(args.scenarios, rig)
-    spec = Spec(target, args.rig, tuple(scenario_order(scenarios)), args.objective)
+    spec = Spec(target, args.rig, tuple(scenario_order(scenarios)), args.objective,
+                config_path=args.config)
+    if args.target == "check":
+        return _judge(args, spec, scenarios, rig)
     say = (lambda line: print(line, file=sys.stderr, flush=True))
     say(f"bench-tune {target.label}: {describe(scenarios)}; objective {args.objective}; "
         f"budget {args.budget} drops, seed {args.seed}")
@@ -123,24 +136,46 @@ def _run(argv) -> int:
     return 0
 
 
-def _summary(args, target, scenarios, res, rows, rig) -> dict:
-    peaks = [r["first_peak_mq_mps2"] for r in rows]
+def _judge(args, spec, scenarios, rig) -> int:
+    with _engine(args) as eng:
+        rows = eng.map(evaluate_scenario, [(spec, (), spec.scenarios.index(sc))
+                                           for sc in scenarios])
+    s = _table(spec.target, scenarios, rows, rig, args.objective)
+    s.update(target="check", config=args.config)
+    if args.json:
+        print(json.dumps(s, indent=1))
+    else:
+        _print(s)
+        bad = [f"{_label(r)}: {r['why']}" for r in rows if not r["feasible"]]
+        print("feasible on every scenario" if not bad else
+              f"INFEASIBLE on {len(bad)}/{len(rows)} scenarios: " + "; ".join(bad[:3])
+              + ("; ..." if len(bad) > 3 else ""))
+    return 0 if s["feasible"] else 1
+
+
+def _table(target, scenarios, rows, rig, objective) -> dict:
+    peaks = [r.get("first_peak_mq_mps2") or math.inf for r in rows]
     worst = max(range(len(rows)), key=lambda i: peaks[i])
-    return {"target": args.target, "label": target.label, "actuator": target.actuator,
-            "controller": target.controller, "rig": str(args.rig or default_rig_path()),
-            "scenarios": describe(scenarios), "objective": args.objective,
-            "value": max(peaks) if args.objective == "worst" else sum(peaks) / len(peaks),
-            "worst_first_peak_mq_mps2": peaks[worst],
-            "worst_scenario": _label(rows[worst]),
+    return {"label": target.label, "actuator": target.actuator,
+            "controller": target.controller, "scenarios": describe(scenarios),
+            "objective": objective,
+            "value": max(peaks) if objective == "worst" else sum(peaks) / len(peaks),
+            "worst_first_peak_mq_mps2": peaks[worst], "worst_scenario": _label(rows[worst]),
             "mean_first_peak_mq_mps2": sum(peaks) / len(peaks),
-            "max_stroke_m": max(r["max_stroke_m"] for r in rows),
+            "max_stroke_m": max(r.get("max_stroke_m") or 0.0 for r in rows),
             "stroke_limit_m": rig.stroke_max - STROKE_MARGIN_M,
-            "feasible": all(r["feasible"] for r in rows),
-            "params": {k.split(":", 1)[1]: v for k, v in target.values(res.x).items()},
-            "seed": args.seed, "budget": args.budget, "drops": res.drops,
-            "generations": res.generations, "elapsed_s": round(res.elapsed_s, 1),
-            "date": _dt.datetime.now(_dt.timezone.utc).strftime("%Y-%m-%d %H:%M UTC"),
-            "rows": rows, "history": res.history}
+            "feasible": all(r["feasible"] for r in rows), "rows": rows}
+
+
+def _summary(args, target, scenarios, res, rows, rig) -> dict:
+    s = _table(target, scenarios, rows, rig, args.objective)
+    s.update({"target": args.target, "rig": str(args.rig or default_rig_path()),
+              "params": {k.split(":", 1)[1]: v for k, v in target.values(res.x).items()},
+              "seed": args.seed, "budget": args.budget, "drops": res.drops,
+              "generations": res.generations, "elapsed_s": round(res.elapsed_s, 1),
+              "date": _dt.datetime.now(_dt.timezone.utc).strftime("%Y-%m-%d %H:%M UTC"),
+              "history": res.history})
+    return s
 
 
 def _label(r: dict) -> str:
@@ -201,11 +236,16 @@ def _write(args, target, x, s: dict, rig) -> list[str]:
 def _print(s: dict) -> None:
     print(f"{s['label']}: {s['objective']} first peak {s['value']:.2f} m/s^2 over "
           f"{s['scenarios']} (worst {s['worst_first_peak_mq_mps2']:.2f} at {s['worst_scenario']})")
-    print("params: " + ", ".join(f"{k} {v:g}" for k, v in s["params"].items()))
-    print(f"{'scenario':<28} {'peak':>7} {'stroke':>7} {'after/peak':>10}")
+    if s.get("params"):
+        print("params: " + ", ".join(f"{k} {v:g}" for k, v in s["params"].items()))
+    print(f"{'scenario':<28} {'peak':>7} {'stroke':>7} {'after/peak':>10}  constraints")
     for r in s["rows"]:
+        if r.get("first_peak_mq_mps2") is None:
+            print(f"{_label(r):<28} {r['why']}")
+            continue
         print(f"{_label(r):<28} {r['first_peak_mq_mps2']:7.2f} {r['max_stroke_m']:7.3f} "
-              f"{r['after_window_peak_mq_mps2'] / r['first_peak_mq_mps2']:10.3f}")
+              f"{r['after_window_peak_mq_mps2'] / r['first_peak_mq_mps2']:10.3f}  "
+              f"{'ok' if r['feasible'] else r['why']}")
     for p in s.get("out", []):
         print(f"wrote {p}")
 

@@ -27,7 +27,7 @@ import math
 from dataclasses import dataclass
 from functools import lru_cache
 
-from controller.registry import validate_config
+from controller.registry import load_config, validate_config
 from sim_plant.offline import run_drop
 from sim_plant.rig import Rig, load_rig
 from sim_plant.sensors import SensorSuite
@@ -114,12 +114,24 @@ class Spec:
     scenarios: tuple[Scenario, ...]     # in evaluation order
     objective: str = "worst"
     stop_at_first_violation: bool = True
+    config_path: str | None = None      # a controller config the candidates' keys go over
+
+
+@lru_cache(maxsize=8)
+def _config(path: str) -> dict:
+    return load_config(path)
 
 
 def candidate_setup(spec: Spec, x) -> tuple[Rig, dict | None]:
     rig_over, cfg_over = spec.target.overrides(x)
     rig = apply_rig(_rig(spec.rig_path), rig_over)
-    return rig, (config_mapping(cfg_over) if cfg_over else None)
+    cfg = config_mapping(cfg_over) if cfg_over else None
+    if spec.config_path is not None:
+        base = {sec: dict(body) for sec, body in _config(spec.config_path).items()}
+        for sec, body in (cfg or {}).items():
+            base[sec].update(body)
+        cfg = base
+    return rig, cfg
 
 
 def evaluate_scenario(case: tuple) -> dict:

@@ -12,6 +12,7 @@ Targets (issue 15):
 - `pid-ms`, `pid-mq`, `smc` on the active or semi-active actuator: the law's gains.
 - `semi-active`: the valve's base damper setting (rig), the spool preset before impact and one
   law's gains (config), with the rig's valve as it is; the law is given (`law=`).
+- `check`: nothing tuned; a law (or the passive rig) with its config judged on the scenarios.
 """
 from __future__ import annotations
 
@@ -23,7 +24,7 @@ from sim_plant.rig import Rig
 
 from ..sweep.cases import apply_rig_overrides
 
-TARGETS = ("passive-law", "pid-ms", "pid-mq", "smc", "semi-active", "bound")
+TARGETS = ("passive-law", "pid-ms", "pid-mq", "smc", "semi-active", "bound", "check")
 LAW_TARGETS = ("pid-ms", "pid-mq", "smc")
 ACTUATORS = ("active", "semi-active")
 
@@ -82,6 +83,8 @@ class Target:
 
     @property
     def label(self) -> str:
+        if self.name == "check":
+            return f"{self.controller or 'passive'} --actuator {self.actuator}"
         if self.controller is None:
             return self.name
         if self.name == "semi-active":
@@ -112,6 +115,10 @@ def make_target(name: str, actuator: str | None = None, law: str | None = None) 
     (default smc)."""
     if name not in TARGETS or name == "bound":
         raise TargetError(f"unknown target {name!r} (known: {', '.join(TARGETS)})")
+    if name == "check":  # nothing tuned: a law (or the passive rig) judged on the scenarios
+        if law in (None, "passive") and actuator is None:
+            return Target(name, None, "passive", ())
+        return Target(name, law or "passive", actuator or "active", ())
     if name == "passive-law":
         if actuator not in (None, "passive") or law is not None:
             raise TargetError("passive-law tunes the passive damper: no --actuator or --law")
