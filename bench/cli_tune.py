@@ -213,7 +213,9 @@ def _documents(args, target, x, s: dict, rig) -> dict[str, str]:
     if rig_over:
         ddoc = yaml.safe_load(default_rig_path().read_text())
         doc = yaml.safe_load(Path(args.rig).read_text()) if args.rig else ddoc
-        body = yaml.safe_dump(rig_document(doc, ddoc, rig_over), sort_keys=False)
+        rdoc = rig_document(doc, ddoc, rig_over)
+        rdoc["name"] = f"{rdoc.get('name', ddoc['name'])}, bench-tune {target.label}"
+        body = yaml.safe_dump(rdoc, sort_keys=False)
         out["rig"] = _header(args, s, "Rig file") + "# use: --rig FILE (bench-sim, bench-run, " \
                                                     "bench-compare, bench-campaign)\n" + body
     return out

@@ -42,6 +42,7 @@ from .objective import PEAK_RATIO, STROKE_MARGIN_M
 from .scenarios import DEFAULT_AFTER_S, Scenario
 
 _NX = 6   # [zq, zs, zn, vq, vs, vn]
+_EDGE = 2.0e-5  # m: the LP's margin to the ground and to the stroke limit
 
 
 @dataclass
@@ -232,14 +233,18 @@ def _rows(pb: _Problem, X: np.ndarray):
     inwin = (t >= pb.ti) & (t <= pb.ti + 1.0 / pb.f_q)
     after = (t > pb.ti + 1.0 / pb.f_q) & (pb.after_ratio is not None)
     sel = inwin | after
-    bz = np.where(inwin, 1.0, pb.after_ratio or 0.0)[sel]
+    bz = np.where(inwin, 1.0, (pb.after_ratio or 0.0) - 1e-4)[sel]
     zero = np.zeros((n_t, 1))
     s_G, s_P = G[:, 2] - G[:, 1], P[:, 2] - P[:, 1]
     v_G, v_P = G[:nw, 5] - G[:nw, 4], P[:nw, 5] - P[:nw, 4]
     rows = [np.hstack([a_G[sel], -bz[:, None]]), np.hstack([-a_G[sel], -bz[:, None]]),
             np.hstack([s_G, zero]), np.hstack([G[:, 2], zero])]
-    # |a_k| <= bz z; stroke <= lim; the tyre on the ground (zn <= 0), each with its margin
-    rhs = [-a_P[sel], a_P[sel], pb.lim - s_P, -P[:, 2]]
+    # |a_k| <= bz z; stroke <= lim; the tyre on the ground (zn <= 0); the last two with a hair
+    # of margin (_EDGE) from the second tick on: an optimum that touches them exactly would
+    # cross them by 1e-8 m in the re-simulation
+    edge = np.full(n_t, _EDGE)
+    edge[0] = 0.0
+    rhs = [-a_P[sel], a_P[sel], pb.lim - edge - s_P, -edge - P[:, 2]]
     eye = np.eye(nw)
     bounds = [(None, None)] * nw + [(0.0, None)]
     if pb.valve is not None:
@@ -341,8 +346,10 @@ def bound(rig: Rig, scenario: Scenario | float, actuator: str = "active", config
                   plant.stroke_max - STROKE_MARGIN_M,
                   max(-fmax, -cfg["active"]["relief_fraction"] * plant.cs_compression * vi),
                   fmax, cfg["active"]["min_suspension_force_N"], valve, after_ratio)
+    # the first reference: the passive damper; on the valve, the valve emulating the nominal
+    # damper from the contact on (the laws' passive: a trajectory within the stroke)
     return _iterate(pb, passive if valve is None else
-                    _simulate(model, h, dur, {}, valve, pb.kwin, dt),
+                    _simulate(model, h, dur, {}, valve, pb.k0, dt),
                     BoundResult(actuator, h, scenario.ms_scale, fp0, None, None), h, dur,
                     max_iter)
 
