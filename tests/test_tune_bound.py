@@ -79,9 +79,9 @@ def test_row_generation_gives_the_full_lp_optimum():
                    sensors=SensorSuite(RIG, perfect=True))
     ti = ref.metrics["impact_time_s"]
     k0 = math.ceil(ti / 1e-3)
-    pb = B._Problem(RIG, k0, k0 + 153, len(ref.traces["t"]) - 1, 1e-3, ti, RIG.f_q, 0.28,
+    pb = B._Problem(RIG, k0, k0, k0 + 153, len(ref.traces["t"]) - 1, 1e-3, ti, RIG.f_q, 0.28,
                     -2850.0, 3000.0, 0.0, None, 1.005)
-    A, b, bounds, first, mu = B._rows(pb, B._states(ref))
+    A, b, bounds, first, mu = B._rows(pb, B._states(ref), {})
     c = np.zeros(A.shape[1])
     c[-1] = 1.0
     full = linprog(c, A_ub=A, b_ub=b, bounds=bounds, method="highs")
