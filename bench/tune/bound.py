@@ -2,8 +2,8 @@
 
 One value per control tick (held over the tick, as the laws' commands are), with the constraints
 the laws work under. Active actuator: the force u from the first tick in contact to one proper
-period of mq after the impact plus 20 ms (the laws' window starts at their impact detection, a
-few ms late: the bound's covers theirs), |u| <= active.force_max_N, the relief u >=
+period of mq after the impact plus 40 ms (the laws' window starts at their impact detection, up
+to 10 ms late, and may fade out over 30 ms: the bound's covers theirs), |u| <= active.force_max_N, the relief u >=
 -relief_fraction x nominal damper force at the impact speed, the suspension never pulling
 (passive + u >= min_suspension_force_N), u = 0 after the window. Semi-active: the valve's spool
 held per tick, as a coefficient kappa in [0, Kc] of its force kappa v|v| (open .. closed: always
@@ -44,6 +44,7 @@ from sim_plant.valve import ActuatorCommand
 
 from .objective import PEAK_RATIO, STROKE_MARGIN_M
 from .scenarios import DEFAULT_AFTER_S, Scenario
+from .targets import HANDOVER_MAX_S
 
 _NX = 6   # [zq, zs, zn, vq, vs, vn]
 _EDGE = 2.0e-5  # m: the LP's margin to the ground and to the stroke limit
@@ -352,7 +353,7 @@ def bound(rig: Rig, scenario: Scenario | float, actuator: str = "active", config
           window_s: float | None = None, after_ratio: float | None = PEAK_RATIO,
           max_iter: int = 12, dt: float = 1.0e-3) -> BoundResult:
     """The bound on one scenario (a Scenario, or a drop height at nominal ms). window_s: the
-    force's window from the first tick in contact (None: one period of mq + 20 ms);
+    force's window from the first tick in contact (None: one period of mq + 40 ms);
     after_ratio: the after-window peak's limit relative to the first peak (None: not imposed,
     a bound for laws that do not keep the first peak the largest)."""
     if not isinstance(scenario, Scenario):
@@ -374,7 +375,9 @@ def bound(rig: Rig, scenario: Scenario | float, actuator: str = "active", config
     # the valve acts from the contact itself (a preset spool): its LP starts at the tick the
     # contact is in; the active force from the first tick in contact (the laws': after impact)
     ks = k0 - 1 if (valve is not None and k0 * dt > ti + 1e-12) else k0
-    win = 1.0 / plant.f_q + (ti - k0 * dt) + 0.02 if window_s is None else window_s
+    # the laws' window: one period from their impact detection (< 10 ms late) and the fade
+    win = (1.0 / plant.f_q + (ti - k0 * dt) + 0.01 + HANDOVER_MAX_S if window_s is None
+           else window_s)
     pb = _Problem(model, k0, ks, k0 + max(1, int(round(win / dt))),
                   len(passive.traces["t"]) - 1, dt, ti, plant.f_q,
                   plant.stroke_max - STROKE_MARGIN_M,

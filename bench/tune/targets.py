@@ -58,10 +58,14 @@ class Param:
 
 
 # Search bounds: wide around the hand-tuned defaults (controller/defaults.yaml, docs/physics.md).
-_PID = (Param("kp", 0.0, 1000.0), Param("ti", 0.01, 10.0, log=True), Param("td", 0.0, 0.08))
+# handover_s: the fade to passive after the window (a step of force kicks mq: the after-window
+# constraint); at most HANDOVER_MAX_S, which the bound's window covers
+HANDOVER_MAX_S = 0.03
+_PID = (Param("kp", 0.0, 1000.0), Param("ti", 0.01, 10.0, log=True), Param("td", 0.0, 0.08),
+        Param("handover_s", 0.0, HANDOVER_MAX_S))
 _SMC = (Param("lambda", 5.0, 200.0, log=True), Param("k", 0.0, 60.0),
         Param("phi", 0.01, 1.0, log=True), Param("ramp_s", 0.01, 0.15),
-        Param("travel_m", 0.10, 0.28))
+        Param("travel_m", 0.10, 0.28), Param("handover_s", 0.0, HANDOVER_MAX_S))
 _LAW_PARAMS = {"pid-ms": _PID, "pid-mq": _PID, "smc": _SMC}
 _PASSIVE = (Param("rig:suspension.xi_compression", 0.05, 1.2),
             Param("rig:suspension.xi_extension", 0.3, 1.5),
