@@ -247,11 +247,12 @@ class _Problem:
     after_ratio: float | None   # after-window peak <= this x the first peak (None: free)
 
 
-def _rows(pb: _Problem, X: np.ndarray, kappa0: dict):
+def _rows(pb: _Problem, X: np.ndarray, kappa0: dict, tight=(0.0, 0.0)):
     """The LP, condensed: the states are affine in the inputs, x_k = P_k + G_k w (exact per-tick
     discretisation), so the variables are the window's inputs w (forces, or the valve's
     coefficients) and the epigraph z. Returns (A, b, bounds, the first working set, the
-    margin's coefficients) for `_solve`."""
+    margin's coefficients) for `_solve`. tight: (stroke, ratio) taken off the stroke limit and
+    the after-window ratio."""
     ks, K, nw = pb.ks, pb.K, pb.kwin - pb.ks
     sysk = _tick_systems(pb, X, kappa0)
     n_t = K - ks + 1
@@ -271,7 +272,7 @@ def _rows(pb: _Problem, X: np.ndarray, kappa0: dict):
     inwin = (t >= pb.ti) & (t <= pb.ti + 1.0 / pb.f_q)
     after = (t > pb.ti + 1.0 / pb.f_q) & (pb.after_ratio is not None)
     sel = inwin | after
-    bz = np.where(inwin, 1.0, (pb.after_ratio or 0.0) - 1e-4)[sel]
+    bz = np.where(inwin, 1.0, (pb.after_ratio or 0.0) - 1e-4 - tight[1])[sel]
     zero = np.zeros((n_t, 1))
     s_G, s_P = G[:, 2] - G[:, 1], P[:, 2] - P[:, 1]
     rows = [np.hstack([a_G[sel], -bz[:, None]]), np.hstack([-a_G[sel], -bz[:, None]]),
@@ -281,7 +282,7 @@ def _rows(pb: _Problem, X: np.ndarray, kappa0: dict):
     # touches them exactly would cross them by 1e-8 m in the re-simulation
     edge = np.where(t > pb.k0 * pb.dt + 1e-9, _EDGE, 0.0)
     ground = np.where(t >= pb.k0 * pb.dt - 1e-9, -edge - P[:, 2], 1.0)
-    rhs = [-a_P[sel], a_P[sel], pb.lim - edge - s_P, ground]
+    rhs = [-a_P[sel], a_P[sel], pb.lim - tight[0] - edge - s_P, ground]
     bounds = [(None, None)] * nw + [(0.0, None)]
     n_pass = 0
     if pb.valve is not None:
@@ -404,8 +405,9 @@ def _iterate(pb: _Problem, ref, out: BoundResult, h: float, dur: float,
             v = X[k, 5] - X[k, 4] if k >= pb.k0 else 0.5 * (X[pb.k0, 5] - X[pb.k0, 4])
             d = pb.valve.dc if v > 0.0 else pb.valve.de
             kappa0[k] = min(max(d, 0.0) / abs(v), pb.valve.kc) if abs(v) > 1e-6 else 0.0
+    tight = [0.0, 0.0]
     for it in range(1, max_iter + 1):
-        sol = _solve(*_rows(pb, X, kappa0))
+        sol = _solve(*_rows(pb, X, kappa0, tuple(tight)))
         if sol is None:
             break
         w, z = sol
@@ -418,6 +420,12 @@ def _iterate(pb: _Problem, ref, out: BoundResult, h: float, dur: float,
         out.iterations = it
         ok = (not m["bounce"] and not m["endstop_hit"] and m["max_stroke_m"] <= pb.lim
               and (pb.after_ratio is None or after <= pb.after_ratio * peak))
+        # the re-simulation crosses the stroke limit or the after-window ratio where the LP's
+        # directions were off (near the stroke's maximum): take that much off the LP's limit
+        if m["max_stroke_m"] > pb.lim and tight[0] < 0.01:
+            tight[0] += m["max_stroke_m"] - pb.lim + 2e-4
+        if pb.after_ratio is not None and after > pb.after_ratio * peak and tight[1] < 0.05:
+            tight[1] += after / peak - pb.after_ratio + 1e-4
         if ok and (best is None or peak < best[0]):
             applied = res.traces["force_cmd_N"]
             best = (peak, z, [float(applied[k]) for k in range(pb.ks, pb.kwin)], m, after)
