@@ -156,7 +156,7 @@ def _fmt(v, nd):
 
 def _share(r: dict) -> str:
     sh = r.get("share_of_bound_pct")
-    return "-" if sh is None else f"{sh + 0.0:.0f} % of {r['bound_reduction_pct']:+.0f} %"
+    return "-" if sh is None else f"{round(sh)} % of {r['bound_reduction_pct']:+.0f} %"
 
 
 def markdown(rows: list[dict]) -> str:
