@@ -49,7 +49,7 @@ def _sweep(rig, a, cfg) -> int:
     out = {}
     for h in hs:
         dur = max(a.duration, 0.3 + math.sqrt(2 * h / rig.g))
-        out[h] = active_table(rig, h, cfg, a.ideal_state, dur)
+        out[h] = active_table(rig, h, cfg, a.ideal_state, dur, with_bound=False)
     if a.json:
         print(json.dumps({"sweep": {str(h): rows for h, rows in out.items()}}, indent=1))
         return 0

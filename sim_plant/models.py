@@ -40,7 +40,8 @@ OBSERVED = ("acc", "stroke", "v_rel", "damper_force", "valve_force",
 
 
 class LinearDamperTyre:
-    """Paper's linear model: viscous damper (rates per direction), linear compression-only tyre."""
+    """Paper's linear model: viscous damper (rates per direction, times the optional position
+    term max(0, 1 + position_gain s)), linear compression-only tyre."""
 
     name = "linear"
 
@@ -50,13 +51,15 @@ class LinearDamperTyre:
         self.kp = rig.kp
         self.c_comp = rig.cs(xi_compression)
         self.c_ext = rig.cs(xi_extension)
+        self.pos_gain = rig.position_gain
         self._p = _rk4jit.param_vector(self.law_params())
         self._tab = [[0.0, 1.0], [0.0, 0.0], [0.0, 0.0]]  # unused by the linear tyre
 
     def law_params(self) -> dict:
         """The laws' constants by `_rk4jit` parameter name (the methods below run `_rk4jit`'s
         laws, which the compiled plant runs too)."""
-        return dict(cc=self.c_comp, ce=self.c_ext, kp=self.kp, hkp=0.5 * self.kp)
+        return dict(cc=self.c_comp, ce=self.c_ext, kp=self.kp, hkp=0.5 * self.kp,
+                    pos_gain=self.pos_gain)
 
     def damper(self, s: float, v: float) -> float:
         return _rk4jit._damper(s, v, self._p, self.mode)
