@@ -81,7 +81,7 @@ def test_written_files_are_accepted_by_the_tools(tmp_path, capsys):
     tuned = yaml_doc(out)
     assert cfg["pid-mq"]["kp"] == tuned["pid-mq"]["kp"]
     assert 0.0 <= rig.valve.base_xi_compression <= 0.6
-    from bench import compare
+    from bench import cli_compare as compare
     rc = compare.main(["--actuator", "semi-active", "--rig", str(tmp_path / "semi.rig.yaml"),
                        "--config", str(out), "--json"])
     assert rc == 0
