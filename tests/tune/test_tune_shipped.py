@@ -10,7 +10,7 @@ from bench.tune.scenarios import Scenario
 from controller.registry import load_config
 from sim_plant.rig import load_rig
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 TUNED = ROOT / "controller" / "tuned"
 
 
