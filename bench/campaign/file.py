@@ -97,8 +97,8 @@ class Campaign:
 
 
 def _got(v) -> str:
-    return f"got {type(v).__name__} {v!r}" if not isinstance(v, (list, dict)) else \
-        f"got a {type(v).__name__}"
+    text = repr(v)
+    return f"got {type(v).__name__} {text if len(text) <= 60 else text[:57] + '...'}"
 
 
 def _rule(v, rule, where, fail):

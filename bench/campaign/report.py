@@ -173,7 +173,7 @@ def markdown(rep: dict) -> str:
     for x in rep["comparisons"]:
         sig = "-" if x["significant"] is None else ("yes" if x["significant"] else "no")
         lines.append(f"| {x['configuration']} | {x['height_m']:g} | "
-                     f"{_f(x['difference_mps2'])} | {_f(x['reduction_pct'], '.1f')} % | "
+                     f"{_f(x['difference_mps2'])} | {_f(x['reduction_pct'], '.1f')}{'' if x['reduction_pct'] is None else ' %'} | "
                      f"{_f(x['p'], '.3g')} | {_f(x['p_holm'], '.3g')} | "
                      f"{_f(x['hedges_g'])} | {sig} |")
     if rep["figures"]:

@@ -192,25 +192,34 @@ def drop(case: dict):
                     actuator=case["actuator"], sensors=SensorSuite(rig, seed=case["seed"]))
 
 
+def window_figures(t, acc_mq, acc_ms, impact_time, f_q: float, first_peak) -> dict:
+    """The figures around the first-peak window [impact, impact + 1/f_q] from kinematic
+    accelerations: the peak after it, its ratio to the first peak (< 1: the first peak stays
+    the largest) and the first peak of ms. None where there is no impact."""
+    out = dict.fromkeys(EXTRA_METRICS[:3])
+    if impact_time is None or not len(t):
+        return out
+    t = np.asarray(t, float)
+    end = impact_time + 1.0 / f_q
+    win, after = (t >= impact_time) & (t <= end), t > end
+    if win.any():
+        out["first_peak_ms_mps2"] = float(np.max(np.abs(np.asarray(acc_ms)[win])))
+    if after.any():
+        pa = float(np.max(np.abs(np.asarray(acc_mq)[after])))
+        out["peak_after_window_mq_mps2"] = pa
+        out["after_window_ratio"] = pa / first_peak if first_peak else None
+    return out
+
+
 def metrics_of(res) -> dict:
     """bench-sim's metrics of a DropResult plus EXTRA_METRICS (floats / bools / None)."""
     m = {k: (v if isinstance(v, (bool, type(None))) else float(v))
          for k, v in res.metrics.items()}
     tr = res.traces
-    ti, fp = m.get("impact_time_s"), m.get("first_peak_mq_mps2")
-    extra = dict.fromkeys(EXTRA_METRICS)
-    if ti is not None:
-        t = tr["t"]
-        end = ti + 1.0 / res.rig.f_q
-        win, after = (t >= ti) & (t <= end), t > end
-        extra["first_peak_ms_mps2"] = float(np.max(np.abs(tr["acc_ms"][win])))
-        if after.any():
-            pa = float(np.max(np.abs(tr["acc_mq"][after])))
-            extra["peak_after_window_mq_mps2"] = pa
-            extra["after_window_ratio"] = pa / fp if fp else None
-    extra["peak_current_mA"] = float(np.max(tr["current_mA"]))
-    extra["peak_force_cmd_N"] = float(np.max(np.abs(tr["force_cmd_N"])))
-    m.update(extra)
+    m.update(window_figures(tr["t"], tr["acc_mq"], tr["acc_ms"], m.get("impact_time_s"),
+                            res.rig.f_q, m.get("first_peak_mq_mps2")))
+    m["peak_current_mA"] = float(np.max(tr["current_mA"]))
+    m["peak_force_cmd_N"] = float(np.max(np.abs(tr["force_cmd_N"])))
     return m
 
 

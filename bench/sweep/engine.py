@@ -43,16 +43,8 @@ class WarmPlant(_WorkerPlugin):
 
 
 class _Serial:
-    """In this process, one chunk at a time (workers=0: debugging, a notebook without a cluster)."""
-
-    def submit(self, fn, *args):
-        from concurrent.futures import Future
-        f = Future()
-        f.set_result(fn(*args))
-        return f
-
-    def wait_first(self, pending):
-        return set(pending)
+    """workers=0: every item in this process, in order (debugging, a notebook without a
+    cluster); imap_chunks runs the items itself."""
 
     def close(self):
         pass
@@ -147,14 +139,26 @@ class Engine:
     # ------------------------------------------------------------------ work
     def imap(self, func: Callable, items: Iterable, chunk: int | None = None
              ) -> Iterator[tuple[int, object]]:
-        """(index, func(item)) pairs, a chunk at a time, in completion order. func must be
-        picklable (a module-level function). chunk: items per chunk (None: sized to chunk_s)."""
+        """(index, func(item)) pairs in completion order. func must be picklable (a
+        module-level function). chunk: items per chunk (None: sized to chunk_s)."""
+        for start, out in self.imap_chunks(func, items, chunk):
+            for i, r in enumerate(out):
+                yield start + i, r
+
+    def imap_chunks(self, func: Callable, items: Iterable, chunk: int | None = None
+                    ) -> Iterator[tuple[int, list]]:
+        """(start index, [func(item), ...]) per finished chunk, in completion order. The serial
+        backend yields every item as it finishes (a chunk of one)."""
         self.start()
         items = list(items)
         n = len(items)
         if chunk is not None and (isinstance(chunk, bool) or not isinstance(chunk, int)
                                   or chunk < 1):
             raise ValueError(f"chunk: expected an integer >= 1, got {chunk!r}")
+        if self.backend == "serial":
+            for i, x in enumerate(items):
+                yield i, [func(x)]
+            return
         w = max(1, self.workers)
         size = chunk or max(1, min(4, n // (2 * w)))  # a probe first: its time sizes the rest
         sized = chunk is not None
@@ -167,21 +171,19 @@ class Engine:
             pending[fut] = pos
             pos += k
 
-        while pos < n and len(pending) < (w if not sized else 2 * w):
+        while pos < n and len(pending) < (2 * w if sized else w):
             submit(size)
         while pending:
             for fut in ex.wait_first(pending):
                 start = pending.pop(fut)
                 out, elapsed = fut.result()
-                for i, r in enumerate(out):
-                    yield start + i, r
+                yield start, out
                 if not sized and out:
                     sized = True
                     size = max(1, round(self.chunk_s * len(out) / max(elapsed, 1e-6)))
                 # guided: never more than an even share of what is left, so the tail is short
                 while pos < n and len(pending) < 2 * w:
-                    submit(min(size, max(1, math.ceil((n - pos) / (2 * w)))) if chunk is None
-                           else size)
+                    submit(size if chunk else min(size, max(1, math.ceil((n - pos) / (2 * w)))))
 
     def map(self, func: Callable, items: Iterable, chunk: int | None = None,
             progress: Callable[[int, int], None] | None = None) -> list:

@@ -1,0 +1,109 @@
+"""Bad campaign files: one line on stderr naming the file and the key, exit 2, nothing run."""
+import pytest
+
+from bench.campaign.file import DEFAULT_HEIGHTS, drop_seed, load_campaign
+from bench.cli_campaign import main
+
+GOOD = """name: t
+mode: offline
+repeats: 2
+heights: [0.3, 0.4]
+configurations:
+  - {name: passive, controller: passive, actuator: semi-active}
+  - {name: pid, controller: pid-mq, actuator: semi-active}
+"""
+
+
+def _err(tmp_path, capsys, text, files=()):
+    for name in files:
+        (tmp_path / name).write_text("pid-mq: {kp: 100.0}\n")
+    f = tmp_path / "camp.yaml"
+    f.write_text(text)
+    rc = main(["run", str(f), "--out", str(tmp_path / "out"), "--workers", "0", "--quiet"])
+    err = capsys.readouterr().err
+    assert rc == 2, err
+    assert err.count("\n") == 1 and err.startswith(f"bench-campaign: error: {f}:"), err
+    assert not (tmp_path / "out" / "campaign.sqlite").exists()
+    return err
+
+
+@pytest.mark.parametrize("edit, expect", [
+    (("repeats: 2", "repeats: 2\nrepeat: 3"), "repeat: unknown key (known: name, mode"),
+    (("actuator: semi-active}\n  - {name: pid",
+      "actuator: semi-active, gains: 3}\n  - {name: pid"),
+     "configurations[0].gains: unknown key"),
+    (("repeats: 2", "repeats: '20'"), "repeats: expected an integer, got str '20'"),
+    (("repeats: 2", "repeats: 0"), "repeats: must be >= 1, got int 0"),
+    (("mode: offline", "mode: fast"), "mode: expected one of offline, lockstep, realtime, rig, "
+                                      "got str 'fast'"),
+    (("name: t\n", ""), "name: missing key"),
+    (("heights: [0.3, 0.4]", "heights: [0.3, -0.4]"), "heights[1]: must be > 0, got float -0.4"),
+    (("heights: [0.3, 0.4]", "heights: 0.4"), "heights: expected a non-empty list of numbers"),
+    (("heights: [0.3, 0.4]", "heights: [0.3, 0.3]"), "heights: duplicate height"),
+    (("name: pid,", "name: passive,"), "configurations[1].name: duplicate configuration name"),
+    (("repeats: 2", "repeats: 2\nbaseline: nominal"), "baseline: not a configuration name"),
+    (("controller: pid-mq,", "controller: lqr,"), "configurations[1].controller: expected one of"),
+    (("actuator: semi-active}\n", "actuator: semi-active, faults: [crc]}\n"),
+     "configurations[0].faults: fault injection needs the loop (mode lockstep or realtime), "
+     "got list ['crc']"),
+])
+def test_bad_campaign_file(tmp_path, capsys, edit, expect):
+    text = GOOD.replace(*edit, 1)
+    assert text != GOOD
+    assert expect in _err(tmp_path, capsys, text)
+
+
+@pytest.mark.parametrize("conf, expect", [
+    ("{name: x, controller: passive, actuator: passive}",
+     "configurations[1].actuator: passive (the nominal damper, no valve) exists only offline"),
+    ("{name: x, controller: smc, actuator: active, faults: [bogus]}",
+     "configurations[1].faults[0]: bogus: unknown fault 'bogus'"),
+    ("{name: x, controller: smc, faults: 'crc'}",
+     "configurations[1].faults: expected a list of strings"),
+])
+def test_lockstep_only_checks(tmp_path, capsys, conf, expect):
+    text = GOOD.replace("mode: offline", "mode: lockstep").replace(
+        "{name: pid, controller: pid-mq, actuator: semi-active}", conf)
+    assert expect in _err(tmp_path, capsys, text)
+
+
+@pytest.mark.parametrize("conf, expect", [
+    ("{name: x, controller: pid-mq, rig_overrides: {suspension.kz: 1.0}}",
+     "configurations[1].rig_overrides.suspension.kz: unknown rig key"),
+    ("{name: x, controller: pid-mq, rig_overrides: {masses.ms: fast}}",
+     "configurations[1].rig_overrides.masses.ms: expected a finite number, got str 'fast'"),
+    ("{name: x, controller: pid-mq, config_overrides: {pid-mq.kq: 1.0}}",
+     "configurations[1].config: config_overrides.pid-mq.kq: unknown controller config key"),
+    ("{name: x, controller: pid-mq, config_overrides: {pid-mq.ti: -1.0}}",
+     "configurations[1].config: config_overrides: pid-mq.ti: must be > 0"),
+    ("{name: x, controller: pid-mq, config: nope.yaml}",
+     "configurations[1].config: no such file, got str 'nope.yaml'"),
+    ("{name: x, controller: pid-mq, rig: 3}",
+     "configurations[1].rig: expected a file name or null, got int 3"),
+])
+def test_bad_overrides_and_files(tmp_path, capsys, conf, expect):
+    text = GOOD.replace("{name: pid, controller: pid-mq, actuator: semi-active}", conf)
+    assert expect in _err(tmp_path, capsys, text)
+
+
+def test_yaml_syntax_error_names_the_line(tmp_path, capsys):
+    err = _err(tmp_path, capsys, GOOD.replace("heights: [0.3, 0.4]", "heights: [0.3, 0.4"))
+    assert "line" in err and "YAML error" in err
+
+
+def test_rig_mode_needs_the_lab_config(tmp_path, capsys):
+    err = _err(tmp_path, capsys, GOOD.replace("mode: offline", "mode: rig"))
+    assert "bench_config: mode rig needs the lab's bench config" in err
+
+
+def test_good_file_defaults_paths_and_seeds(tmp_path):
+    (tmp_path / "pid.yaml").write_text("pid-mq: {kp: 100.0}\n")
+    f = tmp_path / "camp.yaml"
+    f.write_text(GOOD.replace("actuator: semi-active}\n", "actuator: semi-active, "
+                              "config: pid.yaml}\n", 2).replace("heights: [0.3, 0.4]\n", ""))
+    c = load_campaign(f)
+    assert c.heights == tuple(DEFAULT_HEIGHTS) and c.baseline == "passive"
+    assert c.report_height == 0.4 and c.configurations[1]["config"] == str(tmp_path / "pid.yaml")
+    # seeds: from the cell and the repeat only, distinct across cells and repeats
+    seeds = {drop_seed(0, n, h, k) for n in ("a", "b") for h in c.heights for k in range(5)}
+    assert len(seeds) == 40 and drop_seed(0, "a", 0.4, 1) == drop_seed(0, "a", 0.4, 1)

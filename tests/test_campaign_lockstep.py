@@ -1,0 +1,40 @@
+"""A configuration that faults in lockstep (an injected NaN on the LVDT) is recorded as failed
+with its one-line reason, and the campaign goes on with the next drop."""
+import json
+import sqlite3
+
+from bench.campaign.report import build
+from bench.cli_campaign import main
+
+CAMPAIGN = """name: fault
+mode: lockstep
+repeats: 1
+heights: [0.4]
+configurations:
+  - {name: broken, controller: pid-mq, actuator: semi-active, faults: ["nan:stroke@t=0.3"]}
+  - {name: passive, controller: passive, actuator: semi-active}
+baseline: passive
+"""
+
+
+def test_faulted_drop_is_recorded_and_the_campaign_goes_on(tmp_path, capsys):
+    f = tmp_path / "c.yaml"
+    f.write_text(CAMPAIGN)
+    out = tmp_path / "out"
+    assert main(["run", str(f), "--out", str(out), "--quiet", "--json"]) == 0
+    s = json.loads(capsys.readouterr().out)
+    assert s["recorded"] == 2 and s["failed"] == 1 and s["remaining"] == 0
+    with sqlite3.connect(out / "campaign.sqlite") as c:
+        rows = {r[0]: r[1:] for r in c.execute(
+            "SELECT configuration, outcome, reason, log, first_peak_mq_mps2, seed FROM drops")}
+    outcome, reason, log, _, _ = rows["broken"]
+    assert outcome == "fault" and "SENSOR_RANGE" in reason and "stroke" in reason
+    assert "\n" not in reason and (out / "runs" / "broken" / "0.4m-001" / "log.mcap").is_file()
+    outcome, reason, log, peak, seed = rows["passive"]  # ran after the fault
+    assert outcome == "ok" and reason is None and log.endswith("log.mcap")
+    assert 60.0 < peak < 70.0  # the passive first peak at 0.4 m (bench-sim: ~65.5 m/s^2)
+    rep = build(out, figures=False)
+    cells = {c["configuration"]: c for c in rep["cells"]}
+    assert cells["broken"]["failed"] == 1 and cells["broken"]["n"] == 0
+    assert list(cells["broken"]["failure_reasons"].values()) == [1]
+    assert cells["passive"]["n"] == 1 and cells["passive"]["failed"] == 0
