@@ -15,6 +15,8 @@ Sections (docs/performance.md has the method, the targets and recorded results):
            bus-limited rate.
   offline  fixed-step RK4 vs solve_ivp RK23 at equal accuracy; a gain sweep on a process pool.
   log      MCAP writer throughput and the stall the writer imposes on the loop.
+  sweep    offline drops (--drops, 10000 for the target) through the Dask sweep engine against
+           a plain process pool on the same work (bench/perf/sweep.py); not in the default run.
 Prints figures and which targets are met; exit 0 whatever the figures (a benchmark, not a test).
 """
 from __future__ import annotations
@@ -25,8 +27,10 @@ import math
 import sys
 
 from .cli_common import Parser, run_cli
+from .perf.sweep import TARGETS as _SWEEP_TARGETS
 
-SECTIONS = ("loop", "e2e", "compute", "bus", "offline", "log")
+SECTIONS = ("loop", "e2e", "compute", "bus", "offline", "log", "sweep")
+DEFAULT_SECTIONS = SECTIONS[:-1]  # sweep (minutes of CPU) runs only with --only sweep
 
 # (name, text) of the targets; judged in `judge`
 TARGETS = {
@@ -40,6 +44,7 @@ TARGETS = {
     "rk4_vs_rk23": "fixed-step drop >= 50x faster than RK23 at equal accuracy",
     "batch": ">= 100 drops/s in a batch on 2 cores",
 }
+TARGETS.update(_SWEEP_TARGETS)
 
 
 def _seconds(s: str) -> float:
@@ -151,6 +156,9 @@ def judge(res: dict) -> dict:
         out["batch"].update(met=b["drops_per_s"] >= 100.0,
                             value=f"{b['drops_per_s']:.1f} drops/s ({b['drops']} drops, "
                                   f"{b['workers']} workers)")
+    if res.get("sweep"):
+        from .perf import sweep
+        sweep.judge(res["sweep"], out)
     return out
 
 
@@ -255,6 +263,9 @@ def _print(res: dict, targets: dict) -> None:
               f"missed {s['missed_without']} / {s['missed_with']}; enqueue p50/p99/max "
               f"{s['enqueue_us']['p50']:.1f}/{s['enqueue_us']['p99']:.1f}/"
               f"{s['enqueue_us']['max']:.1f} us; dropped {s['dropped']}")
+    if res.get("sweep"):
+        from .perf import sweep
+        print("\n".join(sweep.lines(res["sweep"])))
     print("\n[targets]")
     for k, t in targets.items():
         mark = {True: "MET ", False: "MISS", None: "n/a "}[t["met"]]
@@ -264,7 +275,7 @@ def _print(res: dict, targets: dict) -> None:
 def run_sections(only: str | None, seconds: float, priority: int, drops: int) -> dict:
     from .perf import busbudget, compute, logbench, looptiming, offline
     from .perf.stats import machine
-    want = SECTIONS if only is None else (only,)
+    want = DEFAULT_SECTIONS if only is None else (only,)
     res: dict = {"machine": machine()}
     if "loop" in want:
         res["loop"] = looptiming.run(seconds, priority)
@@ -286,6 +297,9 @@ def run_sections(only: str | None, seconds: float, priority: int, drops: int) ->
         res["offline"] = offline.run(n_drops=drops)
     if "log" in want:
         res["log"] = logbench.run(seconds=min(seconds, 10.0), priority=priority)
+    if "sweep" in want:
+        from .perf import sweep
+        res["sweep"] = sweep.run(n_drops=drops)
     return res
 
 
