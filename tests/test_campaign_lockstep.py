@@ -38,3 +38,24 @@ def test_faulted_drop_is_recorded_and_the_campaign_goes_on(tmp_path, capsys):
     assert cells["broken"]["failed"] == 1 and cells["broken"]["n"] == 0
     assert list(cells["broken"]["failure_reasons"].values()) == [1]
     assert cells["passive"]["n"] == 1 and cells["passive"]["failed"] == 0
+
+
+def test_declined_release_stops_unrecorded_and_resume_continues(tmp_path):
+    from bench.campaign.file import load_campaign
+    from bench.campaign.runner import Runner
+    f = tmp_path / "c.yaml"
+    f.write_text(CAMPAIGN.replace("repeats: 1", "repeats: 2").replace(
+        '  - {name: broken, controller: pid-mq, actuator: semi-active, '
+        'faults: ["nan:stroke@t=0.3"]}\n', ""))
+    c = load_campaign(f)
+    asked = []
+
+    def operator(prompt):  # yes to the first release, no to the second
+        asked.append(prompt)
+        return len(asked) == 1
+    s = Runner(c, tmp_path / "out", confirm=operator, progress=False).run()
+    assert asked[0].startswith("drop 1/2: passive at 0.4 m, repeat 1/2: Release the rig")
+    assert s["recorded"] == 1 and s["remaining"] == 1
+    assert s["stopped"] == "the operator declined the release"
+    s = Runner(c, tmp_path / "out", resume=True, confirm=lambda p: True, progress=False).run()
+    assert s["recorded_before"] == 1 and s["ran"] == 1 and s["remaining"] == 0

@@ -87,13 +87,25 @@ class Campaign:
     configurations: tuple  # of dicts (CONFIG_SCHEMA keys, paths resolved)
 
     def plan_json(self) -> str:
-        """What fixes the drops (not the file's comments or name): resume checks it."""
+        """What fixes the drops (not the file's comments or name), with a digest of every file
+        it names (rig, controller and bench configs): resume refuses a changed one."""
         d = {k: getattr(self, k) for k in ("mode", "repeats", "heights", "seed", "order",
                                            "bench_config", "offline", "configurations")}
+        files = sorted({p for p in [self.bench_config] + [c[k] for c in self.configurations
+                                                          for k in ("rig", "config")] if p})
+        d["file_sha256"] = {p: _digest(p) for p in files}
         return json.dumps(d, sort_keys=True, default=list)
 
     def config(self, name: str) -> dict:
         return next(c for c in self.configurations if c["name"] == name)
+
+
+def _digest(path: str) -> str | None:
+    try:
+        with open(path, "rb") as f:
+            return hashlib.sha256(f.read()).hexdigest()
+    except OSError:
+        return None
 
 
 def _got(v) -> str:

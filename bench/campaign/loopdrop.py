@@ -74,7 +74,7 @@ class LoopDrop:
             cfg = self.config_for(d, rd)
             run = DropRun(cfg, d["height_m"], conf["controller"], conf["actuator"], rd,
                           lockstep=self.c.mode == "lockstep",
-                          confirm=self._asker(line) if self.c.mode == "rig" else None)
+                          confirm=self._asker(line) if self.confirm else None)
             self._run = run
             res = run.execute()
         except Exception as e:  # noqa: BLE001 - refused run, plant died...: recorded, go on

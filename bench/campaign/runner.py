@@ -78,8 +78,9 @@ class Runner:
     """`Runner(campaign, out_dir, ...).run() -> summary dict` (what `bench-campaign run` prints).
 
     progress: show a tqdm bar on stderr (and "drop i/N" lines in the loop modes); confirm:
-    callable(prompt) -> bool asked before each release in mode rig (None: release without
-    asking, `--yes`); workers / scheduler: the offline engine's."""
+    callable(prompt) -> bool asked before each release in the loop modes (bench-campaign passes
+    one in mode rig unless --yes; a "no" stops the campaign, the drop unrecorded); workers /
+    scheduler: the offline engine's."""
 
     def __init__(self, campaign: Campaign, out_dir, *, resume: bool = False,
                  workers: int | None = None, scheduler: str | None = None,
