@@ -101,3 +101,29 @@ def test_failed_drop_is_a_row_and_the_sweep_goes_on(tmp_path):
     back = read_csv(path)
     assert back[1]["first_peak_mq_mps2"] == rows[1]["first_peak_mq_mps2"]
     assert back[0]["first_peak_mq_mps2"] is None and back[0]["outcome"] == "error"
+
+
+def test_existing_cluster_by_address_gives_the_same_rows():
+    from distributed import LocalCluster
+    with LocalCluster(n_workers=1, threads_per_worker=1, processes=True, host="127.0.0.1",
+                      dashboard_address=None,
+                      scheduler_kwargs={"dashboard_address": "127.0.0.1:0"}) as cluster:
+        assert cluster.scheduler_address.startswith("tcp://127.0.0.1:")
+        with Engine(scheduler=cluster.scheduler_address) as eng:
+            assert eng.workers == 1
+            rows = eng.run_cases(CASES[:3])
+    with Engine(workers=0) as eng:
+        assert to_csv(rows) == to_csv(eng.run_cases(CASES[:3]))
+
+
+def test_tables_read_by_pandas(tmp_path):
+    pd = pytest.importorskip("pandas")
+    rows = [run_case(CASES[0]), run_case({"height_m": 0.9})]  # an ok and a failed drop
+    df = pd.read_csv(write_table(rows, tmp_path / "t.csv"))
+    assert list(df["outcome"]) == ["ok", "error"]
+    assert df["first_peak_mq_mps2"][0] == rows[0]["first_peak_mq_mps2"]  # repr: exact
+    assert pd.isna(df["first_peak_mq_mps2"][1])
+    pytest.importorskip("pyarrow")
+    pq = pd.read_parquet(write_table(rows, tmp_path / "t.parquet"))
+    assert pq["first_peak_mq_mps2"][0] == rows[0]["first_peak_mq_mps2"]
+    assert list(pq.columns) == list(df.columns)
