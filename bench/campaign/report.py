@@ -9,7 +9,8 @@ Mean-trace figure (mq acceleration, mean +- SD, one curve per configuration at r
 lockstep / realtime / rig drops are read back from their logs (bench.replay.load_run); offline
 drops kept no traces, so they are re-simulated here from the plan and each drop's seed (the same
 drop, bit for bit: the report checks the re-simulated first peak against the index and says so
-if a file changed since). At most TRACE_CAP drops per configuration go into a band.
+if a file changed since). At most figures.TRACE_CAP drops per configuration go into a band.
+The report also writes every recorded drop to DIR/drops.csv (bench.sweep.write_table).
 """
 from __future__ import annotations
 
@@ -26,6 +27,7 @@ METRIC = "first_peak_mq_mps2"
 ALPHA = 0.05
 TRACE_CAP = 100
 FIG_DIR = "figures"
+DROPS_CSV = "drops.csv"
 
 
 class ReportError(RuntimeError):
@@ -125,6 +127,10 @@ def build(out_dir, figures: bool = True) -> dict:
            "metric": METRIC, "alpha": ALPHA,
            "cells": cells(meta, rows), "comparisons": comparisons(meta, rows),
            "figures": [], "warnings": []}
+    from bench.sweep import write_table
+    first = ("configuration", "height_m", "repeat", "seed", "outcome", "reason")
+    write_table([{**{k: r.get(k) for k in first}, **r} for r in rows],
+                Path(out_dir) / DROPS_CSV)  # every recorded drop, for pandas & co.
     if figures:
         from .figures import first_peak_figure, mean_trace_figure
         fig_dir = Path(out_dir) / FIG_DIR
