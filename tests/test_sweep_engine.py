@@ -127,3 +127,21 @@ def test_tables_read_by_pandas(tmp_path):
     pq = pd.read_parquet(write_table(rows, tmp_path / "t.parquet"))
     assert pq["first_peak_mq_mps2"][0] == rows[0]["first_peak_mq_mps2"]
     assert list(pq.columns) == list(df.columns)
+
+
+def _dies_on_2(x):
+    import os
+    if x == 2:
+        os._exit(3)  # the worker process dies mid-chunk (a crash in compiled code, OOM kill...)
+    return x * 10
+
+
+def test_a_dead_worker_costs_its_chunk_not_the_sweep():
+    import dask
+    with dask.config.set({"distributed.scheduler.allowed-failures": 0}):
+        with Engine(workers=1) as eng:
+            out = {}
+            for start, rows in eng.imap_chunks(_dies_on_2, range(5), chunk=1,
+                                               on_error=lambda x, e: f"{x}: {type(e).__name__}"):
+                out[start] = rows[0]
+    assert [out[i] for i in range(5)] == [0, 10, "2: KilledWorker", 30, 40]

@@ -129,6 +129,7 @@ class Runner:
     # ------------------------------------------------------------------ offline
     def _offline(self, idx: Index, todo: list, bar) -> int:
         from bench.sweep import Engine, run_case
+        from bench.sweep.cases import error_row
         cases = [offline_case(self.c, d) for d in todo]
         ran = 0
         if not cases:
@@ -137,7 +138,7 @@ class Runner:
         eng = Engine(workers=self.workers, scheduler=self.scheduler, chunk_s=0.5)
         try:
             with eng:
-                for start, rows in eng.imap_chunks(run_case, cases):
+                for start, rows in eng.imap_chunks(run_case, cases, on_error=error_row):
                     idx.add([_offline_row(r) for r in rows])
                     ran += len(rows)
                     if bar is not None:

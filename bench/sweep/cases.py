@@ -249,9 +249,15 @@ def run_case(case: dict) -> dict:
         row.update(metrics_of(drop(c)))
         row.update(outcome="ok", error=None)
     except Exception as e:  # noqa: BLE001 - recorded in the row, the sweep goes on
-        msg = str(e).splitlines()[0] if str(e) else ""
-        row.update(outcome="error", error=f"{type(e).__name__}: {msg}"[:300])
+        row = error_row(c, e)
     return row
+
+
+def error_row(case, exc: BaseException) -> dict:
+    """The row of a case whose drop never returned (its worker process died...)."""
+    msg = str(exc).splitlines()[0] if str(exc) else ""
+    return {**case_columns(case if isinstance(case, dict) else {}), "outcome": "error",
+            "error": f"{type(exc).__name__}: {msg}"[:300]}
 
 
 def warm() -> None:

@@ -22,6 +22,15 @@ def _run_chunk(func, items) -> tuple[list, float]:
     return out, time.perf_counter() - t0
 
 
+def _guarded(func, items, on_error) -> tuple[list, float]:
+    if on_error is None:
+        return _run_chunk(func, items)
+    try:
+        return _run_chunk(func, items)
+    except Exception as e:  # noqa: BLE001 - handed to on_error
+        return [on_error(x, e) for x in items], 0.0
+
+
 def _warm() -> None:
     from .cases import warm
     warm()
@@ -145,10 +154,12 @@ class Engine:
             for i, r in enumerate(out):
                 yield start + i, r
 
-    def imap_chunks(self, func: Callable, items: Iterable, chunk: int | None = None
-                    ) -> Iterator[tuple[int, list]]:
+    def imap_chunks(self, func: Callable, items: Iterable, chunk: int | None = None,
+                    on_error: Callable | None = None) -> Iterator[tuple[int, list]]:
         """(start index, [func(item), ...]) per finished chunk, in completion order. The serial
-        backend yields every item as it finishes (a chunk of one)."""
+        backend yields every item as it finishes (a chunk of one). A chunk that fails as a whole
+        (its worker died, and Dask's retries on other workers too) raises, or with on_error
+        gives [on_error(item, exc), ...] for its items and the rest goes on."""
         self.start()
         items = list(items)
         n = len(items)
@@ -157,7 +168,7 @@ class Engine:
             raise ValueError(f"chunk: expected an integer >= 1, got {chunk!r}")
         if self.backend == "serial":
             for i, x in enumerate(items):
-                yield i, [func(x)]
+                yield i, _guarded(func, [x], on_error)[0]
             return
         w = max(1, self.workers)
         size = chunk or max(1, min(4, n // (2 * w)))  # a probe first: its time sizes the rest
@@ -168,17 +179,22 @@ class Engine:
         def submit(k):
             nonlocal pos
             fut = ex.submit(_run_chunk, func, items[pos:pos + k])
-            pending[fut] = pos
+            pending[fut] = (pos, k)
             pos += k
 
         while pos < n and len(pending) < (2 * w if sized else w):
             submit(size)
         while pending:
             for fut in ex.wait_first(pending):
-                start = pending.pop(fut)
-                out, elapsed = fut.result()
+                start, k = pending.pop(fut)
+                try:
+                    out, elapsed = fut.result()
+                except Exception as e:  # noqa: BLE001 - handed to on_error when given
+                    if on_error is None:
+                        raise
+                    out, elapsed = [on_error(x, e) for x in items[start:start + k]], 0.0
                 yield start, out
-                if not sized and out:
+                if not sized and out and elapsed > 0:
                     sized = True
                     size = max(1, round(self.chunk_s * len(out) / max(elapsed, 1e-6)))
                 # guided: never more than an even share of what is left, so the tail is short
@@ -202,11 +218,18 @@ class Engine:
                   progress: Callable[[int, int], None] | None = None) -> list[dict]:
         """One offline drop per case (bench.sweep.cases) -> its result row, in order. The cases
         are checked here first: a malformed one raises CaseError before anything runs."""
-        from .cases import check_case, run_case
+        from .cases import check_case, error_row, run_case
         cases = list(cases)
         for i, c in enumerate(cases):
             check_case(c, f"case {i}")
-        return self.map(run_case, cases, chunk, progress)
+        out = [None] * len(cases)
+        done = 0
+        for start, rows in self.imap_chunks(run_case, cases, chunk, on_error=error_row):
+            out[start:start + len(rows)] = rows
+            done += len(rows)
+            if progress is not None:
+                progress(done, len(cases))
+        return out
 
 
 class _Pool:
