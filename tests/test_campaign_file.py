@@ -73,7 +73,8 @@ def test_lockstep_only_checks(tmp_path, capsys, conf, expect):
     ("{name: x, controller: pid-mq, rig_overrides: {masses.ms: fast}}",
      "configurations[1].rig_overrides.masses.ms: expected a finite number, got str 'fast'"),
     ("{name: x, controller: pid-mq, config_overrides: {pid-mq.kq: 1.0}}",
-     "configurations[1].config: config_overrides.pid-mq.kq: unknown controller config key"),
+     "configurations[1].config_overrides.pid-mq.kq: unknown controller config key (known in "
+     "pid-mq: kp, ti,"),
     ("{name: x, controller: pid-mq, config_overrides: {pid-mq.ti: -1.0}}",
      "configurations[1].config: config_overrides: pid-mq.ti: must be > 0"),
     ("{name: x, controller: pid-mq, config: nope.yaml}",

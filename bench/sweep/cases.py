@@ -92,10 +92,24 @@ def check_case(case, where: str = "case") -> dict:
             _number(v, f"{where}: {k}.{path}")
             if k == "rig_overrides":
                 _rig_target(path, f"{where}: {k}")
-            elif not isinstance(path, str) or path.count(".") != 1:
-                raise CaseError(f"{where}: {k}.{path}: expected section.key "
-                                "(e.g. pid-mq.kp)")
+            else:
+                _config_key(path, f"{where}: {k}.{path}")
     return c
+
+
+def _config_key(path, where: str) -> None:
+    """section.key of the controller config (every config has the defaults' keys)."""
+    from controller.registry import default_config
+    if not isinstance(path, str) or path.count(".") != 1:
+        raise CaseError(f"{where}: expected section.key (e.g. pid-mq.kp)")
+    sec, key = path.split(".")
+    known = default_config()
+    if sec not in known:
+        raise CaseError(f"{where}: unknown controller config section (known: "
+                        f"{', '.join(known)})")
+    if key not in known[sec]:
+        raise CaseError(f"{where}: unknown controller config key (known in {sec}: "
+                        f"{', '.join(known[sec])})")
 
 
 def _rig_target(path, where: str):
@@ -164,9 +178,8 @@ def controller_config(path, overrides: dict | None, where: str = "config_overrid
         return base
     cfg = {sec: dict(body) for sec, body in base.items()}
     for key, v in overrides.items():
-        sec, _, k = key.partition(".")
-        if sec not in cfg or k not in cfg[sec]:
-            raise CaseError(f"{where}.{key}: unknown controller config key")
+        _config_key(key, f"{where}.{key}")
+        sec, k = key.split(".")
         cfg[sec][k] = v
     return validate_config(cfg, where=where)
 
