@@ -160,6 +160,8 @@ class Runner:
         ran = 0
         try:
             for i, d in enumerate(todo):
+                if self.stopped:  # a signal between two drops: the next one does not start
+                    break
                 line = (f"drop {before + i + 1}/{total}: {d['configuration']} at "
                         f"{d['height_m']:g} m, repeat {d['repeat'] + 1}/{self.c.repeats}")
                 _say(line, bar, self.progress)
@@ -174,8 +176,6 @@ class Runner:
                 if row["outcome"] != "ok":
                     _say(f"drop {before + i + 1}/{total} failed: {row['reason']}", bar,
                          self.progress)
-                if self.stopped:
-                    break
         finally:
             for s, h in old.items():
                 signal.signal(s, h)
