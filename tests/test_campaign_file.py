@@ -40,6 +40,8 @@ def _err(tmp_path, capsys, text, files=()):
     (("heights: [0.3, 0.4]", "heights: [0.3, -0.4]"), "heights[1]: must be > 0, got float -0.4"),
     (("heights: [0.3, 0.4]", "heights: 0.4"), "heights: expected a non-empty list of numbers"),
     (("heights: [0.3, 0.4]", "heights: [0.3, 0.3]"), "heights: duplicate height"),
+    (("heights: [0.3, 0.4]", "heights: [0.3, 0.8]"),
+     "heights[1]: above the limit of passive's rig, 0.76 m (limits.drop_max), got float 0.8"),
     (("name: pid,", "name: passive,"), "configurations[1].name: duplicate configuration name"),
     (("repeats: 2", "repeats: 2\nbaseline: nominal"), "baseline: not a configuration name"),
     (("controller: pid-mq,", "controller: lqr,"), "configurations[1].controller: expected one of"),

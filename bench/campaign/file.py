@@ -211,7 +211,7 @@ def parse(doc, where: str, base: str = ".") -> Campaign:
             fail(pre + "name", "duplicate configuration name", c["name"])
         names.add(c["name"])
         c["rig"] = c["rig"] or top["rig"]
-        _semantics(c, top["mode"], pre, fail, where)
+        _semantics(c, top["mode"], pre, fail, where, top["heights"])
         out.append(c)
     baseline = top["baseline"] or out[0]["name"]
     if baseline not in names:
@@ -231,7 +231,7 @@ def parse(doc, where: str, base: str = ".") -> Campaign:
                     top["seed"], top["order"], rh, top["bench_config"], off, tuple(out))
 
 
-def _semantics(c: dict, mode: str, pre: str, fail, where: str) -> None:
+def _semantics(c: dict, mode: str, pre: str, fail, where: str, heights=()) -> None:
     """What the schema alone cannot say: combinations, override key paths."""
     from bench.sweep.cases import CaseError, check_case
     if c["actuator"] == "passive":
@@ -259,22 +259,28 @@ def _semantics(c: dict, mode: str, pre: str, fail, where: str) -> None:
             pre.rstrip("."))
     except CaseError as e:  # "configurations[0]: rig_overrides.x: ..." -> one key path
         raise CampaignError(f"{where}: {str(e).replace(pre[:-1] + ': ', pre, 1)}") from None
+    rig = None
     for tag, key in (("config", "config_overrides"), ("rig", "rig_overrides")):
         try:
-            _probe_overrides(c, key)
+            rig = _probe_overrides(c, key)
         except Exception as e:  # noqa: BLE001 - a bad file or value: one line
             msg = str(e).splitlines()[0]
             raise CampaignError(f"{where}: {pre}{tag}: {msg}") from None
+    for i, h in enumerate(heights):
+        if h > rig.drop_max:
+            fail(f"heights[{i}]", f"above the limit of {c['name']}'s rig, "
+                 f"{rig.drop_max:g} m (limits.drop_max)", h)
 
 
-def _probe_overrides(c: dict, key: str) -> None:
-    """Load the configuration's controller config / rig with its overrides (errors early)."""
+def _probe_overrides(c: dict, key: str):
+    """Load the configuration's controller config / rig with its overrides (errors early);
+    -> the rig."""
     from bench.sweep.cases import apply_rig_overrides, controller_config
     if key == "config_overrides":
         controller_config(c["config"], c["config_overrides"], "config_overrides")
-    else:
-        from sim_plant.rig import load_rig
-        apply_rig_overrides(load_rig(c["rig"]), c["rig_overrides"], "rig_overrides")
+        return None
+    from sim_plant.rig import load_rig
+    return apply_rig_overrides(load_rig(c["rig"]), c["rig_overrides"], "rig_overrides")
 
 
 def load_campaign(path: str | os.PathLike) -> Campaign:
