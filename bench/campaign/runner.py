@@ -78,8 +78,9 @@ class Runner:
     """`Runner(campaign, out_dir, ...).run() -> summary dict` (what `bench-campaign run` prints).
 
     progress: show a tqdm bar on stderr (and "drop i/N" lines in the loop modes); confirm:
-    callable(prompt) -> bool asked before each release in mode rig (None: release without
-    asking, `--yes`); workers / scheduler: the offline engine's."""
+    callable(prompt) -> bool asked before each release in the loop modes (bench-campaign passes
+    one in mode rig unless --yes; a "no" stops the campaign, the drop unrecorded); workers /
+    scheduler: the offline engine's."""
 
     def __init__(self, campaign: Campaign, out_dir, *, resume: bool = False,
                  workers: int | None = None, scheduler: str | None = None,
@@ -128,6 +129,7 @@ class Runner:
     # ------------------------------------------------------------------ offline
     def _offline(self, idx: Index, todo: list, bar) -> int:
         from bench.sweep import Engine, run_case
+        from bench.sweep.cases import error_row
         cases = [offline_case(self.c, d) for d in todo]
         ran = 0
         if not cases:
@@ -136,7 +138,7 @@ class Runner:
         eng = Engine(workers=self.workers, scheduler=self.scheduler, chunk_s=0.5)
         try:
             with eng:
-                for start, rows in eng.imap_chunks(run_case, cases):
+                for start, rows in eng.imap_chunks(run_case, cases, on_error=error_row):
                     idx.add([_offline_row(r) for r in rows])
                     ran += len(rows)
                     if bar is not None:
@@ -158,6 +160,8 @@ class Runner:
         ran = 0
         try:
             for i, d in enumerate(todo):
+                if self.stopped:  # a signal between two drops: the next one does not start
+                    break
                 line = (f"drop {before + i + 1}/{total}: {d['configuration']} at "
                         f"{d['height_m']:g} m, repeat {d['repeat'] + 1}/{self.c.repeats}")
                 _say(line, bar, self.progress)
@@ -172,8 +176,6 @@ class Runner:
                 if row["outcome"] != "ok":
                     _say(f"drop {before + i + 1}/{total} failed: {row['reason']}", bar,
                          self.progress)
-                if self.stopped:
-                    break
         finally:
             for s, h in old.items():
                 signal.signal(s, h)

@@ -93,10 +93,24 @@ def check_case(case, where: str = "case") -> dict:
             _number(v, f"{where}: {k}.{path}")
             if k == "rig_overrides":
                 _rig_target(path, f"{where}: {k}")
-            elif not isinstance(path, str) or path.count(".") != 1:
-                raise CaseError(f"{where}: {k}.{path}: expected section.key "
-                                "(e.g. pid-mq.kp)")
+            else:
+                _config_key(path, f"{where}: {k}.{path}")
     return c
+
+
+def _config_key(path, where: str) -> None:
+    """section.key of the controller config (every config has the defaults' keys)."""
+    from controller.registry import default_config
+    if not isinstance(path, str) or path.count(".") != 1:
+        raise CaseError(f"{where}: expected section.key (e.g. pid-mq.kp)")
+    sec, key = path.split(".")
+    known = default_config()
+    if sec not in known:
+        raise CaseError(f"{where}: unknown controller config section (known: "
+                        f"{', '.join(known)})")
+    if key not in known[sec]:
+        raise CaseError(f"{where}: unknown controller config key (known in {sec}: "
+                        f"{', '.join(known[sec])})")
 
 
 def _rig_target(path, where: str):
@@ -165,9 +179,8 @@ def controller_config(path, overrides: dict | None, where: str = "config_overrid
         return base
     cfg = {sec: dict(body) for sec, body in base.items()}
     for key, v in overrides.items():
-        sec, _, k = key.partition(".")
-        if sec not in cfg or k not in cfg[sec]:
-            raise CaseError(f"{where}.{key}: unknown controller config key")
+        _config_key(key, f"{where}.{key}")
+        sec, k = key.split(".")
         cfg[sec][k] = v
     return validate_config(cfg, where=where)
 
@@ -193,25 +206,34 @@ def drop(case: dict):
                     actuator=case["actuator"], sensors=SensorSuite(rig, seed=case["seed"]))
 
 
+def window_figures(t, acc_mq, acc_ms, impact_time, f_q: float, first_peak) -> dict:
+    """The figures around the first-peak window [impact, impact + 1/f_q] from kinematic
+    accelerations: the peak after it, its ratio to the first peak (< 1: the first peak stays
+    the largest) and the first peak of ms. None where there is no impact."""
+    out = dict.fromkeys(EXTRA_METRICS[:3])
+    if impact_time is None or not len(t):
+        return out
+    t = np.asarray(t, float)
+    end = impact_time + 1.0 / f_q
+    win, after = (t >= impact_time) & (t <= end), t > end
+    if win.any():
+        out["first_peak_ms_mps2"] = float(np.max(np.abs(np.asarray(acc_ms)[win])))
+    if after.any():
+        pa = float(np.max(np.abs(np.asarray(acc_mq)[after])))
+        out["peak_after_window_mq_mps2"] = pa
+        out["after_window_ratio"] = pa / first_peak if first_peak else None
+    return out
+
+
 def metrics_of(res) -> dict:
     """bench-sim's metrics of a DropResult plus EXTRA_METRICS (floats / bools / None)."""
     m = {k: (v if isinstance(v, (bool, type(None))) else float(v))
          for k, v in res.metrics.items()}
     tr = res.traces
-    ti, fp = m.get("impact_time_s"), m.get("first_peak_mq_mps2")
-    extra = dict.fromkeys(EXTRA_METRICS)
-    if ti is not None:
-        t = tr["t"]
-        end = ti + 1.0 / res.rig.f_q
-        win, after = (t >= ti) & (t <= end), t > end
-        extra["first_peak_ms_mps2"] = float(np.max(np.abs(tr["acc_ms"][win])))
-        if after.any():
-            pa = float(np.max(np.abs(tr["acc_mq"][after])))
-            extra["peak_after_window_mq_mps2"] = pa
-            extra["after_window_ratio"] = pa / fp if fp else None
-    extra["peak_current_mA"] = float(np.max(tr["current_mA"]))
-    extra["peak_force_cmd_N"] = float(np.max(np.abs(tr["force_cmd_N"])))
-    m.update(extra)
+    m.update(window_figures(tr["t"], tr["acc_mq"], tr["acc_ms"], m.get("impact_time_s"),
+                            res.rig.f_q, m.get("first_peak_mq_mps2")))
+    m["peak_current_mA"] = float(np.max(tr["current_mA"]))
+    m["peak_force_cmd_N"] = float(np.max(np.abs(tr["force_cmd_N"])))
     return m
 
 
@@ -241,9 +263,15 @@ def run_case(case: dict) -> dict:
         row.update(metrics_of(drop(c)))
         row.update(outcome="ok", error=None)
     except Exception as e:  # noqa: BLE001 - recorded in the row, the sweep goes on
-        msg = str(e).splitlines()[0] if str(e) else ""
-        row.update(outcome="error", error=f"{type(e).__name__}: {msg}"[:300])
+        row = error_row(c, e)
     return row
+
+
+def error_row(case, exc: BaseException) -> dict:
+    """The row of a case whose drop never returned (its worker process died...)."""
+    msg = str(exc).splitlines()[0] if str(exc) else ""
+    return {**case_columns(case if isinstance(case, dict) else {}), "outcome": "error",
+            "error": f"{type(exc).__name__}: {msg}"[:300]}
 
 
 def warm() -> None:

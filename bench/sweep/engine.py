@@ -22,6 +22,15 @@ def _run_chunk(func, items) -> tuple[list, float]:
     return out, time.perf_counter() - t0
 
 
+def _guarded(func, items, on_error) -> tuple[list, float]:
+    if on_error is None:
+        return _run_chunk(func, items)
+    try:
+        return _run_chunk(func, items)
+    except Exception as e:  # noqa: BLE001 - handed to on_error
+        return [on_error(x, e) for x in items], 0.0
+
+
 def _warm() -> None:
     from .cases import warm
     warm()
@@ -43,16 +52,8 @@ class WarmPlant(_WorkerPlugin):
 
 
 class _Serial:
-    """In this process, one chunk at a time (workers=0: debugging, a notebook without a cluster)."""
-
-    def submit(self, fn, *args):
-        from concurrent.futures import Future
-        f = Future()
-        f.set_result(fn(*args))
-        return f
-
-    def wait_first(self, pending):
-        return set(pending)
+    """workers=0: every item in this process, in order (debugging, a notebook without a
+    cluster); imap_chunks runs the items itself."""
 
     def close(self):
         pass
@@ -147,14 +148,28 @@ class Engine:
     # ------------------------------------------------------------------ work
     def imap(self, func: Callable, items: Iterable, chunk: int | None = None
              ) -> Iterator[tuple[int, object]]:
-        """(index, func(item)) pairs, a chunk at a time, in completion order. func must be
-        picklable (a module-level function). chunk: items per chunk (None: sized to chunk_s)."""
+        """(index, func(item)) pairs in completion order. func must be picklable (a
+        module-level function). chunk: items per chunk (None: sized to chunk_s)."""
+        for start, out in self.imap_chunks(func, items, chunk):
+            for i, r in enumerate(out):
+                yield start + i, r
+
+    def imap_chunks(self, func: Callable, items: Iterable, chunk: int | None = None,
+                    on_error: Callable | None = None) -> Iterator[tuple[int, list]]:
+        """(start index, [func(item), ...]) per finished chunk, in completion order. The serial
+        backend yields every item as it finishes (a chunk of one). A chunk that fails as a whole
+        (its worker died, and Dask's retries on other workers too) raises, or with on_error
+        gives [on_error(item, exc), ...] for its items and the rest goes on."""
         self.start()
         items = list(items)
         n = len(items)
         if chunk is not None and (isinstance(chunk, bool) or not isinstance(chunk, int)
                                   or chunk < 1):
             raise ValueError(f"chunk: expected an integer >= 1, got {chunk!r}")
+        if self.backend == "serial":
+            for i, x in enumerate(items):
+                yield i, _guarded(func, [x], on_error)[0]
+            return
         w = max(1, self.workers)
         size = chunk or max(1, min(4, n // (2 * w)))  # a probe first: its time sizes the rest
         sized = chunk is not None
@@ -164,24 +179,27 @@ class Engine:
         def submit(k):
             nonlocal pos
             fut = ex.submit(_run_chunk, func, items[pos:pos + k])
-            pending[fut] = pos
+            pending[fut] = (pos, k)
             pos += k
 
-        while pos < n and len(pending) < (w if not sized else 2 * w):
+        while pos < n and len(pending) < (2 * w if sized else w):
             submit(size)
         while pending:
             for fut in ex.wait_first(pending):
-                start = pending.pop(fut)
-                out, elapsed = fut.result()
-                for i, r in enumerate(out):
-                    yield start + i, r
-                if not sized and out:
+                start, k = pending.pop(fut)
+                try:
+                    out, elapsed = fut.result()
+                except Exception as e:  # noqa: BLE001 - handed to on_error when given
+                    if on_error is None:
+                        raise
+                    out, elapsed = [on_error(x, e) for x in items[start:start + k]], 0.0
+                yield start, out
+                if not sized and out and elapsed > 0:
                     sized = True
                     size = max(1, round(self.chunk_s * len(out) / max(elapsed, 1e-6)))
                 # guided: never more than an even share of what is left, so the tail is short
                 while pos < n and len(pending) < 2 * w:
-                    submit(min(size, max(1, math.ceil((n - pos) / (2 * w)))) if chunk is None
-                           else size)
+                    submit(size if chunk else min(size, max(1, math.ceil((n - pos) / (2 * w)))))
 
     def map(self, func: Callable, items: Iterable, chunk: int | None = None,
             progress: Callable[[int, int], None] | None = None) -> list:
@@ -200,11 +218,18 @@ class Engine:
                   progress: Callable[[int, int], None] | None = None) -> list[dict]:
         """One offline drop per case (bench.sweep.cases) -> its result row, in order. The cases
         are checked here first: a malformed one raises CaseError before anything runs."""
-        from .cases import check_case, run_case
+        from .cases import check_case, error_row, run_case
         cases = list(cases)
         for i, c in enumerate(cases):
             check_case(c, f"case {i}")
-        return self.map(run_case, cases, chunk, progress)
+        out = [None] * len(cases)
+        done = 0
+        for start, rows in self.imap_chunks(run_case, cases, chunk, on_error=error_row):
+            out[start:start + len(rows)] = rows
+            done += len(rows)
+            if progress is not None:
+                progress(done, len(cases))
+        return out
 
 
 class _Pool:
