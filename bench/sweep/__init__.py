@@ -28,7 +28,7 @@
 - `write_table(rows, path)` (.csv, or .parquet with pyarrow), `read_csv(path)`, `to_csv(rows)`.
 
 Results depend only on the cases: the sensor-noise seed is the case's, never the worker's, so
-1, 2 or N workers give byte-identical tables (tests/test_sweep_engine.py).
+1, 2 or N workers give byte-identical tables (tests/campaign/test_sweep_engine.py).
 """
 from .cases import CASE_DEFAULTS, CaseError, check_case, run_case
 from .engine import Engine
