@@ -38,6 +38,8 @@ SCHEMA = Section({
         "perfect_sensors": Bool(),
         "startup_timeout_s": Num(ge=0.1, le=120.0),
         "priority": Int(ge=0, le=99),  # SCHED_FIFO for the sim-plant process
+        # lockstep: sample -> command applied, as real time has it (transport + the loop's cycle)
+        "command_delay_s": Num(ge=0.0, le=0.1),
     }, nullable=True),
     "rig": _PATH,  # rig file for the controller model (lab: the rig's)
     "calibration": _PATH,  # drivers calibration file; null = default
@@ -45,6 +47,10 @@ SCHEMA = Section({
         "rate_hz": Num(ge=50.0, le=10_000.0),
         "lockstep": Bool(),
         "spin_us": Num(ge=0.0, le=5000.0),
+        # sample: the cycle starts on a complete sample (bench/trigger.py); clock: on deadlines
+        "trigger": Choice(("sample", "clock")),
+        # sample: a sample this share of a period past its expected arrival is late
+        "sample_watchdog_share": Num(ge=0.05, le=0.95),
         "duration_s": Num(gt=0.1, le=30.0),  # after release
         "settle_s": Num(ge=0.05, le=30.0),  # after impact -> SETTLED
         "status_hz": Num(ge=0.5, le=100.0),

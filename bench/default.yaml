@@ -17,12 +17,15 @@ plant:
   perfect_sensors: false
   startup_timeout_s: 10.0
   priority: 40         # SCHED_FIFO for the plant process (warned about, not fatal, when refused)
+  command_delay_s: 0.0003  # lockstep: a command acts this long after its sample (real time: measured)
 rig: null              # the controller's model of the rig (null = same as the plant's)
 calibration: null      # drivers' default calibration
 loop:
   rate_hz: 1000
   lockstep: false      # --lockstep: in-process plant on a virtual bus, simulated time
   spin_us: 200
+  trigger: sample       # sample: the cycle starts on a complete sample; clock: on its own deadlines
+  sample_watchdog_share: 0.5  # a sample this share of a period past its expected time is late
   duration_s: 1.5      # logged after release
   settle_s: 1.0
   status_hz: 10

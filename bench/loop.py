@@ -76,7 +76,7 @@ class FixedRateLoop:
     The loop does no I/O itself; the cycle callback drains frames, computes and sends.
     """
 
-    def __init__(self, clock, rate_hz: float, sleep_share: float = 0.0):
+    def __init__(self, clock, rate_hz: float, sleep_share: float = 0.0, trigger=None):
         if not (0.0 <= sleep_share < 1.0):
             raise ValueError(f"sleep_share must be in [0, 1), got {sleep_share!r}")
         if not (isinstance(rate_hz, (int, float)) and math.isfinite(rate_hz) and rate_hz > 0):
@@ -86,6 +86,9 @@ class FixedRateLoop:
         self.period = 1.0 / self.rate_hz
         self.min_sleep = sleep_share * self.period
         self.stats = LoopStats(rate_hz=self.rate_hz)
+        # None: deadlines on the clock; else bench.trigger.SampleTrigger: the cycle starts on
+        # a complete sample, the clock is its watchdog
+        self.trigger = trigger
         self._stop = False
         self.next_k = 0
 
@@ -109,19 +112,28 @@ class FixedRateLoop:
         self._stop = False
         k = k0
         t0 = clock.now() + period - k0 * period
+        trig = self.trigger
+        if trig is not None:
+            trig.start(t0, k0)
+        due = (lambda k: t0 + k * period) if trig is None else trig.expected
         prev_k = -1
         while not self._stop and (max_cycles is None or st.cycles < max_cycles):
-            deadline = t0 + k * period
+            deadline = due(k)
             if min_sleep:  # the wait's real sleep (not its spin): credit for late cycles
                 credit = min(SLEEP_CREDIT_S, credit + max(0.0, deadline - clock.now() - spin))
-            wake = clock.sleep_until(deadline)
-            skipped = 0
-            if wake - deadline >= period:
-                # Woke past later deadlines: run the most recent one, count the rest as missed.
-                k_now = int((wake - t0) / period)
+            if trig is not None:
+                k_now, deadline, wake = trig.wait(k)
                 skipped = k_now - k
                 k = k_now
-                deadline = t0 + k * period
+            else:
+                wake = clock.sleep_until(deadline)
+                skipped = 0
+                if wake - deadline >= period:
+                    # Woke past later deadlines: run the most recent one, count the rest missed.
+                    k_now = int((wake - t0) / period)
+                    skipped = k_now - k
+                    k = k_now
+                    deadline = t0 + k * period
             st.missed += skipped
             info = CycleInfo(k=k, deadline=deadline, wake=wake, skipped=skipped,
                              dt=period * (k - prev_k) if prev_k >= 0 else period)
@@ -137,7 +149,7 @@ class FixedRateLoop:
             self.next_k = k
             if keep is False:
                 break
-            nxt = t0 + k * period
+            nxt = due(k)
             if min_sleep:
                 # The share first, right after the cycle: its wake-up overshoot then costs the
                 # slack, not the deadline. A cycle that left less than it skips it on credit.

@@ -70,7 +70,9 @@ class RigIO:
         self._tick = 0
 
     # ---------------------------------------------------------------- rx
-    def poll(self) -> PollResult:
+    def poll(self, timeout: float = 0.0) -> PollResult:
+        """`timeout`: how long the first receive may wait for a frame (the sample-locked loop
+        blocks here; 0 = never blocks)."""
         res = PollResult(bus_state=self.bus_state)
         recv = self.bus.recv
         dec = self.decoder.decode
@@ -80,7 +82,7 @@ class RigIO:
         max_frames = self.max_frames
         while n < max_frames:
             try:
-                msg = recv(0.0)
+                msg = recv(timeout if n == 0 else 0.0)
             except can.CanError as e:     # a read error is a bus problem, not a crash
                 res.errors.append(self.decoder.count(FrameError("dlc", -1, f"recv failed: {e}")))
                 break

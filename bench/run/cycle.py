@@ -28,6 +28,8 @@ class Cycle:
         self.raw_frames = run.cfg["log"]["raw_frames"]
         self.status_every = max(1, int(run.rate_hz / run.cfg["loop"]["status_hz"]))
         self.leave = None  # what the last cycle said: True go on, False over, "confirm"
+        self.trigger = loop.trigger  # sample-locked: the wait read this cycle's frames
+        self.lock_every = max(1, int(run.rate_hz))  # a phase-lock event a second
 
     def __call__(self, info) -> bool:
         """`FixedRateLoop.run`'s cycle: True to go on."""
@@ -46,7 +48,7 @@ class Cycle:
 
     def read(self, k, t_loop, batch):
         p = self.p
-        res = self.io.poll()
+        res = self.io.poll() if self.trigger is None else self.trigger.take()
         rx, _ = self.bus.take()
         if self.raw_frames and rx:
             batch.append(("/can/rx", t_loop, (records.frames_record, (t_loop, k, rx, None))))
@@ -124,6 +126,8 @@ class Cycle:
                                 "continued, the log is incomplete")
         if run.status and k % self.status_every == 0:
             run.status_line(self.pipe, cmd, self.loop)
+        if self.trigger is not None and k % self.lock_every == 0:
+            run.event("phase_lock", self.trigger.event_text(), **self.trigger.summary())
 
     def record_steps(self, steps, k, t_loop, batch) -> None:
         """/sensors, /controller, /estimator for each control step, and the traces."""

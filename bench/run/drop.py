@@ -38,6 +38,7 @@ from ..monitor import Monitor
 from ..offline import plant_model_from_rig, valve_params_from_rig
 from ..pipeline import Pipeline, TapBus
 from ..state import Fault, FaultCode, RunState, RunStateMachine
+from ..trigger import SampleTrigger
 from .cycle import Cycle
 from .metrics import frame_metrics
 from .plant_host import PlantHost, bus_for_open
@@ -81,6 +82,7 @@ class DropRun:
         self.rest: dict | None = None  # mean readings at rest, set by the preflight
         self._result: RunResult | None = None
         self._fault_keys: dict = {}
+        self.sample_locked = False  # loop.trigger sample, in real time (execute decides)
 
     # ------------------------------------------------------------------ events
     def _on_event(self, kind: str, payload: dict) -> None:
@@ -159,6 +161,11 @@ class DropRun:
         self.fs = self.rate_hz if self.lockstep else self.rig.sensors.sample_rate_hz
         if self.lockstep and not simulated:
             raise RunError("--lockstep needs the simulated plant (config has plant: null)")
+        self.sample_locked = cfg["loop"]["trigger"] == "sample" and not self.lockstep
+        if self.sample_locked and abs(self.rate_hz - self.fs) > 1e-6 * self.fs:
+            raise RunError(f"loop.trigger: sample runs one cycle per sample of the rig "
+                           f"({self.fs:g} Hz), the loop rate is {self.rate_hz:g} Hz: use "
+                           "that rate or loop.trigger: clock")
         cal = load_calibration(cfg["calibration"])
         log_path = self._open_log(cal)
         plant = None
@@ -268,6 +275,9 @@ class DropRun:
         mon = Monitor(cfg["faults"], self.rate_hz, self.fs)  # with bench/faults.py's rules
         loop = (FixedRateLoop(LockstepClock(), self.rate_hz) if self.lockstep
                 else realtime_loop(self.rate_hz, cfg["loop"]["spin_us"]))
+        if self.sample_locked:  # (lockstep: every cycle starts with its sample, bench/trigger.py)
+            loop.trigger = SampleTrigger(io, loop.clock, loop.period,
+                                         cfg["loop"]["sample_watchdog_share"])
         getattr(bus, "attach_clock", lambda c: None)(loop.clock)  # faultbus: lockstep CPU hog
         traces = Traces()
         cycle = Cycle(self, io, bus, plant, pipe, mon,
@@ -335,6 +345,8 @@ class DropRun:
         metrics = self._metrics(tr)
         outcome = "interrupted" if self.interrupted else "fault" if sm.faulted else "ok"
         lsum = loop.stats.summary()
+        lsum.update(loop.trigger.summary() if loop.trigger is not None else
+                    {"trigger": "lockstep" if self.lockstep else "clock"})
         # between samples, after release
         lsum["rx_max_gap_ms"] = self.progress.max_gap * loop.period * 1e3
         self._result = RunResult(self.out_dir, log_path, metrics, lsum, outcome,

@@ -1,0 +1,187 @@
+"""The sample-locked cycle (`loop.trigger: sample`): the loop wakes when a sample is complete.
+
+The rig samples on its own clock; a loop on the host's clock meets each sample at a phase that
+depends on when the two started (up to a period of waiting, issue 18). With `SampleTrigger` the
+cycle starts when both sensor frames of the next sample index are in (`RigIO.poll`'s pairing),
+so the law runs one transport + wake-up after the sample, whatever the phase. The deadline clock
+stays as the watchdog: a sample not complete `wait_share` of a period after its expected arrival
+is *late* (counted); the cycle then runs without it (the last command goes out again, the
+monitor's sensor-silence fault comes after `faults.sensor_timeout_cycles` as with the clock).
+
+`PhaseLock` follows the rig's clock: a least-squares line through (sample index, arrival) with
+exponential forgetting (window `window_s`) gives the rig's period as the host measures it (a
+drifting rig clock is followed: `drift_ppm`), and the expected arrival of the next index, set on
+the early edge of the arrivals (their 5 % quantile above the line), so that lateness = wake -
+expected arrival is what the rig's send jitter, the transport and our wake-up add over the best
+case (the analogue of cyclictest's wake-up latency). Samples found complete when the wait began
+(the loop was late, their arrival is unknown) and outliers (a quarter period off the line) do
+not move it; a run of outliers (the rig's clock jumped) restarts it.
+
+Slots: cycle k serves sample index `k + offset` (the offset is set by the first sample, and again
+on resume), so `k * period` stays the rig's time base; a late sample is taken by the next cycle
+with the sample after it (the law steps once per sample either way); samples that never come
+make k jump (`skipped`, counted as missed, as skipped deadlines are with the clock).
+
+Lockstep has no trigger: the plant produces a slot's sample when it gets the slot's command, so
+every lockstep cycle already starts with its sample complete (the loop runs exactly as with
+`clock`, on simulated time: deterministic).
+"""
+from __future__ import annotations
+
+import math
+
+QUANTILE = 0.05  # the early edge of the arrivals that sets the expected arrival
+OUTLIER_SHARE = 0.25  # arrivals this share of a period off the line do not move it
+RESTART_AFTER = 8  # consecutive outliers: the rig's clock jumped, start again
+
+
+class PhaseLock:
+    """The rig's sample period and phase from (index, arrival time) pairs."""
+
+    def __init__(self, period: float, window: int):
+        self.nominal = float(period)
+        self.window = max(2, int(window))
+        self.reset()
+
+    def reset(self) -> None:
+        self.n = 0  # points fitted
+        self.mn = self.mt = 0.0  # weighted means of index and time
+        self.cnn = self.cnt = 0.0  # weighted (co)variances
+        self.edge = 0.0  # QUANTILE of the arrivals above the line
+        self.outliers = 0  # consecutive
+        self.rejected = 0  # in all
+
+    @property
+    def period(self) -> float:
+        """The rig's period as the host's clock measures it (the nominal one until measured)."""
+        if self.n < 3 or self.cnn <= 0.0:
+            return self.nominal
+        return self.cnt / self.cnn
+
+    @property
+    def drift_ppm(self) -> float:
+        return (self.period / self.nominal - 1.0) * 1e6
+
+    def line(self, index: float) -> float:
+        return self.mt + self.period * (index - self.mn)
+
+    def expected(self, index: float) -> float | None:
+        """When sample `index` is expected to be complete (None before the first sample)."""
+        if self.n == 0:
+            return None
+        return self.line(index) + self.edge
+
+    def update(self, index: int, t: float) -> None:
+        if self.n >= 16:
+            r = t - self.line(index)
+            if abs(r - self.edge) > OUTLIER_SHARE * self.nominal:
+                self.rejected += 1
+                self.outliers += 1
+                if self.outliers >= RESTART_AFTER:
+                    self.reset()
+                return
+            self.outliers = 0
+            # stochastic-approximation quantile of the residuals (steps of 1 % of a period)
+            self.edge += 0.01 * self.nominal * (QUANTILE - (1.0 if r < self.edge else 0.0))
+        self.n += 1
+        a = max(1.0 / self.n, 1.0 / self.window)
+        dn, dt = index - self.mn, t - self.mt
+        self.mn += a * dn
+        self.mt += a * dt
+        self.cnn = (1.0 - a) * (self.cnn + a * dn * dn)
+        self.cnt = (1.0 - a) * (self.cnt + a * dn * dt)
+
+
+def merge(into, res) -> None:
+    """Fold one `RigIO.poll` result into another (samples oldest first, latest statuses)."""
+    into.samples.extend(res.samples)
+    into.errors.extend(res.errors)
+    into.error_frames.extend(res.error_frames)
+    if res.valve_status is not None:
+        into.valve_status = res.valve_status
+    if res.rig_status is not None:
+        into.rig_status = res.rig_status
+    into.bus_state = res.bus_state
+    into.frames += res.frames
+
+
+class SampleTrigger:
+    """`FixedRateLoop(trigger=...)`: `expected(k)` and `wait(k) -> (k, deadline, wake)`; the
+    cycle takes what the wait read with `take()` (instead of its own `RigIO.poll`)."""
+
+    def __init__(self, io, clock, period: float, wait_share: float = 0.5,
+                 window_s: float = 2.0):
+        self.io, self.clock, self.period = io, clock, float(period)
+        self.wait_s = wait_share * self.period
+        self.lock = PhaseLock(period, round(window_s / period))
+        self.offset: int | None = None  # sample index of slot k: k + offset
+        self.t0 = 0.0  # slot 0 on the host's clock before the first sample
+        self.late = 0  # slots whose sample was not complete by the watchdog
+        self.slots = 0
+        self._res = None
+
+    def start(self, t0: float, k0: int) -> None:
+        """`FixedRateLoop.run` starts (or resumes after a pause: the rig's counter may have
+        wrapped meanwhile, so the slots and the lock start again)."""
+        self.t0 = t0
+        if self.offset is not None:
+            self.offset = None
+            self.lock.reset()
+
+    def expected(self, k: int) -> float:
+        e = None if self.offset is None else self.lock.expected(k + self.offset)
+        return self.t0 + k * self.period if e is None else e
+
+    def take(self):
+        res, self._res = self._res, None
+        return res if res is not None else self.io.poll()
+
+    def wait(self, k: int):
+        """Until the sample of slot k (or a later one) is complete, or the watchdog. Returns the
+        slot the cycle serves, its expected arrival (never after the wake) and the wake time."""
+        clock, io = self.clock, self.io
+        now = clock.now
+        expected = self.expected(k)
+        watchdog = expected + self.wait_s
+        spin_from = expected - getattr(clock, "spin_s", 0.0)
+        res = io.poll()
+        fresh = False
+        while True:
+            newest = res.samples[-1].index if res.samples else None
+            if newest is not None and (self.offset is None or newest >= k + self.offset):
+                break
+            t = now()
+            if t >= watchdog:
+                break
+            # block on the bus until the spin phase, then poll without blocking
+            more = io.poll(min(spin_from, watchdog) - t if t < spin_from else 0.0)
+            if more.frames:
+                merge(res, more)
+                fresh = True
+        wake = now()
+        self._res = res
+        self.slots += 1
+        if newest is None or (self.offset is not None and newest < k + self.offset):
+            if self.offset is not None:
+                self.late += 1
+            return k, min(expected, wake), wake
+        if self.offset is None:
+            self.offset = newest - k
+        k_new = newest - self.offset
+        if fresh:
+            self.lock.update(newest, wake)
+        return k_new, min(self.expected(k_new), wake), wake
+
+    def summary(self) -> dict:
+        lk = self.lock
+        return {"trigger": "sample", "late_samples": self.late,
+                "rig_period_us": lk.period * 1e6 if lk.n >= 3 else None,
+                "rig_drift_ppm": lk.drift_ppm if lk.n >= 3 else None,
+                "phase_lock_points": lk.n, "phase_lock_rejected": lk.rejected}
+
+    def event_text(self) -> str:
+        s = self.summary()
+        if s["rig_period_us"] is None:
+            return f"phase lock: acquiring ({s['late_samples']} late samples)"
+        return (f"phase lock: rig period {s['rig_period_us']:.3f} us "
+                f"({s['rig_drift_ppm']:+.0f} ppm), {s['late_samples']} late samples")
