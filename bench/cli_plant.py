@@ -43,6 +43,11 @@ def build_parser() -> Parser:
                                              integer=True), default=10,
                    help="RK4 substeps per period (10)")
     p.add_argument("--watchdog-ms", type=number(gt=0), default=20.0)
+    p.add_argument("--command-delay", type=number(ge=0, le=0.1), default=0.0, metavar="S",
+                   help="lockstep: a valve command acts this long after the sample before it "
+                        "(real time: when it arrives)")
+    p.add_argument("--clock-ppm", type=number(ge=-1e4, le=1e4), default=0.0, metavar="PPM",
+                   help="real time: the sampling clock's error (a drifting rig clock)")
     p.add_argument("--fault", action="append", default=[], metavar="NAME[@t=T]",
                    help="inject a fault (see sim_plant.node.FAULTS)")
     return p
@@ -89,7 +94,8 @@ def _run(argv) -> int:
         try:
             node = PlantNode(bus, rig, a.drop, model=a.model, actuator=a.actuator,
                              rate_hz=a.rate, seed=a.seed, perfect_sensors=a.perfect_sensors,
-                             substeps=a.substeps, watchdog_ms=a.watchdog_ms)
+                             substeps=a.substeps, watchdog_ms=a.watchdog_ms,
+                             command_delay_s=a.command_delay, clock_ppm=a.clock_ppm)
         except ValueError as e:
             raise UsageError(str(e)) from None
         for install, name, t_at, arg in faults:

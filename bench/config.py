@@ -40,6 +40,7 @@ SCHEMA = Section({
         "priority": Int(ge=0, le=99),  # SCHED_FIFO for the sim-plant process
         # lockstep: sample -> command applied, as real time has it (transport + the loop's cycle)
         "command_delay_s": Num(ge=0.0, le=0.1),
+        "clock_ppm": Num(ge=-1e4, le=1e4),  # the simulated rig's sampling clock error
     }, nullable=True),
     "rig": _PATH,  # rig file for the controller model (lab: the rig's)
     "calibration": _PATH,  # drivers calibration file; null = default

@@ -116,6 +116,7 @@ class FixedRateLoop:
         if trig is not None:
             trig.start(t0, k0)
         due = (lambda k: t0 + k * period) if trig is None else trig.expected
+        until = due if trig is None else trig.watch  # the slack's end: watching from there
         prev_k = -1
         while not self._stop and (max_cycles is None or st.cycles < max_cycles):
             deadline = due(k)
@@ -149,7 +150,7 @@ class FixedRateLoop:
             self.next_k = k
             if keep is False:
                 break
-            nxt = due(k)
+            nxt = until(k)
             if min_sleep:
                 # The share first, right after the cycle: its wake-up overshoot then costs the
                 # slack, not the deadline. A cycle that left less than it skips it on credit.

@@ -18,9 +18,10 @@ case (the analogue of cyclictest's wake-up latency). Samples found complete when
 not move it; a run of outliers (the rig's clock jumped) restarts it.
 
 Slots: cycle k serves sample index `k + offset` (the offset is set by the first sample, and again
-on resume), so `k * period` stays the rig's time base; a late sample is taken by the next cycle
-with the sample after it (the law steps once per sample either way); samples that never come
-make k jump (`skipped`, counted as missed, as skipped deadlines are with the clock).
+on resume), so `k * period` stays the rig's time base; samples that never come make k jump
+(`skipped`, counted as missed, as skipped deadlines are with the clock). A late sample starts a
+cycle as soon as it is complete; the slots then run one ahead of the indices (the watchdog's
+cycle took one): the offset follows.
 
 Lockstep has no trigger: the plant produces a slot's sample when it gets the slot's command, so
 every lockstep cycle already starts with its sample complete (the loop runs exactly as with
@@ -28,7 +29,7 @@ every lockstep cycle already starts with its sample complete (the loop runs exac
 """
 from __future__ import annotations
 
-import math
+import select
 
 QUANTILE = 0.05  # the early edge of the arrivals that sets the expected arrival
 OUTLIER_SHARE = 0.25  # arrivals this share of a period off the line do not move it
@@ -113,68 +114,110 @@ class SampleTrigger:
                  window_s: float = 2.0):
         self.io, self.clock, self.period = io, clock, float(period)
         self.wait_s = wait_share * self.period
+        self.guard = max(getattr(clock, "spin_s", 0.0), 0.1 * self.period)
         self.lock = PhaseLock(period, round(window_s / period))
         self.offset: int | None = None  # sample index of slot k: k + offset
         self.t0 = 0.0  # slot 0 on the host's clock before the first sample
         self.late = 0  # slots whose sample was not complete by the watchdog
-        self.slots = 0
+        self.lost = 0  # sample indices never received complete
+        self.last_index: int | None = None  # the newest sample index served
+        self.stale = 0  # consecutive waits that found their sample already complete
         self._res = None
+        try:  # python-can's virtual bus has no descriptor: its recv waits instead
+            fd = io.bus.fileno()
+            self._fd = fd if isinstance(fd, int) and fd >= 0 else None
+        except (AttributeError, NotImplementedError, OSError, ValueError):
+            self._fd = None
 
     def start(self, t0: float, k0: int) -> None:
         """`FixedRateLoop.run` starts (or resumes after a pause: the rig's counter may have
         wrapped meanwhile, so the slots and the lock start again)."""
         self.t0 = t0
         if self.offset is not None:
-            self.offset = None
+            self.offset = self.last_index = None
             self.lock.reset()
 
     def expected(self, k: int) -> float:
         e = None if self.offset is None else self.lock.expected(k + self.offset)
         return self.t0 + k * self.period if e is None else e
 
+    def watch(self, k: int) -> float:
+        """When the loop must be watching the bus for slot k's sample: its idle work (the log)
+        ends here, so that early samples are seen arriving (a lock fed only by the samples that
+        came after the loop looked would drift late)."""
+        return self.expected(k) - self.guard
+
     def take(self):
         res, self._res = self._res, None
         return res if res is not None else self.io.poll()
 
     def wait(self, k: int):
-        """Until the sample of slot k (or a later one) is complete, or the watchdog. Returns the
-        slot the cycle serves, its expected arrival (never after the wake) and the wake time."""
+        """Until a new sample is complete (its index past the last one served), or the
+        watchdog. Returns the slot the cycle serves, its expected arrival (never after the wake)
+        and the wake time."""
         clock, io = self.clock, self.io
         now = clock.now
         expected = self.expected(k)
         watchdog = expected + self.wait_s
         spin_from = expected - getattr(clock, "spin_s", 0.0)
+        last = self.last_index
+        early = now() < expected  # the loop is on time: a sample complete now came early
         res = io.poll()
         fresh = False
         while True:
             newest = res.samples[-1].index if res.samples else None
-            if newest is not None and (self.offset is None or newest >= k + self.offset):
+            if newest is not None and (last is None or newest > last):
                 break
             t = now()
             if t >= watchdog:
+                newest = None
                 break
-            # block on the bus until the spin phase, then poll without blocking
-            more = io.poll(min(spin_from, watchdog) - t if t < spin_from else 0.0)
+            # on the bus until the spin phase, then polls that do not block
+            if t < spin_from:
+                more = self._block(min(spin_from, watchdog) - t)
+            else:
+                more = io.poll()
             if more.frames:
                 merge(res, more)
                 fresh = True
         wake = now()
         self._res = res
-        self.slots += 1
-        if newest is None or (self.offset is not None and newest < k + self.offset):
+        if newest is None:
             if self.offset is not None:
                 self.late += 1
             return k, min(expected, wake), wake
-        if self.offset is None:
-            self.offset = newest - k
-        k_new = newest - self.offset
+        for smp in res.samples:  # indices that never came complete (frames lost on the way)
+            if last is not None and smp.index > last + 1:
+                self.lost += smp.index - last - 1
+            last = smp.index if last is None or smp.index > last else last
+        self.last_index = newest
+        # the slot of this sample; after late samples (or a rig that lost time) the slots run
+        # ahead of the indices: the mapping follows the rig
+        k_new = k if self.offset is None else max(k, newest - self.offset)
+        self.offset = newest - k_new
         if fresh:
             self.lock.update(newest, wake)
+            self.stale = 0
+        elif early:
+            # complete before the expected arrival and before the loop looked: the lock is late
+            # (one that only ever sees its samples after they came has lost them: start again)
+            self.stale += 1
+            if self.stale >= RESTART_AFTER:
+                self.stale = 0
+                self.lock.reset()
         return k_new, min(self.expected(k_new), wake), wake
+
+    def _block(self, timeout: float):
+        """Wait for frames up to `timeout` (select on the bus's descriptor: microsecond
+        timeouts, where unixcan's epoll rounds up to whole milliseconds), then read them."""
+        if self._fd is not None:
+            select.select((self._fd,), (), (), max(0.0, timeout))
+            return self.io.poll()
+        return self.io.poll(max(0.0, timeout))
 
     def summary(self) -> dict:
         lk = self.lock
-        return {"trigger": "sample", "late_samples": self.late,
+        return {"trigger": "sample", "late_samples": self.late, "lost_samples": self.lost,
                 "rig_period_us": lk.period * 1e6 if lk.n >= 3 else None,
                 "rig_drift_ppm": lk.drift_ppm if lk.n >= 3 else None,
                 "phase_lock_points": lk.n, "phase_lock_rejected": lk.rejected}

@@ -26,6 +26,8 @@ that installs hooks; the bus itself can be wrapped (`node.bus`).
 from __future__ import annotations
 
 import dataclasses
+import math
+import select
 import threading
 import time
 from collections.abc import Callable
@@ -69,7 +71,8 @@ class PlantNode:
                  drop_height: float = DEFAULT_DROP_M, *, model: str = "linear",
                  actuator: str = "semi-active", rate_hz: float | None = None, seed: int = 0,
                  perfect_sensors: bool = False, substeps: int = 10, watchdog_ms: float = 20.0,
-                 done_after_s: float = 2.0, record: bool = False):
+                 done_after_s: float = 2.0, record: bool = False, command_delay_s: float = 0.0,
+                 clock_ppm: float = 0.0):
         self.bus = bus
         self.rig = rig if rig is not None else load_rig()
         if actuator not in ACTUATORS:
@@ -79,6 +82,14 @@ class PlantNode:
         if not self.rate_hz > 0:
             raise ValueError(f"rate: must be > 0, got {rate_hz!r}")
         self.dt = 1.0 / self.rate_hz
+        # lockstep: a VALVE_CMD acts this long after the sample before it (real time: on arrival)
+        if not 0.0 <= command_delay_s <= 0.1:
+            raise ValueError(f"command delay: {command_delay_s!r} s outside [0, 0.1]")
+        self.command_delay_s = float(command_delay_s)
+        # real time: the sampling clock's error (a drifting rig clock), the physics keeps dt
+        if not abs(clock_ppm) <= 1e4:
+            raise ValueError(f"clock error: {clock_ppm!r} ppm outside +-10000")
+        self.period = self.dt * (1.0 + clock_ppm * 1e-6)
         self.model, self.actuator, self.substeps = model, actuator, substeps
         self.h = float(drop_height)
         self.plant = self._new_plant(self.h)
@@ -92,7 +103,9 @@ class PlantNode:
         self.estop_active = False
         self.forced_failsafe = False
         self.watchdog_tripped = False
-        self.cmd = FAILSAFE               # last valid command, as the plant gets it
+        self.cmd = FAILSAFE               # the valid command in effect, as the plant gets it
+        self._arrived: list[tuple] = []    # (arrival time, command) not yet in effect
+        self._interval = None              # real time: the wall-clock start of this tick
         self.cmd_frame: ValveCommandFrame | None = None
         self.cmd_errors = 0
         self._cmd_errors_reported = 0
@@ -212,14 +225,37 @@ class PlantNode:
         self._last_valid_cmd = self._clock()
         self._mode_error = False
         if f.mode == 0 or not f.enable:
-            self.cmd = FAILSAFE
+            cmd = FAILSAFE
         elif f.mode == 1:
-            self.cmd = ActuatorCommand(current_mA=f.current_mA, force_N=0.0, enable=True)
+            cmd = ActuatorCommand(current_mA=f.current_mA, force_N=0.0, enable=True)
         elif self.actuator == "active":
-            self.cmd = ActuatorCommand(current_mA=0.0, force_N=f.force_N, enable=True)
+            cmd = ActuatorCommand(current_mA=0.0, force_N=f.force_N, enable=True)
         else:                            # active force asked of a valve: refuse, fail safe
             self._mode_error = True
-            self.cmd = FAILSAFE
+            cmd = FAILSAFE
+        # it takes effect at the substep of its arrival (the tick that covers it splits there)
+        self._arrived.append((self.ticks * self.dt + self.command_delay_s if self.lockstep
+                              else time.perf_counter(), cmd))
+
+    def _due(self) -> list:
+        """(substep, command) of the commands that arrived within this tick, in order: the
+        substep that holds the arrival (lockstep: the sample before + command_delay_s; real time:
+        the tick's wall-clock span; a tick outside run_realtime: its start). Later ones wait."""
+        arrived = self._arrived
+        n = self.plant.substeps
+        if self.lockstep:
+            start, h = self.ticks * self.dt, self.dt / n
+        elif self._interval is not None:
+            start, h = self._interval, self.period / n
+        else:
+            start, h = math.inf, 1.0
+        end = start + n * h - 1e-12
+        due = []
+        while arrived and (arrived[0][0] < end or start == math.inf):
+            t, cmd = arrived.pop(0)
+            j = 0 if start == math.inf else int(math.floor((t - start) / h + 1e-9))
+            due.append((min(max(j, 0), n), cmd))
+        return due
 
     def _rig_command(self, c: RigCommand) -> None:
         cmd = c.command
@@ -265,6 +301,7 @@ class PlantNode:
         self.forced_failsafe = self.watchdog_tripped = False
         self.fault_code = FC_NONE
         self.cmd, self.cmd_frame = FAILSAFE, None
+        self._arrived.clear()
         self._set_state(codec.RIG_HELD)
 
     def estop(self, active: bool = True) -> None:
@@ -330,7 +367,12 @@ class PlantNode:
                 self.watchdog_tripped = True
                 self.fault_code = FC_WATCHDOG
                 self.publish_rig_status()
-            self.plant.step(self.dt, self.effective_command())
+            first = self.effective_command()
+            then = []
+            for j, cmd in self._due():
+                self.cmd = cmd
+                then.append((j, self.effective_command()))  # (latches and fault hooks too)
+            self.plant.step(self.dt, first, then)
             self.ticks += 1
             tr = self.plant.truth
             if self.record:
@@ -371,13 +413,17 @@ class PlantNode:
 
     def run_realtime(self, duration: float | None = None, stop: threading.Event | None = None,
                      max_catch_up: int = 5) -> None:
-        """Fixed-rate loop at `rate_hz` on absolute deadlines; late ticks run back to back
-        (the physics keeps real time) up to `max_catch_up` periods, beyond that time is dropped
-        and counted in `overruns`."""
+        """Fixed-rate loop at `rate_hz` (its clock off by `clock_ppm`) on absolute deadlines;
+        between ticks the node waits on the bus and takes each frame when it arrives (a valve
+        command then acts from the substep of its arrival). Late ticks run back to back (the
+        physics keeps real time) up to `max_catch_up` periods, beyond that time is dropped and
+        counted in `overruns`."""
         self.lockstep = False
         stop = stop or self._stop
         self._last_valid_cmd = time.monotonic()
         self.publish_rig_status()
+        fileno = _fileno(self.bus)
+        period = self.period
         t0 = time.perf_counter()
         next_t = t0
         while not stop.is_set():
@@ -388,15 +434,34 @@ class PlantNode:
             self._late.append(late)
             if len(self._late) > 100_000:
                 del self._late[:50_000]
-            self.poll_bus()
+            self.poll_bus()  # what came while the last tick ran
+            self._interval = next_t - period  # this tick covers [next_t - period, next_t]
             self.tick()
-            next_t += self.dt
-            delay = next_t - time.perf_counter()
-            if delay > 0:
-                time.sleep(delay)
-            elif delay < -max_catch_up * self.dt:
+            next_t += period
+            self._serve_until(next_t, fileno)
+            if time.perf_counter() - next_t > max_catch_up * period:
                 self.overruns += 1
                 next_t = time.perf_counter()
+        self._interval = None
+
+    def _serve_until(self, deadline: float, fileno) -> None:
+        """Take frames as they arrive until `deadline` (select: microsecond timeouts, where
+        epoll's are whole milliseconds; a bus without a file descriptor: its own recv)."""
+        now = time.perf_counter
+        while True:
+            rem = deadline - now()
+            if rem <= 0.0:
+                return
+            if fileno is None:
+                try:
+                    m = self.bus.recv(rem)
+                except can.CanError:
+                    m = None
+                    time.sleep(rem)
+                if m is not None:
+                    self.handle(m)
+            elif select.select((fileno,), (), (), rem)[0]:
+                self.poll_bus()
 
     def start(self, lockstep: bool = False, duration: float | None = None) -> None:
         """Run in a background thread (real time or lockstep) until `stop()`."""
@@ -438,6 +503,15 @@ class PlantNode:
         a = np.array(self._late) * 1e6
         return {"n": int(a.size), "p50": float(np.percentile(a, 50)),
                 "p99": float(np.percentile(a, 99)), "max": float(a.max())}
+
+
+def _fileno(bus) -> int | None:
+    """The bus's file descriptor to wait on, or None (python-can's virtual bus has none)."""
+    try:
+        fd = bus.fileno()
+    except (AttributeError, NotImplementedError, OSError, ValueError):
+        return None
+    return fd if isinstance(fd, int) and fd >= 0 else None
 
 
 # ------------------------------------------------------------- fault specs (the CLI: bench/cli_plant.py)

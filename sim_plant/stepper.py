@@ -127,16 +127,34 @@ class Plant(_Actuated):
         self._truth = None
 
 
-    def step(self, dt: float, cmd: ActuatorCommand = FAILSAFE) -> None:
+    def step(self, dt: float, cmd: ActuatorCommand = FAILSAFE, then=()) -> None:
+        """dt with cmd held; `then`: (substep j, command) pairs, j ascending in 0..substeps: each
+        command takes over from substep j of this tick on (a valve driver applies a command when
+        it arrives, the spool dynamics do the rest). Pieces of one tick are the same substeps
+        as an unsplit tick: with no switch the result is bit for bit `step(dt, cmd)`."""
+        n = self.substeps
+        j = 0
+        for j_next, nxt in then:
+            j_next = min(max(int(j_next), j), n)
+            if j_next > j:
+                self._substeps(dt, cmd, j_next - j)
+            j, cmd = j_next, nxt
+        self._substeps(dt, cmd, n - j)
+
+    def _substeps(self, dt: float, cmd: ActuatorCommand, m: int) -> None:
+        """m of the tick's substeps (length dt / substeps) with cmd."""
         self._apply(cmd)
+        if m <= 0:
+            self._truth = None
+            return
+        n = self.substeps
         if self.held:
-            self._step_held(dt)
+            self._step_held(dt, m)
         else:
-            n = self.substeps
             fn, p, tab, mode = self._tick
             i_eff, u = float(self.i_eff), float(self.u)
             x, self.t, imp_t, imp_v, flags, obs = fn(
-                self.x, self.t, dt / n, n, i_eff, u, p, tab, mode,
+                self.x, self.t, dt / n, m, i_eff, u, p, tab, mode,
                 self.impact_time is not None)
             self.x = x
             self._obs = (x, i_eff, u, obs)  # System.observe at x, for the truth
@@ -176,13 +194,14 @@ class Plant(_Actuated):
         if flags & _rk4jit.FLAG_ENDSTOP:
             self.endstop_hit = True
 
-    def _step_held(self, dt: float) -> None:
+    def _step_held(self, dt: float, m: int | None = None) -> None:
         """Mechanics frozen; only the spool (states 6, 7) moves: the substep loop in MODE_HELD
-        (the time stays 0 until release)."""
+        (the time stays 0 until release); m of the tick's substeps (None: all)."""
         n = self.substeps
         p, tab, mode = self._args
-        self.x = self._fns.substeps(self.x, 0.0, dt / n, n, float(self.i_eff), float(self.u), p, tab,
-                    mode | _rk4jit.MODE_HELD, True)[0]
+        self.x = self._fns.substeps(self.x, 0.0, dt / n, n if m is None else m,
+                                    float(self.i_eff), float(self.u), p, tab,
+                                    mode | _rk4jit.MODE_HELD, True)[0]
 
     @property
     def truth(self) -> Truth:

@@ -73,7 +73,9 @@ class PlantHost:
             self.node = PlantNode(self._plant_bus, rig, self.drop, model=pc["model"],
                                   actuator=act, rate_hz=self.rate_hz, seed=pc["seed"],
                                   perfect_sensors=pc["perfect_sensors"],
-                                  substeps=pc["substeps"])
+                                  substeps=pc["substeps"],
+                                  command_delay_s=pc["command_delay_s"] if self.lockstep else 0.0,
+                                  clock_ppm=pc["clock_ppm"])
             if self.setup is not None:
                 self.setup(self.node)  # tests / fault injection: hooks on the node
             if self.lockstep:
@@ -86,7 +88,7 @@ class PlantHost:
         cmd = [sys.executable, "-m", "bench.cli_plant", "--bus",
                f"{iface}:{self.bus_cfg['channel']}", "--drop", repr(self.drop),
                "--actuator", act, "--model", pc["model"], "--seed", str(pc["seed"]),
-               "--substeps", str(pc["substeps"]),
+               "--substeps", str(pc["substeps"]), "--clock-ppm", repr(pc["clock_ppm"]),
                # a bound on its life: if bench-run is killed -9 the plant does not run forever
                "--duration", repr(pc["startup_timeout_s"] + self.cfg["preflight"]["window_s"]
                                   + self.cfg["loop"]["duration_s"] + 60.0)]

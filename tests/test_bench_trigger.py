@@ -1,0 +1,170 @@
+"""The sample-locked cycle (bench/trigger.py) on simulated time: the cycle starts when both frames
+of a sample are in, a missing sample is late and the monitor faults after its timeout, the phase
+lock follows a drifting rig clock."""
+import random
+
+import can
+import pytest
+
+from bench.config import validate
+from bench.loop import FixedRateLoop
+from bench.monitor import Monitor
+from bench.pipeline import TapBus
+from bench.state import FaultCode
+from bench.trigger import PhaseLock, SampleTrigger
+from drivers.codec import Encoder, SensorSample
+from drivers.rig_io import RigIO
+
+T = 1e-3
+
+
+class SimClock:
+    """Simulated time for the trigger: every read costs 1 us (a poll that does not block still
+    moves time on); `spin_s` as the wall clock has it."""
+    lockstep = False
+
+    def __init__(self, spin_s=200e-6):
+        self.t, self.spin_s = 0.0, spin_s
+
+    def now(self):
+        self.t += 1e-6
+        return self.t
+
+    def sleep(self, dt):
+        self.t += dt
+
+    def sleep_until(self, d):
+        self.t = max(self.t, d)
+        return self.t
+
+
+class ScriptBus:
+    """Frames that arrive at given simulated times; recv(timeout) waits (moves the clock) up to
+    the next arrival. No file descriptor: the trigger waits in recv."""
+
+    def __init__(self, clock, frames):
+        self.clock = clock
+        self.frames = sorted(frames, key=lambda f: f[0])  # (arrival, can.Message)
+        self.sent = []
+
+    def fileno(self):
+        raise NotImplementedError
+
+    def recv(self, timeout=None):
+        c = self.clock
+        if self.frames and self.frames[0][0] <= c.t:
+            return self.frames.pop(0)[1]
+        if timeout and self.frames and self.frames[0][0] <= c.t + timeout:
+            c.t = self.frames[0][0]
+            return self.frames.pop(0)[1]
+        if timeout:
+            c.t += timeout
+        return None
+
+    def send(self, msg, timeout=None):
+        self.sent.append((self.clock.t, msg))
+
+
+def sample_frames(enc, index, t_acc, t_fs=None):
+    (fa, da), (ff, dfs) = enc.sensor(SensorSample(index % 128, 9.8, 9.8, 9.8, 0.0, 0.0))
+    msg = lambda fid, d: can.Message(arbitration_id=fid, data=d, is_extended_id=False)  # noqa
+    return [(t_acc, msg(fa, da)), (t_acc if t_fs is None else t_fs, msg(ff, dfs))]
+
+
+def rig(clock, times, skip=(), late_fs=None):
+    frames = []
+    enc = Encoder()  # (one sender: its E2E counters run on)
+    for i, t in enumerate(times):
+        f = sample_frames(enc, i, t, (late_fs or {}).get(i))
+        if i not in skip:
+            frames += f
+    bus = TapBus(ScriptBus(clock, frames))  # as DropRun wraps its bus: the cycle's raw frames
+    io = RigIO(bus)
+    return io, SampleTrigger(io, clock, T, wait_share=0.5)
+
+
+def run(trig, clock, n, cycle=None):
+    loop = FixedRateLoop(clock, 1000.0, trigger=trig)
+    seen = []
+
+    def cyc(info):
+        res = trig.take()
+        seen.append((info.k, info.wake, [s.index for s in res.samples], info.skipped))
+        if cycle is not None:
+            cycle(info, res)
+        return len(seen) < n
+    loop.run(cyc)
+    return loop, seen
+
+
+def test_cycle_starts_when_both_frames_of_a_sample_are_in():
+    clock = SimClock()
+    times = [0.5e-3 + i * T for i in range(6)]
+    # sample 3: SENSOR_FS 0.3 ms after SENSOR_ACC
+    io, trig = rig(clock, times, late_fs={3: times[3] + 0.3e-3})
+    _, seen = run(trig, clock, 6)
+    assert [s for _, _, s, _ in seen] == [[0], [1], [2], [3], [4], [5]]
+    wake3 = seen[3][1]
+    assert times[3] + 0.3e-3 <= wake3 < times[3] + 0.3e-3 + 5e-6  # on the second frame
+    for i in (1, 2, 4, 5):  # and within a few us of each complete sample
+        assert times[i] <= seen[i][1] < times[i] + 5e-6
+    assert trig.late == 0 and trig.lost == 0
+
+
+def test_a_missing_sample_is_late_and_the_monitor_faults_after_its_timeout():
+    clock = SimClock()
+    times = [0.5e-3 + i * T for i in range(60)]
+    fcfg = validate({})["faults"]  # sensor_timeout_cycles 10
+    mon = Monitor(fcfg, 1000.0, 1000.0)
+    # sample 20 never comes; from 30 on the rig is silent
+    io, trig = rig(clock, times[:30], skip={20})
+    faults = []
+
+    def cycle(info, res):
+        rx, _ = io.bus.take()
+        for f in mon.supervise(clock.now(), info.k * T, res, rx, info.k, True, info, True):
+            faults.append((info.k, f.code))
+    loop, seen = run(trig, clock, 50, cycle)
+    # slot 20: the watchdog's cycle half a period after the expected sample, without it
+    k20 = next(x for x in seen if x[0] == 20)
+    assert k20[2] == [] and k20[1] == pytest.approx(times[20] + 0.5 * T, abs=20e-6)
+    assert [x[2] for x in seen if x[0] == 21] == [[21]]  # the next one on time
+    assert trig.lost == 1  # index 20 never completed
+    # silence from 30 on: a late cycle each period, SENSOR_SILENT once 10 ms have passed
+    assert trig.late == 1 + sum(1 for x in seen if x[0] >= 30)
+    first = min(k for k, code in faults if code is FaultCode.SENSOR_SILENT)
+    assert 38 <= first <= 41
+    assert loop.stats.missed == 0  # late, not skipped: the cycles ran
+
+
+def test_phase_follows_a_drifting_rig_clock():
+    clock = SimClock()
+    rnd = random.Random(1)
+    ppm = 200.0
+    # the rig's period 200 ppm long, arrivals with 10 us of jitter (one in 50: 150 us late)
+    times = [0.3e-3 + i * T * (1 + ppm * 1e-6) + abs(rnd.gauss(0, 10e-6))
+             + (150e-6 if rnd.random() < 0.02 else 0.0) for i in range(4000)]
+    io, trig = rig(clock, times)
+    loop, seen = run(trig, clock, 4000)
+    assert trig.lock.drift_ppm == pytest.approx(ppm, abs=5.0)
+    assert trig.summary()["rig_period_us"] == pytest.approx(1e3 * (1 + ppm * 1e-6), abs=5e-3)
+    # no sample missed or late, every slot its own sample, a cycle within us of each arrival
+    assert trig.late == 0 and trig.lost == 0 and loop.stats.missed == 0
+    assert [s for _, _, s, _ in seen] == [[i] for i in range(4000)]
+    waits = [w - times[i] for i, (_, w, _, _) in enumerate(seen)]
+    assert max(waits) < 10e-6
+    # after 4000 samples the 200 ppm sum to 0.8 ms: a clock-paced loop would have slid by most
+    # of a period; the lock's expected arrival is still on the early edge of the arrivals
+    lat = sorted(loop.stats.lateness_s[2000:])
+    assert lat[len(lat) // 2] < 20e-6 and trig.lock.rejected < 0.05 * 4000
+
+
+def test_phase_lock_restarts_after_the_rig_clock_jumps():
+    lock = PhaseLock(T, 2000)
+    for i in range(100):
+        lock.update(i, i * T)
+    for i in range(100, 200):  # the rig lost 0.4 ms at once
+        lock.update(i, i * T + 0.4e-3)
+    # (within the edge quantile's step, 1 % of a period: the jump was 40 %)
+    assert lock.expected(200) == pytest.approx(200 * T + 0.4e-3, abs=12e-6)
+    assert lock.period == pytest.approx(T, rel=1e-6)
