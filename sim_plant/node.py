@@ -220,7 +220,7 @@ class PlantNode:
             self.state = state
             self.publish_rig_status()
 
-    def _valve_command(self, f: ValveCommandFrame) -> None:
+    def _valve_command(self, f: ValveCommandFrame, t: float | None) -> None:
         self.cmd_frame = f
         self._last_valid_cmd = self._clock()
         self._mode_error = False
@@ -234,8 +234,10 @@ class PlantNode:
             self._mode_error = True
             cmd = FAILSAFE
         # it takes effect at the substep of its arrival (the tick that covers it splits there)
-        self._arrived.append((self.ticks * self.dt + self.command_delay_s if self.lockstep
-                              else time.perf_counter(), cmd))
+        if t is None:
+            t = self.ticks * self.dt + self.command_delay_s if self.lockstep \
+                else time.perf_counter()
+        self._arrived.append((t, cmd))
 
     def _due(self) -> list:
         """(substep, command) of the commands that arrived within this tick, in order: the
@@ -313,8 +315,10 @@ class PlantNode:
         else:
             self.publish_rig_status()
 
-    def handle(self, msg: can.Message) -> None:
-        """Process one received frame (in lockstep a VALVE_CMD frame also advances one tick)."""
+    def handle(self, msg: can.Message, t: float | None = None) -> None:
+        """Process one received frame (in lockstep a VALVE_CMD frame also advances one tick).
+        `t`: when it arrived (time.perf_counter; None: now, in lockstep the last sample's time
+        + command_delay_s): a valve command acts from that substep on."""
         with self._lock:
             msgs = [msg]
             for hook in self.rx_hooks:
@@ -325,9 +329,9 @@ class PlantNode:
                         out.extend(r if isinstance(r, list) else [r])
                 msgs = out
             for m in msgs:
-                self._handle_one(m)
+                self._handle_one(m, t)
 
-    def _handle_one(self, msg: can.Message) -> None:
+    def _handle_one(self, msg: can.Message, t: float | None) -> None:
         if msg.is_error_frame or msg.is_extended_id or msg.is_remote_frame:
             return
         fid = msg.arbitration_id
@@ -337,7 +341,7 @@ class PlantNode:
                 self.cmd_errors += 1
             r = r.frame                  # after lost frames the frame itself is still good
         if type(r) is ValveCommandFrame:
-            self._valve_command(r)
+            self._valve_command(r, t)
         elif type(r) is RigCommand:
             self._rig_command(r)
         if self.lockstep and fid == codec.ID_VALVE_CMD:
@@ -357,9 +361,12 @@ class PlantNode:
         return n
 
     # ------------------------------------------------------------------ time
-    def tick(self) -> None:
-        """Advance the plant one period with the effective command, publish that tick's frames."""
+    def tick(self, start: float | None = None) -> None:
+        """Advance the plant one period with the effective command, publish that tick's frames.
+        `start`: real time, the wall-clock (time.perf_counter) start of the tick's span: the valve
+        commands that arrived within it act from their substep (None: all from the start)."""
         with self._lock:
+            self._interval = None if self.lockstep else start
             for hook in self.tick_hooks:
                 hook(self)
             if self.released and not self.watchdog_tripped \
@@ -435,14 +442,12 @@ class PlantNode:
             if len(self._late) > 100_000:
                 del self._late[:50_000]
             self.poll_bus()  # what came while the last tick ran
-            self._interval = next_t - period  # this tick covers [next_t - period, next_t]
-            self.tick()
+            self.tick(next_t - period)  # the span [next_t - period, next_t]
             next_t += period
             self._serve_until(next_t, fileno)
             if time.perf_counter() - next_t > max_catch_up * period:
                 self.overruns += 1
                 next_t = time.perf_counter()
-        self._interval = None
 
     def _serve_until(self, deadline: float, fileno) -> None:
         """Take frames as they arrive until `deadline` (select: microsecond timeouts, where

@@ -1,5 +1,6 @@
-"""bench-run end to end: lockstep equals bench-sim, real time within 2 %, replay bit for bit,
-cut logs, the MCAP file as the mcap library reads it, faults and signals, CLI errors."""
+"""bench-run end to end: lockstep equals bench-sim, real time and lockstep within 0.5 %, a
+drifting plant clock followed, replay bit for bit, cut logs, the MCAP file as the mcap library
+reads it, faults and signals, CLI errors."""
 import json
 import os
 import signal
@@ -192,39 +193,71 @@ def _disturbed(loop: dict) -> str:
     return ", ".join(why)
 
 
-def test_real_time_run_within_2_percent_of_bench_sim(tmp_path, capsys):
-    # Accuracy, not fault detection, is under test (relaxed fault thresholds). A run outside
-    # 2 % that the host visibly starved (missed deadlines, plant stalls: other jobs on 2 cores)
-    # is tried again, and skipped with the figures after 3 tries; outside 2 % on a run that got
-    # real time is a failure.
-    cfg = _cfg(tmp_path, "faults:\n  overrun_budget: 1000\n  sensor_timeout_cycles: 50\n")
-    rc, sim, _ = _json_out(capsys, cli_sim.main, ["--drop", "0.4", "--controller", "pid-mq",
-                                                  "--actuator", "semi-active", "--integrator",
-                                                  "rk4", "--json"])
-    want = sim["first_peak_mq_mps2"]
+@pytest.mark.parametrize("controller", ["passive", "pid-ms", "pid-mq", "smc"])
+def test_real_time_and_lockstep_agree_within_half_a_percent(tmp_path, capsys, controller):
+    # The same drop in real time (plant process, sample-locked loop, the command applied at its
+    # arrival) and in lockstep (the transport modelled by plant.command_delay_s); perfect
+    # sensors, so what remains is the timing. Accuracy, not fault detection, is under test
+    # (relaxed fault thresholds). A run outside 0.5 % that the host visibly starved (missed
+    # deadlines, plant stalls: other jobs on 2 cores) is tried again, and skipped with the
+    # figures after 3 tries; outside 0.5 % on a run that got real time is a failure.
+    cfg = _cfg(tmp_path, "plant:\n  perfect_sensors: true\nfaults:\n  overrun_budget: 1000\n"
+                         "  sensor_timeout_cycles: 50\n")
+    rc, lock, _ = _json_out(capsys, cli_run.main, ["--drop", "0.4", "--lockstep", "--controller",
+                                                   controller, "--config", cfg, "--out",
+                                                   str(tmp_path / "ls"), "--json"])
+    assert rc == 0 and lock["outcome"] == "ok"
+    want = lock["first_peak_mq_mps2"]
     tries = []
     for attempt in range(3):
         out = tmp_path / f"rt{attempt}"
         rc, run, err = _json_out(capsys, cli_run.main, ["--drop", "0.4", "--controller",
-                                                        "pid-mq", "--config", cfg,
+                                                        controller, "--config", cfg,
                                                         "--out", str(out), "--json"])
         assert rc in (0, 1), err
-        assert not run["lockstep"]
+        assert not run["lockstep"] and run["loop"]["trigger"] == "sample"
         why = _disturbed(run["loop"])
         peak = run["first_peak_mq_mps2"]
-        ok = rc == 0 and peak is not None and abs(peak / want - 1) <= 0.02
+        ok = rc == 0 and peak is not None and abs(peak / want - 1) <= 0.005
         tries.append(f"{peak} ({why or 'undisturbed'}, {run['outcome']})")
         if ok:
             break
-        assert why, f"undisturbed real-time run outside 2 % of bench-sim {want:.2f}: {tries}"
+        assert why, f"undisturbed real-time run outside 0.5 % of lockstep {want:.3f}: {tries}"
     else:
-        pytest.skip(f"host too busy for a real-time run: bench-sim {want:.2f}, runs {tries}")
+        pytest.skip(f"host too busy for a real-time run: lockstep {want:.3f}, runs {tries}")
     assert run["outcome"] == "ok"
-    # and the real-time log replays bit for bit too (the law is driven by the sample counter)
-    rc, rp, _ = _json_out(capsys, cli_replay.main, [str(out / "log.mcap"), "--json"])
-    assert rc == 0 and rp["bit_exact"]
-    print(f"real time: first peak {run['first_peak_mq_mps2']:.3f} vs bench-sim "
-          f"{sim['first_peak_mq_mps2']:.3f}; loop {run['loop']}")
+    # the plant's own truth agrees too
+    assert run["truth"]["first_peak_mq_mps2"] == pytest.approx(
+        lock["truth"]["first_peak_mq_mps2"], rel=0.005)
+    if controller == "pid-mq":
+        # and the real-time log replays bit for bit (the law is driven by the sample counter)
+        rc, rp, _ = _json_out(capsys, cli_replay.main, [str(out / "log.mcap"), "--json"])
+        assert rc == 0 and rp["bit_exact"]
+    print(f"{controller}: real time {peak:.3f} vs lockstep {want:.3f}; loop {run['loop']}")
+
+
+def test_real_time_loop_follows_a_drifting_plant_clock(tmp_path, capsys):
+    # the simulated rig samples 200 ppm slow: the loop measures it, misses no sample, is late on
+    # none (a run the host visibly starved is tried again, then skipped with the figures)
+    cfg = _cfg(tmp_path, "plant:\n  clock_ppm: 200.0\nfaults:\n  overrun_budget: 1000\n"
+                         "  sensor_timeout_cycles: 50\n")
+    tries = []
+    for attempt in range(3):
+        rc, run, err = _json_out(capsys, cli_run.main, ["--drop", "0.4", "--config", cfg,
+                                                        "--out", str(tmp_path / f"d{attempt}"),
+                                                        "--json"])
+        assert rc in (0, 1), err
+        lp = run["loop"]
+        assert lp["trigger"] == "sample"
+        tries.append({k: lp[k] for k in ("rig_drift_ppm", "late_samples", "lost_samples",
+                                         "missed")} | {"host": _disturbed(lp) or "undisturbed"})
+        # ~1700 samples with tens of us of jitter: a few ppm
+        assert lp["rig_drift_ppm"] == pytest.approx(200.0, abs=30.0), tries
+        if lp["lost_samples"] == 0 and lp["late_samples"] == 0 and lp["missed"] == 0:
+            break
+        assert _disturbed(lp), f"samples missed on a host that gave real time: {tries}"
+    else:
+        pytest.skip(f"host too busy: {tries}")
 
 
 # --- faults ----------------------------------------------------------------------------------

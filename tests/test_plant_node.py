@@ -391,3 +391,89 @@ def test_property_rig_state_machine_is_safe(ops):
     assert all(not isinstance(dec.decode(m.arbitration_id, m.data), codec.FrameError)
                for m in bus.sent)
 
+
+
+# --- a valve command acts from the substep it arrives in ---------------------------------
+
+def _released_plant(n=10):
+    from sim_plant.stepper import Plant
+    p = Plant(RIG, 0.4, actuator="semi-active", substeps=n)
+    p.step(0.27, FAILSAFE_CMD)  # just before the impact: the valve's force matters
+    return p
+
+
+def test_plant_step_splits_a_tick_at_the_arrival_substep():
+    from sim_plant.valve import ActuatorCommand
+    old, new = ActuatorCommand(5.0, 0.0, True), ActuatorCommand(80.0, 0.0, True)
+    dt = 1e-3
+    split = _released_plant()
+    split.step(dt, old, then=[(3, new)])
+    # the same substeps one by one (a plant of one substep per dt/10): 3 old, 7 new
+    ref = _released_plant()
+    ref.substeps = 1
+    for j in range(10):
+        ref.step(dt / 10, old if j < 3 else new)
+    assert split.x == ref.x and split.t == ref.t
+    # and not what a tick-start command would have given: the spool started later
+    early = _released_plant()
+    early.step(dt, new)
+    assert split.x[6] < early.x[6] and split.x != early.x
+    # no switch (or one at substep 0) is the plain tick, bit for bit
+    a, b = _released_plant(), _released_plant()
+    a.step(dt, old, then=[(0, new)])
+    b.step(dt, new)
+    assert a.x == b.x
+
+
+def test_lockstep_node_applies_a_command_after_its_delay(buses):
+    # 0.35 ms after the sample, 10 substeps of 0.1 ms: from substep 3 of the next tick
+    from sim_plant.stepper import Plant
+    from sim_plant.valve import ActuatorCommand
+    node, io = _lockstep(buses, perfect_sensors=True, command_delay_s=0.35e-3)
+    node.state = codec.RIG_ARMED
+    node.plant.release()
+    node.state = codec.RIG_RELEASED
+    ref = Plant(RIG, 0.4, actuator="semi-active", substeps=1)
+    ref.release()
+    cur = [0.0, 0.0, 60.0, 60.0, 120.0, 0.0]
+    prev = FAILSAFE_CMD
+    for i, c in enumerate(cur):
+        cmd = ActuatorCommand(c, 0.0, True) if c else FAILSAFE_CMD
+        io.send_valve(c, bool(c), 1 if c else 0)
+        node.poll_bus()
+        for j in range(10):
+            ref.step(1e-4, prev if j < 3 else cmd)
+        prev = cmd
+        assert node.plant.x == pytest.approx(ref.x, rel=1e-12, abs=1e-15), i
+
+
+def test_realtime_node_applies_a_command_at_its_arrival(buses):
+    # a known arrival time inside the tick's wall-clock span: 0.62 ms in -> substep 6
+    from sim_plant.stepper import Plant
+    from sim_plant.valve import ActuatorCommand
+    rig_bus, _ = buses
+    node = PlantNode(rig_bus, RIG, perfect_sensors=True)
+    node.plant.release()
+    node.state = codec.RIG_RELEASED
+    node.plant.step(0.27, FAILSAFE_CMD)
+    ref = Plant(RIG, 0.4, actuator="semi-active", substeps=1)
+    ref.release()
+    ref.x, ref.t = node.plant.x, node.plant.t
+    enc = codec.Encoder()
+
+    def frame(current):
+        fid, data = enc.encode(codec.ValveCommandFrame(current, bool(current), 1 if current
+                                                       else 0, 0.0, 0))
+        return can.Message(arbitration_id=fid, data=data, is_extended_id=False)
+    start = time.perf_counter()
+    node.handle(frame(90.0), t=start + 0.62e-3)
+    node.handle(frame(0.0), t=start + 1.2e-3)  # the next tick's: it waits
+    node.tick(start)
+    for j in range(10):
+        ref.step(1e-4, FAILSAFE_CMD if j < 6 else ActuatorCommand(90.0, 0.0, True))
+    assert node.plant.x == pytest.approx(ref.x, rel=1e-12, abs=1e-15)
+    assert node.effective_command().current_mA == 90.0
+    node.tick(start + 1e-3)  # 0.2 ms into the next: substep 2
+    for j in range(10):
+        ref.step(1e-4, ActuatorCommand(90.0, 0.0, True) if j < 2 else FAILSAFE_CMD)
+    assert node.plant.x == pytest.approx(ref.x, rel=1e-12, abs=1e-15)
