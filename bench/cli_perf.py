@@ -8,8 +8,9 @@ Sections (docs/performance.md has the method, the targets and recorded results):
            (unixcan: bench-run's layout, judged) and with the plant as a thread of the loop's
            process (virtual bus), each next to its floors measured right before it: cyclictest (if installed), a minimal Python sleep-until loop, the bench clock with
            an empty cycle; our/floor ratios. Also gives the e2e figures of those runs.
-  e2e      end-to-end latency (plant sends a sample -> the plant takes in the valve command the
-           loop computed from it) on unixcan and virtual, 1 kHz, without the floors.
+  e2e      end-to-end latency (plant sends a sample -> loop -> command sent -> the plant takes
+           in the valve command the loop computed from it), unixcan 1 kHz, trigger sample and
+           clock, without the floors (`--seconds 60`: the 60 s run of the targets).
   compute  per-cycle compute budget by stage and law (a drop replayed through the loop's path).
   bus      bus budget from the DBC at 1 Mbit/s and a loop run (unixcan, plant process) at the
            bus-limited rate.
@@ -34,6 +35,10 @@ TARGETS = {
     "loop_p99": "loop lateness p99 <= 1.5x the floor's",
     "loop_miss": "loop miss rate <= floor + 0.5 pp",
     "compute_p99": "per-cycle compute p99 <= 50 us for every law",
+    "e2e_sent_p99": "1 kHz, plant process: sample to command sent p99 <= 0.25 ms",
+    "e2e_applied_p50": "1 kHz, plant process: sample to command applied by the plant p50 "
+                       "<= 0.4 ms",
+    "samples_missed": "1 kHz, plant process: 0 missed samples (lost, late or skipped)",
     "log_stall": "logging adds no stall (no deadline missed because of the writer, nothing "
                  "dropped, enqueue max < 1 period, lateness p99 up by < 10 % of the period)",
     "bus_rate": "achieved rate >= 90 % of the bus-limited rate",
@@ -47,8 +52,8 @@ def _seconds(s: str) -> float:
         v = float(s)
     except ValueError:
         raise argparse.ArgumentTypeError(f"expected a number of seconds, got {s!r}") from None
-    if not (math.isfinite(v) and 0.1 < v <= 30.0):
-        raise argparse.ArgumentTypeError(f"must be in (0.1, 30] s (a loop run's duration), "
+    if not (math.isfinite(v) and 0.1 < v <= 120.0):
+        raise argparse.ArgumentTypeError(f"must be in (0.1, 120] s (a loop run's duration), "
                                          f"got {s!r}")
     return v
 
@@ -91,7 +96,9 @@ def judge(res: dict) -> dict:
             f = r["vs_floor"].get("cyclictest") or r["vs_floor"].get("python_sleep")
             if f is None:
                 continue
-            label = f"{r['bus']} {r['rate_hz']:g} Hz spin {r.get('spin_us', 0):g}"
+            label = (f"{r['bus']} {r['rate_hz']:g} Hz" + (f" {r['trigger']}" if "trigger" in r
+                                                           else "")
+                     + f" spin {r.get('spin_us', 0):g}")
             if r.get("priority", lp.get("priority")) != lp.get("priority"):
                 label += f" priority {r['priority']}"
             starved = bool(r.get("plant_starved"))
@@ -113,6 +120,7 @@ def judge(res: dict) -> dict:
                                  for x, lbl, st in items)
             out[key].update(met=all(x <= lim and not st for x, _, st in judged),
                             value=fmt(judged) + ("; others: " + fmt(others) if others else ""))
+    _judge_e2e(res, out)
     cp = res.get("compute")
     if cp:
         worst = max((s["cycle"]["p99"], n) for n, s in cp["stacks"].items())
@@ -154,8 +162,36 @@ def judge(res: dict) -> dict:
     return out
 
 
+def _judge_e2e(res: dict, out: dict) -> None:
+    """The 1 kHz sample-locked plant-process run (the e2e section's, else the loop section's
+    judged one): sample -> command sent p99, sample -> command applied p50, samples missed."""
+    runs = [r for sec in ("e2e", "loop") for r in (res.get(sec) or {}).get("runs", [])
+            if r.get("bus") == "unixcan" and r.get("rate_hz") == 1000.0
+            and r.get("trigger", "clock") == "sample" and r.get("e2e")
+            and (sec == "e2e" or r.get("judged"))]
+    if not runs:
+        return
+    r = runs[0]
+    e = r["e2e"]
+    label = f" (unixcan 1000 Hz sample, {r['seconds']:g} s)"
+    sent = (e.get("sample_to_sent") or {}).get("p99")
+    if sent is not None:
+        out["e2e_sent_p99"].update(met=sent <= 250.0, value=f"{sent:.0f} us" + label)
+    app = e["plant_to_plant"]["p50"]
+    if app is not None:
+        out["e2e_applied_p50"].update(met=app <= 400.0, value=f"{app:.0f} us" + label)
+    lost, late = r.get("lost_samples") or 0, r.get("late_samples") or 0
+    n = lost + late + r["missed"]
+    out["samples_missed"].update(met=n == 0, value=f"{lost} lost, {late} late, {r['missed']} "
+                                                   f"skipped" + label)
+
+
 def _f(v, fmt="{:.1f}"):
     return "-" if v is None else fmt.format(v)
+
+
+def _lat(d: dict) -> str:
+    return " / ".join(_f(d.get(k)) for k in ("p50", "p99", "p999", "p9999", "max"))
 
 
 def _print(res: dict, targets: dict) -> None:
@@ -164,17 +200,23 @@ def _print(res: dict, targets: dict) -> None:
           f"python {m['python']}  load {m['loadavg']}")
     lp = res.get("loop")
     if lp:
-        print(f"\n[loop] lateness p50 / p99 / max (us), miss rate; {lp['seconds']:g} s per run; "
+        print(f"\n[loop] lateness p50 / p99 / p99.9 / p99.99 / max (us), miss rate, late cycles "
+              f"(>= half a period) per hour; {lp['seconds']:g} s per run; "
               f"priority {lp['priority']}")
         for r in lp["runs"]:
             pr = "" if r.get("priority", lp["priority"]) == lp["priority"] \
                 else f" PRIORITY {r['priority']}"
-            print(f"  {r['bus']:8s} {r['rate_hz']:6.0f} Hz spin {r.get('spin_us', 0):3.0f} us{pr}"
-                  f"  ours   {_f(r['lateness']['p50'])} / "
-                  f"{_f(r['lateness']['p99'])} / {_f(r['lateness']['max'])}  miss "
+            cs = r["compute"].get("share_p99")
+            print(f"  {r['bus']:8s} {r['rate_hz']:6.0f} Hz {r.get('trigger', 'clock'):6s} spin "
+                  f"{r.get('spin_us', 0):3.0f} us{pr}  ours   {_lat(r['lateness'])}  miss "
                   f"{_f(100 * r['miss_rate'] if r['miss_rate'] is not None else None, '{:.2f}')}"
-                  f" %  compute p50/p99 {_f(r['compute']['p50'])}/{_f(r['compute']['p99'])} us"
-                  f"  ({r['outcome']}" + (", judged" if r.get("judged") else "")
+                  f" %  late/h {_f(r.get('late_per_hour'), '{:.0f}')}"
+                  f"  compute p50/p99 {_f(r['compute']['p50'])}/{_f(r['compute']['p99'])} us"
+                  + (f" ({100 * cs:.0f} % of the period)" if cs is not None else "")
+                  + (f"  late/lost samples {r['late_samples']}/{r['lost_samples']}, rig drift "
+                     f"{_f(r.get('rig_drift_ppm'), '{:+.0f}')} ppm"
+                     if r.get("late_samples") is not None else "")
+                  + f"  ({r['outcome']}" + (", judged" if r.get("judged") else "")
                   + (", PLANT STARVED: the loop's figures are not valid" if r.get("plant_starved")
                      else "") + ")")
             for name, f in r["floors"].items():
@@ -182,25 +224,27 @@ def _print(res: dict, targets: dict) -> None:
                     print(f"  {'':36s}{name}: not available")
                     continue
                 v = r["vs_floor"][name]
-                print(f"  {'':36s}{name:18s} {_f(f['p50'])} / {_f(f['p99'])} / {_f(f['max'])}  "
-                      f"miss {100 * f['miss_rate']:.2f} %  -> ratio p50 "
+                print(f"  {'':43s}{name:18s} {_lat(f)}  "
+                      f"miss {100 * f['miss_rate']:.2f} %  late/h "
+                      f"{_f(f.get('late_per_hour'), '{:.0f}')}  -> ratio p50 "
                       f"{_f(v['p50_ratio'], '{:.2f}')} p99 {_f(v['p99_ratio'], '{:.2f}')}  "
                       f"miss {_f(v['miss_rate_minus_floor_pp'], '{:+.2f}')} pp")
     runs = [r for sec in ("loop", "e2e") for r in (res.get(sec) or {}).get("runs", [])]
     if any("e2e" in r for r in runs):
-        print("\n[e2e] plant sends sample -> plant takes in the command computed from it "
-              "(p50 / p99 us)")
+        print("\n[e2e] plant sends sample -> loop -> command sent -> plant takes in (applies) "
+              "the command computed from it (p50 / p99 us)")
         for r in runs:
             e = r.get("e2e")
             if not e:
                 continue
             parts = "  ".join(f"{k} {_f(e[k]['p50'])}/{_f(e[k]['p99'])}"
                               for k in ("plant_to_plant", "sensor_to_loop", "loop_rx_to_tx",
-                                        "command_to_plant"))
+                                        "sample_to_sent", "command_to_plant") if k in e)
             top = (res.get("loop") or {}).get("priority")
             pr = f" PRIORITY {r['priority']}" if "priority" in r and top is not None \
                 and r["priority"] != top else ""
-            print(f"  {r['bus']:8s} {r['rate_hz']:6.0f} Hz spin {r.get('spin_us', 0):3.0f} us{pr}  "
+            print(f"  {r['bus']:8s} {r['rate_hz']:6.0f} Hz {r.get('trigger', 'clock'):6s} spin "
+                  f"{r.get('spin_us', 0):3.0f} us{pr}  {r.get('seconds', 0):g} s  "
                   f"n={e['samples']}  {parts}")
     cp = res.get("compute")
     if cp:
@@ -269,8 +313,8 @@ def run_sections(only: str | None, seconds: float, priority: int, drops: int) ->
     if "loop" in want:
         res["loop"] = looptiming.run(seconds, priority)
     if "e2e" in want:
-        res["e2e"] = {"runs": [looptiming.loop_run(k, 1000.0, seconds, priority)
-                               for k in ("unixcan", "virtual")]}
+        res["e2e"] = {"runs": [looptiming.loop_run("unixcan", 1000.0, seconds, priority,
+                                                   trigger=t) for t in ("sample", "clock")]}
     if "compute" in want:
         res["compute"] = compute.run(duration=min(1.5, max(0.5, seconds)), priority=priority)
     if "bus" in want:
@@ -297,7 +341,7 @@ def _main(argv: list) -> int:
     p = Parser(prog="bench-perf", description="performance figures against the machine's limits")
     add_json(p)
     p.add_argument("--seconds", type=_seconds, default=5.0,
-                   help="duration of each timed loop run and its floors (5)")
+                   help="duration of each timed loop run and its floors (5; at most 120)")
     p.add_argument("--only", choices=SECTIONS, help="run one section")
     p.add_argument("--priority", type=_prio, default=None,
                    help="SCHED_FIFO priority of the loop and the floors (0 = normal; default: "

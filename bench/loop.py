@@ -56,13 +56,18 @@ class LoopStats:
             return float(np.percentile(xs, q) * 1e6) if xs else None
 
         lat, comp = self.lateness_s, self.compute_s
+        half = 0.5 / self.rate_hz
         return {
             "rate_hz": self.rate_hz,
             "cycles": self.cycles,
             "missed": self.missed,
             "overruns": self.overruns,
+            # woke half a period or more after the deadline (sample trigger: its watchdog)
+            "late_cycles": int(np.count_nonzero(np.asarray(lat) >= half)) if lat else 0,
             "lateness_p50_us": pct(lat, 50),
             "lateness_p99_us": pct(lat, 99),
+            "lateness_p999_us": pct(lat, 99.9),
+            "lateness_p9999_us": pct(lat, 99.99),
             "lateness_max_us": float(max(lat) * 1e6) if lat else None,
             "compute_p50_us": pct(comp, 50),
             "compute_p99_us": pct(comp, 99),

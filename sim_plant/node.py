@@ -26,7 +26,6 @@ that installs hooks; the bus itself can be wrapped (`node.bus`).
 from __future__ import annotations
 
 import dataclasses
-import math
 import select
 import threading
 import time
@@ -41,6 +40,7 @@ from drivers.codec import (FAULT_BAD_COMMAND, FAULT_FORCED_FAILSAFE, FAULT_WATCH
                            RigCommand, RigStatus, SensorSample, ValveCommandFrame, ValveStatus)
 
 from . import faults as _plant_faults
+from .arrivals import Arrivals
 from .metrics import drop_metrics
 from .rig import Rig, load_rig
 from .sensors import SensorSuite
@@ -82,13 +82,12 @@ class PlantNode:
         if not self.rate_hz > 0:
             raise ValueError(f"rate: must be > 0, got {rate_hz!r}")
         self.dt = 1.0 / self.rate_hz
+        if not (0.0 <= command_delay_s <= 0.1 and abs(clock_ppm) <= 1e4):
+            raise ValueError(f"command delay {command_delay_s!r} s (0..0.1), clock error "
+                             f"{clock_ppm!r} ppm (+-1e4): out of range")
         # lockstep: a VALVE_CMD acts this long after the sample before it (real time: on arrival)
-        if not 0.0 <= command_delay_s <= 0.1:
-            raise ValueError(f"command delay: {command_delay_s!r} s outside [0, 0.1]")
         self.command_delay_s = float(command_delay_s)
-        # real time: the sampling clock's error (a drifting rig clock), the physics keeps dt
-        if not abs(clock_ppm) <= 1e4:
-            raise ValueError(f"clock error: {clock_ppm!r} ppm outside +-10000")
+        # real time: the sampling clock's error (a drifting rig clock); the physics keeps dt
         self.period = self.dt * (1.0 + clock_ppm * 1e-6)
         self.model, self.actuator, self.substeps = model, actuator, substeps
         self.h = float(drop_height)
@@ -104,8 +103,7 @@ class PlantNode:
         self.forced_failsafe = False
         self.watchdog_tripped = False
         self.cmd = FAILSAFE               # the valid command in effect, as the plant gets it
-        self._arrived: list[tuple] = []    # (arrival time, command) not yet in effect
-        self._interval = None              # real time: the wall-clock start of this tick
+        self.arrivals = Arrivals()         # valid commands not yet in effect
         self.cmd_frame: ValveCommandFrame | None = None
         self.cmd_errors = 0
         self._cmd_errors_reported = 0
@@ -237,27 +235,7 @@ class PlantNode:
         if t is None:
             t = self.ticks * self.dt + self.command_delay_s if self.lockstep \
                 else time.perf_counter()
-        self._arrived.append((t, cmd))
-
-    def _due(self) -> list:
-        """(substep, command) of the commands that arrived within this tick, in order: the
-        substep that holds the arrival (lockstep: the sample before + command_delay_s; real time:
-        the tick's wall-clock span; a tick outside run_realtime: its start). Later ones wait."""
-        arrived = self._arrived
-        n = self.plant.substeps
-        if self.lockstep:
-            start, h = self.ticks * self.dt, self.dt / n
-        elif self._interval is not None:
-            start, h = self._interval, self.period / n
-        else:
-            start, h = math.inf, 1.0
-        end = start + n * h - 1e-12
-        due = []
-        while arrived and (arrived[0][0] < end or start == math.inf):
-            t, cmd = arrived.pop(0)
-            j = 0 if start == math.inf else int(math.floor((t - start) / h + 1e-9))
-            due.append((min(max(j, 0), n), cmd))
-        return due
+        self.arrivals.add(t, cmd)
 
     def _rig_command(self, c: RigCommand) -> None:
         cmd = c.command
@@ -303,7 +281,7 @@ class PlantNode:
         self.forced_failsafe = self.watchdog_tripped = False
         self.fault_code = FC_NONE
         self.cmd, self.cmd_frame = FAILSAFE, None
-        self._arrived.clear()
+        self.arrivals.clear()
         self._set_state(codec.RIG_HELD)
 
     def estop(self, active: bool = True) -> None:
@@ -366,7 +344,6 @@ class PlantNode:
         `start`: real time, the wall-clock (time.perf_counter) start of the tick's span: the valve
         commands that arrived within it act from their substep (None: all from the start)."""
         with self._lock:
-            self._interval = None if self.lockstep else start
             for hook in self.tick_hooks:
                 hook(self)
             if self.released and not self.watchdog_tripped \
@@ -376,7 +353,9 @@ class PlantNode:
                 self.publish_rig_status()
             first = self.effective_command()
             then = []
-            for j, cmd in self._due():
+            n = self.plant.substeps
+            for j, cmd in (self.arrivals.due(self.ticks * self.dt, self.dt, n) if self.lockstep
+                           else self.arrivals.due(start, self.period, n)):
                 self.cmd = cmd
                 then.append((j, self.effective_command()))  # (latches and fault hooks too)
             self.plant.step(self.dt, first, then)

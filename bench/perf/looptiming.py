@@ -30,7 +30,7 @@ from drivers import codec
 from drivers.bus import open_bus
 
 from ..loop import RealtimeSession, RealtimeSettings
-from .stats import pcts, ratio
+from .stats import late_per_hour, pcts, ratio
 
 _mono = time.monotonic_ns
 
@@ -43,11 +43,15 @@ def _miss_summary(lat_s, period: float) -> dict:
     a = np.maximum(np.asarray(lat_s, float), 0.0)
     skips = np.floor(a / period)
     missed = int(np.sum(skips)) if a.size else 0
-    out = pcts(a - skips * period)
+    adj = a - skips * period
+    out = pcts(adj)
     out["max_raw"] = float(a.max() * 1e6) if a.size else None
     out["cycles"] = int(a.size)
     out["missed"] = missed
     out["miss_rate"] = missed / (a.size + missed) if a.size else None
+    out["late_cycles"] = int(np.count_nonzero(adj >= 0.5 * period))
+    out["late_per_hour"] = late_per_hour(out["late_cycles"] + missed, a.size + missed,
+                                         1.0 / period)
     return out
 
 
@@ -112,8 +116,11 @@ def floor_bench_clock(rate_hz: float, seconds: float, spin_us: float = 200.0,
     with RealtimeSession(RealtimeSettings(priority=priority)):
         st = loop.run(lambda info: True, max_cycles=int(seconds * rate_hz))
     out = pcts(st.lateness_s)
+    late = st.summary()["late_cycles"]
     out.update(cycles=st.cycles, missed=st.missed,
-               miss_rate=st.missed / (st.cycles + st.missed) if st.cycles else None)
+               miss_rate=st.missed / (st.cycles + st.missed) if st.cycles else None,
+               late_cycles=late,
+               late_per_hour=late_per_hour(late + st.missed, st.cycles + st.missed, rate_hz))
     return out
 
 
@@ -159,7 +166,7 @@ def e2e(plant_tx, loop_rx, loop_tx, plant_rx) -> dict:
     for t, d in plant_rx:                 # tick -> first time the plant took it in
         prx.setdefault(_counter(cmd, d), []).append(t)
     lrx = [(t, _counter(fs, d)) for t, d in loop_rx]
-    total, up, compute, down = [], [], [], []
+    total, up, compute, down, sent = [], [], [], [], []
     j = 0
     unmatched = 0
     for t_p, d in plant_tx:
@@ -183,6 +190,7 @@ def e2e(plant_tx, loop_rx, loop_tx, plant_rx) -> dict:
         t_pr = min(cands)
         total.append(t_pr - t_p)
         up.append(t_lr - t_p)
+        sent.append(t_lt - t_p)
         compute.append(t_lt - t_lr)
         down.append(t_pr - t_lt)
     ns = 1e-9
@@ -190,15 +198,18 @@ def e2e(plant_tx, loop_rx, loop_tx, plant_rx) -> dict:
             "plant_to_plant": pcts([x * ns for x in total]),
             "sensor_to_loop": pcts([x * ns for x in up]),
             "loop_rx_to_tx": pcts([x * ns for x in compute]),
+            "sample_to_sent": pcts([x * ns for x in sent]),
             "command_to_plant": pcts([x * ns for x in down])}
 
 
 def _cfg(bus: dict, rate_hz: float, seconds: float, priority: int, out_dir: str,
-         spin_us: float | None = None) -> dict:
+         spin_us: float | None = None, trigger: str = "sample", rig: str | None = None) -> dict:
     from ..config import load_config
     cfg = load_config(None)
     if spin_us is not None:
         cfg["loop"]["spin_us"] = float(spin_us)
+    cfg["loop"]["trigger"] = trigger
+    cfg["rig"] = rig
     cfg["plant"] = None                       # our probe plays the rig
     cfg["bus"] = dict(bus)
     cfg["loop"]["rate_hz"] = float(rate_hz)
@@ -228,12 +239,33 @@ def plant_priority(loop_priority: int) -> int:
     return int(load_config(None)["plant"]["priority"])
 
 
+def _rig_at(rate_hz: float, tmp: str) -> str | None:
+    """A rig file that samples at `rate_hz` (the default rig's, else None): a sample-locked
+    loop runs one cycle per sample, so the plant samples at the loop's rate."""
+    from sim_plant.rig import load_rig
+    rig = load_rig()
+    if rig.sensors.sample_rate_hz == rate_hz:
+        return None
+    import yaml
+    with open(rig.source) as f:
+        doc = yaml.safe_load(f)
+    doc["sensors"]["sample_rate_hz"] = float(rate_hz)
+    path = os.path.join(tmp, f"rig-{rate_hz:g}.yaml")
+    with open(path, "w") as f:
+        yaml.safe_dump(doc, f)
+    return path
+
+
 def loop_run(kind: str, rate_hz: float, seconds: float, priority: int = 0,
-             controller: str = "pid-mq", spin_us: float | None = None) -> dict:
+             controller: str = "pid-mq", spin_us: float | None = None,
+             trigger: str = "sample") -> dict:
     """One DropRun at `rate_hz` with the plant on `kind` ("unixcan": other process, "virtual":
-    a thread of this process). Returns loop stats, E2E latency and the plant's tick lateness."""
+    a thread of this process), the loop on `trigger` (sample: the plant samples at the loop's
+    rate; clock: at the rig's, 1 kHz). Returns loop stats, E2E latency and the plant's tick
+    lateness."""
     from ..run import DropRun, set_fifo
     tmp = tempfile.mkdtemp(prefix="bench-perf-")
+    rig = _rig_at(rate_hz, tmp) if trigger == "sample" else None
     tag = f"perf-{os.getpid()}-{int(time.monotonic() * 1e3) % 100000}"
     loop_rx, loop_tx = [], []
     proc = probe = plant_bus = None
@@ -246,7 +278,8 @@ def loop_run(kind: str, rate_hz: float, seconds: float, priority: int = 0,
             out_json = os.path.join(tmp, "plant.json")
             proc = subprocess.Popen(
                 [sys.executable, "-m", "bench.perf.plant_probe", "--bus", f"unixcan:{tag}",
-                 "--out", out_json, "--seconds", str(seconds + 30)],
+                 "--out", out_json, "--seconds", str(seconds + 30)]
+                + (["--rig", rig] if rig else []),
                 stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env,
                 start_new_session=True)
             line = proc.stdout.readline()
@@ -259,13 +292,13 @@ def loop_run(kind: str, rate_hz: float, seconds: float, priority: int = 0,
         elif kind == "virtual":
             from .plant_probe import Probe
             plant_bus = open_bus({"interface": "virtual", "channel": tag})
-            probe = Probe(plant_bus)
+            probe = Probe(plant_bus, rig=rig)
             probe.start()
             bus = {"interface": "virtual", "channel": tag}
         else:
             raise ValueError(f"bus kind: {kind!r} (known: unixcan, virtual)")
 
-        cfg = _cfg(bus, rate_hz, seconds, priority, tmp, spin_us)
+        cfg = _cfg(bus, rate_hz, seconds, priority, tmp, spin_us, trigger, rig)
         t0 = time.perf_counter()
         run = DropRun(cfg, 0.4, controller, "semi-active", os.path.join(tmp, "run"))
         run.wrap_bus = lambda bus: _StampBus(bus, loop_rx, loop_tx)  # the loop's bus, stamped
@@ -298,16 +331,24 @@ def loop_run(kind: str, rate_hz: float, seconds: float, priority: int = 0,
         shutil.rmtree(tmp, ignore_errors=True)
     lp = res.loop
     cycles, missed = lp["cycles"], lp["missed"]
-    out = {"bus": kind, "rate_hz": rate_hz, "seconds": seconds,
+    out = {"bus": kind, "rate_hz": rate_hz, "seconds": seconds, "trigger": trigger,
            "spin_us": cfg["loop"]["spin_us"], "outcome": getattr(res, "outcome", None),
            "faults": [f.get("message", str(f)) if isinstance(f, dict) else str(f)
                       for f in res.faults],
            "cycles": cycles, "missed": missed, "overruns": lp["overruns"],
            "miss_rate": missed / (cycles + missed) if cycles else None,
+           "late_cycles": lp["late_cycles"],
+           "late_per_hour": late_per_hour(lp["late_cycles"] + missed, cycles + missed, rate_hz),
            "lateness": {"p50": lp["lateness_p50_us"], "p99": lp["lateness_p99_us"],
+                        "p999": lp["lateness_p999_us"], "p9999": lp["lateness_p9999_us"],
                         "max": lp["lateness_max_us"]},
            "compute": {"p50": lp["compute_p50_us"], "p99": lp["compute_p99_us"],
-                       "max": lp["compute_max_us"]},
+                       "max": lp["compute_max_us"],
+                       "share_p99": lp["compute_p99_us"] * 1e-6 * rate_hz
+                       if lp["compute_p99_us"] is not None else None},
+           # the sample trigger's own accounting (bench/trigger.py)
+           **{k: lp.get(k) for k in ("late_samples", "lost_samples", "rig_period_us",
+                                     "rig_drift_ppm")},
            "achieved_hz": rate_hz * cycles / (cycles + missed) if cycles else None,
            "run_wall_s": wall, "log": res.log_stats}
     if plant is not None:
@@ -315,8 +356,7 @@ def loop_run(kind: str, rate_hz: float, seconds: float, priority: int = 0,
         out["plant_ticks"] = plant["summary"]
     # A loop that holds the CPU (or the GIL, for the in-process plant) can look perfect because
     # the plant no longer runs: such a run says nothing about the loop's timing with a plant.
-    from sim_plant.rig import load_rig
-    fs = load_rig().sensors.sample_rate_hz
+    fs = rate_hz if trigger == "sample" else 1000.0
     got = out.get("e2e", {}).get("samples", 0)
     out["plant_starved"] = got < 0.5 * fs * seconds
     return out
@@ -337,30 +377,33 @@ def compare(ours: dict, floors: dict) -> dict:
     return out
 
 
-# (bus, rate, spin_us[, priority]): spin None = bench/default.yaml's loop.spin_us (the bench-run
-# default). The judged runs are the plant-in-its-own-process ones (unixcan, bench-run's layout) at
-# the config's spin and priority, one per rate; the others show the same loop without the
-# spin-wait (sleep only, like the floors), with the plant as a thread of the loop's process on the
-# virtual bus (it shares the GIL with the loop), and bench-run's configuration without SCHED_FIFO
-# (priority 0, floors too: what the spin-wait does under the fair scheduler).
-PLAN = (("unixcan", 1000.0, None), ("unixcan", 2000.0, None), ("unixcan", 5000.0, None),
-        ("unixcan", 1000.0, 0.0), ("virtual", 1000.0, None), ("virtual", 2000.0, None),
-        ("virtual", 5000.0, None), ("virtual", 5000.0, 0.0), ("unixcan", 1000.0, None, 0))
+# (bus, rate, spin_us, priority, trigger): spin None = bench/default.yaml's loop.spin_us, priority
+# None = the run's. The judged runs are bench-run's layout and defaults (plant in its own process,
+# unixcan, the config's spin and priority, the sample-locked cycle), one per rate; the others
+# show the same with the clock trigger (the loop on its own deadlines, the plant at 1 kHz),
+# without the spin-wait, with the plant as a thread of the loop's process on the virtual bus
+# (it shares the GIL with the loop), and without SCHED_FIFO (priority 0, floors too).
+PLAN = (("unixcan", 1000.0, None, None, "sample"), ("unixcan", 2000.0, None, None, "sample"),
+        ("unixcan", 5000.0, None, None, "sample"),
+        ("unixcan", 1000.0, None, None, "clock"), ("unixcan", 2000.0, None, None, "clock"),
+        ("unixcan", 5000.0, None, None, "clock"),
+        ("unixcan", 1000.0, 0.0, None, "sample"), ("virtual", 1000.0, None, None, "sample"),
+        ("virtual", 5000.0, None, None, "clock"), ("unixcan", 1000.0, None, 0, "sample"))
 
 
 def run(seconds: float = 5.0, priority: int = 0, plan=PLAN) -> dict:
     runs = []
     for entry in plan:
-        kind, rate, spin = entry[:3]
-        prio = entry[3] if len(entry) > 3 else priority
-        judged = kind == "unixcan" and spin is None and len(entry) == 3
+        kind, rate, spin, prio, trigger = entry
+        judged = kind == "unixcan" and spin is None and prio is None and trigger == "sample"
+        prio = priority if prio is None else prio
         if spin is None:
             from ..config import load_config
             spin = load_config(None)["loop"]["spin_us"]
         floors = {"cyclictest": floor_cyclictest(rate, seconds, prio),
                   "python_sleep": floor_python_sleep(rate, seconds, prio),
                   "bench_clock_empty": floor_bench_clock(rate, seconds, spin, prio)}
-        ours = loop_run(kind, rate, seconds, prio, spin_us=spin)
+        ours = loop_run(kind, rate, seconds, prio, spin_us=spin, trigger=trigger)
         ours["priority"] = prio
         ours["judged"] = judged
         ours["floors"] = floors

@@ -1,6 +1,6 @@
 """The simulated plant node with time stamps on its frames, for the end-to-end latency figures.
 
-    python -m bench.perf.plant_probe --bus unixcan:CHANNEL --out FILE [--seconds S]
+    python -m bench.perf.plant_probe --bus unixcan:CHANNEL --out FILE [--seconds S] [--rig F]
 
 Runs `sim_plant.node.PlantNode` in real time (as `sim-plant` does) with one tx hook and one rx
 hook: every SENSOR_FS frame it sends and every VALVE_CMD frame it takes in are stamped with
@@ -26,8 +26,9 @@ _mono = time.monotonic_ns
 
 
 class Probe:
-    def __init__(self, bus, drop: float = 0.4):
-        self.node = PlantNode(bus, drop_height=drop, actuator="semi-active")
+    def __init__(self, bus, drop: float = 0.4, rig: str | None = None):
+        from sim_plant.rig import load_rig
+        self.node = PlantNode(bus, load_rig(rig), drop_height=drop, actuator="semi-active")
         self.tx: list = []
         self.rx: list = []
         fs_id, cmd_id = codec.ID_SENSOR_FS, codec.ID_VALVE_CMD
@@ -62,6 +63,7 @@ def main(argv=None) -> int:
     ap.add_argument("--bus", required=True)
     ap.add_argument("--out", required=True)
     ap.add_argument("--seconds", type=float, default=60.0)
+    ap.add_argument("--rig", default=None, help="rig file (its sensors' sample rate)")
     ap.add_argument("--priority", type=int, default=0, help="SCHED_FIFO priority (0 = normal)")
     a = ap.parse_args(argv)
     if a.priority > 0:
@@ -70,7 +72,7 @@ def main(argv=None) -> int:
         except (OSError, AttributeError) as e:
             print(f"plant_probe: SCHED_FIFO {a.priority} not applied: {e}", file=sys.stderr)
     bus = open_bus(a.bus, role="rig")
-    p = Probe(bus)
+    p = Probe(bus, rig=a.rig)
     done = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: done.set())
     p.start()

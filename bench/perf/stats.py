@@ -10,12 +10,21 @@ import numpy as np
 
 
 def pcts(xs_s, scale: float = 1e6) -> dict:
-    """p50 / p99 / max of `xs_s` (seconds) in microseconds (scale), n; None entries when empty."""
+    """p50 / p99 / p99.9 / p99.99 / max of `xs_s` (seconds) in microseconds (scale), n; None
+    entries when empty (a tail percentile beyond the sample's size is its maximum, as numpy
+    interpolates it: p99.99 needs 10,000 values to mean anything)."""
     a = np.asarray(xs_s, float) * scale
     if a.size == 0:
-        return {"n": 0, "p50": None, "p99": None, "max": None}
-    return {"n": int(a.size), "p50": float(np.percentile(a, 50)),
-            "p99": float(np.percentile(a, 99)), "max": float(a.max())}
+        return {"n": 0, "p50": None, "p99": None, "p999": None, "p9999": None, "max": None}
+    q = np.percentile(a, (50, 99, 99.9, 99.99))
+    return {"n": int(a.size), "p50": float(q[0]), "p99": float(q[1]), "p999": float(q[2]),
+            "p9999": float(q[3]), "max": float(a.max())}
+
+
+def late_per_hour(late: int, cycles: int, rate_hz: float) -> float | None:
+    """Late cycles (half a period or more after the deadline, skipped deadlines included) per
+    hour at `rate_hz`, from `late` of `cycles`."""
+    return None if not cycles else late / cycles * rate_hz * 3600.0
 
 
 def ratio(a, b):
