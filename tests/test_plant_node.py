@@ -467,13 +467,13 @@ def test_realtime_node_applies_a_command_at_its_arrival(buses):
         return can.Message(arbitration_id=fid, data=data, is_extended_id=False)
     start = time.perf_counter()
     node.handle(frame(90.0), t=start + 0.62e-3)
-    node.handle(frame(0.0), t=start + 1.2e-3)  # the next tick's: it waits
+    node.handle(frame(0.0), t=start + 1.25e-3)  # the next tick's: it waits
     node.tick(start)
     for j in range(10):
         ref.step(1e-4, FAILSAFE_CMD if j < 6 else ActuatorCommand(90.0, 0.0, True))
     assert node.plant.x == pytest.approx(ref.x, rel=1e-12, abs=1e-15)
     assert node.effective_command().current_mA == 90.0
-    node.tick(start + 1e-3)  # 0.2 ms into the next: substep 2
+    node.tick(start + 1e-3)  # 0.25 ms into the next: substep 2
     for j in range(10):
         ref.step(1e-4, ActuatorCommand(90.0, 0.0, True) if j < 2 else FAILSAFE_CMD)
     assert node.plant.x == pytest.approx(ref.x, rel=1e-12, abs=1e-15)
