@@ -53,6 +53,13 @@ def test_miss_summary_follows_the_loops_skip_convention():
     assert s["miss_rate"] == pytest.approx(2 / 6)
     assert s["max"] == pytest.approx(500.0)  # measured from the latest deadline, as the loop does
     assert s["max_raw"] == pytest.approx(2500.0)
+    # late: half a period or more after its deadline (the 2.5-period wake: 0.5 left), plus the
+    # skipped ones; per hour at 1 kHz: (1 + 2) of 6 deadlines
+    assert s["late_cycles"] == 1
+    assert s["late_per_hour"] == pytest.approx(3 / 6 * 1000.0 * 3600.0)
+    lat = [1e-6 * i for i in range(10_000)]  # the tail percentiles: of 0..9999 us
+    t = looptiming._miss_summary(lat, 1.0)
+    assert t["p999"] == pytest.approx(9989.001) and t["p9999"] == pytest.approx(9998.0001)
 
 
 def test_python_floor_runs_the_requested_cycles():
@@ -89,6 +96,20 @@ def test_e2e_matches_samples_to_the_commands_computed_from_them():
     assert pp["p50"] == pytest.approx(1020.0)           # 320 + 700 us
     assert pp["max"] == pytest.approx(2020.0)           # sample 3: one cycle more
     assert e["sensor_to_loop"]["p50"] == pytest.approx(50.0)
+    assert e["sample_to_sent"]["p50"] == pytest.approx(320.0)  # sample 3: 1320
+    assert e["sample_to_sent"]["max"] == pytest.approx(1320.0)
+    # the issue-18 targets from such a run (1 kHz, plant process, sample trigger)
+    run = {"bus": "unixcan", "rate_hz": 1000.0, "trigger": "sample", "seconds": 60.0, "e2e": e,
+           "missed": 0, "late_samples": 0, "lost_samples": 1}
+    t = cli_perf.judge({"e2e": {"runs": [run]}})
+    assert t["e2e_sent_p99"]["met"] is False and t["e2e_applied_p50"]["met"] is False
+    assert t["samples_missed"]["met"] is False and "1 lost" in t["samples_missed"]["value"]
+    fast = {k: ({**v, "p50": 300.0, "p99": 240.0} if isinstance(v, dict) else v)
+            for k, v in e.items()}
+    t = cli_perf.judge({"e2e": {"runs": [dict(run, e2e=fast, lost_samples=0),
+                                         dict(run, trigger="clock")]}})
+    assert t["e2e_sent_p99"]["met"] and t["e2e_applied_p50"]["met"]
+    assert t["samples_missed"]["met"]
 
 
 def test_compare_ratios_and_judge():
