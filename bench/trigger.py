@@ -121,6 +121,7 @@ class SampleTrigger:
         self.late = 0  # slots whose sample was not complete by the watchdog
         self.lost = 0  # sample indices never received complete
         self.last_index: int | None = None  # the newest sample index served
+        self.last_wake = 0.0  # and when
         self.stale = 0  # consecutive waits that found their sample already complete
         self._res = None
         try:  # python-can's virtual bus has no descriptor: its recv waits instead
@@ -138,8 +139,13 @@ class SampleTrigger:
             self.lock.reset()
 
     def expected(self, k: int) -> float:
-        e = None if self.offset is None else self.lock.expected(k + self.offset)
-        return self.t0 + k * self.period if e is None else e
+        """When slot k's sample is expected: the lock's line; while it (re)acquires, a period
+        per slot after the last sample served; before any, a period per slot from the start."""
+        if self.offset is None:
+            return self.t0 + k * self.period
+        e = self.lock.expected(k + self.offset)
+        return self.last_wake + (k + self.offset - self.last_index) * self.period \
+            if e is None else e
 
     def watch(self, k: int) -> float:
         """When the loop must be watching the bus for slot k's sample: its idle work (the log)
@@ -190,7 +196,7 @@ class SampleTrigger:
             if last is not None and smp.index > last + 1:
                 self.lost += smp.index - last - 1
             last = smp.index if last is None or smp.index > last else last
-        self.last_index = newest
+        self.last_index, self.last_wake = newest, wake
         # the slot of this sample; after late samples (or a rig that lost time) the slots run
         # ahead of the indices: the mapping follows the rig
         k_new = k if self.offset is None else max(k, newest - self.offset)

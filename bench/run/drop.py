@@ -163,9 +163,10 @@ class DropRun:
             raise RunError("--lockstep needs the simulated plant (config has plant: null)")
         self.sample_locked = cfg["loop"]["trigger"] == "sample" and not self.lockstep
         if self.sample_locked and abs(self.rate_hz - self.fs) > 1e-6 * self.fs:
-            raise RunError(f"loop.trigger: sample runs one cycle per sample of the rig "
-                           f"({self.fs:g} Hz), the loop rate is {self.rate_hz:g} Hz: use "
-                           "that rate or loop.trigger: clock")
+            self.sample_locked = False  # (one cycle per sample: the rates must be equal)
+            self.warnings.append(f"loop.trigger: sample runs one cycle per sample of the rig "
+                                 f"({self.fs:g} Hz); at {self.rate_hz:g} Hz the loop runs on "
+                                 "its clock")
         cal = load_calibration(cfg["calibration"])
         log_path = self._open_log(cal)
         plant = None
