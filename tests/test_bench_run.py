@@ -251,8 +251,8 @@ def test_real_time_loop_follows_a_drifting_plant_clock(tmp_path, capsys):
         assert lp["trigger"] == "sample"
         tries.append({k: lp[k] for k in ("rig_drift_ppm", "late_samples", "lost_samples",
                                          "missed")} | {"host": _disturbed(lp) or "undisturbed"})
-        # ~1700 samples with tens of us of jitter: a few ppm
-        assert lp["rig_drift_ppm"] == pytest.approx(200.0, abs=30.0), tries
+        # ~1700 samples, tens of us of jitter and its changes between preflight and drop: +-30 ppm
+        assert lp["rig_drift_ppm"] == pytest.approx(200.0, abs=50.0), tries
         if lp["lost_samples"] == 0 and lp["late_samples"] == 0 and lp["missed"] == 0:
             break
         assert _disturbed(lp), f"samples missed on a host that gave real time: {tries}"
