@@ -123,6 +123,7 @@ class SampleTrigger:
         self.last_index: int | None = None  # the newest sample index served
         self.last_wake = 0.0  # and when
         self.stale = 0  # consecutive waits that found their sample already complete
+        self._arrival = None  # (index, time) for the lock, once the cycle is done
         self._res = None
         try:  # python-can's virtual bus has no descriptor: its recv waits instead
             fd = io.bus.fileno()
@@ -135,7 +136,7 @@ class SampleTrigger:
         wrapped meanwhile, so the slots and the lock start again)."""
         self.t0 = t0
         if self.offset is not None:
-            self.offset = self.last_index = None
+            self.offset = self.last_index = self._arrival = None
             self.lock.reset()
 
     def expected(self, k: int) -> float:
@@ -151,7 +152,15 @@ class SampleTrigger:
         """When the loop must be watching the bus for slot k's sample: its idle work (the log)
         ends here, so that early samples are seen arriving (a lock fed only by the samples that
         came after the loop looked would drift late)."""
+        self._fit()
         return self.expected(k) - self.guard
+
+    def _fit(self) -> None:
+        """The lock learns the last fresh arrival after the cycle, not between the sample and
+        the command (that costs the law a few microseconds)."""
+        if self._arrival is not None:
+            self.lock.update(*self._arrival)
+            self._arrival = None
 
     def take(self):
         res, self._res = self._res, None
@@ -163,6 +172,7 @@ class SampleTrigger:
         and the wake time."""
         clock, io = self.clock, self.io
         now = clock.now
+        self._fit()
         expected = self.expected(k)
         watchdog = expected + self.wait_s
         spin_from = expected - getattr(clock, "spin_s", 0.0)
@@ -202,7 +212,7 @@ class SampleTrigger:
         k_new = k if self.offset is None else max(k, newest - self.offset)
         self.offset = newest - k_new
         if fresh:
-            self.lock.update(newest, wake)
+            self._arrival = (newest, wake)
             self.stale = 0
         elif early:
             # complete before the expected arrival and before the loop looked: the lock is late
