@@ -33,6 +33,7 @@ from sim_plant.rig import load_rig
 from ..clock import LockstepClock
 from ..faults import Injection
 from ..loop import FixedRateLoop, RealtimeSession, RealtimeSettings
+from ..log_schema import run_attachments
 from ..mcap_log import McapLog
 from ..monitor import Monitor
 from ..offline import plant_model_from_rig, valve_params_from_rig
@@ -197,6 +198,7 @@ class DropRun:
             self.out_dir.mkdir(parents=True, exist_ok=True)
             log_path = self.out_dir / "log.mcap"
             self.log = McapLog(str(log_path), metadata=self._metadata(cal),
+                               attachments=run_attachments(self.rig.source, cal.source),
                                queue_size=cfg["log"]["queue_size"],
                                flush_s=cfg["log"]["flush_ms"] * 1e-3,
                                thread_priority=0 if self.lockstep else
