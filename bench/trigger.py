@@ -34,6 +34,9 @@ import select
 QUANTILE = 0.05  # the early edge of the arrivals that sets the expected arrival
 OUTLIER_SHARE = 0.25  # arrivals this share of a period off the line do not move it
 RESTART_AFTER = 8  # consecutive outliers: the rig's clock jumped, start again
+# points before the period is reported (a short line predicts the next arrival well, but its
+# slope is no measurement: 20 us of jitter over 200 samples at 1 kHz is ~25 ppm)
+REPORT_AFTER = 200
 
 
 class PhaseLock:
@@ -42,6 +45,7 @@ class PhaseLock:
     def __init__(self, period: float, window: int):
         self.nominal = float(period)
         self.window = max(2, int(window))
+        self.measured: float | None = None  # the period, once REPORT_AFTER points (kept on reset)
         self.reset()
 
     def reset(self) -> None:
@@ -60,8 +64,10 @@ class PhaseLock:
         return self.cnt / self.cnn
 
     @property
-    def drift_ppm(self) -> float:
-        return (self.period / self.nominal - 1.0) * 1e6
+    def drift_ppm(self) -> float | None:
+        """The measured period's error against the nominal (None before REPORT_AFTER points)."""
+        m = self.measured
+        return None if m is None else (m / self.nominal - 1.0) * 1e6
 
     def line(self, index: float) -> float:
         return self.mt + self.period * (index - self.mn)
@@ -91,6 +97,8 @@ class PhaseLock:
         self.mt += a * dt
         self.cnn = (1.0 - a) * (self.cnn + a * dn * dn)
         self.cnt = (1.0 - a) * (self.cnt + a * dn * dt)
+        if self.n >= REPORT_AFTER:
+            self.measured = self.period
 
 
 def merge(into, res) -> None:
@@ -234,8 +242,8 @@ class SampleTrigger:
     def summary(self) -> dict:
         lk = self.lock
         return {"trigger": "sample", "late_samples": self.late, "lost_samples": self.lost,
-                "rig_period_us": lk.period * 1e6 if lk.n >= 3 else None,
-                "rig_drift_ppm": lk.drift_ppm if lk.n >= 3 else None,
+                "rig_period_us": None if lk.measured is None else lk.measured * 1e6,
+                "rig_drift_ppm": lk.drift_ppm,
                 "phase_lock_points": lk.n, "phase_lock_rejected": lk.rejected}
 
     def event_text(self) -> str:

@@ -239,8 +239,10 @@ def test_real_time_and_lockstep_agree_within_half_a_percent(tmp_path, capsys, co
 def test_real_time_loop_follows_a_drifting_plant_clock(tmp_path, capsys):
     # the simulated rig samples 200 ppm slow: the loop measures it, misses no sample, is late on
     # none (a run the host visibly starved is tried again, then skipped with the figures)
-    cfg = _cfg(tmp_path, "plant:\n  clock_ppm: 200.0\nfaults:\n  overrun_budget: 1000\n"
-                         "  sensor_timeout_cycles: 50\n")
+    # 5 s after release: the estimate (a 2 s window) is of the rig at rest, not of the change
+    # in the plant's own send latency at the release (tens of us: tens of ppm in a 1.7 s run)
+    cfg = _cfg(tmp_path, "plant:\n  clock_ppm: 200.0\nloop:\n  duration_s: 5.0\n"
+                         "faults:\n  overrun_budget: 1000\n  sensor_timeout_cycles: 50\n")
     tries = []
     for attempt in range(3):
         rc, run, err = _json_out(capsys, cli_run.main, ["--drop", "0.4", "--config", cfg,
@@ -251,8 +253,7 @@ def test_real_time_loop_follows_a_drifting_plant_clock(tmp_path, capsys):
         assert lp["trigger"] == "sample"
         tries.append({k: lp[k] for k in ("rig_drift_ppm", "late_samples", "lost_samples",
                                          "missed")} | {"host": _disturbed(lp) or "undisturbed"})
-        # ~1700 samples, tens of us of jitter and its changes between preflight and drop: +-30 ppm
-        assert lp["rig_drift_ppm"] == pytest.approx(200.0, abs=50.0), tries
+        assert lp["rig_drift_ppm"] == pytest.approx(200.0, abs=20.0), tries
         if lp["lost_samples"] == 0 and lp["late_samples"] == 0 and lp["missed"] == 0:
             break
         assert _disturbed(lp), f"samples missed on a host that gave real time: {tries}"
