@@ -130,6 +130,7 @@ class SampleTrigger:
         self.lost = 0  # sample indices never received complete
         self.last_index: int | None = None  # the newest sample index served
         self.last_wake = 0.0  # and when
+        self.last_cycle = -1e300  # the last wake, with or without a sample
         self.stale = 0  # consecutive waits that found their sample already complete
         self._arrival = None  # (index, time) for the lock, once the cycle is done
         self._res = None
@@ -182,7 +183,9 @@ class SampleTrigger:
         now = clock.now
         self._fit()
         expected = self.expected(k)
-        watchdog = expected + self.wait_s
+        # never sooner than a period after the last wake: a lock left behind by the rig (a
+        # stall that cost the rig time) still sees the next sample arrive, and learns again
+        watchdog = max(expected + self.wait_s, self.last_cycle + self.period)
         spin_from = expected - getattr(clock, "spin_s", 0.0)
         last = self.last_index
         early = now() < expected  # the loop is on time: a sample complete now came early
@@ -206,6 +209,7 @@ class SampleTrigger:
                 fresh = True
         wake = now()
         self._res = res
+        self.last_cycle = wake
         if newest is None:
             if self.offset is not None:
                 self.late += 1

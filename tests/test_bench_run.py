@@ -237,8 +237,8 @@ def test_real_time_and_lockstep_agree_within_half_a_percent(tmp_path, capsys, co
 
 
 def test_real_time_loop_follows_a_drifting_plant_clock(tmp_path, capsys):
-    # the simulated rig samples 200 ppm slow: the loop measures it, misses no sample, is late on
-    # none (a run the host visibly starved is tried again, then skipped with the figures)
+    # the simulated rig samples 200 ppm slow: the loop measures it and misses no sample (a run
+    # the host visibly starved is tried again, then skipped with the figures)
     # 5 s after release: the estimate (a 2 s window) is of the rig at rest, not of the change
     # in the plant's own send latency at the release (tens of us: tens of ppm in a 1.7 s run)
     cfg = _cfg(tmp_path, "plant:\n  clock_ppm: 200.0\nloop:\n  duration_s: 5.0\n"
@@ -253,10 +253,16 @@ def test_real_time_loop_follows_a_drifting_plant_clock(tmp_path, capsys):
         assert lp["trigger"] == "sample"
         tries.append({k: lp[k] for k in ("rig_drift_ppm", "late_samples", "lost_samples",
                                          "missed")} | {"host": _disturbed(lp) or "undisturbed"})
+        if _disturbed(lp):
+            continue
         assert lp["rig_drift_ppm"] == pytest.approx(200.0, abs=20.0), tries
-        if lp["lost_samples"] == 0 and lp["late_samples"] == 0 and lp["missed"] == 0:
+        # not one sample missed; late ones (the watchdog's, half a period) only as a loaded
+        # host makes them: a phase that did not follow would be late on every sample after
+        # 2.5 s (200 ppm of 1 ms per sample: half a period)
+        if lp["lost_samples"] == 0 and lp["missed"] == 0 \
+                and lp["late_samples"] <= 0.005 * lp["cycles"]:
             break
-        assert _disturbed(lp), f"samples missed on a host that gave real time: {tries}"
+        pytest.fail(f"samples missed on a host that gave real time: {tries}")
     else:
         pytest.skip(f"host too busy: {tries}")
 

@@ -168,3 +168,20 @@ def test_phase_lock_restarts_after_the_rig_clock_jumps():
     # (within the edge quantile's step, 1 % of a period: the jump was 40 %)
     assert lock.expected(200) == pytest.approx(200 * T + 0.4e-3, abs=12e-6)
     assert lock.period == pytest.approx(T, rel=1e-6)
+
+
+def test_a_rig_that_loses_time_is_locked_again():
+    # the rig stalls and drops 5.3 ms at sample 1000 (its counter goes on, its clock jumped):
+    # its samples come later than the lock expects; the loop still waits for them, restarts
+    # the lock on the new phase and is on time again
+    clock = SimClock()
+    times = [0.4e-3 + i * T + (5.3e-3 if i >= 1000 else 0.0) for i in range(3000)]
+    io, trig = rig(clock, times)
+    loop, seen = run(trig, clock, 3000)
+    assert trig.lost == 0
+    served = [i for x in seen for i in x[2]]
+    assert served == list(range(len(served))) and len(served) >= 2990  # each once, in order
+    assert trig.late <= 10  # the stall's own slots, not every sample after it
+    lat = loop.stats.lateness_s[-1000:]
+    assert max(lat) < 20e-6
+    assert trig.lock.expected(3000) == pytest.approx(times[-1] + T, abs=15e-6)  # (an index)
