@@ -5,7 +5,8 @@ depends on when the two started (up to a period of waiting, issue 18). With `Sam
 cycle starts when both sensor frames of the next sample index are in (`RigIO.poll`'s pairing),
 so the law runs one transport + wake-up after the sample, whatever the phase. The deadline clock
 stays as the watchdog: a sample not complete `wait_share` of a period after its expected arrival
-is *late* (counted); the cycle then runs without it (the last command goes out again, the
+(and a period after the last wake at the earliest, so that a rig which lost time is still waited
+for and locked again) is *late* (counted); the cycle then runs without it (the last command goes out again, the
 monitor's sensor-silence fault comes after `faults.sensor_timeout_cycles` as with the clock).
 
 `PhaseLock` follows the rig's clock: a least-squares line through (sample index, arrival) with
