@@ -44,8 +44,9 @@ def lockstep_run(tmp_path_factory):
 
 @pytest.mark.parametrize("controller", ["passive", "pid-ms", "pid-mq", "smc"])
 def test_lockstep_equals_bench_sim_within_quantisation(tmp_path, capsys, controller):
-    # perfect sensors on both sides: what remains is the frames' quantisation
-    cfg = _cfg(tmp_path, "plant:\n  perfect_sensors: true\n")
+    # perfect sensors on both sides, no transport delay (bench-sim has none): what remains is
+    # the frames' quantisation
+    cfg = _cfg(tmp_path, "plant:\n  perfect_sensors: true\n  command_delay_s: 0.0\n")
     rc, run, _ = _json_out(capsys, cli_run.main, ["--drop", "0.4", "--lockstep", "--controller",
                                                   controller, "--config", cfg, "--out",
                                                   str(tmp_path / "r"), "--json"])
@@ -68,7 +69,7 @@ def test_lockstep_active_actuator_close_to_bench_sim(tmp_path, capsys):
     # The ideal active actuator (simulation only, force in VALVE_CMD mode 2). The laws on it
     # lean on the estimator's biases, which bench-run tares on quantised frames and bench-sim on
     # its own synthetic rest samples: ~1 % apart, not one LSB (see README).
-    cfg = _cfg(tmp_path, "plant:\n  perfect_sensors: true\n")
+    cfg = _cfg(tmp_path, "plant:\n  perfect_sensors: true\n  command_delay_s: 0.0\n")
     rc, run, _ = _json_out(capsys, cli_run.main, ["--drop", "0.4", "--lockstep", "--controller",
                                                   "smc", "--actuator", "active", "--config",
                                                   cfg, "--out", str(tmp_path / "a"), "--json"])
