@@ -17,7 +17,7 @@ plant:
   perfect_sensors: false
   startup_timeout_s: 10.0
   priority: 40         # SCHED_FIFO for the plant process (warned about, not fatal, when refused)
-  command_delay_s: 0.0003  # lockstep: a command acts this long after its sample (real time: measured)
+  command_delay_s: 0.0002  # lockstep: a command acts this long after its sample (real time: measured)
   clock_ppm: 0.0       # the simulated rig's sampling clock error (real time; tests a drifting rig)
 rig: null              # the controller's model of the rig (null = same as the plant's)
 calibration: null      # drivers' default calibration
