@@ -14,7 +14,7 @@ their speed targets.
 
 numba is a dependency, imported only by `kernel()` (the first `Plant` of a process), so processes
 that never step do not pay its import. DROPBENCH_NO_NUMBA=1, or numba not importable: `kernel()`
-returns None and the Plant runs these functions in Python (tests/test_rk4jit.py checks both agree).
+returns None and the Plant runs these functions in Python (tests/sim_plant/test_rk4jit.py checks both agree).
 
 The compiled copies get their own globals (`_compile`), so the module's functions stay plain Python
 whichever path a Plant takes.
@@ -143,7 +143,16 @@ def _damper(s, vr, p, mode):
     """Passive damper force at stroke s, v_rel vr: the linear rates or `_damper_nl`."""
     if mode & MODE_NONLINEAR:
         return _damper_nl(s, vr, p)
-    return p[P_CC] * vr if vr > 0.0 else p[P_CE] * vr
+    return _position_term(p[P_CC] * vr if vr > 0.0 else p[P_CE] * vr, s, p)
+
+
+def _position_term(f, s, p):
+    """The damper's optional position term (both models): f * max(0, 1 + pos_gain s)."""
+    pos_gain = p[P_POS_GAIN]
+    if pos_gain != 0.0:
+        m = 1.0 + pos_gain * s
+        f *= m if m > 0.0 else 0.0
+    return f
 
 
 def _valve(y, vr, p):
@@ -349,10 +358,7 @@ def _damper_nl(s, v, p):
     else:
         vk = p[P_V_KNEE]
         f = cl * a if a <= vk else cl * a + kh * (a * a - vk * vk)
-    pos_gain = p[P_POS_GAIN]
-    if pos_gain != 0.0:
-        m = 1.0 + pos_gain * s
-        f *= m if m > 0.0 else 0.0
+    f = _position_term(f, s, p)
     if v < 0.0:
         f = -f
     if p[P_F_FRIC] > 0.0:
@@ -388,8 +394,8 @@ def _sense(a0, a1, a2, fd, st, n0, n1, n2, n3, n4, k):
     return v0, v1, v2, v3, v4
 
 
-_COMPILED = ("_segment", "_tire_nl", "_tire_energy_nl", "_damper_nl", "_damper", "_valve",
-             "_spool_target", "_endstop", "_tyre", "_tyre_energy", "_deriv", "_observe",
+_COMPILED = ("_segment", "_tire_nl", "_tire_energy_nl", "_position_term", "_damper_nl", "_damper",
+             "_valve", "_spool_target", "_endstop", "_tyre", "_tyre_energy", "_deriv", "_observe",
              "_substeps", "_tick", "_ticks", "_sense", "_spool", "_fill_row", "_drop_tick")
 
 
@@ -401,7 +407,8 @@ PURE = types.SimpleNamespace(tick=_tick, ticks=_ticks, substeps=_substeps, obser
 
 # The force laws: small, called 4 times a substep; numba inlines them into the right-hand side
 # (as calls they cost the linear plant twice its time).
-_INLINED = ("_damper", "_valve", "_spool_target", "_endstop", "_tyre", "_tyre_energy", "_spool")
+_INLINED = ("_position_term", "_damper", "_valve", "_spool_target", "_endstop", "_tyre",
+            "_tyre_energy", "_spool")
 
 
 def _compile():

@@ -100,6 +100,8 @@ class Rig:
     sensors: SensorParams
     nonlinear: NonlinearParams
     nonlinear_dir: str = field(default="", compare=False)
+    # the linear model's damper: F *= max(0, 1 + position_gain * stroke) (1/m; 0: off)
+    position_gain: float = 0.0
 
     @property
     def f_q(self) -> float:
@@ -150,7 +152,7 @@ SCHEMA = Section({
     # {kq, xi} or {f_q, xi}: exactly one of kq / f_q
     "upper": _sec({"kq": Num(None, gt=0), "f_q": Num(None, gt=0), "xi": _NONNEG}),
     "suspension": _sec({"ks": _POS, "xi_compression": _NONNEG, "xi_extension": _NONNEG,
-                        "stroke_max": _POS}),
+                        "stroke_max": _POS, "position_gain": Num(0.0)}),
     "tire": _sec({"kp": _POS}),
     "endstop": _sec({"k": _POS, "c": _NONNEG}),
     "limits": _sec({"drop_max": _POS}),
@@ -201,6 +203,7 @@ def _parse(doc: Any, path: Path, defaults: dict | None) -> Rig:
     return Rig(name=d["name"], source=where, g=d["gravity"], mq=m["mq"], ms=m["ms"],
                mns=m["mns"], kq=kq, xi_q=up["xi"], ks=s["ks"], xi_compression=s["xi_compression"],
                xi_extension=s["xi_extension"], stroke_max=s["stroke_max"], kp=d["tire"]["kp"],
+               position_gain=s["position_gain"],
                endstop_k=es["k"], endstop_c=es["c"], drop_max=d["limits"]["drop_max"],
                valve=ValveParams(**v), active_force_max=d["active"]["force_max"],
                sensors=SensorParams(sample_rate_hz=sens["sample_rate_hz"], **specs),

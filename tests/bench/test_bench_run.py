@@ -194,6 +194,7 @@ def _disturbed(loop: dict) -> str:
     return ", ".join(why)
 
 
+@pytest.mark.realtime
 @pytest.mark.parametrize("controller", ["passive", "pid-ms", "pid-mq", "smc"])
 def test_real_time_and_lockstep_agree_within_half_a_percent(tmp_path, capsys, controller):
     # The same drop in real time (plant process, sample-locked loop, the command applied at its
@@ -237,6 +238,7 @@ def test_real_time_and_lockstep_agree_within_half_a_percent(tmp_path, capsys, co
     print(f"{controller}: real time {peak:.3f} vs lockstep {want:.3f}; loop {run['loop']}")
 
 
+@pytest.mark.realtime
 def test_real_time_loop_follows_a_drifting_plant_clock(tmp_path, capsys):
     # the simulated rig samples 200 ppm slow: the loop measures it and misses no sample (a run
     # the host visibly starved is tried again, then skipped with the figures)
