@@ -17,7 +17,7 @@ from drivers import codec
     (["--seconds", "0"], "--seconds"),
     (["--seconds", "abc"], "--seconds"),
     (["--seconds", "nan"], "--seconds"),
-    (["--seconds", "31"], "--seconds"),
+    (["--seconds", "121"], "--seconds"),  # (at most 120: the 60 s e2e run of issue 18)
     (["--only", "everything"], "--only"),
     (["--drops", "0"], "--drops"),
     (["--priority", "100"], "--priority"),
