@@ -22,6 +22,7 @@ import sys
 from pathlib import Path
 
 from .cli_common import Parser, UsageError, run_cli
+from .live import LiveError, add_arguments as add_live_arguments, open_live
 
 
 def build_parser() -> Parser:
@@ -39,6 +40,7 @@ def build_parser() -> Parser:
     r.add_argument("--yes", action="store_true", help="rig: do not ask before each release")
     r.add_argument("--json", action="store_true", help="print the summary as one JSON object")
     r.add_argument("--quiet", action="store_true", help="no progress bar or drop lines")
+    add_live_arguments(r)  # loop modes: every drop streamed to Foxglove, one server for all
     q = sub.add_parser("report", help="statistics and figures of a campaign folder")
     q.add_argument("dir", metavar="DIR")
     q.add_argument("--json", action="store_true", help="print the report as one JSON object")
@@ -80,12 +82,19 @@ def _run(a) -> int:
             raise PermissionError(13, "Permission denied")
     except OSError as e:
         raise UsageError(f"--out {out}: not writable: {e.strerror or e}") from None
+    if a.live is not None and c.mode == "offline":
+        raise UsageError("--live: only for the loop modes (lockstep, realtime, rig); offline "
+                         "drops log nothing to stream")
+    live = open_live(a)  # port taken: LiveError, exit 2, before any drop
     runner = Runner(c, out, resume=a.resume, workers=a.workers, scheduler=a.scheduler,
-                    progress=not a.quiet, confirm=confirm)
+                    progress=not a.quiet, confirm=confirm, live=live)
     try:
         s = runner.run()
     except CampaignStateError as e:
         raise UsageError(str(e)) from None
+    finally:
+        if live is not None:
+            live.close()
     if a.json:
         print(json.dumps(s))
     else:
@@ -134,7 +143,7 @@ def main(argv=None) -> int:
     from .campaign.report import ReportError
     from .config import ConfigError
     return run_cli("bench-campaign", _main, argv, (CampaignError, ReportError, ConfigError,
-                                                    RigError, ControllerConfigError))
+                                                    LiveError, RigError, ControllerConfigError))
 
 
 if __name__ == "__main__":

@@ -26,9 +26,9 @@ def _one_line(e: BaseException) -> str:
 
 
 class LoopDrop:
-    def __init__(self, c: Campaign, out: Path, confirm=None):
+    def __init__(self, c: Campaign, out: Path, confirm=None, live=None):
         from bench.config import load_config
-        self.c, self.out, self.confirm = c, Path(out), confirm
+        self.c, self.out, self.confirm, self.live = c, Path(out), confirm, live
         self.base = load_config(c.bench_config)
         self.stopped: str | None = None
         self._run = None
@@ -74,7 +74,8 @@ class LoopDrop:
             cfg = self.config_for(d, rd)
             run = DropRun(cfg, d["height_m"], conf["controller"], conf["actuator"], rd,
                           lockstep=self.c.mode == "lockstep",
-                          confirm=self._asker(line) if self.confirm else None)
+                          confirm=self._asker(line) if self.confirm else None,
+                          log_tee=self.live)
             self._run = run
             res = run.execute()
         except Exception as e:  # noqa: BLE001 - refused run, plant died...: recorded, go on

@@ -84,8 +84,9 @@ class Runner:
 
     def __init__(self, campaign: Campaign, out_dir, *, resume: bool = False,
                  workers: int | None = None, scheduler: str | None = None,
-                 progress: bool = True, confirm=None, text: str | None = None):
+                 progress: bool = True, confirm=None, text: str | None = None, live=None):
         self.c, self.out = campaign, Path(out_dir)
+        self.live = live  # a bench.live.LiveView every loop drop streams to (None: no live view)
         self.resume, self.workers, self.scheduler = resume, workers, scheduler
         self.progress, self.confirm = progress, confirm
         self.text = text if text is not None else Path(campaign.source).read_text()
@@ -150,7 +151,7 @@ class Runner:
     # ------------------------------------------------------------------ one drop at a time
     def _loop(self, idx: Index, todo: list, bar, before: int, total: int) -> int:
         from .loopdrop import LoopDrop
-        runner = LoopDrop(self.c, self.out, confirm=self.confirm)
+        runner = LoopDrop(self.c, self.out, confirm=self.confirm, live=self.live)
 
         def on_signal(signum, frame):
             self.stopped = f"interrupted ({signal.Signals(signum).name})"
