@@ -21,7 +21,7 @@ import signal
 import sys
 from pathlib import Path
 
-from .cli_common import Parser, UsageError, run_cli
+from .cli_common import Parser, UsageError, ask_operator, run_cli
 from .live import LiveError, add_arguments as add_live_arguments, open_live
 
 
@@ -49,17 +49,6 @@ def build_parser() -> Parser:
     return p
 
 
-def _confirm(prompt: str) -> bool:
-    sys.stderr.write("\n")
-    old = signal.signal(signal.SIGINT, signal.default_int_handler)
-    try:
-        return input(prompt).strip().lower() in ("y", "yes")
-    except (EOFError, KeyboardInterrupt):
-        return False
-    finally:
-        signal.signal(signal.SIGINT, old)
-
-
 def _run(a) -> int:
     from .campaign.file import load_campaign
     from .campaign.runner import CampaignStateError, Runner
@@ -74,7 +63,7 @@ def _run(a) -> int:
         if not sys.stdin.isatty():
             raise UsageError("mode rig asks before each release: run it on a terminal or pass "
                              "--yes")
-        confirm = _confirm
+        confirm = ask_operator
     out = Path(a.out)
     try:
         out.mkdir(parents=True, exist_ok=True)

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import signal
 import sys
 from typing import Callable, Sequence
 
@@ -104,3 +105,17 @@ def add_controller(p: argparse.ArgumentParser, default: str | None = None, help:
 def add_actuator(p: argparse.ArgumentParser, choices: Sequence[str] = STACK_ACTUATORS,
                  default: str | None = None, help: str = "") -> None:
     p.add_argument("--actuator", choices=tuple(choices), default=default, help=help or None)
+
+
+def ask_operator(prompt: str) -> bool:
+    """y/yes on the terminal before a release (bench-run's lab config, bench-campaign's rig
+    mode). Ctrl-C at the question means no: the run's handler only sets a flag, and input()
+    would keep waiting for Enter."""
+    sys.stderr.write("\n")
+    old_int = signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        return input(prompt).strip().lower() in ("y", "yes")
+    except (EOFError, KeyboardInterrupt):
+        return False
+    finally:
+        signal.signal(signal.SIGINT, old_int)

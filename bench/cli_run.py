@@ -22,7 +22,7 @@ import time
 from pathlib import Path
 
 from .cli_common import (Parser as _Parser, UsageError, add_actuator, add_config, add_controller,
-                         add_drop, add_json, number, run_cli)
+                         add_drop, add_json, ask_operator, number, run_cli)
 from .config import MAX_DROP_M, load_config
 
 
@@ -168,20 +168,7 @@ def _confirm(cfg, yes: bool):
     if not sys.stdin.isatty():
         raise UsageError("the lab config asks before release: run it on a terminal or pass "
                          "--yes")
-
-    def confirm(prompt):
-        sys.stderr.write("\n")
-        # Ctrl-C at the question means no (the run's handler only sets a flag, and input()
-        # would keep waiting for Enter)
-        old_int = signal.signal(signal.SIGINT, signal.default_int_handler)
-        try:
-            return input(prompt).strip().lower() in ("y", "yes")
-        except (EOFError, KeyboardInterrupt):
-            return False
-        finally:
-            signal.signal(signal.SIGINT, old_int)
-
-    return confirm
+    return ask_operator
 
 
 def _run(argv) -> int:

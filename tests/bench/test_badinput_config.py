@@ -222,3 +222,15 @@ def test_bench_run_names_a_config_that_is_not_utf8(tmp_path, capsys):
     rc = cli_run.main(["--drop", "0.4", "--lockstep", "--out", str(tmp_path / "run"), "--config",
                        str(p)])
     _refused(rc, capsys.readouterr().err, f"{p}: not UTF-8 text")
+
+
+def test_the_operator_question_takes_yes_only_and_eof_or_ctrl_c_as_no(monkeypatch, capsys):
+    from bench.cli_common import ask_operator
+    for answer, want in (("y", True), (" YES ", True), ("", False), ("n", False)):
+        monkeypatch.setattr("builtins.input", lambda prompt, a=answer: a)
+        assert ask_operator("release? ") is want
+    for exc in (EOFError, KeyboardInterrupt):
+        def raising(prompt, e=exc):
+            raise e
+        monkeypatch.setattr("builtins.input", raising)
+        assert ask_operator("release? ") is False
