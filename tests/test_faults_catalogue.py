@@ -51,5 +51,5 @@ def test_analysis_sees_a_run_without_fault_as_such(tmp_path):
     case = R.Case("none", "x@t=0.3", "SENSOR_CRC", "nothing")
     row = R.Row("none", "x", "nothing", "lockstep", "SENSOR_CRC")
     row.log_complete, row.replay_rc, row.replay_bit_exact = True, 0, True
-    R._judge(row, case)
+    R.judge(row, case)
     assert not row.ok and any("expected SENSOR_CRC" in p for p in row.problems)

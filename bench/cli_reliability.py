@@ -1,0 +1,63 @@
+"""bench-reliability: run the fault catalogue (and bench-run's process faults), write
+docs/reliability.md.
+
+    bench-reliability [--out DIR] [--doc docs/reliability.md] [--only NAME ...] [--no-process]
+                      [--json]
+
+Exit 1 if any row fails its bound, 2 on a bad argument (one line).
+"""
+from __future__ import annotations
+
+import json
+import sys
+import tempfile
+from dataclasses import asdict
+from pathlib import Path
+
+from .cli_common import Parser, run_cli
+from .reliability import CASES, run_case, run_process_faults, write_doc
+
+
+def _parser() -> Parser:
+    p = Parser(prog="bench-reliability",
+               description="Run the fault catalogue, write docs/reliability.md")
+    p.add_argument("--out", help="folder for the runs (default: a temporary one)")
+    p.add_argument("--doc", default="docs/reliability.md", help="where to write the table")
+    p.add_argument("--only", nargs="*", help="case specs or names to run (no document)")
+    p.add_argument("--no-process", action="store_true", help="skip the process faults")
+    p.add_argument("--json", action="store_true")
+    return p
+
+
+def _body(argv: list) -> int:
+    a = _parser().parse_args(argv)
+    with tempfile.TemporaryDirectory(prefix="dropbench-reliability-") as tmp:
+        return _run(a, Path(a.out) if a.out is not None else Path(tmp))
+
+
+def _run(a, out: Path) -> int:
+    cases = [c for c in CASES if not a.only or c.spec in a.only or c.name in a.only]
+    rows = []
+    for c in cases:
+        r = run_case(c, out)
+        rows.append(r)
+        sys.stderr.write(f"{'ok  ' if r.ok else 'FAIL'} {c.name}: {r.code} detected after "
+                         f"{r.detected_after}, fail-safe +{r.failsafe_after_detection}"
+                         f"{'' if r.ok else ' ' + '; '.join(r.problems)}\n")
+    proc = {} if a.no_process or a.only else run_process_faults(out / "process")
+    for name, r in proc.items():
+        sys.stderr.write(f"{'ok  ' if r['ok'] else 'FAIL'} {name}: {r['result']}\n")
+    if not a.only:
+        write_doc(rows, proc, a.doc)
+        sys.stderr.write(f"wrote {a.doc}\n")
+    if a.json:
+        print(json.dumps({"rows": [asdict(r) for r in rows], "process": proc}, default=str))
+    return 0 if all(r.ok for r in rows) and all(r["ok"] for r in proc.values()) else 1
+
+
+def main(argv=None) -> int:
+    return run_cli("bench-reliability", _body, argv)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,5 @@
+import sys
+
+from ..cli_reliability import main
+
+sys.exit(main())

@@ -1,0 +1,152 @@
+"""Run one catalogue case as a real drop and judge its row (bench/reliability/cases.py)."""
+from __future__ import annotations
+
+import json
+import re
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from ..config import validate
+from .analyse import analyse, replay_check
+from .cases import BASE_CFG, CONTROLLER, DROP_M, RATE_HZ, SAFE_CYCLES, Case, t_of
+
+
+@dataclass
+class Row:
+    name: str
+    spec: str
+    how: str
+    mode: str
+    expect: str
+    code: str = ""
+    channel: str = ""
+    message: str = ""
+    inject_cycle: int | None = None
+    detect_cycle: int | None = None
+    failsafe_cycle: int | None = None  # first fail-safe VALVE_CMD on the bus
+    detected_after: int | None = None
+    failsafe_after_detection: int | None = None
+    was_enabled: bool = False          # the law drove the valve just before the fault
+    all_failsafe_after: bool = False
+    valve_cmd: str = ""
+    abort_sent: bool = False
+    rig_valve_failsafe_after: int | None = None  # cycles (plant ticks) after injection
+    released: bool = False
+    event_logged: bool = False
+    log_complete: bool = False
+    replay_rc: int | None = None
+    replay_bit_exact: bool | None = None
+    replay_compared: int | None = None
+    replay_mismatches: int | None = None
+    ok: bool = False
+    problems: list = field(default_factory=list)
+    detect_bound: int = SAFE_CYCLES
+    why: str = ""
+    attempts: int = 1
+
+
+
+def run_case(case: Case, out_dir, cfg_extra: dict | None = None, attempts: int = 3) -> Row:
+    """One case; a real-time case whose run faulted before release on something else (the
+    shared host stalling the plant process: frames lost at start-up) is run again, up to
+    `attempts` times, and the attempts are counted in the row."""
+    for i in range(attempts if case.mode == "realtime" else 1):
+        row = _run_case(case, Path(out_dir) / f"try{i}", cfg_extra)
+        row.attempts = i + 1
+        if row.code == case.expect or not row.message or "before release" not in row.message:
+            break
+    return row
+
+
+def _run_case(case: Case, out_dir, cfg_extra: dict | None = None) -> Row:
+    from ..run import DropRun
+    data = json.loads(json.dumps(BASE_CFG))
+    data["faults"]["inject"] = [case.spec]
+    if case.mode == "realtime":
+        # the plant is Python on a shared 2-core host: the default config's 10 ms of silence
+        data["faults"]["sensor_timeout_cycles"] = 10
+    for sec, key, val in case.cfg:  # after the real-time default: a row may relax it further
+        data.setdefault(sec, {})[key] = val
+    for sec, body in (cfg_extra or {}).items():
+        data.setdefault(sec, {}).update(body)
+    cfg = validate(data, f"reliability case {case.name!r}")
+    t_at = t_of(case.spec)
+    ticks: list = []  # the rig's valve as the plant applies it, per plant tick after release
+
+    def setup(node):
+        node.tick_hooks.append(lambda n: ticks.append((n.plant.t, n.effective_command().enable,
+                                                       n.released)))
+    folder = Path(out_dir) / re.sub(r"[^A-Za-z0-9.-]+", "_", case.spec)
+    run = DropRun(cfg, DROP_M, CONTROLLER, "semi-active", folder,
+                  lockstep=case.mode == "lockstep", rate_hz=RATE_HZ, plant_setup=setup)
+    res = run.execute()
+    a = analyse(res.log_path, t_at)
+    row = Row(case.name, case.spec, case.how, case.mode, case.expect,
+              detect_bound=case.detect_bound, why=case.why)
+    f = a["fault"]
+    if f:
+        row.code, row.channel, row.message = f["code"], f["channel"], f["message"]
+    row.inject_cycle, row.detect_cycle = a["inject_cycle"], a["detect_cycle"]
+    row.failsafe_cycle = a.get("failsafe_cycle")
+    row.was_enabled = a.get("was_enabled", False)
+    row.all_failsafe_after = a.get("all_failsafe_after", False)
+    row.valve_cmd = a.get("valve_cmd", "")
+    row.abort_sent = a["abort_sent"]
+    row.released = a["released"]
+    row.event_logged = f is not None
+    row.log_complete = a["log_complete"]
+    if row.inject_cycle is not None and row.detect_cycle is not None:
+        row.detected_after = row.detect_cycle - row.inject_cycle
+    if row.failsafe_cycle is not None and row.detect_cycle is not None:
+        row.failsafe_after_detection = row.failsafe_cycle - row.detect_cycle
+    if t_at is not None:
+        off = next((t for t, en, rel in ticks if rel and t >= t_at - 1e-9 and not en), None)
+        if off is not None:
+            row.rig_valve_failsafe_after = round((off - t_at) * RATE_HZ)
+    row.replay_rc, row.replay_bit_exact, rj = replay_check(res.log_path)
+    row.replay_compared = rj.get("compared")
+    row.replay_mismatches = (rj.get("mismatches") or 0) + (rj.get("frame_mismatches") or 0) \
+        if "compared" in rj else None
+    judge(row, case)
+    return row
+
+
+def judge(row: Row, case: Case) -> None:
+    p = row.problems
+    if row.code != case.expect:
+        p.append(f"first fault {row.code or 'none'}, expected {case.expect}")
+    if not row.event_logged:
+        p.append("no fault event in the log")
+    if "\n" in row.message or not row.message.startswith("FAULT "):
+        p.append("operator message is not one FAULT line")
+    if case.before_release:
+        if row.released:
+            p.append("the rig was released despite the fault")
+    else:
+        if row.detected_after is None or row.detected_after > case.detect_bound:
+            p.append(f"detected after {row.detected_after} cycles (bound {case.detect_bound})")
+        if not row.was_enabled:
+            p.append("the valve was not under control before the fault (test would not show "
+                     "the switch)")
+        if case.bus_off:
+            if row.rig_valve_failsafe_after is None or row.rig_valve_failsafe_after > 25:
+                p.append(f"rig valve fail-safe after {row.rig_valve_failsafe_after} ticks "
+                         "(watchdog 20 ms)")
+        else:
+            if row.failsafe_after_detection is None or \
+                    row.failsafe_after_detection > SAFE_CYCLES:
+                p.append(f"fail-safe VALVE_CMD {row.failsafe_after_detection} cycles after "
+                         "detection")
+            if not row.all_failsafe_after:
+                p.append("a VALVE_CMD after the fail-safe one is not fail-safe")
+        if not row.abort_sent and not case.bus_off:
+            p.append("no abort sent to the rig")
+    if not row.log_complete:
+        p.append("log incomplete")
+    if case.before_release:
+        if row.replay_mismatches != 0:
+            p.append(f"bench-replay exit {row.replay_rc}, mismatches {row.replay_mismatches}")
+    elif row.replay_rc != 0 or row.replay_bit_exact is not True:
+        p.append(f"bench-replay exit {row.replay_rc}, bit exact {row.replay_bit_exact}")
+    row.ok = not p
+

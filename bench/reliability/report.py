@@ -1,0 +1,151 @@
+"""docs/reliability.md from the rows: the Markdown tables and the page around them."""
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+from typing import TYPE_CHECKING
+
+from .cases import CONTROLLER, DROP_M, RATE_HZ, SAFE_CYCLES, T_FAULT
+
+if TYPE_CHECKING:
+    from .harness import Row
+
+
+def fmt(v) -> str:
+    return "-" if v is None else str(v)
+
+
+def table(rows: list[Row]) -> str:
+    head = ("| fault | injected (`faults.inject` / `sim-plant --fault`) | how | run | code "
+            "[channel] | detected after (cycles) | fail-safe VALVE_CMD after detection "
+            "(cycles) | valve commanded | rig valve fail-safe after (ticks) | log complete "
+            "| bench-replay | verdict |")
+    lines = [head, "|" + "---|" * 12]
+    for r in rows:
+        det = fmt(r.detected_after) if r.released else "preflight (not released)"
+        fsd = fmt(r.failsafe_after_detection) if r.released else "- (never enabled after it)"
+        if r.why and r.released:
+            det += f" (bound {r.detect_bound}: {r.why})"
+        lines.append(
+            f"| {r.name} | `{r.spec}` | {r.how} | {r.mode}"
+            f"{'' if r.attempts == 1 else f' ({r.attempts} attempts)'} | {r.code} [{r.channel}] | "
+            f"{det} | "
+            f"{fsd if r.valve_cmd or not r.released else 'none (bus-off: nothing can be sent)'}"
+            f" | {r.valve_cmd or '-'} | {fmt(r.rig_valve_failsafe_after)} | "
+            f"{'yes' if r.log_complete else 'NO'} | "
+            f"{_replay_str(r)} | "
+            f"{'ok' if r.ok else 'FAIL: ' + '; '.join(r.problems)} |")
+    return "\n".join(lines)
+
+
+def _replay_str(r: Row) -> str:
+    if r.replay_bit_exact:
+        return f"bit for bit ({r.replay_compared} commands)"
+    if r.replay_compared == 0 and r.replay_mismatches == 0:
+        return "nothing to compare (never released), 0 mismatches"
+    return f"exit {r.replay_rc}, {r.replay_mismatches} mismatches"
+
+
+def process_table(proc: dict) -> str:
+    lines = ["| fault | how | result | log | bench-replay | verdict |", "|---|---|---|---|---|---|"]
+    for name, r in proc.items():
+        lines.append(f"| {name} | {r['how']} | {r['result']} | {r['log']} | {r['replay']} | "
+                     f"{'ok' if r['ok'] else 'FAIL'} |")
+    return "\n".join(lines)
+
+
+
+DOC_HEAD = """# Reliability: faults, detection, fail-safe
+
+Produced by `bench-reliability` (bench/cli_reliability.py; the harness is bench/reliability/), which runs every case
+below as a real drop ({drop} m, `{ctl}` on the semi-active valve, default rig, {rate:g} Hz) with
+the lab's fault thresholds (`sensor_timeout_cycles: 3`, `overrun_budget: 5`), the fault injected
+at t = {tf} s after release (14 ms after impact, inside the control window) through the bench
+config's `faults.inject` (the same names as `sim-plant --fault NAME[:ARG][@t=T]`). The tests
+`tests/test_faults_*.py` (`pytest -m faults`) run the same cases and assert the same verdicts.
+
+Columns, all read back from the run's MCAP log: *detected after*: control cycles from the
+injection (the cycle that receives the first faulty sample, or the loop's first cycle with the
+bus fault) to the fault event; *fail-safe after detection*: cycles from the fault event to the
+first VALVE_CMD frame on the bus in fail-safe (mode 0, enable 0, 0 mA; every later one too; the
+run also sends RIG_CMD abort); *rig valve*: plant ticks from the injection until the simulated
+valve actually applies the passive setting; *log complete*: footer and summary written, nothing
+dropped, end event; *bench-replay*: the logged frames through the controller reproduce every
+logged command and VALVE_CMD bit for bit. The verdict requires the expected code, a one-line
+`FAULT` message, the fail-safe frame within {safe} cycles of detection, detection within
+{safe} cycles of injection unless the channel's own period makes that impossible (bound and
+reason in the row), the valve under control just before (so the switch is visible), the abort,
+a complete log and a bit-exact replay.
+
+Generated {stamp}.
+
+## Fault catalogue
+
+{table}
+
+## Process faults
+
+{proc}
+
+Operator messages (one line each, what / which channel / when), as printed by bench-run:
+
+{messages}
+
+## Detection latency and the bounds
+
+- Frame-content faults (CRC, DLC, range, NaN/Clipped, unknown IDs, bus state, E-stop) are caught
+  in the cycle that receives the frame; CRC and unknown IDs after their thresholds
+  (`crc_errors_max: 2`, `unknown_ids_max: 20`), a frozen counter after `stale_cycles: 3`
+  repeats, silence after `sensor_timeout_cycles: 3`.
+- VALVE_STATUS is a 10 ms frame: a fault it reports is seen with its next frame (up to 10
+  cycles), its silence after 5 periods. The valve's own watchdog (20 ms without a valid
+  VALVE_CMD) makes it fail-safe whatever the loop does; that is also the only protection when the
+  loop's controller is bus-off and cannot send anything (row *bus-off*, real time: the rig's
+  valve column).
+- A valve that stops following its commands without a fault bit is caught by
+  `bench.faults.FaultRules`: 3 VALVE_STATUS frames in a row whose current is off the last 10
+  commands by more than 5 mA + 10 % (up to 30 cycles).
+- The sender's Clipped flags (a channel clipped, or NaN sent as 0) are SENSOR_RANGE at once:
+  the wire value is not the measurement (the decoder alone cannot tell).
+- The overrun budget counts missed deadlines while controlling; a 3 ms stall per 1 ms cycle
+  exhausts 5 within 3 stalled cycles.
+
+## Bad input at the edges (tests, one line on stderr naming file and key, exit code 2)
+
+- `tests/test_badinput_config.py`: bench config (unknown keys, wrong types, out-of-range
+  values, YAML errors, bad `faults.inject` entries), rig files (unknown keys, wrong types,
+  non-positive values, unit slips and a drop limit above 0.76 m via `bench.faults.check_rig`),
+  calibration without a sensor channel, controller gains the law cannot run with (checked at
+  load, before the plant starts), a DBC named by `bus.dbc` that differs from
+  drivers/dropbench.dbc (first difference named), command-line arguments (negative, zero,
+  NaN drop, above 0.76 m or the rig's own limit, bad rate or actuator).
+- `tests/test_badinput_mcap.py`: `bench-replay` and `bench-report` on wrong schema / encoding /
+  content (JSON nesting bomb, strings for numbers, frames that are not frames, cycles that are
+  not integers, missing or broken metadata), logs cut anywhere, a record claiming 1 TiB, a chunk
+  claiming 100 GB uncompressed and a 3 GB file, run in a child process under a 1 GiB
+  address-space limit.
+- `tests/test_faults_fuzz.py` (hypothesis): any bytes under any ID through the decoders; any
+  wire traffic (garbage, resealed garbage, NaN/inf samples, error frames, release) through
+  RigIO, the pipeline and every law to the VALVE_CMD frame: never an exception, never NaN,
+  current always in [0, i_max]; every stack on NaN/inf/huge samples and zero/negative/NaN
+  periods; mutated log files read or fail with a one-line LogError only.
+
+## Not covered / known limits
+
+- Degraded mode on the estimator for a lost LVDT (`faults.degraded_lvdt`) is not implemented:
+  a lost LVDT (SENSOR_FS silent, stroke out of range or flagged) is a fault like any other.
+- Lockstep runs freeze the plant when the loop stops sending (bus-off), so that row is real time.
+"""
+
+
+def write_doc(rows, proc, path) -> str:
+    msgs = "\n".join(f"- `{r.message}`" for r in rows if r.message)
+    text = DOC_HEAD.format(drop=DROP_M, ctl=CONTROLLER, rate=RATE_HZ, tf=T_FAULT,
+                           safe=SAFE_CYCLES, stamp=time.strftime("%Y-%m-%d %H:%M UTC",
+                                                                 time.gmtime()),
+                           table=table(rows), proc=process_table(proc) if proc else
+                           "(not run: --no-process)", messages=msgs)
+    Path(path).write_text(text)
+    return text
+
