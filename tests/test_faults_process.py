@@ -41,9 +41,10 @@ def test_kill_9_mid_drop_leaves_a_log_that_replays_up_to_the_kill(tmp_path):
     assert r["returncode"] == -signal.SIGKILL
     assert r["truncated"] and not r["has_summary"]
     # chunks are closed every 50 ms of log time: ~100 ms lost at most (measured 1-12 ms on an
-    # idle host, 112 ms once with the whole suite running on its 2 cores)
-    assert r["lost_s"] is not None and 0.0 <= r["lost_s"] <= 0.15
-    assert r["last_logged_t"] > 0.2                  # well into the drop
+    # idle host, 112 ms once with the whole suite running on its 2 cores), plus how late the
+    # loop itself ran at the end (a starved host, measured in the log)
+    assert r["lost_s"] is not None and 0.0 <= r["lost_s"] <= R.process.LOST_S + r["starved_s"]
+    assert r["last_logged_t"] > 0.35 - R.process.LOST_S - r["starved_s"]  # well into the drop
     assert r["replay_rc"] == 0 and r["replay_bit_exact"]
 
 

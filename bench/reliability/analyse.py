@@ -80,6 +80,10 @@ def analyse(log_path, t_at: float | None, rate_hz: float = RATE_HZ) -> dict:
     gaps = [b - a for a, b in zip(cycles, cycles[1:]) if b - a != 1]
     dropped = max((r.get("log_dropped", 0) for r in timing), default=0)
     out["timing_gaps"] = len(gaps)
+    # the host's starvation as the loop lived it: deadlines skipped, per cycle
+    out["skipped"] = {int(r["cycle"]): int(r["skipped"]) for r in timing if r.get("skipped")}
+    rx_ts = [f["ts"] for r in d.topic("/can/rx") for f in r.get("frames", [])]
+    out["last_rx_ts"] = max(rx_ts) if rx_ts else None  # sender's wall time of the last frame
     out["log_dropped"] = dropped
     out["log_complete"] = (not d.truncated and d.has_summary and dropped == 0
                            and any(e.get("kind") == "end" for e in events))

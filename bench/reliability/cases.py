@@ -35,6 +35,10 @@ class Case:
     before_release: bool = False
     bus_off: bool = False       # the loop cannot send: the rig's watchdog fails the valve safe
     cfg: tuple = ()             # ((section, key, value), ...) over BASE_CFG
+    # real time: the bound follows what the host did, measured in the run (bench/reliability/
+    # host.py): "exit" the kernel's report of the plant process's exit, "watchdog" the rig's
+    # command watchdog on the plant's own clock
+    host: str = ""
 
 
 def _t(spec: str) -> str:
@@ -60,7 +64,7 @@ CASES: tuple[Case, ...] = (
          "FaultBus: loop controller error-passive (error frame)"),
     Case("bus-off", _t("bus-off"), "BUS_OFF",
          "FaultBus: loop controller bus-off (send raises, rx lost)", mode="realtime",
-         bus_off=True, cfg=(("faults", "overrun_budget", 25),
+         bus_off=True, host="watchdog", cfg=(("faults", "overrun_budget", 25),
                             ("faults", "sensor_timeout_cycles", 50),
                             ("loop", "duration_s", 1.0))),  # a late plant thread still gets to t
     Case("rig controller bus-off", _t("plant-bus-off"), "SENSOR_SILENT",
@@ -82,7 +86,7 @@ CASES: tuple[Case, ...] = (
          "plant node stops sending and receiving"),
     Case("plant process dies", _t("plant-dies:exit"), "PLANT_LOST",
          "sim-plant process exits at once (os._exit), real time", mode="realtime",
-         detect_bound=14, why="real time: the exit is seen by polling the child (and by the "
+         detect_bound=14, host="exit", why="real time: the exit is seen by polling the child (and by the "
          "sensors' silence timeout, here 50 ms so that the exit is what is reported)",
          cfg=(("plant", "process", True), ("faults", "overrun_budget", 1000),
               ("faults", "sensor_timeout_cycles", 50), ("loop", "duration_s", 1.0))),

@@ -7,8 +7,11 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from ..config import validate
+from drivers import codec
+
 from .analyse import analyse, replay_check
 from .cases import BASE_CFG, CONTROLLER, DROP_M, RATE_HZ, SAFE_CYCLES, Case, t_of
+from .host import ChildExitWatch, PlantTrace, exit_bound
 
 
 @dataclass
@@ -43,23 +46,29 @@ class Row:
     detect_bound: int = SAFE_CYCLES
     why: str = ""
     attempts: int = 1
+    fault_t: float | None = None       # the first fault's time (s after release)
+    watchdog_ok: bool | None = None    # host "watchdog" rows: the rig's own protection held
+    watchdog: str = ""                 # ... and what was measured
 
 
 
 def run_case(case: Case, out_dir, cfg_extra: dict | None = None, attempts: int = 3) -> Row:
-    """One case; a real-time case whose run faulted before release on something else (the
-    shared host stalling the plant process: frames lost at start-up) is run again, up to
-    `attempts` times, and the attempts are counted in the row."""
+    """One case; a real-time case whose run faulted on something else before the fault was
+    injected (the shared host stalling the plant: frames lost at start-up, a silence before t)
+    tested nothing: it is run again, up to `attempts` times, and the attempts are counted in the
+    row."""
+    t_at = t_of(case.spec)
     for i in range(attempts if case.mode == "realtime" else 1):
         row = _run_case(case, Path(out_dir) / f"try{i}", cfg_extra)
         row.attempts = i + 1
-        if row.code == case.expect or not row.message or "before release" not in row.message:
+        early = "before release" in row.message or (
+            t_at is not None and row.fault_t is not None and row.fault_t < t_at - 1e-9)
+        if row.code == case.expect or not row.message or not early:
             break
     return row
 
 
-def _run_case(case: Case, out_dir, cfg_extra: dict | None = None) -> Row:
-    from ..run import DropRun
+def _config(case: Case, cfg_extra: dict | None) -> dict:
     data = json.loads(json.dumps(BASE_CFG))
     data["faults"]["inject"] = [case.spec]
     if case.mode == "realtime":
@@ -69,23 +78,48 @@ def _run_case(case: Case, out_dir, cfg_extra: dict | None = None) -> Row:
         data.setdefault(sec, {})[key] = val
     for sec, body in (cfg_extra or {}).items():
         data.setdefault(sec, {}).update(body)
-    cfg = validate(data, f"reliability case {case.name!r}")
-    t_at = t_of(case.spec)
-    ticks: list = []  # the rig's valve as the plant applies it, per plant tick after release
+    return validate(data, f"reliability case {case.name!r}")
 
-    def setup(node):
-        node.tick_hooks.append(lambda n: ticks.append((n.plant.t, n.effective_command().enable,
-                                                       n.released)))
+
+def _run_case(case: Case, out_dir, cfg_extra: dict | None = None) -> Row:
+    from ..run import DropRun
+    cfg = _config(case, cfg_extra)
+    t_at = t_of(case.spec)
+    trace = PlantTrace(codec.ID_VALVE_CMD)  # the rig's valve as the plant applies it
     folder = Path(out_dir) / re.sub(r"[^A-Za-z0-9.-]+", "_", case.spec)
     run = DropRun(cfg, DROP_M, CONTROLLER, "semi-active", folder,
-                  lockstep=case.mode == "lockstep", rate_hz=RATE_HZ, plant_setup=setup)
-    res = run.execute()
+                  lockstep=case.mode == "lockstep", rate_hz=RATE_HZ, plant_setup=trace.install)
+    with ChildExitWatch() as child:
+        res = run.execute()
     a = analyse(res.log_path, t_at)
     row = Row(case.name, case.spec, case.how, case.mode, case.expect,
               detect_bound=case.detect_bound, why=case.why)
+    _fill(row, a)
+    if t_at is not None:
+        row.rig_valve_failsafe_after = trace.failsafe_after(t_at, RATE_HZ)
+    if case.host == "exit" and row.detect_cycle is not None and row.inject_cycle is not None:
+        skipped = sum(n for c, n in a["skipped"].items()
+                      if row.inject_cycle < c <= row.detect_cycle)
+        bound, why = exit_bound(child.exit_wall, a["last_rx_ts"], skipped, RATE_HZ,
+                                SAFE_CYCLES)
+        if bound is not None:
+            row.detect_bound, row.why = bound, why
+    if case.host == "watchdog" and t_at is not None:
+        row.watchdog_ok, row.watchdog = trace.watchdog(t_at)
+    row.replay_rc, row.replay_bit_exact, rj = replay_check(res.log_path)
+    row.replay_compared = rj.get("compared")
+    row.replay_mismatches = (rj.get("mismatches") or 0) + (rj.get("frame_mismatches") or 0) \
+        if "compared" in rj else None
+    judge(row, case)
+    return row
+
+
+def _fill(row: Row, a: dict) -> None:
+    """The row's columns from the log's analysis."""
     f = a["fault"]
     if f:
         row.code, row.channel, row.message = f["code"], f["channel"], f["message"]
+        row.fault_t = f.get("t")
     row.inject_cycle, row.detect_cycle = a["inject_cycle"], a["detect_cycle"]
     row.failsafe_cycle = a.get("failsafe_cycle")
     row.was_enabled = a.get("was_enabled", False)
@@ -99,16 +133,6 @@ def _run_case(case: Case, out_dir, cfg_extra: dict | None = None) -> Row:
         row.detected_after = row.detect_cycle - row.inject_cycle
     if row.failsafe_cycle is not None and row.detect_cycle is not None:
         row.failsafe_after_detection = row.failsafe_cycle - row.detect_cycle
-    if t_at is not None:
-        off = next((t for t, en, rel in ticks if rel and t >= t_at - 1e-9 and not en), None)
-        if off is not None:
-            row.rig_valve_failsafe_after = round((off - t_at) * RATE_HZ)
-    row.replay_rc, row.replay_bit_exact, rj = replay_check(res.log_path)
-    row.replay_compared = rj.get("compared")
-    row.replay_mismatches = (rj.get("mismatches") or 0) + (rj.get("frame_mismatches") or 0) \
-        if "compared" in rj else None
-    judge(row, case)
-    return row
 
 
 def judge(row: Row, case: Case) -> None:
@@ -123,15 +147,14 @@ def judge(row: Row, case: Case) -> None:
         if row.released:
             p.append("the rig was released despite the fault")
     else:
-        if row.detected_after is None or row.detected_after > case.detect_bound:
-            p.append(f"detected after {row.detected_after} cycles (bound {case.detect_bound})")
+        if row.detected_after is None or row.detected_after > row.detect_bound:
+            p.append(f"detected after {row.detected_after} cycles (bound {row.detect_bound})")
         if not row.was_enabled:
             p.append("the valve was not under control before the fault (test would not show "
                      "the switch)")
         if case.bus_off:
-            if row.rig_valve_failsafe_after is None or row.rig_valve_failsafe_after > 25:
-                p.append(f"rig valve fail-safe after {row.rig_valve_failsafe_after} ticks "
-                         "(watchdog 20 ms)")
+            if not row.watchdog_ok:
+                p.append(f"rig valve not fail-safe by its watchdog: {row.watchdog}")
         else:
             if row.failsafe_after_detection is None or \
                     row.failsafe_after_detection > SAFE_CYCLES:

@@ -32,7 +32,8 @@ def table(rows: list[Row]) -> str:
             f"{'' if r.attempts == 1 else f' ({r.attempts} attempts)'} | {r.code} [{r.channel}] | "
             f"{det} | "
             f"{fsd if r.valve_cmd or not r.released else 'none (bus-off: nothing can be sent)'}"
-            f" | {r.valve_cmd or '-'} | {fmt(r.rig_valve_failsafe_after)} | "
+            f" | {r.valve_cmd or '-'} | {fmt(r.rig_valve_failsafe_after)}"
+            f"{f' ({r.watchdog})' if r.watchdog else ''} | "
             f"{'yes' if r.log_complete else 'NO'} | "
             f"{_replay_str(r)} | "
             f"{'ok' if r.ok else 'FAIL: ' + '; '.join(r.problems)} |")
@@ -110,6 +111,19 @@ Operator messages (one line each, what / which channel / when), as printed by be
   the wire value is not the measurement (the decoder alone cannot tell).
 - The overrun budget counts missed deadlines while controlling; a 3 ms stall per 1 ms cycle
   exhausts 5 within 3 stalled cycles.
+- Real-time rows depend on the host; their tolerance follows what the host did, measured in the
+  same run and said in the row (bench/reliability/host.py), so a loaded CI host does not turn
+  them red by chance while a loop that reacts late still fails:
+  *plant process dies*: bench-run sees the exit by polling its child, which the kernel reports
+  only once the process is torn down (5-20 ms idle for a Python + numba process, 40 ms and more
+  on a loaded host): the bound is 3 cycles after that report (a pidfd polled by the harness)
+  plus the deadlines the loop itself missed; *bus-off*: the rig's command watchdog is checked on
+  the plant's own clock (every tick after the first one 20 ms past the last command it received
+  is passive), not in ticks from the injection; *kill -9*: what the log may lose is 150 ms plus
+  the writer's longest pause beyond its 50 ms flush (the harness watches the file grow) and how
+  late the loop ran at the end. A real-time case whose run faulted on something else before
+  the injection (a starved plant) tested nothing and is run again (attempts in the row).
+  Every other row is lockstep: deterministic.
 
 ## Bad input at the edges (tests, one line on stderr naming file and key, exit code 2)
 
