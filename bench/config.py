@@ -94,6 +94,9 @@ SCHEMA: dict = {
         "crc_errors_max": Spec(int, 2, lo=0, hi=1_000_000),
         "unknown_ids_max": Spec(int, 20, lo=0, hi=1_000_000),
         "overrun_budget": Spec(int, 5, lo=0, hi=1_000_000),  # late cycles allowed while controlling
+        # consecutive cycles whose VALVE_CMD the bus refused (ENOBUFS, after retrying to the
+        # cycle's deadline) before the fault TX_REFUSED
+        "tx_refusals_max": Spec(int, 2, lo=0, hi=1000),
         # continue on the estimator if only the LVDT is lost: not implemented, refused if true
         "degraded_lvdt": Spec(bool, False),
         "inject": Spec(list, [], items=str),  # fault injection, NAME[:ARG][@t=T]: bench/faults.py

@@ -18,6 +18,9 @@ _NAME = {codec.ID_SENSOR_ACC: "SENSOR_ACC", codec.ID_SENSOR_FS: "SENSOR_FS",
 _SENSOR_IDS = (codec.ID_SENSOR_ACC, codec.ID_SENSOR_FS)
 _VALVE_SILENT_PERIODS = 5  # VALVE_STATUS cycle times without one -> silent
 _RIG_FAULT_STATES = (codec.RIG_FAULT, codec.RIG_ESTOP)
+# drivers/frame_order.py: intact frames that are not new (each a fault at once, like a jump)
+_ORDER_FAULTS = {"duplicate": FaultCode.SENSOR_DUPLICATE, "replay": FaultCode.SENSOR_REPLAY,
+                 "order": FaultCode.SENSOR_ORDER}
 
 
 class Monitor:
@@ -69,6 +72,8 @@ class Monitor:
                 fault(FaultCode.SENSOR_RANGE, ch, e.detail)
             elif kind == "unknown_id" and self.errors["unknown_id"] > c["unknown_ids_max"]:
                 fault(FaultCode.UNKNOWN_IDS, ch, f"{self.errors['unknown_id']} unknown frames")
+            elif kind in _ORDER_FAULTS and e.frame_id in _SENSOR_IDS:
+                fault(_ORDER_FAULTS[kind], ch, e.detail)
             elif kind == "counter" and e.frame_id in _SENSOR_IDS:
                 if e.frame is None:  # repeated counter: stale data
                     n = self.stale_run[e.frame_id] = self.stale_run.get(e.frame_id, 0) + 1
@@ -108,6 +113,10 @@ class Monitor:
         if rs is not None and (rs.state in _RIG_FAULT_STATES or rs.estop):
             fault(FaultCode.RIG_FAULT, "RIG_STATUS",
                   f"rig state {rs.state}, fault code {rs.fault_code}")
+        # VALVE_CMD refused (ENOBUFS after retrying to the deadline) in consecutive cycles
+        if res.tx_refused_run > c["tx_refusals_max"]:
+            fault(FaultCode.TX_REFUSED, "VALVE_CMD",
+                  f"{res.tx_refused_run} in a row (max {c['tx_refusals_max']})")
         # timing while controlling
         if controlling and info is not None and info.skipped:
             self.late_in_control += info.skipped

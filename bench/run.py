@@ -31,6 +31,7 @@ from drivers.bus import open_bus
 from drivers.calibration import load_calibration
 from drivers.canerr import CtrlState
 from drivers.rig_io import RigIO
+from drivers.tx_retry import preflight_warnings
 from sim_plant.metrics import drop_metrics
 from sim_plant.rig import load_rig
 from sim_plant.sensors import SensorSuite
@@ -458,6 +459,7 @@ class DropRun:
                 raise RunError(f"bus {bus_cfg['interface']}:{bus_cfg['channel']} not available: "
                                f"{e}") from None
             bus = TapBus(self.injection.wrap_bus(raw, self.rate_hz))
+            self.warnings.extend(preflight_warnings(bus_cfg))  # SocketCAN txqueuelen < 100
             if plant is not None:
                 plant.start(self.rig)
                 self.warnings.extend(plant.warnings)
@@ -566,6 +568,7 @@ class DropRun:
             self._cycle = k
             self._t_loop = t_loop = k * period
             res = io.poll()
+            io.set_deadline(clock, info.deadline + period)  # ENOBUFS: retry sends until then
             rx, _ = bus.take()
             batch = []
             if raw_frames and rx:

@@ -66,6 +66,10 @@ class FaultCode(str, Enum):
     RIG_FAULT = "rig reports a fault or E-stop"
     RIG_NOT_READY = "rig did not reach the expected state"
     PLANT_LOST = "no frames from the rig/plant"
+    SENSOR_DUPLICATE = "sensor frame duplicated"
+    SENSOR_REPLAY = "sensor frame replayed (counter rewound)"
+    SENSOR_ORDER = "sensor frames out of order"
+    TX_REFUSED = "VALVE_CMD refused by the bus in consecutive cycles (transmit queue full)"
 
 
 @dataclass(frozen=True)

@@ -15,6 +15,7 @@ the plant's sample at `T`, in the same poll. Without `t` a fault is active at on
 """
 from __future__ import annotations
 
+import errno
 import math
 import time
 from collections import deque
@@ -33,6 +34,12 @@ class BusFaultDef:
     name: str
     summary: str
     default: str | None
+    choices: tuple = ()  # a named argument (a channel) instead of milliseconds
+
+
+_CHANNELS = {"acc": codec.ID_SENSOR_ACC, "fs": codec.ID_SENSOR_FS}
+REPLAY_BACK = 5        # `replay`: the frame this many frames of its ID back
+TX_FULL_DEFAULT = 5    # `tx-full`: VALVE_CMD frames (cycles) refused
 
 
 CATALOGUE: dict[str, BusFaultDef] = {d.name: d for d in (
@@ -42,6 +49,14 @@ CATALOGUE: dict[str, BusFaultDef] = {d.name: d for d in (
                 "nothing received)", None),
     BusFaultDef("cpu-hog", "the loop's thread is stalled MS ms per cycle inside the driver "
                 "(an overrun storm)", f"{HOG_DEFAULT_MS:g}"),
+    BusFaultDef("duplicate", "every frame of a sensor channel (acc|fs) is received twice",
+                "acc", tuple(_CHANNELS)),
+    BusFaultDef("replay", f"once: a sensor frame (acc|fs) from {REPLAY_BACK} frames back is "
+                "received again, intact (valid CRC, old counter)", "acc", tuple(_CHANNELS)),
+    BusFaultDef("reorder", "once: two consecutive frames of a sensor channel (acc|fs) are "
+                "received swapped", "acc", tuple(_CHANNELS)),
+    BusFaultDef("tx-full", "the transmit queue is full through N of the loop's VALVE_CMD "
+                "frames (and their retries): every send raises ENOBUFS", f"{TX_FULL_DEFAULT:d}"),
 )}
 
 
@@ -55,6 +70,15 @@ def check_fault(name: str, arg: str | None, t_at: float | None = None) -> None:
         return
     if CATALOGUE[name].default is None:
         raise ValueError(f"{name}: takes no argument, got {arg!r}")
+    if CATALOGUE[name].choices:
+        if arg not in CATALOGUE[name].choices:
+            raise ValueError(f"{name}: argument {arg!r} is not one of "
+                             f"{', '.join(CATALOGUE[name].choices)}")
+        return
+    if name == "tx-full":
+        if not (arg.isdigit() and 1 <= int(arg) <= 100_000):
+            raise ValueError(f"{name}: expected a number of frames 1..100000, got {arg!r}")
+        return
     try:
         ms = float(arg)
     except ValueError:
@@ -86,6 +110,9 @@ class FaultBus:
         self._hog_due = False
         self.tx_refused = 0
         self.rx_lost = 0
+        self.frames = _FrameFaults(self)  # duplicate / replay / reorder on receive
+        self._tx_last = b""
+        self._tx_full_frames = 0
 
     # --- time and activation ---------------------------------------------------------------
     @property
@@ -127,6 +154,9 @@ class FaultBus:
         if self.ctrl_state is CtrlState.BUS_OFF:
             self.tx_refused += 1
             raise can.CanOperationError("bus-off (injected): frame not sent")
+        if self._queue_full(msg):
+            self.tx_refused += 1
+            raise can.CanOperationError("transmit queue full (injected)", errno.ENOBUFS)
         self.bus.send(msg, timeout)
         if msg.arbitration_id == codec.ID_VALVE_CMD:
             self._hog_due = True
@@ -146,6 +176,10 @@ class FaultBus:
             if timeout:
                 time.sleep(min(timeout, 0.001))
             return None
+        return self.frames.next(self._inner_recv(timeout))
+
+    def _inner_recv(self, timeout: float | None) -> can.Message | None:
+        """The wrapped bus's next frame; the rig's time counts in the frames as they arrive."""
         m = self.bus.recv(timeout)
         if m is None or m.is_error_frame:
             return m
@@ -157,6 +191,19 @@ class FaultBus:
             if type(r) is codec.RigStatus and r.released:
                 self.samples_after_release = 0
         return m
+
+    def _arg(self, name: str) -> str:
+        return next(a for n, _, a in self.faults if n == name)
+
+    def _queue_full(self, msg: can.Message) -> bool:
+        """Full through N VALVE_CMD frames: counted in frames, not in time, so the row is the
+        same on a loaded host (a retry of the same frame is not a new one)."""
+        if "tx-full" not in self.activated:
+            return False
+        if msg.arbitration_id == codec.ID_VALVE_CMD and bytes(msg.data) != self._tx_last:
+            self._tx_last = bytes(msg.data)
+            self._tx_full_frames += 1
+        return self._tx_full_frames <= int(self._arg("tx-full"))
 
     @property
     def state(self):
@@ -176,3 +223,50 @@ def _busy_wait(seconds: float) -> None:
     end = time.perf_counter() + seconds
     while time.perf_counter() < end:
         pass
+
+
+class _FrameFaults:
+    """The receive side's frame faults of a FaultBus, applied to each frame it receives:
+    `duplicate` queues a copy, `replay` once queues the frame REPLAY_BACK frames back of the same
+    ID, `reorder` once holds a frame and lets it follow the next one of its ID."""
+
+    def __init__(self, fb: FaultBus):
+        self.fb = fb
+        self.wanted = {n: _CHANNELS[a] for n, _, a in fb.faults if n in _FRAME_FAULTS}
+        self.history: dict[int, deque] = {fid: deque(maxlen=REPLAY_BACK)
+                                          for fid in set(self.wanted.values())}
+        self.done: set = set()
+        self.held: can.Message | None = None
+
+    def next(self, m):
+        if not self.wanted or m is None or m.is_error_frame:
+            return m
+        fb, fid = self.fb, m.arbitration_id
+        hist = self.history.get(fid)
+        if hist is None:
+            return m
+        for name, want in self.wanted.items():
+            if want != fid or name not in fb.activated or name in self.done:
+                continue
+            if name == "duplicate":
+                fb._pending.append(_copy(m))
+            elif name == "replay" and len(hist) == hist.maxlen:
+                fb._pending.append(_copy(hist[0]))
+                self.done.add(name)
+            elif name == "reorder":
+                if self.held is None:
+                    self.held = m  # it comes after the next frame of its ID
+                    hist.append(m)
+                    return self.next(fb._inner_recv(0.0))
+                fb._pending.append(self.held)
+                self.done.add(name)
+        hist.append(m)
+        return m
+
+
+_FRAME_FAULTS = ("duplicate", "replay", "reorder")
+
+
+def _copy(m: can.Message) -> can.Message:
+    return can.Message(timestamp=m.timestamp, arbitration_id=m.arbitration_id,
+                       data=bytes(m.data), is_extended_id=m.is_extended_id, check=False)

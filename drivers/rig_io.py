@@ -25,9 +25,25 @@ from drivers.calibration import Calibration
 from drivers.canerr import CtrlState, state_from_error_frame
 from drivers.codec import (SAMPLE_MODULO, FrameError, RigCommand, RigStatus, SensorAcc,
                            SensorForceStroke, SensorSample, ValveStatus)
+from drivers.frame_order import FrameOrder
+from drivers.tx_retry import queue_full, retry_until
 
+_HALF = SAMPLE_MODULO // 2  # a sample counter this far behind or less is old, not new
+_NAMES = {codec.ID_SENSOR_ACC: "SENSOR_ACC", codec.ID_SENSOR_FS: "SENSOR_FS"}
 _RIG_COMMANDS = {"none": codec.CMD_NONE, "arm": codec.CMD_ARM, "release": codec.CMD_RELEASE,
                  "reset": codec.CMD_RESET, "abort": codec.CMD_ABORT, "disarm": codec.CMD_DISARM}
+
+
+class _Decoder(codec.Decoder):
+    """codec.Decoder that tells RigIO when its counters restart."""
+
+    def __init__(self, on_reset):
+        super().__init__()
+        self._on_reset = on_reset
+
+    def reset_counters(self) -> None:
+        super().reset_counters()
+        self._on_reset()
 
 
 @dataclass(slots=True)
@@ -39,6 +55,7 @@ class PollResult:
     error_frames: list[can.Message] = field(default_factory=list)
     bus_state: CtrlState = CtrlState.ACTIVE
     frames: int = 0                             # frames drained
+    tx_refused_run: int = 0                     # consecutive VALVE_CMD a full queue refused
 
     @property
     def latest(self) -> SensorSample | None:
@@ -50,12 +67,14 @@ class RigIO:
                  max_frames_per_poll: int = 10_000):
         self.bus = bus
         self.calibration = None if calibration is None or calibration.is_identity else calibration
-        self.decoder = codec.Decoder()
+        self.decoder = _Decoder(self._resync)
         self.encoder = codec.Encoder()
         self.max_frames = max_frames_per_poll
         self._acc: dict[int, tuple[SensorAcc, float]] = {}
         self._fs: dict[int, tuple[SensorForceStroke, float]] = {}
         self._last_sample: int | None = None
+        self.order = FrameOrder()  # duplicated / replayed / out-of-order sensor frames
+        self._anchored = False     # _last_sample is from the stream now on the bus
         self._index = -1
         self.bus_state = CtrlState.ACTIVE
         self.latest_sample: SensorSample | None = None
@@ -67,6 +86,11 @@ class RigIO:
         self.error_frames = 0
         self.tx_errors = 0
         self.tx_frames = 0
+        self.tx_queue_full = 0    # ENOBUFS refusals (every attempt)
+        self.tx_retried = 0       # frames sent on a retry
+        self.tx_refused_run = 0   # consecutive VALVE_CMD refused by a full queue
+        self._rig_pending: can.Message | None = None
+        self._tx_clock = self._tx_deadline = None
         self.nan_commands = 0
         self._tick = 0
 
@@ -79,6 +103,9 @@ class RigIO:
         acc_pending, fs_pending = self._acc, self._fs
         n = 0
         max_frames = self.max_frames
+        order = self.order
+        order.new_poll()
+        ordered = order.streams
         while n < max_frames:
             try:
                 msg = recv(0.0)
@@ -92,10 +119,20 @@ class RigIO:
                 self._not_data(msg, res)
                 continue
             fid = msg.arbitration_id
-            r = dec(fid, msg.data)
+            data = msg.data
+            if fid in ordered:    # a duplicate, replayed or late sensor frame is not decoded
+                oe = order.check(fid, data, res.errors)
+                if oe is not None:
+                    self.decoder.count(oe)
+                    if oe not in res.errors:
+                        res.errors.append(oe)
+                    continue
+            r = dec(fid, data)
             t = type(r)
+            jump = None
             if t is FrameError:
                 res.errors.append(r)
+                jump = len(res.errors) - 1
                 r = r.frame           # frames lost before it: the frame itself is good
                 if r is None:
                     continue
@@ -103,8 +140,22 @@ class RigIO:
             ts = msg.timestamp
             last_seen[fid] = ts
             # a sample is complete when both halves with its counter are in (either order)
-            if t is SensorAcc:
+            if t is SensorAcc or t is SensorForceStroke:
                 k = r.sample
+                last_k = self._last_sample
+                if self._anchored and (last_k - k) % SAMPLE_MODULO < _HALF:
+                    # a half of a sample already completed (or older): a replay the bytes did
+                    # not show (older than FrameOrder's history, or rebuilt)
+                    e = self.decoder.count(FrameError(
+                        "replay", fid, f"{_NAMES[fid]}: sample counter {k} not after {last_k} "
+                        "(counter rewound)"))
+                    if jump is None:
+                        res.errors.append(e)
+                    else:
+                        res.errors[jump] = e  # not frames lost: an old frame
+                    continue
+                order.accepted(fid, data, jump)
+            if t is SensorAcc:
                 other = fs_pending.pop(k, None)
                 if other is None:
                     acc_pending[k] = (r, ts)
@@ -130,6 +181,7 @@ class RigIO:
             else:
                 self._index += (k - self._last_sample) % SAMPLE_MODULO
             self._last_sample = k
+            self._anchored = True
             if acc_pending or fs_pending:
                 self._evict_older(k)
             ts2 = other[1]
@@ -142,7 +194,14 @@ class RigIO:
             res.samples.append(s)
         res.frames = n
         res.bus_state = self.bus_state
+        res.tx_refused_run = self.tx_refused_run
         return res
+
+    def _resync(self) -> None:
+        """The decoder's counters restart (the loop paused, e.g. for the operator): what came
+        before says nothing about the order of what comes now."""
+        self.order.reset()
+        self._anchored = False
 
     def _not_data(self, msg: can.Message, res: PollResult) -> None:
         """An error frame (bus state), an extended or a remote frame: none carries our data."""
@@ -177,15 +236,37 @@ class RigIO:
         return self.calibration
 
     # ---------------------------------------------------------------- tx
-    def _send(self, fid: int, data: bytes) -> bool:
+    def set_deadline(self, clock, deadline: float) -> None:
+        """Until when (on `clock`) this cycle's sends may retry a full transmit queue."""
+        self._tx_clock, self._tx_deadline = clock, deadline
+
+    def _transmit(self, msg: can.Message) -> bool:
+        """Send; a full transmit queue (ENOBUFS) is retried until the cycle's deadline
+        (drivers/tx_retry.py). Never raises: a refusal is counted and returns False."""
         try:
-            self.bus.send(can.Message(arbitration_id=fid, data=data, is_extended_id=False,
-                                      check=False))
-        except can.CanError:
-            self.tx_errors += 1       # e.g. bus-off: the loop decides, we do not raise
-            return False
+            self.bus.send(msg)
+        except can.CanError as e:
+            if not queue_full(e):
+                self.tx_errors += 1   # e.g. bus-off: the loop decides, we do not raise
+                return False
+            self.tx_queue_full += 1
+            sent, refused = retry_until(self.bus.send, msg, self._tx_clock, self._tx_deadline)
+            self.tx_queue_full += refused
+            if not sent:
+                self.tx_errors += 1
+                return False
+            self.tx_retried += 1
         self.tx_frames += 1
         return True
+
+    def _send(self, fid: int, data: bytes) -> bool:
+        msg = can.Message(arbitration_id=fid, data=data, is_extended_id=False, check=False)
+        full = self.tx_queue_full
+        ok = self._transmit(msg)
+        # a rig command the full queue refused goes before the next VALVE_CMD (an abort must
+        # not be lost to a transient ENOBUFS); one pending at most: the latest
+        self._rig_pending = None if ok or self.tx_queue_full == full else msg
+        return ok
 
     def send_valve(self, current_mA, enable: bool | None = None, mode: int | None = None,
                    force_N: float = 0.0, tick: int | None = None) -> bool:
@@ -206,14 +287,16 @@ class RigIO:
         self._tick = (tick + 1) & 0xFFFF
         # = encoder.encode(ValveCommandFrame(...)) without the frame object (every cycle)
         fid, data = self.encoder.valve_command(current_mA, enable, mode, force_N, tick)
-        try:   # = self._send(fid, data), inline (every cycle)
-            self.bus.send(can.Message(arbitration_id=fid, data=data, is_extended_id=False,
-                                      check=False))
-        except can.CanError:
-            self.tx_errors += 1
-            return False
-        self.tx_frames += 1
-        return True
+        if self._rig_pending is not None and self._transmit(self._rig_pending):
+            self._rig_pending = None
+        full = self.tx_queue_full
+        if self._transmit(can.Message(arbitration_id=fid, data=data, is_extended_id=False,
+                                      check=False)):
+            self.tx_refused_run = 0
+            return True
+        if self.tx_queue_full != full:
+            self.tx_refused_run += 1  # refused by a full queue until the deadline
+        return False
 
     def send_rig_command(self, command: int | str, drop_height: float = 0.0) -> bool:
         """RIG_CMD: command is a codec.CMD_* value or one of arm, release, reset, abort, disarm."""
@@ -241,7 +324,8 @@ class RigIO:
     def stats(self) -> dict:
         return {"samples": self.samples_received, "incomplete": self.incomplete,
                 "error_frames": self.error_frames, "tx_frames": self.tx_frames,
-                "tx_errors": self.tx_errors, "nan_commands": self.nan_commands,
+                "tx_errors": self.tx_errors, "tx_queue_full": self.tx_queue_full,
+                "tx_retried": self.tx_retried, "nan_commands": self.nan_commands,
                 "bus_state": self.bus_state.value, **self.decoder.summary()}
 
     def close(self) -> None:

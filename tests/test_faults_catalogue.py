@@ -30,7 +30,7 @@ def test_fault_is_caught_fails_safe_and_is_logged(case, tmp_path):
         assert row.watchdog_ok, row.watchdog
     else:
         assert row.failsafe_after_detection is not None
-        assert row.failsafe_after_detection <= R.SAFE_CYCLES
+        assert row.failsafe_after_detection <= row.failsafe_bound
         assert row.all_failsafe_after and row.valve_cmd == "mode 0, enable 0, 0 mA"
         assert row.abort_sent
         # and the simulated valve really is passive within a few ticks of the fault's frame

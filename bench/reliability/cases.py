@@ -94,6 +94,19 @@ CASES: tuple[Case, ...] = (
          "FaultBus takes 3 ms (simulated) of every 1 ms cycle", detect_bound=9,
          why="budget 5 missed deadlines while controlling: each stalled cycle misses 2, the 3rd "
              "stalled cycle is 9 periods after the first"),
+    Case("duplicated frames", _t("duplicate:acc"), "SENSOR_DUPLICATE",
+         "FaultBus: every SENSOR_ACC frame received twice (same bytes)"),
+    Case("stale frame replayed", _t("replay:fs"), "SENSOR_REPLAY",
+         "FaultBus: a SENSOR_FS frame from 5 frames back received again (valid CRC, old "
+         "counter)"),
+    Case("frames out of order", _t("reorder:acc"), "SENSOR_ORDER",
+         "FaultBus: two consecutive SENSOR_ACC frames received swapped"),
+    Case("transmit queue full", _t("tx-full:5"), "TX_REFUSED",
+         "FaultBus: every send raises ENOBUFS through 5 cycles (retried to each cycle's "
+         "deadline)",
+         mode="realtime",  # lockstep: a plant that hears no command does not tick
+         cfg=(("faults", "overrun_budget", 25), ("faults", "sensor_timeout_cycles", 50),
+              ("loop", "duration_s", 1.0))),
     Case("CRC errors before release", "crc:fs", "SENSOR_CRC",
          "plant corrupts SENSOR_FS from the start", before_release=True),
     Case("sensor silent before release", "sensor-silent:acc", "SENSOR_RATE",

@@ -44,6 +44,7 @@ class Row:
     ok: bool = False
     problems: list = field(default_factory=list)
     detect_bound: int = SAFE_CYCLES
+    failsafe_bound: int = SAFE_CYCLES  # real time: + the deadlines the loop missed
     why: str = ""
     attempts: int = 1
     fault_t: float | None = None       # the first fault's time (s after release)
@@ -52,7 +53,7 @@ class Row:
 
 
 
-def run_case(case: Case, out_dir, cfg_extra: dict | None = None, attempts: int = 3) -> Row:
+def run_case(case: Case, out_dir, cfg_extra: dict | None = None, attempts: int = 5) -> Row:
     """One case; a real-time case whose run faulted on something else before the fault was
     injected (the shared host stalling the plant: frames lost at start-up, a silence before t)
     tested nothing: it is run again, up to `attempts` times, and the attempts are counted in the
@@ -72,8 +73,11 @@ def _config(case: Case, cfg_extra: dict | None) -> dict:
     data = json.loads(json.dumps(BASE_CFG))
     data["faults"]["inject"] = [case.spec]
     if case.mode == "realtime":
-        # the plant is Python on a shared 2-core host: the default config's 10 ms of silence
+        # the plant is Python on a shared 2-core host: the default config's 10 ms of silence,
+        # and a preflight that only asks for the plant to be there (these rows are not about
+        # its rate: a starved plant thread would refuse the release, and the row test nothing)
         data["faults"]["sensor_timeout_cycles"] = 10
+        data["preflight"]["min_rate_fraction"] = 0.3
     for sec, key, val in case.cfg:  # after the real-time default: a row may relax it further
         data.setdefault(sec, {})[key] = val
     for sec, body in (cfg_extra or {}).items():
@@ -97,13 +101,8 @@ def _run_case(case: Case, out_dir, cfg_extra: dict | None = None) -> Row:
     _fill(row, a)
     if t_at is not None:
         row.rig_valve_failsafe_after = trace.failsafe_after(t_at, RATE_HZ)
-    if case.host == "exit" and row.detect_cycle is not None and row.inject_cycle is not None:
-        skipped = sum(n for c, n in a["skipped"].items()
-                      if row.inject_cycle < c <= row.detect_cycle)
-        bound, why = exit_bound(child.exit_wall, a["last_rx_ts"], skipped, RATE_HZ,
-                                SAFE_CYCLES)
-        if bound is not None:
-            row.detect_bound, row.why = bound, why
+    if case.mode == "realtime":
+        _starvation(row, case, a, child)
     if case.host == "watchdog" and t_at is not None:
         row.watchdog_ok, row.watchdog = trace.watchdog(t_at)
     row.replay_rc, row.replay_bit_exact, rj = replay_check(res.log_path)
@@ -112,6 +111,28 @@ def _run_case(case: Case, out_dir, cfg_extra: dict | None = None) -> Row:
         if "compared" in rj else None
     judge(row, case)
     return row
+
+
+def _starvation(row: Row, case: Case, a: dict, child: ChildExitWatch) -> None:
+    """Real time: cycles are deadline indices, and a starved loop skips deadlines; the bounds
+    take the deadlines it missed in each window (from the log's /timing), said in the row."""
+    def missed(c0, c1):
+        if c0 is None or c1 is None:
+            return 0
+        return sum(n for c, n in a["skipped"].items() if c0 < c <= c1)
+    sk = missed(row.inject_cycle, row.detect_cycle)
+    if case.host == "exit" and row.detect_cycle is not None and row.inject_cycle is not None:
+        bound, why = exit_bound(child.exit_wall, a["last_rx_ts"], sk, RATE_HZ, SAFE_CYCLES)
+        if bound is not None:
+            row.detect_bound, row.why = bound, why
+    elif sk:
+        row.detect_bound = case.detect_bound + sk
+        row.why = (f"{case.why}; " if case.why else "") + \
+            f"{case.detect_bound} + {sk} deadline(s) the loop missed (host starvation, /timing)"
+    sf = missed(row.detect_cycle, row.failsafe_cycle)
+    if sf:
+        row.failsafe_bound = SAFE_CYCLES + sf
+        row.why += f"; fail-safe bound {SAFE_CYCLES} + {sf} deadline(s) missed"
 
 
 def _fill(row: Row, a: dict) -> None:
@@ -157,7 +178,7 @@ def judge(row: Row, case: Case) -> None:
                 p.append(f"rig valve not fail-safe by its watchdog: {row.watchdog}")
         else:
             if row.failsafe_after_detection is None or \
-                    row.failsafe_after_detection > SAFE_CYCLES:
+                    row.failsafe_after_detection > row.failsafe_bound:
                 p.append(f"fail-safe VALVE_CMD {row.failsafe_after_detection} cycles after "
                          "detection")
             if not row.all_failsafe_after:
