@@ -209,6 +209,10 @@ def validate(data: Any, where: str = "<config>") -> dict:
         if inj.plant and cfg["plant"] is None:
             raise ConfigError(f"{where}: faults.inject: {inj.plant[0][3]} is a fault of the "
                               "simulated plant (config has plant: null)")
+    from . import sample_counter  # the silence fault must come before the counter wraps
+    err = sample_counter.check(cfg, where, sample_counter.rig_sample_rate(cfg, where))
+    if err:
+        raise ConfigError(err)
     if cfg["faults"]["degraded_lvdt"]:
         raise ConfigError(f"{where}: faults.degraded_lvdt: the degraded mode (estimator without "
                           "the LVDT) is not implemented; a lost LVDT is a fault")

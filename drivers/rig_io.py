@@ -8,10 +8,14 @@
 
 A sample is complete when SENSOR_ACC and SENSOR_FS with the same sample counter have arrived;
 a half whose partner never comes is dropped (counted as `incomplete`). The sample counter
-(mod SAMPLE_MODULO: 128, from the DBC) is unwrapped into a monotonic `index` (a gap of 128 or more
-lost samples is beyond it: the sensor-silence fault, `faults.sensor_timeout_cycles`, ends such a
-run first). A counter error after lost frames still
-delivers the (CRC-valid) frame; a repeated (stale) frame is dropped.
+(mod SAMPLE_MODULO: 128, from the DBC) is unwrapped into a monotonic `index`; a sample counter
+up to half the modulus behind the last sample is an old frame (a replay), so a gap of 64 or more
+lost samples is beyond it: the sensor-silence fault ends such a run first, and the config refuses
+a `faults.sensor_timeout_cycles` that would not (bench/sample_counter.py). A counter error after
+lost frames still delivers the (CRC-valid) frame; a repeated (stale) frame is dropped; duplicated,
+replayed and out-of-order sensor frames are reported and dropped (drivers/frame_order.py). A full
+transmit queue (ENOBUFS) is retried until the cycle's deadline (`set_deadline`,
+drivers/tx_retry.py).
 """
 from __future__ import annotations
 
