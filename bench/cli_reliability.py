@@ -16,6 +16,7 @@ from pathlib import Path
 
 from .cli_common import Parser, run_cli
 from .reliability import CASES, run_case, run_process_faults, write_doc
+from .reliability.lvdt import lvdt_rows
 
 
 def _parser() -> Parser:
@@ -47,8 +48,9 @@ def _run(a, out: Path) -> int:
     proc = {} if a.no_process or a.only else run_process_faults(out / "process")
     for name, r in proc.items():
         sys.stderr.write(f"{'ok  ' if r['ok'] else 'FAIL'} {name}: {r['result']}\n")
+    lvdt = [] if a.only else lvdt_rows(out / "lvdt")
     if not a.only:
-        write_doc(rows, proc, a.doc)
+        write_doc(rows, proc, a.doc, lvdt)
         sys.stderr.write(f"wrote {a.doc}\n")
     if a.json:
         print(json.dumps({"rows": [asdict(r) for r in rows], "process": proc}, default=str))

@@ -97,7 +97,8 @@ SCHEMA: dict = {
         # consecutive cycles whose VALVE_CMD the bus refused (ENOBUFS, after retrying to the
         # cycle's deadline) before the fault TX_REFUSED
         "tx_refusals_max": Spec(int, 2, lo=0, hi=1000),
-        # continue on the estimator if only the LVDT is lost: not implemented, refused if true
+        # the LVDT alone lost after release: laws that do not need the stroke go on
+        # (bench/degraded.py), the others fault as without it
         "degraded_lvdt": Spec(bool, False),
         "inject": Spec(list, [], items=str),  # fault injection, NAME[:ARG][@t=T]: bench/faults.py
     },
@@ -213,9 +214,6 @@ def validate(data: Any, where: str = "<config>") -> dict:
     err = sample_counter.check(cfg, where, sample_counter.rig_sample_rate(cfg, where))
     if err:
         raise ConfigError(err)
-    if cfg["faults"]["degraded_lvdt"]:
-        raise ConfigError(f"{where}: faults.degraded_lvdt: the degraded mode (estimator without "
-                          "the LVDT) is not implemented; a lost LVDT is a fault")
     if cfg["run"]["real_rig"] and cfg["plant"] is not None:
         raise ConfigError(f"{where}: plant: must be null when run.real_rig is true")
     if cfg["plant"] is not None and cfg["bus"]["interface"] == "socketcan" \

@@ -102,8 +102,11 @@ class FaultRules:
       `tol_mA` + `tol_rel`, in `frames` status frames in a row -> VALVE_FAULT."""
 
     def __init__(self, window: int = 10, tol_mA: float = 5.0, tol_rel: float = 0.1,
-                 frames: int = 3):
+                 frames: int = 3, degraded_lvdt: bool = False, on_degraded=None):
         self.window, self.tol_mA, self.tol_rel, self.frames = window, tol_mA, tol_rel, frames
+        # the LVDT alone flagged: no fault when the run may go on degraded (bench/degraded.py);
+        # on_degraded(message) once, when it starts
+        self.degraded_lvdt, self.on_degraded = degraded_lvdt, on_degraded
         # the last `window` commands sent (oldest first)
         self.sent_log: collections.deque = collections.deque(maxlen=window)
         self.misses = 0
@@ -113,7 +116,11 @@ class FaultRules:
         self.sent_log.append((bool(cmd.enable), float(cmd.current_mA)))
 
     def check(self, res, t_run: float, cycle: int, released: bool) -> list[Fault]:
-        out = check_samples(res, t_run, cycle, released)
+        out = check_samples(res, t_run, cycle, released, self.degraded_lvdt and released)
+        if self.degraded_lvdt and self.on_degraded and released and _stroke_only(res):
+            self.on_degraded(f"LVDT flagged invalid at t={t_run:+.3f} s after release: "
+                             "degraded mode, the law goes on without the stroke")
+            self.on_degraded = None
         vs = res.valve_status
         if vs is None or not released or len(self.sent_log) < self.window:
             return out
@@ -135,12 +142,21 @@ class FaultRules:
         return out
 
 
-def check_samples(res, t_run: float, cycle: int, released: bool) -> list[Fault]:
+def _stroke_only(res) -> bool:
+    return any(s.clipped == _STROKE_BIT for s in res.samples)
+
+
+_STROKE_BIT = 1 << _CLIPPED.index("stroke")
+
+
+def check_samples(res, t_run: float, cycle: int, released: bool,
+                  degraded_lvdt: bool = False) -> list[Fault]:
     """Samples the sender flagged (SENSOR_FS.Clipped: a channel out of its range, or NaN sent as
-    0): the value on the wire is not the measurement, whatever it looks like."""
+    0): the value on the wire is not the measurement, whatever it looks like. `degraded_lvdt`:
+    the stroke alone flagged is not a fault (the law goes on without it)."""
     out = []
     for s in res.samples:
-        if s.clipped:
+        if s.clipped and not (degraded_lvdt and s.clipped == _STROKE_BIT):
             chans = [c for b, c in enumerate(_CLIPPED) if s.clipped >> b & 1]
             out.append(Fault(FaultCode.SENSOR_RANGE, t_run, ",".join(chans) or "sensors",
                              f"sample {s.index} flagged clipped or not a number by the sender",

@@ -63,11 +63,16 @@ class TapBus:
         return getattr(self.bus, name)
 
 
+_STROKE_CLIPPED = 16  # SENSOR_FS.Clipped bit of the stroke: the LVDT's reading is not valid
+
+
 def measurement(s, t: float) -> Measurement:
     a, b, c, f, z = s.acc_mq, s.acc_ms, s.acc_mns, s.force, s.stroke
     # valid iff every value is finite: x - x is 0.0 for a finite x, NaN for inf or NaN (and NaN
-    # spreads through the sum); no generator and no calls on the loop's hot path
-    return Measurement(t, a, b, c, f, z, (a - a) + (b - b) + (c - c) + (f - f) + (z - z) == 0.0)
+    # spreads through the sum); no generator and no calls on the loop's hot path. A stroke the
+    # sender flagged is not a stroke: the law decides whether it can go on without (lvdt_ok)
+    return Measurement(t, a, b, c, f, z, (a - a) + (b - b) + (c - c) + (f - f) + (z - z) == 0.0,
+                       not s.clipped & _STROKE_CLIPPED)
 
 
 def released_in(frames) -> int | None:
@@ -157,7 +162,7 @@ class Pipeline:
             a, b, c, f, z = s.acc_mq, s.acc_ms, s.acc_mns, s.force, s.stroke
             # = measurement(s, t), inline (every sample)
             ok = (a - a) + (b - b) + (c - c) + (f - f) + (z - z) == 0.0
-            m = Measurement(t, a, b, c, f, z, ok)
+            m = Measurement(t, a, b, c, f, z, ok, not s.clipped & _STROKE_CLIPPED)
             cmd = step(m, dt)
             self.t_last = t
             self.last_cmd = cmd

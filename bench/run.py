@@ -38,7 +38,8 @@ from sim_plant.sensors import SensorSuite
 
 from .clock import LockstepClock, WallClock
 from .config import load_config
-from .faults import FaultRules, Injection
+from .degraded import fault_rules
+from .faults import Injection
 from .loop import FixedRateLoop, RealtimeSession, RealtimeSettings
 from .mcap_log import McapLog
 from .monitor import Monitor
@@ -522,7 +523,7 @@ class DropRun:
         tare_n = max(1, int(pf["window_s"] * self.fs * 0.5))
         pipe = Pipeline(stack, self.fs, (self.drop,) * 3, tare_n=tare_n)
         mon = Monitor(fc, self.rate_hz, self.fs)
-        rules = FaultRules()  # bench/faults.py: flagged samples, valve not following
+        rules = fault_rules(self)  # bench/faults.py rules; the degraded LVDT (bench/degraded.py)
         loop = (FixedRateLoop(LockstepClock(), self.rate_hz) if self.lockstep
                 else realtime_loop(self.rate_hz, lc["spin_us"]))
         clock = loop.clock

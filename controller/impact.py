@@ -10,6 +10,9 @@ Fallback (flagged `fallback=True`, source "accelerometer"): the unsprung mass's 
 (longer than a stroke detection normally takes) without the stroke having confirmed, the LVDT has
 missed the sign change (stuck, invalid, offset) and the accelerometer run's first sample is taken.
 
+With the LVDT known lost (`lvdt_ok=False`, the degraded mode) there is nothing to wait for: the
+accelerometer alone detects, on two consecutive samples above its threshold.
+
 Armed only between `release()` and detection; latched once detected (a bounce on the stroke signal
 afterwards changes nothing) until `reset()`.
 """
@@ -54,7 +57,8 @@ class ImpactDetector:
             return "none"
         return "accelerometer" if self.fallback else "stroke"
 
-    def step(self, t: float, stroke: float, acc_mns: float, stroke_valid: bool = True) -> bool:
+    def step(self, t: float, stroke: float, acc_mns: float, stroke_valid: bool = True,
+             lvdt_ok: bool = True) -> bool:
         """Feed one sample; returns True once the impact is detected (latched)."""
         if self.detected or not self.armed:
             return self.detected
@@ -72,7 +76,7 @@ class ImpactDetector:
         if acc_mns > self.acc_threshold:
             if self._acc_t_first is None:
                 self._acc_t_first = t
-            elif t - self._acc_t_first >= self.acc_delay:
+            elif t - self._acc_t_first >= (self.acc_delay if lvdt_ok else 0.0):
                 self.detected = True
                 self.fallback = True
                 self.t_impact = self._acc_t_first

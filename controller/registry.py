@@ -248,6 +248,7 @@ class ControlStack:
         self.internals = dict.fromkeys(_INTERNAL_KEYS, 0.0)
         self._smc = self.law.smc if isinstance(self.law, _SmcLaw) else None  # x2d, s each tick
         self._passive = name == "passive"
+        self.degrades = runs_without_lvdt(name, actuator)
         self.reset()
 
     # -- lifecycle -------------------------------------------------------------------------------
@@ -264,6 +265,8 @@ class ControlStack:
         for k in _INTERNAL_KEYS:
             self.internals[k] = 0.0
         self.internals["impact_time"] = float("nan")
+        self.lvdt_lost = False
+        self.internals.pop("lvdt_lost", None)  # present (True) only once lost: the degraded mode
         for k in ("released", "impact", "impact_fallback", "window", "reachable"):
             self.internals[k] = False
 
@@ -275,6 +278,18 @@ class ControlStack:
         self.est.release(t, z0)
         self.det.release(t)
         self.internals["released"] = True
+
+    def _without_lvdt(self, m: Measurement) -> Measurement:
+        """The LVDT flagged invalid (or lost before in this drop): a law that does not need the
+        stroke goes on without it, latched for the drop (the estimator predicts the stroke from
+        the accelerometers alone, impact detection falls back to the accelerometer); any other
+        law gets an invalid sample (fail-safe), as for any sensor fault."""
+        if not self.degrades:
+            return Measurement(m.t, m.acc_mq, m.acc_ms, m.acc_mns, m.force, m.stroke, False)
+        if not self.lvdt_lost:
+            self.lvdt_lost = True
+            self.internals["lvdt_lost"] = True
+        return Measurement(m.t, m.acc_mq, m.acc_ms, m.acc_mns, m.force, math.nan, m.valid, False)
 
     def _failsafe(self) -> Command:
         if self.shaper is not None:
@@ -293,8 +308,11 @@ class ControlStack:
             it["implausible"] += 1.0
             return self._failsafe()  # a clock fault: do not integrate over it
         sl = self._stroke_lim
+        if not m.lvdt_ok or self.lvdt_lost:
+            m = self._without_lvdt(m)
         if m.valid and not (_ACC_MIN <= m.acc_mq <= _ACC_MAX and _ACC_MIN <= m.acc_ms <= _ACC_MAX
-                            and _ACC_MIN <= m.acc_mns <= _ACC_MAX and -sl <= m.stroke <= sl
+                            and _ACC_MIN <= m.acc_mns <= _ACC_MAX
+                            and (-sl <= m.stroke <= sl or self.lvdt_lost)
                             and _FORCE_MIN <= m.force <= _FORCE_MAX):
             # physically impossible (or NaN): a sensor fault, handled like an invalid sample
             it["implausible"] += 1.0
@@ -308,7 +326,8 @@ class ControlStack:
             self.x, self.stroke, self.v_rel = state
         det = self.det
         if not det.detected:
-            if det.step(m.t, m.stroke - est.stroke0, m.acc_mns - est.bias_n, m.valid):
+            if det.step(m.t, m.stroke - est.stroke0, m.acc_mns - est.bias_n, m.valid,
+                        not self.lvdt_lost):
                 v_imp = -self.x[4] if self.x[4] < 0.0 else 0.0
                 self.relief_max = self.relief_fraction * self.model.cs_compression * v_imp
                 self.law.start(self)
@@ -399,6 +418,16 @@ class ControlStack:
         if smc is not None:
             it["x2d"], it["s"] = smc.x2d, smc.s
         return cmd
+
+
+def runs_without_lvdt(name: str, actuator: str) -> bool:
+    """Whether a law can go on when only the LVDT is lost (the degraded mode): the PID laws act
+    on accelerations, and on the semi-active valve any current only dissipates (a passive damper
+    between open and closed: no energy goes in), so a stroke estimated from the accelerometers
+    alone costs performance, never safety; passive needs nothing. Not SMC (its sliding surface
+    and f5 use the stroke) and no law on the active actuator (its stroke guard keeps ms off the
+    end stop with the stroke)."""
+    return name == "passive" or (name in ("pid-ms", "pid-mq") and actuator == "semi-active")
 
 
 def make_stack(name: str, actuator: str = "active", config: Mapping | None = None,

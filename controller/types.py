@@ -23,6 +23,7 @@ class Measurement:
     force: float
     stroke: float
     valid: bool = True
+    lvdt_ok: bool = True  # False: the sender flagged the stroke invalid (the other channels hold)
 
 
 @dataclass(frozen=True, slots=True)

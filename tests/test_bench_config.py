@@ -34,7 +34,7 @@ def test_defaults_fill_missing_keys():
     ("loop: 5\n", "loop", "expected a mapping"),
     ("- 1\n- 2\n", "top level", "expected a mapping"),
     ("run:\n  real_rig: true\n", "plant", "must be null"),
-    ("faults:\n  degraded_lvdt: true\n", "faults.degraded_lvdt", "not implemented"),
+    ("faults:\n  sensor_timeout_cycles: 62\n", "faults.sensor_timeout_cycles", "sample counter"),
 ])
 def test_bad_values_name_file_and_key(tmp_path, text, key, what):
     p = tmp_path / "bad.yaml"

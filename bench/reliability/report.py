@@ -145,21 +145,52 @@ Operator messages (one line each, what / which channel / when), as printed by be
   current always in [0, i_max]; every stack on NaN/inf/huge samples and zero/negative/NaN
   periods; mutated log files read or fail with a one-line LogError only.
 
+## Frame order, transmit queue, sample counter
+
+- *Duplicated*, *replayed* and *out-of-order* sensor frames pass the CRC and the E2E counter
+  check one by one; drivers/frame_order.py tells them apart (the same bytes again in one poll;
+  the bytes of one of the last 16 frames, or a sample counter behind the last sample; a late
+  frame filling a gap the counter jumped over) and RigIO drops them, undecoded (the decoder's
+  counter stays on the genuine stream): SENSOR_DUPLICATE / SENSOR_REPLAY / SENSOR_ORDER at
+  once. A swap that spans two polls is first SENSOR_COUNTER (frames lost), then SENSOR_ORDER.
+- A full transmit queue (ENOBUFS) is retried, 50 us apart, until 100 us before the cycle's
+  deadline (drivers/tx_retry.py); `faults.tx_refusals_max` (2) cycles in a row whose VALVE_CMD
+  could not go are TX_REFUSED, fail-safe; a rig command (the abort) the queue refused goes
+  before the next VALVE_CMD. On SocketCAN the run warns when the interface's `txqueuelen` is
+  below 100 (`/sys/class/net/IF/tx_queue_len`).
+- The 7-bit sample counter: RigIO reads a counter up to 64 behind the last sample as an old
+  frame, so a silence must end the run before the counter can jump 64: the config refuses a
+  `faults.sensor_timeout_cycles` that would let it (at most 61 at 1 kHz, bench/sample_counter.py).
+
+## Degraded LVDT (`faults.degraded_lvdt: true`)
+
+The LVDT alone flagged invalid (SENSOR_FS.Clipped stroke bit: NaN or out of its range at the
+sender), injected as `{lvdt_spec}` (before the impact), lockstep, 0.4 m, from each run's log.
+The PID laws act on accelerations and the semi-active valve can only dissipate, so they go on
+(the stroke from the accelerometers alone, the impact from the unsprung accelerometer, latched
+for the drop, one warning); SMC uses the stroke in its law and the active actuator needs it for
+its stroke guard: those fault and go fail-safe, as every law does without the mode. A lost
+SENSOR_FS frame (silent, CRC, a raw stroke outside the DBC range) takes the force with it and
+stays a fault; before release a flagged LVDT refuses the drop.
+
+{lvdt}
+
 ## Not covered / known limits
 
-- Degraded mode on the estimator for a lost LVDT (`faults.degraded_lvdt`) is not implemented:
-  a lost LVDT (SENSOR_FS silent, stroke out of range or flagged) is a fault like any other.
-- Lockstep runs freeze the plant when the loop stops sending (bus-off), so that row is real time.
+- Lockstep runs freeze the plant when the loop stops sending (bus-off, a full transmit queue),
+  so those rows are real time.
 """
 
 
-def write_doc(rows, proc, path) -> str:
+def write_doc(rows, proc, path, lvdt: list | None = None) -> str:
+    from .lvdt import SPEC, lvdt_table
     msgs = "\n".join(f"- `{r.message}`" for r in rows if r.message)
     text = DOC_HEAD.format(drop=DROP_M, ctl=CONTROLLER, rate=RATE_HZ, tf=T_FAULT,
                            safe=SAFE_CYCLES, stamp=time.strftime("%Y-%m-%d %H:%M UTC",
                                                                  time.gmtime()),
                            table=table(rows), proc=process_table(proc) if proc else
-                           "(not run: --no-process)", messages=msgs)
+                           "(not run: --no-process)", messages=msgs, lvdt_spec=SPEC,
+                           lvdt=lvdt_table(lvdt) if lvdt else "(not run)")
     Path(path).write_text(text)
     return text
 
