@@ -14,9 +14,11 @@ import tempfile
 from dataclasses import asdict
 from pathlib import Path
 
-from .cli_common import Parser, run_cli
+from .cli_common import Parser, UsageError, run_cli
 from .reliability import CASES, run_case, run_process_faults, write_doc
 from .reliability.lvdt import lvdt_rows
+from .reliability.report import write_soak
+from .reliability.soak import as_json, run_soak, soak_section
 
 
 def _parser() -> Parser:
@@ -26,14 +28,36 @@ def _parser() -> Parser:
     p.add_argument("--doc", default="docs/reliability.md", help="where to write the table")
     p.add_argument("--only", nargs="*", help="case specs or names to run (no document)")
     p.add_argument("--no-process", action="store_true", help="skip the process faults")
+    p.add_argument("--soak", type=int, metavar="N",
+                   help="instead: N consecutive real-time drops, figures into --doc (## Soak)")
+    p.add_argument("--warmup", type=int, default=10, help="soak drops before the RSS baseline")
     p.add_argument("--json", action="store_true")
     return p
 
 
 def _body(argv: list) -> int:
     a = _parser().parse_args(argv)
+    if a.soak is not None and not (a.soak >= 1 and 0 <= a.warmup < a.soak):
+        raise UsageError(f"--soak {a.soak} --warmup {a.warmup}: need N >= 1 and 0 <= warm-up < N")
     with tempfile.TemporaryDirectory(prefix="dropbench-reliability-") as tmp:
-        return _run(a, Path(a.out) if a.out is not None else Path(tmp))
+        out = Path(a.out) if a.out is not None else Path(tmp)
+        return _soak(a, out) if a.soak is not None else _run(a, out)
+
+
+def _soak(a, out: Path) -> int:
+    def progress(f):
+        sys.stderr.write(f"drop {f.i + 1}/{a.soak} {f.controller}: {f.outcome}"
+                         f"{' ' + ','.join(x['code'] for x in f.faults) if f.faults else ''}, "
+                         f"replay {'ok' if f.replay_ok else 'DIFFERS'}, rss {f.rss_mb:.1f} MB, "
+                         f"fds {f.fds}, threads {f.threads}, children {f.children}\n")
+    r = run_soak(a.soak, out / "soak", warmup=a.warmup, progress=progress)
+    cmd = f"bench-reliability --soak {a.soak}" + (f" --warmup {a.warmup}" if a.warmup != 10
+                                                  else "")
+    write_soak(soak_section(r, cmd), a.doc)
+    sys.stderr.write(f"wrote the soak figures into {a.doc}\n")
+    if a.json:
+        print(json.dumps(as_json(r), default=str))
+    return 0 if r.ok() else 1
 
 
 def _run(a, out: Path) -> int:

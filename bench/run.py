@@ -500,7 +500,9 @@ class DropRun:
             if res.rig_status is not None or res.samples:
                 return
             if plant is not None and not plant.alive():
-                raise RunError(f"plant process exited: {plant.stderr_tail()}")
+                # a fault outcome of this drop, not an exception: a campaign records it, goes on
+                self.fault(FaultCode.PLANT_LOST, "plant", f"exited: {plant.stderr_tail()}")
+                return
             time.sleep(0.005)
         raise RunError(f"no frames from the {'plant' if plant else 'rig'} on the bus within "
                        f"{timeout_s:g} s")

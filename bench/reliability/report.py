@@ -175,11 +175,43 @@ stays a fault; before release a flagged LVDT refuses the drop.
 
 {lvdt}
 
+## Soak
+
+{soak_open}
+{soak}
+{soak_close}
+
 ## Not covered / known limits
 
 - Lockstep runs freeze the plant when the loop stops sending (bus-off, a full transmit queue),
   so those rows are real time.
 """
+
+
+SOAK_OPEN, SOAK_CLOSE = "<!-- soak: bench-reliability --soak N -->", "<!-- /soak -->"
+
+
+def _section(path) -> str | None:
+    """The soak figures already in the page (a catalogue run keeps them)."""
+    try:
+        text = Path(path).read_text()
+    except OSError:
+        return None
+    a, b = text.find(SOAK_OPEN), text.find(SOAK_CLOSE)
+    return text[a + len(SOAK_OPEN):b].strip() if 0 <= a < b else None
+
+
+def write_soak(body: str, path) -> None:
+    """Put the soak figures into the page (its section, or a new one at the end)."""
+    p = Path(path)
+    text = p.read_text() if p.exists() else "# Reliability\n"
+    a, b = text.find(SOAK_OPEN), text.find(SOAK_CLOSE)
+    block = f"{SOAK_OPEN}\n{body}\n{SOAK_CLOSE}"
+    if 0 <= a < b:
+        text = text[:a] + block + text[b + len(SOAK_CLOSE):]
+    else:
+        text = text.rstrip("\n") + f"\n\n## Soak\n\n{block}\n"
+    p.write_text(text)
 
 
 def write_doc(rows, proc, path, lvdt: list | None = None) -> str:
@@ -190,7 +222,9 @@ def write_doc(rows, proc, path, lvdt: list | None = None) -> str:
                                                                  time.gmtime()),
                            table=table(rows), proc=process_table(proc) if proc else
                            "(not run: --no-process)", messages=msgs, lvdt_spec=SPEC,
-                           lvdt=lvdt_table(lvdt) if lvdt else "(not run)")
+                           lvdt=lvdt_table(lvdt) if lvdt else "(not run)",
+                           soak_open=SOAK_OPEN, soak_close=SOAK_CLOSE,
+                           soak=_section(path) or "(not run yet: `bench-reliability --soak 300`)")
     Path(path).write_text(text)
     return text
 
