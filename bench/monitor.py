@@ -113,10 +113,7 @@ class Monitor:
         if rs is not None and (rs.state in _RIG_FAULT_STATES or rs.estop):
             fault(FaultCode.RIG_FAULT, "RIG_STATUS",
                   f"rig state {rs.state}, fault code {rs.fault_code}")
-        # VALVE_CMD refused (ENOBUFS after retrying to the deadline) in consecutive cycles
-        if res.tx_refused_run > c["tx_refusals_max"]:
-            fault(FaultCode.TX_REFUSED, "VALVE_CMD",
-                  f"{res.tx_refused_run} in a row (max {c['tx_refusals_max']})")
+        _tx_refused(res, c, fault)
         # timing while controlling
         if controlling and info is not None and info.skipped:
             self.late_in_control += info.skipped
@@ -124,3 +121,11 @@ class Monitor:
                 fault(FaultCode.OVERRUN_BUDGET, "loop",
                       f"{self.late_in_control} missed cycles (budget {c['overrun_budget']})")
         return out
+
+
+def _tx_refused(res, c: dict, fault) -> None:
+    """VALVE_CMD refused by a full transmit queue (ENOBUFS, after retrying to each cycle's
+    deadline: drivers/tx_retry.py) in more consecutive cycles than `tx_refusals_max`."""
+    if res.tx_refused_run > c["tx_refusals_max"]:
+        fault(FaultCode.TX_REFUSED, "VALVE_CMD",
+              f"{res.tx_refused_run} in a row (max {c['tx_refusals_max']})")

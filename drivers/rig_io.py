@@ -109,7 +109,7 @@ class RigIO:
         max_frames = self.max_frames
         order = self.order
         order.new_poll()
-        ordered = order.streams
+        ordered = order.streams  # the sensor IDs
         while n < max_frames:
             try:
                 msg = recv(0.0)
@@ -124,13 +124,8 @@ class RigIO:
                 continue
             fid = msg.arbitration_id
             data = msg.data
-            if fid in ordered:    # a duplicate, replayed or late sensor frame is not decoded
-                oe = order.check(fid, data, res.errors)
-                if oe is not None:
-                    self.decoder.count(oe)
-                    if oe not in res.errors:
-                        res.errors.append(oe)
-                    continue
+            if fid in ordered and self._not_new(fid, data, res):
+                continue          # a duplicate, replayed or late sensor frame: not decoded
             r = dec(fid, data)
             t = type(r)
             jump = None
@@ -146,17 +141,8 @@ class RigIO:
             # a sample is complete when both halves with its counter are in (either order)
             if t is SensorAcc or t is SensorForceStroke:
                 k = r.sample
-                last_k = self._last_sample
-                if self._anchored and (last_k - k) % SAMPLE_MODULO < _HALF:
-                    # a half of a sample already completed (or older): a replay the bytes did
-                    # not show (older than FrameOrder's history, or rebuilt)
-                    e = self.decoder.count(FrameError(
-                        "replay", fid, f"{_NAMES[fid]}: sample counter {k} not after {last_k} "
-                        "(counter rewound)"))
-                    if jump is None:
-                        res.errors.append(e)
-                    else:
-                        res.errors[jump] = e  # not frames lost: an old frame
+                if self._anchored and (self._last_sample - k) % SAMPLE_MODULO < _HALF:
+                    self._replayed(fid, k, jump, res)
                     continue
                 order.accepted(fid, data, jump)
             if t is SensorAcc:
@@ -179,27 +165,50 @@ class RigIO:
                     res.rig_status = self.latest_rig_status = r
                 # VALVE_CMD / RIG_CMD from another loop on the bus: decoded (counted), ignored
                 continue
-            # both halves of sample k: unwrap the counter
-            if self._last_sample is None:
-                self._index = k
-            else:
-                self._index += (k - self._last_sample) % SAMPLE_MODULO
-            self._last_sample = k
-            self._anchored = True
-            if acc_pending or fs_pending:
-                self._evict_older(k)
-            ts2 = other[1]
-            s = SensorSample(k, acc.acc_mq, acc.acc_ms, acc.acc_mns, fs.force, fs.stroke,
-                             fs.clipped, self._index, ts2 if ts2 > ts else ts)  # max(ts, ts2)
-            if self.calibration is not None:
-                s = self.calibration.apply(s)
-            self.samples_received += 1
-            self.latest_sample = s
-            res.samples.append(s)
+            res.samples.append(self._complete(k, acc, fs, ts, other[1]))
         res.frames = n
         res.bus_state = self.bus_state
         res.tx_refused_run = self.tx_refused_run
         return res
+
+    def _complete(self, k: int, acc, fs, ts: float, ts2: float) -> SensorSample:
+        """Both halves of sample k: unwrap the counter, calibrate."""
+        if self._last_sample is None:
+            self._index = k
+        else:
+            self._index += (k - self._last_sample) % SAMPLE_MODULO
+        self._last_sample = k
+        self._anchored = True
+        if self._acc or self._fs:
+            self._evict_older(k)
+        s = SensorSample(k, acc.acc_mq, acc.acc_ms, acc.acc_mns, fs.force, fs.stroke,
+                         fs.clipped, self._index, ts2 if ts2 > ts else ts)  # max(ts, ts2)
+        if self.calibration is not None:
+            s = self.calibration.apply(s)
+        self.samples_received += 1
+        self.latest_sample = s
+        return s
+
+    def _not_new(self, fid: int, data, res: PollResult) -> bool:
+        """drivers/frame_order.py: True for a duplicate, replayed or late frame (reported)."""
+        e = self.order.check(fid, data, res.errors)
+        if e is None:
+            return False
+        self.decoder.count(e)
+        if e not in res.errors:  # (a late frame may have taken its jump's place)
+            res.errors.append(e)
+        return True
+
+    def _replayed(self, fid: int, k: int, jump: int | None, res: PollResult) -> None:
+        """A half of a sample already completed (or older): a replay the bytes did not show
+        (older than FrameOrder's history, or rebuilt)."""
+        e = self.decoder.count(FrameError(
+            "replay", fid, f"{_NAMES[fid]}: sample counter {k} not after {self._last_sample} "
+            "(counter rewound)"))
+        if jump is None:
+            res.errors.append(e)
+        else:
+            res.errors[jump] = e  # not frames lost: an old frame
 
     def _resync(self) -> None:
         """The decoder's counters restart (the loop paused, e.g. for the operator): what came

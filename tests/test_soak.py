@@ -3,7 +3,6 @@ per drop), mixed controllers, in one process: no fault that was not injected, ev
 bit for bit, and nothing grows or is left behind (RSS after the warm-up, file descriptors,
 threads, child processes). `bench-reliability --soak 300` is the long one (docs/reliability.md);
 this is its 20-drop version, in the default run (marker `soak` to select it)."""
-import os
 import stat
 import sys
 
