@@ -109,7 +109,8 @@ class RigIO:
         max_frames = self.max_frames
         order = self.order
         order.new_poll()
-        ordered = order.streams  # the sensor IDs
+        ordered, expect = order.ids, order.expect  # the sensor IDs, their next E2E counter
+        o_last, o_poll, poll_no = order.last, order.last_poll, order.poll
         while n < max_frames:
             try:
                 msg = recv(0.0)
@@ -124,7 +125,8 @@ class RigIO:
                 continue
             fid = msg.arbitration_id
             data = msg.data
-            if fid in ordered and self._not_new(fid, data, res):
+            if fid in ordered and (len(data) < 2 or data[1] & 15 != expect.get(fid)) \
+                    and self._not_new(fid, data, res):
                 continue          # a duplicate, replayed or late sensor frame: not decoded
             r = dec(fid, data)
             t = type(r)
@@ -144,7 +146,11 @@ class RigIO:
                 if self._anchored and (self._last_sample - k) % SAMPLE_MODULO < _HALF:
                     self._replayed(fid, k, jump, res)
                     continue
-                order.accepted(fid, data, jump)
+                if jump is None:  # = order.accepted(fid, data), inline (every sensor frame)
+                    expect[fid] = (data[1] + 1) & 15
+                    o_last[fid], o_poll[fid] = data, poll_no
+                else:
+                    order.accepted(fid, data, k, jump, self.samples_received)
             if t is SensorAcc:
                 other = fs_pending.pop(k, None)
                 if other is None:
@@ -191,7 +197,8 @@ class RigIO:
 
     def _not_new(self, fid: int, data, res: PollResult) -> bool:
         """drivers/frame_order.py: True for a duplicate, replayed or late frame (reported)."""
-        e = self.order.check(fid, data, res.errors)
+        e = self.order.check(fid, data, res.errors,
+                             self._last_sample if self._anchored else None, self.samples_received)
         if e is None:
             return False
         self.decoder.count(e)
