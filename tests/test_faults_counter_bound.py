@@ -11,17 +11,7 @@ from bench.monitor import Monitor
 from bench.state import FaultCode
 from drivers.codec import SAMPLE_MODULO, Encoder, SensorSample
 from drivers.rig_io import PollResult, RigIO
-
-
-class _Bus:
-    def __init__(self):
-        self.q = []
-
-    def recv(self, timeout=None):
-        return self.q.pop(0) if self.q else None
-
-    def send(self, msg, timeout=None):
-        pass
+from fakebus import ListBus
 
 
 def _frames(enc, k):
@@ -72,7 +62,7 @@ def test_the_monitor_fires_when_the_formula_says():
                                      (sample_counter.LIMIT, False),
                                      (sample_counter.LIMIT + 1, False)])
 def test_rigio_unwraps_the_largest_allowed_jump_and_not_one_more(jump, ok):
-    enc, bus = Encoder(), _Bus()
+    enc, bus = Encoder(), ListBus()
     io = RigIO(bus)
     for k in range(3):
         bus.q += _frames(enc, k)

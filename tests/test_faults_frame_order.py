@@ -16,31 +16,9 @@ from drivers.codec import Encoder, SensorSample
 from drivers.faultbus import FaultBus
 from drivers.rig_io import RigIO
 from drivers.tx_retry import preflight_warnings, queue_full, retry_until, txqueuelen_warning
+from fakebus import ListBus
 
 FCFG = validate({})["faults"]
-
-
-class _PollBus:
-    """Frames queued per poll by the test (None ends a poll); sends recorded or refused."""
-
-    def __init__(self):
-        self.q, self.sent, self.refuse = [], [], 0
-
-    def feed(self, *msgs):
-        self.q.extend(msgs)
-        self.q.append(None)
-
-    def recv(self, timeout=None):
-        return self.q.pop(0) if self.q else None
-
-    def send(self, msg, timeout=None):
-        if self.refuse:
-            self.refuse -= 1
-            raise can.CanOperationError("Failed to transmit: No buffer space", errno.ENOBUFS)
-        self.sent.append(msg)
-
-    def shutdown(self):
-        pass
 
 
 def _msgs(enc, k):
@@ -59,7 +37,7 @@ def _poll(io, bus, *msgs):
 
 
 def test_a_frame_received_twice_in_a_poll_is_a_duplicate_and_not_used():
-    s, bus = _stream(4), _PollBus()
+    s, bus = _stream(4), ListBus()
     io = RigIO(bus)
     _poll(io, bus, *s[0])
     acc, fs = s[1]
@@ -72,7 +50,7 @@ def test_a_frame_received_twice_in_a_poll_is_a_duplicate_and_not_used():
 
 
 def test_a_repeat_alone_in_its_poll_is_still_the_frozen_counter():
-    s, bus = _stream(3), _PollBus()
+    s, bus = _stream(3), ListBus()
     io = RigIO(bus)
     _poll(io, bus, *s[0])
     r = _poll(io, bus, s[0][0])
@@ -80,7 +58,7 @@ def test_a_repeat_alone_in_its_poll_is_still_the_frozen_counter():
 
 
 def test_an_earlier_frame_received_again_is_a_replay_and_the_stream_goes_on():
-    s, bus = _stream(10), _PollBus()
+    s, bus = _stream(10), ListBus()
     io = RigIO(bus)
     for k in range(6):
         _poll(io, bus, *s[k])
@@ -89,7 +67,7 @@ def test_an_earlier_frame_received_again_is_a_replay_and_the_stream_goes_on():
     r = _poll(io, bus, *s[7])
     assert not r.errors                             # the decoder never saw the replay
     m = Monitor(FCFG, 1000.0, 1000.0)
-    bus2 = _PollBus()
+    bus2 = ListBus()
     io2 = RigIO(bus2)
     for k in range(6):
         _poll(io2, bus2, *s[k])
@@ -100,7 +78,7 @@ def test_an_earlier_frame_received_again_is_a_replay_and_the_stream_goes_on():
 
 
 def test_a_replay_older_than_the_history_shows_by_its_sample_counter():
-    s, bus = _stream(40), _PollBus()
+    s, bus = _stream(40), ListBus()
     io = RigIO(bus)
     for k in range(36):
         _poll(io, bus, *s[k])
@@ -111,7 +89,7 @@ def test_a_replay_older_than_the_history_shows_by_its_sample_counter():
 
 
 def test_frames_swapped_in_one_poll_are_out_of_order_not_frames_lost():
-    s, bus = _stream(6), _PollBus()
+    s, bus = _stream(6), ListBus()
     io = RigIO(bus)
     for k in range(3):
         _poll(io, bus, *s[k])
@@ -124,7 +102,7 @@ def test_frames_swapped_in_one_poll_are_out_of_order_not_frames_lost():
 
 
 def test_a_real_loss_is_still_frames_lost():
-    s, bus = _stream(6), _PollBus()
+    s, bus = _stream(6), ListBus()
     io = RigIO(bus)
     for k in range(3):
         _poll(io, bus, *s[k])
@@ -135,7 +113,7 @@ def test_a_real_loss_is_still_frames_lost():
 
 
 def test_after_a_resync_the_old_order_says_nothing():
-    s, bus = _stream(80), _PollBus()
+    s, bus = _stream(80), ListBus()
     io = RigIO(bus)
     for k in range(5):
         _poll(io, bus, *s[k])
@@ -147,7 +125,7 @@ def test_after_a_resync_the_old_order_says_nothing():
 @pytest.mark.parametrize("fault,kind", [("duplicate", "duplicate"), ("replay", "replay"),
                                         ("reorder", "order")])
 def test_the_faultbus_injects_them(fault, kind):
-    s, inner = _stream(12), _PollBus()
+    s, inner = _stream(12), ListBus()
     fb = FaultBus(inner, [(fault, 0.004, "acc")], 1000.0)    # after 4 samples of the drop
     io = RigIO(fb)
     fid, data = codec.encode(codec.RigStatus(codec.RIG_RELEASED, True))
@@ -162,7 +140,7 @@ def test_the_faultbus_injects_them(fault, kind):
 
 
 def test_enobufs_is_retried_until_the_deadline_on_the_cycles_clock():
-    bus, clock = _PollBus(), LockstepClock()
+    bus, clock = ListBus(), LockstepClock()
     io = RigIO(bus)
     bus.refuse = 3
     io.set_deadline(clock, 1e-3)
@@ -177,7 +155,7 @@ def test_enobufs_is_retried_until_the_deadline_on_the_cycles_clock():
 
 
 def test_consecutive_refused_cycles_are_a_fault_after_the_configured_number():
-    bus, clock = _PollBus(), LockstepClock()
+    bus, clock = ListBus(), LockstepClock()
     io = RigIO(bus)
     m = Monitor(FCFG, 1000.0, 1000.0)
     bus.refuse = 10 ** 6
@@ -194,7 +172,7 @@ def test_consecutive_refused_cycles_are_a_fault_after_the_configured_number():
 
 
 def test_a_refused_abort_goes_out_before_the_next_valve_command():
-    bus = _PollBus()
+    bus = ListBus()
     io = RigIO(bus)
     bus.refuse = 1
     assert not io.abort()                                       # no deadline: no retry
