@@ -50,9 +50,10 @@ def _soak(a, out: Path) -> int:
                          f"{' ' + ','.join(x['code'] for x in f.faults) if f.faults else ''}, "
                          f"replay {'ok' if f.replay_ok else 'DIFFERS'}, rss {f.rss_mb:.1f} MB, "
                          f"fds {f.fds}, threads {f.threads}, children {f.children}\n")
-    r = run_soak(a.soak, out / "soak", warmup=a.warmup, progress=progress)
     cmd = f"bench-reliability --soak {a.soak}" + (f" --warmup {a.warmup}" if a.warmup != 10
                                                   else "")
+    r = run_soak(a.soak, out / "soak", warmup=a.warmup, progress=progress,
+                 checkpoint=lambda part: write_soak(soak_section(part, cmd), a.doc))
     write_soak(soak_section(r, cmd), a.doc)
     sys.stderr.write(f"wrote the soak figures into {a.doc}\n")
     if a.json:

@@ -504,8 +504,10 @@ class DropRun:
                 self.fault(FaultCode.PLANT_LOST, "plant", f"exited: {plant.stderr_tail()}")
                 return
             time.sleep(0.005)
-        raise RunError(f"no frames from the {'plant' if plant else 'rig'} on the bus within "
-                       f"{timeout_s:g} s")
+        if plant is not None:  # the simulated plant never came up: a fault outcome too
+            self.fault(FaultCode.PLANT_LOST, "plant", f"no frames within {timeout_s:g} s")
+            return
+        raise RunError(f"no frames from the rig on the bus within {timeout_s:g} s")
 
     def _drive(self, io, bus, plant, log_path) -> RunResult:
         cfg, sm, lc = self.cfg, self.sm, self.cfg["loop"]

@@ -104,9 +104,11 @@ CASES: tuple[Case, ...] = (
     Case("transmit queue full", _t("tx-full:5"), "TX_REFUSED",
          "FaultBus: every send raises ENOBUFS through 5 cycles (retried to each cycle's "
          "deadline)",
-         mode="realtime",  # lockstep: a plant that hears no command does not tick
-         cfg=(("faults", "overrun_budget", 25), ("faults", "sensor_timeout_cycles", 50),
-              ("loop", "duration_s", 1.0))),
+         # real time: a lockstep plant that hears no command does not tick; in its own process:
+         # the loop's retries must not starve it of the GIL
+         mode="realtime",
+         cfg=(("plant", "process", True), ("faults", "overrun_budget", 25),
+              ("faults", "sensor_timeout_cycles", 50), ("loop", "duration_s", 1.0))),
     Case("CRC errors before release", "crc:fs", "SENSOR_CRC",
          "plant corrupts SENSOR_FS from the start", before_release=True),
     Case("sensor silent before release", "sensor-silent:acc", "SENSOR_RATE",

@@ -11,7 +11,7 @@ from drivers import codec
 
 from .analyse import analyse, replay_check
 from .cases import BASE_CFG, CONTROLLER, DROP_M, RATE_HZ, SAFE_CYCLES, Case, t_of
-from .host import ChildExitWatch, PlantTrace, exit_bound
+from .host import SILENCE_S, ChildExitWatch, PlantTrace, exit_bound
 
 
 @dataclass
@@ -48,6 +48,7 @@ class Row:
     why: str = ""
     attempts: int = 1
     fault_t: float | None = None       # the first fault's time (s after release)
+    alt_expected: bool = False         # another code is the right first fault, measured (why)
     watchdog_ok: bool | None = None    # host "watchdog" rows: the rig's own protection held
     watchdog: str = ""                 # ... and what was measured
 
@@ -122,9 +123,16 @@ def _starvation(row: Row, case: Case, a: dict, child: ChildExitWatch) -> None:
         return sum(n for c, n in a["skipped"].items() if c0 < c <= c1)
     sk = missed(row.inject_cycle, row.detect_cycle)
     if case.host == "exit" and row.detect_cycle is not None and row.inject_cycle is not None:
-        bound, why = exit_bound(child.exit_wall, a["last_rx_ts"], sk, RATE_HZ, SAFE_CYCLES)
+        bound, why, os_s = exit_bound(child.exit_wall, a["last_rx_ts"], sk, RATE_HZ,
+                                      SAFE_CYCLES)
         if bound is not None:
             row.detect_bound, row.why = bound, why
+        if os_s is not None and os_s > SILENCE_S and row.code in ("VALVE_SILENT",
+                                                                 "SENSOR_SILENT"):
+            # torn down slower than the silence timeout: the silence is the first thing the
+            # loop can see (and the right fault), the exit report comes after it
+            row.alt_expected = True
+            row.why += f"; the silence ({1e3 * SILENCE_S:g} ms) came before the kernel's report"
     elif sk:
         row.detect_bound = case.detect_bound + sk
         row.why = (f"{case.why}; " if case.why else "") + \
@@ -158,7 +166,7 @@ def _fill(row: Row, a: dict) -> None:
 
 def judge(row: Row, case: Case) -> None:
     p = row.problems
-    if row.code != case.expect:
+    if row.code != case.expect and not row.alt_expected:
         p.append(f"first fault {row.code or 'none'}, expected {case.expect}")
     if not row.event_logged:
         p.append("no fault event in the log")

@@ -74,19 +74,22 @@ class ChildExitWatch:
         self.exit_wall = time.time()
 
 
+SILENCE_S = 0.05  # the first silence fault this row can see: VALVE_STATUS, 5 periods of 10 ms
+
+
 def exit_bound(exit_wall: float | None, last_frame_ts: float | None, skipped: int,
-               rate_hz: float, safe: int) -> tuple[int | None, str]:
+               rate_hz: float, safe: int) -> tuple[int | None, str, float | None]:
     """Detection bound for the plant process's exit: `safe` cycles after the kernel reported it,
     plus the cycles from the plant's last frame to that report and the deadlines the loop itself
     missed in the window. -> (bound or None when not measured, the row's reason)."""
     if exit_wall is None or last_frame_ts is None:
-        return None, "the kernel's exit report was not measured"
+        return None, "the kernel's exit report was not measured", None
     os_s = max(0.0, exit_wall - last_frame_ts)
     os_c = math.ceil(os_s * rate_hz)
     return safe + os_c + skipped, (
         f"real time: the exit is seen by polling the child once the kernel has torn the process "
         f"down, here {1e3 * os_s:.1f} ms after its last frame (measured on a pidfd); bound "
-        f"{safe} + {os_c} cycles of teardown + {skipped} deadline(s) the loop missed")
+        f"{safe} + {os_c} cycles of teardown + {skipped} deadline(s) the loop missed"), os_s
 
 
 class PlantTrace:

@@ -26,24 +26,14 @@ from .report import fmt
 LOST_S = 0.15  # kill -9: what the log may lose on an idle host (2 flush periods + the rx path)
 
 
-def starved_s(timing, window_s: float = 0.15, period: float = 1.0 / RATE_HZ) -> float:
-    """How late the loop ran in the last `window_s` of its log (deadlines skipped + its latest
-    wake-up): a starved loop logs late, and a kill then cuts more of the drop."""
-    if not timing:
-        return 0.0
-    t_end = timing[-1]["t"]
-    last = [r for r in timing if r["t"] >= t_end - window_s]
-    return sum(r.get("skipped", 0) for r in last) * period + \
-        max(r.get("lateness_us", 0.0) for r in last) * 1e-6
-
-
 FLUSH_S = 0.05  # bench-run's log flush period (log.flush_ms default)
+WRITER_LAG_S = 0.1  # the newest data's age when written, idle host: a flush period + the rx path
 
 
-def _sleep_watching(log: Path, until: float, step: float = 0.002) -> float:
-    """Sleep to `until` (time.monotonic) watching the log file grow; -> the longest time it did
-    not grow (from the start of the wait): the writer's pauses as the host let it run."""
-    last_size, last_t, gap = -1, time.monotonic(), 0.0
+def _sleep_watching(log: Path, until: float, step: float = 0.002) -> float | None:
+    """Sleep to `until` (time.monotonic) watching the log file grow; -> the wall time (time.time)
+    it last grew (None: never during the wait)."""
+    last_size, grew = -1, None
     while True:
         now = time.monotonic()
         try:
@@ -51,10 +41,9 @@ def _sleep_watching(log: Path, until: float, step: float = 0.002) -> float:
         except OSError:
             size = -1
         if size != last_size:
-            last_size, last_t = size, now
-        gap = max(gap, now - last_t)
+            last_size, grew = size, (time.time() if last_size >= 0 or size > 0 else None)
         if now >= until:
-            return gap
+            return grew
         time.sleep(min(step, until - now))
 
 
@@ -127,13 +116,13 @@ def _signal_once(folder: Path, sig: int, at_t: float) -> dict:
     out = folder / "run"
     p = _bench_run(folder, _write_cfg(folder), out)
     plants: list[int] = []
-    gap = 0.0
+    grew = None
     try:
         line, w1 = _wait_line(p, "RELEASED")
         m = re.search(r"t=([+-][0-9.]+) s", line)
         t_line = float(m.group(1)) if m else 0.1
-        gap = _sleep_watching(out / "log.mcap", w1 + max(0.0, at_t - t_line - (time.monotonic()
-                                                                           - w1)))
+        grew = _sleep_watching(out / "log.mcap", w1 + max(0.0, at_t - t_line
+                                                          - (time.monotonic() - w1)))
         plants = _children(p.pid)  # the sim-plant process, in its own session
         t_kill, wall_kill = time.monotonic(), time.time()
         p.send_signal(sig)
@@ -158,10 +147,13 @@ def _signal_once(folder: Path, sig: int, at_t: float) -> dict:
             # frames carry the bus's wall-clock receive time: what the log lost, measured
             rx_ts = [f["ts"] for r in d.topic("/can/rx") for f in r.get("frames", [])]
             res["lost_s"] = wall_kill - max(rx_ts) if rx_ts else None
-            # the writer's longest pause beyond its flush period before the kill, and how late
-            # the loop ran at the end: a starved host logs late, and a kill cuts more
-            res["writer_gap_s"] = gap
-            res["starved_s"] = max(0.0, gap - FLUSH_S) + starved_s(d.topic("/timing"))
+            # what was lost = the time since the file last grew (the flush cadence: the bound)
+            # + how old the newest data was when it was written (the writer's lag behind the
+            # plant: a starved host's, measured, not bounded here)
+            last = max(rx_ts) if rx_ts else None
+            res["final_gap_s"] = None if grew is None else wall_kill - grew
+            res["writer_lag_s"] = None if grew is None or last is None else max(0.0, grew - last)
+            res["starved_s"] = max(0.0, (res["writer_lag_s"] or 0.0) - WRITER_LAG_S)
             res["lost_bound_s"] = LOST_S + res["starved_s"]
             faults = [x for x in d.topic("/events") if x.get("kind") == "fault"]
             res["fault"] = faults[0] if faults else None
@@ -268,8 +260,9 @@ def run_process_faults(folder: Path) -> dict:
         "result": f"killed; log readable up to t={_fmt3(r.get('last_logged_t'))} s, "
                   f"the last logged frame received {_fmt_ms(lost)} before the kill (chunks "
                   f"flushed every 50 ms; bound {_fmt_ms(r.get('lost_bound_s'))}: "
-                  f"{_fmt_ms(LOST_S)} + {_fmt_ms(r.get('starved_s'))} the loop ran late "
-                  "in its last 150 ms)",
+                  f"{_fmt_ms(LOST_S)} + the writer's lag beyond {_fmt_ms(WRITER_LAG_S)}, "
+                  f"measured {_fmt_ms(r.get('writer_lag_s'))} at its last write, "
+                  f"{_fmt_ms(r.get('final_gap_s'))} before the kill)",
         "log": "truncated, read to its last complete chunk" if r.get("truncated") else "?",
         "replay": "bit for bit (up to the cut)" if r["replay_bit_exact"]
         else f"exit {r['replay_rc']}", "ok": bool(ok)}

@@ -120,8 +120,11 @@ Operator messages (one line each, what / which channel / when), as printed by be
   plus the deadlines the loop itself missed; *bus-off*: the rig's command watchdog is checked on
   the plant's own clock (every tick after the first one 20 ms past the last command it received
   is passive), not in ticks from the injection; *kill -9*: what the log may lose is 150 ms plus
-  the writer's longest pause beyond its 50 ms flush (the harness watches the file grow) and how
-  late the loop ran at the end. A real-time case whose run faulted on something else before
+  the writer's lag beyond 100 ms (the harness watches the file grow: the age of the newest data
+  when it was last written), so the flush cadence itself stays bounded; *plant process dies*
+  again: a teardown slower than VALVE_STATUS's 50 ms of silence makes that silence the first
+  (and right) fault; *transmit queue full*: the plant in its own process (the loop's retries
+  must not starve it of the GIL). A real-time case whose run faulted on something else before
   the injection (a starved plant) tested nothing and is run again (attempts in the row).
   Every other row is lockstep: deterministic.
 

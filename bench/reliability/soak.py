@@ -115,9 +115,10 @@ def soak_config(duration_s: float = 0.6) -> dict:
 
 
 def run_soak(n: int, folder, warmup: int = 10, cfg: dict | None = None, keep_logs: bool = False,
-             progress=None) -> SoakResult:
+             progress=None, checkpoint=None, every: int = 25) -> SoakResult:
     """`n` real-time drops in a row; figures after each (this process's RSS, fds, threads,
-    children, once the drop's plant is gone and its log replayed)."""
+    children, once the drop's plant is gone and its log replayed). A drop that raises is
+    recorded (outcome `error`) and the soak goes on; `checkpoint(result)` every `every` drops."""
     from ..run import DropRun
     cfg = cfg or soak_config()
     folder = Path(folder)
@@ -128,17 +129,24 @@ def run_soak(n: int, folder, warmup: int = 10, cfg: dict | None = None, keep_log
         ctl = CONTROLLERS[i % len(CONTROLLERS)]
         t0 = time.monotonic()
         run_dir = folder / f"drop{i:04d}"
-        res = DropRun(cfg, DROP_M, ctl, "semi-active", run_dir, lockstep=False).execute()
-        rc, exact, rj = replay_check(res.log_path)
+        try:
+            res = DropRun(cfg, DROP_M, ctl, "semi-active", run_dir, lockstep=False).execute()
+            outcome, faults = res.outcome, list(res.faults)
+            rc, exact, rj = replay_check(res.log_path)
+        except Exception as e:  # the soak records it and goes on, as a campaign must
+            outcome, faults = "error", [{"code": type(e).__name__, "message": str(e)}]
+            rc, exact, rj = None, False, {}
         if not keep_logs:
             shutil.rmtree(run_dir, ignore_errors=True)
         gc.collect()
-        fig = DropFigure(i, ctl, res.outcome, list(res.faults), rc == 0 and bool(exact),
+        fig = DropFigure(i, ctl, outcome, faults, rc == 0 and bool(exact),
                          rj.get("compared"), rss_mb(), open_fds(), threading.active_count(),
                          len(children()), time.monotonic() - t0)
         out.drops.append(fig)
         if progress:
             progress(fig)
+        if checkpoint and (i + 1) % every == 0 and i + 1 < n:
+            checkpoint(out)
     return out
 
 
@@ -146,7 +154,8 @@ def soak_section(r: SoakResult, command: str) -> str:
     f = r.figures()
     mix = ", ".join(f"{c} {k}" for c, k in f["controllers"].items())
     lines = [
-        f"`{command}`, {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}: {f['drops']} "
+        f"`{command}`, {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}: {f['drops']}"
+        f"{'' if f['drops'] == r.n else f' of {r.n} (so far)'} "
         f"consecutive real-time drops ({DROP_M} m, 1 kHz, a sim-plant process per drop, the "
         f"packaged default config with a {soak_config()['loop']['duration_s']:g} s drop; "
         f"controllers {mix}), in one process.",
