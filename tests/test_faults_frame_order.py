@@ -203,3 +203,14 @@ def test_a_short_socketcan_tx_queue_is_warned_at_preflight(tmp_path, qlen, warne
         assert w[0].count("\n") == 0 and f"txqueuelen {qlen} < 100" in w[0]
     assert preflight_warnings({"interface": "unixcan", "channel": "can0"}, str(tmp_path)) == []
     assert txqueuelen_warning("nope", str(tmp_path)) is None   # unreadable: no guess
+
+
+@pytest.mark.parametrize("spec,msg", [("duplicate:xyz", "not one of acc, fs"),
+                                      ("tx-full:0", "number of frames"),
+                                      ("tx-full:1.5", "number of frames"),
+                                      ("reorder:stroke", "not one of acc, fs")])
+def test_bad_arguments_of_the_new_bus_faults_are_one_line(spec, msg):
+    from bench.config import ConfigError
+    with pytest.raises(ConfigError) as e:
+        validate({"faults": {"inject": [spec]}}, "cfg.yaml")
+    assert "\n" not in str(e.value) and msg in str(e.value) and "faults.inject[0]" in str(e.value)

@@ -135,12 +135,13 @@ def _starvation(row: Row, case: Case, a: dict, child: ChildExitWatch) -> None:
             row.why += f"; the silence ({1e3 * SILENCE_S:g} ms) came before the kernel's report"
     elif sk:
         row.detect_bound = case.detect_bound + sk
-        row.why = (f"{case.why}; " if case.why else "") + \
-            f"{case.detect_bound} + {sk} deadline(s) the loop missed (host starvation, /timing)"
+        row.why = "; ".join(filter(None, (case.why, f"{case.detect_bound} + {sk} deadline(s) "
+                                          "the loop missed (host starvation, /timing)")))
     sf = missed(row.detect_cycle, row.failsafe_cycle)
     if sf:
         row.failsafe_bound = SAFE_CYCLES + sf
-        row.why += f"; fail-safe bound {SAFE_CYCLES} + {sf} deadline(s) missed"
+        row.why = "; ".join(filter(None, (row.why, f"fail-safe bound {SAFE_CYCLES} + {sf} "
+                                          "deadline(s) missed")))
 
 
 def _fill(row: Row, a: dict) -> None:
