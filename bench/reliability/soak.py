@@ -86,7 +86,9 @@ class SoakResult:
             "faults": sum(bool(x.faults) for x in d),
             "fault_codes": sorted({f["code"] for x in d for f in x.faults}),
             "not_ok": sum(x.outcome != "ok" for x in d),
-            "replay_not_exact": sum(not x.replay_ok for x in d),
+            # a drop refused before release has nothing to replay (bench-replay: 0 compared)
+            "replay_not_exact": sum(not x.replay_ok for x in d if x.compared),
+            "not_released": sum(not x.compared for x in d),
             "rss_first_mb": d[0].rss_mb if d else None,
             "rss_after_warmup_mb": rss[0] if rss else None,
             "rss_last_mb": rss[-1] if rss else None,
@@ -102,6 +104,7 @@ class SoakResult:
     def ok(self) -> bool:
         f = self.figures()
         return (f["faults"] == 0 and f["not_ok"] == 0 and f["replay_not_exact"] == 0
+                and f["not_released"] == 0
                 and f["rss_drift_mb"] is not None and abs(f["rss_drift_mb"]) < RSS_DRIFT_MAX_MB
                 and f["children_max"] == 0 and f["fds"] == [self.start["fds"]]
                 and f["threads"] == [self.start["threads"]])
@@ -164,7 +167,8 @@ def soak_section(r: SoakResult, command: str) -> str:
         f"| drops with a fault (none injected) | {f['faults']}"
         f"{' (' + ', '.join(f['fault_codes']) + ')' if f['fault_codes'] else ''} | 0 |",
         f"| outcome not ok | {f['not_ok']} | 0 |",
-        f"| logs not replayed bit for bit (bench-replay) | {f['replay_not_exact']} | 0 |",
+        f"| logs not replayed bit for bit (bench-replay), of the drops released | "
+        f"{f['replay_not_exact']} ({f['not_released']} never released: nothing to replay) | 0 |",
         f"| resident memory: first drop / after {f['warmup']} drops of warm-up / last | "
         f"{f['rss_first_mb']:.1f} / {f['rss_after_warmup_mb']:.1f} / {f['rss_last_mb']:.1f} MB"
         f" | - |",
@@ -180,6 +184,12 @@ def soak_section(r: SoakResult, command: str) -> str:
         "",
         f"Verdict: {'ok' if r.ok() else 'FAIL'}.",
     ]
+    bad = [x for x in r.drops if x.faults or x.outcome != "ok"]
+    if bad:
+        lines += ["", "Drops that did not end ok (drop number, law: first fault):", ""]
+        lines += [f"- {x.i + 1} {x.controller}: `{x.faults[0].get('message', x.faults[0])}`"
+                  if x.faults else f"- {x.i + 1} {x.controller}: outcome {x.outcome}"
+                  for x in bad[:20]]
     return "\n".join(lines)
 
 
