@@ -55,6 +55,10 @@ def _write_cfg(folder: Path, extra: dict | None = None) -> Path:
     data["faults"]["sensor_timeout_cycles"] = 50
     data["faults"]["overrun_budget"] = 1000
     data["plant"]["process"] = True               # sim-plant in its own process (unixcan)
+    # the SCHED_FIFO priorities bench-run has by default (bench/default.yaml; warned about and
+    # run without where refused): a CPU hog beside the run must not stall its plant into a
+    # silence fault before the signal, these rows are about the signal
+    data["plant"]["priority"], data["realtime"]["priority"] = 40, 50
     for sec, body in (extra or {}).items():
         data.setdefault(sec, {}).update(body)
     p = folder / "cfg.yaml"
@@ -93,7 +97,7 @@ def _wait_line(p, word: str, timeout: float = 30.0) -> tuple[str, float]:
                        + " | ".join(seen[-3:]))
 
 
-def signal_case(folder: Path, sig: int, at_t: float = 0.31, attempts: int = 3) -> dict:
+def signal_case(folder: Path, sig: int, at_t: float = 0.31, attempts: int = 5) -> dict:
     """`_signal_once`, again (up to `attempts`) when the run did not reach `at_t` healthy: a
     real-time run on a shared host can stall before the signal (that run is kept, and counted)."""
     for i in range(attempts):
