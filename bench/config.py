@@ -86,7 +86,11 @@ SCHEMA = Section({
         "crc_errors_max": Int(**_COUNT),
         "unknown_ids_max": Int(**_COUNT),
         "overrun_budget": Int(**_COUNT),  # late cycles allowed while controlling
-        # continue on the estimator if only the LVDT is lost: not implemented, refused if true
+        # consecutive cycles whose VALVE_CMD the bus refused (ENOBUFS, after retrying to the
+        # cycle's deadline) before the fault TX_REFUSED
+        "tx_refusals_max": Int(ge=0, le=1000),
+        # the LVDT alone lost after release: laws that do not need the stroke go on
+        # (bench/degraded.py), the others fault as without it
         "degraded_lvdt": Bool(),
         "inject": ListOf(Str()),  # fault injection, NAME[:ARG][@t=T]: bench/faults.py
     }),
@@ -146,9 +150,10 @@ def _cross_check(cfg: dict, where: str) -> None:
         if inj.plant and cfg["plant"] is None:
             raise ConfigError(f"{where}: faults.inject: {inj.plant[0][3]} is a fault of the "
                               "simulated plant (config has plant: null)")
-    if cfg["faults"]["degraded_lvdt"]:
-        raise ConfigError(f"{where}: faults.degraded_lvdt: the degraded mode (estimator without "
-                          "the LVDT) is not implemented; a lost LVDT is a fault")
+    from . import sample_counter  # the silence fault must come before the counter wraps
+    err = sample_counter.check(cfg, where, sample_counter.rig_sample_rate(cfg, where))
+    if err:
+        raise ConfigError(err)
     if cfg["run"]["real_rig"] and cfg["plant"] is not None:
         raise ConfigError(f"{where}: plant: must be null when run.real_rig is true")
     if cfg["plant"] is not None and cfg["bus"]["interface"] == "socketcan" \

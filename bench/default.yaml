@@ -59,7 +59,8 @@ faults:
   stale_cycles: 3
   crc_errors_max: 2
   unknown_ids_max: 20
-  degraded_lvdt: false # not implemented: refused if true
+  tx_refusals_max: 2   # consecutive cycles the bus refused the VALVE_CMD (ENOBUFS) -> TX_REFUSED
+  degraded_lvdt: false # true: the LVDT alone lost, laws that need no stroke go on (bench/degraded.py)
   inject: []           # NAME[:ARG][@t=T], bench/faults.py
 log:
   queue_size: 50000

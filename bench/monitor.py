@@ -23,6 +23,9 @@ _NAME = {codec.ID_SENSOR_ACC: "SENSOR_ACC", codec.ID_SENSOR_FS: "SENSOR_FS",
 _SENSOR_IDS = (codec.ID_SENSOR_ACC, codec.ID_SENSOR_FS)
 _VALVE_SILENT_PERIODS = 5  # VALVE_STATUS cycle times without one -> silent
 _RIG_FAULT_STATES = (codec.RigState.FAULT, codec.RigState.ESTOP)
+# drivers/frame_order.py: intact frames that are not new (each a fault at once, like a jump)
+_ORDER_FAULTS = {"duplicate": FaultCode.SENSOR_DUPLICATE, "replay": FaultCode.SENSOR_REPLAY,
+                 "order": FaultCode.SENSOR_ORDER}
 
 
 class Monitor:
@@ -107,6 +110,8 @@ class Monitor:
                 fault(FaultCode.SENSOR_RANGE, ch, e.detail)
             elif kind == "unknown_id" and self.errors["unknown_id"] > c["unknown_ids_max"]:
                 fault(FaultCode.UNKNOWN_IDS, ch, f"{self.errors['unknown_id']} unknown frames")
+            elif kind in _ORDER_FAULTS and e.frame_id in _SENSOR_IDS:
+                fault(_ORDER_FAULTS[kind], ch, e.detail)
             elif kind == "counter" and e.frame_id in _SENSOR_IDS:
                 if e.frame is None:  # repeated counter: stale data
                     n = self.stale_run[e.frame_id] = self.stale_run.get(e.frame_id, 0) + 1
@@ -147,6 +152,7 @@ class Monitor:
         if rs is not None and (rs.state in _RIG_FAULT_STATES or rs.estop):
             fault(FaultCode.RIG_FAULT, "RIG_STATUS",
                   f"rig state {rs.state}, fault code {rs.fault_code}", rig_code=rs.fault_code)
+        _tx_refused(res, c, fault)
         # timing while controlling
         if controlling and info is not None and info.skipped:
             self.late_in_control += info.skipped
@@ -154,3 +160,11 @@ class Monitor:
                 fault(FaultCode.OVERRUN_BUDGET, "loop",
                       f"{self.late_in_control} missed cycles (budget {c['overrun_budget']})")
         return out
+
+
+def _tx_refused(res, c: dict, fault) -> None:
+    """VALVE_CMD refused by a full transmit queue (ENOBUFS, after retrying to each cycle's
+    deadline: drivers/tx_retry.py) in more consecutive cycles than `tx_refusals_max`."""
+    if res.tx_refused_run > c["tx_refusals_max"]:
+        fault(FaultCode.TX_REFUSED, "VALVE_CMD",
+              f"{res.tx_refused_run} in a row (max {c['tx_refusals_max']})")

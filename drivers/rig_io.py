@@ -8,10 +8,14 @@
 
 A sample is complete when SENSOR_ACC and SENSOR_FS with the same sample counter have arrived;
 a half whose partner never comes is dropped (counted as `incomplete`). The sample counter
-(mod SAMPLE_MODULO: 128, from the DBC) is unwrapped into a monotonic `index` (a gap of 128 or more
-lost samples is beyond it: the sensor-silence fault, `faults.sensor_timeout_cycles`, ends such a
-run first). A counter error after lost frames still
-delivers the (CRC-valid) frame; a repeated (stale) frame is dropped.
+(mod SAMPLE_MODULO: 128, from the DBC) is unwrapped into a monotonic `index`; a sample counter
+up to half the modulus behind the last sample is an old frame (a replay), so a gap of 64 or more
+lost samples is beyond it: the sensor-silence fault ends such a run first, and the config refuses
+a `faults.sensor_timeout_cycles` that would not (bench/sample_counter.py). A counter error after
+lost frames still delivers the (CRC-valid) frame; a repeated (stale) frame is dropped; duplicated,
+replayed and out-of-order sensor frames are reported and dropped (drivers/frame_order.py). A full
+transmit queue (ENOBUFS) is retried until the cycle's deadline (`set_deadline`,
+drivers/tx_retry.py).
 """
 from __future__ import annotations
 
@@ -25,8 +29,24 @@ from drivers.calibration import Calibration
 from drivers.canerr import CtrlState, state_from_error_frame
 from drivers.codec import (SAMPLE_MODULO, FrameError, RigCommand, RigStatus, SensorAcc,
                            SensorForceStroke, SensorSample, ValveStatus)
+from drivers.frame_order import FrameOrder
+from drivers.tx_retry import queue_full, retry_until
 
+_HALF = SAMPLE_MODULO // 2  # a sample counter this far behind or less is old, not new
+_NAMES = {codec.ID_SENSOR_ACC: "SENSOR_ACC", codec.ID_SENSOR_FS: "SENSOR_FS"}
 _RIG_COMMANDS = {c.name.lower(): c for c in codec.RigCommandCode}  # "arm" -> ARM, ...
+
+
+class _Decoder(codec.Decoder):
+    """codec.Decoder that tells RigIO when its counters restart."""
+
+    def __init__(self, on_reset):
+        super().__init__()
+        self._on_reset = on_reset
+
+    def reset_counters(self) -> None:
+        super().reset_counters()
+        self._on_reset()
 
 
 @dataclass(slots=True)
@@ -38,6 +58,7 @@ class PollResult:
     error_frames: list[can.Message] = field(default_factory=list)
     bus_state: CtrlState = CtrlState.ACTIVE
     frames: int = 0                             # frames drained
+    tx_refused_run: int = 0                     # consecutive VALVE_CMD a full queue refused
 
     @property
     def latest(self) -> SensorSample | None:
@@ -49,12 +70,14 @@ class RigIO:
                  max_frames_per_poll: int = 10_000):
         self.bus = bus
         self.calibration = None if calibration is None or calibration.is_identity else calibration
-        self.decoder = codec.Decoder()
+        self.decoder = _Decoder(self._resync)
         self.encoder = codec.Encoder()
         self.max_frames = max_frames_per_poll
         self._acc: dict[int, tuple[SensorAcc, float]] = {}
         self._fs: dict[int, tuple[SensorForceStroke, float]] = {}
         self._last_sample: int | None = None
+        self.order = FrameOrder()  # duplicated / replayed / out-of-order sensor frames
+        self._anchored = False     # _last_sample is from the stream now on the bus
         self._index = -1
         self.bus_state = CtrlState.ACTIVE
         self.latest_sample: SensorSample | None = None
@@ -66,6 +89,11 @@ class RigIO:
         self.error_frames = 0
         self.tx_errors = 0
         self.tx_frames = 0
+        self.tx_queue_full = 0    # ENOBUFS refusals (every attempt)
+        self.tx_retried = 0       # frames sent on a retry
+        self.tx_refused_run = 0   # consecutive VALVE_CMD refused by a full queue
+        self._rig_pending: can.Message | None = None
+        self._tx_clock = self._tx_deadline = None
         self.nan_commands = 0
         self._tick = 0
 
@@ -80,6 +108,10 @@ class RigIO:
         acc_pending, fs_pending = self._acc, self._fs
         n = 0
         max_frames = self.max_frames
+        order = self.order
+        order.new_poll()
+        ordered, expect = order.ids, order.expect  # the sensor IDs, their next E2E counter
+        o_last, o_poll, poll_no = order.last, order.last_poll, order.poll
         while n < max_frames:
             try:
                 msg = recv(timeout if n == 0 else 0.0)
@@ -93,10 +125,16 @@ class RigIO:
                 self._not_data(msg, res)
                 continue
             fid = msg.arbitration_id
-            r = dec(fid, msg.data)
+            data = msg.data
+            if fid in ordered and (len(data) < 2 or data[1] & 15 != expect.get(fid)) \
+                    and self._not_new(fid, data, res):
+                continue          # a duplicate, replayed or late sensor frame: not decoded
+            r = dec(fid, data)
             t = type(r)
+            jump = None
             if t is FrameError:
                 res.errors.append(r)
+                jump = len(res.errors) - 1
                 r = r.frame           # frames lost before it: the frame itself is good
                 if r is None:
                     continue
@@ -104,8 +142,17 @@ class RigIO:
             ts = msg.timestamp
             last_seen[fid] = ts
             # a sample is complete when both halves with its counter are in (either order)
-            if t is SensorAcc:
+            if t is SensorAcc or t is SensorForceStroke:
                 k = r.sample
+                if self._anchored and (self._last_sample - k) % SAMPLE_MODULO < _HALF:
+                    self._replayed(fid, k, jump, res)
+                    continue
+                if jump is None:  # = order.accepted(fid, data), inline (every sensor frame)
+                    expect[fid] = (data[1] + 1) & 15
+                    o_last[fid], o_poll[fid] = data, poll_no
+                else:
+                    order.accepted(fid, data, k, jump, self.samples_received)
+            if t is SensorAcc:
                 other = fs_pending.pop(k, None)
                 if other is None:
                     acc_pending[k] = (r, ts)
@@ -125,25 +172,57 @@ class RigIO:
                     res.rig_status = self.latest_rig_status = r
                 # VALVE_CMD / RIG_CMD from another loop on the bus: decoded (counted), ignored
                 continue
-            # both halves of sample k: unwrap the counter
-            if self._last_sample is None:
-                self._index = k
-            else:
-                self._index += (k - self._last_sample) % SAMPLE_MODULO
-            self._last_sample = k
-            if acc_pending or fs_pending:
-                self._evict_older(k)
-            ts2 = other[1]
-            s = SensorSample(k, acc.acc_mq, acc.acc_ms, acc.acc_mns, fs.force, fs.stroke,
-                             fs.clipped, self._index, ts2 if ts2 > ts else ts)  # max(ts, ts2)
-            if self.calibration is not None:
-                s = self.calibration.apply(s)
-            self.samples_received += 1
-            self.latest_sample = s
-            res.samples.append(s)
+            res.samples.append(self._complete(k, acc, fs, ts, other[1]))
         res.frames = n
         res.bus_state = self.bus_state
+        res.tx_refused_run = self.tx_refused_run
         return res
+
+    def _complete(self, k: int, acc, fs, ts: float, ts2: float) -> SensorSample:
+        """Both halves of sample k: unwrap the counter, calibrate."""
+        if self._last_sample is None:
+            self._index = k
+        else:
+            self._index += (k - self._last_sample) % SAMPLE_MODULO
+        self._last_sample = k
+        self._anchored = True
+        if self._acc or self._fs:
+            self._evict_older(k)
+        s = SensorSample(k, acc.acc_mq, acc.acc_ms, acc.acc_mns, fs.force, fs.stroke,
+                         fs.clipped, self._index, ts2 if ts2 > ts else ts)  # max(ts, ts2)
+        if self.calibration is not None:
+            s = self.calibration.apply(s)
+        self.samples_received += 1
+        self.latest_sample = s
+        return s
+
+    def _not_new(self, fid: int, data, res: PollResult) -> bool:
+        """drivers/frame_order.py: True for a duplicate, replayed or late frame (reported)."""
+        e = self.order.check(fid, data, res.errors,
+                             self._last_sample if self._anchored else None, self.samples_received)
+        if e is None:
+            return False
+        self.decoder.count(e)
+        if e not in res.errors:  # (a late frame may have taken its jump's place)
+            res.errors.append(e)
+        return True
+
+    def _replayed(self, fid: int, k: int, jump: int | None, res: PollResult) -> None:
+        """A half of a sample already completed (or older): a replay the bytes did not show
+        (older than FrameOrder's history, or rebuilt)."""
+        e = self.decoder.count(FrameError(
+            "replay", fid, f"{_NAMES[fid]}: sample counter {k} not after {self._last_sample} "
+            "(counter rewound)"))
+        if jump is None:
+            res.errors.append(e)
+        else:
+            res.errors[jump] = e  # not frames lost: an old frame
+
+    def _resync(self) -> None:
+        """The decoder's counters restart (the loop paused, e.g. for the operator): what came
+        before says nothing about the order of what comes now."""
+        self.order.reset()
+        self._anchored = False
 
     def _not_data(self, msg: can.Message, res: PollResult) -> None:
         """An error frame (bus state), an extended or a remote frame: none carries our data."""
@@ -178,15 +257,37 @@ class RigIO:
         return self.calibration
 
     # ---------------------------------------------------------------- tx
-    def _send(self, fid: int, data: bytes) -> bool:
+    def set_deadline(self, clock, deadline: float) -> None:
+        """Until when (on `clock`) this cycle's sends may retry a full transmit queue."""
+        self._tx_clock, self._tx_deadline = clock, deadline
+
+    def _transmit(self, msg: can.Message) -> bool:
+        """Send; a full transmit queue (ENOBUFS) is retried until the cycle's deadline
+        (drivers/tx_retry.py). Never raises: a refusal is counted and returns False."""
         try:
-            self.bus.send(can.Message(arbitration_id=fid, data=data, is_extended_id=False,
-                                      check=False))
-        except can.CanError:
-            self.tx_errors += 1       # e.g. bus-off: the loop decides, we do not raise
-            return False
+            self.bus.send(msg)
+        except can.CanError as e:
+            if not queue_full(e):
+                self.tx_errors += 1   # e.g. bus-off: the loop decides, we do not raise
+                return False
+            self.tx_queue_full += 1
+            sent, refused = retry_until(self.bus.send, msg, self._tx_clock, self._tx_deadline)
+            self.tx_queue_full += refused
+            if not sent:
+                self.tx_errors += 1
+                return False
+            self.tx_retried += 1
         self.tx_frames += 1
         return True
+
+    def _send(self, fid: int, data: bytes) -> bool:
+        msg = can.Message(arbitration_id=fid, data=data, is_extended_id=False, check=False)
+        full = self.tx_queue_full
+        ok = self._transmit(msg)
+        # a rig command the full queue refused goes before the next VALVE_CMD (an abort must
+        # not be lost to a transient ENOBUFS); one pending at most: the latest
+        self._rig_pending = None if ok or self.tx_queue_full == full else msg
+        return ok
 
     def send_valve(self, current_mA, enable: bool | None = None, mode: int | None = None,
                    force_N: float = 0.0, tick: int | None = None) -> bool:
@@ -207,14 +308,16 @@ class RigIO:
         self._tick = (tick + 1) & 0xFFFF
         # = encoder.encode(ValveCommandFrame(...)) without the frame object (every cycle)
         fid, data = self.encoder.valve_command(current_mA, enable, mode, force_N, tick)
-        try:   # = self._send(fid, data), inline (every cycle)
-            self.bus.send(can.Message(arbitration_id=fid, data=data, is_extended_id=False,
-                                      check=False))
-        except can.CanError:
-            self.tx_errors += 1
-            return False
-        self.tx_frames += 1
-        return True
+        if self._rig_pending is not None and self._transmit(self._rig_pending):
+            self._rig_pending = None
+        full = self.tx_queue_full
+        if self._transmit(can.Message(arbitration_id=fid, data=data, is_extended_id=False,
+                                      check=False)):
+            self.tx_refused_run = 0
+            return True
+        if self.tx_queue_full != full:
+            self.tx_refused_run += 1  # refused by a full queue until the deadline
+        return False
 
     def send_rig_command(self, command: int | str, drop_height: float = 0.0) -> bool:
         """RIG_CMD: command is a codec.CMD_* value or one of arm, release, reset, abort, disarm."""
@@ -242,7 +345,8 @@ class RigIO:
     def stats(self) -> dict:
         return {"samples": self.samples_received, "incomplete": self.incomplete,
                 "error_frames": self.error_frames, "tx_frames": self.tx_frames,
-                "tx_errors": self.tx_errors, "nan_commands": self.nan_commands,
+                "tx_errors": self.tx_errors, "tx_queue_full": self.tx_queue_full,
+                "tx_retried": self.tx_retried, "nan_commands": self.nan_commands,
                 "bus_state": self.bus_state.value, **self.decoder.summary()}
 
     def close(self) -> None:

@@ -38,6 +38,7 @@ class Cycle:
         p.cycle = k
         p.t_loop = t_loop = k * self.period
         batch = []
+        self.io.set_deadline(self.clock, info.deadline + self.period)  # ENOBUFS: retry until
         res, rx = self.read(k, t_loop, batch)
         self.supervise(info, k, res, rx)
         cmd, send_rig = self.update(k, t_loop, res, rx, batch)

@@ -27,10 +27,12 @@ from controller.types import FAILSAFE
 from drivers.bus import open_bus
 from drivers.calibration import load_calibration
 from drivers.rig_io import RigIO
+from drivers.tx_retry import preflight_warnings
 from sim_plant.metrics import drop_metrics
 from sim_plant.rig import load_rig
 
 from ..clock import LockstepClock
+from ..degraded import fault_rules
 from ..faults import Injection
 from ..loop import FixedRateLoop, RealtimeSession, RealtimeSettings
 from ..log_schema import run_attachments
@@ -177,8 +179,9 @@ class DropRun:
                 plant = PlantHost(cfg, self.rig_path, self.drop, self.actuator, self.fs,
                                   self.lockstep)
                 plant.setup = self.plant_setup
-            bus = self._open_bus(plant.bus_cfg if plant is not None else
-                                 bus_for_open(cfg["bus"]))
+            bus_cfg_used = plant.bus_cfg if plant is not None else bus_for_open(cfg["bus"])
+            bus = self._open_bus(bus_cfg_used)
+            self.warnings.extend(preflight_warnings(bus_cfg_used))  # SocketCAN txqueuelen
             if plant is not None:
                 plant.start(self.rig)
                 self.warnings.extend(plant.warnings)
@@ -246,7 +249,8 @@ class DropRun:
                 res.log_records, res.log_dropped = self.log.written, self.log.dropped
 
     def _wait_plant(self, io, plant, timeout_s: float) -> None:
-        """Until the plant/rig is heard (its heartbeat), or RunError."""
+        """Until the plant/rig is heard (its heartbeat): a simulated plant that is not is a
+        PLANT_LOST fault of the drop, a rig that is not a RunError."""
         t_end = time.monotonic() + timeout_s
         while time.monotonic() < t_end:
             if plant is not None and plant.lockstep:
@@ -255,10 +259,14 @@ class DropRun:
             if res.rig_status is not None or res.samples:
                 return
             if plant is not None and not plant.alive():
-                raise RunError(f"plant process exited: {plant.stderr_tail()}")
+                # a fault outcome of this drop, not an exception: a campaign records it, goes on
+                self.fault(FaultCode.PLANT_LOST, "plant", f"exited: {plant.stderr_tail()}")
+                return
             time.sleep(0.005)
-        raise RunError(f"no frames from the {'plant' if plant else 'rig'} on the bus within "
-                       f"{timeout_s:g} s")
+        if plant is not None:  # the simulated plant never came up: a fault outcome too
+            self.fault(FaultCode.PLANT_LOST, "plant", f"no frames within {timeout_s:g} s")
+            return
+        raise RunError(f"no frames from the rig on the bus within {timeout_s:g} s")
 
     def _drive(self, io, bus, plant, log_path) -> RunResult:
         cfg = self.cfg
@@ -275,7 +283,8 @@ class DropRun:
         stack = make_stack(self.controller, self.actuator, cfg["controller"], model, vp)
         tare_n = max(1, int(cfg["preflight"]["window_s"] * self.fs * 0.5))
         pipe = Pipeline(stack, self.fs, (self.drop,) * 3, tare_n=tare_n)
-        mon = Monitor(cfg["faults"], self.rate_hz, self.fs)  # with bench/faults.py's rules
+        # bench/faults.py's rules, with the degraded LVDT where the config and the law allow
+        mon = Monitor(cfg["faults"], self.rate_hz, self.fs, rules=fault_rules(self))
         loop = (FixedRateLoop(LockstepClock(), self.rate_hz) if self.lockstep
                 else realtime_loop(self.rate_hz, cfg["loop"]["spin_us"]))
         if self.sample_locked:  # (lockstep: every cycle starts with its sample, bench/trigger.py)

@@ -109,7 +109,6 @@ def test_the_vocabulary_is_defined_once():
 def test_main_functions_live_with_the_clis():
     """A console script's main() is a bench/cli_*.py (benchmarks: bench/perf/); the library
     modules have none."""
-    pending = {"bench/reliability.py"}  # its CLI is being split out by another change
     found = set()
     for pkg in OURS:
         for path in (ROOT / pkg).rglob("*.py"):
@@ -117,7 +116,7 @@ def test_main_functions_live_with_the_clis():
             if any(isinstance(n, ast.FunctionDef) and n.name == "main" for n in tree.body):
                 found.add(path.relative_to(ROOT).as_posix())
     allowed = {f for f in found if f.startswith(("bench/cli_", "bench/perf/"))}
-    assert found - allowed - pending == set()
+    assert found - allowed == set()
 
 
 def test_console_scripts_point_at_cli_modules():
@@ -125,4 +124,4 @@ def test_console_scripts_point_at_cli_modules():
     scripts = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]["scripts"]
     for name, target in scripts.items():
         module = target.split(":")[0]
-        assert module.startswith("bench.cli_") or module == "bench.reliability", (name, target)
+        assert module.startswith("bench.cli_"), (name, target)
