@@ -64,7 +64,7 @@ below as a real drop ({drop} m, `{ctl}` on the semi-active valve, default rig, {
 the lab's fault thresholds (`sensor_timeout_cycles: 3`, `overrun_budget: 5`), the fault injected
 at t = {tf} s after release (14 ms after impact, inside the control window) through the bench
 config's `faults.inject` (the same names as `sim-plant --fault NAME[:ARG][@t=T]`). The tests
-`tests/test_faults_*.py` (`pytest -m faults`) run the same cases and assert the same verdicts.
+`tests/faults/test_faults_*.py` (`pytest -m faults`) run the same cases and assert the same verdicts.
 
 Columns, all read back from the run's MCAP log: *detected after*: control cycles from the
 injection (the cycle that receives the first faulty sample, or the loop's first cycle with the
@@ -130,19 +130,19 @@ Operator messages (one line each, what / which channel / when), as printed by be
 
 ## Bad input at the edges (tests, one line on stderr naming file and key, exit code 2)
 
-- `tests/test_badinput_config.py`: bench config (unknown keys, wrong types, out-of-range
+- `tests/bench/test_badinput_config.py`: bench config (unknown keys, wrong types, out-of-range
   values, YAML errors, bad `faults.inject` entries), rig files (unknown keys, wrong types,
   non-positive values, unit slips and a drop limit above 0.76 m via `bench.faults.check_rig`),
   calibration without a sensor channel, controller gains the law cannot run with (checked at
   load, before the plant starts), a DBC named by `bus.dbc` that differs from
   drivers/dropbench.dbc (first difference named), command-line arguments (negative, zero,
   NaN drop, above 0.76 m or the rig's own limit, bad rate or actuator).
-- `tests/test_badinput_mcap.py`: `bench-replay` and `bench-report` on wrong schema / encoding /
+- `tests/bench/test_badinput_mcap.py`: `bench-replay` and `bench-report` on wrong schema / encoding /
   content (JSON nesting bomb, strings for numbers, frames that are not frames, cycles that are
   not integers, missing or broken metadata), logs cut anywhere, a record claiming 1 TiB, a chunk
   claiming 100 GB uncompressed and a 3 GB file, run in a child process under a 1 GiB
   address-space limit.
-- `tests/test_faults_fuzz.py` (hypothesis): any bytes under any ID through the decoders; any
+- `tests/faults/test_faults_fuzz.py` (hypothesis): any bytes under any ID through the decoders; any
   wire traffic (garbage, resealed garbage, NaN/inf samples, error frames, release) through
   RigIO, the pipeline and every law to the VALVE_CMD frame: never an exception, never NaN,
   current always in [0, i_max]; every stack on NaN/inf/huge samples and zero/negative/NaN
