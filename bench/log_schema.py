@@ -161,23 +161,41 @@ _STATE = obj({
     "reason": string("why"), "cycle": CYCLE,
 }, "a run state transition")
 
+_NULLABLE_NUM = lambda what, unit: {**num(what, unit), "type": ["number", "null"]}  # noqa: E731
+# the kind-specific fields: required for their kind, and only there
+EVENT_KIND_FIELDS = {
+    "tare": {
+        "n": integer("samples tared on (kind tare)"),
+        "rest": obj({k: num(f"mean {k} at rest", u) for k, u in (
+            ("acc_mq", "m/s^2"), ("acc_ms", "m/s^2"), ("acc_mns", "m/s^2"), ("force", "N"),
+            ("stroke", "m"))}, "means at rest (kind tare)"),
+    },
+    # bench/trigger.py's SampleTrigger.summary(), once a second with loop.trigger: sample
+    "phase_lock": {
+        "trigger": string("the cycle's trigger (kind phase_lock): sample"),
+        "late_samples": integer("samples the watchdog found late so far (kind phase_lock)"),
+        "lost_samples": integer("samples never received so far (kind phase_lock)"),
+        "rig_period_us": _NULLABLE_NUM("the rig's sample period, fitted; null before 200 "
+                                       "samples (kind phase_lock)", "us"),
+        "rig_drift_ppm": _NULLABLE_NUM("the rig's clock against the loop's; null before 200 "
+                                       "samples (kind phase_lock)", "ppm"),
+        "phase_lock_points": integer("arrivals in the phase-lock fit (kind phase_lock)"),
+        "phase_lock_rejected": integer("arrivals left out of the fit (kind phase_lock)"),
+    },
+}
 _EVENTS = obj({
     "t": num("time of the event (loop time, or the fault's run time)", "s"),
-    "kind": string("fault, warning, tare, resync, refused, failsafe_confirmed, end"),
+    "kind": string("fault, warning, tare, phase_lock, resync, refused, failsafe_confirmed, end"),
     "code": string("fault code name (faults), else empty"),
     "channel": string("the channel the fault concerns (faults), else empty"),
     "message": string("one line for the operator"),
     "cycle": CYCLE,
-    # kind "tare"
-    "n": integer("samples tared on (kind tare)"),
-    "rest": obj({k: num(f"mean {k} at rest", u) for k, u in (
-        ("acc_mq", "m/s^2"), ("acc_ms", "m/s^2"), ("acc_mns", "m/s^2"), ("force", "N"),
-        ("stroke", "m"))}, "means at rest (kind tare)"),
-}, "an event of the run", optional=("n", "rest"))
-# the kind-specific fields are required for their kind, and only there
-_EVENTS["if"] = {"properties": {"kind": {"const": "tare"}}}
-_EVENTS["then"] = {"required": ["n", "rest"]}
-_EVENTS["else"] = {"not": {"anyOf": [{"required": ["n"]}, {"required": ["rest"]}]}}
+    **{k: v for fields in EVENT_KIND_FIELDS.values() for k, v in fields.items()},
+}, "an event of the run", optional=tuple(k for f in EVENT_KIND_FIELDS.values() for k in f))
+_EVENTS["allOf"] = [
+    {"if": {"properties": {"kind": {"const": kind}}}, "then": {"required": list(fields)},
+     "else": {"not": {"anyOf": [{"required": [k]} for k in fields]}}}
+    for kind, fields in EVENT_KIND_FIELDS.items()]
 
 # topic -> (schema name, JSON schema)
 TOPICS: dict[str, tuple[str, dict]] = {

@@ -13,7 +13,7 @@ import pytest
 from mcap.reader import make_reader
 
 from bench.config import validate
-from bench.log_schema import TOPICS, run_attachments
+from bench.log_schema import EVENT_KIND_FIELDS, TOPICS, run_attachments
 from bench.mcap_log import McapLog, read_log
 from bench.run import DropRun
 from drivers import codec
@@ -102,9 +102,28 @@ def test_every_message_validates_and_declared_equals_written(drops):
                 assert not errs, f"{topic}: {errs[0].message} in {json.dumps(obj)[:300]}"
                 seen[topic] |= _written(obj)
     assert drops[1][1].outcome == "fault"
+    # phase_lock events come only with loop.trigger: sample, in real time (lockstep runs on the
+    # clock): their fields are checked against a real-time run's messages in
+    # tests/live/test_live_run.py (every message validated) and against the trigger below
+    realtime_only = {"/events": set(EVENT_KIND_FIELDS["phase_lock"])}
     for topic, (_, schema) in TOPICS.items():
         # both ways: declared and never written would be a schema that lies
-        assert seen[topic] == _declared(schema), topic
+        assert seen[topic] == _declared(schema) - realtime_only.get(topic, set()), topic
+
+
+def test_the_phase_lock_event_is_what_the_sample_trigger_reports():
+    import types
+    from bench.trigger import SampleTrigger
+    lock = types.SimpleNamespace(measured=1e-3, drift_ppm=12.5, n=300, rejected=2)
+    for measured in (1e-3, None):  # before 200 samples the fit reports null
+        lock.measured = measured
+        trig = types.SimpleNamespace(late=1, lost=0, lock=lock)
+        summary = SampleTrigger.summary(trig)
+        assert set(summary) == set(EVENT_KIND_FIELDS["phase_lock"])
+        event = {"t": 1.0, "kind": "phase_lock", "code": "", "channel": "", "message": "lock",
+                 "cycle": 1000, **summary}
+        assert _validators()["/events"].is_valid(event)
+        assert not _validators()["/events"].is_valid({**event, "kind": "warning"})
 
 
 def test_the_schema_catches_a_field_too_many_or_missing(drops):

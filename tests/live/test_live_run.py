@@ -96,7 +96,7 @@ def test_live_lockstep_run_streams_the_log_decimated(tmp_path):
 def _tolerant(tmp_path, duration_s):
     """A bench config tolerant of a loaded machine's stalls (a shared CI box: the run goes on)."""
     cfg = tmp_path / "tolerant.yaml"
-    cfg.write_text(f"loop:\n  duration_s: {duration_s}\nfaults:\n  sensor_timeout_cycles: 1000\n"
+    cfg.write_text(f"loop:\n  duration_s: {duration_s}\nfaults:\n  sensor_timeout_cycles: 60\n"
                    "  overrun_budget: 1000000\npreflight:\n  min_rate_fraction: 0.1\n")
     return str(cfg)
 
