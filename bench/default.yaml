@@ -17,7 +17,10 @@ plant:
   perfect_sensors: false
   startup_timeout_s: 10.0
   priority: 40         # SCHED_FIFO for the plant process (warned about, not fatal, when refused)
-  command_delay_s: 0.0002  # lockstep: a command acts this long after its sample (real time: measured)
+  # lockstep: a command acts this long after its sample (real time: as it arrives, ~0.15-0.3 ms).
+  # 0 keeps lockstep the twin of bench-sim, whose drops (and bench-identify's replay of a log)
+  # apply a command from its tick's start; 0.0002 models the measured transport (docs/performance.md)
+  command_delay_s: 0.0
   clock_ppm: 0.0       # the simulated rig's sampling clock error (real time; tests a drifting rig)
 rig: null              # the controller's model of the rig (null = same as the plant's)
 calibration: null      # drivers' default calibration

@@ -203,8 +203,8 @@ def test_real_time_and_lockstep_agree_within_half_a_percent(tmp_path, capsys, co
     # (relaxed fault thresholds). A run outside 0.5 % that the host visibly starved (missed
     # deadlines, plant stalls: other jobs on 2 cores) is tried again, and skipped with the
     # figures after 3 tries; outside 0.5 % on a run that got real time is a failure.
-    cfg = _cfg(tmp_path, "plant:\n  perfect_sensors: true\nfaults:\n  overrun_budget: 1000\n"
-                         "  sensor_timeout_cycles: 50\n")
+    cfg = _cfg(tmp_path, "plant:\n  perfect_sensors: true\n  command_delay_s: 0.0002\n"
+                         "faults:\n  overrun_budget: 1000\n  sensor_timeout_cycles: 50\n")
     rc, lock, _ = _json_out(capsys, cli_run.main, ["--drop", "0.4", "--lockstep", "--controller",
                                                    controller, "--config", cfg, "--out",
                                                    str(tmp_path / "ls"), "--json"])
