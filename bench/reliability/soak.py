@@ -51,6 +51,10 @@ def children() -> list[int]:
     return out
 
 
+# what a starved plant process or loop produces: silence, never a wrong frame
+STARVATION_CODES = ("SENSOR_SILENT", "VALVE_SILENT", "PLANT_LOST", "OVERRUN")
+
+
 @dataclass
 class DropFigure:
     i: int
@@ -64,6 +68,16 @@ class DropFigure:
     threads: int
     children: int
     wall_s: float
+    # the host's starvation measured in the drop: the plant's late ticks, the loop's missed
+    # deadlines (a silence fault with either is the shared host's, not the bench's)
+    plant_overruns: int = 0
+    missed: int = 0
+
+    @property
+    def starved_fault(self) -> bool:
+        """Every fault of the drop is a silence the drop's own starvation figures explain."""
+        return bool(self.faults) and (self.plant_overruns > 0 or self.missed > 0) and all(
+            f.get("code") in STARVATION_CODES for f in self.faults)
 
 
 @dataclass
@@ -84,6 +98,8 @@ class SoakResult:
             "drops": len(d), "warmup": self.warmup,
             "controllers": {c: sum(x.controller == c for x in d) for c in CONTROLLERS},
             "faults": sum(bool(x.faults) for x in d),
+            # of those, silences the drop's measured starvation explains (DropFigure.starved_fault)
+            "faults_starved": sum(x.starved_fault for x in d),
             "fault_codes": sorted({f["code"] for x in d for f in x.faults}),
             "not_ok": sum(x.outcome != "ok" for x in d),
             # a drop refused before release has nothing to replay (bench-replay: 0 compared)
@@ -135,16 +151,18 @@ def run_soak(n: int, folder, warmup: int = 10, cfg: dict | None = None, keep_log
         try:
             res = DropRun(cfg, DROP_M, ctl, "semi-active", run_dir, lockstep=False).execute()
             outcome, faults = res.outcome, list(res.faults)
+            starve = (int(res.loop.get("plant_overruns") or 0), int(res.loop.get("missed") or 0))
             rc, exact, rj = replay_check(res.log_path)
         except Exception as e:  # the soak records it and goes on, as a campaign must
             outcome, faults = "error", [{"code": type(e).__name__, "message": str(e)}]
             rc, exact, rj = None, False, {}
+            starve = (0, 0)
         if not keep_logs:
             shutil.rmtree(run_dir, ignore_errors=True)
         gc.collect()
         fig = DropFigure(i, ctl, outcome, faults, rc == 0 and bool(exact),
                          rj.get("compared"), rss_mb(), open_fds(), threading.active_count(),
-                         len(children()), time.monotonic() - t0)
+                         len(children()), time.monotonic() - t0, *starve)
         out.drops.append(fig)
         if progress:
             progress(fig)
@@ -165,7 +183,9 @@ def soak_section(r: SoakResult, command: str) -> str:
         "",
         "| figure | value | requirement |", "|---|---|---|",
         f"| drops with a fault (none injected) | {f['faults']}"
-        f"{' (' + ', '.join(f['fault_codes']) + ')' if f['fault_codes'] else ''} | 0 |",
+        f"{' (' + ', '.join(f['fault_codes']) + ')' if f['fault_codes'] else ''}; of those, "
+        f"silences with the plant's late ticks or the loop's missed deadlines measured in the "
+        f"same drop (the host's starvation) | {f['faults_starved']} | 0 |",
         f"| outcome not ok | {f['not_ok']} | 0 |",
         f"| logs not replayed bit for bit (bench-replay), of the drops released | "
         f"{f['replay_not_exact']} ({f['not_released']} never released: nothing to replay) | 0 |",
