@@ -144,6 +144,9 @@ def run_soak(n: int, folder, warmup: int = 10, cfg: dict | None = None, keep_log
     out = SoakResult(n, min(warmup, max(0, n - 1)))
     gc.collect()
     out.start = {"fds": open_fds(), "threads": threading.active_count()}
+    # children this process had before the soak (a multiprocessing resource tracker, a pytest
+    # run's earlier servers) are not the drops': only new ones count as left behind
+    before = set(children())
     for i in range(n):
         ctl = CONTROLLERS[i % len(CONTROLLERS)]
         t0 = time.monotonic()
@@ -162,7 +165,7 @@ def run_soak(n: int, folder, warmup: int = 10, cfg: dict | None = None, keep_log
         gc.collect()
         fig = DropFigure(i, ctl, outcome, faults, rc == 0 and bool(exact),
                          rj.get("compared"), rss_mb(), open_fds(), threading.active_count(),
-                         len(children()), time.monotonic() - t0, *starve)
+                         len(set(children()) - before), time.monotonic() - t0, *starve)
         out.drops.append(fig)
         if progress:
             progress(fig)

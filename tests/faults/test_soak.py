@@ -65,3 +65,16 @@ def test_a_silence_counts_as_the_hosts_only_with_starvation_measured_in_the_drop
     wrong = [{"code": "SENSOR_CRC", "message": "crc"}]
     assert not fig(wrong, 5, 5).starved_fault           # a wrong frame is never the host's
     assert not fig([], 5, 5).starved_fault
+
+
+def test_a_child_the_process_had_before_the_soak_is_not_counted_as_left_behind(tmp_path):
+    import subprocess
+    import time as _time
+    older = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(120)"])
+    try:
+        _time.sleep(0.2)
+        r = run_soak(1, tmp_path, warmup=0)
+        assert r.drops[0].children == 0 and r.figures()["children_max"] == 0
+    finally:
+        older.kill()
+        older.wait()
