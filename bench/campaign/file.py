@@ -23,7 +23,7 @@ import math
 import os
 from dataclasses import dataclass
 
-import yaml
+from bench.schema import SchemaError, read_yaml
 
 MODES = ("offline", "lockstep", "realtime", "rig")
 # 6, 9.2, 10 and 12 ft/s sink speeds (CS 25.473 / 25.723): h = v^2 / (2 g)
@@ -67,7 +67,7 @@ CONFIG_SCHEMA = {
 }
 
 
-class CampaignError(ValueError):
+class CampaignError(SchemaError):
     """A bad campaign file: one line naming the file and the key."""
 
 
@@ -285,18 +285,7 @@ def _probe_overrides(c: dict, key: str):
 
 def load_campaign(path: str | os.PathLike) -> Campaign:
     where = os.fspath(path)
-    try:
-        with open(where, encoding="utf-8") as f:
-            text = f.read()
-    except OSError as e:
-        raise CampaignError(f"{where}: cannot read campaign file: {e.strerror or e}") from None
-    try:
-        doc = yaml.safe_load(text)
-    except yaml.YAMLError as e:
-        mark = getattr(e, "problem_mark", None)
-        at = f" line {mark.line + 1}:" if mark is not None else ""
-        raise CampaignError(f"{where}:{at} YAML error: "
-                            f"{getattr(e, 'problem', None) or 'invalid YAML'}") from None
+    doc = read_yaml(where, CampaignError, "campaign file")
     return parse(doc, where, os.path.dirname(os.path.abspath(where)))
 
 

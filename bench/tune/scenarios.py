@@ -25,8 +25,7 @@ import math
 from dataclasses import dataclass, replace
 from pathlib import Path
 
-import yaml
-
+from bench.schema import SchemaError, read_yaml
 from sim_plant.rig import Rig
 
 DEFAULT_HEIGHTS = (0.171, 0.4, 0.474, 0.682)
@@ -37,7 +36,7 @@ _GRID_KEYS = ("heights_m", "ms_scale", "seeds", "after_impact_s")
 _ITEM_KEYS = ("height_m", "ms_scale", "seed")
 
 
-class ScenarioError(ValueError):
+class ScenarioError(SchemaError):
     """Bad scenario file: one line naming the file and the key."""
 
 
@@ -156,12 +155,5 @@ def load_scenarios(path: str | Path | None, rig: Rig) -> list[Scenario]:
     if path is None:
         return default_scenarios()
     p = Path(path)
-    try:
-        doc = yaml.safe_load(p.read_text())
-    except OSError as e:
-        raise ScenarioError(f"{p}: cannot read scenario file: {e.strerror or e}") from None
-    except yaml.YAMLError as e:
-        mark = getattr(e, "problem_mark", None)
-        line = f" (line {mark.line + 1})" if mark is not None else ""
-        raise ScenarioError(f"{p}: not valid YAML{line}: {getattr(e, 'problem', e)}") from None
+    doc = read_yaml(p, ScenarioError, "scenario file")
     return parse_scenarios(doc, rig, str(p))

@@ -91,7 +91,7 @@ def test_bad_overrides_and_files(tmp_path, capsys, conf, expect):
 
 def test_yaml_syntax_error_names_the_line(tmp_path, capsys):
     err = _err(tmp_path, capsys, GOOD.replace("heights: [0.3, 0.4]", "heights: [0.3, 0.4"))
-    assert "line" in err and "YAML error" in err
+    assert "line" in err and "invalid YAML" in err
 
 
 def test_rig_mode_needs_the_lab_config(tmp_path, capsys):

@@ -25,7 +25,7 @@ def _one_line_exit_2(capsys, argv, needle):
     ("scenarios: [{height_m: 0.4, mass: 2}]\n", "scenarios[0].mass: unknown key"),
     ("scenarios: [{ms_scale: 1.0}]\n", "scenarios[0].height_m: missing key"),
     ("scenarios: []\n", "scenarios: expected a non-empty list"),
-    ("heights_m: [0.4\n", "not valid YAML"),
+    ("heights_m: [0.4\n", "invalid YAML"),
     ("- 0.4\n", "expected a mapping"),
 ])
 def test_bad_scenario_file(tmp_path, capsys, text, needle):
