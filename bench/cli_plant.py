@@ -55,9 +55,7 @@ def build_parser() -> Parser:
 
 
 def _faults(specs: list[str]) -> list[tuple]:
-    from sim_plant import faults as plant_faults
-    from sim_plant.node import FAULTS, parse_fault
-    plant_faults.register(FAULTS)
+    from sim_plant.node import FAULTS, parse_fault  # filled from sim_plant.faults at import
     out = []
     for spec in specs:
         try:
