@@ -186,9 +186,9 @@ def soak_section(r: SoakResult, command: str) -> str:
         "",
         "| figure | value | requirement |", "|---|---|---|",
         f"| drops with a fault (none injected) | {f['faults']}"
-        f"{' (' + ', '.join(f['fault_codes']) + ')' if f['fault_codes'] else ''}; of those, "
-        f"silences with the plant's late ticks or the loop's missed deadlines measured in the "
-        f"same drop (the host's starvation) | {f['faults_starved']} | 0 |",
+        f"{' (' + ', '.join(f['fault_codes']) + ')' if f['fault_codes'] else ''} | 0 |",
+        f"| of those, silences with the plant's late ticks or the loop's missed deadlines "
+        f"measured in the same drop (the host's starvation) | {f['faults_starved']} | - |",
         f"| outcome not ok | {f['not_ok']} | 0 |",
         f"| logs not replayed bit for bit (bench-replay), of the drops released | "
         f"{f['replay_not_exact']} ({f['not_released']} never released: nothing to replay) | 0 |",
