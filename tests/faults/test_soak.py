@@ -78,3 +78,19 @@ def test_a_child_the_process_had_before_the_soak_is_not_counted_as_left_behind(t
     finally:
         older.kill()
         older.wait()
+
+
+def test_the_soak_section_is_a_three_column_table_with_the_figures():
+    from bench.reliability.soak import DropFigure, SoakResult, soak_section
+    silent = [{"code": "SENSOR_SILENT", "message": "no frame for 10.6 ms"}]
+    drops = [DropFigure(i, "passive", "ok" if i else "fault", [] if i else silent, True, 900,
+                        50.0 + 0.01 * i, 6, 1, 0, 2.0, 3 if i == 0 else 0, 0) for i in range(4)]
+    r = SoakResult(4, 1, drops)
+    r.start = {"fds": 6, "threads": 1}
+    text = soak_section(r, "bench-reliability --soak 4")
+    rows = [ln for ln in text.splitlines() if ln.startswith("|")]
+    assert rows and all(ln.count("|") == 4 for ln in rows), [ln for ln in rows if ln.count("|") != 4]
+    cells = {ln.split("|")[1].strip(): ln.split("|")[2].strip() for ln in rows[2:]}
+    assert cells["drops with a fault (none injected)"] == "1 (SENSOR_SILENT)"
+    assert [v for k, v in cells.items() if k.startswith("of those")] == ["1"]
+    assert "Verdict: FAIL." in text and "- 1 passive: `no frame for 10.6 ms`" in text
