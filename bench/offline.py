@@ -40,6 +40,13 @@ def valve_params_from_rig(rig: Rig) -> ValveParams:
                        v.piston_area_m2, v.area_open_m2, v.area_min_m2, v.rho_kg_m3, v.cd)
 
 
+def rig_stack(name: str, actuator: str, rig: Rig, config: Mapping[str, Any] | None = None):
+    """The control stack `name` on a rig: the controller's model of the rig and, for the
+    semi-active actuator, its valve (what the loop, the replay and the offline runs build)."""
+    return make_stack(name, actuator, config, plant_model_from_rig(rig),
+                      valve_params_from_rig(rig) if actuator == "semi-active" else None)
+
+
 def tare_samples(rig: Rig, drop_height: float, n: int = 200, seed: int = 12345,
                  perfect: bool = False) -> list[Measurement]:
     """Samples of the rig hanging at rest (what the bench records before release)."""
@@ -81,8 +88,7 @@ def make_control(name: str, actuator: str, rig: Rig, config: Mapping[str, Any] |
     run_drop's (dt is the nominal period).
     """
     act = "active" if actuator == "passive" else actuator
-    stack = make_stack(name, act, config, plant_model_from_rig(rig),
-                       valve_params_from_rig(rig) if act == "semi-active" else None)
+    stack = rig_stack(name, act, rig, config)
     if tare:
         stack.tare(tare_samples(rig, drop_height, perfect=perfect_tare))
     if stack_out is not None:

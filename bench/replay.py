@@ -17,14 +17,13 @@ from dataclasses import dataclass, field
 import can
 import numpy as np
 
-from controller.registry import make_stack
 from drivers import codec
 from drivers.calibration import Calibration, from_mapping
 from drivers.rig_io import RigIO
 from sim_plant.rig import load_rig
 
 from .mcap_log import LogData, LogError, read_log
-from .offline import plant_model_from_rig, valve_params_from_rig
+from .offline import rig_stack
 from .pipeline import Pipeline, _ListBus
 from .run import frame_metrics
 
@@ -164,33 +163,83 @@ class ReplayResult:
 
 
 def replay(lr: LoggedRun, controller: str | None = None) -> ReplayResult:
-    run, cfg = lr.run, lr.config
+    run = lr.run
     logged_ctl = run["controller"]
     name = controller or logged_ctl
     same = name == logged_ctl
-    actuator = run["actuator"]
     fs = float(run["sample_rate_hz"])
     h = float(run["drop_height_m"])
     where = lr.path
-    model = plant_model_from_rig(lr.rig)
-    vp = valve_params_from_rig(lr.rig) if actuator == "semi-active" else None
-    try:
-        stack = make_stack(name, actuator, cfg.get("controller") or {}, model, vp)
-    except ValueError as e:
-        raise LogError(f"{where}: cannot build controller {name!r}: "
-                       f"{str(e).splitlines()[0]}") from None
-    tare_n = max(1, int(cfg["preflight"]["window_s"] * fs * 0.5))
+    stack = _stack(lr, name)
+    tare_n = max(1, int(lr.config["preflight"]["window_s"] * fs * 0.5))
     bus = _ListBus()
     io = RigIO(bus, calibration=lr.calibration)
     pipe = Pipeline(stack, fs, (h,) * 3, tare_n=tare_n)
-    d = lr.data
-    rx = {}
-    for rec in d.topic("/can/rx"):
-        rx[_cycle(rec, where)] = rec
+    ix = _index(lr)
+    resync = ix.resync
+    res = ReplayResult(name, same, [], truncated=lr.truncated)
+    enc = codec.Encoder()
+    for k in ix.cycles:
+        if any(r < k for r in resync):
+            io.decoder.reset_counters()
+            resync = {r for r in resync if r >= k}
+        steps = _steps_of_cycle(pipe, io, bus, ix, k, where)
+        logged = ix.ctl.get(k, [])
+        for i, s in enumerate(steps):
+            lg = logged[i] if i < len(logged) else None
+            res.steps.append((k, s.m, s.cmd, lg))
+            if same and lg is not None:
+                _compare_command(res, k, s, lg)
+        if same and len(logged) > len(steps):
+            _mismatch(res, {"cycle": k, "field": "steps", "replayed": len(steps),
+                            "logged": len(logged)})
+        if same and k in ix.tx and ix.law_drives_valve(k):
+            _compare_valve_frame(res, k, _frames(ix.tx[k], where), pipe.last_cmd, enc)
+        res.cycles += 1
+    return res
+
+
+def _stack(lr: LoggedRun, name: str):
+    """The control stack `name` on the logged rig, actuator and controller config."""
+    try:
+        return rig_stack(name, lr.run["actuator"], lr.rig, lr.config.get("controller") or {})
+    except ValueError as e:
+        raise LogError(f"{lr.path}: cannot build controller {name!r}: "
+                       f"{str(e).splitlines()[0]}") from None
+
+
+@dataclass
+class _Index:
+    """The log's records by loop cycle, and the cycles of its tare, release, resyncs and state
+    transitions."""
+    rx: dict
+    tx: dict
+    ctl: dict  # cycle -> the /controller records of that cycle, in order
+    tare_cycle: int | None
+    release_cycle: int | None
+    resync: set
+    state_at: list  # (cycle, state) transitions
+    faulted_from: int | None
+
+    @property
+    def cycles(self) -> list:
+        return sorted(set(self.rx) | set(self.tx) | set(self.ctl))
+
+    def law_drives_valve(self, k: int) -> bool:
+        """The law drove the valve in cycle k (released or controlling, no fault yet)."""
+        return _state_at(self.state_at, k) in _LAW_STATES and (self.faulted_from is None
+                                                               or k < self.faulted_from)
+
+
+def _index(lr: LoggedRun) -> _Index:
+    """The log's records by cycle (topics read in a fixed order: the same record without a
+    cycle is always the one refused)."""
+    d, where = lr.data, lr.path
+    rx = {_cycle(rec, where): rec for rec in d.topic("/can/rx")}
     tx = {_cycle(rec, where): rec for rec in d.topic("/can/tx")}
-    ctl_by_cycle: dict[int, list] = {}
+    ctl: dict[int, list] = {}
     for rec in d.topic("/controller"):
-        ctl_by_cycle.setdefault(_cycle(rec, where), []).append(rec)
+        ctl.setdefault(_cycle(rec, where), []).append(rec)
     tare_cycle = release_cycle = None
     resync = set()
     for e in lr.events:
@@ -198,75 +247,74 @@ def replay(lr: LoggedRun, controller: str | None = None) -> ReplayResult:
             tare_cycle = _cycle(e, where)
         elif e.get("kind") == "resync":
             resync.add(_cycle(e, where))
-    state_at: list = []  # (cycle, state) transitions
+    state_at = []
     for s in d.topic("/state"):
         state_at.append((_cycle(s, where), s.get("to")))
         if s.get("to") == "RELEASED":
             release_cycle = _cycle(s, where)
     faulted_from = min((c for c, st in state_at if st == "FAULT"), default=None)
-    cycles = sorted(set(rx) | set(tx) | set(ctl_by_cycle))
-    res = ReplayResult(name, same, [], truncated=lr.truncated)
-    enc = codec.Encoder()
-    for k in cycles:
-        if any(r < k for r in resync):
-            io.decoder.reset_counters()
-            resync = {r for r in resync if r >= k}
-        frames = _frames(rx[k], where) if k in rx else []
-        bus.frames.extend(frames)
-        pr = io.poll()
-        steps = pipe.observe(pr.samples, frames)
-        if k == tare_cycle:
-            pipe.tare()
-        if k == release_cycle:
-            st = pipe.release()
-            if st is not None:
-                steps.append(st)
-        logged = ctl_by_cycle.get(k, [])
-        for i, s in enumerate(steps):
-            lg = logged[i] if i < len(logged) else None
-            res.steps.append((k, s.m, s.cmd, lg))
-            if same and lg is not None:
-                res.compared += 1
-                for f in _CMD_FIELDS:
-                    a, b = getattr(s.cmd, f), lg.get(f)
-                    if isinstance(a, bool) or isinstance(b, bool):
-                        ok = a is b or a == b and isinstance(b, bool)
-                    else:
-                        ok = isinstance(b, (int, float)) and float(a) == float(b) or \
-                            (isinstance(a, float) and math.isnan(a) and b is None)
-                    if not ok:
-                        res.mismatches += 1
-                        if res.first_mismatch is None:
-                            res.first_mismatch = {"cycle": k, "t": s.m.t, "field": f,
-                                                  "replayed": a, "logged": b}
-                        break
-        if same and len(logged) > len(steps):
-            res.mismatches += 1
-            if res.first_mismatch is None:
-                res.first_mismatch = {"cycle": k, "field": "steps", "replayed": len(steps),
-                                      "logged": len(logged)}
-        # the VALVE_CMD actually sent while the law drove the valve
-        state = _state_at(state_at, k)
-        if same and k in tx and state in _LAW_STATES and (faulted_from is None
-                                                          or k < faulted_from):
-            sent = [m for m in _frames(tx[k], where) if m.arbitration_id == codec.ID_VALVE_CMD]
-            if sent:
-                got = codec.decode(codec.ID_VALVE_CMD, bytes(sent[-1].data))
-                want = pipe.last_cmd
-                _, data = enc.encode(codec.ValveCommandFrame(want.current_mA, want.enable,
-                                                             want.mode, want.force_N, 0))
-                exp = codec.decode(codec.ID_VALVE_CMD, data)
-                res.frames_compared += 1
-                if type(got) is codec.FrameError or type(exp) is codec.FrameError or \
-                        (got.current_mA, got.enable, got.mode, got.force_N) != \
-                        (exp.current_mA, exp.enable, exp.mode, exp.force_N):
-                    res.frame_mismatches += 1
-                    if res.first_frame_mismatch is None:
-                        res.first_frame_mismatch = {
-                            "cycle": k, "logged_frame": bytes(sent[-1].data).hex(),
-                            "replayed_current_mA": want.current_mA}
-        res.cycles += 1
-    return res
+    return _Index(rx, tx, ctl, tare_cycle, release_cycle, resync, state_at, faulted_from)
+
+
+def _steps_of_cycle(pipe: Pipeline, io: RigIO, bus: _ListBus, ix: _Index, k: int,
+                    where: str) -> list:
+    """Cycle k's received frames through decode and the pipeline, with the tare and the release
+    where the loop did them -> the steps of the law."""
+    frames = _frames(ix.rx[k], where) if k in ix.rx else []
+    bus.frames.extend(frames)
+    pr = io.poll()
+    steps = pipe.observe(pr.samples, frames)
+    if k == ix.tare_cycle:
+        pipe.tare()
+    if k == ix.release_cycle:
+        st = pipe.release()
+        if st is not None:
+            steps.append(st)
+    return steps
+
+
+def _same_value(a, b) -> bool:
+    """A replayed command field against its logged value (JSON: NaN was logged as null)."""
+    if isinstance(a, bool) or isinstance(b, bool):
+        return a is b or a == b and isinstance(b, bool)
+    return isinstance(b, (int, float)) and float(a) == float(b) or \
+        (isinstance(a, float) and math.isnan(a) and b is None)
+
+
+def _compare_command(res: ReplayResult, k: int, s, lg: dict) -> None:
+    """One replayed step against its logged /controller record: the first differing field."""
+    res.compared += 1
+    for f in _CMD_FIELDS:
+        a, b = getattr(s.cmd, f), lg.get(f)
+        if not _same_value(a, b):
+            _mismatch(res, {"cycle": k, "t": s.m.t, "field": f, "replayed": a, "logged": b})
+            break
+
+
+def _mismatch(res: ReplayResult, what: dict) -> None:
+    res.mismatches += 1
+    if res.first_mismatch is None:
+        res.first_mismatch = what
+
+
+def _compare_valve_frame(res: ReplayResult, k: int, tx_frames: list, want, enc) -> None:
+    """The last VALVE_CMD the loop sent in cycle k against the replayed command `want`, both
+    through the codec (the frame's resolution)."""
+    sent = [m for m in tx_frames if m.arbitration_id == codec.ID_VALVE_CMD]
+    if not sent:
+        return
+    got = codec.decode(codec.ID_VALVE_CMD, bytes(sent[-1].data))
+    _, data = enc.encode(codec.ValveCommandFrame(want.current_mA, want.enable, want.mode,
+                                                 want.force_N, 0))
+    exp = codec.decode(codec.ID_VALVE_CMD, data)
+    res.frames_compared += 1
+    if type(got) is codec.FrameError or type(exp) is codec.FrameError or \
+            (got.current_mA, got.enable, got.mode, got.force_N) != \
+            (exp.current_mA, exp.enable, exp.mode, exp.force_N):
+        res.frame_mismatches += 1
+        if res.first_frame_mismatch is None:
+            res.first_frame_mismatch = {"cycle": k, "logged_frame": bytes(sent[-1].data).hex(),
+                                        "replayed_current_mA": want.current_mA}
 
 
 def _cycle(rec: dict, where: str) -> int:
