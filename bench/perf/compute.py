@@ -23,7 +23,7 @@ import time
 
 import can
 
-from controller.registry import NAMES, make_stack
+from controller.registry import NAMES
 from drivers import codec
 from drivers.rig_io import RigIO
 from sim_plant.offline import run_drop
@@ -31,7 +31,7 @@ from sim_plant.rig import load_rig
 
 from ..loop import RealtimeSession, RealtimeSettings
 from ..mcap_log import McapLog
-from ..offline import make_control, plant_model_from_rig, tare_samples, valve_params_from_rig
+from ..offline import make_control, rig_stack, tare_samples
 from ..pipeline import Pipeline, TapBus
 from .stats import pcts
 
@@ -94,7 +94,10 @@ class _Proxy:
         setattr(self.__dict__["_o"], name, value)
 
 
-def drop_frames(drop: float = 0.4, duration: float = 1.5, rate_hz: float = 1000.0):
+_DROP = 0.4  # m: the drop replayed, and the height the stack is tared and released at
+
+
+def drop_frames(drop: float = _DROP, duration: float = 1.5, rate_hz: float = 1000.0):
     """Per tick, the two sensor frames of a closed-loop (pid-mq, semi-active) offline drop."""
     rig = load_rig()
     ctl = make_control("pid-mq", "semi-active", rig, drop_height=drop, rate_hz=rate_hz)
@@ -114,38 +117,64 @@ def drop_frames(drop: float = 0.4, duration: float = 1.5, rate_hz: float = 1000.
     return rig, ticks, release
 
 
+_STAGES = ("decode", "estimate", "impact", "law", "valve_inverse", "step", "encode_send",
+           "log_enqueue", "cycle")
+
+
 def _replay(rig, ticks, release, law: str, actuator: str, rate_hz: float, log,
             inner: bool, paced: bool, spin_us: float | None = None) -> dict:
     """One replay of the drop through the loop's path; `inner` wraps the stack's stages. `log`:
     an McapLog, drained in the slack when paced (as DropRun does), or _NullLog."""
     from ..run import log_pacing, realtime_loop
-    from ..run.records import controller_record, estimator_record, frames_record, sensor_record
-    vp = valve_params_from_rig(rig) if actuator == "semi-active" else None
-    stack = make_stack(law, actuator, None, plant_model_from_rig(rig), vp)
-    stack.tare(tare_samples(rig, 0.4))
-    drop = 0.4
-    pipe = Pipeline(stack, rate_hz, (drop,) * 3)
+    stack = rig_stack(law, actuator, rig)
+    stack.tare(tare_samples(rig, _DROP))
+    pipe = Pipeline(stack, rate_hz, (_DROP,) * 3)
     feed = _FeedBus()
     bus = TapBus(feed)
     io = RigIO(bus)
-    t = {k: [] for k in ("decode", "estimate", "impact", "law", "valve_inverse", "step",
-                         "encode_send", "log_enqueue", "cycle")}
+    t = {k: [] for k in _STAGES}
     if inner:
-        stack.est = _Proxy(stack.est, t["estimate"], "step")
-        stack.det = _Proxy(stack.det, t["impact"], "step")
-        stack.law = _Proxy(stack.law, t["law"], "force")
-        if stack.valve is not None:
-            vi = t["valve_inverse"]
-            stack.valve = _Proxy(stack.valve, vi, "f_closed", "current_for")
-            stack.shaper = _Proxy(stack.shaper, vi, "step")
+        _time_stages(stack, t)
     pipe.release()
-    period = 1.0 / rate_hz
-    clock = loop = None
+    # paced: DropRun's own loop (the spin cap, the sleep share, the log drained in the slack up
+    # to LOG_GUARD_S before the next deadline and the rest lent to the writer thread)
+    loop = realtime_loop(rate_hz, spin_us) if paced else None
+    cycle = _cycle_fn(ticks, release, feed, bus, io, pipe, log, t, inner,
+                      loop.clock if paced else None, rate_hz, law)
     if paced:
-        # DropRun's own loop: the spin cap, the sleep share, the log drained in the slack up to
-        # LOG_GUARD_S before the next deadline and the rest lent to the writer thread
-        loop = realtime_loop(rate_hz, spin_us)
-        clock = loop.clock
+        pos = [0]
+
+        def paced_cycle(info) -> bool:
+            # one tick of the drop per executed deadline (a missed deadline replays no tick)
+            cycle(pos[0], info.wake, info.deadline)
+            pos[0] += 1
+            return pos[0] < len(ticks)
+        loop.run(paced_cycle, **log_pacing(log))
+    else:
+        for k in range(len(ticks)):
+            cycle(k, 0.0, 0.0)
+    return t
+
+
+def _time_stages(stack, t: dict) -> None:
+    """Wrap the stack's estimator, detector, law and valve inverse: each appends its call times
+    to its stage in `t`."""
+    stack.est = _Proxy(stack.est, t["estimate"], "step")
+    stack.det = _Proxy(stack.det, t["impact"], "step")
+    stack.law = _Proxy(stack.law, t["law"], "force")
+    if stack.valve is not None:
+        vi = t["valve_inverse"]
+        stack.valve = _Proxy(stack.valve, vi, "f_closed", "current_for")
+        stack.shaper = _Proxy(stack.shaper, vi, "step")
+
+
+def _cycle_fn(ticks, release, feed, bus, io, pipe, log, t: dict, inner: bool, clock,
+              rate_hz: float, law: str):
+    """-> cycle(k, wake, deadline): tick k through the loop's path, timed into `t` (the stages
+    when `inner`, else the whole cycle); `clock` (paced) stamps the compute time logged."""
+    from ..run.records import controller_record, estimator_record, frames_record, sensor_record
+    period = 1.0 / rate_hz
+    paced = clock is not None
 
     def cycle(k: int, wake: float, deadline: float) -> None:
         frames = ticks[k]
@@ -186,20 +215,7 @@ def _replay(rig, ticks, release, law: str, actuator: str, rate_hz: float, log,
             t["cycle"].append(c4 - c0)
         if not steps:
             raise RuntimeError(f"replay of {law}: tick {k} produced no control step")
-
-    if paced:
-        pos = [0]
-
-        def paced_cycle(info) -> bool:
-            # one tick of the drop per executed deadline (a missed deadline replays no tick)
-            cycle(pos[0], info.wake, info.deadline)
-            pos[0] += 1
-            return pos[0] < len(ticks)
-        loop.run(paced_cycle, **log_pacing(log))
-    else:
-        for k in range(len(ticks)):
-            cycle(k, 0.0, 0.0)
-    return t
+    return cycle
 
 
 def _vi_per_step(samples: list, n_steps: int) -> list:
