@@ -263,41 +263,15 @@ def loop_run(kind: str, rate_hz: float, seconds: float, priority: int = 0,
     a thread of this process), the loop on `trigger` (sample: the plant samples at the loop's
     rate; clock: at the rig's, 1 kHz). Returns loop stats, E2E latency and the plant's tick
     lateness."""
-    from ..run import DropRun, set_fifo
+    from ..run import DropRun
     tmp = tempfile.mkdtemp(prefix="bench-perf-")
     rig = _rig_at(rate_hz, tmp) if trigger == "sample" else None
     tag = f"perf-{os.getpid()}-{int(time.monotonic() * 1e3) % 100000}"
     loop_rx, loop_tx = [], []
-    proc = probe = plant_bus = None
-    env = dict(os.environ)
-    env["DROPBENCH_UNIXCAN_DIR"] = os.path.join(tmp, "ucan")
+    probe = _ProbePlant(kind, tag, tmp)
     old_dir = os.environ.get("DROPBENCH_UNIXCAN_DIR")
     try:
-        if kind == "unixcan":
-            os.environ["DROPBENCH_UNIXCAN_DIR"] = env["DROPBENCH_UNIXCAN_DIR"]
-            out_json = os.path.join(tmp, "plant.json")
-            proc = subprocess.Popen(
-                [sys.executable, "-m", "bench.perf.plant_probe", "--bus", f"unixcan:{tag}",
-                 "--out", out_json, "--seconds", str(seconds + 30)]
-                + (["--rig", rig] if rig else []),
-                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env,
-                start_new_session=True)
-            line = proc.stdout.readline()
-            if line.strip() != "ready":
-                raise RuntimeError(f"plant probe did not start: {proc.stderr.read().strip()}")
-            if plant_priority(priority):  # once started, as bench-run does (start-up at FIFO:
-                # numba's compile ran into the RT throttle)
-                set_fifo(proc.pid, plant_priority(priority))
-            bus = {"interface": "unixcan", "channel": tag, "bitrate": 1_000_000}
-        elif kind == "virtual":
-            from .plant_probe import Probe
-            plant_bus = open_bus({"interface": "virtual", "channel": tag})
-            probe = Probe(plant_bus, rig=rig)
-            probe.start()
-            bus = {"interface": "virtual", "channel": tag}
-        else:
-            raise ValueError(f"bus kind: {kind!r} (known: unixcan, virtual)")
-
+        bus = probe.start(rig, seconds, priority)
         cfg = _cfg(bus, rate_hz, seconds, priority, tmp, spin_us, trigger, rig)
         t0 = time.perf_counter()
         run = DropRun(cfg, 0.4, controller, "semi-active", os.path.join(tmp, "run"))
@@ -309,48 +283,9 @@ def loop_run(kind: str, rate_hz: float, seconds: float, priority: int = 0,
             os.environ.pop("DROPBENCH_UNIXCAN_DIR", None)
         else:
             os.environ["DROPBENCH_UNIXCAN_DIR"] = old_dir
-        plant = None
-        if probe is not None:
-            plant = probe.stop()
-            plant_bus.shutdown()
-        if proc is not None:
-            proc.terminate()
-            try:
-                proc.communicate(timeout=10)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                proc.communicate()
-            try:
-                with open(out_json) as f:
-                    doc = json.load(f)
-                plant = {"tx": [(t, bytes.fromhex(d)) for t, d in doc["tx"]],
-                         "rx": [(t, bytes.fromhex(d)) for t, d in doc["rx"]],
-                         "summary": doc["summary"]}
-            except (OSError, ValueError, KeyError):
-                plant = None
+        plant = probe.stop()
         shutil.rmtree(tmp, ignore_errors=True)
-    lp = res.loop
-    cycles, missed = lp["cycles"], lp["missed"]
-    out = {"bus": kind, "rate_hz": rate_hz, "seconds": seconds, "trigger": trigger,
-           "spin_us": cfg["loop"]["spin_us"], "outcome": getattr(res, "outcome", None),
-           "faults": [f.get("message", str(f)) if isinstance(f, dict) else str(f)
-                      for f in res.faults],
-           "cycles": cycles, "missed": missed, "overruns": lp["overruns"],
-           "miss_rate": missed / (cycles + missed) if cycles else None,
-           "late_cycles": lp["late_cycles"],
-           "late_per_hour": late_per_hour(lp["late_cycles"] + missed, cycles + missed, rate_hz),
-           "lateness": {"p50": lp["lateness_p50_us"], "p99": lp["lateness_p99_us"],
-                        "p999": lp["lateness_p999_us"], "p9999": lp["lateness_p9999_us"],
-                        "max": lp["lateness_max_us"]},
-           "compute": {"p50": lp["compute_p50_us"], "p99": lp["compute_p99_us"],
-                       "max": lp["compute_max_us"],
-                       "share_p99": lp["compute_p99_us"] * 1e-6 * rate_hz
-                       if lp["compute_p99_us"] is not None else None},
-           # the sample trigger's own accounting (bench/trigger.py)
-           **{k: lp.get(k) for k in ("late_samples", "lost_samples", "rig_period_us",
-                                     "rig_drift_ppm")},
-           "achieved_hz": rate_hz * cycles / (cycles + missed) if cycles else None,
-           "run_wall_s": wall, "log": res.log_stats}
+    out = _loop_figures(res, kind, rate_hz, seconds, trigger, cfg["loop"]["spin_us"], wall)
     if plant is not None:
         out["e2e"] = e2e(plant["tx"], loop_rx, loop_tx, plant["rx"])
         out["plant_ticks"] = plant["summary"]
@@ -360,6 +295,105 @@ def loop_run(kind: str, rate_hz: float, seconds: float, priority: int = 0,
     got = out.get("e2e", {}).get("samples", 0)
     out["plant_starved"] = got < 0.5 * fs * seconds
     return out
+
+
+class _ProbePlant:
+    """The plant probe of a loop run: in its own process on the unixcan bus (started as bench-run
+    starts the plant), or a thread of this process on the virtual bus."""
+
+    def __init__(self, kind: str, tag: str, tmp: str):
+        self.kind, self.tag = kind, tag
+        self.env = dict(os.environ)
+        self.env["DROPBENCH_UNIXCAN_DIR"] = os.path.join(tmp, "ucan")
+        self.out_json = os.path.join(tmp, "plant.json")
+        self.proc = self.probe = self.bus = None
+
+    def start(self, rig: str | None, seconds: float, priority: int) -> dict:
+        """-> the bus section of the loop's config. unixcan: sets DROPBENCH_UNIXCAN_DIR in this
+        process too (the caller restores it)."""
+        if self.kind == "unixcan":
+            return self._start_process(rig, seconds, priority)
+        if self.kind == "virtual":
+            from .plant_probe import Probe
+            self.bus = open_bus({"interface": "virtual", "channel": self.tag})
+            self.probe = Probe(self.bus, rig=rig)
+            self.probe.start()
+            return {"interface": "virtual", "channel": self.tag}
+        raise ValueError(f"bus kind: {self.kind!r} (known: unixcan, virtual)")
+
+    def _start_process(self, rig, seconds, priority) -> dict:
+        from ..run import set_fifo
+        os.environ["DROPBENCH_UNIXCAN_DIR"] = self.env["DROPBENCH_UNIXCAN_DIR"]
+        self.proc = proc = subprocess.Popen(
+            [sys.executable, "-m", "bench.perf.plant_probe", "--bus", f"unixcan:{self.tag}",
+             "--out", self.out_json, "--seconds", str(seconds + 30)]
+            + (["--rig", rig] if rig else []),
+            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=self.env,
+            start_new_session=True)
+        line = proc.stdout.readline()
+        if line.strip() != "ready":
+            raise RuntimeError(f"plant probe did not start: {proc.stderr.read().strip()}")
+        prio = plant_priority(priority)
+        if prio:  # once started, as bench-run does (start-up at FIFO: numba's compile ran into
+            # the RT throttle)
+            set_fifo(proc.pid, prio)
+        return {"interface": "unixcan", "channel": self.tag, "bitrate": 1_000_000}
+
+    def stop(self) -> dict | None:
+        """Stop the probe -> its frames and tick summary ({"tx", "rx", "summary"}), None if it
+        left none."""
+        plant = None
+        if self.probe is not None:
+            plant = self.probe.stop()
+            self.bus.shutdown()
+        if self.proc is not None:
+            plant = self._stop_process()
+        return plant
+
+    def _stop_process(self) -> dict | None:
+        proc = self.proc
+        proc.terminate()
+        try:
+            proc.communicate(timeout=10)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.communicate()
+        try:
+            with open(self.out_json) as f:
+                doc = json.load(f)
+            return {"tx": [(t, bytes.fromhex(d)) for t, d in doc["tx"]],
+                    "rx": [(t, bytes.fromhex(d)) for t, d in doc["rx"]],
+                    "summary": doc["summary"]}
+        except (OSError, ValueError, KeyError):
+            return None
+
+
+def _loop_figures(res, kind: str, rate_hz: float, seconds: float, trigger: str, spin_us: float,
+                  wall: float) -> dict:
+    """A DropRun's result -> the loop run's figures (lateness, compute, misses, the trigger's
+    sample accounting)."""
+    lp = res.loop
+    cycles, missed = lp["cycles"], lp["missed"]
+    return {"bus": kind, "rate_hz": rate_hz, "seconds": seconds, "trigger": trigger,
+            "spin_us": spin_us, "outcome": getattr(res, "outcome", None),
+            "faults": [f.get("message", str(f)) if isinstance(f, dict) else str(f)
+                       for f in res.faults],
+            "cycles": cycles, "missed": missed, "overruns": lp["overruns"],
+            "miss_rate": missed / (cycles + missed) if cycles else None,
+            "late_cycles": lp["late_cycles"],
+            "late_per_hour": late_per_hour(lp["late_cycles"] + missed, cycles + missed, rate_hz),
+            "lateness": {"p50": lp["lateness_p50_us"], "p99": lp["lateness_p99_us"],
+                         "p999": lp["lateness_p999_us"], "p9999": lp["lateness_p9999_us"],
+                         "max": lp["lateness_max_us"]},
+            "compute": {"p50": lp["compute_p50_us"], "p99": lp["compute_p99_us"],
+                        "max": lp["compute_max_us"],
+                        "share_p99": lp["compute_p99_us"] * 1e-6 * rate_hz
+                        if lp["compute_p99_us"] is not None else None},
+            # the sample trigger's own accounting (bench/trigger.py)
+            **{k: lp.get(k) for k in ("late_samples", "lost_samples", "rig_period_us",
+                                      "rig_drift_ppm")},
+            "achieved_hz": rate_hz * cycles / (cycles + missed) if cycles else None,
+            "run_wall_s": wall, "log": res.log_stats}
 
 
 def compare(ours: dict, floors: dict) -> dict:
