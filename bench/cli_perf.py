@@ -238,96 +238,15 @@ def _print(res: dict, targets: dict) -> None:
     m = res["machine"]
     print(f"bench-perf  {m['date_utc']}  {m['nproc']} CPUs  {m['cpu']}  kernel {m['kernel']}  "
           f"python {m['python']}  load {m['loadavg']}")
-    lp = res.get("loop")
-    if lp:
-        print(f"\n[loop] lateness p50 / p99 / p99.9 / p99.99 / max (us), miss rate, late cycles "
-              f"(>= half a period) per hour; {lp['seconds']:g} s per run; "
-              f"priority {lp['priority']}")
-        for r in lp["runs"]:
-            pr = "" if r.get("priority", lp["priority"]) == lp["priority"] \
-                else f" PRIORITY {r['priority']}"
-            cs = r["compute"].get("share_p99")
-            print(f"  {r['bus']:8s} {r['rate_hz']:6.0f} Hz {r.get('trigger', 'clock'):6s} spin "
-                  f"{r.get('spin_us', 0):3.0f} us{pr}  ours   {_lat(r['lateness'])}  miss "
-                  f"{_f(100 * r['miss_rate'] if r['miss_rate'] is not None else None, '{:.2f}')}"
-                  f" %  late/h {_f(r.get('late_per_hour'), '{:.0f}')}"
-                  f"  compute p50/p99 {_f(r['compute']['p50'])}/{_f(r['compute']['p99'])} us"
-                  + (f" ({100 * cs:.0f} % of the period)" if cs is not None else "")
-                  + (f"  late/lost samples {r['late_samples']}/{r['lost_samples']}, rig drift "
-                     f"{_f(r.get('rig_drift_ppm'), '{:+.0f}')} ppm"
-                     if r.get("late_samples") is not None else "")
-                  + f"  ({r['outcome']}" + (", judged" if r.get("judged") else "")
-                  + (", PLANT STARVED: the loop's figures are not valid" if r.get("plant_starved")
-                     else "") + ")")
-            for name, f in r["floors"].items():
-                if f is None:
-                    print(f"  {'':36s}{name}: not available")
-                    continue
-                v = r["vs_floor"][name]
-                print(f"  {'':43s}{name:18s} {_lat(f)}  "
-                      f"miss {100 * f['miss_rate']:.2f} %  late/h "
-                      f"{_f(f.get('late_per_hour'), '{:.0f}')}  -> ratio p50 "
-                      f"{_f(v['p50_ratio'], '{:.2f}')} p99 {_f(v['p99_ratio'], '{:.2f}')}  "
-                      f"miss {_f(v['miss_rate_minus_floor_pp'], '{:+.2f}')} pp")
-    runs = [r for sec in ("loop", "e2e") for r in (res.get(sec) or {}).get("runs", [])]
-    if any("e2e" in r for r in runs):
-        print("\n[e2e] plant sends sample -> loop -> command sent -> plant takes in (applies) "
-              "the command computed from it (p50 / p99 us)")
-        for r in runs:
-            e = r.get("e2e")
-            if not e:
-                continue
-            parts = "  ".join(f"{k} {_f(e[k]['p50'])}/{_f(e[k]['p99'])}"
-                              for k in ("plant_to_plant", "sensor_to_loop", "loop_rx_to_tx",
-                                        "sample_to_sent", "command_to_plant") if k in e)
-            top = (res.get("loop") or {}).get("priority")
-            pr = f" PRIORITY {r['priority']}" if "priority" in r and top is not None \
-                and r["priority"] != top else ""
-            print(f"  {r['bus']:8s} {r['rate_hz']:6.0f} Hz {r.get('trigger', 'clock'):6s} spin "
-                  f"{r.get('spin_us', 0):3.0f} us{pr}  {r.get('seconds', 0):g} s  "
-                  f"n={e['samples']}  {parts}")
-    cp = res.get("compute")
-    if cp:
-        print(f"\n[compute] p50 / p99 us per stage (share of the {cp['period_us']:.0f} us period "
-              f"at p99); paced {cp['paced']}; timer overhead p50 "
-              f"{cp['timer_overhead_us']['p50']:.2f} us")
-        for name, st in cp["stacks"].items():
-            hot = st.get("cycle_hot")
-            print(f"  {name:20s} " + "  ".join(
-                f"{k} {v['p50']:.1f}/{v['p99']:.1f}" for k, v in st.items()
-                if k not in ("cycle", "cycle_hot"))
-                + f"  | cycle {st['cycle']['p50']:.1f}/{st['cycle']['p99']:.1f} "
-                  f"({100 * st['cycle']['share_p99']:.1f} %)"
-                + (f"; back to back, no writer {hot['p50']:.1f}/{hot['p99']:.1f}" if hot else ""))
-    bb = res.get("bus")
-    if bb:
-        print(f"\n[bus] {bb['frames_per_cycle']} frames per cycle ({', '.join(bb['tick_frames'])})"
-              f" + {bb['fixed_frames_per_s']:.0f} fixed-rate frames/s; load "
-              f"{100 * bb['load']:.1f} % at {bb['rate_hz']:g} Hz, {bb['bitrate']:g} bit/s; "
-              f"bus-limited loop rate {bb['max_rate_hz']:.0f} Hz")
-        a = bb.get("achieved")
-        if a:
-            print(f"  loop run at {a['requested_hz']:.0f} Hz achieved {a['achieved_hz']:.0f} Hz ="
-                  f" {100 * a['share_of_bus_limit']:.1f} % of the bus limit")
-    off = res.get("offline")
-    if off:
-        it = off["integrators"]
-        print(f"\n[offline] {it['duration_s']} s drop from {it['drop_m']} m, {it['model']}; "
-              "RK23 continuous ladder:")
-        for r in it["rk23"]:
-            print(f"  RK23 rtol {r['rtol']:.0e}: {r['wall_ms']:8.1f} ms  "
-                  f"error {r['rel_error']:.1e}")
-        for r in it["rk4"]:
-            print(f"  RK4 x{r['substeps']:<3d}: {r['wall_ms']:8.1f} ms  error {r['rel_error']:.1e}"
-                  f"  RK23 at that error {_f(r['rk23_equal_accuracy_ms'])} ms -> "
-                  f"{_f(r['speedup_vs_rk23'])}x")
-        b = off["batch"]
-        print(f"  batch: {b['drops']} pid-mq drops, RK4 x{b['substeps']}, on {b['workers']} workers"
-              f" in {b['wall_s']:.1f} s = {b['drops_per_s']:.1f} drops/s (serial "
-              f"{b['serial_drops_per_s']:.2f} drops/s, at 10 substeps "
-              f"{b['serial_drops_per_s_10_substeps']:.2f}; first peak within "
-              f"{100 * b['first_peak_rel_dev_vs_10_substeps']:.3f} % of 10 substeps; pool speedup "
-              f"{b['pool_speedup']:.2f}); best kp {b['best_kp']:.4g}")
+    if res.get("loop"):
+        _print_loop(res["loop"])
+    _print_e2e(res)
+    if res.get("compute"):
+        _print_compute(res["compute"])
+    if res.get("bus"):
+        _print_bus(res["bus"])
+    if res.get("offline"):
+        _print_offline(res["offline"])
     if res.get("log"):
         _print_log(res["log"])
     if res.get("sweep"):
@@ -337,6 +256,111 @@ def _print(res: dict, targets: dict) -> None:
     for k, t in targets.items():
         mark = {True: "MET ", False: "MISS", None: "n/a "}[t["met"]]
         print(f"  {mark} {t['text']}: {t['value'] or 'not measured'}")
+
+
+def _print_loop(lp: dict) -> None:
+    """Each loop run with its floors under it."""
+    print(f"\n[loop] lateness p50 / p99 / p99.9 / p99.99 / max (us), miss rate, late cycles "
+          f"(>= half a period) per hour; {lp['seconds']:g} s per run; "
+          f"priority {lp['priority']}")
+    for r in lp["runs"]:
+        _print_loop_run(r, lp["priority"])
+        for name, f in r["floors"].items():
+            if f is None:
+                print(f"  {'':36s}{name}: not available")
+                continue
+            v = r["vs_floor"][name]
+            print(f"  {'':43s}{name:18s} {_lat(f)}  "
+                  f"miss {100 * f['miss_rate']:.2f} %  late/h "
+                  f"{_f(f.get('late_per_hour'), '{:.0f}')}  -> ratio p50 "
+                  f"{_f(v['p50_ratio'], '{:.2f}')} p99 {_f(v['p99_ratio'], '{:.2f}')}  "
+                  f"miss {_f(v['miss_rate_minus_floor_pp'], '{:+.2f}')} pp")
+
+
+def _print_loop_run(r: dict, priority) -> None:
+    """One loop run's line: ours (lateness, misses, compute, the trigger's samples, outcome)."""
+    pr = "" if r.get("priority", priority) == priority else f" PRIORITY {r['priority']}"
+    cs = r["compute"].get("share_p99")
+    print(f"  {r['bus']:8s} {r['rate_hz']:6.0f} Hz {r.get('trigger', 'clock'):6s} spin "
+          f"{r.get('spin_us', 0):3.0f} us{pr}  ours   {_lat(r['lateness'])}  miss "
+          f"{_f(100 * r['miss_rate'] if r['miss_rate'] is not None else None, '{:.2f}')}"
+          f" %  late/h {_f(r.get('late_per_hour'), '{:.0f}')}"
+          f"  compute p50/p99 {_f(r['compute']['p50'])}/{_f(r['compute']['p99'])} us"
+          + (f" ({100 * cs:.0f} % of the period)" if cs is not None else "")
+          + (f"  late/lost samples {r['late_samples']}/{r['lost_samples']}, rig drift "
+             f"{_f(r.get('rig_drift_ppm'), '{:+.0f}')} ppm"
+             if r.get("late_samples") is not None else "")
+          + f"  ({r['outcome']}" + (", judged" if r.get("judged") else "")
+          + (", PLANT STARVED: the loop's figures are not valid" if r.get("plant_starved")
+             else "") + ")")
+
+
+def _print_e2e(res: dict) -> None:
+    """The e2e figures of every run that has them (loop and e2e sections)."""
+    runs = [r for sec in ("loop", "e2e") for r in (res.get(sec) or {}).get("runs", [])]
+    if not any("e2e" in r for r in runs):
+        return
+    print("\n[e2e] plant sends sample -> loop -> command sent -> plant takes in (applies) "
+          "the command computed from it (p50 / p99 us)")
+    for r in runs:
+        e = r.get("e2e")
+        if not e:
+            continue
+        parts = "  ".join(f"{k} {_f(e[k]['p50'])}/{_f(e[k]['p99'])}"
+                          for k in ("plant_to_plant", "sensor_to_loop", "loop_rx_to_tx",
+                                    "sample_to_sent", "command_to_plant") if k in e)
+        top = (res.get("loop") or {}).get("priority")
+        pr = f" PRIORITY {r['priority']}" if "priority" in r and top is not None \
+            and r["priority"] != top else ""
+        print(f"  {r['bus']:8s} {r['rate_hz']:6.0f} Hz {r.get('trigger', 'clock'):6s} spin "
+              f"{r.get('spin_us', 0):3.0f} us{pr}  {r.get('seconds', 0):g} s  "
+              f"n={e['samples']}  {parts}")
+
+
+def _print_compute(cp: dict) -> None:
+    print(f"\n[compute] p50 / p99 us per stage (share of the {cp['period_us']:.0f} us period "
+          f"at p99); paced {cp['paced']}; timer overhead p50 "
+          f"{cp['timer_overhead_us']['p50']:.2f} us")
+    for name, st in cp["stacks"].items():
+        hot = st.get("cycle_hot")
+        print(f"  {name:20s} " + "  ".join(
+            f"{k} {v['p50']:.1f}/{v['p99']:.1f}" for k, v in st.items()
+            if k not in ("cycle", "cycle_hot"))
+            + f"  | cycle {st['cycle']['p50']:.1f}/{st['cycle']['p99']:.1f} "
+              f"({100 * st['cycle']['share_p99']:.1f} %)"
+            + (f"; back to back, no writer {hot['p50']:.1f}/{hot['p99']:.1f}" if hot else ""))
+
+
+def _print_bus(bb: dict) -> None:
+    print(f"\n[bus] {bb['frames_per_cycle']} frames per cycle ({', '.join(bb['tick_frames'])})"
+          f" + {bb['fixed_frames_per_s']:.0f} fixed-rate frames/s; load "
+          f"{100 * bb['load']:.1f} % at {bb['rate_hz']:g} Hz, {bb['bitrate']:g} bit/s; "
+          f"bus-limited loop rate {bb['max_rate_hz']:.0f} Hz")
+    a = bb.get("achieved")
+    if a:
+        print(f"  loop run at {a['requested_hz']:.0f} Hz achieved {a['achieved_hz']:.0f} Hz ="
+              f" {100 * a['share_of_bus_limit']:.1f} % of the bus limit")
+
+
+def _print_offline(off: dict) -> None:
+    """The integrator ladder (RK23 rtols, RK4 substeps) and the batch sweep."""
+    it = off["integrators"]
+    print(f"\n[offline] {it['duration_s']} s drop from {it['drop_m']} m, {it['model']}; "
+          "RK23 continuous ladder:")
+    for r in it["rk23"]:
+        print(f"  RK23 rtol {r['rtol']:.0e}: {r['wall_ms']:8.1f} ms  "
+              f"error {r['rel_error']:.1e}")
+    for r in it["rk4"]:
+        print(f"  RK4 x{r['substeps']:<3d}: {r['wall_ms']:8.1f} ms  error {r['rel_error']:.1e}"
+              f"  RK23 at that error {_f(r['rk23_equal_accuracy_ms'])} ms -> "
+              f"{_f(r['speedup_vs_rk23'])}x")
+    b = off["batch"]
+    print(f"  batch: {b['drops']} pid-mq drops, RK4 x{b['substeps']}, on {b['workers']} workers"
+          f" in {b['wall_s']:.1f} s = {b['drops_per_s']:.1f} drops/s (serial "
+          f"{b['serial_drops_per_s']:.2f} drops/s, at 10 substeps "
+          f"{b['serial_drops_per_s_10_substeps']:.2f}; first peak within "
+          f"{100 * b['first_peak_rel_dev_vs_10_substeps']:.3f} % of 10 substeps; pool speedup "
+          f"{b['pool_speedup']:.2f}); best kp {b['best_kp']:.4g}")
 
 
 def run_sections(only: str | None, seconds: float, priority: int, drops: int) -> dict:
