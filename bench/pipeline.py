@@ -91,6 +91,12 @@ def released_in(frames) -> int | None:
     return None
 
 
+def tare_count(window_s: float, sample_rate_hz: float) -> int:
+    """Samples of the hanging rig the tare averages: the last half of the preflight window (the
+    loop's and the replay's pipeline must keep the same, or the replay is not bit exact)."""
+    return max(1, int(window_s * sample_rate_hz * 0.5))
+
+
 @dataclass(slots=True)
 class Step:
     m: Measurement

@@ -24,7 +24,7 @@ from sim_plant.rig import load_rig
 
 from .mcap_log import LogData, LogError, read_log
 from .offline import rig_stack
-from .pipeline import Pipeline, _ListBus
+from .pipeline import Pipeline, _ListBus, tare_count
 from .run import frame_metrics
 
 _CMD_FIELDS = ("current_mA", "force_N", "enable", "mode", "target_force_N", "reachable")
@@ -171,7 +171,7 @@ def replay(lr: LoggedRun, controller: str | None = None) -> ReplayResult:
     h = float(run["drop_height_m"])
     where = lr.path
     stack = _stack(lr, name)
-    tare_n = max(1, int(lr.config["preflight"]["window_s"] * fs * 0.5))
+    tare_n = tare_count(lr.config["preflight"]["window_s"], fs)
     bus = _ListBus()
     io = RigIO(bus, calibration=lr.calibration)
     pipe = Pipeline(stack, fs, (h,) * 3, tare_n=tare_n)

@@ -22,7 +22,6 @@ from pathlib import Path
 
 import numpy as np
 
-from controller.registry import make_stack
 from controller.types import FAILSAFE
 from drivers.bus import open_bus
 from drivers.calibration import load_calibration
@@ -38,8 +37,8 @@ from ..loop import FixedRateLoop, RealtimeSession, RealtimeSettings
 from ..log_schema import run_attachments
 from ..mcap_log import McapLog
 from ..monitor import Monitor
-from ..offline import plant_model_from_rig, valve_params_from_rig
-from ..pipeline import Pipeline, TapBus
+from ..offline import rig_stack
+from ..pipeline import Pipeline, TapBus, tare_count
 from ..state import Fault, FaultCode, RunState, RunStateMachine
 from ..trigger import SampleTrigger
 from .cycle import Cycle
@@ -278,10 +277,8 @@ class DropRun:
         # A fresh RigIO from here: no half-paired sample or counter state from unlogged frames,
         # so a replay of the log starts from exactly the same decoder state.
         io = RigIO(bus, calibration=io.calibration)
-        model = plant_model_from_rig(self.rig)
-        vp = valve_params_from_rig(self.rig) if self.actuator == "semi-active" else None
-        stack = make_stack(self.controller, self.actuator, cfg["controller"], model, vp)
-        tare_n = max(1, int(cfg["preflight"]["window_s"] * self.fs * 0.5))
+        stack = rig_stack(self.controller, self.actuator, self.rig, cfg["controller"])
+        tare_n = tare_count(cfg["preflight"]["window_s"], self.fs)
         pipe = Pipeline(stack, self.fs, (self.drop,) * 3, tare_n=tare_n)
         # bench/faults.py's rules, with the degraded LVDT where the config and the law allow
         mon = Monitor(cfg["faults"], self.rate_hz, self.fs, rules=fault_rules(self))
