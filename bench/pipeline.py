@@ -15,11 +15,11 @@ from controller.types import FAILSAFE, Command, Measurement
 from drivers import codec
 
 
-class _ListBus:
-    """A python-can-like bus serving a fixed list of frames (replay) and recording sends."""
+class ListBus:
+    """A python-can-like bus serving a list of frames (replay, tests) and recording sends."""
 
-    def __init__(self):
-        self.frames: deque = deque()
+    def __init__(self, frames=()):
+        self.frames: deque = deque(frames)
         self.sent: list = []
 
     def recv(self, timeout=None):

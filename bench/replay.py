@@ -24,7 +24,7 @@ from sim_plant.rig import load_rig
 
 from .mcap_log import LogData, LogError, read_log
 from .offline import rig_stack
-from .pipeline import Pipeline, _ListBus, tare_count
+from .pipeline import Pipeline, ListBus, tare_count
 from .run import frame_metrics
 
 _CMD_FIELDS = ("current_mA", "force_N", "enable", "mode", "target_force_N", "reachable")
@@ -172,7 +172,7 @@ def replay(lr: LoggedRun, controller: str | None = None) -> ReplayResult:
     where = lr.path
     stack = _stack(lr, name)
     tare_n = tare_count(lr.config["preflight"]["window_s"], fs)
-    bus = _ListBus()
+    bus = ListBus()
     io = RigIO(bus, calibration=lr.calibration)
     pipe = Pipeline(stack, fs, (h,) * 3, tare_n=tare_n)
     ix = _index(lr)
@@ -256,7 +256,7 @@ def _index(lr: LoggedRun) -> _Index:
     return _Index(rx, tx, ctl, tare_cycle, release_cycle, resync, state_at, faulted_from)
 
 
-def _steps_of_cycle(pipe: Pipeline, io: RigIO, bus: _ListBus, ix: _Index, k: int,
+def _steps_of_cycle(pipe: Pipeline, io: RigIO, bus: ListBus, ix: _Index, k: int,
                     where: str) -> list:
     """Cycle k's received frames through decode and the pipeline, with the tare and the release
     where the loop did them -> the steps of the law."""

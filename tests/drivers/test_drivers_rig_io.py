@@ -8,6 +8,7 @@ from drivers.calibration import CHANNELS, from_mapping
 from drivers.codec import Encoder, SensorSample, RigStatus, ValveStatus
 from drivers.rig_io import RigIO
 from drivers.unixbus import UnixCanBus
+from bench.pipeline import ListBus
 
 
 def _send(bus, fid, data):
@@ -156,19 +157,6 @@ def test_bus_off_surfaced_and_send_fails_softly(ucan_dir):
         rig_bus.shutdown()
 
 
-class _ListBus:
-    """Just enough of a bus for RigIO: frames queued by the test."""
-
-    def __init__(self, frames):
-        self.q = list(frames)[::-1]
-
-    def recv(self, timeout=None):
-        return self.q.pop() if self.q else None
-
-    def send(self, msg, timeout=None):
-        pass
-
-
 from hypothesis import given, settings, strategies as st  # noqa: E402
 
 
@@ -188,7 +176,7 @@ def test_property_pairing_never_mixes_samples(n, lost, garbage):
             if i in garbage:
                 data = bytes([data[0] ^ 0x5A]) + data[1:]
             frames.append(can.Message(arbitration_id=fid, data=data, is_extended_id=False))
-    io = RigIO(_ListBus(frames))
+    io = RigIO(ListBus(frames))
     out = io.poll().samples
     delivered = [k for k in range(n) if not ({2 * k, 2 * k + 1} & (lost | garbage))]
     assert len(out) == len(delivered)
@@ -209,7 +197,7 @@ def test_a_calibrated_value_that_overflows_reaches_the_law_as_an_invalid_sample(
     import math
 
     from bench.offline import plant_model_from_rig, valve_params_from_rig
-    from bench.pipeline import Pipeline, _ListBus, measurement
+    from bench.pipeline import Pipeline, measurement
     from controller.registry import make_stack
     from controller.types import FAILSAFE
     from drivers.calibration import Calibration
@@ -221,7 +209,7 @@ def test_a_calibrated_value_that_overflows_reaches_the_law_as_an_invalid_sample(
         chans = dict(cal.channels)
         # finite coefficients whose result overflows to inf for every reading used here
         chans[ch] = dataclasses.replace(chans[ch], coeffs=(1.79e308, 1e308))
-        bus = _ListBus()
+        bus = ListBus()
         io = RigIO(bus, calibration=Calibration(chans, "overflowing"))
         stack = make_stack("pid-mq", "semi-active", None, plant_model_from_rig(rig),
                            valve_params_from_rig(rig))

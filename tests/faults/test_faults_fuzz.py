@@ -10,7 +10,7 @@ from hypothesis import HealthCheck, given, settings, strategies as st
 
 from bench.mcap_log import LogError, read_log
 from bench.offline import plant_model_from_rig, valve_params_from_rig
-from bench.pipeline import Pipeline
+from bench.pipeline import ListBus, Pipeline
 from bench.replay import load_run
 from controller.registry import make_stack
 from controller.types import Measurement
@@ -68,17 +68,6 @@ def test_resealed_garbage_is_a_frame_within_range_or_a_range_error(fid, data):
         assert _limits_ok(r)
 
 
-class _ListBus:
-    def __init__(self, msgs):
-        self.msgs = list(msgs)
-
-    def recv(self, timeout=None):
-        return self.msgs.pop(0) if self.msgs else None
-
-    def send(self, msg, timeout=None):
-        pass
-
-
 def _sensor_pair(enc, k, vals):
     s = codec.SensorSample(k, *vals)
     return [can.Message(arbitration_id=f, data=d, is_extended_id=False)
@@ -106,7 +95,7 @@ def test_any_wire_traffic_gives_a_valid_valve_command(polls, name):
     """The loop's path from received bytes to the VALVE_CMD it sends, fed anything."""
     stack = make_stack(name, "semi-active", {}, MODEL, VALVE)
     enc = codec.Encoder()
-    bus = _ListBus([])
+    bus = ListBus([])
     io = RigIO(bus)
     pipe = Pipeline(stack, 1000.0, (0.4,) * 3, tare_n=5)
     released = False
@@ -127,7 +116,7 @@ def test_any_wire_traffic_gives_a_valid_valve_command(polls, name):
                 st_ = codec.RigStatus(codec.RIG_RELEASED, True, False, False, True, 0.4, 0.0, 0)
                 msgs.append(can.Message(arbitration_id=codec.ID_RIG_STATUS,
                                         data=enc.encode(st_)[1], is_extended_id=False))
-        bus.msgs.extend(msgs)
+        bus.frames.extend(msgs)
         res = io.poll()
         for s in res.samples:  # integers on the wire: a sample is always finite
             assert all(math.isfinite(v) for v in (s.acc_mq, s.acc_ms, s.acc_mns, s.force,
