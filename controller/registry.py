@@ -278,6 +278,33 @@ class ControlStack:
         if not 0.0 < dt <= _DT_MAX:
             it["implausible"] += 1.0
             return self._failsafe()  # a clock fault: do not integrate over it
+        m = self._sanitised(m)
+        self._estimate(m, dt, state)
+        if not m.valid:
+            it["window"] = False
+            return self._failsafe()  # no trustworthy sample this tick: the passive damper alone
+        v = self.v_rel
+        if self.semi:
+            d_nom = (self._dc if v > 0.0 else self._de) * v
+            fcl = self.valve.f_closed(v)
+            # semi_bounds(v, fcl) inline (every tick): the valve force range at v, less d_nom
+            if v > 0.0:
+                lo, hi = 0.0 - d_nom, fcl - d_nom
+            elif v < 0.0:
+                lo, hi = -fcl - d_nom, 0.0 - d_nom
+            else:
+                lo = hi = 0.0 - d_nom
+            u = self._law_force(m, dt, lo, hi)
+            cmd = self._semi_command(u, v, d_nom, fcl, dt)
+        else:
+            u = self._law_force(m, dt, self._active_lo(v), self.fmax)
+            cmd = FAILSAFE if self._passive else self._active_command(u)
+        self._record(cmd)
+        return cmd
+
+    def _sanitised(self, m: Measurement) -> Measurement:
+        """The sample as this tick may use it: without the LVDT once it is lost, invalid when
+        physically impossible."""
         sl = self._stroke_lim
         if not m.lvdt_ok or self.lvdt_lost:
             m = self._without_lvdt(m)
@@ -286,8 +313,14 @@ class ControlStack:
                             and (-sl <= m.stroke <= sl or self.lvdt_lost)
                             and _FORCE_MIN <= m.force <= _FORCE_MAX):
             # physically impossible (or NaN): a sensor fault, handled like an invalid sample
-            it["implausible"] += 1.0
+            self.internals["implausible"] += 1.0
             m = Measurement(m.t, m.acc_mq, m.acc_ms, m.acc_mns, m.force, m.stroke, False)
+        return m
+
+    def _estimate(self, m: Measurement, dt: float, state: tuple | None) -> None:
+        """The state estimate (or the given ideal state), and impact detection: the law starts
+        at the impact."""
+        it = self.internals
         est = self.est
         est.step(m, dt)
         if state is None:
@@ -308,45 +341,36 @@ class ControlStack:
         x = self.x
         it["x1"], it["x2"], it["x3"], it["x4"], it["x5"], it["x6"] = x
         it["stroke_hat"], it["v_rel_hat"] = self.stroke, self.v_rel
-        if not m.valid:
-            it["window"] = False
-            return self._failsafe()  # no trustworthy sample this tick: the passive damper alone
-        v = self.v_rel
-        semi = self.semi
-        if semi:
-            d_nom = (self._dc if v > 0.0 else self._de) * v
-            fcl = self.valve.f_closed(v)
-            # semi_bounds(v, fcl) inline (every tick): the valve force range at v, less d_nom
-            if v > 0.0:
-                lo, hi = 0.0 - d_nom, fcl - d_nom
-            elif v < 0.0:
-                lo, hi = -fcl - d_nom, 0.0 - d_nom
-            else:
-                lo = hi = 0.0 - d_nom
-        else:
-            d_nom = 0.0
-            lo, hi = -self.fmax, self.fmax
-            # the suspension as a whole (passive + u) never pushes ms up by less than
-            # f_susp_min (0: it never pulls ms down / the wheel up)
-            mdl = self.model
-            f_pass = mdl.ks * self.stroke + (mdl.cs_compression if v > 0.0
-                                             else mdl.cs_extension) * v
-            floor = self.f_susp_min - f_pass
-            if floor > lo:
-                lo = floor if floor < hi else hi
-            # relief bounded by a fraction of the nominal damper force at the impact speed:
-            # at low drops the full force_max would unload the wheel and make it hop
-            if -self.relief_max > lo:
-                lo = -self.relief_max if -self.relief_max < hi else hi
-            if v > 0.0 and self.stroke_guard > 0.0:
-                # stroke guard: at least the force that stops ms + mq (relative to mns) before
-                # stroke_guard at a constant deceleration, whatever the law wants
-                rem = self.stroke_guard - self.stroke
-                need = self._m_up * v * v / (2.0 * (rem if rem > 1e-3 else 1e-3)) - f_pass
-                if need > lo:
-                    lo = need if need < hi else hi
+
+    def _active_lo(self, v: float) -> float:
+        """The least force the active actuator may give this tick (the most is force_max)."""
+        lo, hi = -self.fmax, self.fmax
+        # the suspension as a whole (passive + u) never pushes ms up by less than
+        # f_susp_min (0: it never pulls ms down / the wheel up)
+        mdl = self.model
+        f_pass = mdl.ks * self.stroke + (mdl.cs_compression if v > 0.0
+                                         else mdl.cs_extension) * v
+        floor = self.f_susp_min - f_pass
+        if floor > lo:
+            lo = floor if floor < hi else hi
+        # relief bounded by a fraction of the nominal damper force at the impact speed:
+        # at low drops the full force_max would unload the wheel and make it hop
+        if -self.relief_max > lo:
+            lo = -self.relief_max if -self.relief_max < hi else hi
+        if v > 0.0 and self.stroke_guard > 0.0:
+            # stroke guard: at least the force that stops ms + mq (relative to mns) before
+            # stroke_guard at a constant deceleration, whatever the law wants
+            rem = self.stroke_guard - self.stroke
+            need = self._m_up * v * v / (2.0 * (rem if rem > 1e-3 else 1e-3)) - f_pass
+            if need > lo:
+                lo = need if need < hi else hi
+        return lo
+
+    def _law_force(self, m: Measurement, dt: float, lo: float, hi: float) -> float:
+        """u: the law's force in its window after the impact, faded out after it, else 0."""
         u = 0.0
         active = False
+        det = self.det
         if det.detected:
             tau = m.t - det.t_impact
             law = self.law
@@ -358,29 +382,35 @@ class ControlStack:
                 # hand over to passive gradually: a force step would kick mq and the rebound
                 active = True
                 u = law.force(self, m, tau, dt, lo, hi) * (1.0 - (tau - win) / law.fade)
+        it = self.internals
         it["window"] = active
         it["u_law"] = u
-        if semi and not det.detected:
+        return u
+
+    def _semi_command(self, u: float, v: float, d_nom: float, fcl: float, dt: float) -> Command:
+        """The valve current: the preset before the impact, else the one for u + d_nom."""
+        valve = self.valve
+        if not self.det.detected:
             # Before impact v_rel is noise around 0, where the orifice inverse would chase it to
             # full closure and back; hold the spool where it emulates the nominal damper at the
             # expected closing speed instead, so it is in place at the first contact.
             vp = self.preset_v
             fv = self._dc * vp
-            i_want, ok2 = self.valve.current_for(fv, vp)
+            i_want, ok2 = valve.current_for(fv, vp)
             i = self.shaper.step(i_want, dt)
             # force_N: what that current gives at the measured v_rel (~0 in free fall)
-            cmd = Command(i, self.valve.force(i, v), True, MODE_SEMI, fv, ok2)
-        elif semi:
-            fv, ok = clip_semi(u + d_nom, v, fcl)
-            i_want, ok2 = self.valve.current_for(fv, v)
-            i = self.shaper.step(i_want, dt)
-            cmd = Command(i, fv, True, MODE_SEMI, u + d_nom, ok and ok2)
-        else:
-            if self._passive:
-                cmd = FAILSAFE
-            else:
-                f, ok = clip_active(u, self.fmax)
-                cmd = Command(0.0, f, True, MODE_ACTIVE, u, ok)
+            return Command(i, valve.force(i, v), True, MODE_SEMI, fv, ok2)
+        fv, ok = clip_semi(u + d_nom, v, fcl)
+        i_want, ok2 = valve.current_for(fv, v)
+        i = self.shaper.step(i_want, dt)
+        return Command(i, fv, True, MODE_SEMI, u + d_nom, ok and ok2)
+
+    def _active_command(self, u: float) -> Command:
+        f, ok = clip_active(u, self.fmax)
+        return Command(0.0, f, True, MODE_ACTIVE, u, ok)
+
+    def _record(self, cmd: Command) -> None:
+        it = self.internals
         it["target_force"] = cmd.target_force_N
         it["clipped_force"] = cmd.force_N
         it["current"] = cmd.current_mA
@@ -388,7 +418,6 @@ class ControlStack:
         smc = self._smc
         if smc is not None:
             it["x2d"], it["s"] = smc.x2d, smc.s
-        return cmd
 
 
 def runs_without_lvdt(name: str, actuator: str) -> bool:
