@@ -97,8 +97,22 @@ class Monitor:
             fault(FaultCode.BUS_OFF, "bus")
         elif res.bus_state is CtrlState.PASSIVE:
             fault(FaultCode.BUS_ERROR_PASSIVE, "bus")
-        # frame errors
-        for e in res.errors:  # (usually none)
+        self._frame_errors(res.errors, c, fault)
+        _non_finite(res.samples, fault)
+        self._silence(now, fault)
+        _valve_and_rig(res, fault)
+        _tx_refused(res, c, fault)
+        # timing while controlling
+        if controlling and info is not None and info.skipped:
+            self.late_in_control += info.skipped
+            if self.late_in_control > c["overrun_budget"]:
+                fault(FaultCode.OVERRUN_BUDGET, "loop",
+                      f"{self.late_in_control} missed cycles (budget {c['overrun_budget']})")
+        return out
+
+    def _frame_errors(self, errors: list, c: dict, fault) -> None:
+        """The poll's frame errors (counted), and the runs of repeated sensor counters."""
+        for e in errors:  # (usually none)
             kind = e.kind
             self.errors[kind] = self.errors.get(kind, 0) + 1
             ch = _NAME.get(e.frame_id, f"0x{e.frame_id:03X}")
@@ -119,21 +133,14 @@ class Monitor:
                         fault(FaultCode.SENSOR_STALE, ch, f"counter repeated {n} times")
                     continue
                 fault(FaultCode.SENSOR_COUNTER, ch, e.detail)
-        errors = res.errors
         for fid in _SENSOR_IDS:
             if fid in self.last_seen and not (errors and any(
                     e.kind == "counter" and e.frame is None and e.frame_id == fid
                     for e in errors)):
                 self.stale_run[fid] = 0
-        isfinite = math.isfinite
-        for s in res.samples:
-            # the sum is finite when every value is (the per-value test only for the rare
-            # other case: a sum of huge finite values may overflow)
-            if not isfinite(s.acc_mq + s.acc_ms + s.acc_mns + s.force + s.stroke) and not all(
-                    isfinite(v) for v in (s.acc_mq, s.acc_ms, s.acc_mns, s.force, s.stroke)):
-                fault(FaultCode.SENSOR_RANGE, "sensors", "non-finite calibrated value")
-                break
-        # silence (only once a channel has been heard: preflight reports never-seen channels)
+
+    def _silence(self, now: float, fault) -> None:
+        """Channels silent too long (only once heard: preflight reports never-seen channels)."""
         for fid in _SENSOR_IDS:
             last = self.last_seen.get(fid)
             if last is not None and now - last > self.sensor_timeout_s:
@@ -143,23 +150,31 @@ class Monitor:
         if last is not None and now - last > self.valve_timeout_s:
             fault(FaultCode.VALVE_SILENT, "VALVE_STATUS",
                   f"no status for {1e3 * (now - last):.0f} ms")
-        vs = res.valve_status
-        if vs is not None and (vs.faults or vs.watchdog):
-            fault(FaultCode.VALVE_FAULT, "VALVE_STATUS",
-                  f"fault bits 0x{vs.faults:02X}{' watchdog' if vs.watchdog else ''}",
-                  bits=int(vs.faults | (codec.ValveFaultBits.WATCHDOG if vs.watchdog else 0)))
-        rs = res.rig_status
-        if rs is not None and (rs.state in _RIG_FAULT_STATES or rs.estop):
-            fault(FaultCode.RIG_FAULT, "RIG_STATUS",
-                  f"rig state {rs.state}, fault code {rs.fault_code}", rig_code=rs.fault_code)
-        _tx_refused(res, c, fault)
-        # timing while controlling
-        if controlling and info is not None and info.skipped:
-            self.late_in_control += info.skipped
-            if self.late_in_control > c["overrun_budget"]:
-                fault(FaultCode.OVERRUN_BUDGET, "loop",
-                      f"{self.late_in_control} missed cycles (budget {c['overrun_budget']})")
-        return out
+
+
+def _non_finite(samples, fault) -> None:
+    """A calibrated sensor value that is not finite (one fault per poll)."""
+    isfinite = math.isfinite
+    for s in samples:
+        # the sum is finite when every value is (the per-value test only for the rare
+        # other case: a sum of huge finite values may overflow)
+        if not isfinite(s.acc_mq + s.acc_ms + s.acc_mns + s.force + s.stroke) and not all(
+                isfinite(v) for v in (s.acc_mq, s.acc_ms, s.acc_mns, s.force, s.stroke)):
+            fault(FaultCode.SENSOR_RANGE, "sensors", "non-finite calibrated value")
+            break
+
+
+def _valve_and_rig(res, fault) -> None:
+    """The faults the valve's and the rig's latest status report themselves."""
+    vs = res.valve_status
+    if vs is not None and (vs.faults or vs.watchdog):
+        fault(FaultCode.VALVE_FAULT, "VALVE_STATUS",
+              f"fault bits 0x{vs.faults:02X}{' watchdog' if vs.watchdog else ''}",
+              bits=int(vs.faults | (codec.ValveFaultBits.WATCHDOG if vs.watchdog else 0)))
+    rs = res.rig_status
+    if rs is not None and (rs.state in _RIG_FAULT_STATES or rs.estop):
+        fault(FaultCode.RIG_FAULT, "RIG_STATUS",
+              f"rig state {rs.state}, fault code {rs.fault_code}", rig_code=rs.fault_code)
 
 
 def _tx_refused(res, c: dict, fault) -> None:
