@@ -298,7 +298,11 @@ class ControlStack:
             cmd = self._semi_command(u, v, d_nom, fcl, dt)
         else:
             u = self._law_force(m, dt, self._active_lo(v), self.fmax)
-            cmd = FAILSAFE if self._passive else self._active_command(u)
+            if self._passive:
+                cmd = FAILSAFE
+            else:
+                f, ok = clip_active(u, self.fmax)
+                cmd = Command(0.0, f, True, MODE_ACTIVE, u, ok)
         self._record(cmd)
         return cmd
 
@@ -404,10 +408,6 @@ class ControlStack:
         i_want, ok2 = valve.current_for(fv, v)
         i = self.shaper.step(i_want, dt)
         return Command(i, fv, True, MODE_SEMI, u + d_nom, ok and ok2)
-
-    def _active_command(self, u: float) -> Command:
-        f, ok = clip_active(u, self.fmax)
-        return Command(0.0, f, True, MODE_ACTIVE, u, ok)
 
     def _record(self, cmd: Command) -> None:
         it = self.internals
