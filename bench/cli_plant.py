@@ -55,7 +55,8 @@ def build_parser() -> Parser:
 
 
 def _faults(specs: list[str]) -> list[tuple]:
-    from sim_plant.node import FAULTS, parse_fault  # filled from sim_plant.faults at import
+    from sim_plant.faults import parse_fault
+    from sim_plant.node import FAULTS  # filled from sim_plant.faults at import
     out = []
     for spec in specs:
         try:

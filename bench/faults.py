@@ -23,7 +23,7 @@ import numpy as np
 from drivers import codec, faultbus
 from drivers.canerr import CtrlState
 from sim_plant import faults as plant_faults
-from sim_plant.node import parse_fault
+from sim_plant.faults import parse_fault
 
 from .state import Fault, FaultCode
 

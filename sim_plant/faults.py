@@ -1,6 +1,6 @@
 """Fault catalogue of the plant node: what the rig can do wrong, injected through the node's hooks.
 
-    sim-plant --fault crc:fs@t=0.3          # from the CLI (`NAME[:ARG][@t=T]`)
+    sim-plant --fault crc:fs@t=0.3          # from the CLI (`NAME[:ARG][@t=T]`: `parse_fault`)
     install(node, "crc", 0.3, "fs")         # from a test or an in-process bench run
 
 `t` is plant time since release (s): the first faulty sample is the one at `t`; without `@t=` the
@@ -9,7 +9,7 @@ registers every fault of this module in `sim_plant.node.FAULTS` (`register`); th
 (bus state of the loop's own controller, CPU hog) are in `drivers.faultbus`.
 
 These faults work on frames, so this module is on the CAN side of sim_plant with the node: the
-two modules of sim_plant that import `drivers` (tests/architecture/test_layout.py). It imports no node: the
+modules of sim_plant that import `drivers` (tests/architecture/test_layout.py). It imports no node: the
 node hands each fault itself (`install(node, ...)`).
 """
 from __future__ import annotations
@@ -277,6 +277,21 @@ CATALOGUE: dict[str, FaultDef] = {d.name: d for d in (
     FaultDef("plant-bus-off", "the rig's CAN controller goes bus-off (its frames stop)", (), None,
              _plant_bus_off),
 )}
+
+
+def parse_fault(spec: str) -> tuple[str, float | None, str | None]:
+    """NAME[:ARG][@t=T] -> (name, t, arg)."""
+    t = None
+    if "@" in spec:
+        spec, at = spec.split("@", 1)
+        if not at.startswith("t="):
+            raise ValueError(f"--fault: expected NAME[@t=SECONDS], got {spec}@{at}")
+        try:
+            t = float(at[2:])
+        except ValueError:
+            raise ValueError(f"--fault: bad time {at[2:]!r}") from None
+    name, _, arg = spec.partition(":")
+    return name, t, arg or None
 
 
 def install(node, name: str, t_at: float | None = None, arg: str | None = None) -> None:

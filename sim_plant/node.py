@@ -22,11 +22,12 @@ Fault-injection extension points (used by the faults work, `--fault NAME[@t=T]`)
 outgoing / incoming can.Message (None drops it); `sensor_hooks`: `hook(reading, node) -> reading`;
 `tick_hooks`: `hook(node)` at the start of every tick; `FAULTS`: name -> factory(node, t, arg)
 that installs hooks; the bus itself can be wrapped (`node.bus`).
+
+Here: the node's state, the commands it obeys, and its tick; what it sends is
+`sim_plant.node_frames`, how it is run (the loops, the thread) `sim_plant.node_loops`.
 """
 from __future__ import annotations
 
-import dataclasses
-import select
 import threading
 import time
 from collections.abc import Callable
@@ -36,12 +37,13 @@ import numpy as np
 
 from bench.schema import PLANT_ACTUATORS
 from drivers import codec
-from drivers.codec import (FAULT_BAD_COMMAND, FAULT_FORCED_FAILSAFE, FAULT_WATCHDOG, FrameError,
-                           RigCommand, RigStatus, SensorSample, ValveCommandFrame, ValveStatus)
+from drivers.codec import FrameError, RigCommand, SensorSample, ValveCommandFrame
 
 from . import faults as _plant_faults
 from .arrivals import Arrivals
 from .metrics import drop_metrics
+from .node_frames import NodeFrames, cycle_ticks
+from .node_loops import NodeLoops
 from .rig import Rig, load_rig
 from .sensors import SensorSuite
 from .stepper import Plant
@@ -61,12 +63,7 @@ FAULTS: dict[str, Callable] = {}
 _plant_faults.register(FAULTS)
 
 
-def _cycle_ticks(name: str, rate_hz: float) -> int:
-    ms = codec.LAYOUT[name].cycle_time_ms or 10
-    return max(1, round(ms * 1e-3 * rate_hz))
-
-
-class PlantNode:
+class PlantNode(NodeFrames, NodeLoops):
     def __init__(self, bus: can.BusABC, rig: Rig | None = None,
                  drop_height: float = DEFAULT_DROP_M, *, model: str = "linear",
                  actuator: str = "semi-active", rate_hz: float | None = None, seed: int = 0,
@@ -114,8 +111,8 @@ class PlantNode:
         self._late: list[float] = []       # real time: tick start minus its deadline (s)
         self.lockstep = False
         self._last_valid_cmd = 0.0
-        self._vs_every = _cycle_ticks("VALVE_STATUS", self.rate_hz)
-        self._rs_every = _cycle_ticks("RIG_STATUS", self.rate_hz)
+        self._vs_every = cycle_ticks("VALVE_STATUS", self.rate_hz)
+        self._rs_every = cycle_ticks("RIG_STATUS", self.rate_hz)
         self.tx_hooks: list[Callable] = []
         self.rx_hooks: list[Callable] = []
         self.sensor_hooks: list[Callable] = []
@@ -146,66 +143,6 @@ class PlantNode:
     @property
     def released(self) -> bool:
         return not self.plant.held
-
-    # ------------------------------------------------------------------ tx
-    def _send(self, fid: int, data: bytes) -> None:
-        msgs = [can.Message(arbitration_id=fid, data=data, is_extended_id=False, check=False)]
-        for hook in self.tx_hooks:
-            out = []
-            for m in msgs:
-                r = hook(m, self)
-                if r is None:
-                    continue
-                out.extend(r if isinstance(r, list) else [r])
-            msgs = out
-        for m in msgs:
-            try:
-                self.bus.send(m)
-            except can.CanError:
-                self.tx_errors += 1      # bus-off / full queue: the rig keeps going
-
-    def publish_sensors(self) -> SensorSample:
-        tr = self.plant.truth
-        r = self.sensors.sample(tr)
-        for hook in self.sensor_hooks:
-            r = hook(r, self)
-        s = SensorSample(self.sample, r.acc_mq, r.acc_ms, r.acc_mns, r.force, r.stroke)
-        for fid, data in self.encoder.sensor(s):
-            self._send(fid, data)
-        if self.record:
-            self.sent_samples.append(dataclasses.replace(s, index=self.sample, timestamp=tr.t))
-        self.sample += 1
-        return s
-
-    def valve_status(self) -> ValveStatus:
-        tr = self.plant.truth
-        eff = self.effective_command()
-        faults = 0
-        if self.watchdog_tripped:
-            faults |= FAULT_WATCHDOG
-        if self.cmd_errors != self._cmd_errors_reported or self._mode_error:
-            faults |= FAULT_BAD_COMMAND
-        if self.forced_failsafe or self.estop_active:
-            faults |= FAULT_FORCED_FAILSAFE
-        i_meas = min(max(eff.current_mA, 0.0), self.rig.valve.i_max_mA) if eff.enable else 0.0
-        if self.actuator != "semi-active":
-            i_meas = 0.0
-        mode = 0 if not eff.enable else (self.cmd_frame.mode if self.cmd_frame else 0)
-        return ValveStatus(i_meas, tr.spool, mode, eff.enable, self.watchdog_tripped, faults,
-                           self.cmd_errors & 0xFF)
-
-    def publish_valve_status(self) -> None:
-        st = self.valve_status()
-        self._cmd_errors_reported = self.cmd_errors
-        self._send(*self.encoder.encode(st))
-
-    def rig_status(self) -> RigStatus:
-        return RigStatus(self.state, self.released, self.estop_active,
-                         self.state == codec.RIG_ARMED, not self.estop_active, self.h,
-                         min(self.plant.t, 65.535) if self.released else 0.0, self.fault_code)
-
-    def publish_rig_status(self) -> None:
-        self._send(*self.encoder.encode(self.rig_status()))
 
     # ------------------------------------------------------------------ commands
     def effective_command(self) -> ActuatorCommand:
@@ -325,20 +262,7 @@ class PlantNode:
         if self.lockstep and fid == codec.ID_VALVE_CMD:
             self.tick()                  # a tick of the loop's clock, even with a bad frame
 
-    def poll_bus(self, max_frames: int = 1000) -> int:
-        n = 0
-        while n < max_frames:
-            try:
-                m = self.bus.recv(0.0)
-            except can.CanError:
-                break
-            if m is None:
-                break
-            self.handle(m)
-            n += 1
-        return n
-
-    # ------------------------------------------------------------------ time
+    # ------------------------------------------------------------------ the tick
     def tick(self, start: float | None = None) -> None:
         """Advance the plant one period with the effective command, publish that tick's frames.
         `start`: real time, the wall-clock (time.perf_counter) start of the tick's span: the valve
@@ -373,94 +297,6 @@ class PlantNode:
             if self.ticks % self._rs_every == 0:
                 self.publish_rig_status()
 
-    def run_lockstep(self, duration: float | None = None, stop: threading.Event | None = None,
-                     idle_status_s: float = 0.1) -> None:
-        """Serve the bus in lockstep until `duration` of plant ticks or `stop`. While no command
-        comes, RIG_STATUS is still sent every `idle_status_s` of wall time (a heartbeat)."""
-        self.lockstep = True
-        stop = stop or self._stop
-        self.publish_rig_status()
-        last_hb = time.monotonic()
-        while not stop.is_set():
-            if duration is not None and self.ticks * self.dt >= duration - 1e-12:
-                break
-            try:
-                m = self.bus.recv(0.02)
-            except can.CanError:
-                m = None
-                time.sleep(0.02)
-            if m is not None:
-                self.handle(m)
-            now = time.monotonic()
-            if now - last_hb >= idle_status_s:
-                last_hb = now
-                with self._lock:
-                    self.publish_rig_status()
-
-    def run_realtime(self, duration: float | None = None, stop: threading.Event | None = None,
-                     max_catch_up: int = 5) -> None:
-        """Fixed-rate loop at `rate_hz` (its clock off by `clock_ppm`) on absolute deadlines;
-        between ticks the node waits on the bus and takes each frame when it arrives (a valve
-        command then acts from the substep of its arrival). Late ticks run back to back (the
-        physics keeps real time) up to `max_catch_up` periods, beyond that time is dropped and
-        counted in `overruns`."""
-        self.lockstep = False
-        stop = stop or self._stop
-        self._last_valid_cmd = time.monotonic()
-        self.publish_rig_status()
-        fileno = _fileno(self.bus)
-        period = self.period
-        t0 = time.perf_counter()
-        next_t = t0
-        while not stop.is_set():
-            now = time.perf_counter()
-            if duration is not None and now - t0 >= duration:
-                break
-            late = now - next_t
-            self._late.append(late)
-            if len(self._late) > 100_000:
-                del self._late[:50_000]
-            self.poll_bus()  # what came while the last tick ran
-            self.tick(next_t - period)  # the span [next_t - period, next_t]
-            next_t += period
-            self._serve_until(next_t, fileno)
-            if time.perf_counter() - next_t > max_catch_up * period:
-                self.overruns += 1
-                next_t = time.perf_counter()
-
-    def _serve_until(self, deadline: float, fileno) -> None:
-        """Take frames as they arrive until `deadline` (select: microsecond timeouts, where
-        epoll's are whole milliseconds; a bus without a file descriptor: its own recv)."""
-        now = time.perf_counter
-        while True:
-            rem = deadline - now()
-            if rem <= 0.0:
-                return
-            if fileno is None:
-                try:
-                    m = self.bus.recv(rem)
-                except can.CanError:
-                    m = None
-                    time.sleep(rem)
-                if m is not None:
-                    self.handle(m)
-            elif select.select((fileno,), (), (), rem)[0]:
-                self.poll_bus()
-
-    def start(self, lockstep: bool = False, duration: float | None = None) -> None:
-        """Run in a background thread (real time or lockstep) until `stop()`."""
-        self._stop.clear()
-        target = self.run_lockstep if lockstep else self.run_realtime
-        self._thread = threading.Thread(target=target, kwargs={"duration": duration},
-                                        name="sim-plant", daemon=True)
-        self._thread.start()
-
-    def stop(self, timeout: float = 2.0) -> None:
-        self._stop.set()
-        if self._thread is not None:
-            self._thread.join(timeout)
-            self._thread = None
-
     def truth_metrics(self) -> dict | None:
         """sim_plant.metrics on the plant's own truth since release (None before release)."""
         if not self._trace:
@@ -479,38 +315,3 @@ class PlantNode:
                 "overruns": self.overruns, "tx_errors": self.tx_errors,
                 "rx_errors": dict(self.decoder.errors), "lateness_us": self.lateness_us(),
                 "truth_metrics": self.truth_metrics()}
-
-    def lateness_us(self) -> dict | None:
-        """Real-time mode: how late ticks started against their deadlines (p50/p99/max, us)."""
-        if not self._late:
-            return None
-        a = np.array(self._late) * 1e6
-        return {"n": int(a.size), "p50": float(np.percentile(a, 50)),
-                "p99": float(np.percentile(a, 99)), "max": float(a.max())}
-
-
-def _fileno(bus) -> int | None:
-    """The bus's file descriptor to wait on, or None (python-can's virtual bus has none)."""
-    try:
-        fd = bus.fileno()
-    except (AttributeError, NotImplementedError, OSError, ValueError):
-        return None
-    return fd if isinstance(fd, int) and fd >= 0 else None
-
-
-# ------------------------------------------------------------- fault specs (the CLI: bench/cli_plant.py)
-
-def parse_fault(spec: str) -> tuple[str, float | None, str | None]:
-    """NAME[:ARG][@t=T] -> (name, t, arg)."""
-    t = None
-    if "@" in spec:
-        spec, at = spec.split("@", 1)
-        if not at.startswith("t="):
-            raise ValueError(f"--fault: expected NAME[@t=SECONDS], got {spec}@{at}")
-        try:
-            t = float(at[2:])
-        except ValueError:
-            raise ValueError(f"--fault: bad time {at[2:]!r}") from None
-    name, _, arg = spec.partition(":")
-    return name, t, arg or None
-

@@ -1,6 +1,6 @@
 """The layering: nothing imports bench except its leaf bench.schema (the config engine), which
 imports nothing of ours; controller imports nothing of ours but that leaf; sim_plant imports
-drivers only from its CAN side (node.py and faults.py), and has no import circle."""
+drivers only from its CAN side (node.py, node_frames.py and faults.py), and has no import circle."""
 import ast
 import pathlib
 
@@ -59,8 +59,8 @@ def test_controller_is_pure():
     assert _imports("controller") == {}
 
 
-# sim_plant's CAN side: the plant node and the frame-level faults it installs
-CAN_SIDE = {"node.py", "faults.py"}
+# sim_plant's CAN side: the plant node, the frames it sends and the frame-level faults it installs
+CAN_SIDE = {"node.py", "node_frames.py", "faults.py"}
 
 
 def test_sim_plant_physics_imports_only_drivers_from_the_can_side():
