@@ -107,7 +107,7 @@ def main(argv=None) -> int:
     from sim_plant.rig import RigError
 
     from .identify.logdata import IdentifyError
-    from .mcap_log import LogError
+    from .mcap_read import LogError
     return run_cli("bench-identify", _run, argv, (RigError, LogError, IdentifyError))
 
 

@@ -36,7 +36,7 @@ def build_parser():
 def _stream(a) -> int:
     """--live: the log streamed to Foxglove at its pace (a recorded drop plays like a live one)."""
     from .live import open_live, play
-    from .mcap_log import read_log
+    from .mcap_read import read_log
     speed = 1.0 if a.speed is None else a.speed
     log = read_log(a.log)
     view = open_live(a)
@@ -136,7 +136,7 @@ def _run(argv) -> int:
 
 
 def main(argv=None) -> int:
-    from .mcap_log import LogError
+    from .mcap_read import LogError
     from .live import LiveError
     return run_cli("bench-replay", _run, argv, (LogError, LiveError))
 

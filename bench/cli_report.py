@@ -83,7 +83,7 @@ def _run(argv) -> int:
 
 
 def main(argv=None) -> int:
-    from .mcap_log import LogError
+    from .mcap_read import LogError
     return run_cli("bench-report", _run, argv, (LogError,))
 
 

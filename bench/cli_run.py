@@ -71,7 +71,7 @@ def _status_writer(enabled: bool):
 
 
 def _baseline_peak(path: str, drop: float) -> float:
-    from .mcap_log import LogError
+    from .mcap_read import LogError
     from .replay import load_run
     try:
         run = load_run(path)
@@ -279,7 +279,7 @@ def build_summary(res, lockstep, baseline) -> dict:
 
 
 def main(argv=None) -> int:
-    from .mcap_log import LogError
+    from .mcap_read import LogError
     from .live import LiveError
     # config, rig, calibration, controller and bus errors are bench.schema.SchemaErrors
     return run_cli("bench-run", _run, argv, (LogError, LiveError))

@@ -220,7 +220,7 @@ def open_live(args) -> LiveView | None:
 
 def play(log, view: LiveView, speed: float = 1.0, sleep=time.sleep,
          clock=time.perf_counter) -> dict:
-    """Stream a read log (bench.mcap_log.LogData) to `view` at its own pace (`speed` times it):
+    """Stream a read log (bench.mcap_read.LogData) to `view` at its own pace (`speed` times it):
     every channel merged in log_time order, each message sent when its log time comes, with
     its log time (so Foxglove shows the drop's own clock)."""
     if not (speed > 0 and speed < float("inf")):

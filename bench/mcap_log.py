@@ -21,36 +21,20 @@ a real-time writer rests 20 ms after every 80 ms written without a break (a long
 close, or a loop that paused, must not run it into the RT throttle either).
 
 What a log holds is declared in bench/log_schema.py (topics, schemas, the attachments written
-beside the metadata). A `tee` (the live view, bench.live) is handed every record written, by the
-writer thread only: the loop's drain just appends it to a deque, and a paced loop lends its sleep
-for the tee no more often than every TEE_BATCH_S.
-
-`read_log` reads a log back, tolerating a truncated file (everything up to the last complete chunk)
-and refusing hostile ones (bad magic, huge records, decompression bombs) with a one-line `LogError`,
-in bounded memory.
+beside the metadata); the file itself (schemas, channels, messages, chunks) is bench/mcap_file.py.
+A `tee` (the live view, bench.live) is handed every record written, by the writer thread only: the
+loop's drain just appends it to a queue (bench/log_tee.py), and a paced loop lends its sleep for
+the tee no more often than every TEE_BATCH_S. Reading a log back: bench/mcap_read.py.
 """
 from __future__ import annotations
 
 import collections
-import json
 import os
-import struct
 import threading
 import time
-from dataclasses import dataclass, field
-from typing import Any
 
-from mcap.exceptions import McapError
-from mcap.records import (Attachment, Channel, Chunk, Footer, Message, Metadata, Schema,
-                          Statistics)
-from mcap.stream_reader import StreamReader, breakup_chunk
-from mcap.writer import CompressionType, Writer
-
-# the topics and their schemas have one owner (re-exported here: bench.mcap_log.TOPICS)
-from .log_schema import TOPICS, attachment  # noqa: F401
-
-PROFILE = ""  # plain JSON messages; no ROS profile
-
+from .log_tee import TeeQueue
+from .mcap_file import McapFile
 
 _FIN_PER_MSG_S = 1e-6  # closing a chunk: its share per message
 # the writer thread's lent time ends this long before the loop wakes (from its sleep share: an
@@ -60,17 +44,6 @@ _SLICE_S = 5e-3  # unpaced writer: slices (a loop that paces again gets the log 
 # an unpaced real-time writer sleeps _REST_S after _BUSY_S written without a break (80 % of a CPU:
 # the RT throttle stops at 95 %); rarely (a rest timer ending in a loop's spin costs it the GIL)
 _BUSY_S, _REST_S = 80e-3, 20e-3
-
-
-# the tee: records handed over at most this late when the loop paces the log (it lends its sleep
-# for them no more often), and at most this many waiting (more: dropped from the tee only)
-TEE_BATCH_S = 10e-3
-TEE_QUEUE = 20_000
-TEE_CLOSE_S = 1.0  # close() gives the tee this long for what is left
-
-
-class LogError(ValueError):
-    """A log file that cannot be read (one-line message naming the file)."""
 
 
 class McapLog:
@@ -86,27 +59,10 @@ class McapLog:
         `tee(topic, log_time_ns, json_bytes)` given every record written, called by the writer
         thread only (bench.live: the live view), None = none."""
         self.path = os.fspath(path)
-        atts = [attachment(*a) for a in attachments]  # (unreadable file: raised before opening)
-        self._f = open(self.path, "wb")
-        # No compression: the writer thread shares the GIL with the loop, and a crash then loses
-        # only what was not yet flushed, never a chunk that cannot be decoded.
-        self._w = Writer(self._f, chunk_size=chunk_size, compression=CompressionType.NONE)
-        self._w.start(profile=PROFILE, library="dropbench")
-        self._channels: dict[str, int] = {}
-        schema_ids: dict[str, int] = {}
-        for topic, (name, schema) in TOPICS.items():
-            if name not in schema_ids:
-                schema_ids[name] = self._w.register_schema(
-                    name=name, encoding="jsonschema", data=json.dumps(schema).encode())
-            self._channels[topic] = self._w.register_channel(
-                topic=topic, message_encoding="json", schema_id=schema_ids[name])
-        for name, data in (metadata or {}).items():
-            self._w.add_metadata(name, {str(k): str(v) for k, v in data.items()})
         self.t0_ns = time.time_ns() if t0_ns is None else int(t0_ns)
-        for name, data, media_type in atts:
-            self._w.add_attachment(self.t0_ns, self.t0_ns, name, media_type, data)
-        self._f.flush()
         self.flush_s = float(flush_s)
+        # the file: header, schemas, channels, metadata, attachments written; chunks closed here
+        self.file = McapFile(self.path, metadata, attachments, self.t0_ns, chunk_size, self.flush_s)
         self.chunk_messages = int(chunk_messages)
         self.queue_size = int(queue_size)
         # items: one cycle's record list each (or a 1-tuple from log()); appended by the loop,
@@ -115,17 +71,10 @@ class McapLog:
         self._lock = threading.Lock()  # one writer at a time: the loop's drain or the thread
         self._cur: list | tuple = ()  # the item being written and the position in it
         self._pos = 0
-        self.dropped = 0
-        self.written = 0
+        self.dropped = self.written = 0
         self.thread_written = 0  # of which by the writer thread (the rest: the loop's drain)
         self.error: str | None = None  # set if writing failed (disk full...)
-        self._closed = False
-        self._closing = False
-        self._seq: dict[str, int] = {t: 0 for t in TOPICS}
-        self._chunk_n = 0  # messages in the open chunk
-        self._chunk_t0: int | None = None  # log time (ns) of its first message
-        self._chunk_wall = 0.0  # perf_counter when it was opened
-        self._chunk_due = False  # flush_s of log time in it
+        self._closed = self._closing = False
         # running costs (s) of one record and of closing a chunk: drain() starts one only if it
         # fits before its `until`
         self._rec_cost = 20e-6
@@ -144,14 +93,8 @@ class McapLog:
         self._lend_until = 0.0
         self._want = False  # the thread waits for lent time
         self.lent = 0  # windows lent by the loop
-        # the tee: records written go to _tee_q (an append, whoever writes), the thread hands
-        # them to the tee (in lent time when paced: never on the loop's thread)
-        self._tee = tee
-        self._tee_q: collections.deque | None = collections.deque() if tee else None
-        self._tee_since = 0.0  # perf_counter when _tee_q last became non-empty
-        self._tee_cost = 5e-6  # one record handed to the tee (running estimate, s)
-        self.tee_dropped = 0
-        self.tee_error: str | None = None
+        # records written, for the tee (the thread hands them on; in lent time when paced)
+        self._tee_q = TeeQueue(tee) if tee else None
         self._thread = threading.Thread(target=self._run, name="mcap-writer", daemon=True)
         self._thread.start()
 
@@ -182,8 +125,9 @@ class McapLog:
         """Write queued records while each fits before `until` (time.perf_counter seconds); the
         loop calls it in its slack. Never raises, never waits (skips if the thread is writing)."""
         self._paced_at = now = time.perf_counter()
+        f = self.file
         if not self._q and self._pos >= len(self._cur) and not (
-                self._chunk_n and now - self._chunk_wall >= self.flush_s):
+                f.chunk_n and now - f.chunk_wall >= self.flush_s):
             return
         if not self._lock.acquire(False):
             return
@@ -199,8 +143,9 @@ class McapLog:
         write until then (one futex wake). Else no cost but this test."""
         # only for a backlog: more than the cycle just queued (the usual case up to 2 kHz: the
         # loop's drain writes it; another thread touching the same objects slows the loop's cycle)
+        tq = self._tee_q
         if (len(self._q) > 1 or self._pos < len(self._cur) or (
-                self._tee_q and wake_at - self._tee_since >= TEE_BATCH_S)) and self._want:
+                tq is not None and tq.due(wake_at))) and self._want:
             self._lend_until = wake_at - LEND_MARGIN_S
             if self._go.locked():  # (else a window is pending: it now ends at this wake-up)
                 self.lent += 1
@@ -218,12 +163,11 @@ class McapLog:
         `lent`: the thread in lent time (the GIL is its own): its own record cost estimate."""
         pc = time.perf_counter
         now = pc()
-        dumps = json.dumps
-        q = self._q
+        q, f, tq = self._q, self.file, self._tee_q
         while True:
-            n = self._chunk_n
-            if n and (n >= self.chunk_messages or self._chunk_due
-                      or now - self._chunk_wall >= self.flush_s):
+            n = f.chunk_n
+            if n and (n >= self.chunk_messages or f.chunk_due
+                      or now - f.chunk_wall >= self.flush_s):
                 # closing costs a fixed part (estimated) + ~1 us per message (mcap's index):
                 # a chunk that grew while waiting for room is predicted dearer, not the next ones
                 if until is None or now + self._fin_cost + n * _FIN_PER_MSG_S <= until:
@@ -233,7 +177,7 @@ class McapLog:
                         c = t - now - n * _FIN_PER_MSG_S
                         self._fin_cost += 0.1 * (min(c, 2 * self._fin_cost) - self._fin_cost)
                     now = t
-                elif n >= 4 * self.chunk_messages or now - self._chunk_wall >= 2 * self.flush_s:
+                elif n >= 4 * self.chunk_messages or now - f.chunk_wall >= 2 * self.flush_s:
                     return False  # overdue: nothing more until a slack has room to close it
                 # else no room to close it now: a few more records first (it grows a little)
             cur = self._cur
@@ -255,24 +199,10 @@ class McapLog:
                 if type(obj) is tuple:
                     obj = obj[0](obj[1])
                 log_ns = self.t0_ns + max(0, int(round(t_s * 1e9)))
-                seq = self._seq[topic] = self._seq[topic] + 1
-                data = dumps(obj).encode()
-                self._w.add_message(channel_id=self._channels[topic], log_time=log_ns,
-                                    data=data, publish_time=log_ns, sequence=seq)
+                data = f.add(topic, log_ns, obj, now)
                 self.written += 1
-                tq = self._tee_q
                 if tq is not None:
-                    if not tq:
-                        self._tee_since = now
-                    if len(tq) < TEE_QUEUE:
-                        tq.append((topic, log_ns, data))
-                    else:
-                        self.tee_dropped += 1
-                if self._chunk_n == 0:
-                    self._chunk_t0, self._chunk_wall = log_ns, now
-                elif log_ns - self._chunk_t0 >= self.flush_s * 1e9:
-                    self._chunk_due = True  # close by log time as well
-                self._chunk_n += 1
+                    tq.put(topic, log_ns, data, now)
             except Exception as e:  # disk full, closed fd...: report, keep the loop alive
                 self.error = f"{type(e).__name__}: {e}"
             t = pc()
@@ -306,10 +236,10 @@ class McapLog:
                     done = self._write(now + _SLICE_S)
                     self.thread_written += self.written - n
                 if self._tee_q:
-                    self._tee_out(pc() + _SLICE_S)
+                    self._tee_q.out(pc() + _SLICE_S)
                 if closing and done:
-                    self._tee_out(pc() + TEE_CLOSE_S)
-                    self.tee_dropped += len(self._tee_q or ())  # (a tee too slow to finish)
+                    if self._tee_q is not None:
+                        self._tee_q.close()
                     return
                 if not done:
                     if busy_from is None:
@@ -335,33 +265,11 @@ class McapLog:
                     finally:
                         self._lock.release()
                     if self._tee_q:
-                        self._tee_out(until)
-
-    def _tee_out(self, until: float | None) -> None:
-        """The writer thread hands the written records to the tee, while before `until`. A tee
-        that raises is dropped (reported in `tee_error`): the log goes on."""
-        q, tee, pc = self._tee_q, self._tee, time.perf_counter
-        try:
-            now = pc()
-            while q and (until is None or now + 1.5 * self._tee_cost < until):
-                tee(*q.popleft())
-                t = pc()
-                self._tee_cost += 0.05 * (min(t - now, 2 * self._tee_cost) - self._tee_cost)
-                now = t
-        except Exception as e:
-            self.tee_error = f"{type(e).__name__}: {e}"
-            self._tee = lambda *a: None
+                        self._tee_q.out(until)
 
     def _flush_chunk(self) -> None:
-        # mcap's Writer closes chunks by size only; close the open one by time and count as well
-        # (private method, guarded: with another mcap version we fall back to the size limit).
-        self._chunk_n = 0
-        self._chunk_due = False
         try:
-            fin = getattr(self._w, "_Writer__finalize_chunk", None)
-            if fin is not None:
-                fin()
-            self._f.flush()
+            self.file.close_chunk()
         except Exception as e:
             self.error = self.error or f"{type(e).__name__}: {e}"
 
@@ -376,20 +284,18 @@ class McapLog:
             self._go.release()  # (a thread waiting for lent time)
         self._thread.join()
         try:
-            if self.error is None:  # a writer that lost records must not write a footer: the
-                self._w.finish()    # file then reads as cut (truncated), not as complete
-            self._f.flush()
-            os.fsync(self._f.fileno())
+            self.file.finish(summary=self.error is None)
         except Exception as e:
             self.error = self.error or f"{type(e).__name__}: {e}"
         finally:
-            self._f.close()
+            self.file.close()
         return self.stats()
 
     def stats(self) -> dict:
         out = {"written": self.written, "dropped": self.dropped, "error": self.error}
-        if self._tee_q is not None:
-            out.update(tee_dropped=self.tee_dropped, tee_error=self.tee_error)
+        tq = self._tee_q
+        if tq is not None:
+            out.update(tee_dropped=tq.dropped, tee_error=tq.error)
         return out
 
     def __enter__(self):
@@ -398,106 +304,3 @@ class McapLog:
     def __exit__(self, *exc):
         self.close()
         return False
-
-
-# --- reading -----------------------------------------------------------------------------------
-
-@dataclass
-class LogData:
-    path: str
-    metadata: dict = field(default_factory=dict)  # name -> {key: value}
-    messages: dict = field(default_factory=dict)  # topic -> [(log_time_ns, obj)]
-    truncated: bool = False  # the file ended before its footer (crash): read up to that point
-    has_summary: bool = False
-    schemas: dict = field(default_factory=dict)  # topic -> schema name
-    attachments: dict = field(default_factory=dict)  # name -> (media_type, bytes)
-
-    def topic(self, name: str) -> list:
-        return [obj for _, obj in self.messages.get(name, [])]
-
-
-def read_log(path: str, max_file_bytes: int = 1 << 30, max_record_bytes: int = 64 << 20,
-             topics: set | None = None) -> LogData:
-    """Read every message of `path` (or only `topics`). Truncated files: up to the last complete
-    record, `truncated=True`. Anything else malformed: `LogError`."""
-    where = os.fspath(path)
-    try:
-        size = os.path.getsize(where)
-        f = open(where, "rb")
-    except OSError as e:
-        raise LogError(f"{where}: cannot open log: {e.strerror or e}") from None
-    if size > max_file_bytes:
-        f.close()
-        raise LogError(f"{where}: log is {size} bytes, above the {max_file_bytes}-byte limit")
-    out = LogData(path=where)
-    channels: dict[int, Channel] = {}
-    schemas: dict[int, Schema] = {}
-    done = False
-    with f:
-        try:
-            head = f.read(8)
-            f.seek(0)
-            if head != b"\x89MCAP0\r\n":
-                raise LogError(f"{where}: not an MCAP file (bad magic)")
-            reader = StreamReader(f, emit_chunks=True, record_size_limit=max_record_bytes)
-            for rec in reader.records:
-                if isinstance(rec, Chunk):
-                    if rec.compression not in ("", "zstd", "lz4"):
-                        raise LogError(f"{where}: unsupported chunk compression "
-                                       f"{rec.compression!r}")
-                    if rec.uncompressed_size > max_record_bytes:
-                        raise LogError(f"{where}: chunk of {rec.uncompressed_size} bytes "
-                                       f"uncompressed, above the {max_record_bytes}-byte limit")
-                    inner = breakup_chunk(rec, validate_crc=True)
-                else:
-                    inner = [rec]
-                for r in inner:
-                    if isinstance(r, Schema):
-                        schemas[r.id] = r
-                    elif isinstance(r, Channel):
-                        channels[r.id] = r
-                    elif isinstance(r, Message):
-                        _add_message(out, r, channels, schemas, topics, where)
-                    elif isinstance(r, Metadata):
-                        out.metadata[r.name] = dict(r.metadata)
-                    elif isinstance(r, Attachment):
-                        out.attachments[r.name] = (r.media_type, bytes(r.data))
-                    elif isinstance(r, Statistics):
-                        out.has_summary = True
-                    elif isinstance(r, Footer):
-                        done = True
-        except LogError:
-            raise
-        except (McapError, EOFError, ValueError, KeyError, IndexError, OverflowError,
-                MemoryError, UnicodeDecodeError, struct.error) as e:
-            # A failure with the file read to its end is a cut file (crash, kill -9): keep what
-            # was complete. Anywhere else the file is corrupt or hostile.
-            if f.tell() >= size:
-                out.truncated = True
-            else:
-                raise LogError(f"{where}: malformed MCAP at byte {f.tell()}: "
-                               f"{type(e).__name__}: {e}") from None
-    if not done:
-        out.truncated = True
-    return out
-
-
-def _add_message(out: LogData, r: Message, channels, schemas, topics, where) -> None:
-    ch = channels.get(r.channel_id)
-    if ch is None:
-        raise LogError(f"{where}: message on unknown channel id {r.channel_id}")
-    if topics is not None and ch.topic not in topics:
-        return
-    if ch.message_encoding != "json":
-        raise LogError(f"{where}: {ch.topic}: message encoding {ch.message_encoding!r}, "
-                       "expected json")
-    try:
-        obj = json.loads(r.data)
-    except (ValueError, UnicodeDecodeError, RecursionError) as e:  # (nesting bomb: recursion)
-        raise LogError(f"{where}: {ch.topic}: message {r.sequence} is not valid JSON: "
-                       f"{str(e)[:100]}") from None
-    if not isinstance(obj, dict):
-        raise LogError(f"{where}: {ch.topic}: message {r.sequence} is not a JSON object")
-    sch = schemas.get(ch.schema_id)
-    out.schemas[ch.topic] = sch.name if sch else ""
-    out.messages.setdefault(ch.topic, []).append((r.log_time, obj))

@@ -23,7 +23,7 @@ from drivers.calibration import Calibration, from_mapping
 from drivers.rig_io import RigIO
 from sim_plant.rig import load_rig
 
-from .mcap_log import LogData, LogError, read_log
+from .mcap_read import LogData, LogError, read_log
 from .offline import plant_model_from_rig, valve_params_from_rig
 from .pipeline import Pipeline, _ListBus
 from .run import frame_metrics

@@ -8,7 +8,7 @@ import json
 
 from drivers import codec
 
-from ..mcap_log import read_log
+from ..mcap_read import read_log
 from .cases import RATE_HZ
 
 

@@ -6,7 +6,7 @@ import json
 from pathlib import Path
 
 from ..config import validate
-from ..mcap_log import read_log
+from ..mcap_read import read_log
 from .analyse import analyse, replay_check
 from .cases import BASE_CFG, DROP_M, RATE_HZ
 

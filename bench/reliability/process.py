@@ -15,9 +15,9 @@ from pathlib import Path
 
 from drivers import codec
 
-from .. import mcap_log
+from .. import mcap_file
 from ..config import validate
-from ..mcap_log import read_log
+from ..mcap_read import LogError, read_log
 from .analyse import analyse, frames, replay_check, valve_str
 from .cases import BASE_CFG, CONTROLLER, DROP_M, RATE_HZ, SAFE_CYCLES
 from .report import fmt
@@ -174,7 +174,7 @@ def _signal_once(folder: Path, sig: int, at_t: float) -> dict:
                                                 if first_fs is not None and c >= first_fs)
                 res["was_enabled"] = any(v.enable for c, v in vs if c < fc)
             res["last_valve_cmd"] = valve_str(vs[-1][1]) if vs else ""
-        except mcap_log.LogError as ex:
+        except LogError as ex:
             res["log_error"] = str(ex)
         res["replay_rc"], res["replay_bit_exact"], _ = replay_check(log)
     return res
@@ -199,17 +199,17 @@ class _FullDisk:
 
 @contextlib.contextmanager
 def full_disk_after(room: int):
-    """McapLog's file fills up after `room` bytes (the log module's `open` patched)."""
+    """McapLog's file fills up after `room` bytes (bench.mcap_file's `open` patched)."""
     real = open
 
     def fake(path, mode="r", *a, **k):
         f = real(path, mode, *a, **k)
         return _FullDisk(f, room) if "w" in mode else f
-    mcap_log.open = fake
+    mcap_file.open = fake
     try:
         yield
     finally:
-        del mcap_log.open
+        del mcap_file.open
 
 
 def disk_full_case(folder: Path, room: int = 300_000) -> dict:

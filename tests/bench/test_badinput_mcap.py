@@ -11,7 +11,8 @@ import pytest
 from mcap.writer import CompressionType, Writer
 
 from bench import cli_replay, cli_report, cli_run
-from bench.mcap_log import TOPICS, read_log
+from bench.log_schema import TOPICS
+from bench.mcap_read import read_log
 
 
 @pytest.fixture(scope="module")

@@ -5,7 +5,9 @@ import struct
 import pytest
 from mcap.reader import make_reader
 
-from bench.mcap_log import LogError, McapLog, TOPICS, read_log
+from bench.log_schema import TOPICS
+from bench.mcap_log import McapLog
+from bench.mcap_read import LogError, read_log
 
 
 def _write(path, n=2000, **kw):
@@ -63,13 +65,13 @@ def test_full_queue_drops_and_counts_instead_of_blocking(tmp_path):
     import threading
     log = McapLog(str(tmp_path / "q.mcap"), queue_size=100)
     gate = threading.Event()
-    real = log._w.add_message
+    real = log.file.writer.add_message
 
     def stuck(**kw):  # a disk that stalls: the writer thread hangs on its first record
         gate.wait(10)
         real(**kw)
 
-    log._w.add_message = stuck
+    log.file.writer.add_message = stuck
     ok = [log.log("/timing", k * 1e-3, {"t": k * 1e-3}) for k in range(1000)]
     gate.set()
     st = log.close()

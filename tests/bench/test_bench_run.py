@@ -13,7 +13,7 @@ from mcap.reader import make_reader
 
 from bench import cli_replay, cli_report, cli_run, cli_sim
 from bench.config import load_config, validate
-from bench.mcap_log import read_log
+from bench.mcap_read import read_log
 from bench.replay import load_run, replay
 from bench.run import DropRun
 from bench.state import FaultCode
@@ -509,7 +509,7 @@ def test_disk_full_mid_run_keeps_control_and_reports(tmp_path):
 
                 def full(**kw):
                     raise OSError(errno.ENOSPC, "No space left on device")
-                log._w.add_message = full
+                log.file.writer.add_message = full
         node.tick_hooks.append(tick)
 
     run = _drop_run(tmp_path, setup)

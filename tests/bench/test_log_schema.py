@@ -14,7 +14,8 @@ from mcap.reader import make_reader
 
 from bench.config import validate
 from bench.log_schema import EVENT_KIND_FIELDS, TOPICS, run_attachments
-from bench.mcap_log import McapLog, read_log
+from bench.mcap_log import McapLog
+from bench.mcap_read import read_log
 from bench.run import DropRun
 from drivers import codec
 

@@ -6,7 +6,7 @@ fault for every law. Each run is a lockstep drop, asserted from its MCAP log (th
 the degraded-LVDT table of docs/reliability.md)."""
 import pytest
 
-from bench.mcap_log import read_log
+from bench.mcap_read import read_log
 from bench.reliability import SAFE_CYCLES
 from bench.reliability.lvdt import run_lvdt
 from controller.registry import runs_without_lvdt

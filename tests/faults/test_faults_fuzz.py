@@ -8,7 +8,7 @@ import can
 import pytest
 from hypothesis import HealthCheck, given, settings, strategies as st
 
-from bench.mcap_log import LogError, read_log
+from bench.mcap_read import LogError, read_log
 from bench.offline import plant_model_from_rig, valve_params_from_rig
 from bench.pipeline import Pipeline
 from bench.replay import load_run

@@ -6,7 +6,7 @@ import signal
 import pytest
 
 from bench import reliability as R
-from bench.mcap_log import read_log
+from bench.mcap_read import read_log
 
 pytestmark = [pytest.mark.faults, pytest.mark.usefixtures("ucan_dir")]
 

@@ -8,7 +8,7 @@ import sys
 
 import pytest
 
-from bench.mcap_log import read_log
+from bench.mcap_read import read_log
 from bench.reliability.soak import RSS_DRIFT_MAX_MB, run_soak, soak_config
 from bench.run import DropRun
 

@@ -3,7 +3,7 @@ exit 2, never a traceback."""
 import pytest
 
 from bench import cli_identify
-from bench.mcap_log import read_log
+from bench.mcap_read import read_log
 
 from identify_logs import make_log
 

@@ -9,7 +9,7 @@ import pytest
 
 from bench.config import validate
 from bench.live import LiveError, play
-from bench.mcap_log import read_log
+from bench.mcap_read import read_log
 from bench.run import DropRun
 from bench.perf.ws_client import Client, free_port
 

@@ -15,7 +15,7 @@ import pytest
 from bench.config import validate
 from bench.live import LiveView
 from bench.log_schema import TOPICS
-from bench.mcap_log import read_log
+from bench.mcap_read import read_log
 from bench.run import DropRun
 from bench.perf.ws_client import Client, free_port
 

@@ -8,8 +8,10 @@ import time
 import pytest
 from mcap.reader import make_reader
 
-from bench import mcap_log
-from bench.mcap_log import TEE_BATCH_S, McapLog, read_log
+from bench import log_tee
+from bench.log_tee import TEE_BATCH_S
+from bench.mcap_log import McapLog
+from bench.mcap_read import read_log
 
 
 def _records(n):
@@ -67,7 +69,7 @@ def test_paced_the_loop_writes_but_never_calls_the_tee(tmp_path):
     log.drain(time.perf_counter() + 60.0)  # the loop's slack writes it all
     assert log.written == 200 and log.thread_written == 0 and tee.got == []
     # a sleep lent right after: too soon (the live view takes batches, not a wake-up a cycle)
-    since = log._tee_since
+    since = log._tee_q.since
     log.lend(since + TEE_BATCH_S / 2)
     assert log.lent == 0
     log.lend(since + TEE_BATCH_S + 60.0)  # later: lent, and the thread hands them over
@@ -93,8 +95,8 @@ def test_a_tee_that_raises_is_dropped_and_the_log_is_whole(tmp_path):
 
 
 def test_a_slow_tee_overflows_its_queue_not_the_log(tmp_path, monkeypatch):
-    monkeypatch.setattr(mcap_log, "TEE_QUEUE", 50)
-    monkeypatch.setattr(mcap_log, "TEE_CLOSE_S", 0.2)
+    monkeypatch.setattr(log_tee, "TEE_QUEUE", 50)
+    monkeypatch.setattr(log_tee, "TEE_CLOSE_S", 0.2)
     tee = Tee(delay=0.01)
     p = tmp_path / "s.mcap"
     log = McapLog(str(p), tee=tee)
