@@ -64,6 +64,8 @@ _plant_faults.register(FAULTS)
 
 
 class PlantNode(NodeFrames, NodeLoops):
+    """The rig on a bus; its frames are NodeFrames', its loops NodeLoops' (module docstring)."""
+
     def __init__(self, bus: can.BusABC, rig: Rig | None = None,
                  drop_height: float = DEFAULT_DROP_M, *, model: str = "linear",
                  actuator: str = "semi-active", rate_hz: float | None = None, seed: int = 0,

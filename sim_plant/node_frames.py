@@ -22,6 +22,8 @@ def cycle_ticks(name: str, rate_hz: float) -> int:
 
 
 class NodeFrames:
+    """PlantNode's sending side."""
+
     def _send(self, fid: int, data: bytes) -> None:
         msgs = [can.Message(arbitration_id=fid, data=data, is_extended_id=False, check=False)]
         for hook in self.tx_hooks:

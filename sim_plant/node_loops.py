@@ -25,6 +25,8 @@ def bus_fileno(bus) -> int | None:
 
 
 class NodeLoops:
+    """PlantNode's serving loops."""
+
     def poll_bus(self, max_frames: int = 1000) -> int:
         n = 0
         while n < max_frames:
