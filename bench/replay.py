@@ -22,7 +22,7 @@ from drivers.calibration import Calibration, from_mapping
 from drivers.rig_io import RigIO
 from sim_plant.rig import load_rig
 
-from .mcap_log import LogData, LogError, read_log
+from .mcap_read import LogData, LogError, read_log
 from .offline import rig_stack
 from .pipeline import Pipeline, ListBus, tare_count
 from .run import frame_metrics
