@@ -17,6 +17,8 @@ import threading
 import time
 from pathlib import Path
 
+from ..run.plant_host import PLANT_MODULE
+
 WATCHDOG_S = 20e-3  # sim_plant's command watchdog (PlantNode watchdog_ms default)
 
 
@@ -24,8 +26,9 @@ class ChildExitWatch:
     """Finds this process's sim-plant child once it starts and records `exit_wall` (time.time())
     when the kernel reports it exited. `with ChildExitWatch(): run...`"""
 
-    def __init__(self, marker: bytes = b"sim_plant.node", poll_s: float = 0.005):
-        self.marker, self.poll_s = marker, poll_s
+    def __init__(self, marker: bytes | None = None, poll_s: float = 0.005):
+        self.marker = PLANT_MODULE.encode() if marker is None else marker
+        self.poll_s = poll_s
         self.pid: int | None = None
         self.exit_wall: float | None = None
         self.error = ""

@@ -16,6 +16,9 @@ from ..faults import Injection
 from .realtime import set_fifo
 from .result import RunError
 
+# the sim-plant process: `python -m PLANT_MODULE` (bench-reliability finds the child by it)
+PLANT_MODULE = "bench.cli_plant"
+
 _RUN_IDS = itertools.count()
 
 
@@ -85,7 +88,7 @@ class PlantHost:
                 self.node.start(lockstep=False)
             return
         iface = self.bus_cfg["interface"]
-        cmd = [sys.executable, "-m", "bench.cli_plant", "--bus",
+        cmd = [sys.executable, "-m", PLANT_MODULE, "--bus",
                f"{iface}:{self.bus_cfg['channel']}", "--drop", repr(self.drop),
                "--actuator", act, "--model", pc["model"], "--seed", str(pc["seed"]),
                "--substeps", str(pc["substeps"]), "--clock-ppm", repr(pc["clock_ppm"]),
