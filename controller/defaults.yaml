@@ -1,5 +1,6 @@
-# Default gains and limits of the control stack, tuned on the default rig (sim_plant/rigs/default.yaml)
-# at 0.4 m, 1 kHz, through the estimator and the sensor models: see docs/controllers.md.
+# Default gains and limits of the control stack on the default rig (sim_plant/rigs/default.yaml),
+# 1 kHz, through the estimator and the sensor models: see docs/controllers.md. The laws' gains are
+# tuned over the drop envelope (below); the other sections are the hand tuning at 0.4 m.
 # SI units, valve current in mA. A user config overrides any subset of these keys; unknown keys are
 # errors. Forces are on ms, > 0 pushes ms up; u is the force added to the nominal passive damper.
 impact:
@@ -26,28 +27,34 @@ semi_active:
                                # it emulates the nominal damper at this closing speed (0.4 m)
   slew_mA_per_s: 20000.0       # driver slew-rate limit above the dead band
   compensate_hysteresis: true
-pid-ms:                        # tuned for its own objective: min |acc ms| over the first period
-  kp: 80.0                     # N per m/s^2 of error
-  ti: 0.05                     # s (.inf: no integral)
-  td: 0.0                      # s
+# The laws' gains: bench-tune over the envelope (bench/tune/scenarios-envelope.yaml: 0.171-0.682 m x
+# ms -10/0/+10 % x 2 sensor seeds) on the active actuator, worst first peak of mq, hard constraints
+# (no bounce, no end stop, stroke <= 0.28 m, first peak the largest, actuator bounds); one set for
+# both actuators: the same gains pass `bench-tune check` on the semi-active valve too (feasible on
+# all 24 drops). The section's tuned keys are copied from controller/tuned/<law>-active.yaml
+# (its header: command, result, date); the keys it leaves out are the hand tuning's.
+pid-ms:                        # bench-tune pid-ms --actuator active --budget 6000 (pid-ms-active)
+  kp: 24.203                   # N per m/s^2 of error
+  ti: 0.776253                 # s (.inf: no integral)
+  td: 7.80448e-05              # s
   a: 0.1                       # derivative filter: Td p / (a Td p + 1)
   setpoint_mps2: 0.0           # desired kinematic acceleration of the fed-back mass
   window_periods: 1.0          # on for this many proper periods of mq from impact; 0: always
   handover_s: 0.0              # after the window, fade the force to passive over this time
-pid-mq:                        # tuned for min first peak of acc mq
-  kp: 240.0
-  ti: 0.3
-  td: 0.04
+pid-mq:                        # bench-tune pid-mq --actuator active (pid-mq-active)
+  kp: 50.1839
+  ti: 4.93719
+  td: 0.0212209
   a: 0.1
   setpoint_mps2: 0.0
   window_periods: 1.0
-  handover_s: 0.0
-smc:
-  lambda: 50.0                 # 1/s, sliding surface s = de/dt + lambda e
-  k: 30.0                      # m/s^2, reaching gain
-  phi: 0.05                    # m/s, boundary layer
-  ramp_s: 0.09                 # desired deceleration ramps in over this time
-  travel_m: 0.25               # ms travel from impact to rest in the desired trajectory
+  handover_s: 0.00968828
+smc:                           # bench-tune smc --actuator active --budget 6000 (smc-active)
+  lambda: 5.81704              # 1/s, sliding surface s = de/dt + lambda e
+  k: 37.5141                   # m/s^2, reaching gain
+  phi: 0.136761                # m/s, boundary layer
+  ramp_s: 0.0796148            # desired deceleration ramps in over this time
+  travel_m: 0.16525            # ms travel from impact to rest in the desired trajectory
   use_f5: true                 # equivalent control's model term (eq. 17); false: eq. 19 as printed
   mode: windowed               # windowed (one proper period of mq from impact) | always
   window_periods: 1.0
