@@ -1,10 +1,14 @@
 """Offline closed-loop drops are bit for bit what they were: fingerprints (sha256 of every trace,
-every command, every internals value and the metrics) recorded from real runs of the code before
-the offline speed work (commit a23d682), and the first peaks of the bench-perf gain sweep.
+every command, every internals value and the metrics) recorded from real runs, and the first peaks
+of the bench-perf gain sweep (0.25..2 x the default pid-mq kp).
 
 Any change to the plant, the sensor model, the control stack or run_drop that alters a single bit
 of a result fails here (the loop and bench-replay rely on ControlStack.step being deterministic
-and identical)."""
+and identical). The cases run the gains of controller/defaults.yaml: a deliberate change of them
+(or of the physics) is recorded anew by running `_fingerprint` on each case and the sweep's
+`sweep_drop`, and checked first against an independent figure: the seed-0, 0.4 m, nominal-ms row
+of `bench-tune check --law L --actuator A` (10 substeps) is within 0.005 m/s^2 of the 2-substep
+peak of each default-gain case here (estimator, orifice valve); `passive` reads no gains."""
 from __future__ import annotations
 
 import hashlib
@@ -19,30 +23,30 @@ from sim_plant.rig import load_rig
 # (name, actuator, config, substeps, ideal_state) -> sha256, first peak of mq
 CASES = [
     (("pid-mq", "semi-active", {"pid-mq": {"kp": 0.5}}, 2, False),
-     "efe489c7ced5d07dd2c0c520c0a8a16a701971eb2554c54a91f42a494ea8123c", 65.31469808352368),
+     "465380949c84c4c89026dc281198a890dc69360db82f8666846bcf18109f9195", 65.42442928167576),
     (("pid-mq", "semi-active", None, 2, False),
-     "4b235be837b19909b0bb7a8bb7f9305eb878a4cdee5f5605d05c3079b238b96d", 45.9759445097028),
+     "7e0f160c6684a5c7e7c6dd8f26f046c614061ea65b3e06df15943f5117207b74", 50.80252612540168),
     (("pid-mq", "semi-active", {"pid-mq": {"kp": 2.0}}, 10, False),
-     "6a0b7f33ae43e19dc0f95e507dfa25f42d2dfe92145e7b6aeee2dac93de4c2ad", 64.14128424078311),
+     "0f7e322eb86be38002d93419ea382bc0b761bcb2dd88d7972da8c559e7d1955c", 64.6044623052988),
     (("pid-ms", "semi-active", None, 2, False),
-     "fc59729d258567851486bbe8ae03c49a5179385ebc59ce44ba599d17554ed412", 46.17827520606848),
+     "7d393ed1da36538b8eaa1e145d4674b3f1a7dd03b0a7582a677d648bc5f38f34", 57.54692027768128),
     (("smc", "semi-active", None, 2, False),
-     "785350bef544aaf0f3b1de3bb4e4581b0f0b6382036663e95b28670dd637c88d", 46.02489571219668),
+     "405d6143c911a9b304f666aacfe5b365e2b3780d4bdd9dc29d56fb4529e42636", 47.958738634857724),
     (("smc", "active", None, 2, False),
-     "fa1420264595c4c5bd7e958d50738f8e6f4f813a3b53d29794e89748fd52f449", 31.311949243276878),
+     "f7b3d2557c9fd5bb81302d8a076abf44254d6b37b22f5ae2868f659ae6be5faf", 62.026975650521635),
     (("pid-mq", "active", None, 2, True),
-     "43d51d22b7e7302bcf99d0af03be2159ed775c0dd6abbb7676ca76c6fb82091e", 32.63587511555528),
+     "f8bf19d5b6705e8fe701d78a98a792cceb3508fca246e987b2e5fc6d24890998", 40.442245767568),
     (("passive", "semi-active", None, 2, False),
      "71ec002d34cc7fe7c4eb81e05df4c4ddfab7680610c5d67df6ae68f6ce1d83ac", 65.67527039950524),
     (("pid-mq", "semi-active", {"semi_active": {"valve_model": "table"}}, 2, False),
-     "f0a5fa7cf351232ac888d78cff6606a34764c4612ca7e950f763920671370f41", 45.975963700551816),
+     "01f545474c84b0f031e19ca90fa8091904008f587ae3e97b78b8cb2d903787e8", 50.80305035279729),
 ]
 
 # bench-perf offline batch: gain index of the 1,000-point sweep -> (kp, first peak), 2 substeps
-SWEEP = {0: (60.0, 48.180885196328575), 1: (60.42042042042042, 48.15617401495046),
-         137: (117.5975975975976, 46.51485501277335), 333: (200.0, 46.02049482618119),
-         500: (270.2102102102102, 45.97511613603049), 666: (340.0, 45.98308739677223),
-         871: (426.18618618618615, 45.99373787962419), 999: (480.0, 45.99373787962419)}
+SWEEP = {0: (12.545975, 59.198870434833594), 1: (12.633884734734734, 59.16277032489107),
+         137: (24.58960865865866, 55.357668734190426), 333: (41.81991666666667, 51.93655990080969),
+         500: (56.500842367367376, 50.08950934955368), 666: (71.09385833333334, 48.886211989319804),
+         871: (89.11535395395396, 47.90926666044299), 999: (100.3678, 47.53733530954588)}
 
 
 def _fingerprint(name, act, cfg, sub, ideal):
