@@ -6,7 +6,9 @@ import os
 import signal
 import subprocess
 import sys
+import textwrap
 import time
+from pathlib import Path
 
 import pytest
 from mcap.reader import make_reader
@@ -19,6 +21,7 @@ from bench.run import DropRun
 from bench.state import FaultCode
 
 LSB_ACC = 0.06  # SENSOR_ACC resolution (drivers/dropbench.dbc)
+TUNED = Path(__file__).resolve().parents[2] / "controller" / "tuned"
 
 
 def _json_out(capsys, fn, argv):
@@ -27,7 +30,10 @@ def _json_out(capsys, fn, argv):
     return rc, (json.loads(out) if out.strip().startswith("{") else out), err
 
 
-def _cfg(tmp_path, text):
+def _cfg(tmp_path, text, controller=None):
+    """A bench config; `controller`: a controller config file as its controller: section."""
+    if controller is not None:
+        text += "controller:\n" + textwrap.indent(Path(controller).read_text(), "  ")
     p = tmp_path / "cfg.yaml"
     p.write_text(text)
     return str(p)
@@ -42,11 +48,18 @@ def lockstep_run(tmp_path_factory):
     return d / "run", json.loads((d / "run" / "summary.json").read_text())
 
 
+# The default smc (gains tuned for the envelope's worst case on the active actuator) turns the
+# frames' quantisation into ~0.2 m/s^2 of first peak here (4 LSB): the twin is shown with its
+# gains tuned for the valve, the other laws with their defaults.
+_SEMI_CONFIG = {"smc": TUNED / "smc-semi-active.yaml"}
+
+
 @pytest.mark.parametrize("controller", ["passive", "pid-ms", "pid-mq", "smc"])
 def test_lockstep_equals_bench_sim_within_quantisation(tmp_path, capsys, controller):
     # perfect sensors on both sides, no transport delay (bench-sim has none): what remains is
     # the frames' quantisation
-    cfg = _cfg(tmp_path, "plant:\n  perfect_sensors: true\n  command_delay_s: 0.0\n")
+    law_cfg = _SEMI_CONFIG.get(controller)
+    cfg = _cfg(tmp_path, "plant:\n  perfect_sensors: true\n  command_delay_s: 0.0\n", law_cfg)
     rc, run, _ = _json_out(capsys, cli_run.main, ["--drop", "0.4", "--lockstep", "--controller",
                                                   controller, "--config", cfg, "--out",
                                                   str(tmp_path / "r"), "--json"])
@@ -54,7 +67,8 @@ def test_lockstep_equals_bench_sim_within_quantisation(tmp_path, capsys, control
     rc, sim, _ = _json_out(capsys, cli_sim.main, ["--drop", "0.4", "--controller", controller,
                                                   "--actuator", "semi-active", "--integrator",
                                                   "rk4", "--rate", "1000", "--perfect-sensors",
-                                                  "--json"])
+                                                  "--json"]
+                           + (["--config", str(law_cfg)] if law_cfg else []))
     assert rc == 0
     assert abs(run["first_peak_mq_mps2"] - sim["first_peak_mq_mps2"]) <= LSB_ACC
     # the plant behind the frames went through the same trajectory (the law saw quantised
@@ -68,15 +82,19 @@ def test_lockstep_equals_bench_sim_within_quantisation(tmp_path, capsys, control
 def test_lockstep_active_actuator_close_to_bench_sim(tmp_path, capsys):
     # The ideal active actuator (simulation only, force in VALVE_CMD mode 2). The laws on it
     # lean on the estimator's biases, which bench-run tares on quantised frames and bench-sim on
-    # its own synthetic rest samples: ~1 % apart, not one LSB (see README).
-    cfg = _cfg(tmp_path, "plant:\n  perfect_sensors: true\n  command_delay_s: 0.0\n")
+    # its own synthetic rest samples: ~1 % apart, not one LSB (see README). smc with its gains
+    # tuned at this drop: the default's, tuned for the envelope's worst case, end their window
+    # with a force step that sets the first peak here, a tick earlier or later with the tare.
+    law_cfg = TUNED / "smc-active-0.4m.yaml"
+    cfg = _cfg(tmp_path, "plant:\n  perfect_sensors: true\n  command_delay_s: 0.0\n", law_cfg)
     rc, run, _ = _json_out(capsys, cli_run.main, ["--drop", "0.4", "--lockstep", "--controller",
                                                   "smc", "--actuator", "active", "--config",
                                                   cfg, "--out", str(tmp_path / "a"), "--json"])
     assert rc == 0 and run["outcome"] == "ok"
     rc, sim, _ = _json_out(capsys, cli_sim.main, ["--drop", "0.4", "--controller", "smc",
                                                   "--actuator", "active", "--integrator", "rk4",
-                                                  "--perfect-sensors", "--json"])
+                                                  "--perfect-sensors", "--config", str(law_cfg),
+                                                  "--json"])
     assert run["first_peak_mq_mps2"] == pytest.approx(sim["first_peak_mq_mps2"], rel=0.015)
     # and the active law did act: far below the passive first peak (~66 m/s^2)
     assert run["first_peak_mq_mps2"] < 40.0

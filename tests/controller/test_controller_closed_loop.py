@@ -4,24 +4,31 @@ One 0.6 s drop per case: the impact is at 0.286 s and the first-peak window is o
 (0.133 s) after it; the rebound, where a bounce would happen, is inside 0.6 s too.
 """
 from dataclasses import replace
+from pathlib import Path
 
 import pytest
 
 from bench.offline import make_control
+from controller.registry import load_config
 from sim_plant.offline import run_drop
 from sim_plant.rig import load_rig
 
 RIG = load_rig()
 H = 0.4
 DUR = 0.6
+TUNED = Path(__file__).resolve().parents[2] / "controller" / "tuned"
 
 
-def _peak(law, actuator, plant_actuator, rig=RIG):
-    ctl = None if law is None else make_control(law, actuator, rig, drop_height=H)
+def _peak(law, actuator, plant_actuator, rig=RIG, config=None):
+    ctl = None if law is None else make_control(law, actuator, rig, config, drop_height=H)
     m = run_drop(rig, H, control=ctl, actuator=plant_actuator, duration=DUR).metrics
     assert not m["bounce"], (law, actuator)
     assert m["max_stroke_m"] < 0.3, (law, actuator, m["max_stroke_m"])
     return m["first_peak_mq_mps2"]
+
+
+def _tuned(name):
+    return load_config(TUNED / f"{name}.yaml")
 
 
 @pytest.fixture(scope="module")
@@ -30,9 +37,11 @@ def passive():
 
 
 def test_active_laws_order_as_in_the_paper(passive):
+    # the paper's laws are tuned at its drop: pid-mq and smc with the gains tuned at 0.4 m;
+    # pid-ms has no such file, its default gains are tuned for the envelope's worst case
     p_ms = _peak("pid-ms", "active", "active")
-    p_mq = _peak("pid-mq", "active", "active")
-    p_smc = _peak("smc", "active", "active")
+    p_mq = _peak("pid-mq", "active", "active", config=_tuned("pid-mq-active-0.4m"))
+    p_smc = _peak("smc", "active", "active", config=_tuned("smc-active-0.4m"))
     # each law cuts the first peak; PID on ms is the weakest, SMC the strongest
     assert p_ms < 0.95 * passive
     assert p_mq < 0.95 * p_ms
