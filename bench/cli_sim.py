@@ -1,8 +1,11 @@
 """bench-sim: one offline simulated drop (no CAN, no wall clock), metrics, plot, CSV.
 
     bench-sim --drop 0.4 [--rig FILE] [--model linear|nonlinear] [--controller NAME]
-              [--actuator active|semi-active] [--ideal-state] [--integrator rk23|rk4]
-              [--rate HZ] [--json] [--plot FILE.png] [--csv FILE]
+              [--actuator active|semi-active] [--config FILE] [--ideal-state]
+              [--integrator rk23|rk4] [--rate HZ] [--json] [--plot FILE.png] [--csv FILE]
+
+--config: a controller config over controller/defaults.yaml (e.g. a file of controller/tuned/),
+as bench-compare reads it.
 
 Bad arguments or input files: one line on stderr, exit code 2.
 """
@@ -17,8 +20,8 @@ from sim_plant.offline import INTEGRATORS, TRACE_KEYS, run_drop
 from sim_plant.rig import load_rig
 from sim_plant.sensors import SensorSuite
 
-from .cli_common import (Parser as _Parser, UsageError as _UsageError, add_actuator, add_controller,
-                         add_drop, add_json, add_rig, number, run_cli)
+from .cli_common import (Parser as _Parser, UsageError as _UsageError, add_actuator, add_config,
+                         add_controller, add_drop, add_json, add_rig, number, run_cli)
 from .schema import PLANT_MODELS, STACK_ACTUATORS, SUBSTEPS
 
 
@@ -30,6 +33,7 @@ def build_parser() -> argparse.ArgumentParser:
     add_controller(p, default="passive")
     add_actuator(p, STACK_ACTUATORS, help="default: semi-active with a controller; the nominal "
                                           "passive damper with --controller passive")
+    add_config(p, "controller")
     p.add_argument("--ideal-state", action="store_true",
                    help="feed the true state to the control law (simulation only)")
     p.add_argument("--integrator", choices=INTEGRATORS, default="rk23")
@@ -89,7 +93,15 @@ def _run(argv) -> int:
     if args.drop > rig.drop_max:
         raise _UsageError(f"--drop {args.drop:g}: above the rig's limit of {rig.drop_max:g} m "
                           f"({rig.source}: limits.drop_max)")
+    config = None
+    if args.config is not None:
+        from controller.registry import load_config
+        config = load_config(args.config)
     if args.controller == "passive" and args.actuator is None:
+        if args.config is not None:
+            # the nominal passive damper runs no controller: the file would be read for nothing
+            raise _UsageError(f"--config {args.config}: the nominal passive damper has no "
+                              "controller (give --controller or --actuator)")
         actuator = "passive"  # the nominal passive damper, no valve fitted
         control = None
     else:
@@ -101,16 +113,17 @@ def _run(argv) -> int:
         except ImportError as e:
             raise _UsageError(f"--controller {args.controller}: controller wiring unavailable "
                               f"({e})") from None
-        control = make_control(args.controller, actuator, rig, ideal_state=args.ideal_state,
-                               drop_height=args.drop, rate_hz=args.rate)
+        control = make_control(args.controller, actuator, rig, config,
+                               ideal_state=args.ideal_state, drop_height=args.drop,
+                               rate_hz=args.rate)
     sensors = SensorSuite(rig, seed=args.seed, perfect=args.perfect_sensors)
     res = run_drop(rig, args.drop, model=args.model, integrator=args.integrator, control=control,
                    rate_hz=args.rate, substeps=args.substeps, duration=args.duration,
                    actuator=actuator, sensors=sensors)
     out = dict(res.metrics)
     out.update({"rig": rig.source, "model": args.model, "controller": args.controller,
-                "actuator": actuator, "integrator": args.integrator, "rate_hz": args.rate,
-                "ideal_state": args.ideal_state, "f_q_hz": rig.f_q})
+                "actuator": actuator, "config": args.config, "integrator": args.integrator,
+                "rate_hz": args.rate, "ideal_state": args.ideal_state, "f_q_hz": rig.f_q})
     if args.csv:
         _write_csv(args.csv, res)
     if args.plot:

@@ -4,13 +4,16 @@ import json
 import math
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 
 from bench.cli_sim import main
 from sim_plant.metrics import METRIC_KEYS
 from sim_plant.offline import TRACE_KEYS
-from sim_plant.rig import default_rig_path
+from sim_plant.rig import default_rig_path, load_rig
+
+TUNED = Path(__file__).resolve().parents[2] / "controller" / "tuned"
 
 
 def _run(capsys, *argv):
@@ -58,6 +61,47 @@ def test_controller_runs_on_the_semi_active_rig(capsys):
     assert rc == 0, err
     m = json.loads(out)
     assert m["actuator"] == "semi-active" and m["first_peak_mq_mps2"] > 0
+
+
+def test_config_runs_a_tuned_file_as_it_is(capsys):
+    # the shipped pid-mq tuned at 0.4 m: bench-sim gives the drop bench-tune judged it on (its
+    # seed-0 row; the header's result is the worst of two seeds, 32.76), not the defaults' drop
+    from bench.tune.objective import drop_row
+    from bench.tune.scenarios import Scenario
+    from controller.registry import load_config
+    f = TUNED / "pid-mq-active-0.4m.yaml"
+    base = ["--drop", "0.4", "--controller", "pid-mq", "--actuator", "active", "--integrator",
+            "rk4", "--duration", "0.8", "--json"]
+    rc, out, err = _run(capsys, *base, "--config", str(f))
+    assert rc == 0, err
+    tuned = json.loads(out)
+    assert tuned["config"] == str(f)
+    row = drop_row(load_rig(), Scenario(0.4), "pid-mq", "active", load_config(f))
+    assert tuned["first_peak_mq_mps2"] == row["first_peak_mq_mps2"]
+    assert tuned["first_peak_mq_mps2"] == pytest.approx(32.76, abs=0.05)
+    default = json.loads(_run(capsys, *base)[1])
+    assert default["config"] is None
+    assert tuned["first_peak_mq_mps2"] < default["first_peak_mq_mps2"] - 1.0
+
+
+@pytest.mark.parametrize("text,msg", [
+    ("pid-mq:\n  kq: 1.0\n", "pid-mq.kq: unknown key"),
+    ("smc:\n  lambda: 0\n", "smc.lambda: must be > 0"),
+    ("pid-mq: [1\n", "invalid YAML"),
+    (None, "cannot read controller config"),
+])
+def test_bad_config_file(capsys, tmp_path, text, msg):
+    p = tmp_path / "cfg.yaml"
+    if text is not None:
+        p.write_text(text)
+    rc, out, err = _run(capsys, "--drop", "0.4", "--controller", "pid-mq", "--config", str(p))
+    assert rc == 2 and out == ""
+    assert err.count("\n") == 1 and msg in err and str(p) in err, err
+
+
+def test_config_without_a_controller_is_refused(capsys):
+    rc, out, err = _run(capsys, "--drop", "0.4", "--config", str(TUNED / "smc-active.yaml"))
+    assert rc == 2 and err.count("\n") == 1 and "has no controller" in err, err
 
 
 @pytest.mark.parametrize("argv,msg", [
