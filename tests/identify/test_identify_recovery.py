@@ -176,8 +176,10 @@ def test_covariance_matches_curve_fit_and_names_collinear_pairs():
 
 
 def test_free_subset_fits_only_those_and_copies_the_rest(logs, tmp_path, capsys):
+    # the passive drop: the law's gains change a controlled drop, and with the other parameters
+    # held at the start rig f_q carries that drop's misfit (0.6-1.2 % with pid-mq's gains)
     out = tmp_path / "f.yaml"
-    rc = cli_identify.main([str(logs["pid"]), "--rig", str(load_rig(START).source),
+    rc = cli_identify.main([str(logs["passive"]), "--rig", str(load_rig(START).source),
                             "--free", "upper.f_q,upper.xi", "--json", "--out", str(out)])
     assert rc == 0
     rep = json.loads(capsys.readouterr().out)
@@ -191,14 +193,15 @@ def test_free_subset_fits_only_those_and_copies_the_rest(logs, tmp_path, capsys)
 @pytest.mark.parametrize("which", ["pid", "active"])
 def test_commands_from_frames_and_from_the_controller_topic_agree(logs, which):
     """A log without raw frames falls back to /controller (the law's command while it drove the
-    valve): the same commands, to the frame's resolution (0.05 mA; the force is a float)."""
+    valve): the same commands, to the frame's resolution (0.05 mA, 0.625 N: half of it either
+    way; the topic's are floats)."""
     a = load_drop_log(str(logs[which])).commands
     b = load_drop_log(str(logs[which]), frames=False).commands
     assert len(a) == len(b) and sum(c.enable for c in a) > 100
     for x, y in zip(a, b):
         assert x.enable == y.enable
         assert abs(x.current_mA - y.current_mA) <= 0.025 + 1e-9
-        assert abs(x.force_N - y.force_N) <= 1e-3 * max(1.0, abs(y.force_N))
+        assert abs(x.force_N - y.force_N) <= 0.3125 + 1e-9
 
 
 def test_fit_names_a_pair_the_data_cannot_tell_apart(logs, monkeypatch):
@@ -206,7 +209,7 @@ def test_fit_names_a_pair_the_data_cannot_tell_apart(logs, monkeypatch):
     name the pair, not return two confident values."""
     gain = (lambda r: 1.0, lambda r, v: __import__("dataclasses").replace(r, kq=r.kq * v))
     monkeypatch.setitem(greybox.PARAMS, "upper.kq_gain", gain)
-    lg = load_drop_log(str(logs["pid"]))
+    lg = load_drop_log(str(logs["passive"]))  # no law: see the free-subset test
     start = load_rig(START)
     ti = impact(lg.t, lg.channels["acc_mns"], start.g, lg.drop_height)["time_s"]
     names = ["upper.f_q", "upper.kq_gain", "upper.xi"]
