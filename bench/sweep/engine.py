@@ -155,17 +155,21 @@ class Engine:
                 yield start + i, r
 
     def imap_chunks(self, func: Callable, items: Iterable, chunk: int | None = None,
-                    on_error: Callable | None = None) -> Iterator[tuple[int, list]]:
+                    on_error: Callable | None = None, in_flight: int | None = None
+                    ) -> Iterator[tuple[int, list]]:
         """(start index, [func(item), ...]) per finished chunk, in completion order. The serial
         backend yields every item as it finishes (a chunk of one). A chunk that fails as a whole
         (its worker died, and Dask's retries on other workers too) raises, or with on_error
-        gives [on_error(item, exc), ...] for its items and the rest goes on."""
+        gives [on_error(item, exc), ...] for its items and the rest goes on.
+        in_flight: chunks submitted and not yet handed back (None: 2 per worker, so a worker
+        never waits for its next one); the next is submitted only when the consumer asks for
+        more, so what it has done with the chunks yielded so far (committed them) is done."""
         self.start()
         items = list(items)
         n = len(items)
-        if chunk is not None and (isinstance(chunk, bool) or not isinstance(chunk, int)
-                                  or chunk < 1):
-            raise ValueError(f"chunk: expected an integer >= 1, got {chunk!r}")
+        for name, v in (("chunk", chunk), ("in_flight", in_flight)):
+            if v is not None and (isinstance(v, bool) or not isinstance(v, int) or v < 1):
+                raise ValueError(f"{name}: expected an integer >= 1, got {v!r}")
         if self.backend == "serial":
             for i, x in enumerate(items):
                 yield i, _guarded(func, [x], on_error)[0]
@@ -173,6 +177,7 @@ class Engine:
         w = max(1, self.workers)
         size = chunk or max(1, min(4, n // (2 * w)))  # a probe first: its time sizes the rest
         sized = chunk is not None
+        window = in_flight or 2 * w
         pos, pending = 0, {}
         ex = self._ex
 
@@ -182,7 +187,7 @@ class Engine:
             pending[fut] = (pos, k)
             pos += k
 
-        while pos < n and len(pending) < (2 * w if sized else w):
+        while pos < n and len(pending) < (window if sized else min(w, window)):
             submit(size)
         while pending:
             for fut in ex.wait_first(pending):
@@ -198,7 +203,7 @@ class Engine:
                     sized = True
                     size = max(1, round(self.chunk_s * len(out) / max(elapsed, 1e-6)))
                 # guided: never more than an even share of what is left, so the tail is short
-                while pos < n and len(pending) < 2 * w:
+                while pos < n and len(pending) < window:
                     submit(size if chunk else min(size, max(1, math.ceil((n - pos) / (2 * w)))))
 
     def map(self, func: Callable, items: Iterable, chunk: int | None = None,

@@ -1,6 +1,7 @@
 """The sweep engine: results that depend on the cases only (1 vs 2 Dask workers byte-identical),
 rows that match a direct offline drop, rig overrides that match a rig file, bad cases refused."""
 import math
+import time
 
 import pytest
 import yaml
@@ -151,3 +152,36 @@ def test_a_dead_worker_costs_its_chunk_not_the_sweep():
     # be lost with it: at most one); the sweep went on past the crash
     ok = [i for i in (0, 1, 3, 4) if out[i] == 10 * i]
     assert len(ok) >= 3 and all(out[i] in (10 * i, f"{i}: KilledWorker") for i in (0, 1, 3, 4))
+
+
+def _note_start(item):
+    path, x = item
+    with open(path, "a") as f:  # one O_APPEND write per item, from any worker process
+        f.write(f"{x}\n")
+    time.sleep(0.02)
+    return x
+
+
+@pytest.mark.parametrize("backend", ["pool", "dask"])
+def test_in_flight_caps_the_items_started_before_the_consumer_asks_for_more(tmp_path, backend):
+    # what the campaign runner's kill -9 bound rests on: while the consumer holds a result (it
+    # commits it), at most in_flight - 1 other items have been submitted, so started and not
+    # handed over are never more than in_flight (a slow consumer: queued items would start)
+    path = str(tmp_path / "started.txt")
+    items = [(path, x) for x in range(12)]
+    handed, worst = set(), 0
+    with Engine(workers=2, backend=backend) as eng:
+        for start, out in eng.imap_chunks(_note_start, items, chunk=1, in_flight=2):
+            handed.add(out[0])
+            time.sleep(0.05)
+            with open(path) as f:
+                started = {int(x) for x in f.read().split()}
+            worst = max(worst, len(started - handed))
+    assert handed == set(range(12)) and worst <= 1
+
+
+def test_in_flight_must_be_a_positive_integer():
+    with Engine(workers=0) as eng:
+        for bad in (0, 1.5, True):
+            with pytest.raises(ValueError, match="in_flight: expected an integer >= 1"):
+                list(eng.imap_chunks(_note_start, [], in_flight=bad))
