@@ -2,9 +2,9 @@
 
 Why SQLite (the standard library's sqlite3) and not DuckDB: the index is written one drop at a
 time, possibly for days on the rig PC, and must survive kill -9 and power cuts: SQLite's
-transactions (WAL journal, synchronous=FULL, one commit per drop or per finished chunk) are made
-for that, it needs no extra dependency, and any tool reads it (sqlite3 CLI, pandas.read_sql,
-DuckDB's sqlite scanner). DuckDB is a column store for analytics over millions of rows; a
+transactions (WAL journal, synchronous=FULL, one commit per drop) are made for that, it needs no
+extra dependency, and any tool reads it (sqlite3 CLI, pandas.read_sql, DuckDB's sqlite
+scanner). DuckDB is a column store for analytics over millions of rows; a
 campaign has hundreds to tens of thousands, which the report reads in milliseconds either way.
 
 Table `drops`: primary key (configuration, height_m, repeat), so no drop can be recorded twice;

@@ -1,12 +1,13 @@
 """Run a campaign: every drop of the plan not yet in the index, each recorded as it completes.
 
-offline: the drops are sweep cases (bench.sweep) on the Dask engine; a finished chunk (~0.5 s of
-drops per worker) is committed in one transaction, so kill -9 loses at most the chunks in flight
-(rerun by --resume with the same seeds, so the same results). lockstep / realtime / rig: one drop
-at a time through bench.run.DropRun (as bench-run), a run folder per drop under DIR/runs/, one
-commit per drop; the rig mode asks the operator before each release. A drop that fails (a fault,
-the plant process died, a refused run) is recorded with its one-line reason and the campaign goes
-on; an interrupted drop (Ctrl-C, SIGTERM, the operator declining a release) is not recorded and the
+offline: the drops are sweep cases (bench.sweep) on the Dask engine, one drop per task and one
+task per worker in flight: each drop is committed as it comes back, before the next one is
+submitted, so kill -9 loses at most the drops being computed, one per worker (rerun by --resume
+with the same seeds, so the same results). lockstep / realtime / rig: one drop at a time through
+bench.run.DropRun (as bench-run), a run folder per drop under DIR/runs/, one commit per drop;
+the rig mode asks the operator before each release. A drop that fails (a fault, the plant
+process died, a refused run) is recorded with its one-line reason and the campaign goes on; an
+interrupted drop (Ctrl-C, SIGTERM, the operator declining a release) is not recorded and the
 campaign stops there: `--resume` continues, another day if need be.
 """
 from __future__ import annotations
@@ -80,12 +81,15 @@ class Runner:
     progress: show a tqdm bar on stderr (and "drop i/N" lines in the loop modes); confirm:
     callable(prompt) -> bool asked before each release in the loop modes (bench-campaign passes
     one in mode rig unless --yes; a "no" stops the campaign, the drop unrecorded); workers /
-    scheduler: the offline engine's."""
+    scheduler: the offline engine's; case_fn: what runs one offline drop's case on a worker
+    (default bench.sweep.run_case; a module-level function, so that the workers unpickle it)."""
 
     def __init__(self, campaign: Campaign, out_dir, *, resume: bool = False,
                  workers: int | None = None, scheduler: str | None = None,
-                 progress: bool = True, confirm=None, text: str | None = None, live=None):
+                 progress: bool = True, confirm=None, text: str | None = None, live=None,
+                 case_fn=None):
         self.c, self.out = campaign, Path(out_dir)
+        self.case_fn = case_fn
         self.live = live  # a bench.live.LiveView every loop drop streams to (None: no live view)
         self.resume, self.workers, self.scheduler = resume, workers, scheduler
         self.progress, self.confirm = progress, confirm
@@ -135,11 +139,14 @@ class Runner:
         ran = 0
         if not cases:
             return 0
-        # small chunks: a kill loses at most the chunks in flight (~0.5 s of work per worker)
-        eng = Engine(workers=self.workers, scheduler=self.scheduler, chunk_s=0.5)
+        eng = Engine(workers=self.workers, scheduler=self.scheduler)
         try:
             with eng:
-                for start, rows in eng.imap_chunks(run_case, cases, on_error=error_row):
+                # a drop per task, a task per worker: the next drop is submitted once the last
+                # one back is committed, so a kill loses at most the drops being computed
+                for start, rows in eng.imap_chunks(self.case_fn or run_case, cases, chunk=1,
+                                                   on_error=error_row,
+                                                   in_flight=max(1, eng.workers)):
                     idx.add([_offline_row(r) for r in rows])
                     ran += len(rows)
                     if bar is not None:
