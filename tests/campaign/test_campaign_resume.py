@@ -1,5 +1,7 @@
-"""kill -9 in the middle of a campaign, then --resume: every cell exactly `repeats` rows, none
-twice, and the same report as an uninterrupted campaign with the same seeds."""
+"""kill -9 in the middle of an offline campaign on 2 Dask workers: the index holds every drop
+that finished computing (a side channel the workers write, tests/campaign/finished_drops.py) but
+at most one per worker; then --resume: every cell exactly `repeats` rows, none twice, no recorded
+drop run again, and the same rows and report as an uninterrupted campaign with the same seeds."""
 import json
 import os
 import signal
@@ -9,9 +11,13 @@ import sys
 import time
 
 import pytest
+from finished_drops import ENV, noted
 
 from bench.campaign.report import build
 from bench.cli_campaign import main
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+WORKERS = 2
 
 CAMPAIGN = """name: kill
 mode: offline
@@ -48,26 +54,65 @@ def _report(out):
     return json.dumps(rep, sort_keys=True)
 
 
-def test_kill_9_then_resume_equals_an_uninterrupted_campaign(tmp_path):
+def _keys(db):
+    with sqlite3.connect(db) as c:
+        return [tuple(r) for r in c.execute("SELECT configuration, height_m, repeat FROM drops")]
+
+
+def _gone(pgid, timeout_s=10.0):
+    """SIGKILL to what is left of the process group (the dead campaign's Dask nanny and
+    workers), and wait until none is left."""
+    t_end = time.monotonic() + timeout_s
+    while time.monotonic() < t_end:
+        try:
+            os.killpg(pgid, signal.SIGKILL)
+        except ProcessLookupError:
+            return
+        time.sleep(0.05)
+
+
+def test_kill_9_then_resume_equals_an_uninterrupted_campaign(tmp_path, capsys):
     f = tmp_path / "kill.yaml"
     f.write_text(CAMPAIGN)
     out = str(tmp_path / "killed")
     db = os.path.join(out, "campaign.sqlite")
-    # serial engine: every drop is committed as it completes
-    p = subprocess.Popen([sys.executable, "-m", "bench.cli_campaign", "run", str(f), "--out",
-                          out, "--workers", "0", "--quiet"],
+    finished = str(tmp_path / "finished.txt")
+    # the Dask workers import finished_drops (to unpickle its case function) from PYTHONPATH
+    path = [HERE] + ([os.environ["PYTHONPATH"]] if os.environ.get("PYTHONPATH") else [])
+    env = {**os.environ, ENV: finished, "PYTHONPATH": os.pathsep.join(path)}
+    p = subprocess.Popen([sys.executable, "-c", "import sys, finished_drops; "
+                          "sys.exit(finished_drops.main(sys.argv[1:]))", str(f), out,
+                          str(WORKERS)], env=env, start_new_session=True,
                          stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
-    t_end = time.monotonic() + 120
-    while _count(db) < 4 and p.poll() is None and time.monotonic() < t_end:
-        time.sleep(0.005)
-    os.kill(p.pid, signal.SIGKILL)
-    p.wait()
+    try:
+        # killed when a third of the drops have finished computing, a moment that is not tied
+        # to the campaign's commits
+        t_end = time.monotonic() + 180
+        while len(noted(finished)) < TOTAL // 3 and p.poll() is None \
+                and time.monotonic() < t_end:
+            time.sleep(0.005)
+        os.kill(p.pid, signal.SIGKILL)  # the campaign's process: kill -9
+        p.wait()
+    finally:
+        _gone(p.pid)  # its session's leftovers: no drop finishes after we look
     killed_at = _count(db)
-    assert 0 < killed_at < TOTAL, f"not killed mid-campaign ({killed_at} of {TOTAL} recorded)"
+    assert 0 < killed_at < TOTAL, (f"not killed mid-campaign ({killed_at} of {TOTAL} recorded): "
+                                   f"{p.stderr.read().decode()[-2000:]}")
+    done = noted(finished)
+    recorded = set(_keys(db))
+    assert len(done) == len(set(done)), "a drop computed twice before the kill"
+    assert recorded <= set(done), "a recorded drop the side channel did not see finish"
+    lost = set(done) - recorded
+    assert len(lost) <= WORKERS, (f"{len(lost)} drops finished but not recorded (at most one "
+                                  f"per worker may be): {sorted(lost)}")
 
     # without --resume the folder is refused; with it, only the missing drops run
     assert main(["run", str(f), "--out", out, "--workers", "0", "--quiet"]) == 2
-    assert main(["run", str(f), "--out", out, "--workers", "0", "--quiet", "--resume"]) == 0
+    capsys.readouterr()
+    assert main(["run", str(f), "--out", out, "--workers", "0", "--quiet", "--resume",
+                 "--json"]) == 0
+    s = json.loads(capsys.readouterr().out)
+    assert s["recorded_before"] == killed_at and s["ran"] == TOTAL - killed_at
     rows = _rows(out)
     assert len(rows) == TOTAL and len({r[:3] for r in rows}) == TOTAL
     cells = {}
@@ -75,6 +120,7 @@ def test_kill_9_then_resume_equals_an_uninterrupted_campaign(tmp_path):
         cells[r[:2]] = cells.get(r[:2], 0) + 1
     assert set(cells.values()) == {6} and len(cells) == 6
 
+    # serial and uninterrupted: the same rows (seeds are the drops', not the workers') and report
     ref = str(tmp_path / "ref")
     assert main(["run", str(f), "--out", ref, "--workers", "0", "--quiet"]) == 0
     assert _rows(ref) == rows
