@@ -1,14 +1,15 @@
 """Run a campaign: every drop of the plan not yet in the index, each recorded as it completes.
 
-offline: the drops are sweep cases (bench.sweep) on the Dask engine, one drop per task and one
-task per worker in flight: each drop is committed as it comes back, before the next one is
-submitted, so kill -9 loses at most the drops being computed, one per worker (rerun by --resume
-with the same seeds, so the same results). lockstep / realtime / rig: one drop at a time through
-bench.run.DropRun (as bench-run), a run folder per drop under DIR/runs/, one commit per drop;
-the rig mode asks the operator before each release. A drop that fails (a fault, the plant
-process died, a refused run) is recorded with its one-line reason and the campaign goes on; an
-interrupted drop (Ctrl-C, SIGTERM, the operator declining a release) is not recorded and the
-campaign stops there: `--resume` continues, another day if need be.
+offline: the drops are sweep cases (bench.sweep) on the Dask engine, DROPS_PER_TASK drops per
+task and one task per worker in flight: a task's drops are committed as it comes back, before
+the next one is submitted, so kill -9 loses at most the tasks being computed, DROPS_PER_TASK
+drops per worker (rerun by --resume with the same seeds, so the same results). lockstep /
+realtime / rig: one drop at a time through bench.run.DropRun (as bench-run), a run folder per
+drop under DIR/runs/, one commit per drop; the rig mode asks the operator before each release.
+A drop that fails (a fault, the plant process died, a refused run) is recorded with its one-line
+reason and the campaign goes on; an interrupted drop (Ctrl-C, SIGTERM, the operator declining a
+release) is not recorded and the campaign stops there: `--resume` continues, another day if need
+be.
 """
 from __future__ import annotations
 
@@ -22,6 +23,12 @@ from .file import Campaign, drop_seed
 from .index import INDEX_NAME, Index
 
 CAMPAIGN_COPY = "campaign.yaml"
+# Offline drops per Dask task. One (kill -9 would lose one drop per worker) costs Dask's
+# per-task overhead, ~10-12 ms of CPU per drop on a 2-core host on top of a ~20 ms drop: a
+# 1,000-drop campaign on 2 workers took 25-33 s instead of 13-15 s (the sweep engine's 0.5 s
+# chunks, two in flight per worker: a kill lost up to ~1 s of work per worker). Eight: 15-20 s,
+# and a kill loses at most 8 drops (~0.2 s of work) per worker. docs/campaigns.md.
+DROPS_PER_TASK = 8
 
 
 class CampaignStateError(RuntimeError):
@@ -142,10 +149,10 @@ class Runner:
         eng = Engine(workers=self.workers, scheduler=self.scheduler)
         try:
             with eng:
-                # a drop per task, a task per worker: the next drop is submitted once the last
-                # one back is committed, so a kill loses at most the drops being computed
-                for start, rows in eng.imap_chunks(self.case_fn or run_case, cases, chunk=1,
-                                                   on_error=error_row,
+                # a task per worker: the next one is submitted once the last one back is
+                # committed, so a kill loses at most the drops of the tasks being computed
+                for start, rows in eng.imap_chunks(self.case_fn or run_case, cases,
+                                                   chunk=DROPS_PER_TASK, on_error=error_row,
                                                    in_flight=max(1, eng.workers)):
                     idx.add([_offline_row(r) for r in rows])
                     ran += len(rows)

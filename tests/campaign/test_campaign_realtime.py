@@ -80,7 +80,7 @@ def test_realtime_campaign_rows_run_folders_logs_and_report(tmp_path, capsys):
         assert logged.metrics["first_peak_mq_mps2"] == pytest.approx(r["first_peak_mq_mps2"],
                                                                      rel=1e-9)
         # and agrees with the offline drop of the same case, the physics behind the frames
-        # (0.3 % apart on an idle host; 2 % leaves room for a loaded one and still tells the
+        # (0.3 % apart on a host at load 5; 2 % leaves room for worse and still tells the
         # configurations apart: pid-mq's first peak is ~30 % below passive's)
         off = run_case({"height_m": 0.4, "controller": controller, "actuator": "semi-active",
                         "seed": r["seed"], "duration_s": 0.6})

@@ -1,6 +1,6 @@
 """kill -9 in the middle of an offline campaign on 2 Dask workers: the index holds every drop
 that finished computing (a side channel the workers write, tests/campaign/finished_drops.py) but
-at most one per worker; then --resume: every cell exactly `repeats` rows, none twice, no recorded
+at most one task's (DROPS_PER_TASK) per worker; then --resume: every cell exactly `repeats` rows, none twice, no recorded
 drop run again, and the same rows and report as an uninterrupted campaign with the same seeds."""
 import json
 import os
@@ -14,6 +14,7 @@ import pytest
 from finished_drops import ENV, noted
 
 from bench.campaign.report import build
+from bench.campaign.runner import DROPS_PER_TASK
 from bench.cli_campaign import main
 
 HERE = os.path.dirname(os.path.abspath(__file__))
@@ -21,15 +22,16 @@ WORKERS = 2
 
 CAMPAIGN = """name: kill
 mode: offline
-repeats: 6
+repeats: 20
 heights: [0.3, 0.45]
-offline: {duration_s: 2.0}
+offline: {duration_s: 1.0}
 configurations:
   - {name: passive, controller: passive, actuator: semi-active}
   - {name: pid, controller: pid-mq, actuator: semi-active}
   - {name: smc, controller: smc, actuator: active}
 """
-TOTAL = 6 * 2 * 3
+REPEATS = 20
+TOTAL = REPEATS * 2 * 3
 
 
 def _count(db):
@@ -85,10 +87,10 @@ def test_kill_9_then_resume_equals_an_uninterrupted_campaign(tmp_path, capsys):
                           str(WORKERS)], env=env, start_new_session=True,
                          stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     try:
-        # killed when a third of the drops have finished computing, a moment that is not tied
-        # to the campaign's commits
+        # killed when 30 % of the drops have finished computing, a moment not tied to the
+        # campaign's commits (the sweep engine's chunks, 28 drops here, are half done then)
         t_end = time.monotonic() + 180
-        while len(noted(finished)) < TOTAL // 3 and p.poll() is None \
+        while len(noted(finished)) < TOTAL * 3 // 10 and p.poll() is None \
                 and time.monotonic() < t_end:
             time.sleep(0.005)
         os.kill(p.pid, signal.SIGKILL)  # the campaign's process: kill -9
@@ -103,8 +105,9 @@ def test_kill_9_then_resume_equals_an_uninterrupted_campaign(tmp_path, capsys):
     assert len(done) == len(set(done)), "a drop computed twice before the kill"
     assert recorded <= set(done), "a recorded drop the side channel did not see finish"
     lost = set(done) - recorded
-    assert len(lost) <= WORKERS, (f"{len(lost)} drops finished but not recorded (at most one "
-                                  f"per worker may be): {sorted(lost)}")
+    assert len(lost) <= WORKERS * DROPS_PER_TASK, (
+        f"{len(lost)} drops finished but not recorded (at most {DROPS_PER_TASK} per worker may "
+        f"be): {sorted(lost)}")
 
     # without --resume the folder is refused; with it, only the missing drops run
     assert main(["run", str(f), "--out", out, "--workers", "0", "--quiet"]) == 2
@@ -118,7 +121,7 @@ def test_kill_9_then_resume_equals_an_uninterrupted_campaign(tmp_path, capsys):
     cells = {}
     for r in rows:
         cells[r[:2]] = cells.get(r[:2], 0) + 1
-    assert set(cells.values()) == {6} and len(cells) == 6
+    assert set(cells.values()) == {REPEATS} and len(cells) == 6
 
     # serial and uninterrupted: the same rows (seeds are the drops', not the workers') and report
     ref = str(tmp_path / "ref")
@@ -130,10 +133,10 @@ def test_kill_9_then_resume_equals_an_uninterrupted_campaign(tmp_path, capsys):
 
 def test_resume_refuses_another_plan(tmp_path, capsys):
     f = tmp_path / "c.yaml"
-    f.write_text(CAMPAIGN.replace("repeats: 6", "repeats: 1").replace("[0.3, 0.45]", "[0.3]"))
+    f.write_text(CAMPAIGN.replace("repeats: 20", "repeats: 1").replace("[0.3, 0.45]", "[0.3]"))
     out = str(tmp_path / "out")
     assert main(["run", str(f), "--out", out, "--workers", "0", "--quiet"]) == 0
-    f.write_text(CAMPAIGN.replace("repeats: 6", "repeats: 2").replace("[0.3, 0.45]", "[0.3]"))
+    f.write_text(CAMPAIGN.replace("repeats: 20", "repeats: 2").replace("[0.3, 0.45]", "[0.3]"))
     capsys.readouterr()
     assert main(["run", str(f), "--out", out, "--workers", "0", "--quiet", "--resume"]) == 2
     assert "another campaign plan" in capsys.readouterr().err
