@@ -1,9 +1,9 @@
 """Run a campaign: every drop of the plan not yet in the index, each recorded as it completes.
 
-offline: the drops are sweep cases (bench.sweep) on the Dask engine, DROPS_PER_TASK drops per
-task and one task per worker in flight: a task's drops are committed as it comes back, before
-the next one is submitted, so kill -9 loses at most the tasks being computed, DROPS_PER_TASK
-drops per worker (rerun by --resume with the same seeds, so the same results). lockstep /
+offline: the drops are sweep cases (bench.sweep) on the Dask engine, one drop per task and one
+task per worker in flight: a drop is committed as it comes back, before the next one is
+submitted, so kill -9 loses at most the drop each worker is computing (rerun by --resume with
+the same seeds, so the same results). lockstep /
 realtime / rig: one drop at a time through bench.run.DropRun (as bench-run), a run folder per
 drop under DIR/runs/, one commit per drop; the rig mode asks the operator before each release.
 A drop that fails (a fault, the plant process died, a refused run) is recorded with its one-line
@@ -23,12 +23,12 @@ from .file import Campaign, drop_seed
 from .index import INDEX_NAME, Index
 
 CAMPAIGN_COPY = "campaign.yaml"
-# Offline drops per Dask task. One (kill -9 would lose one drop per worker) costs Dask's
-# per-task overhead, ~10-12 ms of CPU per drop on a 2-core host on top of a ~20 ms drop: a
-# 1,000-drop campaign on 2 workers took 25-33 s instead of 13-15 s (the sweep engine's 0.5 s
-# chunks, two in flight per worker: a kill lost up to ~1 s of work per worker). Eight: 15-20 s,
-# and a kill loses at most 8 drops (~0.2 s of work) per worker. docs/campaigns.md.
-DROPS_PER_TASK = 8
+# Offline drops per Dask task: one, so that kill -9 loses at most the drop each worker is computing
+# (the campaign's promise). It costs Dask's per-task overhead, ~10-12 ms of CPU per drop on a
+# 2-core host on top of a ~20 ms drop: a 1,000-drop campaign on 2 workers took 25-33 s against
+# 15-20 s in tasks of 8 (which lose up to 8 drops per worker) and 13-15 s in the sweep engine's
+# 0.5 s chunks. docs/campaigns.md.
+DROPS_PER_TASK = 1
 
 
 class CampaignStateError(RuntimeError):
