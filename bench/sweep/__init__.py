@@ -20,7 +20,9 @@
 - `engine.map(func, items, chunk=None, progress=None) -> list`: results in input order; func is
   a module-level (picklable) function; items go out in chunks of ~chunk_s of work (sized from a
   first probe chunk) unless `chunk` fixes the count. `engine.imap(...)` yields (index, result)
-  as chunks complete (what the campaign runner records as it goes).
+  as chunks complete; `engine.imap_chunks(..., in_flight=N)` yields (start, results) per chunk
+  and submits the next only once a chunk is taken (the campaign runner: a drop per chunk, one
+  in flight per worker, each committed before the next goes out).
 - `engine.run_cases(cases, chunk=None, progress=None) -> list[dict]`: `map(run_case, cases)`,
   each case checked first (`CaseError`, one line, before anything runs).
 - `run_case(case) -> dict`, `check_case(case)`: bench/sweep/cases.py lists the case keys.
