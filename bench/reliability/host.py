@@ -20,6 +20,7 @@ from pathlib import Path
 from ..run.plant_host import PLANT_MODULE
 
 WATCHDOG_S = 20e-3  # sim_plant's command watchdog (PlantNode watchdog_ms default)
+DECODE_MARGIN_S = 0.25e-3  # from a frame's arrival to the node's own stamp, at most (a quarter tick)
 
 
 class ChildExitWatch:
@@ -130,11 +131,14 @@ class PlantTrace:
         if not self.cmd_wall or not after:
             return False, "no command or no tick after the injection recorded"
         last = max(w for w in self.cmd_wall if w <= after[-1][3])
-        late = [x for x in after if x[3] > last + watchdog_s + 1e-9]
+        # the frame is stamped here on arrival, the node starts its count once it has decoded it
+        # (tens of us later): a tick within that margin of the watchdog's time may not trip yet
+        late = [x for x in after if x[3] > last + watchdog_s + DECODE_MARGIN_S]
         off = next((x for x in after if not x[1]), None)
         if not late:
             return False, "the drop ended before the watchdog's time"
         held = all(not x[1] for x in late[1:])
         got = "never" if off is None else f"{1e3 * (off[3] - last):.1f} ms"
         return held, f"rig watchdog: passive {got} after the last command it received " \
-                     f"({1e3 * watchdog_s:g} ms + one tick, on the plant's clock)"
+                     f"({1e3 * watchdog_s:g} ms + {1e3 * DECODE_MARGIN_S:g} ms + one tick, on " \
+                     f"the plant's clock)"

@@ -188,7 +188,8 @@ stays a fault; before release a flagged LVDT refuses the drop.
 
 - Lockstep runs freeze the plant when the loop stops sending (bus-off, a full transmit queue),
   so those rows are real time.
-- The soak on a host shared by 8 engineers (load average 10-15 on 2 cores): a sim-plant process
+- The soak above: on an otherwise idle machine (2026-12-22) 0 faults in 300 drops. On a host
+  shared by 8 engineers (2026-12-18, load average 10-15 on 2 cores) 11 of 300 drops faulted: a sim-plant process
   (Python + numba) sometimes took longer than `plant.startup_timeout_s` (10 s) to be heard, and
   a starved plant process can fall silent past the shared-host 10 ms; both are recorded as the
   drop's fault outcome (PLANT_LOST before release, SENSOR_SILENT) and the soak goes on, as a

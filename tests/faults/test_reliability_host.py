@@ -6,12 +6,10 @@ import time
 
 import pytest
 
-from bench.reliability.host import ChildExitWatch
+from bench.reliability.host import DECODE_MARGIN_S, WATCHDOG_S, ChildExitWatch, PlantTrace
 from bench.run.plant_host import PLANT_MODULE
 
-pytestmark = pytest.mark.realtime
-
-
+@pytest.mark.realtime
 def test_the_exit_watch_finds_the_plant_process_bench_run_starts_and_its_exit(ucan_dir):
     # the command line PlantHost starts (`python -m bench.cli_plant ...`): a short real plant
     cmd = [sys.executable, "-m", PLANT_MODULE, "--bus", "unixcan:exitwatch", "--drop", "0.4",
@@ -28,8 +26,38 @@ def test_the_exit_watch_finds_the_plant_process_bench_run_starts_and_its_exit(uc
     assert watch.exit_wall is not None and watch.exit_wall <= ended + 0.05
 
 
+@pytest.mark.realtime
 def test_an_unrelated_child_is_not_taken_for_the_plant():
     with ChildExitWatch(poll_s=0.002) as watch:
         other = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(0.3)"])
         other.wait()
     assert watch.pid is None and watch.exit_wall is None
+
+
+def _trace(offsets_ms, enabled):
+    """A plant trace: one VALVE_CMD at wall 100.0 s, then ticks at those offsets (released, after
+    the injection at plant t 0.3 s) with the valve enabled or not."""
+    tr = PlantTrace(0x100)
+    tr.cmd_wall = [99.99, 100.0]
+    tr.ticks = [(0.3 + 1e-3 * k, en, True, 100.0 + 1e-3 * ms, not en)
+                for k, (ms, en) in enumerate(zip(offsets_ms, enabled))]
+    return tr
+
+
+def test_the_watchdog_row_holds_when_the_valve_is_passive_from_the_tick_after_the_watchdog():
+    held, what = _trace([18.5, 19.5, 20.5, 21.5, 22.5], [1, 1, 1, 0, 0]).watchdog(0.3)
+    assert held and "passive 21.5 ms" in what
+    # the valve still on a tick after the first one past 20 ms (+ margin): the protection failed
+    held, what = _trace([18.5, 19.5, 20.5, 21.5, 22.5], [1, 1, 1, 1, 0]).watchdog(0.3)
+    assert not held and "passive 22.5 ms" in what
+    assert not _trace([19.5, 20.5, 21.5, 22.5], [1, 1, 0, 1]).watchdog(0.3)[0]  # back on: failed
+
+
+def test_a_tick_within_the_decode_margin_of_the_watchdog_may_not_trip_yet():
+    # the node counts from its own stamp, after decoding: a tick just past 20 ms on the trace's
+    # stamp may not trip; the next must
+    just = 1e3 * (WATCHDOG_S + DECODE_MARGIN_S / 2)
+    assert _trace([just - 1, just, just + 1, just + 2], [1, 1, 1, 0]).watchdog(0.3)[0]
+    assert not _trace([just - 1, just, just + 1, just + 2], [1, 1, 1, 1]).watchdog(0.3)[0]
+    past = 1e3 * (WATCHDOG_S + 2 * DECODE_MARGIN_S)
+    assert not _trace([past - 1, past, past + 1, past + 2], [1, 1, 1, 0]).watchdog(0.3)[0]
