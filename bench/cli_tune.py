@@ -205,9 +205,10 @@ def _documents(args, target, x, s: dict, rig) -> dict[str, str]:
     out = {}
     if cfg_over:
         body = yaml.safe_dump(config_mapping(cfg_over), sort_keys=False)
-        use = (f"# use: bench-compare --config FILE{' --rig RIG' if rig_over else ''}; "
-               f"bench-run: as its config's controller: section; --controller "
-               f"{target.controller} --actuator {target.actuator}\n")
+        use = (f"# use: bench-sim / bench-compare --config FILE{' --rig RIG' if rig_over else ''}"
+               f"; bench-campaign: a configuration's config: FILE; bench-run: as its config's "
+               f"controller: section; --controller {target.controller} --actuator "
+               f"{target.actuator}\n")
         out["config"] = _header(args, s, "Controller config (over controller/defaults.yaml)") \
             + use + body
     if rig_over:

@@ -6,7 +6,7 @@
 #   max |a_mq| after the window <= 1.005 x the first peak, actuator bounds
 # result: worst 32.76 m/s^2 (0.4 m, ms nominal, seed 1), mean 32.75, max stroke 0.254 m, feasible on all
 # date: 2026-12-18 03:18 UTC; optimiser seed 0, 1451 drops in 25 generations, 42 s
-# use: bench-compare --config FILE; bench-run: as its config's controller: section; --controller pid-mq --actuator active
+# use: bench-sim / bench-compare --config FILE; bench-campaign: a configuration's config: FILE; bench-run: as its config's controller: section; --controller pid-mq --actuator active
 pid-mq:
   kp: 167.852
   ti: 1.04106

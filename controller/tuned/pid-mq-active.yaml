@@ -6,7 +6,7 @@
 #   max |a_mq| after the window <= 1.005 x the first peak, actuator bounds
 # result: worst 61.86 m/s^2 (0.682 m, ms -10 %, seed 0), mean 42.20, max stroke 0.280 m, feasible on all
 # date: 2026-12-18 03:30 UTC; optimiser seed 0, 9832 drops in 23 generations, 277 s
-# use: bench-compare --config FILE; bench-run: as its config's controller: section; --controller pid-mq --actuator active
+# use: bench-sim / bench-compare --config FILE; bench-campaign: a configuration's config: FILE; bench-run: as its config's controller: section; --controller pid-mq --actuator active
 pid-mq:
   kp: 50.1839
   ti: 4.93719

@@ -6,7 +6,7 @@
 #   max |a_mq| after the window <= 1.005 x the first peak, actuator bounds
 # result: worst 65.75 m/s^2 (0.682 m, ms -10 %, seed 0), mean 46.74, max stroke 0.264 m, feasible on all
 # date: 2026-12-18 03:14 UTC; optimiser seed 0, 1920 drops in 1 generations, 179 s
-# use: bench-compare --config FILE; bench-run: as its config's controller: section; --controller pid-mq --actuator semi-active
+# use: bench-sim / bench-compare --config FILE; bench-campaign: a configuration's config: FILE; bench-run: as its config's controller: section; --controller pid-mq --actuator semi-active
 pid-mq:
   kp: 998.595
   ti: 1.26241

@@ -6,7 +6,7 @@
 #   max |a_mq| after the window <= 1.005 x the first peak, actuator bounds
 # result: worst 82.82 m/s^2 (0.682 m, ms -10 %, seed 1), mean 59.70, max stroke 0.223 m, feasible on all
 # date: 2026-12-18 03:04 UTC; optimiser seed 0, 5040 drops in 4 generations, 151 s
-# use: bench-compare --config FILE; bench-run: as its config's controller: section; --controller pid-ms --actuator active
+# use: bench-sim / bench-compare --config FILE; bench-campaign: a configuration's config: FILE; bench-run: as its config's controller: section; --controller pid-ms --actuator active
 pid-ms:
   kp: 24.203
   ti: 0.776253

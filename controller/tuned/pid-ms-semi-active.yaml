@@ -6,7 +6,7 @@
 #   max |a_mq| after the window <= 1.005 x the first peak, actuator bounds
 # result: worst 65.75 m/s^2 (0.682 m, ms -10 %, seed 0), mean 46.75, max stroke 0.265 m, feasible on all
 # date: 2026-12-18 03:17 UTC; optimiser seed 0, 1920 drops in 1 generations, 59 s
-# use: bench-compare --config FILE; bench-run: as its config's controller: section; --controller pid-ms --actuator semi-active
+# use: bench-sim / bench-compare --config FILE; bench-campaign: a configuration's config: FILE; bench-run: as its config's controller: section; --controller pid-ms --actuator semi-active
 pid-ms:
   kp: 910.163
   ti: 0.0166009

@@ -6,7 +6,7 @@
 #   max |a_mq| after the window <= 1.005 x the first peak, actuator bounds
 # result: worst 60.58 m/s^2 (0.682 m, ms -10 %, seed 0), mean 42.95, max stroke 0.276 m, feasible on all
 # date: 2026-12-18 03:11 UTC; optimiser seed 0, 5714 drops in 8 generations, 401 s
-# use: bench-compare --config FILE --rig RIG; bench-run: as its config's controller: section; --controller pid-mq --actuator semi-active
+# use: bench-sim / bench-compare --config FILE --rig RIG; bench-campaign: a configuration's config: FILE; bench-run: as its config's controller: section; --controller pid-mq --actuator semi-active
 semi_active:
   preset_speed_mps: 1.70943
 pid-mq:

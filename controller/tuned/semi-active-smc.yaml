@@ -6,7 +6,7 @@
 #   max |a_mq| after the window <= 1.005 x the first peak, actuator bounds
 # result: worst 60.32 m/s^2 (0.682 m, ms -10 %, seed 1), mean 42.79, max stroke 0.265 m, feasible on all
 # date: 2026-12-18 02:49 UTC; optimiser seed 0, 9939 drops in 15 generations, 579 s
-# use: bench-compare --config FILE --rig RIG; bench-run: as its config's controller: section; --controller smc --actuator semi-active
+# use: bench-sim / bench-compare --config FILE --rig RIG; bench-campaign: a configuration's config: FILE; bench-run: as its config's controller: section; --controller smc --actuator semi-active
 semi_active:
   preset_speed_mps: 0.282845
 smc:

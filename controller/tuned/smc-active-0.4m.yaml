@@ -6,7 +6,7 @@
 #   max |a_mq| after the window <= 1.005 x the first peak, actuator bounds
 # result: worst 31.31 m/s^2 (0.4 m, ms nominal, seed 0), mean 31.26, max stroke 0.249 m, feasible on all
 # date: 2026-12-18 03:19 UTC; optimiser seed 0, 1448 drops in 19 generations, 40 s
-# use: bench-compare --config FILE; bench-run: as its config's controller: section; --controller smc --actuator active
+# use: bench-sim / bench-compare --config FILE; bench-campaign: a configuration's config: FILE; bench-run: as its config's controller: section; --controller smc --actuator active
 smc:
   lambda: 83.3564
   k: 46.4435

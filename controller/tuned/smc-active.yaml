@@ -6,7 +6,7 @@
 #   max |a_mq| after the window <= 1.005 x the first peak, actuator bounds
 # result: worst 90.09 m/s^2 (0.682 m, ms -10 %, seed 0), mean 64.55, max stroke 0.206 m, feasible on all
 # date: 2026-12-18 03:01 UTC; optimiser seed 0, 5742 drops in 10 generations, 301 s
-# use: bench-compare --config FILE; bench-run: as its config's controller: section; --controller smc --actuator active
+# use: bench-sim / bench-compare --config FILE; bench-campaign: a configuration's config: FILE; bench-run: as its config's controller: section; --controller smc --actuator active
 smc:
   lambda: 5.81704
   k: 37.5141

@@ -6,7 +6,7 @@
 #   max |a_mq| after the window <= 1.005 x the first peak, actuator bounds
 # result: worst 65.76 m/s^2 (0.682 m, ms -10 %, seed 1), mean 46.78, max stroke 0.264 m, feasible on all
 # date: 2026-12-18 03:16 UTC; optimiser seed 0, 2016 drops in 1 generations, 83 s
-# use: bench-compare --config FILE; bench-run: as its config's controller: section; --controller smc --actuator semi-active
+# use: bench-sim / bench-compare --config FILE; bench-campaign: a configuration's config: FILE; bench-run: as its config's controller: section; --controller smc --actuator semi-active
 smc:
   lambda: 56.4305
   k: 42.5891
