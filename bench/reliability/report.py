@@ -184,6 +184,14 @@ stays a fault; before release a flagged LVDT refuses the drop.
 {soak}
 {soak_close}
 
+## The fault suite under load
+
+The real-time rows take their tolerance from the starvation they measure (deadlines the loop
+missed, the plant's late ticks, the kernel's teardown of a dying plant process, the node's decode
+time before its watchdog counts), never from a fixed bound a loaded host breaks. Shown with two
+CPU hogs beside it, one per core (`yes > /dev/null &` twice), then `pytest -m faults` ten times in
+a row: 2026-12-22 04:52-05:02 UTC, 10 of 10 green (34 tests each, 52-63 s a run).
+
 ## Not covered / known limits
 
 - Lockstep runs freeze the plant when the loop stops sending (bus-off, a full transmit queue),
