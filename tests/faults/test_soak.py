@@ -9,7 +9,7 @@ import sys
 import pytest
 
 from bench.mcap_read import read_log
-from bench.reliability.soak import RSS_DRIFT_MAX_MB, run_soak, soak_config
+from bench.reliability.soak import RSS_DRIFT_MAX_MB, DropFigure, run_soak, soak_config
 from bench.run import DropRun
 
 pytestmark = pytest.mark.soak
@@ -52,7 +52,11 @@ def test_a_plant_process_that_dies_before_it_is_heard_is_a_fault_outcome(tmp_pat
     assert d.has_summary and not d.truncated
     assert [e for e in d.topic("/events") if e.get("kind") == "end"]
     ok = DropRun(cfg, 0.4, "passive", "semi-active", tmp_path / "next").execute()
-    assert ok.outcome == "ok"                                        # and the next drop runs
+    # and the next drop runs: ok, or a silence its own measured starvation explains (the soak's
+    # rule: a real-time drop on a shared 2-core host)
+    fig = DropFigure(1, "passive", ok.outcome, list(ok.faults), True, None, 0.0, 0, 0, 0, 0.0,
+                     int(ok.loop.get("plant_overruns") or 0), int(ok.loop.get("missed") or 0))
+    assert ok.outcome == "ok" or fig.starved_fault, (ok.outcome, ok.faults, ok.loop)
 
 
 def test_a_silence_counts_as_the_hosts_only_with_starvation_measured_in_the_drop():
