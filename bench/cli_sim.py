@@ -93,15 +93,16 @@ def _run(argv) -> int:
     if args.drop > rig.drop_max:
         raise _UsageError(f"--drop {args.drop:g}: above the rig's limit of {rig.drop_max:g} m "
                           f"({rig.source}: limits.drop_max)")
+    nominal = args.controller == "passive" and args.actuator is None
+    if nominal and args.config is not None:
+        # the nominal passive damper runs no controller: the file would be read for nothing
+        raise _UsageError(f"--config {args.config}: the nominal passive damper has no "
+                          "controller (give --controller or --actuator)")
     config = None
     if args.config is not None:
         from controller.registry import load_config
         config = load_config(args.config)
-    if args.controller == "passive" and args.actuator is None:
-        if args.config is not None:
-            # the nominal passive damper runs no controller: the file would be read for nothing
-            raise _UsageError(f"--config {args.config}: the nominal passive damper has no "
-                              "controller (give --controller or --actuator)")
+    if nominal:
         actuator = "passive"  # the nominal passive damper, no valve fitted
         control = None
     else:

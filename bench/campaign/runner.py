@@ -3,13 +3,12 @@
 offline: the drops are sweep cases (bench.sweep) on the Dask engine, one drop per task and one
 task per worker in flight: a drop is committed as it comes back, before the next one is
 submitted, so kill -9 loses at most the drop each worker is computing (rerun by --resume with
-the same seeds, so the same results). lockstep /
-realtime / rig: one drop at a time through bench.run.DropRun (as bench-run), a run folder per
-drop under DIR/runs/, one commit per drop; the rig mode asks the operator before each release.
-A drop that fails (a fault, the plant process died, a refused run) is recorded with its one-line
-reason and the campaign goes on; an interrupted drop (Ctrl-C, SIGTERM, the operator declining a
-release) is not recorded and the campaign stops there: `--resume` continues, another day if need
-be.
+the same seeds, so the same results). lockstep / realtime / rig: one drop at a time through
+bench.run.DropRun (as bench-run), a run folder per drop under DIR/runs/, one commit per drop; the
+rig mode asks the operator before each release. A drop that fails (a fault, the plant process
+died, a refused run) is recorded with its one-line reason and the campaign goes on; an
+interrupted drop (Ctrl-C, SIGTERM, the operator declining a release) is not recorded and the
+campaign stops there: `--resume` continues, another day if need be.
 """
 from __future__ import annotations
 
