@@ -14,7 +14,7 @@ from typing import Any, Mapping
 
 from controller.model import PlantModel
 from controller.registry import make_stack
-from controller.types import Measurement
+from controller.types import FAILSAFE, Command, Measurement
 from controller.valve_inverse import ValveParams
 from sim_plant.rig import Rig
 from sim_plant.sensors import SensorSuite
@@ -96,7 +96,7 @@ def make_control(name: str, actuator: str, rig: Rig, config: Mapping[str, Any] |
     dt = 1.0 / rate_hz  # run_drop ticks at exactly k / rate_hz: the nominal period, bit for bit
     z0 = (drop_height, drop_height, drop_height)
     released = False
-    step = stack.step
+    step, tick = stack.step, stack.step_values
 
     def step_values(t, acc_mq, acc_ms, acc_mns, force, stroke, state=None):
         """One tick from the sensor values -> the stack's Command (run_drop calls this directly
@@ -105,9 +105,12 @@ def make_control(name: str, actuator: str, rig: Rig, config: Mapping[str, Any] |
         if not released:
             stack.release(t, z0)
             released = True
+        if state is None and log is None:  # the stack's tick on the values: no Measurement
+            fs, i, f, mode, target, ok = tick(t, acc_mq, acc_ms, acc_mns, force, stroke, dt)
+            return FAILSAFE if fs else Command(i, f, True, mode, target, ok)
         cmd = step(Measurement(t, acc_mq, acc_ms, acc_mns, force, stroke), dt, state)
         if log is not None:
-            log.append(dict(stack.internals))
+            log.append(stack.internals)
         return cmd
 
     def control(t, reading, truth):

@@ -15,72 +15,106 @@ accelerometer alone detects, on two consecutive samples above its threshold.
 
 Armed only between `release()` and detection; latched once detected (a bounce on the stroke signal
 afterwards changes nothing) until `reset()`.
+
+The logic is `impact_step` on a state block (`D_*` slots at offset `so`) and a parameter block
+(`DP_*` at `po`): `ImpactDetector` runs it on its own vectors, the control stack on its own.
 """
 from __future__ import annotations
 
+(D_ARMED, D_DETECTED, D_T_IMPACT, D_FALLBACK, D_N, D_T_FIRST, D_ACC_ON, D_ACC_T_FIRST) = range(8)
+D_SIZE = 8
+DP_THRESHOLD, DP_LOWER, DP_DEBOUNCE, DP_ACC_THRESHOLD, DP_ACC_DELAY = range(5)
+DP_SIZE = 5
+
+
+def impact_params(p, po: int, threshold_m: float, hysteresis_m: float, debounce: int,
+                  acc_threshold_mps2: float, acc_fallback_delay_s: float) -> None:
+    if threshold_m <= 0 or hysteresis_m < 0 or hysteresis_m > threshold_m:
+        raise ValueError("impact: need threshold_m > 0 and 0 <= hysteresis_m <= threshold_m")
+    if int(debounce) != debounce or debounce < 1:
+        raise ValueError(f"impact.debounce: must be an integer >= 1, got {debounce!r}")
+    p[po + DP_THRESHOLD] = float(threshold_m)
+    p[po + DP_LOWER] = float(threshold_m - hysteresis_m)
+    p[po + DP_DEBOUNCE] = float(int(debounce))
+    p[po + DP_ACC_THRESHOLD] = float(acc_threshold_mps2)
+    p[po + DP_ACC_DELAY] = float(acc_fallback_delay_s)
+
+
+def impact_reset(s, so: int) -> None:
+    for k in range(D_SIZE):
+        s[so + k] = 0.0
+    s[so + D_T_IMPACT] = float("nan")
+
+
+def impact_step(s, so, p, po, t, stroke, acc_mns, stroke_valid, lvdt_ok):
+    """Feed one sample; True once the impact is detected (latched)."""
+    if s[so + D_DETECTED] != 0.0 or s[so + D_ARMED] == 0.0:
+        return s[so + D_DETECTED] != 0.0
+    if stroke_valid and stroke == stroke:  # NaN is an invalid sample: hold the run
+        if stroke > p[po + DP_THRESHOLD]:
+            if s[so + D_N] == 0.0:
+                s[so + D_T_FIRST] = t
+            s[so + D_N] += 1.0
+            if s[so + D_N] >= p[po + DP_DEBOUNCE]:
+                s[so + D_DETECTED] = 1.0
+                s[so + D_T_IMPACT] = s[so + D_T_FIRST]
+                return True
+        elif stroke <= p[po + DP_LOWER]:
+            s[so + D_N] = 0.0
+    if acc_mns > p[po + DP_ACC_THRESHOLD]:
+        if s[so + D_ACC_ON] == 0.0:
+            s[so + D_ACC_ON] = 1.0
+            s[so + D_ACC_T_FIRST] = t
+        elif t - s[so + D_ACC_T_FIRST] >= (p[po + DP_ACC_DELAY] if lvdt_ok else 0.0):
+            s[so + D_DETECTED] = 1.0
+            s[so + D_FALLBACK] = 1.0
+            s[so + D_T_IMPACT] = s[so + D_ACC_T_FIRST]
+            return True
+    else:
+        s[so + D_ACC_ON] = 0.0
+    return False
+
 
 class ImpactDetector:
-    __slots__ = ("threshold", "lower", "debounce", "acc_threshold", "acc_delay",
-                 "armed", "detected", "t_impact", "fallback", "_n", "_t_first",
-                 "_acc_t_first")
+    """The detector on its own state and parameter vectors (`impact_*` above)."""
+
+    __slots__ = ("s", "p")
 
     def __init__(self, threshold_m: float = 5e-4, hysteresis_m: float = 2.5e-4, debounce: int = 2,
                  acc_threshold_mps2: float = 29.43, acc_fallback_delay_s: float = 0.015):
-        if threshold_m <= 0 or hysteresis_m < 0 or hysteresis_m > threshold_m:
-            raise ValueError("impact: need threshold_m > 0 and 0 <= hysteresis_m <= threshold_m")
-        if int(debounce) != debounce or debounce < 1:
-            raise ValueError(f"impact.debounce: must be an integer >= 1, got {debounce!r}")
-        self.threshold = float(threshold_m)
-        self.lower = float(threshold_m - hysteresis_m)
-        self.debounce = int(debounce)
-        self.acc_threshold = float(acc_threshold_mps2)
-        self.acc_delay = float(acc_fallback_delay_s)
+        self.p = [0.0] * DP_SIZE
+        impact_params(self.p, 0, threshold_m, hysteresis_m, debounce, acc_threshold_mps2,
+                      acc_fallback_delay_s)
+        self.s = [0.0] * D_SIZE
         self.reset()
 
     def reset(self) -> None:
-        self.armed = False
-        self.detected = False
-        self.t_impact = float("nan")
-        self.fallback = False
-        self._n = 0
-        self._t_first = 0.0
-        self._acc_t_first = None
+        impact_reset(self.s, 0)
 
     def release(self, t: float) -> None:
         """Arm at release (before it, the hanging rig is handled and the stroke means nothing)."""
-        if not self.detected:
-            self.armed = True
-
-    @property
-    def source(self) -> str:
-        if not self.detected:
-            return "none"
-        return "accelerometer" if self.fallback else "stroke"
+        impact_release(self.s, 0)
 
     def step(self, t: float, stroke: float, acc_mns: float, stroke_valid: bool = True,
              lvdt_ok: bool = True) -> bool:
-        """Feed one sample; returns True once the impact is detected (latched)."""
-        if self.detected or not self.armed:
-            return self.detected
-        if stroke_valid and stroke == stroke:  # NaN is an invalid sample: hold the run
-            if stroke > self.threshold:
-                if self._n == 0:
-                    self._t_first = t
-                self._n += 1
-                if self._n >= self.debounce:
-                    self.detected = True
-                    self.t_impact = self._t_first
-                    return True
-            elif stroke <= self.lower:
-                self._n = 0
-        if acc_mns > self.acc_threshold:
-            if self._acc_t_first is None:
-                self._acc_t_first = t
-            elif t - self._acc_t_first >= (self.acc_delay if lvdt_ok else 0.0):
-                self.detected = True
-                self.fallback = True
-                self.t_impact = self._acc_t_first
-                return True
-        else:
-            self._acc_t_first = None
-        return False
+        return impact_step(self.s, 0, self.p, 0, t, stroke, acc_mns, stroke_valid, lvdt_ok)
+
+    armed = property(lambda self: self.s[D_ARMED] != 0.0)
+    detected = property(lambda self: self.s[D_DETECTED] != 0.0)
+    fallback = property(lambda self: self.s[D_FALLBACK] != 0.0)
+    t_impact = property(lambda self: self.s[D_T_IMPACT])
+
+    @property
+    def source(self) -> str:
+        return impact_source(self.s, 0)
+
+
+def impact_release(s, so: int) -> None:
+    if s[so + D_DETECTED] == 0.0:
+        s[so + D_ARMED] = 1.0
+
+
+def impact_source(s, so: int) -> str:
+    if s[so + D_DETECTED] == 0.0:
+        return "none"
+    return "accelerometer" if s[so + D_FALLBACK] != 0.0 else "stroke"

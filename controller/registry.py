@@ -27,14 +27,16 @@ import yaml
 from bench.schema import (CONTROLLERS, STACK_ACTUATORS, Bool, Choice, Int, Num, SchemaError,
                           Section, Str, check, fail, read_yaml)
 
-from .estimator import StateEstimator
-from .impact import ImpactDetector
+from . import tick as _t
+from .compiled import kernel
+from .estimator import est_params, est_release, est_reset, est_tare
+from .impact import D_DETECTED, impact_params, impact_release, impact_reset
 from .model import PlantModel
-from .pid import PID
-from .semi_active import clip_active, clip_semi
-from .smc import SlidingMode
-from .types import FAILSAFE, MODE_ACTIVE, MODE_PASSIVE, MODE_SEMI, Command, Measurement
-from .valve_inverse import CurrentShaper, OrificeValve, TableValve, ValveParams
+from .pid import pid_params, pid_reset
+from .smc import SS_S, SS_TS, SS_X2D, smc_params, smc_reset
+from .types import FAILSAFE, Command, Measurement
+from .valve_inverse import (OrificeValve, TableValve, ValveParams, shaper_params,
+                            shaper_reset)
 
 NAMES = CONTROLLERS
 ACTUATORS = STACK_ACTUATORS
@@ -170,254 +172,161 @@ class _SmcLaw:
         self.window = self.window0
 
 
-# Plausibility limits of a sample: far beyond any sensor range of the rig, so only faults hit them.
-_ACC_MAX = 1.0e4        # m/s^2 (about 1000 g)
-_FORCE_MAX = 1.0e6      # N
-_ACC_MIN, _FORCE_MIN = -_ACC_MAX, -_FORCE_MAX
-_DT_MAX = 1.0           # s: a control period longer than this is a clock fault
-
 _INTERNAL_KEYS = ("t", "released", "implausible", "impact", "impact_time", "impact_fallback",
                   "window", "x1", "x2", "x3", "x4", "x5", "x6", "stroke_hat", "v_rel_hat", "u_law",
                   "target_force", "clipped_force", "current", "reachable", "x2d", "s")
+_X_KEYS = ("x1", "x2", "x3", "x4", "x5", "x6", "stroke_hat", "v_rel_hat")
+_LAWS = {"passive": _t.LAW_PASSIVE, "pid-ms": _t.LAW_PID_MS, "pid-mq": _t.LAW_PID_MQ,
+         "smc": _t.LAW_SMC}
 
 
 class ControlStack:
+    """A named stack on its state and parameter vectors (controller/tick.py): `step` runs one
+    compiled `stack_tick` (or its Python original, without numba) and wraps the result."""
+
     def __init__(self, name: str, actuator: str, cfg: dict, model: PlantModel, valve=None,
                  valve_params: ValveParams | None = None):
         self.name, self.actuator, self.cfg, self.model = name, actuator, cfg, model
-        ci = cfg["impact"]
-        self.det = ImpactDetector(ci["threshold_m"], ci["hysteresis_m"], ci["debounce"],
-                                  ci["acc_threshold_mps2"], ci["acc_fallback_delay_s"])
-        ce = cfg["estimator"]
-        self.est = StateEstimator(model.g, ce["crossover_hz"], ce["damping"])
         self.semi = actuator == "semi-active"
-        self.fmax = float(cfg["active"]["force_max_N"])
-        self.f_susp_min = float(cfg["active"]["min_suspension_force_N"])
-        self.relief_fraction = float(cfg["active"]["relief_fraction"])
-        self.stroke_guard = float(cfg["active"]["stroke_guard_m"])
-        self._m_up = model.ms + model.mq
         self.valve = valve
+        self.degrades = runs_without_lvdt(name, actuator)
+        p = [0.0] * _t.P_SIZE
+        ci, ce, ca = cfg["impact"], cfg["estimator"], cfg["active"]
+        impact_params(p, _t.PO_DET, ci["threshold_m"], ci["hysteresis_m"], ci["debounce"],
+                      ci["acc_threshold_mps2"], ci["acc_fallback_delay_s"])
+        est_params(p, _t.PO_EST, model.g, ce["crossover_hz"], ce["damping"])
+        fmax = float(ca["force_max_N"])
+        p[_t.P_SEMI], p[_t.P_LAW] = float(self.semi), _LAWS[name]
+        p[_t.P_DEGRADES] = float(self.degrades)
+        p[_t.P_FMAX], p[_t.P_F_SUSP_MIN] = fmax, float(ca["min_suspension_force_N"])
+        p[_t.P_RELIEF_FRACTION] = float(ca["relief_fraction"])
+        p[_t.P_STROKE_GUARD] = float(ca["stroke_guard_m"])
+        p[_t.P_M_UP] = model.ms + model.mq
+        p[_t.P_CSC], p[_t.P_CSE], p[_t.P_KS] = model.cs_compression, model.cs_extension, model.ks
+        p[_t.P_DC] = model.cs_compression - model.cs_base_compression
+        p[_t.P_DE] = model.cs_extension - model.cs_base_extension
+        p[_t.P_PRESET_V] = float(cfg["semi_active"]["preset_speed_mps"])
+        p[_t.P_STROKE_LIM] = 10.0 * model.stroke_max
+        # the per-step valve range bounds the law on the valve, force_max the active one
+        lo, hi = (-math.inf, math.inf) if self.semi else (-fmax, fmax)
+        self._law_params(p, name, cfg, model, lo, hi)
+        tables = ([0.0, 1.0], [0.0, 1.0], [[0.0, 0.0], [0.0, 0.0]])
         if self.semi:
             cs = cfg["semi_active"]
-            self.shaper = CurrentShaper(valve_params.i_deadband_mA, valve_params.i_max_mA,
-                                        cs["slew_mA_per_s"], valve_params.hysteresis_mA,
-                                        cs["compensate_hysteresis"])
-            lo, hi = -math.inf, math.inf   # the per-step valve range bounds the law
+            p[_t.PO_VALVE:_t.PO_VALVE + len(valve.vp)] = valve.vp
+            tables = (valve.tc, valve.sp, valve.tf)
+            shaper_params(p, _t.PO_SH, valve_params.i_deadband_mA, valve_params.i_max_mA,
+                          cs["slew_mA_per_s"], valve_params.hysteresis_mA,
+                          cs["compensate_hysteresis"])
+        s = [0.0] * _t.S_SIZE
+        k = kernel()
+        if k is None:
+            self._tick = _t.stack_tick
         else:
-            self.shaper = None
-            lo, hi = -self.fmax, self.fmax
-        if name == "passive":
-            self.law = _Passive()
-        elif name in ("pid-ms", "pid-mq"):
-            self.law = _PidLaw(name[-2:], cfg[name], model, lo, hi)
-        else:
-            self.law = _SmcLaw(model, cfg["smc"], lo, hi)
-        self._dc = model.cs_compression - model.cs_base_compression
-        self._de = model.cs_extension - model.cs_base_extension
-        self.preset_v = float(cfg["semi_active"]["preset_speed_mps"])
-        self._stroke_lim = 10.0 * model.stroke_max
-        self.internals = dict.fromkeys(_INTERNAL_KEYS, 0.0)
-        self._smc = self.law.smc if isinstance(self.law, _SmcLaw) else None  # x2d, s each tick
-        self._passive = name == "passive"
-        self.degrades = runs_without_lvdt(name, actuator)
+            import numpy as np
+            self._tick = k.stack_tick
+            p, s = np.array(p), np.array(s)
+            tables = tuple(np.array(a, dtype=float) for a in tables)
+        self._p, self._s, self._tables = p, s, tables
         self.reset()
+
+    @staticmethod
+    def _law_params(p, name, cfg, model, lo, hi):
+        p[_t.P_WINDOW0], p[_t.P_FADE] = math.inf, 0.0
+        if name in ("pid-ms", "pid-mq"):
+            c = cfg[name]
+            pid_params(p, _t.PO_PID, c["kp"], c["ti"], c["td"], c["a"], lo, hi)
+            p[_t.P_SETPOINT] = float(c["setpoint_mps2"])
+            if c["window_periods"] > 0:
+                p[_t.P_WINDOW0] = c["window_periods"] * model.period_q
+            p[_t.P_FADE] = float(c["handover_s"])
+        elif name == "smc":
+            c = cfg["smc"]
+            smc_params(p, _t.PO_SMC, model, c["lambda"], c["k"], c["phi"], c["ramp_s"],
+                       c["travel_m"], c["use_f5"], lo, hi)
+            if c["mode"] == "windowed":
+                p[_t.P_WINDOW0] = c["window_periods"] * model.period_q
+            p[_t.P_END_AT_REST] = float(bool(c["end_at_rest"]))
+            p[_t.P_FADE] = float(c["handover_s"])
 
     # -- lifecycle -------------------------------------------------------------------------------
     def reset(self) -> None:
-        self.det.reset()
-        self.est.reset()
-        self.law.reset()
-        if self.shaper is not None:
-            self.shaper.reset()
-        self.released = False
-        self.relief_max = math.inf
-        self.x = (0.0,) * 6
-        self.stroke = self.v_rel = 0.0
-        for k in _INTERNAL_KEYS:
-            self.internals[k] = 0.0
-        self.internals["impact_time"] = float("nan")
-        self.lvdt_lost = False
-        self.internals.pop("lvdt_lost", None)  # present (True) only once lost: the degraded mode
-        for k in ("released", "impact", "impact_fallback", "window", "reachable"):
-            self.internals[k] = False
+        s = self._s
+        for k in range(_t.SO_EST):
+            s[k] = 0.0
+        est_reset(s, _t.SO_EST)
+        impact_reset(s, _t.SO_DET)
+        pid_reset(s, _t.SO_PID)
+        smc_reset(s, _t.SO_SMC)
+        shaper_reset(s, _t.SO_SH)
+        s[_t.S_RELIEF_MAX] = math.inf
+        s[_t.S_IMPACT_TIME] = math.nan
+        s[_t.S_LAW_WINDOW] = self._p[_t.P_WINDOW0]
 
     def tare(self, samples) -> int:
-        return self.est.tare(samples)
+        return est_tare(self._s, _t.SO_EST, self._p, _t.PO_EST, samples)
 
     def release(self, t: float, z0: tuple = (0.0, 0.0, 0.0)) -> None:
-        self.released = True
-        self.est.release(t, z0)
-        self.det.release(t)
-        self.internals["released"] = True
-
-    def _without_lvdt(self, m: Measurement) -> Measurement:
-        """The LVDT flagged invalid (or lost before in this drop): a law that does not need the
-        stroke goes on without it, latched for the drop (the estimator predicts the stroke from
-        the accelerometers alone, impact detection falls back to the accelerometer); any other
-        law gets an invalid sample (fail-safe), as for any sensor fault."""
-        if not self.degrades:
-            return Measurement(m.t, m.acc_mq, m.acc_ms, m.acc_mns, m.force, m.stroke, False)
-        if not self.lvdt_lost:
-            self.lvdt_lost = True
-            self.internals["lvdt_lost"] = True
-        return Measurement(m.t, m.acc_mq, m.acc_ms, m.acc_mns, m.force, math.nan, m.valid, False)
-
-    def _failsafe(self) -> Command:
-        if self.shaper is not None:
-            self.shaper.reset()  # the valve de-energises: its hysteresis state restarts from 0
-        return FAILSAFE
+        s = self._s
+        s[_t.S_RELEASED] = 1.0
+        est_release(s, _t.SO_EST, z0)
+        impact_release(s, _t.SO_DET)
 
     # -- the tick --------------------------------------------------------------------------------
     def step(self, m: Measurement, dt: float, state: tuple | None = None) -> Command:
         """One control tick. `state` = (x1..x6 tuple, stroke, v_rel) bypasses the estimator
         (--ideal-state)."""
-        it = self.internals
-        it["t"] = m.t
-        if not self.released:
-            return FAILSAFE
-        if not 0.0 < dt <= _DT_MAX:
-            it["implausible"] += 1.0
-            return self._failsafe()  # a clock fault: do not integrate over it
-        m = self._sanitised(m)
-        self._estimate(m, dt, state)
-        if not m.valid:
-            it["window"] = False
-            return self._failsafe()  # no trustworthy sample this tick: the passive damper alone
-        v = self.v_rel
-        if self.semi:
-            d_nom = (self._dc if v > 0.0 else self._de) * v
-            fcl = self.valve.f_closed(v)
-            # semi_bounds(v, fcl) inline (every tick): the valve force range at v, less d_nom
-            if v > 0.0:
-                lo, hi = 0.0 - d_nom, fcl - d_nom
-            elif v < 0.0:
-                lo, hi = -fcl - d_nom, 0.0 - d_nom
-            else:
-                lo = hi = 0.0 - d_nom
-            u = self._law_force(m, dt, lo, hi)
-            cmd = self._semi_command(u, v, d_nom, fcl, dt)
-        else:
-            u = self._law_force(m, dt, self._active_lo(v), self.fmax)
-            if self._passive:
-                cmd = FAILSAFE
-            else:
-                f, ok = clip_active(u, self.fmax)
-                cmd = Command(0.0, f, True, MODE_ACTIVE, u, ok)
-        self._record(cmd)
-        return cmd
+        s = self._s
+        if state is not None:
+            x, stroke, v_rel = state
+            s[_t.S_IDEAL:_t.S_IDEAL + _t.N_IDEAL] = (*x, stroke, v_rel)
+        tc, sp, tf = self._tables
+        fs, i, f, mode, target, ok = self._tick(
+            s, self._p, tc, sp, tf, m.t, m.acc_mq, m.acc_ms, m.acc_mns, m.force, m.stroke,
+            m.valid, m.lvdt_ok, dt, state is not None)
+        return FAILSAFE if fs else Command(i, f, True, mode, target, ok)
 
-    def _sanitised(self, m: Measurement) -> Measurement:
-        """The sample as this tick may use it: without the LVDT once it is lost, invalid when
-        physically impossible."""
-        sl = self._stroke_lim
-        if not m.lvdt_ok or self.lvdt_lost:
-            m = self._without_lvdt(m)
-        if m.valid and not (_ACC_MIN <= m.acc_mq <= _ACC_MAX and _ACC_MIN <= m.acc_ms <= _ACC_MAX
-                            and _ACC_MIN <= m.acc_mns <= _ACC_MAX
-                            and (-sl <= m.stroke <= sl or self.lvdt_lost)
-                            and _FORCE_MIN <= m.force <= _FORCE_MAX):
-            # physically impossible (or NaN): a sensor fault, handled like an invalid sample
-            self.internals["implausible"] += 1.0
-            m = Measurement(m.t, m.acc_mq, m.acc_ms, m.acc_mns, m.force, m.stroke, False)
-        return m
+    def step_values(self, t, acc_mq, acc_ms, acc_mns, force, stroke, dt):
+        """`step` on a valid sample's values -> (failsafe, current_mA, force_N, mode,
+        target_force_N, reachable), no Command built (the offline drops' path)."""
+        tc, sp, tf = self._tables
+        return self._tick(self._s, self._p, tc, sp, tf, t, acc_mq, acc_ms, acc_mns, force,
+                          stroke, True, True, dt, False)
 
-    def _estimate(self, m: Measurement, dt: float, state: tuple | None) -> None:
-        """The state estimate (or the given ideal state), and impact detection: the law starts
-        at the impact."""
-        it = self.internals
-        est = self.est
-        est.step(m, dt)
-        if state is None:
-            self.x = est.x
-            self.stroke, self.v_rel = est.r, est.w
-        else:
-            self.x, self.stroke, self.v_rel = state
-        det = self.det
-        if not det.detected:
-            if det.step(m.t, m.stroke - est.stroke0, m.acc_mns - est.bias_n, m.valid,
-                        not self.lvdt_lost):
-                v_imp = -self.x[4] if self.x[4] < 0.0 else 0.0
-                self.relief_max = self.relief_fraction * self.model.cs_compression * v_imp
-                self.law.start(self)
-                it["impact"] = True
-                it["impact_time"] = det.t_impact
-                it["impact_fallback"] = det.fallback
-        x = self.x
-        it["x1"], it["x2"], it["x3"], it["x4"], it["x5"], it["x6"] = x
-        it["stroke_hat"], it["v_rel_hat"] = self.stroke, self.v_rel
+    # -- what the tick left ----------------------------------------------------------------------
+    @property
+    def internals(self) -> dict:
+        """The stack's internals after its last tick (a new dict each time)."""
+        v = self._s
+        v = v.tolist() if hasattr(v, "tolist") else v
+        out = {"t": v[_t.S_T], "released": v[_t.S_RELEASED] != 0.0,
+               "implausible": v[_t.S_IMPLAUSIBLE], "impact": v[_t.S_IMPACT] != 0.0,
+               "impact_time": v[_t.S_IMPACT_TIME],
+               "impact_fallback": v[_t.S_IMPACT_FALLBACK] != 0.0,
+               "window": v[_t.S_WINDOW] != 0.0}
+        out.update(zip(_X_KEYS, v[_t.S_X1:_t.S_V_REL + 1]))
+        out["u_law"], out["target_force"] = v[_t.S_U_LAW], v[_t.S_TARGET]
+        out["clipped_force"], out["current"] = v[_t.S_CLIPPED], v[_t.S_CURRENT]
+        out["reachable"] = v[_t.S_REACHABLE] != 0.0
+        out["x2d"], out["s"] = v[_t.SO_SMC + SS_X2D], v[_t.SO_SMC + SS_S]
+        if v[_t.S_LVDT_LOST] != 0.0:
+            out["lvdt_lost"] = True  # present only once lost: the degraded mode
+        return out
 
-    def _active_lo(self, v: float) -> float:
-        """The least force the active actuator may give this tick (the most is force_max)."""
-        lo, hi = -self.fmax, self.fmax
-        # the suspension as a whole (passive + u) never pushes ms up by less than
-        # f_susp_min (0: it never pulls ms down / the wheel up)
-        mdl = self.model
-        f_pass = mdl.ks * self.stroke + (mdl.cs_compression if v > 0.0
-                                         else mdl.cs_extension) * v
-        floor = self.f_susp_min - f_pass
-        if floor > lo:
-            lo = floor if floor < hi else hi
-        # relief bounded by a fraction of the nominal damper force at the impact speed:
-        # at low drops the full force_max would unload the wheel and make it hop
-        if -self.relief_max > lo:
-            lo = -self.relief_max if -self.relief_max < hi else hi
-        if v > 0.0 and self.stroke_guard > 0.0:
-            # stroke guard: at least the force that stops ms + mq (relative to mns) before
-            # stroke_guard at a constant deceleration, whatever the law wants
-            rem = self.stroke_guard - self.stroke
-            need = self._m_up * v * v / (2.0 * (rem if rem > 1e-3 else 1e-3)) - f_pass
-            if need > lo:
-                lo = need if need < hi else hi
-        return lo
+    released = property(lambda self: self._s[_t.S_RELEASED] != 0.0)
+    fmax = property(lambda self: float(self._p[_t.P_FMAX]), doc="the active actuator's limit (N)")
+    lvdt_lost = property(lambda self: self._s[_t.S_LVDT_LOST] != 0.0)
+    detected = property(lambda self: self._s[_t.SO_DET + D_DETECTED] != 0.0)
 
-    def _law_force(self, m: Measurement, dt: float, lo: float, hi: float) -> float:
-        """u: the law's force in its window after the impact, faded out after it, else 0."""
-        u = 0.0
-        active = False
-        det = self.det
-        if det.detected:
-            tau = m.t - det.t_impact
-            law = self.law
-            win = law.window
-            if tau <= win:
-                active = True
-                u = law.force(self, m, tau, dt, lo, hi)
-            elif tau < win + law.fade:
-                # hand over to passive gradually: a force step would kick mq and the rebound
-                active = True
-                u = law.force(self, m, tau, dt, lo, hi) * (1.0 - (tau - win) / law.fade)
-        it = self.internals
-        it["window"] = active
-        it["u_law"] = u
-        return u
+    @property
+    def x(self) -> tuple:
+        """The state the law used at the last tick: x1..x6 (estimated, or the ideal state)."""
+        return tuple(float(v) for v in self._s[_t.S_X1:_t.S_X6 + 1])
 
-    def _semi_command(self, u: float, v: float, d_nom: float, fcl: float, dt: float) -> Command:
-        """The valve current: the preset before the impact, else the one for u + d_nom."""
-        valve = self.valve
-        if not self.det.detected:
-            # Before impact v_rel is noise around 0, where the orifice inverse would chase it to
-            # full closure and back; hold the spool where it emulates the nominal damper at the
-            # expected closing speed instead, so it is in place at the first contact.
-            vp = self.preset_v
-            fv = self._dc * vp
-            i_want, ok2 = valve.current_for(fv, vp)
-            i = self.shaper.step(i_want, dt)
-            # force_N: what that current gives at the measured v_rel (~0 in free fall)
-            return Command(i, valve.force(i, v), True, MODE_SEMI, fv, ok2)
-        fv, ok = clip_semi(u + d_nom, v, fcl)
-        i_want, ok2 = valve.current_for(fv, v)
-        i = self.shaper.step(i_want, dt)
-        return Command(i, fv, True, MODE_SEMI, u + d_nom, ok and ok2)
-
-    def _record(self, cmd: Command) -> None:
-        it = self.internals
-        it["target_force"] = cmd.target_force_N
-        it["clipped_force"] = cmd.force_N
-        it["current"] = cmd.current_mA
-        it["reachable"] = cmd.reachable
-        smc = self._smc
-        if smc is not None:
-            it["x2d"], it["s"] = smc.x2d, smc.s
+    @property
+    def smc_stop_time(self) -> float:
+        """SMC: when its desired trajectory comes to rest (s after the impact; 0 before it)."""
+        return float(self._s[_t.SO_SMC + SS_TS])
 
 
 def runs_without_lvdt(name: str, actuator: str) -> bool:

@@ -18,10 +18,13 @@ tiny speed asks for a finite current (and is flagged unreachable if beyond the v
 on the part above the dead band (the jump across the dead band is not slewed, the spool needs it),
 optional compensation of the valve's hysteresis (a play operator of width h: step h/2 ahead in the
 direction of change).
+
+The arithmetic is functions on a parameter block (`VP_*` slots at offset `po`) and, for the table,
+its arrays; the shaper's on a state block (`SH_*`) too: the classes run them on their own vectors,
+the control stack on its own, compiled.
 """
 from __future__ import annotations
 
-import bisect
 import csv
 import math
 from dataclasses import dataclass
@@ -77,65 +80,198 @@ class ValveParams:
         return self.rho_kg_m3 * self.piston_area_m2 ** 3 / (2.0 * self.cd ** 2)
 
 
-class OrificeValve:
-    __slots__ = ("p", "v_eps", "_K", "_ao", "_span", "_inv_ao2", "_cmax", "_idb", "_ispan",
-                 "_isat", "_driver_limited")
+# The valve model's parameter block: the kind, then the orifice's constants (a table model's
+# numbers are its arrays: currents, speeds, forces[speed][current]).
+(VP_KIND, VP_V_EPS, VP_I_MAX, VP_K, VP_AO, VP_SPAN, VP_INV_AO2, VP_CMAX, VP_IDB, VP_ISAT,
+ VP_ISPAN, VP_DRIVER_LIMITED) = range(12)
+VP_SIZE = 12
+KIND_ORIFICE, KIND_TABLE = 0.0, 1.0
+
+
+def _orifice_force(p, po, i_mA, v_rel):
+    if i_mA <= p[po + VP_IDB] or v_rel == 0.0:
+        return 0.0
+    y = (i_mA - p[po + VP_IDB]) / p[po + VP_ISPAN]
+    if y > 1.0:
+        y = 1.0
+    a = p[po + VP_AO] - y * p[po + VP_SPAN]
+    return math.copysign(p[po + VP_K] * v_rel * v_rel * (1.0 / (a * a) - p[po + VP_INV_AO2]),
+                         v_rel)
+
+
+def _orifice_current_for(p, po, force, v_rel):
+    if force == 0.0 or force != force:
+        return 0.0, force == 0.0
+    if v_rel != 0.0 and (force > 0.0) != (v_rel > 0.0):
+        return 0.0, False  # the valve cannot push against the motion
+    v_eps = p[po + VP_V_EPS]
+    v = abs(v_rel)
+    if v < v_eps:
+        v = v_eps
+    q = abs(force) / (p[po + VP_K] * v * v) + p[po + VP_INV_AO2]
+    a = 1.0 / math.sqrt(q)
+    y = (p[po + VP_AO] - a) / p[po + VP_SPAN]
+    reachable = abs(v_rel) >= v_eps
+    if y > 1.0:
+        y, reachable = 1.0, False
+    i = p[po + VP_IDB] + y * p[po + VP_ISPAN]
+    if i > p[po + VP_ISAT]:
+        i, reachable = p[po + VP_ISAT], False
+    return i, reachable
+
+
+def _bracket(seq, x):
+    """The last k with seq[k] <= x (seq ascending, seq[0] <= x): bisect_right - 1."""
+    lo, hi = 0, len(seq)
+    while lo < hi:
+        mid = (lo + hi) >> 1
+        if x < seq[mid]:
+            hi = mid
+        else:
+            lo = mid + 1
+    return lo - 1
+
+
+def _table_f_at(sp, tf, i, j, w, v):
+    fj, fk = tf[j][i], tf[j + 1][i]
+    f = fj + w * (fk - fj)
+    # q * q, not q ** 2: numba computes a square as a product, Python's pow differs in the
+    # last bit now and then
+    sp0, spn = sp[0], sp[len(sp) - 1]
+    if v < sp0 and sp0 > 0.0:
+        q = v / sp0
+        f *= q * q  # below the first measured speed: orifice-like v^2 to zero
+    elif v > spn:
+        q = v / spn
+        f *= q * q  # beyond the table: quadratic extrapolation
+    return f
+
+
+def _table_column(sp, v):
+    """Bracketing speed columns and the weight, linear in v^2 (exact for an orifice law)."""
+    last = len(sp) - 1
+    if v <= sp[0]:
+        return 0, 0.0
+    if v >= sp[last]:
+        return last - 1, 1.0
+    j = _bracket(sp, v)
+    a, b = sp[j] * sp[j], sp[j + 1] * sp[j + 1]
+    return j, (v * v - a) / (b - a)
+
+
+def _table_force(p, po, tc, sp, tf, i_mA, v_rel):
+    if v_rel == 0.0:
+        return 0.0
+    v = abs(v_rel)
+    j, w = _table_column(sp, v)
+    i_max = p[po + VP_I_MAX]
+    i = i_max if i_mA > i_max else i_mA
+    last = len(tc) - 1
+    if i <= tc[0]:
+        k, u = 0, 0.0
+    elif i >= tc[last]:
+        k, u = last - 1, 1.0
+    else:
+        k = _bracket(tc, i)
+        u = (i - tc[k]) / (tc[k + 1] - tc[k])
+    f0, f1 = _table_f_at(sp, tf, k, j, w, v), _table_f_at(sp, tf, k + 1, j, w, v)
+    return math.copysign(f0 + u * (f1 - f0), v_rel)
+
+
+def _table_current_for(p, po, tc, sp, tf, force, v_rel):
+    if force == 0.0 or force != force:
+        return 0.0, force == 0.0
+    if v_rel != 0.0 and (force > 0.0) != (v_rel > 0.0):
+        return 0.0, False
+    v_eps, i_max = p[po + VP_V_EPS], p[po + VP_I_MAX]
+    v = abs(v_rel)
+    reachable = v >= v_eps
+    if v < v_eps:
+        v = v_eps
+    target = abs(force)
+    j, w = _table_column(sp, v)
+    if target <= _table_f_at(sp, tf, 0, j, w, v):
+        return tc[0], reachable
+    if target > valve_f_closed(p, po, tc, sp, tf, v):
+        return i_max, False
+    # bisection on the monotone column: first row whose force reaches the target
+    lo, hi = 0, len(tc) - 1
+    while hi - lo > 1:
+        mid = (lo + hi) >> 1
+        if _table_f_at(sp, tf, mid, j, w, v) >= target:
+            hi = mid
+        else:
+            lo = mid
+    f0, f1 = _table_f_at(sp, tf, lo, j, w, v), _table_f_at(sp, tf, hi, j, w, v)
+    i = tc[lo] + (target - f0) / (f1 - f0) * (tc[hi] - tc[lo]) if f1 > f0 else tc[hi]
+    return (i if i < i_max else i_max), reachable
+
+
+def valve_force(p, po, tc, sp, tf, i_mA, v_rel):
+    """Forward steady state: the added force at current i_mA and v_rel."""
+    if p[po + VP_KIND] == KIND_ORIFICE:
+        return _orifice_force(p, po, i_mA, v_rel)
+    return _table_force(p, po, tc, sp, tf, i_mA, v_rel)
+
+
+def valve_f_closed(p, po, tc, sp, tf, v_rel):
+    """Largest added force magnitude at v_rel (valve closed as far as the driver allows)."""
+    if p[po + VP_KIND] == KIND_ORIFICE:
+        if p[po + VP_DRIVER_LIMITED] != 0.0:
+            return abs(_orifice_force(p, po, p[po + VP_ISAT], v_rel))
+        return p[po + VP_CMAX] * v_rel * v_rel
+    return abs(_table_force(p, po, tc, sp, tf, p[po + VP_I_MAX], v_rel)) if v_rel != 0.0 else 0.0
+
+
+def valve_current_for(p, po, tc, sp, tf, force, v_rel):
+    """Current (mA) giving `force` at v_rel in steady state; reachable=False if clipped."""
+    if p[po + VP_KIND] == KIND_ORIFICE:
+        return _orifice_current_for(p, po, force, v_rel)
+    return _table_current_for(p, po, tc, sp, tf, force, v_rel)
+
+
+class _ValveModel:
+    """A valve model on its own parameter block and arrays (`valve_*` above)."""
+
+    __slots__ = ("vp", "tc", "sp", "tf")
+
+    def force(self, i_mA: float, v_rel: float) -> float:
+        return valve_force(self.vp, 0, self.tc, self.sp, self.tf, i_mA, v_rel)
+
+    def f_closed(self, v_rel: float) -> float:
+        return valve_f_closed(self.vp, 0, self.tc, self.sp, self.tf, v_rel)
+
+    def current_for(self, force: float, v_rel: float) -> tuple[float, bool]:
+        return valve_current_for(self.vp, 0, self.tc, self.sp, self.tf, force, v_rel)
+
+    v_eps = property(lambda self: self.vp[VP_V_EPS])
+
+
+class OrificeValve(_ValveModel):
+    __slots__ = ("p",)
 
     def __init__(self, params: ValveParams, v_eps: float = 0.01):
         self.p = params
-        self.v_eps = float(v_eps)
-        self._K = params.K
-        self._ao = params.area_open_m2
-        self._span = params.area_open_m2 - params.area_min_m2
-        self._inv_ao2 = 1.0 / (self._ao * self._ao)
-        self._cmax = self._K * (1.0 / params.area_min_m2 ** 2 - self._inv_ao2)
-        self._idb = params.i_deadband_mA
-        self._isat = min(params.i_sat_mA, params.i_max_mA)
-        self._ispan = params.i_sat_mA - params.i_deadband_mA
-        self._driver_limited = self._isat < params.i_sat_mA   # i_max below full closure
-
-    def f_closed(self, v_rel: float) -> float:
-        """Largest added force magnitude at v_rel (valve closed as far as the driver allows)."""
-        if self._driver_limited:
-            return abs(self.force(self._isat, v_rel))
-        return self._cmax * v_rel * v_rel
-
-    def force(self, i_mA: float, v_rel: float) -> float:
-        """Forward steady state (the same law as the plant's valve)."""
-        if i_mA <= self._idb or v_rel == 0.0:
-            return 0.0
-        y = (i_mA - self._idb) / self._ispan
-        if y > 1.0:
-            y = 1.0
-        a = self._ao - y * self._span
-        return math.copysign(self._K * v_rel * v_rel * (1.0 / (a * a) - self._inv_ao2), v_rel)
-
-    def current_for(self, force: float, v_rel: float) -> tuple[float, bool]:
-        """Current (mA) giving `force` at v_rel in steady state; reachable=False if clipped."""
-        if force == 0.0 or force != force:
-            return 0.0, force == 0.0
-        if v_rel != 0.0 and (force > 0.0) != (v_rel > 0.0):
-            return 0.0, False  # the valve cannot push against the motion
-        v = abs(v_rel)
-        if v < self.v_eps:
-            v = self.v_eps
-        q = abs(force) / (self._K * v * v) + self._inv_ao2
-        a = 1.0 / math.sqrt(q)
-        y = (self._ao - a) / self._span
-        reachable = abs(v_rel) >= self.v_eps
-        if y > 1.0:
-            y, reachable = 1.0, False
-        i = self._idb + y * self._ispan
-        if i > self._isat:
-            i, reachable = self._isat, False
-        return i, reachable
+        vp = self.vp = [0.0] * VP_SIZE
+        vp[VP_KIND], vp[VP_V_EPS] = KIND_ORIFICE, float(v_eps)
+        vp[VP_K] = params.K
+        vp[VP_AO] = params.area_open_m2
+        vp[VP_SPAN] = params.area_open_m2 - params.area_min_m2
+        vp[VP_INV_AO2] = 1.0 / (vp[VP_AO] * vp[VP_AO])
+        vp[VP_CMAX] = vp[VP_K] * (1.0 / params.area_min_m2 ** 2 - vp[VP_INV_AO2])
+        vp[VP_IDB] = params.i_deadband_mA
+        vp[VP_ISAT] = vp[VP_I_MAX] = min(params.i_sat_mA, params.i_max_mA)
+        vp[VP_ISPAN] = params.i_sat_mA - params.i_deadband_mA
+        vp[VP_DRIVER_LIMITED] = float(vp[VP_ISAT] < params.i_sat_mA)  # i_max below full closure
+        self.tc = self.sp = [0.0, 1.0]
+        self.tf = [[0.0, 0.0], [0.0, 0.0]]
 
 
-class TableValve:
+class TableValve(_ValveModel):
     """Measured characterisation: rows = currents (mA, ascending), columns = |v| (m/s, ascending),
     cells = added force magnitude (N). CSV: header `current_mA,<v1>,<v2>,...`."""
 
-    __slots__ = ("currents", "speeds", "forces", "v_eps", "i_max", "source")
+    __slots__ = ("source",)
 
     def __init__(self, currents, speeds, forces, v_eps: float = 0.01, i_max: float = math.inf,
                  source: str = "valve table"):
@@ -162,11 +298,12 @@ class TableValve:
                 run = max(run, float(forces[i][j]))
                 col.append(run)
             cols.append(col)
-        self.currents = [float(c) for c in currents]
-        self.speeds = [float(s) for s in speeds]
-        self.forces = cols  # forces[j][i]: column-major, monotone in i
-        self.v_eps = float(v_eps)
-        self.i_max = min(float(i_max), self.currents[-1])
+        self.tc = [float(c) for c in currents]
+        self.sp = [float(s) for s in speeds]
+        self.tf = cols  # forces[j][i]: column-major, monotone in i
+        vp = self.vp = [0.0] * VP_SIZE
+        vp[VP_KIND], vp[VP_V_EPS] = KIND_TABLE, float(v_eps)
+        vp[VP_I_MAX] = min(float(i_max), self.tc[-1])
         self.source = src
 
     @classmethod
@@ -197,119 +334,81 @@ class TableValve:
             forces.append(vals[1:])
         return cls(currents, speeds, forces, source=str(path), **kw)
 
-    def _f_at(self, i: int, j: int, w: float, v: float) -> float:
-        fj, fk = self.forces[j][i], self.forces[j + 1][i]
-        f = fj + w * (fk - fj)
-        sp0 = self.speeds[0]
-        if v < sp0 and sp0 > 0.0:
-            f *= (v / sp0) ** 2  # below the first measured speed: orifice-like v^2 to zero
-        elif v > self.speeds[-1]:
-            f *= (v / self.speeds[-1]) ** 2  # beyond the table: quadratic extrapolation
-        return f
+    currents = property(lambda self: self.tc)
+    speeds = property(lambda self: self.sp)
+    forces = property(lambda self: self.tf, doc="forces[j][i]: speed j, current i")
+    i_max = property(lambda self: self.vp[VP_I_MAX])
 
-    def _column(self, v: float) -> tuple[int, float]:
-        """Bracketing speed columns and the weight, linear in v^2 (exact for an orifice law)."""
-        sp = self.speeds
-        if v <= sp[0]:
-            return 0, 0.0
-        if v >= sp[-1]:
-            return len(sp) - 2, 1.0
-        j = bisect.bisect_right(sp, v) - 1
-        a, b = sp[j] * sp[j], sp[j + 1] * sp[j + 1]
-        return j, (v * v - a) / (b - a)
 
-    def force(self, i_mA: float, v_rel: float) -> float:
-        if v_rel == 0.0:
-            return 0.0
-        v = abs(v_rel)
-        j, w = self._column(v)
-        cur = self.currents
-        i = self.i_max if i_mA > self.i_max else i_mA
-        if i <= cur[0]:
-            k, u = 0, 0.0
-        elif i >= cur[-1]:
-            k, u = len(cur) - 2, 1.0
-        else:
-            k = bisect.bisect_right(cur, i) - 1
-            u = (i - cur[k]) / (cur[k + 1] - cur[k])
-        f0, f1 = self._f_at(k, j, w, v), self._f_at(k + 1, j, w, v)
-        return math.copysign(f0 + u * (f1 - f0), v_rel)
+(SH_I_OUT, SH_I_MODEL) = range(2)
+SH_SIZE = 2
+SHP_I_DB, SHP_I_MAX, SHP_SLEW, SHP_HALF_H = range(4)
+SHP_SIZE = 4
 
-    def f_closed(self, v_rel: float) -> float:
-        return abs(self.force(self.i_max, v_rel)) if v_rel != 0.0 else 0.0
 
-    def current_for(self, force: float, v_rel: float) -> tuple[float, bool]:
-        if force == 0.0 or force != force:
-            return 0.0, force == 0.0
-        if v_rel != 0.0 and (force > 0.0) != (v_rel > 0.0):
-            return 0.0, False
-        v = abs(v_rel)
-        reachable = v >= self.v_eps
-        if v < self.v_eps:
-            v = self.v_eps
-        target = abs(force)
-        j, w = self._column(v)
-        cur = self.currents
-        if target <= self._f_at(0, j, w, v):
-            return cur[0], reachable
-        if target > self.f_closed(v):
-            return self.i_max, False
-        # bisection on the monotone column: first row whose force reaches the target
-        lo, hi = 0, len(cur) - 1
-        while hi - lo > 1:
-            mid = (lo + hi) >> 1
-            if self._f_at(mid, j, w, v) >= target:
-                hi = mid
-            else:
-                lo = mid
-        f0, f1 = self._f_at(lo, j, w, v), self._f_at(hi, j, w, v)
-        i = cur[lo] + (target - f0) / (f1 - f0) * (cur[hi] - cur[lo]) if f1 > f0 else cur[hi]
-        return min(i, self.i_max), reachable
+def shaper_params(p, po: int, i_deadband_mA: float, i_max_mA: float, slew_mA_per_s: float,
+                  hysteresis_mA: float, compensate_hysteresis: bool) -> None:
+    p[po + SHP_I_DB] = float(i_deadband_mA)
+    p[po + SHP_I_MAX] = float(i_max_mA)
+    p[po + SHP_SLEW] = float(slew_mA_per_s)
+    p[po + SHP_HALF_H] = 0.5 * float(hysteresis_mA) if compensate_hysteresis else 0.0
+
+
+def shaper_reset(s, so: int) -> None:
+    s[so + SH_I_OUT] = 0.0     # last command
+    s[so + SH_I_MODEL] = 0.0   # model of the current the spool acts on (after the play)
+
+
+def shaper_step(s, so, p, po, i_want, dt):
+    if not i_want > 0.0:  # also NaN: de-energise
+        s[so + SH_I_OUT] = s[so + SH_I_MODEL] = 0.0
+        return 0.0
+    i_db, i_max = p[po + SHP_I_DB], p[po + SHP_I_MAX]
+    if i_want > i_max:
+        i_want = i_max
+    # slew on the part above the dead band (the spool's useful range)
+    i_model = s[so + SH_I_MODEL]
+    prev = i_model - i_db if i_model > i_db else 0.0
+    want = i_want - i_db if i_want > i_db else 0.0
+    step = p[po + SHP_SLEW] * dt
+    if want > prev + step:
+        want = prev + step
+    elif want < prev - step:
+        want = prev - step
+    i_eff = i_db + want if want > 0.0 else (i_want if i_want < i_db else i_db)
+    h = p[po + SHP_HALF_H]
+    if i_eff > i_model:
+        out = i_eff + h
+    elif i_eff < i_model:
+        out = i_eff - h
+    else:
+        out = s[so + SH_I_OUT]
+    s[so + SH_I_MODEL] = i_eff
+    if out > i_max:
+        out = i_max
+    elif out < 0.0:
+        out = 0.0
+    s[so + SH_I_OUT] = out
+    return out
 
 
 class CurrentShaper:
     """Wanted current -> commanded current: limits, slew rate, hysteresis compensation."""
 
-    __slots__ = ("i_db", "i_max", "slew", "half_h", "i_out", "i_model")
+    __slots__ = ("s", "p")
 
     def __init__(self, i_deadband_mA: float, i_max_mA: float, slew_mA_per_s: float = math.inf,
                  hysteresis_mA: float = 0.0, compensate_hysteresis: bool = True):
-        self.i_db = float(i_deadband_mA)
-        self.i_max = float(i_max_mA)
-        self.slew = float(slew_mA_per_s)
-        self.half_h = 0.5 * float(hysteresis_mA) if compensate_hysteresis else 0.0
-        self.reset()
+        self.p = [0.0] * SHP_SIZE
+        shaper_params(self.p, 0, i_deadband_mA, i_max_mA, slew_mA_per_s, hysteresis_mA,
+                      compensate_hysteresis)
+        self.s = [0.0] * SH_SIZE
 
     def reset(self) -> None:
-        self.i_out = 0.0     # last command
-        self.i_model = 0.0   # model of the current the spool acts on (after the play)
+        shaper_reset(self.s, 0)
 
     def step(self, i_want: float, dt: float) -> float:
-        if not i_want > 0.0:  # also NaN: de-energise
-            self.i_out = self.i_model = 0.0
-            return 0.0
-        if i_want > self.i_max:
-            i_want = self.i_max
-        # slew on the part above the dead band (the spool's useful range)
-        prev = self.i_model - self.i_db if self.i_model > self.i_db else 0.0
-        want = i_want - self.i_db if i_want > self.i_db else 0.0
-        step = self.slew * dt
-        if want > prev + step:
-            want = prev + step
-        elif want < prev - step:
-            want = prev - step
-        i_eff = self.i_db + want if want > 0.0 else min(i_want, self.i_db)
-        h = self.half_h
-        if i_eff > self.i_model:
-            out = i_eff + h
-        elif i_eff < self.i_model:
-            out = i_eff - h
-        else:
-            out = self.i_out
-        self.i_model = i_eff
-        if out > self.i_max:
-            out = self.i_max
-        elif out < 0.0:
-            out = 0.0
-        self.i_out = out
-        return out
+        return shaper_step(self.s, 0, self.p, 0, i_want, dt)
+
+    i_out = property(lambda self: self.s[SH_I_OUT])
+    i_model = property(lambda self: self.s[SH_I_MODEL])

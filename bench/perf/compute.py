@@ -8,10 +8,9 @@ encoded into CAN frames once, then replayed cycle by cycle through the code the 
 /estimator, /can/tx, /timing with bench.run's converters, built lazily as the loop builds them) and
 `McapLog.log_many` (enqueue). Paced on DropRun's own loop (`bench.run.realtime_loop`: the sleep
 share right after each cycle, the log written in the slack up to `bench.run.LOG_GUARD_S` before
-the next deadline, the rest lent to the writer thread, the capped spin of `loop.spin_us`). Inside the
-stack, the estimator, the impact detector, the law and the valve inverse (f_closed, current_for,
-current shaper) are timed by wrapping the stack's own objects' methods, so each stage is timed on
-the inputs it really gets (the law only inside its window, the detector only until the impact).
+the next deadline, the rest lent to the writer thread, the capped spin of `loop.spin_us`). Inside
+`step`, the control stack's own tick (`stack`: estimator, impact detector, law, valve inverse in
+one compiled call, controller/compiled.py) is timed by wrapping the stack's `step`.
 The whole cycle is timed too (one span, no inner timers: the inner wrappers add their own cost).
 """
 from __future__ import annotations
@@ -74,26 +73,6 @@ def _timed(fn, sink: list):
     return w
 
 
-class _Proxy:
-    """Stands in for one of the stack's objects (they use __slots__): the named methods are
-    timed, everything else is forwarded."""
-
-    def __init__(self, obj, sink: list, *methods):
-        self.__dict__["_o"] = obj
-        for name in methods:
-            self.__dict__[name] = _timed(getattr(obj, name), sink)
-
-    @property
-    def __class__(self):  # isinstance() in the stack sees the real object's class
-        return type(self.__dict__["_o"])
-
-    def __getattr__(self, name):
-        return getattr(self.__dict__["_o"], name)
-
-    def __setattr__(self, name, value):
-        setattr(self.__dict__["_o"], name, value)
-
-
 _DROP = 0.4  # m: the drop replayed, and the height the stack is tared and released at
 
 
@@ -117,8 +96,7 @@ def drop_frames(drop: float = _DROP, duration: float = 1.5, rate_hz: float = 100
     return rig, ticks, release
 
 
-_STAGES = ("decode", "estimate", "impact", "law", "valve_inverse", "step", "encode_send",
-           "log_enqueue", "cycle")
+_STAGES = ("decode", "stack", "step", "encode_send", "log_enqueue", "cycle")
 
 
 def _replay(rig, ticks, release, law: str, actuator: str, rate_hz: float, log,
@@ -157,15 +135,8 @@ def _replay(rig, ticks, release, law: str, actuator: str, rate_hz: float, log,
 
 
 def _time_stages(stack, t: dict) -> None:
-    """Wrap the stack's estimator, detector, law and valve inverse: each appends its call times
-    to its stage in `t`."""
-    stack.est = _Proxy(stack.est, t["estimate"], "step")
-    stack.det = _Proxy(stack.det, t["impact"], "step")
-    stack.law = _Proxy(stack.law, t["law"], "force")
-    if stack.valve is not None:
-        vi = t["valve_inverse"]
-        stack.valve = _Proxy(stack.valve, vi, "f_closed", "current_for")
-        stack.shaper = _Proxy(stack.shaper, vi, "step")
+    """Time the stack's tick: its `step`, shadowed on the instance, appends to t["stack"]."""
+    stack.step = _timed(stack.step, t["stack"])
 
 
 def _cycle_fn(ticks, release, feed, bus, io, pipe, log, t: dict, inner: bool, clock,
@@ -218,14 +189,6 @@ def _cycle_fn(ticks, release, feed, bus, io, pipe, log, t: dict, inner: bool, cl
     return cycle
 
 
-def _vi_per_step(samples: list, n_steps: int) -> list:
-    """The valve inverse is 3 calls per step (f_closed, current_for, shaper): sum them."""
-    if not samples:
-        return []
-    per = len(samples) // n_steps
-    return [sum(samples[i * per:(i + 1) * per]) for i in range(n_steps)] if per else []
-
-
 def run(repeat: int = 1, duration: float = 1.5, rate_hz: float = 1000.0,
         laws=NAMES, actuators=("semi-active",), paced: bool = True, priority: int = 0) -> dict:
     """paced: each replay takes `duration` of wall time, cycles at the loop's deadlines (as in
@@ -258,9 +221,6 @@ def run(repeat: int = 1, duration: float = 1.5, rate_hz: float = 1000.0,
                         for inner in (True, False):
                             t = _replay(rig, ticks, release, law, act, rate_hz, log, inner,
                                         paced)
-                            if "valve_inverse" in t and t["valve_inverse"]:
-                                t["valve_inverse"] = _vi_per_step(t["valve_inverse"],
-                                                                  len(t["estimate"]))
                             for k, v in t.items():
                                 acc.setdefault(k, []).extend(v)
                         if paced:

@@ -106,7 +106,7 @@ def test_semi_active_valve_is_preset_not_chasing_noise_before_impact(name):
         cur.append(c.current_mA)
     settled = cur[20:]  # past the driver's slew from 0 to the preset
     assert max(settled) - min(settled) < 1e-9
-    vp = s.preset_v
+    vp = s.cfg["semi_active"]["preset_speed_mps"]
     want = (MODEL.cs_compression - MODEL.cs_base_compression) * vp
     assert OrificeValve(VALVE).force(settled[-1], vp) == pytest.approx(want, rel=0.02)
 
@@ -258,7 +258,7 @@ def test_implausible_samples_and_clock_faults_are_failsafe_and_counted():
     assert s.step(seq[-1], 0.0) == FAILSAFE and s.step(seq[-1], 5.0) == FAILSAFE
     assert s.internals["implausible"] == 5
     # handled exactly like samples flagged invalid: the estimate coasted, nothing integrated
-    assert s.est.x == twin.est.x
+    assert s.x == twin.x
 
 
 def test_stroke_guard_forces_a_stop_before_the_guard():
@@ -289,7 +289,7 @@ def test_smc_hands_over_once_the_desired_trajectory_is_at_rest(end_at_rest):
     s.release(0.0)
     seq = _drop_sequence(500)
     cmds = [s.step(m, T) for m in seq]
-    t_imp, ts = s.internals["impact_time"], s.law.smc.ts
+    t_imp, ts = s.internals["impact_time"], s.smc_stop_time
     assert ts < MODEL.period_q
     between = [c.force_N for c, m in zip(cmds, seq) if t_imp + ts + 2 * T < m.t < t_imp + 0.13]
     assert between

@@ -149,11 +149,10 @@ def test_compute_stages_of_one_law():
     r = compute.run(duration=0.5, laws=("pid-mq",), paced=False)
     st = r["stacks"]["pid-mq/semi-active"]
     n = r["ticks_per_drop"]
-    for k in ("decode", "estimate", "valve_inverse", "step", "encode_send", "log_enqueue",
-              "cycle"):
+    for k in ("decode", "stack", "step", "encode_send", "log_enqueue", "cycle"):
         assert st[k]["n"] == n and st[k]["p50"] > 0.0
-    # the detector runs until the impact only, the law inside its window only
-    assert 0 < st["impact"]["n"] < n and 0 < st["law"]["n"] < n
+    # the stack's tick is a part of the pipeline's step
+    assert st["stack"]["p50"] < st["step"]["p50"]
     assert r["cycle_p99_worst_us"] == st["cycle"]["p99"]
 
 

@@ -38,8 +38,10 @@ CASES = [
      "f8bf19d5b6705e8fe701d78a98a792cceb3508fca246e987b2e5fc6d24890998", 40.442245767568),
     (("passive", "semi-active", None, 2, False),
      "71ec002d34cc7fe7c4eb81e05df4c4ddfab7680610c5d67df6ae68f6ce1d83ac", 65.67527039950524),
+    # the table valve's squares are products since the tick is compiled (pow differed from a
+    # product in the last bit now and then): a new hash, the same first peak to the last digit
     (("pid-mq", "semi-active", {"semi_active": {"valve_model": "table"}}, 2, False),
-     "01f545474c84b0f031e19ca90fa8091904008f587ae3e97b78b8cb2d903787e8", 50.80305035279729),
+     "2df9b97694b419646000fdab913a092efa1007eff510de69f547451db7b063e2", 50.80305035279729),
 ]
 
 # bench-perf offline batch: gain index of the 1,000-point sweep -> (kp, first peak), 2 substeps
