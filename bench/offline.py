@@ -21,6 +21,8 @@ from sim_plant.sensors import SensorSuite
 from sim_plant.stepper import Plant
 from sim_plant.valve import ActuatorCommand
 
+from .offline_loop import compiled_loop
+
 
 def plant_model_from_rig(rig: Rig) -> PlantModel:
     """The controller's model of a rig (same numbers: the model is 'matched')."""
@@ -121,6 +123,18 @@ def make_control(name: str, actuator: str, rig: Rig, config: Mapping[str, Any] |
 
     if not ideal_state:
         control.step_values = step_values
+        if log is None and stack.compiled:
+            def run_ticks(plant, rows, st, noise, nsub, p, tab, mode, ks, tl, act, imax, half,
+                          fmax, i_eff, u, play):
+                """Every tick of run_drop's drop in one compiled loop (bench.offline_loop)."""
+                nonlocal released
+                loop = compiled_loop(plant)
+                if not released:
+                    stack.release(float(tl[0]), z0)
+                    released = True
+                return loop(rows, st, noise, nsub, p, tab, mode, ks, tl, act, imax, half, fmax,
+                            i_eff, u, play, *stack.vectors(), dt)
+            control.run_ticks = run_ticks
     return control
 
 

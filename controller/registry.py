@@ -293,6 +293,16 @@ class ControlStack:
         return self._tick(self._s, self._p, tc, sp, tf, t, acc_mq, acc_ms, acc_mns, force,
                           stroke, True, True, dt, False)
 
+    @property
+    def compiled(self) -> bool:
+        """Whether `step` runs the compiled tick (else the Python original)."""
+        return self._tick is not _t.stack_tick
+
+    def vectors(self) -> tuple:
+        """(state, parameters, valve currents, speeds, forces): what `stack_tick` runs on, for
+        a loop that calls the compiled tick itself (bench.offline_loop)."""
+        return (self._s, self._p) + self._tables
+
     # -- what the tick left ----------------------------------------------------------------------
     @property
     def internals(self) -> dict:

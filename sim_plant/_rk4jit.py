@@ -137,6 +137,32 @@ def _drop_tick(rows, k, s, noise, n, i_eff, u, cur, force, p, tab, mode, ks):
     return v
 
 
+def _valve_cmd(i, enable, play, imax, half):
+    """`valve.ServoValve.command`'s arithmetic: the commanded current i (mA; 0 unless enable) ->
+    (the play operator's new state, the effective current for the coming tick)."""
+    if not enable or not i - i == 0.0:
+        i = 0.0  # a garbage command is a lost command: fail safe
+    # min(max(i, 0.0), i_max) and max(play, 0.0) as the builtins pick (the first argument
+    # unless the second is strictly beyond it), without their calls: this runs every tick
+    i = 0.0 if 0.0 > i else i
+    i = imax if imax < i else i
+    if i > play + half:
+        play = i - half
+    elif i < play - half:
+        play = i + half
+    if i == 0.0:
+        play = 0.0  # de-energised: the spring returns the spool fully open
+    return play, (0.0 if 0.0 > play else play)
+
+
+def _active_cmd(force, enable, fmax):
+    """`valve.ActiveActuator.command`'s: the force asked (N) -> the force applied."""
+    if not enable or not force - force == 0.0:
+        return 0.0
+    force = force if force >= -fmax else -fmax
+    return force if force <= fmax else fmax
+
+
 # ------------------------------------------------------------------ the force laws, once
 
 def _damper(s, vr, p, mode):
@@ -396,13 +422,15 @@ def _sense(a0, a1, a2, fd, st, n0, n1, n2, n3, n4, k):
 
 _COMPILED = ("_segment", "_tire_nl", "_tire_energy_nl", "_position_term", "_damper_nl", "_damper",
              "_valve", "_spool_target", "_endstop", "_tyre", "_tyre_energy", "_deriv", "_observe",
-             "_substeps", "_tick", "_ticks", "_sense", "_spool", "_fill_row", "_drop_tick")
+             "_substeps", "_tick", "_ticks", "_sense", "_spool", "_fill_row", "_drop_tick",
+             "_valve_cmd", "_active_cmd")
 
 
 # The functions a Plant calls, by the kernel's names: the Python ones (`kernel()` gives the
 # compiled ones under the same names).
 PURE = types.SimpleNamespace(tick=_tick, ticks=_ticks, substeps=_substeps, observe=_observe,
-                             deriv=_deriv, sense=_sense, drop_tick=_drop_tick)
+                             deriv=_deriv, sense=_sense, drop_tick=_drop_tick,
+                             valve_cmd=_valve_cmd, active_cmd=_active_cmd)
 
 
 # The force laws: small, called 4 times a substep; numba inlines them into the right-hand side
@@ -436,7 +464,8 @@ def _compile():
         env[name] = jit(name)
     k = types.SimpleNamespace(tick=env["_tick"], ticks=env["_ticks"], substeps=env["_substeps"],
                               observe=env["_observe"], deriv=env["_deriv"], sense=env["_sense"],
-                              drop_tick=env["_drop_tick"])
+                              drop_tick=env["_drop_tick"], valve_cmd=env["_valve_cmd"],
+                              active_cmd=env["_active_cmd"])
     # Compile (or load from the cache) the per-tick loops now, never at the first real step: a
     # 1 ms tick. `ticks` (offline, `Plant.advance`) compiles or loads at its first call.
     p = np.zeros(N_PARAMS)

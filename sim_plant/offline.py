@@ -204,7 +204,7 @@ def run_drop(rig: Rig, drop_height: float, model: str = "linear", integrator: st
     elif integrator == "rk4" and not sensors.perfect and not plant.held and (
             control is None or hasattr(control, "step_values")):
         _fast_drop(plant, sensors, None if control is None else control.step_values, tl, rows,
-                   dt)
+                   dt, getattr(control, "run_ticks", None))
     else:
         truth, step = plant.truth_at, plant.step
         last = n - 1
@@ -229,7 +229,7 @@ def run_drop(rig: Rig, drop_height: float, model: str = "linear", integrator: st
 
 
 def _fast_drop(plant: Plant, sensors: SensorSuite, values, tl: list, rows: np.ndarray,
-               dt: float) -> None:
+               dt: float, run_ticks=None) -> None:
     """run_drop's tick loop for a control that needs no Truth: `values(t, acc_mq, acc_ms, acc_mns,
     force, stroke)` -> a command (anything with current_mA, force_N, enable) from the sensor
     values alone; None: the fail-safe command (passive). The plant's substeps, the observation,
@@ -246,10 +246,32 @@ def _fast_drop(plant: Plant, sensors: SensorSuite, values, tl: list, rows: np.nd
         noise, st = np.array(noise), np.array(st)
     rows[:, R_T] = tl
     nsub = plant.substeps
-    valve, active = plant._laws()  # what the plant's `_apply` runs
     i_eff, u = float(plant.i_eff), float(plant.u)
+    if run_ticks is not None and plant._kernel is not None:
+        # the control runs every tick itself, on the compiled functions of the plant: the same
+        # _drop_tick, and the command laws `_apply` runs (`valve`'s, through _rk4jit)
+        sv = plant.valve
+        act = {"semi-active": 1, "active": 2}.get(plant.actuator, 0)
+        i_eff, u, sv.i_eff = run_ticks(plant._kernel, rows, st, noise, nsub, p, tab, mode, ks,
+                                       np.array(tl), act, sv.p.i_max_mA,
+                                       0.5 * sv.p.hysteresis_mA, plant.active.f_max, i_eff, u,
+                                       sv.i_eff)
+    else:
+        i_eff, u = _tick_loop(plant, values, fn, rows, st, noise, nsub, p, tab, mode, ks, tl,
+                              i_eff, u)
+    st = [float(v) for v in st]
+    plant.x, plant.t = tuple(st[:9]), st[9]
+    plant.i_eff, plant.u = i_eff, u
+    plant._truth = plant._obs = None
+    if st[13]:
+        plant._flags(int(st[13]), st[11], st[12])
+
+
+def _tick_loop(plant, values, fn, rows, st, noise, nsub, p, tab, mode, ks, tl, i_eff, u):
+    """_fast_drop's ticks with the control called from here each tick -> (i_eff, u)."""
+    valve, active = plant._laws()  # what the plant's `_apply` runs
     cur = force = 0.0
-    last = n - 1
+    last = len(tl) - 1
     cmd = FAILSAFE
     for k, tk in enumerate(tl):
         r = fn(rows, k, st, noise, nsub, i_eff, u, cur, force, p, tab, mode, ks)
@@ -265,12 +287,7 @@ def _fast_drop(plant: Plant, sensors: SensorSuite, values, tl: list, rows: np.nd
             elif active is not None:
                 u = active(cmd)
     rows[last, R_CURRENT], rows[last, R_FORCE_CMD] = cur, force
-    st = [float(v) for v in st]
-    plant.x, plant.t = tuple(st[:9]), st[9]
-    plant.i_eff, plant.u = i_eff, u
-    plant._truth = plant._obs = None
-    if st[13]:
-        plant._flags(int(st[13]), st[11], st[12])
+    return i_eff, u
 
 
 class _Flags:

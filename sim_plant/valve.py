@@ -77,24 +77,9 @@ class ServoValve:
     def command(self, cmd: ActuatorCommand) -> float:
         """Effective current (mA) for the coming tick."""
         p = self.p
-        i = cmd.current_mA if cmd.enable else 0.0
-        if not math.isfinite(i):
-            i = 0.0  # a garbage command is a lost command: fail safe
-        # min(max(i, 0.0), i_max) and max(i_eff, 0.0) as the builtins pick (the first argument
-        # unless the second is strictly beyond it), without their calls: this runs every tick
-        i = 0.0 if 0.0 > i else i
-        imax = p.i_max_mA
-        i = imax if imax < i else i
-        half = 0.5 * p.hysteresis_mA
-        i_eff = self.i_eff
-        if i > i_eff + half:
-            i_eff = i - half
-        elif i < i_eff - half:
-            i_eff = i + half
-        if i == 0.0:
-            i_eff = 0.0  # de-energised: the spring returns the spool fully open
-        self.i_eff = i_eff
-        return 0.0 if 0.0 > i_eff else i_eff
+        self.i_eff, i = _rk4jit._valve_cmd(cmd.current_mA, cmd.enable, self.i_eff, p.i_max_mA,
+                                           0.5 * p.hysteresis_mA)
+        return i
 
 
 class ActiveActuator:
@@ -104,6 +89,4 @@ class ActiveActuator:
         self.f_max = rig.active_force_max
 
     def command(self, cmd: ActuatorCommand) -> float:
-        if not cmd.enable or not math.isfinite(cmd.force_N):
-            return 0.0
-        return min(max(cmd.force_N, -self.f_max), self.f_max)
+        return _rk4jit._active_cmd(cmd.force_N, cmd.enable, self.f_max)
