@@ -32,12 +32,14 @@ def _drop(name, actuator, cfg, height, loop: bool, seed: int):
     return res, stacks[0], calls[0]
 
 
+# the passive plant takes the passive stack only
+CASES = [(n, a) for n in ("passive", "pid-ms", "pid-mq", "smc")
+         for a in ("active", "semi-active", "passive") if a != "passive" or n == "passive"]
+
+
 @needs_jit
-@pytest.mark.parametrize("actuator", ["active", "semi-active", "passive"])
-@pytest.mark.parametrize("name", ["passive", "pid-ms", "pid-mq", "smc"])
+@pytest.mark.parametrize("name,actuator", CASES)
 def test_the_compiled_loop_is_the_per_tick_path_bit_for_bit(name, actuator):
-    if actuator == "passive" and name != "passive":
-        pytest.skip("the passive plant takes the passive stack")
     cfg = {"semi_active": {"valve_model": "table"}} if name == "pid-ms" else None
     for height, seed in ((0.4, 3), (0.682, 4)):
         a, sa, na = _drop(name, actuator, cfg, height, True, seed)

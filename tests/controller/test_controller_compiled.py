@@ -55,13 +55,15 @@ def _same(a, b):
     return a == b or (a != a and b != b)
 
 
+# the valve table is the semi-active actuator's
+CASES = [(n, a, v) for n in ("passive", "pid-ms", "pid-mq", "smc")
+         for a in ("active", "semi-active") for v in ("estimate", "ideal", "table")
+         if v != "table" or a == "semi-active"]
+
+
 @needs_jit
-@pytest.mark.parametrize("actuator", ["active", "semi-active"])
-@pytest.mark.parametrize("name", ["passive", "pid-ms", "pid-mq", "smc"])
-@pytest.mark.parametrize("variant", ["estimate", "ideal", "table"])
+@pytest.mark.parametrize("name,actuator,variant", CASES)
 def test_compiled_and_python_ticks_agree_bit_for_bit(name, actuator, variant):
-    if variant == "table" and actuator != "semi-active":
-        pytest.skip("the valve table is the semi-active actuator's")
     cfg = {"semi_active": {"valve_model": "table"}} if variant == "table" else None
     a = rig_stack(name, actuator, RIG, cfg)
     b = _python_twin(rig_stack(name, actuator, RIG, cfg))
