@@ -113,6 +113,7 @@ class PlantNode(NodeFrames, NodeLoops):
         self._late: list[float] = []       # real time: tick start minus its deadline (s)
         self.lockstep = False
         self._last_valid_cmd = 0.0
+        self.rx_time = 0.0  # the last frame's arrival on `clock()` (handle())
         self._vs_every = cycle_ticks("VALVE_STATUS", self.rate_hz)
         self._rs_every = cycle_ticks("RIG_STATUS", self.rate_hz)
         self.tx_hooks: list[Callable] = []
@@ -139,8 +140,10 @@ class PlantNode(NodeFrames, NodeLoops):
                      actuator="passive" if self.actuator == "passive" else self.actuator,
                      substeps=self.substeps, held=True)
 
-    def _clock(self) -> float:
-        return self.ticks * self.dt if self.lockstep else time.monotonic()
+    def clock(self) -> float:
+        """The node's clock: plant time in lockstep; in real time time.perf_counter, the clock of
+        the frames' arrival stamps (`rx_time`) and of the command watchdog."""
+        return self.ticks * self.dt if self.lockstep else time.perf_counter()
 
     @property
     def released(self) -> bool:
@@ -159,7 +162,9 @@ class PlantNode(NodeFrames, NodeLoops):
 
     def _valve_command(self, f: ValveCommandFrame, t: float | None) -> None:
         self.cmd_frame = f
-        self._last_valid_cmd = self._clock()
+        # the watchdog counts from the frame's arrival, as a rig's amplifier does (lockstep:
+        # from the tick it answers)
+        self._last_valid_cmd = self.clock() if t is None else t
         self._mode_error = False
         if f.mode == 0 or not f.enable:
             cmd = FAILSAFE
@@ -172,8 +177,7 @@ class PlantNode(NodeFrames, NodeLoops):
             cmd = FAILSAFE
         # it takes effect at the substep of its arrival (the tick that covers it splits there)
         if t is None:
-            t = self.ticks * self.dt + self.command_delay_s if self.lockstep \
-                else time.perf_counter()
+            t = self.ticks * self.dt + self.command_delay_s
         self.arrivals.add(t, cmd)
 
     def _rig_command(self, c: RigCommand) -> None:
@@ -199,7 +203,7 @@ class PlantNode(NodeFrames, NodeLoops):
         elif cmd == codec.CMD_RELEASE:
             if self.state == codec.RIG_ARMED:
                 self.plant.release()
-                self._last_valid_cmd = self._clock()    # the loop gets a full watchdog period
+                self._last_valid_cmd = self.clock()    # the loop gets a full watchdog period
                 self._set_state(codec.RIG_RELEASED)
             else:
                 self.fault_code = FC_RELEASE_REFUSED
@@ -235,7 +239,11 @@ class PlantNode(NodeFrames, NodeLoops):
     def handle(self, msg: can.Message, t: float | None = None) -> None:
         """Process one received frame (in lockstep a VALVE_CMD frame also advances one tick).
         `t`: when it arrived (time.perf_counter; None: now, in lockstep the last sample's time
-        + command_delay_s): a valve command acts from that substep on."""
+        + command_delay_s): a valve command acts from that substep on. In real time the stamp
+        is taken here, before the rx hooks, which may read it as `rx_time`."""
+        if t is None and not self.lockstep:
+            t = time.perf_counter()
+        self.rx_time = self.clock() if t is None else t
         with self._lock:
             msgs = [msg]
             for hook in self.rx_hooks:
@@ -273,7 +281,7 @@ class PlantNode(NodeFrames, NodeLoops):
             for hook in self.tick_hooks:
                 hook(self)
             if self.released and not self.watchdog_tripped \
-                    and self._clock() - self._last_valid_cmd > self.watchdog_s + 1e-9:
+                    and self.clock() - self._last_valid_cmd > self.watchdog_s + 1e-9:
                 self.watchdog_tripped = True
                 self.fault_code = FC_WATCHDOG
                 self.publish_rig_status()

@@ -73,7 +73,7 @@ class NodeLoops:
         counted in `overruns`."""
         self.lockstep = False
         stop = stop or self._stop
-        self._last_valid_cmd = time.monotonic()
+        self._last_valid_cmd = self.clock()
         self.publish_rig_status()
         fileno = bus_fileno(self.bus)
         period = self.period

@@ -20,7 +20,6 @@ from pathlib import Path
 from ..run.plant_host import PLANT_MODULE
 
 WATCHDOG_S = 20e-3  # sim_plant's command watchdog (PlantNode watchdog_ms default)
-DECODE_MARGIN_S = 0.25e-3  # from a frame's arrival to the node's own stamp, at most (a quarter tick)
 
 
 class ChildExitWatch:
@@ -97,8 +96,9 @@ def exit_bound(exit_wall: float | None, last_frame_ts: float | None, skipped: in
 
 
 class PlantTrace:
-    """Hooks for an in-process plant: per tick (plant t, valve enabled, released, wall time,
-    watchdog tripped) and the wall time of every VALVE_CMD frame the node received."""
+    """Hooks for an in-process plant: per tick (plant t, valve enabled, released, the node's
+    clock, watchdog tripped) and the arrival stamp of every VALVE_CMD frame the node received
+    (its own: what its watchdog counts from)."""
 
     def __init__(self, valve_cmd_id: int):
         self.ticks: list = []
@@ -107,13 +107,13 @@ class PlantTrace:
 
     def install(self, node) -> None:
         node.tick_hooks.append(lambda n: self.ticks.append(
-            (n.plant.t, n.effective_command().enable, n.released, time.monotonic(),
+            (n.plant.t, n.effective_command().enable, n.released, n.clock(),
              n.watchdog_tripped)))
         node.rx_hooks.append(self._rx)
 
     def _rx(self, msg, node):
         if msg.arbitration_id == self._id:
-            self.cmd_wall.append(time.monotonic())
+            self.cmd_wall.append(node.rx_time)
         return msg
 
     def failsafe_after(self, t_at: float, rate_hz: float) -> int | None:
@@ -131,14 +131,11 @@ class PlantTrace:
         if not self.cmd_wall or not after:
             return False, "no command or no tick after the injection recorded"
         last = max(w for w in self.cmd_wall if w <= after[-1][3])
-        # the frame is stamped here on arrival, the node starts its count once it has decoded it
-        # (tens of us later): a tick within that margin of the watchdog's time may not trip yet
-        late = [x for x in after if x[3] > last + watchdog_s + DECODE_MARGIN_S]
+        late = [x for x in after if x[3] > last + watchdog_s]
         off = next((x for x in after if not x[1]), None)
         if not late:
             return False, "the drop ended before the watchdog's time"
         held = all(not x[1] for x in late[1:])
         got = "never" if off is None else f"{1e3 * (off[3] - last):.1f} ms"
         return held, f"rig watchdog: passive {got} after the last command it received " \
-                     f"({1e3 * watchdog_s:g} ms + {1e3 * DECODE_MARGIN_S:g} ms + one tick, on " \
-                     f"the plant's clock)"
+                     f"({1e3 * watchdog_s:g} ms + one tick, on the plant's clock)"

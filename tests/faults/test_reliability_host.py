@@ -4,10 +4,17 @@ import subprocess
 import sys
 import time
 
+import can
 import pytest
 
-from bench.reliability.host import DECODE_MARGIN_S, WATCHDOG_S, ChildExitWatch, PlantTrace
+from bench.reliability.host import WATCHDOG_S, ChildExitWatch, PlantTrace
 from bench.run.plant_host import PLANT_MODULE
+from drivers import codec
+from sim_plant.node import PlantNode
+from sim_plant.rig import load_rig
+
+RIG = load_rig()
+
 
 @pytest.mark.realtime
 def test_the_exit_watch_finds_the_plant_process_bench_run_starts_and_its_exit(ucan_dir):
@@ -47,17 +54,34 @@ def _trace(offsets_ms, enabled):
 def test_the_watchdog_row_holds_when_the_valve_is_passive_from_the_tick_after_the_watchdog():
     held, what = _trace([18.5, 19.5, 20.5, 21.5, 22.5], [1, 1, 1, 0, 0]).watchdog(0.3)
     assert held and "passive 21.5 ms" in what
-    # the valve still on a tick after the first one past 20 ms (+ margin): the protection failed
+    # the valve still on a tick after the first one past 20 ms: the protection failed
     held, what = _trace([18.5, 19.5, 20.5, 21.5, 22.5], [1, 1, 1, 1, 0]).watchdog(0.3)
     assert not held and "passive 22.5 ms" in what
     assert not _trace([19.5, 20.5, 21.5, 22.5], [1, 1, 0, 1]).watchdog(0.3)[0]  # back on: failed
 
 
-def test_a_tick_within_the_decode_margin_of_the_watchdog_may_not_trip_yet():
-    # the node counts from its own stamp, after decoding: a tick just past 20 ms on the trace's
-    # stamp may not trip; the next must
-    just = 1e3 * (WATCHDOG_S + DECODE_MARGIN_S / 2)
-    assert _trace([just - 1, just, just + 1, just + 2], [1, 1, 1, 0]).watchdog(0.3)[0]
-    assert not _trace([just - 1, just, just + 1, just + 2], [1, 1, 1, 1]).watchdog(0.3)[0]
-    past = 1e3 * (WATCHDOG_S + 2 * DECODE_MARGIN_S)
-    assert not _trace([past - 1, past, past + 1, past + 2], [1, 1, 1, 0]).watchdog(0.3)[0]
+def test_the_real_time_watchdog_counts_from_the_arrival_stamp_the_trace_records(buses):
+    """In real time the node stamps a frame once, on arrival, before its rx hooks: the trace
+    records that stamp and the watchdog counts from it, so a tick just past 20 ms on the trace's
+    record trips (no margin for decoding between two stamps)."""
+    rig_bus, loop_bus = buses
+    node = PlantNode(rig_bus, RIG, perfect_sensors=True, watchdog_ms=1e3 * WATCHDOG_S)
+    node.lockstep = False
+    tr = PlantTrace(codec.ID_VALVE_CMD)
+    tr.install(node)
+    enc = codec.Encoder()
+    node.handle(_msg(*enc.encode(codec.RigCommand(codec.CMD_ARM, 0.0))))
+    node.handle(_msg(*enc.encode(codec.RigCommand(codec.CMD_RELEASE, 0.0))))
+    node.handle(_msg(*enc.encode(codec.ValveCommandFrame(30.0, True, 1))), t=500.0)
+    assert tr.cmd_wall == [500.0] and node.rx_time == 500.0
+    now = [500.0 + WATCHDOG_S - 1e-6]
+    node.clock = lambda: now[0]
+    node.tick()
+    assert not node.watchdog_tripped and node.effective_command().enable
+    now[0] = 500.0 + WATCHDOG_S + 1e-6
+    node.tick()
+    assert node.watchdog_tripped and not node.effective_command().enable
+
+
+def _msg(fid, data):
+    return can.Message(arbitration_id=fid, data=data, is_extended_id=False)
