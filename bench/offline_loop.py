@@ -21,6 +21,10 @@ from sim_plant.trace import R_CURRENT, R_FORCE_CMD
 
 ACT_NONE, ACT_VALVE, ACT_FORCE = 0, 1, 2   # the plant's actuator, as the loop picks its command
 
+# What the loop calls, bound to the packages' compiled functions in its twin's namespace
+# (`_compile`); the plain function is never run.
+drop_tick = stack_tick = valve_cmd = active_cmd = None
+
 
 def _closed_loop(rows, st, noise, nsub, p, tab, mode, ks, tl, act, imax, half, fmax, i_eff, u,
                  play, s, cp, tc, sp, tf, dt):
