@@ -8,7 +8,6 @@ the run folder describes itself, and the override semantics are bench.sweep's (c
 from __future__ import annotations
 
 import copy
-import os
 import time
 from pathlib import Path
 

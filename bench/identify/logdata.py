@@ -18,7 +18,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from bench.mcap_read import LogError, read_log
+from bench.mcap_read import read_log
 from drivers import codec
 from sim_plant.valve import FAILSAFE, ActuatorCommand
 

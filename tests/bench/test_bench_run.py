@@ -2,7 +2,6 @@
 drifting plant clock followed, replay bit for bit, cut logs, the MCAP file as the mcap library
 reads it, faults and signals, CLI errors."""
 import json
-import os
 import signal
 import subprocess
 import sys
@@ -14,11 +13,10 @@ import pytest
 from mcap.reader import make_reader
 
 from bench import cli_replay, cli_report, cli_run, cli_sim
-from bench.config import load_config, validate
+from bench.config import validate
 from bench.mcap_read import read_log
 from bench.replay import load_run, replay
 from bench.run import DropRun
-from bench.state import FaultCode
 
 LSB_ACC = 0.06  # SENSOR_ACC resolution (drivers/dropbench.dbc)
 TUNED = Path(__file__).resolve().parents[2] / "controller" / "tuned"

@@ -10,7 +10,6 @@ import subprocess
 import sys
 import time
 
-import pytest
 from finished_drops import ENV, noted
 
 from bench.campaign.report import build

@@ -66,7 +66,7 @@ def test_noisy_stroke_near_threshold_with_hysteresis_still_detects_once():
 def test_latched_after_detection_bounce_on_stroke_changes_nothing():
     det = ImpactDetector()
     t, s, a = _landing()
-    k = _run(det, t, s, a)
+    _run(det, t, s, a)
     t_imp = det.t_impact
     for j in range(50):  # the stroke drops back to zero (a bounce / signal dropout)
         assert det.step(0.4 + j * T, 0.0, 0.0)
