@@ -33,7 +33,7 @@ from .estimator import est_params, est_release, est_reset, est_tare
 from .impact import D_DETECTED, impact_params, impact_release, impact_reset
 from .model import PlantModel
 from .pid import pid_params, pid_reset
-from .smc import SS_S, SS_TS, SS_X2D, smc_params, smc_reset
+from .smc import SS_TS, smc_params, smc_reset
 from .types import FAILSAFE, Command, Measurement
 from .valve_inverse import (OrificeValve, TableValve, ValveParams, shaper_params,
                             shaper_reset)
@@ -106,10 +106,6 @@ def default_table_path() -> Path:
     return Path(str(resources.files("controller") / "data" / "valve_table.csv"))
 
 
-_INTERNAL_KEYS = ("t", "released", "implausible", "impact", "impact_time", "impact_fallback",
-                  "window", "x1", "x2", "x3", "x4", "x5", "x6", "stroke_hat", "v_rel_hat", "u_law",
-                  "target_force", "clipped_force", "current", "reachable", "x2d", "s")
-_X_KEYS = ("x1", "x2", "x3", "x4", "x5", "x6", "stroke_hat", "v_rel_hat")
 _LAWS = {"passive": _t.LAW_PASSIVE, "pid-ms": _t.LAW_PID_MS, "pid-mq": _t.LAW_PID_MQ,
          "smc": _t.LAW_SMC}
 
@@ -241,18 +237,13 @@ class ControlStack:
     @property
     def internals(self) -> dict:
         """The stack's internals after its last tick (a new dict each time)."""
-        v = self._s
-        v = v.tolist() if hasattr(v, "tolist") else v
-        out = {"t": v[_t.S_T], "released": v[_t.S_RELEASED] != 0.0,
-               "implausible": v[_t.S_IMPLAUSIBLE], "impact": v[_t.S_IMPACT] != 0.0,
-               "impact_time": v[_t.S_IMPACT_TIME],
-               "impact_fallback": v[_t.S_IMPACT_FALLBACK] != 0.0,
-               "window": v[_t.S_WINDOW] != 0.0}
-        out.update(zip(_X_KEYS, v[_t.S_X1:_t.S_V_REL + 1]))
-        out["u_law"], out["target_force"] = v[_t.S_U_LAW], v[_t.S_TARGET]
-        out["clipped_force"], out["current"] = v[_t.S_CLIPPED], v[_t.S_CURRENT]
-        out["reachable"] = v[_t.S_REACHABLE] != 0.0
-        out["x2d"], out["s"] = v[_t.SO_SMC + SS_X2D], v[_t.SO_SMC + SS_S]
+        v = self._s[:_t.S_LVDT_LOST + 1]
+        if self.compiled:
+            v = v.tolist()
+        out = dict(zip(_t.INTERNAL_KEYS, v))
+        out["released"], out["impact"] = v[_t.S_RELEASED] != 0.0, v[_t.S_IMPACT] != 0.0
+        out["impact_fallback"] = v[_t.S_IMPACT_FALLBACK] != 0.0
+        out["window"], out["reachable"] = v[_t.S_WINDOW] != 0.0, v[_t.S_REACHABLE] != 0.0
         if v[_t.S_LVDT_LOST] != 0.0:
             out["lvdt_lost"] = True  # present only once lost: the degraded mode
         return out

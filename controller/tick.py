@@ -16,7 +16,7 @@ from .estimator import (E_AQ, E_AS, E_BIAS_N, E_R, E_SIZE, E_STROKE0, E_W, EP_SI
 from .impact import D_DETECTED, D_FALLBACK, D_SIZE, D_T_IMPACT, DP_SIZE, impact_step
 from .pid import PP_SIZE, PS_SIZE, pid_start, pid_step
 from .semi_active import clip_active, clip_semi
-from .smc import SP_SIZE, SS_SIZE, SS_TS, smc_start, smc_step
+from .smc import SP_SIZE, SS_S, SS_SIZE, SS_TS, SS_X2D, smc_start, smc_step
 from .types import MODE_ACTIVE, MODE_SEMI
 from .valve_inverse import (SH_SIZE, SHP_SIZE, VP_SIZE, shaper_reset, shaper_step,
                             valve_current_for, valve_f_closed, valve_force)
@@ -24,9 +24,16 @@ from .valve_inverse import (SH_SIZE, SHP_SIZE, VP_SIZE, shaper_reset, shaper_ste
 LAW_PASSIVE, LAW_PID_MS, LAW_PID_MQ, LAW_SMC = 0.0, 1.0, 2.0, 3.0
 
 # The stack's own state slots, then its components' blocks.
-(S_RELEASED, S_IMPLAUSIBLE, S_LVDT_LOST, S_T, S_RELIEF_MAX, S_X1, S_X2, S_X3, S_X4, S_X5, S_X6,
- S_STROKE, S_V_REL, S_WINDOW, S_U_LAW, S_TARGET, S_CLIPPED, S_CURRENT, S_REACHABLE, S_IMPACT,
- S_IMPACT_TIME, S_IMPACT_FALLBACK, S_LAW_WINDOW, S_IDEAL) = range(24)
+# The first slots are the stack's internals (`ControlStack.internals`), in its keys' order.
+INTERNAL_KEYS = ("t", "released", "implausible", "impact", "impact_time", "impact_fallback",
+                 "window", "x1", "x2", "x3", "x4", "x5", "x6", "stroke_hat", "v_rel_hat", "u_law",
+                 "target_force", "clipped_force", "current", "reachable", "x2d", "s")
+(S_T, S_RELEASED, S_IMPLAUSIBLE, S_IMPACT, S_IMPACT_TIME, S_IMPACT_FALLBACK, S_WINDOW,
+ S_X1, S_X2, S_X3, S_X4, S_X5, S_X6, S_STROKE, S_V_REL, S_U_LAW, S_TARGET, S_CLIPPED, S_CURRENT,
+ S_REACHABLE, S_X2D, S_SURFACE, S_LVDT_LOST, S_RELIEF_MAX, S_LAW_WINDOW, S_IDEAL) = range(26)
+N_INTERNALS = len(INTERNAL_KEYS)
+if N_INTERNALS != S_SURFACE + 1:
+    raise AssertionError("controller.tick: INTERNAL_KEYS and the S_* slots are one layout")
 N_IDEAL = 8  # the ideal state (--ideal-state): x1..x6, stroke, v_rel
 SO_EST = S_IDEAL + N_IDEAL
 SO_DET = SO_EST + E_SIZE
@@ -111,6 +118,7 @@ def stack_tick(s, p, tc, sp, tf, t, aq, as_, an, force, stroke, valid, lvdt_ok, 
             out = (False, 0.0, f, MODE_ACTIVE, u, ok)
     s[S_TARGET], s[S_CLIPPED], s[S_CURRENT] = out[4], out[2], out[1]
     s[S_REACHABLE] = 1.0 if out[5] else 0.0
+    s[S_X2D], s[S_SURFACE] = s[SO_SMC + SS_X2D], s[SO_SMC + SS_S]  # SMC's (0 for the others)
     return out
 
 
