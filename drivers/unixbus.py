@@ -42,10 +42,12 @@ from can import BusState
 from drivers.canerr import CtrlState, error_frame_for_state
 
 _HDR = struct.Struct("<BdIBB")         # kind, timestamp, arbitration_id, flags, dlc
+_HDR_SIZE = _HDR.size
 _KIND_FRAME = 0
 _KIND_STATE = 1
 _F_EXT, _F_RTR, _F_ERR, _F_FD, _F_BRS, _F_ESI = (1 << i for i in range(6))
 _STATE_CODE = {s: i for i, s in enumerate(CtrlState)}
+_BUS_OFF = CtrlState.BUS_OFF  # (an enum member's class lookup costs more than the frame's test)
 _CODE_STATE = {v: k for k, v in _STATE_CODE.items()}
 _NAME_RE = re.compile(r"^[A-Za-z0-9_.-]{1,64}$")
 _RESCAN_S = 0.5
@@ -69,9 +71,14 @@ def channel_dir(channel: str) -> str:
 
 
 def _pack(msg: can.Message) -> bytes:
-    flags = ((_F_EXT if msg.is_extended_id else 0) | (_F_RTR if msg.is_remote_frame else 0)
-             | (_F_ERR if msg.is_error_frame else 0) | (_F_FD if msg.is_fd else 0)
-             | (_F_BRS if msg.bitrate_switch else 0) | (_F_ESI if msg.error_state_indicator else 0))
+    if msg.is_extended_id or msg.is_remote_frame or msg.is_error_frame or msg.is_fd \
+            or msg.bitrate_switch or msg.error_state_indicator:
+        flags = ((_F_EXT if msg.is_extended_id else 0) | (_F_RTR if msg.is_remote_frame else 0)
+                 | (_F_ERR if msg.is_error_frame else 0) | (_F_FD if msg.is_fd else 0)
+                 | (_F_BRS if msg.bitrate_switch else 0)
+                 | (_F_ESI if msg.error_state_indicator else 0))
+    else:
+        flags = 0  # a classic standard data frame (every frame of the bench's): no flag to add
     return _HDR.pack(_KIND_FRAME, msg.timestamp or time.time(), msg.arbitration_id, flags,
                      msg.dlc) + bytes(msg.data)
 
@@ -111,6 +118,7 @@ class UnixCanBus(can.BusABC):
                 pass
             raise can.CanInitializationError(f"unixcan: cannot bind {self._path}: {e}") from e
         self._listen.setblocking(False)
+        self._listen_fd = self._listen.fileno()
         self._ep = select.epoll()
         self._ep.register(self._listen.fileno(), select.EPOLLIN)
         self._lep = select.epoll()          # listening socket alone: cheap newcomer check
@@ -183,7 +191,7 @@ class UnixCanBus(can.BusABC):
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
         if self._is_shutdown:
             raise can.CanOperationError("unixcan: bus is shut down")
-        if self._state == CtrlState.BUS_OFF:
+        if self._state is _BUS_OFF:
             raise can.CanOperationError("unixcan: bus-off (simulated)")
         self._check_peers()
         pkt = _pack(msg)
@@ -219,7 +227,10 @@ class UnixCanBus(can.BusABC):
         return self._recv_internal(timeout)[0]
 
     def _recv_internal(self, timeout):
-        deadline = None if timeout is None else time.monotonic() + timeout
+        # (a zero timeout reads what is there: no clock)
+        deadline = None if timeout is None else 0.0 if timeout == 0 else \
+            time.monotonic() + timeout
+        listen_fd = self._listen_fd
         while True:
             while self._rx:
                 m = self._rx.popleft()
@@ -238,7 +249,7 @@ class UnixCanBus(can.BusABC):
             for fd, _ev in events:
                 if fd == self._efd:
                     continue             # local frames: served from _pending above
-                if fd == self._listen.fileno():
+                if fd == listen_fd:
                     self._accept()
                     self._scan()     # so that we can also send to the newcomer
                     got = True
@@ -285,7 +296,7 @@ class UnixCanBus(can.BusABC):
             if state is not None:
                 self.set_state(state)
             return
-        if self._state == CtrlState.BUS_OFF:
+        if self._state is _BUS_OFF:
             return
         self.rx_count += 1
         self._rx.append(_unpack(pkt, time.time()))
@@ -351,11 +362,14 @@ class UnixCanBus(can.BusABC):
 
 def _unpack(pkt: bytes, rx_time: float) -> can.Message:
     _kind, _ts, aid, flags, dlc = _HDR.unpack_from(pkt)
+    if not flags:  # a classic standard data frame: python-can's defaults are the other flags
+        return can.Message(timestamp=rx_time, arbitration_id=aid, is_extended_id=False, dlc=dlc,
+                           data=pkt[_HDR_SIZE:], check=False)
     return can.Message(timestamp=rx_time, arbitration_id=aid, is_extended_id=bool(flags & _F_EXT),
                        is_remote_frame=bool(flags & _F_RTR), is_error_frame=bool(flags & _F_ERR),
                        is_fd=bool(flags & _F_FD), bitrate_switch=bool(flags & _F_BRS),
                        error_state_indicator=bool(flags & _F_ESI), dlc=dlc,
-                       data=pkt[_HDR.size:], check=False)
+                       data=pkt[_HDR_SIZE:], check=False)
 
 
 def inject_bus_state(channel: str, state, node: str | None = None) -> int:

@@ -138,6 +138,36 @@ def test_unixcan_filters_and_fd_frames(ucan_dir):
         rig.shutdown()
 
 
+_FLAGS = ("is_extended_id", "is_remote_frame", "is_error_frame", "is_fd", "bitrate_switch",
+          "error_state_indicator")
+
+
+def test_unixcan_frames_arrive_with_every_flag_as_sent(ucan_dir):
+    """A plain data frame (the bench's own, on the short path both ways) and each flag alone
+    arrive as sent: id, dlc, data and all six flags."""
+    a, b = UnixCanBus("fl", node="a"), UnixCanBus("fl", node="b")
+    try:
+        a.peers(), b.peers()
+        sent = [can.Message(arbitration_id=0x123, data=bytes(range(1, 9)), is_extended_id=False)]
+        for flag in _FLAGS:
+            kw = {"is_extended_id": False, flag: True}
+            sent.append(can.Message(arbitration_id=0x1ABCDE if flag == "is_extended_id" else 0x124,
+                                    data=b"" if flag == "is_remote_frame" else bytes(range(8)),
+                                    dlc=8, **kw))
+        for m in sent:
+            a.send(m)
+        got = _recv_all(b, n=len(sent))
+        assert len(got) == len(sent)
+        for m, r in zip(sent, got):
+            assert (r.arbitration_id, r.dlc, bytes(r.data)) == (m.arbitration_id, m.dlc,
+                                                                bytes(m.data))
+            assert {f: getattr(r, f) for f in _FLAGS} == {f: getattr(m, f) for f in _FLAGS}
+            assert type(r.data) is bytearray and r.is_rx and r.channel is None
+    finally:
+        a.shutdown()
+        b.shutdown()
+
+
 def test_unixcan_recv_timeout_zero_is_nonblocking(ucan_dir):
     a = UnixCanBus("nb")
     try:
