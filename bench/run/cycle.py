@@ -41,8 +41,10 @@ class Cycle:
         self.io.set_deadline(self.clock, info.deadline + self.period)  # ENOBUFS: retry until
         res, rx = self.read(k, t_loop, batch)
         self.supervise(info, k, res, rx)
-        cmd, send_rig = self.update(k, t_loop, res, rx, batch)
+        cmd, send_rig, steps = self.update(k, t_loop, res, rx)
         self.write(k, cmd, send_rig)
+        for s, state_name in steps:  # recorded after the write: not between sample and command
+            self.record_steps(s, k, t_loop, batch, state_name)
         self.record(info, k, t_loop, cmd, batch)
         self.leave = self.proc.end(k, t_loop)
         return self.leave is True
@@ -79,17 +81,20 @@ class Cycle:
         if plant is not None and not plant.alive() and not sm.faulted:
             run.fault(FaultCode.PLANT_LOST, "plant", plant.stderr_tail())
 
-    def update(self, k, t_loop, res, rx, batch):
+    def update(self, k, t_loop, res, rx):
+        """-> (the valve command, the RIG_CMD to send or None, the control steps taken with the
+        run state each was taken in, for record_steps)."""
         try:
             steps = self.pipe.observe(res.samples, rx)
         except Exception as e:
             steps = []
             self.run.fault(FaultCode.CONTROLLER_ERROR, self.run.controller,
                            f"{type(e).__name__}: {e}")
-        self.record_steps(steps, k, t_loop, batch)
+        sm = self.sm
+        taken = [(steps, sm.state.value)]
         send_rig = self.proc.step(k, t_loop, res,
-                                  lambda more: self.record_steps(more, k, t_loop, batch))
-        return self.proc.command(k), send_rig
+                                  lambda more: taken.append((more, sm.state.value)))
+        return self.proc.command(k), send_rig, taken
 
     def write(self, k, cmd, send_rig) -> None:
         sm, p, run = self.sm, self.p, self.run
@@ -130,9 +135,9 @@ class Cycle:
         if self.trigger is not None and k % self.lock_every == 0:
             run.event("phase_lock", self.trigger.event_text(), **self.trigger.summary())
 
-    def record_steps(self, steps, k, t_loop, batch) -> None:
-        """/sensors, /controller, /estimator for each control step, and the traces."""
-        state_name = self.sm.state.value
+    def record_steps(self, steps, k, t_loop, batch, state_name) -> None:
+        """/sensors, /controller, /estimator for each control step (taken in run state
+        `state_name`), and the traces."""
         for s in steps:
             m, c = s.m, s.cmd
             batch.append(("/sensors", t_loop, (records.sensor_record, (m, k, s.index))))
