@@ -10,6 +10,7 @@ from __future__ import annotations
 
 from collections import deque
 from dataclasses import dataclass
+from collections.abc import Mapping
 
 from controller.types import FAILSAFE, Command, Measurement
 from drivers import codec
@@ -101,7 +102,7 @@ def tare_count(window_s: float, sample_rate_hz: float) -> int:
 class Step:
     m: Measurement
     cmd: Command
-    internals: dict
+    internals: Mapping  # the stack's internals after this step (ControlStack.snapshot)
     index: int  # sample index
 
 
@@ -134,7 +135,7 @@ class Pipeline:
         cmd = self.stack.step(m, 1.0 / self.fs)
         self.t_last = 0.0
         self.last_cmd = cmd
-        return Step(m, cmd, dict(self.stack.internals), self.latest.index)
+        return Step(m, cmd, self.stack.snapshot(), self.latest.index)
 
     def observe(self, samples, frames) -> list[Step]:
         """New samples of this cycle -> the steps of the law (none before release)."""
@@ -157,8 +158,7 @@ class Pipeline:
                 return []
             self.idx_rel = post[0].index - 1
         st = self.stack
-        step = st.step
-        internals = st.internals
+        step, snapshot = st.step, st.snapshot
         idx_rel, fs = self.idx_rel, self.fs
         for s in post:
             t = (s.index - idx_rel) / fs
@@ -172,6 +172,6 @@ class Pipeline:
             cmd = step(m, dt)
             self.t_last = t
             self.last_cmd = cmd
-            steps.append(Step(m, cmd, dict(internals), s.index))
+            steps.append(Step(m, cmd, snapshot(), s.index))
         self.latest = post[-1]
         return steps

@@ -20,7 +20,8 @@ from __future__ import annotations
 import math
 from importlib import resources
 from pathlib import Path
-from typing import Any, Mapping
+from collections.abc import Mapping
+from typing import Any
 
 import yaml
 
@@ -237,16 +238,17 @@ class ControlStack:
     @property
     def internals(self) -> dict:
         """The stack's internals after its last tick (a new dict each time)."""
+        return _internals_dict(self._internal_values())
+
+    def snapshot(self) -> "Internals":
+        """The internals after the last tick as a mapping that builds its dict when first read
+        (the loop records every step's, converted in its slack, not between sample and
+        command)."""
+        return Internals(self._internal_values())
+
+    def _internal_values(self) -> list:
         v = self._s[:_t.S_LVDT_LOST + 1]
-        if self.compiled:
-            v = v.tolist()
-        out = dict(zip(_t.INTERNAL_KEYS, v))
-        out["released"], out["impact"] = v[_t.S_RELEASED] != 0.0, v[_t.S_IMPACT] != 0.0
-        out["impact_fallback"] = v[_t.S_IMPACT_FALLBACK] != 0.0
-        out["window"], out["reachable"] = v[_t.S_WINDOW] != 0.0, v[_t.S_REACHABLE] != 0.0
-        if v[_t.S_LVDT_LOST] != 0.0:
-            out["lvdt_lost"] = True  # present only once lost: the degraded mode
-        return out
+        return v.tolist() if self.compiled else v
 
     released = property(lambda self: self._s[_t.S_RELEASED] != 0.0)
     fmax = property(lambda self: float(self._p[_t.P_FMAX]), doc="the active actuator's limit (N)")
@@ -262,6 +264,43 @@ class ControlStack:
     def smc_stop_time(self) -> float:
         """SMC: when its desired trajectory comes to rest (s after the impact; 0 before it)."""
         return float(self._s[_t.SO_SMC + SS_TS])
+
+
+def _internals_dict(v: list) -> dict:
+    out = dict(zip(_t.INTERNAL_KEYS, v))
+    out["released"], out["impact"] = v[_t.S_RELEASED] != 0.0, v[_t.S_IMPACT] != 0.0
+    out["impact_fallback"] = v[_t.S_IMPACT_FALLBACK] != 0.0
+    out["window"], out["reachable"] = v[_t.S_WINDOW] != 0.0, v[_t.S_REACHABLE] != 0.0
+    if v[_t.S_LVDT_LOST] != 0.0:
+        out["lvdt_lost"] = True  # present only once lost: the degraded mode
+    return out
+
+
+class Internals(Mapping):
+    """A stack's internals at one tick (`ControlStack.snapshot`): the values of its internal
+    slots, made the `internals` dict on first read."""
+
+    __slots__ = ("_v", "_d")
+
+    def __init__(self, values: list):
+        self._v, self._d = values, None
+
+    def _dict(self) -> dict:
+        if self._d is None:
+            self._d = _internals_dict(self._v)
+        return self._d
+
+    def __getitem__(self, key):
+        return self._dict()[key]
+
+    def __iter__(self):
+        return iter(self._dict())
+
+    def __len__(self) -> int:
+        return len(self._dict())
+
+    def __repr__(self) -> str:
+        return f"Internals({self._dict()!r})"
 
 
 def runs_without_lvdt(name: str, actuator: str) -> bool:

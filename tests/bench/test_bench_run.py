@@ -565,6 +565,28 @@ def test_replay_of_a_run_refused_before_release_has_nothing_to_compare(tmp_path,
     assert "MISMATCH" not in text
 
 
+def test_each_logged_step_carries_the_internals_of_that_step(lockstep_run):
+    """/controller and /estimator records hold the stack's internals after their own step, not
+    an earlier one: the internals' time is the record's, and the first step that detects the
+    impact is the first whose internals say so."""
+    d, s = lockstep_run
+    with open(d / "log.mcap", "rb") as f:
+        r = make_reader(f)
+        recs = {t: [json.loads(m[2].data) for m in r.iter_messages(topics=[t])]
+                for t in ("/controller", "/estimator")}
+    ctl = recs["/controller"]
+    assert len(ctl) > 1000 and all(c["internals"]["t"] == c["t"] for c in ctl)
+    est = {(e["cycle"], e["t"]): e for e in recs["/estimator"]}
+    for c in ctl:
+        e = est[(c["cycle"], c["t"])]
+        assert all(e[k] == c["internals"][k] for k in ("x1", "x5", "stroke_hat")
+                   if e[k] is not None)
+    k = next(i for i, c in enumerate(ctl) if c["internals"]["impact"])
+    # detected on this step (debounce 2: the run began one sample before), not before it
+    assert ctl[k]["internals"]["impact_time"] == pytest.approx(ctl[k - 1]["t"], abs=1e-9)
+    assert not ctl[k - 1]["internals"]["impact"] and s["impact_time_s"] < ctl[k]["t"]
+
+
 def test_controller_internals_are_logged_as_plain_json_values():
     import json
     import numpy as np
