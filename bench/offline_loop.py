@@ -15,7 +15,6 @@ from __future__ import annotations
 import hashlib
 import pathlib
 import threading
-import types
 
 from sim_plant.trace import R_CURRENT, R_FORCE_CMD
 
@@ -79,18 +78,11 @@ def compiled_loop(plant):
 
 
 def _compile(kp):
-    from controller.compiled import kernel
+    from controller.compiled import kernel, njit_twin
     kc = kernel()
     if kc is None:
         return None
     import numba
     env = dict(globals(), drop_tick=kp.drop_tick, valve_cmd=kp.valve_cmd,
                active_cmd=kp.active_cmd, stack_tick=kc.stack_tick)
-    fn = _closed_loop
-    twin = types.FunctionType(fn.__code__, env, fn.__name__, fn.__defaults__)
-    twin.__qualname__ = f"{fn.__qualname__}_{_sources_hash()}"
-    twin.__module__ = fn.__module__
-    try:
-        return numba.njit(cache=True)(twin)
-    except RuntimeError:  # no writable cache location: compile in every process instead
-        return numba.njit()(twin)
+    return njit_twin(numba, _closed_loop, env, _sources_hash())

@@ -61,6 +61,18 @@ def _sources_hash(root: pathlib.Path = pathlib.Path(__file__).parent) -> str:
     return h.hexdigest()[:16]
 
 
+def njit_twin(numba, fn, env: dict, tag: str):
+    """`numba.njit` (cached) of a twin of `fn`: its code with `env` for globals and `tag` in its
+    name (the hash of the sources it reaches: numba's cache is keyed by a function's name and
+    own file). Without a writable cache location it is compiled in every process instead."""
+    twin = types.FunctionType(fn.__code__, env, fn.__name__, fn.__defaults__)
+    twin.__qualname__, twin.__module__ = f"{fn.__qualname__}_{tag}", fn.__module__
+    try:
+        return numba.njit(cache=True)(twin)
+    except RuntimeError:
+        return numba.njit()(twin)
+
+
 def _compile():
     try:
         import numba
@@ -69,18 +81,9 @@ def _compile():
         return None
     env = _namespace()
     tag = _sources_hash()
-
-    def jit(fn):
-        twin = types.FunctionType(fn.__code__, env, fn.__name__, fn.__defaults__)
-        twin.__qualname__, twin.__module__ = f"{fn.__qualname__}_{tag}", fn.__module__
-        try:
-            return numba.njit(cache=True)(twin)
-        except RuntimeError:  # no writable cache location: compile in every process instead
-            return numba.njit()(twin)
-
     for mod, names in _FUNCTIONS.items():
         for name in names:
-            env[name] = jit(getattr(mod, name))
+            env[name] = njit_twin(numba, getattr(mod, name), env, tag)
     k = types.SimpleNamespace(stack_tick=env["stack_tick"])
     # Compile (or load from the cache) now, never at a first tick: the types the stacks pass.
     s, p = np.zeros(tick.S_SIZE), np.zeros(tick.P_SIZE)
