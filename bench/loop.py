@@ -7,8 +7,9 @@ fed fresh data late.
 
 Busy budget (`sleep_share`): the loop sleeps at least that share of each period on average, right
 after each cycle (before the idle work and the spin-wait, which get what is left); a late cycle
-skips it only while earlier cycles slept more than their share (credit, at most SLEEP_CREDIT_S;
-else it sleeps it even past the deadline). The kernel stops SCHED_FIFO threads that use more than
+(one that left less than the share plus the share's recent wake-up overshoot before the next
+deadline) skips it only while earlier cycles slept more than their share (credit, at most
+SLEEP_CREDIT_S; else it sleeps it even past the deadline). The kernel stops SCHED_FIFO threads that use more than
 sched_rt_runtime_us of each second (950 ms of 1 s: 50 ms without a single deadline); a share of
 every period slept keeps the loop's thread well below that at any rate.
 """
@@ -26,6 +27,7 @@ import numpy as np
 
 
 SLEEP_CREDIT_S = 5e-3  # sleep beyond the share that late cycles may spend (per second: ~0.5 %)
+OVERSHOOT_DECAY = 0.999  # the share's overshoot estimate: the largest recent one, decaying
 
 
 @dataclass
@@ -112,7 +114,7 @@ class FixedRateLoop:
         may write meanwhile)."""
         clock, period, st = self.clock, self.period, self.stats
         min_sleep = self.min_sleep
-        credit = 0.0
+        credit = over = 0.0
         spin = getattr(clock, "spin_s", 0.0)
         self._stop = False
         k = k0
@@ -158,13 +160,17 @@ class FixedRateLoop:
             nxt = until(k)
             if min_sleep:
                 # The share first, right after the cycle: its wake-up overshoot then costs the
-                # slack, not the deadline. A cycle that left less than it skips it on credit.
-                if nxt - done < min_sleep and credit >= min_sleep:
+                # slack, not the deadline. A cycle that left less than it, with the sleeps'
+                # recent overshoot, skips it on credit (at 5 kHz a 50 us share overshoots by
+                # 13-29 us here: slept with less room, it wakes past the deadline).
+                if nxt - done < min_sleep + over and credit >= min_sleep:
                     credit -= min_sleep
                 else:
                     if lend is not None:
                         lend(done + min_sleep)
                     clock.sleep(min_sleep)
+                    o = clock.now() - done - min_sleep
+                    over = o if o > over else over * OVERSHOOT_DECAY
             if idle is not None:
                 idle(nxt)
         return st

@@ -144,6 +144,29 @@ def test_the_busy_budget_lets_a_late_cycle_use_the_sleep_earlier_cycles_had_spar
     assert st.missed == 0
 
 
+def test_a_cycle_that_leaves_less_than_the_share_and_its_overshoot_skips_it_on_credit():
+    """Sleeps that wake 30 us late (a VM's): a cycle leaving 0.27 ms before the next deadline
+    (more than the 0.25 ms share, less than share + overshoot) skips the share on credit rather
+    than sleep past the deadline; one leaving 0.4 ms still sleeps it."""
+    class Overshooting(_RecordingClock):
+        def sleep(self, dt):
+            super().sleep(dt)
+            self.t += 30e-6
+
+    clock = Overshooting()
+    loop = FixedRateLoop(clock, 1000.0, sleep_share=0.25)
+
+    def cycle(info):
+        clock.k = info.k
+        clock.t += 0.73e-3 if info.k in (20, 25) else (0.6e-3 if info.k == 22 else 0.1e-3)
+        return info.k < 30
+
+    st = loop.run(cycle)
+    ks = [k for k, _ in clock.sleeps]
+    assert 20 not in ks and 25 not in ks and 22 in ks and 19 in ks
+    assert st.missed == 0 and max(st.lateness_s) < 1e-9
+
+
 def test_no_busy_budget_by_default_and_a_bad_share_is_refused():
     clock = _RecordingClock()
     FixedRateLoop(clock, 1000.0).run(lambda info: info.k < 3)
