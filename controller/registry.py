@@ -18,6 +18,7 @@ of (Measurement, dt) gives the same commands bit for bit.
 from __future__ import annotations
 
 import math
+import os
 from importlib import resources
 from pathlib import Path
 from collections.abc import Mapping
@@ -69,16 +70,19 @@ class ConfigError(SchemaError):
     """Bad controller config: one line naming the key."""
 
 
-_DEFAULTS_PARSED: dict[str, dict] = {}  # defaults.yaml text -> checked defaults
-# (YAML parsing is ~5 ms)
+_DEFAULTS_PATH = Path(str(resources.files("controller") / "defaults.yaml"))
+_DEFAULTS_PARSED: dict[tuple, dict] = {}  # the file's (mtime, size) -> its checked defaults
+# (YAML parsing is ~5 ms; reading the file per call was ~0.1 ms of a ~3 ms offline drop; a stat
+# still sees an edit)
 
 
 def default_config() -> dict:
-    text = (resources.files("controller") / "defaults.yaml").read_text()
-    parsed = _DEFAULTS_PARSED.get(text)
+    st = os.stat(_DEFAULTS_PATH)
+    key = (st.st_mtime_ns, st.st_size)
+    parsed = _DEFAULTS_PARSED.get(key)
     if parsed is None:
-        parsed = _DEFAULTS_PARSED[text] = check(SCHEMA, yaml.safe_load(text),
-                                                "controller/defaults.yaml", ConfigError)
+        parsed = _DEFAULTS_PARSED[key] = check(SCHEMA, yaml.safe_load(_DEFAULTS_PATH.read_text()),
+                                               "controller/defaults.yaml", ConfigError)
     # callers fill it in: each gets its own copy (sections of scalars: a copy of each section
     # is a deep copy, at a fraction of copy.deepcopy's cost, which is paid per offline drop)
     return {sec: dict(body) for sec, body in parsed.items()}
