@@ -13,6 +13,10 @@ t0=$(date +%s)
 deploy/vcan-vm/run-in-vm.sh --setup || { echo "socketcan-tier: VM setup failed"; exit 1; }
 "$py" -m compileall -q sim_plant controller drivers bench tests >/dev/null \
   || { echo "socketcan-tier: byte-compiling the sources failed"; exit 1; }
+# numba's machine code for the guest, compiled here (minutes of emulated CPU in the guest):
+# portable code (NUMBA_CPU_NAME=generic), which the guest loads from the work tree's cache
+NUMBA_CPU_NAME=generic "$py" -c "from bench.sweep.cases import warm; warm()" \
+  || echo "socketcan-tier: warning: numba's cache not warmed for the guest (it compiles there)"
 rm -rf "$res" && mkdir -p "$res"
 
 # The runner's own contract, on every run: the command's exit status and its stdout and stderr
@@ -29,7 +33,7 @@ fi
 # host load cannot stall; it costs the rest of the tier about 2x in wall time.
 deploy/vcan-vm/run-in-vm.sh --timeout "${DROPBENCH_VM_TIER_TIMEOUT:-1800}" --keep-console "$res/console.log" \
   --virtual-time -- \
-  env PYTHONDONTWRITEBYTECODE=1 DROPBENCH_REQUIRE_VCAN=1 DROPBENCH_VM_RESULTS="$res" \
+  env PYTHONDONTWRITEBYTECODE=1 NUMBA_CPU_NAME=generic DROPBENCH_REQUIRE_VCAN=1 DROPBENCH_VM_RESULTS="$res" \
   "$py" -m pytest -p no:cacheprovider --color=no -m socketcan tests/socketcan \
   --junitxml="$res/junit.xml" "$@"
 rc=$?
