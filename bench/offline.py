@@ -14,7 +14,7 @@ from typing import Any, Mapping
 
 from controller.model import PlantModel
 from controller.registry import make_stack
-from controller.types import FAILSAFE, Command, Measurement
+from controller.types import Measurement
 from controller.valve_inverse import ValveParams
 from sim_plant.rig import Rig
 from sim_plant.sensors import SensorSuite
@@ -108,8 +108,7 @@ def make_control(name: str, actuator: str, rig: Rig, config: Mapping[str, Any] |
             stack.release(t, z0)
             released = True
         if state is None and log is None:  # the stack's tick on the values: no Measurement
-            fs, i, f, mode, target, ok = tick(t, acc_mq, acc_ms, acc_mns, force, stroke, dt)
-            return FAILSAFE if fs else Command(i, f, True, mode, target, ok)
+            return tick(t, acc_mq, acc_ms, acc_mns, force, stroke, dt)
         cmd = step(Measurement(t, acc_mq, acc_ms, acc_mns, force, stroke), dt, state)
         if log is not None:
             log.append(stack.internals)

@@ -32,7 +32,7 @@ _FUNCTIONS = {
     pid: ("_pid_coeffs", "pid_start", "pid_step"),
     smc: ("_ramp", "_profile", "_stop_time", "_travel", "design_trajectory", "smc_start",
           "smc_desired", "smc_step"),
-    semi_active: ("clip_active", "clip_semi"),
+    semi_active: ("clip_active", "clip_semi", "semi_bounds"),
     valve_inverse: ("_orifice_force", "_orifice_current_for", "_bracket", "_table_f_at",
                     "_table_column", "_table_force", "_table_current_for", "valve_force",
                     "valve_f_closed", "valve_current_for", "shaper_reset", "shaper_step"),
@@ -87,7 +87,7 @@ def _compile():
     k = types.SimpleNamespace(stack_tick=env["stack_tick"])
     # Compile (or load from the cache) now, never at a first tick: the types the stacks pass.
     s, p = np.zeros(tick.S_SIZE), np.zeros(tick.P_SIZE)
-    tab = (np.array([0.0, 1.0]), np.array([0.0, 1.0]), np.zeros((2, 2)))
+    tab = tuple(np.array(a, dtype=float) for a in valve_inverse.NO_TABLE)
     k.stack_tick(s, p, *tab, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, True, True, 1e-3, False)
     return k
 

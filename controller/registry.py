@@ -32,12 +32,12 @@ from bench.schema import (CONTROLLERS, STACK_ACTUATORS, Bool, Choice, Int, Num, 
 from . import tick as _t
 from .compiled import kernel
 from .estimator import est_params, est_release, est_reset, est_tare
-from .impact import D_DETECTED, impact_params, impact_release, impact_reset
+from .impact import impact_params, impact_release, impact_reset
 from .model import PlantModel
 from .pid import pid_params, pid_reset
 from .smc import SS_TS, smc_params, smc_reset
 from .types import FAILSAFE, Command, Measurement
-from .valve_inverse import (OrificeValve, TableValve, ValveParams, shaper_params,
+from .valve_inverse import (NO_TABLE, OrificeValve, TableValve, ValveParams, shaper_params,
                             shaper_reset)
 
 NAMES = CONTROLLERS
@@ -145,7 +145,7 @@ class ControlStack:
         # the per-step valve range bounds the law on the valve, force_max the active one
         lo, hi = (-math.inf, math.inf) if self.semi else (-fmax, fmax)
         self._law_params(p, name, cfg, model, lo, hi)
-        tables = ([0.0, 1.0], [0.0, 1.0], [[0.0, 0.0], [0.0, 0.0]])
+        tables = NO_TABLE
         if self.semi:
             cs = cfg["semi_active"]
             p[_t.PO_VALVE:_t.PO_VALVE + len(valve.vp)] = valve.vp
@@ -216,17 +216,14 @@ class ControlStack:
             x, stroke, v_rel = state
             s[_t.S_IDEAL:_t.S_IDEAL + _t.N_IDEAL] = (*x, stroke, v_rel)
         tc, sp, tf = self._tables
-        fs, i, f, mode, target, ok = self._tick(
-            s, self._p, tc, sp, tf, m.t, m.acc_mq, m.acc_ms, m.acc_mns, m.force, m.stroke,
-            m.valid, m.lvdt_ok, dt, state is not None)
-        return FAILSAFE if fs else Command(i, f, True, mode, target, ok)
+        return _command(self._tick(s, self._p, tc, sp, tf, m.t, m.acc_mq, m.acc_ms, m.acc_mns,
+                                   m.force, m.stroke, m.valid, m.lvdt_ok, dt, state is not None))
 
-    def step_values(self, t, acc_mq, acc_ms, acc_mns, force, stroke, dt):
-        """`step` on a valid sample's values -> (failsafe, current_mA, force_N, mode,
-        target_force_N, reachable), no Command built (the offline drops' path)."""
+    def step_values(self, t, acc_mq, acc_ms, acc_mns, force, stroke, dt) -> Command:
+        """`step` on a valid sample's values, no Measurement built (the offline drops' path)."""
         tc, sp, tf = self._tables
-        return self._tick(self._s, self._p, tc, sp, tf, t, acc_mq, acc_ms, acc_mns, force,
-                          stroke, True, True, dt, False)
+        return _command(self._tick(self._s, self._p, tc, sp, tf, t, acc_mq, acc_ms, acc_mns,
+                                   force, stroke, True, True, dt, False))
 
     @property
     def compiled(self) -> bool:
@@ -257,7 +254,6 @@ class ControlStack:
     released = property(lambda self: self._s[_t.S_RELEASED] != 0.0)
     fmax = property(lambda self: float(self._p[_t.P_FMAX]), doc="the active actuator's limit (N)")
     lvdt_lost = property(lambda self: self._s[_t.S_LVDT_LOST] != 0.0)
-    detected = property(lambda self: self._s[_t.SO_DET + D_DETECTED] != 0.0)
 
     @property
     def x(self) -> tuple:
@@ -268,6 +264,12 @@ class ControlStack:
     def smc_stop_time(self) -> float:
         """SMC: when its desired trajectory comes to rest (s after the impact; 0 before it)."""
         return float(self._s[_t.SO_SMC + SS_TS])
+
+
+def _command(out: tuple) -> Command:
+    """stack_tick's result -> the Command it stands for."""
+    fs, i, f, mode, target, ok = out
+    return FAILSAFE if fs else Command(i, f, True, mode, target, ok)
 
 
 def _internals_dict(v: list) -> dict:

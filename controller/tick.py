@@ -15,7 +15,7 @@ from .estimator import (E_AQ, E_AS, E_BIAS_N, E_R, E_SIZE, E_STROKE0, E_W, EP_SI
                         est_x)
 from .impact import D_DETECTED, D_FALLBACK, D_SIZE, D_T_IMPACT, DP_SIZE, impact_step
 from .pid import PP_SIZE, PS_SIZE, pid_start, pid_step
-from .semi_active import clip_active, clip_semi
+from .semi_active import clip_active, clip_semi, semi_bounds
 from .smc import SP_SIZE, SS_S, SS_SIZE, SS_TS, SS_X2D, smc_start, smc_step
 from .types import MODE_ACTIVE, MODE_SEMI
 from .valve_inverse import (SH_SIZE, SHP_SIZE, VP_SIZE, shaper_reset, shaper_step,
@@ -59,10 +59,13 @@ FORCE_MAX = 1.0e6      # N
 DT_MAX = 1.0           # s: a control period longer than this is a clock fault
 
 
+FAILSAFE_OUT = (True, 0.0, 0.0, 0, 0.0, True)  # stack_tick's result for the fail-safe command
+
+
 def _failsafe(s, p):
     if p[P_SEMI] != 0.0:
         shaper_reset(s, SO_SH)  # the valve de-energises: its hysteresis state restarts from 0
-    return True, 0.0, 0.0, 0, 0.0, True
+    return FAILSAFE_OUT
 
 
 def stack_tick(s, p, tc, sp, tf, t, aq, as_, an, force, stroke, valid, lvdt_ok, dt, ideal):
@@ -71,7 +74,7 @@ def stack_tick(s, p, tc, sp, tf, t, aq, as_, an, force, stroke, valid, lvdt_ok, 
     slots replaces the estimate (--ideal-state)."""
     s[S_T] = t
     if s[S_RELEASED] == 0.0:
-        return True, 0.0, 0.0, 0, 0.0, True
+        return FAILSAFE_OUT
     if not 0.0 < dt <= DT_MAX:
         s[S_IMPLAUSIBLE] += 1.0
         return _failsafe(s, p)  # a clock fault: do not integrate over it
@@ -99,20 +102,14 @@ def stack_tick(s, p, tc, sp, tf, t, aq, as_, an, force, stroke, valid, lvdt_ok, 
     if p[P_SEMI] != 0.0:
         d_nom = (p[P_DC] if v > 0.0 else p[P_DE]) * v
         fcl = valve_f_closed(p, PO_VALVE, tc, sp, tf, v)
-        # semi_bounds(v, fcl) inline: the valve force range at v, less d_nom
-        if v > 0.0:
-            lo, hi = 0.0 - d_nom, fcl - d_nom
-        elif v < 0.0:
-            lo, hi = -fcl - d_nom, 0.0 - d_nom
-        else:
-            lo = hi = 0.0 - d_nom
-        u = _law_force(s, p, t, dt, lo, hi)
+        lo, hi = semi_bounds(v, fcl)  # the valve force range at v, less d_nom: the law's
+        u = _law_force(s, p, t, dt, lo - d_nom, hi - d_nom)
         out = _semi_command(s, p, tc, sp, tf, u, v, d_nom, fcl, dt)
     else:
         fmax = p[P_FMAX]
         u = _law_force(s, p, t, dt, _active_lo(s, p, v), fmax)
         if p[P_LAW] == LAW_PASSIVE:
-            out = (True, 0.0, 0.0, 0, 0.0, True)
+            out = FAILSAFE_OUT
         else:
             f, ok = clip_active(u, fmax)
             out = (False, 0.0, f, MODE_ACTIVE, u, ok)

@@ -86,6 +86,9 @@ class ValveParams:
  VP_ISPAN, VP_DRIVER_LIMITED) = range(12)
 VP_SIZE = 12
 KIND_ORIFICE, KIND_TABLE = 0.0, 1.0
+# (currents, speeds, forces) where no table is used (orifice model, active actuator): the
+# compiled functions take the same array types on every path
+NO_TABLE = ([0.0, 1.0], [0.0, 1.0], [[0.0, 0.0], [0.0, 0.0]])
 
 
 def _orifice_force(p, po, i_mA, v_rel):
@@ -263,8 +266,7 @@ class OrificeValve(_ValveModel):
         vp[VP_ISAT] = vp[VP_I_MAX] = min(params.i_sat_mA, params.i_max_mA)
         vp[VP_ISPAN] = params.i_sat_mA - params.i_deadband_mA
         vp[VP_DRIVER_LIMITED] = float(vp[VP_ISAT] < params.i_sat_mA)  # i_max below full closure
-        self.tc = self.sp = [0.0, 1.0]
-        self.tf = [[0.0, 0.0], [0.0, 0.0]]
+        self.tc, self.sp, self.tf = NO_TABLE
 
 
 class TableValve(_ValveModel):
