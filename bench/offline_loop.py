@@ -16,9 +16,8 @@ import hashlib
 import pathlib
 import threading
 
+from sim_plant.offline import ACT_FORCE, ACT_VALVE
 from sim_plant.trace import R_CURRENT, R_FORCE_CMD
-
-ACT_NONE, ACT_VALVE, ACT_FORCE = 0, 1, 2   # the plant's actuator, as the loop picks its command
 
 # What the loop calls, bound to the packages' compiled functions in its twin's namespace
 # (`_compile`); the plain function is never run.

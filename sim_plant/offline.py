@@ -25,7 +25,11 @@ from .trace import N_TRACE, R_CURRENT, R_FORCE_CMD, R_T, TRACE_KEYS
 from .valve import FAILSAFE, ActiveActuator, ActuatorCommand, ServoValve
 
 INTEGRATORS = ("rk4", "rk23")
-__all__ = ["AdaptivePlant", "DropResult", "INTEGRATORS", "TRACE_KEYS", "run_drop", "truth_at"]
+# The actuator's command law as a control's `run_ticks` is told it (by the plant's actuator)
+ACT_NONE, ACT_VALVE, ACT_FORCE = 0, 1, 2
+_ACT = {"semi-active": ACT_VALVE, "active": ACT_FORCE}
+__all__ = ["ACT_FORCE", "ACT_NONE", "ACT_VALVE", "AdaptivePlant", "DropResult", "INTEGRATORS",
+           "TRACE_KEYS", "run_drop", "truth_at"]
 
 
 class AdaptivePlant(_Actuated):
@@ -251,7 +255,7 @@ def _fast_drop(plant: Plant, sensors: SensorSuite, values, tl: list, rows: np.nd
         # the control runs every tick itself, on the compiled functions of the plant: the same
         # _drop_tick, and the command laws `_apply` runs (`valve`'s, through _rk4jit)
         sv = plant.valve
-        act = {"semi-active": 1, "active": 2}.get(plant.actuator, 0)
+        act = _ACT.get(plant.actuator, ACT_NONE)
         i_eff, u, sv.i_eff = run_ticks(plant._kernel, rows, st, noise, nsub, p, tab, mode, ks,
                                        np.array(tl), act, sv.p.i_max_mA,
                                        0.5 * sv.p.hysteresis_mA, plant.active.f_max, i_eff, u,
