@@ -131,7 +131,7 @@ class PlantTrace:
         if not self.cmd_wall or not after:
             return False, "no command or no tick after the injection recorded"
         last = max(w for w in self.cmd_wall if w <= after[-1][3])
-        late = [x for x in after if x[3] > last + watchdog_s]
+        late = [x for x in after if x[3] > last + watchdog_s + 1e-9]  # the node's own rule
         off = next((x for x in after if not x[1]), None)
         if not late:
             return False, "the drop ended before the watchdog's time"
