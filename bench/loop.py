@@ -9,9 +9,9 @@ Busy budget (`sleep_share`): the loop sleeps at least that share of each period 
 after each cycle (before the idle work and the spin-wait, which get what is left); a late cycle
 (one that left less than the share plus the share's recent wake-up overshoot before the next
 deadline) skips it only while earlier cycles slept more than their share (credit, at most
-SLEEP_CREDIT_S; else it sleeps it even past the deadline). The kernel stops SCHED_FIFO threads that use more than
-sched_rt_runtime_us of each second (950 ms of 1 s: 50 ms without a single deadline); a share of
-every period slept keeps the loop's thread well below that at any rate.
+SLEEP_CREDIT_S; else it sleeps it even past the deadline). The kernel stops SCHED_FIFO threads
+that use more than sched_rt_runtime_us of each second (950 ms of 1 s: 50 ms without a single
+deadline); a share of every period slept keeps the loop's thread well below that at any rate.
 """
 from __future__ import annotations
 

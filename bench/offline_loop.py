@@ -3,9 +3,10 @@ stack's tick (controller) and the actuator's command, without a return to Python
 
 `sim_plant.offline.run_drop` calls a control's `run_ticks` with its compiled plant functions when
 the control has one (else it calls the control every tick); `bench.offline.make_control` gives
-its controls one, running the loop built here, when the stack's tick is compiled too. The loop calls the packages' own compiled functions, so a drop gives the
-same numbers as the per-tick path, bit for bit (tests/bench/test_offline_loop.py); it only saves
-the interpreter's ~5 us a tick between them, most of an offline drop's time.
+its controls one, running the loop built here, when the stack's tick is compiled too. The loop
+calls the packages' own compiled functions, so a drop gives the same numbers as the per-tick
+path, bit for bit (tests/bench/test_offline_loop.py); it only saves the interpreter's ~5 us a
+tick between them, most of an offline drop's time.
 
 Its twin's name carries a hash of the sources it reaches (sim_plant, controller, this file):
 numba's cache knows only a function's own file.
