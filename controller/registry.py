@@ -254,6 +254,9 @@ class ControlStack:
     released = property(lambda self: self._s[_t.S_RELEASED] != 0.0)
     fmax = property(lambda self: float(self._p[_t.P_FMAX]), doc="the active actuator's limit (N)")
     lvdt_lost = property(lambda self: self._s[_t.S_LVDT_LOST] != 0.0)
+    # internals["impact"] / ["impact_time"] without building the dict (the loop asks each cycle)
+    impact = property(lambda self: bool(self._s[_t.S_IMPACT] != 0.0))
+    impact_time = property(lambda self: float(self._s[_t.S_IMPACT_TIME]), doc="nan before it")
 
     @property
     def x(self) -> tuple:

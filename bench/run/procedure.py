@@ -93,8 +93,8 @@ class Procedure:
         return None
 
     def release(self, k, t_loop, res, record):
-        if self.stack.internals.get("impact"):
-            self.p.impact_t = self.stack.internals.get("impact_time")
+        if self.stack.impact:
+            self.p.impact_t = self.stack.impact_time
             self.sm.to(RunState.CONTROL, self.pipe.t_last, "impact detected")
         return None
 

@@ -74,8 +74,10 @@ def test_laws_act_only_after_impact_and_the_window_hands_over():
     s.tare(_rest())
     s.release(0.0)
     seq = _drop_sequence(700)
+    assert not s.impact and math.isnan(s.impact_time)
     cmds = [s.step(m, T) for m in seq]
     t_imp = s.internals["impact_time"]
+    assert s.impact and s.internals["impact"] and s.impact_time == t_imp
     assert 0.286 <= t_imp < 0.292 and not s.internals["impact_fallback"]
     assert all(c.force_N == 0.0 for c, m in zip(cmds, seq) if m.t < t_imp)
     assert any(c.force_N != 0.0 for c, m in zip(cmds, seq) if t_imp < m.t < t_imp + 0.1)
