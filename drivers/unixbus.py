@@ -22,6 +22,11 @@ node, or from any process with
 frame (see drivers.canerr) for the node's own receiver. While BUS_OFF, `send` raises
 can.CanOperationError and received data frames are discarded.
 
+Time stamps: a frame carries the time it was put on the bus (`time.time()` in the sending
+node, just before the send that puts it in every peer's receive queue), and a received frame's
+`timestamp` is that time: its arrival, what a SocketCAN socket's kernel time stamp gives (and
+python-can's virtual bus, which stamps at send), without a clock read per frame received.
+
 Base directory: $DROPBENCH_UNIXCAN_DIR, else $XDG_RUNTIME_DIR/dropbench-unixcan, else
 <tmp>/dropbench-unixcan-<uid>.
 """
@@ -79,7 +84,8 @@ def _pack(msg: can.Message) -> bytes:
                  | (_F_ESI if msg.error_state_indicator else 0))
     else:
         flags = 0  # a classic standard data frame (every frame of the bench's): no flag to add
-    return _HDR.pack(_KIND_FRAME, msg.timestamp or time.time(), msg.arbitration_id, flags,
+    # the bus's own time, not the message's: a frame sent again (a replay) arrives now
+    return _HDR.pack(_KIND_FRAME, time.time(), msg.arbitration_id, flags,
                      msg.dlc) + bytes(msg.data)
 
 
@@ -198,7 +204,7 @@ class UnixCanBus(can.BusABC):
         self._broadcast(pkt)
         self.tx_count += 1
         if self._own:
-            self._push_local(_unpack(pkt, time.time()))
+            self._push_local(_unpack(pkt))
 
     def _broadcast(self, pkt: bytes, only=None) -> None:
         dead = []
@@ -299,7 +305,7 @@ class UnixCanBus(can.BusABC):
         if self._state is _BUS_OFF:
             return
         self.rx_count += 1
-        self._rx.append(_unpack(pkt, time.time()))
+        self._rx.append(_unpack(pkt))
 
     # ---------------------------------------------------------------- state
     @property
@@ -360,8 +366,8 @@ class UnixCanBus(can.BusABC):
         return [{"interface": "unixcan", "channel": "default"}]
 
 
-def _unpack(pkt: bytes, rx_time: float) -> can.Message:
-    _kind, _ts, aid, flags, dlc = _HDR.unpack_from(pkt)
+def _unpack(pkt: bytes) -> can.Message:
+    _kind, rx_time, aid, flags, dlc = _HDR.unpack_from(pkt)
     if not flags:  # a classic standard data frame: python-can's defaults are the other flags
         return can.Message(timestamp=rx_time, arbitration_id=aid, is_extended_id=False, dlc=dlc,
                            data=pkt[_HDR_SIZE:], check=False)

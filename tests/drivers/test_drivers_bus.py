@@ -168,6 +168,25 @@ def test_unixcan_frames_arrive_with_every_flag_as_sent(ucan_dir):
         b.shutdown()
 
 
+def test_unixcan_time_stamp_is_the_send_time(ucan_dir):
+    """A received frame's time stamp is when it was put on the bus (its arrival, as SocketCAN's
+    kernel stamp), not when it was read, nor the time stamp the sent message carried (a frame
+    sent again from a log arrives now)."""
+    a, b = UnixCanBus("ts", node="a"), UnixCanBus("ts", node="b")
+    try:
+        a.peers(), b.peers()
+        t0 = time.time()
+        a.send(can.Message(timestamp=123.0, arbitration_id=0x10, data=b"\x01",
+                           is_extended_id=False))
+        t1 = time.time()
+        time.sleep(0.05)  # read 50 ms after it came
+        got = _recv_all(b, n=1)
+        assert len(got) == 1 and t0 <= got[0].timestamp <= t1
+    finally:
+        a.shutdown()
+        b.shutdown()
+
+
 def test_unixcan_recv_timeout_zero_is_nonblocking(ucan_dir):
     a = UnixCanBus("nb")
     try:
