@@ -262,7 +262,9 @@ def _print_loop(lp: dict) -> None:
     """Each loop run with its floors under it."""
     print(f"\n[loop] lateness p50 / p99 / p99.9 / p99.99 / max (us), miss rate, late cycles "
           f"(>= half a period) per hour; {lp['seconds']:g} s per run; "
-          f"priority {lp['priority']}")
+          f"priority {lp['priority']}\n  lateness: the wake after the deadline (clock), after "
+          f"the sample's arrival on the bus (sample; its arrivals against the phase lock's "
+          f"expected ones beside it); cyclictest's: its timer wake-up")
     for r in lp["runs"]:
         _print_loop_run(r, lp["priority"])
         for name, f in r["floors"].items():
@@ -290,6 +292,9 @@ def _print_loop_run(r: dict, priority) -> None:
           + (f"  late/lost samples {r['late_samples']}/{r['lost_samples']}, rig drift "
              f"{_f(r.get('rig_drift_ppm'), '{:+.0f}')} ppm"
              if r.get("late_samples") is not None else "")
+          + (f", arrivals vs expected p50/p99 {_f(r['arrival_vs_expected_p50_us'])}/"
+             f"{_f(r.get('arrival_vs_expected_p99_us'))} us"
+             if r.get("arrival_vs_expected_p50_us") is not None else "")
           + f"  ({r['outcome']}" + (", judged" if r.get("judged") else "")
           + (", PLANT STARVED: the loop's figures are not valid" if r.get("plant_starved")
              else "") + ")")

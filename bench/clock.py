@@ -31,6 +31,11 @@ class WallClock:
         """A real sleep (no spin): the loop's busy budget."""
         time.sleep(dt)
 
+    def from_bus(self, ts: float) -> float:
+        """A bus time stamp (python-can's: epoch seconds, `time.time()`'s clock) on this
+        clock, through the two clocks' offset now (read each time: the wall clock may be slewed)."""
+        return ts - time.time() + self._now()
+
     def sleep_until(self, deadline: float) -> float:
         now = self._now()
         coarse = deadline - now - self.spin_s

@@ -32,6 +32,8 @@ from __future__ import annotations
 
 import select
 
+import numpy as np
+
 QUANTILE = 0.05  # the early edge of the arrivals that sets the expected arrival
 OUTLIER_SHARE = 0.25  # arrivals this share of a period off the line do not move it
 RESTART_AFTER = 8  # consecutive outliers: the rig's clock jumped, start again
@@ -115,6 +117,10 @@ def merge(into, res) -> None:
     into.frames += res.frames
 
 
+def _pct_us(xs, q):
+    return float(np.percentile(xs, q) * 1e6) if xs else None
+
+
 class SampleTrigger:
     """`FixedRateLoop(trigger=...)`: `expected(k)` and `wait(k) -> (k, deadline, wake)`; the
     cycle takes what the wait read with `take()` (instead of its own `RigIO.poll`)."""
@@ -132,9 +138,12 @@ class SampleTrigger:
         self.last_index: int | None = None  # the newest sample index served
         self.last_wake = 0.0  # and when
         self.last_cycle = -1e300  # the last wake, with or without a sample
+        self.started = -1e300  # when the loop started (or resumed)
         self.stale = 0  # consecutive waits that found their sample already complete
         self._arrival = None  # (index, time) for the lock, once the cycle is done
         self._res = None
+        self._from_bus = getattr(clock, "from_bus", None)  # bus time stamps on this clock
+        self.behind: list = []  # arrival - expected arrival: the rig's and transport's jitter
         try:  # python-can's virtual bus has no descriptor: its recv waits instead
             fd = io.bus.fileno()
             self._fd = fd if isinstance(fd, int) and fd >= 0 else None
@@ -144,7 +153,7 @@ class SampleTrigger:
     def start(self, t0: float, k0: int) -> None:
         """`FixedRateLoop.run` starts (or resumes after a pause: the rig's counter may have
         wrapped meanwhile, so the slots and the lock start again)."""
-        self.t0 = t0
+        self.t0, self.started = t0, self.clock.now()
         if self.offset is not None:
             self.offset = self.last_index = self._arrival = None
             self.lock.reset()
@@ -178,8 +187,10 @@ class SampleTrigger:
 
     def wait(self, k: int):
         """Until a new sample is complete (its index past the last one served), or the
-        watchdog. Returns the slot the cycle serves, its expected arrival (never after the wake)
-        and the wake time."""
+        watchdog. Returns the slot the cycle serves, its deadline and the wake: the wake is when
+        the read that completed the sample began, the deadline the sample's arrival (its frames'
+        bus time stamp, when the clock can read it and it is plausible), else its expected
+        arrival (never after the wake)."""
         clock, io = self.clock, self.io
         now = clock.now
         self._fit()
@@ -189,7 +200,8 @@ class SampleTrigger:
         watchdog = max(expected + self.wait_s, self.last_cycle + self.period)
         spin_from = expected - getattr(clock, "spin_s", 0.0)
         last = self.last_index
-        early = now() < expected  # the loop is on time: a sample complete now came early
+        t_read = now()
+        early = t_read < expected  # the loop is on time: a sample complete now came early
         res = io.poll()
         fresh = False
         while True:
@@ -202,23 +214,35 @@ class SampleTrigger:
                 break
             # on the bus until the spin phase, then polls that do not block
             if t < spin_from:
-                more = self._block(min(spin_from, watchdog) - t)
+                t, more = self._block(min(spin_from, watchdog) - t)
             else:
                 more = io.poll()
             if more.frames:
                 merge(res, more)
                 fresh = True
-        wake = now()
+                t_read = t
         self._res = res
-        self.last_cycle = wake
         if newest is None:
+            self.last_cycle = wake = now()
             if self.offset is not None:
                 self.late += 1
             return k, min(expected, wake), wake
+        wake = t_read
+        # a sample's arrival is believed between the last read's start (anything older was read
+        # then; the loop's start, for the first) and now: else the stamps are on another clock
+        lo, hi = max(self.last_cycle, self.started) - 1e-4, now() + 1e-4
+        self.last_cycle = wake
+        arrival = None
         for smp in res.samples:  # indices that never came complete (frames lost on the way)
+            if last is not None and smp.index <= last:
+                continue
+            if arrival is None and self._from_bus is not None and smp.timestamp:
+                # the first new sample's: the cycle was due when it was complete
+                a = self._from_bus(smp.timestamp)
+                arrival = a if lo <= a <= hi else None
             if last is not None and smp.index > last + 1:
                 self.lost += smp.index - last - 1
-            last = smp.index if last is None or smp.index > last else last
+            last = smp.index
         self.last_index, self.last_wake = newest, wake
         # the slot of this sample; after late samples (or a rig that lost time) the slots run
         # ahead of the indices: the mapping follows the rig
@@ -234,15 +258,29 @@ class SampleTrigger:
             if self.stale >= RESTART_AFTER:
                 self.stale = 0
                 self.lock.reset()
-        return k_new, min(self.expected(k_new), wake), wake
+        exp = self.expected(k_new)
+        if arrival is None:
+            return k_new, min(exp, wake), wake
+        self.behind.append(arrival - exp)
+        return k_new, min(arrival, wake), wake
 
     def _block(self, timeout: float):
         """Wait for frames up to `timeout` (select on the bus's descriptor: microsecond
-        timeouts, where unixcan's epoll rounds up to whole milliseconds), then read them."""
+        timeouts, where unixcan's epoll rounds up to whole milliseconds), then read them.
+        Returns (when the read began, what it read)."""
         if self._fd is not None:
             select.select((self._fd,), (), (), max(0.0, timeout))
-            return self.io.poll()
-        return self.io.poll(max(0.0, timeout))
+            return self.clock.now(), self.io.poll()
+        more = self.io.poll(max(0.0, timeout))  # (no descriptor: the read waits; after it)
+        return self.clock.now(), more
+
+    def jitter(self) -> dict:
+        """The samples' arrivals against the lock's expected ones, us (the loop's lateness is
+        its wake after the arrival; this is what the rig's clock and the transport add). At the
+        run's end: percentiles of the whole run, not for the cycle's once-a-second event."""
+        b = self.behind
+        return {"arrival_vs_expected_p50_us": _pct_us(b, 50),
+                "arrival_vs_expected_p99_us": _pct_us(b, 99)}
 
     def summary(self) -> dict:
         lk = self.lock

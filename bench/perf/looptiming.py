@@ -391,7 +391,8 @@ def _loop_figures(res, kind: str, rate_hz: float, seconds: float, trigger: str, 
                         if lp["compute_p99_us"] is not None else None},
             # the sample trigger's own accounting (bench/trigger.py)
             **{k: lp.get(k) for k in ("late_samples", "lost_samples", "rig_period_us",
-                                      "rig_drift_ppm")},
+                                      "rig_drift_ppm", "arrival_vs_expected_p50_us",
+                                      "arrival_vs_expected_p99_us")},
             "achieved_hz": rate_hz * cycles / (cycles + missed) if cycles else None,
             "run_wall_s": wall, "log": res.log_stats}
 

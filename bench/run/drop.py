@@ -354,8 +354,10 @@ class DropRun:
         metrics = self._metrics(tr)
         outcome = "interrupted" if self.interrupted else "fault" if sm.faulted else "ok"
         lsum = loop.stats.summary()
-        lsum.update(loop.trigger.summary() if loop.trigger is not None else
-                    {"trigger": "lockstep" if self.lockstep else "clock"})
+        if loop.trigger is not None:
+            lsum.update(loop.trigger.summary(), **loop.trigger.jitter())
+        else:
+            lsum["trigger"] = "lockstep" if self.lockstep else "clock"
         # between samples, after release
         lsum["rx_max_gap_ms"] = self.progress.max_gap * loop.period * 1e3
         self._result = RunResult(self.out_dir, log_path, metrics, lsum, outcome,

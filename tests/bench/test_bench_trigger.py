@@ -65,17 +65,21 @@ class ScriptBus:
         self.sent.append((self.clock.t, msg))
 
 
-def sample_frames(enc, index, t_acc, t_fs=None):
+def sample_frames(enc, index, t_acc, t_fs=None, stamp=0.0):
+    """The two frames of a sample, each with its arrival and a bus time stamp `stamp` seconds
+    off it (another clock's)."""
     (fa, da), (ff, dfs) = enc.sensor(SensorSample(index % 128, 9.8, 9.8, 9.8, 0.0, 0.0))
-    msg = lambda fid, d: can.Message(arbitration_id=fid, data=d, is_extended_id=False)  # noqa
-    return [(t_acc, msg(fa, da)), (t_acc if t_fs is None else t_fs, msg(ff, dfs))]
+    t_fs = t_acc if t_fs is None else t_fs
+    msg = lambda fid, d, t: can.Message(timestamp=t + stamp, arbitration_id=fid,  # noqa
+                                        data=d, is_extended_id=False)
+    return [(t_acc, msg(fa, da, t_acc)), (t_fs, msg(ff, dfs, t_fs))]
 
 
-def rig(clock, times, skip=(), late_fs=None):
+def rig(clock, times, skip=(), late_fs=None, stamp=0.0):
     frames = []
     enc = Encoder()  # (one sender: its E2E counters run on)
     for i, t in enumerate(times):
-        f = sample_frames(enc, i, t, (late_fs or {}).get(i))
+        f = sample_frames(enc, i, t, (late_fs or {}).get(i), stamp)
         if i not in skip:
             frames += f
     bus = TapBus(ScriptBus(clock, frames))  # as DropRun wraps its bus: the cycle's raw frames
@@ -185,3 +189,35 @@ def test_a_rig_that_loses_time_is_locked_again():
     lat = loop.stats.lateness_s[-1000:]
     assert max(lat) < 20e-6
     assert trig.lock.expected(3000) == pytest.approx(times[-1] + T, abs=15e-6)  # (an index)
+
+
+class StampClock(SimClock):
+    """A clock that reads the bus's time stamps (bench.clock.WallClock.from_bus): here the
+    same time line."""
+
+    def from_bus(self, ts):
+        return ts
+
+
+@pytest.mark.parametrize("stamp, reads", [(0.0, True), (-5.0, False), (5.0, False)])
+def test_lateness_is_the_wake_after_the_samples_arrival(stamp, reads):
+    # one sample in ten 300 us late (the rig's own jitter): with the frames' time stamps on the
+    # loop's clock the cycle's lateness is its wake after the arrival (a few us: it was
+    # waiting), and the 300 us go to the rig's account. Stamps from another clock (5 s off)
+    # (either way) are not believed: lateness against the expected arrival, as without stamps
+    clock = StampClock()
+    times = [0.4e-3 + i * T + (300e-6 if i % 10 == 5 else 0.0) for i in range(400)]
+    io, trig = rig(clock, times, stamp=stamp)
+    loop, seen = run(trig, clock, 400)
+    assert [s for _, _, s, _ in seen] == [[i] for i in range(400)] and trig.late == 0
+    lat = loop.stats.lateness_s[100:]
+    jittered = lat[5::10]
+    if reads:
+        assert max(lat) < 5e-6
+        behind = trig.behind[100:]
+        assert len(trig.behind) == 400 and min(behind[5::10]) > 250e-6
+        j = trig.jitter()
+        assert j["arrival_vs_expected_p50_us"] < 10 and j["arrival_vs_expected_p99_us"] > 250
+    else:
+        assert trig.behind == [] and trig.jitter()["arrival_vs_expected_p50_us"] is None
+        assert min(jittered) > 250e-6  # the rig's 300 us counted against the loop
