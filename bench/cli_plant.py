@@ -85,7 +85,7 @@ def _open_bus(spec: str):
 
 def _run(argv) -> int:
     a = build_parser().parse_args(argv)
-    from sim_plant.node import PlantNode
+    from sim_plant.node import PlantNode, freeze_startup_heap
     from sim_plant.rig import load_rig
     rig = load_rig(a.rig)
     faults = _faults(a.fault)
@@ -111,6 +111,7 @@ def _run(argv) -> int:
         sys.stderr.write(f"sim-plant: rig {rig.name}, drop {node.h} m, {node.rate_hz:g} Hz "
                          f"{mode} on {a.bus}\n")
         duration = a.duration or None
+        freeze_startup_heap()
         if a.lockstep:
             node.run_lockstep(duration, stop)
         else:

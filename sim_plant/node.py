@@ -28,6 +28,7 @@ Here: the node's state, the commands it obeys, and its tick; what it sends is
 """
 from __future__ import annotations
 
+import gc
 import threading
 import time
 from collections.abc import Callable
@@ -61,6 +62,16 @@ ACTUATORS = PLANT_ACTUATORS
 # fault name -> factory(node, t_at: float | None, arg: str | None) installing hooks on the node
 FAULTS: dict[str, Callable] = {}
 _plant_faults.register(FAULTS)
+
+
+def freeze_startup_heap() -> None:
+    """For a process that runs a node in real time, before it starts: the objects of the
+    imports and the set-up (tens of thousands) leave the collector's reach, so a full
+    collection during the run takes microseconds, not the ~8 ms it takes here with them (a
+    tick that late at 5 kHz loses samples). The collector stays on: the node runs for as long
+    as it is left."""
+    gc.collect()
+    gc.freeze()
 
 
 class PlantNode(NodeFrames, NodeLoops):

@@ -20,7 +20,7 @@ import time
 
 from drivers import codec
 from drivers.bus import open_bus
-from sim_plant.node import PlantNode
+from sim_plant.node import PlantNode, freeze_startup_heap
 
 _mono = time.monotonic_ns
 
@@ -75,6 +75,7 @@ def main(argv=None) -> int:
     p = Probe(bus, rig=a.rig)
     done = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: done.set())
+    freeze_startup_heap()
     p.start()
     print("ready", flush=True)
     done.wait(a.seconds)
