@@ -166,6 +166,11 @@ def e2e(plant_tx, loop_rx, loop_tx, plant_rx) -> dict:
     for t, d in plant_rx:                 # tick -> first time the plant took it in
         prx.setdefault(_counter(cmd, d), []).append(t)
     lrx = [(t, _counter(fs, d)) for t, d in loop_rx]
+    # a sample counter matched further on than half its wrap is as likely another sample's (the
+    # plant sends while the loop starts: seconds, with a cold compile cache)
+    sent_t = np.array([t for t, _ in plant_tx], dtype=np.int64)
+    horizon = (0.5 * codec.SAMPLE_MODULO * float(np.median(np.diff(sent_t)))
+               if len(sent_t) > 1 else float("inf"))
     total, up, compute, down, sent = [], [], [], [], []
     j = 0
     unmatched = 0
@@ -174,6 +179,8 @@ def e2e(plant_tx, loop_rx, loop_tx, plant_rx) -> dict:
         while j < len(lrx) and lrx[j][0] < t_p:
             j += 1
         hit = next((i for i in range(j, min(j + 4, len(lrx))) if lrx[i][1] == c), None)
+        if hit is not None and lrx[hit][0] - t_p > horizon:
+            hit = None
         if hit is None:
             unmatched += 1
             continue

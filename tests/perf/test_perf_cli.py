@@ -113,6 +113,19 @@ def test_e2e_matches_samples_to_the_commands_computed_from_them():
     assert t["samples_missed"]["met"]
 
 
+def test_e2e_does_not_match_a_sample_counter_past_half_its_wrap():
+    # the plant samples for 2 s before the loop reads (its start); the loop's first frames then
+    # carry counters that earlier samples also had: those are not their samples
+    us, mod = 1000, codec.SAMPLE_MODULO
+    plant_tx = [(n * 1000 * us, _fs(n % mod)) for n in range(2000 + 10)]
+    loop_rx = [(n * 1000 * us + 50 * us, _fs(n % mod)) for n in range(2000, 2010)]
+    loop_tx = [(n * 1000 * us + 320 * us, _cmd(n % 256)) for n in range(2000, 2010)]
+    plant_rx = [(t + 70 * us, d) for t, d in loop_tx]
+    e = looptiming.e2e(plant_tx, loop_rx, loop_tx, plant_rx)
+    assert e["samples"] == 10 and e["unmatched"] == 2000
+    assert e["plant_to_plant"]["max"] == pytest.approx(390.0)
+
+
 def test_compare_ratios_and_judge():
     ours = {"lateness": {"p50": 30.0, "p99": 300.0, "max": 900.0}, "miss_rate": 0.02}
     floor = {"p50": 60.0, "p99": 150.0, "max": 950.0, "miss_rate": 0.01}
