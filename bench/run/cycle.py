@@ -5,8 +5,9 @@ law: the fault found in a cycle already gets that cycle's fail-safe command.
 
 - read: poll the bus (decode, pair samples: drivers.rig_io.RigIO), keep what preflight counts;
 - supervise: the health monitor with its rules (bench/monitor.py `supervise`, bench/faults.py),
-  which decides what the rig and the bus report is a fault; the operator's interrupt, the plant
-  process;
+  which decides what the rig and the bus report is a fault; the operator's interrupt; after the
+  write, the simulated plant's process (a dead plant takes no command: its fault is the next
+  cycle's, and its waitpid is not between the sample and the command);
 - update: the law on every new sample (bench/pipeline.py, also while faulted: the log shows
   what it wanted), the state's procedure (procedure.py), the valve command the state allows;
 - write: RIG_CMD (arm, release, abort on the first fault), VALVE_CMD, the lockstep plant's tick;
@@ -43,6 +44,7 @@ class Cycle:
         self.supervise(info, k, res, rx)
         cmd, send_rig, steps = self.update(k, t_loop, res, rx)
         self.write(k, cmd, send_rig)
+        self.check_plant()
         for s, state_name in steps:  # recorded after the write: not between sample and command
             self.record_steps(s, k, t_loop, batch, state_name)
         self.record(info, k, t_loop, cmd, batch)
@@ -77,9 +79,11 @@ class Cycle:
             run.raise_fault(f)
         if run.interrupted and not (sm.faults and sm.faults[-1].code is FaultCode.ABORT):
             run.fault(FaultCode.ABORT, "operator", run.interrupted)
+
+    def check_plant(self) -> None:
         plant = self.plant
-        if plant is not None and not plant.alive() and not sm.faulted:
-            run.fault(FaultCode.PLANT_LOST, "plant", plant.stderr_tail())
+        if plant is not None and not plant.alive() and not self.sm.faulted:
+            self.run.fault(FaultCode.PLANT_LOST, "plant", plant.stderr_tail())
 
     def update(self, k, t_loop, res, rx):
         """-> (the valve command, the RIG_CMD to send or None, the control steps taken with the
