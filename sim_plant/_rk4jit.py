@@ -17,17 +17,22 @@ that never step do not pay its import. DROPBENCH_NO_NUMBA=1, or numba not import
 returns None and the Plant runs these functions in Python (tests/sim_plant/test_rk4jit.py checks both agree).
 
 The compiled copies get their own globals (`_compile`), so the module's functions stay plain Python
-whichever path a Plant takes.
+whichever path a Plant takes. numba's cache knows a function's name and own file, not the trace
+row constants it froze from trace.py: the copies' names carry a hash of both files, so an edit to
+either compiles anew instead of loading stale machine code.
 """
 from __future__ import annotations
 
+import hashlib
 import math
 import os
+import pathlib
 import threading
 import types
 
 import numpy as np
 
+from . import trace as _trace
 from .trace import (R_ACC, R_CONTACT, R_CURRENT, R_DAMPER, R_ENERGY, R_FORCE_CMD, R_MEAS,
                     R_SPOOL, R_STATE, R_STROKE, R_SUSPENSION, R_T, R_TYRE, R_V_REL)
 
@@ -439,6 +444,14 @@ _INLINED = ("_position_term", "_damper", "_valve", "_spool_target", "_endstop", 
             "_tyre_energy", "_spool")
 
 
+def _sources_tag(files=(__file__, _trace.__file__)) -> str:
+    """A hash of the files the compiled code is made of (this one and the trace layout)."""
+    h = hashlib.sha256()
+    for f in files:
+        h.update(pathlib.Path(f).read_bytes())
+    return h.hexdigest()[:16]
+
+
 def _compile():
     try:
         import numba
@@ -449,11 +462,13 @@ def _compile():
     # which the names above are bound to their compiled versions (numba reads a function's globals
     # when it types it, at its first call).
     env = dict(globals())
+    tag = _sources_tag()
 
     def jit(name):
         fn = globals()[name]
         twin = types.FunctionType(fn.__code__, env, name, fn.__defaults__)
-        twin.__qualname__, twin.__module__, twin.__doc__ = fn.__qualname__, fn.__module__, fn.__doc__
+        twin.__qualname__, twin.__module__, twin.__doc__ = (f"{fn.__qualname__}_{tag}",
+                                                            fn.__module__, fn.__doc__)
         opts = {"inline": "always"} if name in _INLINED else {}
         try:
             return numba.njit(cache=True, **opts)(twin)

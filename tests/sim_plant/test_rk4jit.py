@@ -2,6 +2,7 @@
 `Plant.advance` (n ticks in one call) against n calls of `Plant.step`."""
 import dataclasses
 import os
+import pathlib
 import subprocess
 import sys
 
@@ -213,6 +214,25 @@ def test_compiled_observation_and_derivative_are_python_bit_for_bit(model, actua
         i_eff, u = float(abs(row[7])) * 0.5, float(row[8]) * 10.0
         assert k.observe(x, i_eff, u, pk, tk, mode) == _rk4jit._observe(x, i_eff, u, pp, tp, mode)
         assert k.deriv(x, i_eff, u, pk, tk, mode) == _rk4jit._deriv(x, i_eff, u, pp, tp, mode)
+
+
+def test_an_edit_to_the_trace_layout_changes_the_kernels_names(tmp_path):
+    """numba's cache is keyed by a function's name and own file: the compiled copies' names
+    carry a hash of _rk4jit.py and trace.py (whose row indices they freeze as constants), so
+    an edited layout cannot be served stale from the cache."""
+    import shutil
+
+    from sim_plant import trace
+    files = [shutil.copy(m.__file__, tmp_path / pathlib.Path(m.__file__).name)
+             for m in (_rk4jit, trace)]
+    h0 = _rk4jit._sources_tag(files)
+    assert h0 == _rk4jit._sources_tag()
+    t = pathlib.Path(files[1])
+    t.write_text(t.read_text() + "\n# an edit\n")
+    assert _rk4jit._sources_tag(files) != h0
+    k = _rk4jit.kernel()
+    if k is not None:  # the compiled functions are the tagged copies
+        assert k.tick.py_func.__qualname__ == f"_tick_{h0}"
 
 
 def test_processes_that_do_not_step_do_not_import_numba():
