@@ -43,6 +43,11 @@ class CycleInfo:
         return self.wake - self.deadline
 
 
+def pct_us(xs, q):
+    """Percentile q of a list of seconds, in microseconds; None for an empty list."""
+    return float(np.percentile(xs, q) * 1e6) if xs else None
+
+
 @dataclass
 class LoopStats:
     rate_hz: float
@@ -54,9 +59,7 @@ class LoopStats:
 
     def summary(self) -> dict:
         """The `loop` object of bench-run --json (microseconds)."""
-        def pct(xs, q):
-            return float(np.percentile(xs, q) * 1e6) if xs else None
-
+        pct = pct_us  # (short: many lines below)
         lat, comp = self.lateness_s, self.compute_s
         half = 0.5 / self.rate_hz
         return {

@@ -32,7 +32,7 @@ from __future__ import annotations
 
 import select
 
-import numpy as np
+from .loop import pct_us
 
 QUANTILE = 0.05  # the early edge of the arrivals that sets the expected arrival
 OUTLIER_SHARE = 0.25  # arrivals this share of a period off the line do not move it
@@ -115,10 +115,6 @@ def merge(into, res) -> None:
         into.rig_status = res.rig_status
     into.bus_state = res.bus_state
     into.frames += res.frames
-
-
-def _pct_us(xs, q):
-    return float(np.percentile(xs, q) * 1e6) if xs else None
 
 
 class SampleTrigger:
@@ -279,8 +275,8 @@ class SampleTrigger:
         its wake after the arrival; this is what the rig's clock and the transport add). At the
         run's end: percentiles of the whole run, not for the cycle's once-a-second event."""
         b = self.behind
-        return {"arrival_vs_expected_p50_us": _pct_us(b, 50),
-                "arrival_vs_expected_p99_us": _pct_us(b, 99)}
+        return {"arrival_vs_expected_p50_us": pct_us(b, 50),
+                "arrival_vs_expected_p99_us": pct_us(b, 99)}
 
     def summary(self) -> dict:
         lk = self.lock
