@@ -98,7 +98,8 @@ class Fault:
     def as_dict(self) -> dict:
         return {"code": self.code.name, "t": self.t, "channel": self.channel,
                 "detail": self.detail, "cycle": self.cycle,
-                "before_release": self.before_release, "message": self.message()}
+                "before_release": self.before_release, "bits": self.bits,
+                "message": self.message()}
 
 
 class TransitionError(RuntimeError):

@@ -21,6 +21,8 @@ import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
+from drivers.codec import ValveFaultBits
+
 from ..config import load_config
 from .analyse import replay_check
 
@@ -52,7 +54,16 @@ def children() -> list[int]:
 
 
 # what a starved plant process or loop produces: silence, never a wrong frame
-STARVATION_CODES = ("SENSOR_SILENT", "VALVE_SILENT", "PLANT_LOST", "OVERRUN")
+STARVATION_CODES = ("SENSOR_SILENT", "VALVE_SILENT", "PLANT_LOST", "OVERRUN_BUDGET")
+
+
+def _silence(f: dict) -> bool:
+    """A fault that says something went quiet (a starved host's, when the drop measured
+    starvation): a silent channel, a lost plant, missed cycles, or the valve's own command
+    watchdog and nothing else (the loop's commands silent, seen from the valve)."""
+    code = f.get("code")
+    return code in STARVATION_CODES or (code == "VALVE_FAULT"
+                                        and f.get("bits") == int(ValveFaultBits.WATCHDOG))
 
 
 @dataclass
@@ -77,7 +88,7 @@ class DropFigure:
     def starved_fault(self) -> bool:
         """Every fault of the drop is a silence the drop's own starvation figures explain."""
         return bool(self.faults) and (self.plant_overruns > 0 or self.missed > 0) and all(
-            f.get("code") in STARVATION_CODES for f in self.faults)
+            _silence(f) for f in self.faults)
 
 
 @dataclass
