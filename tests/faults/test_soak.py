@@ -27,7 +27,8 @@ def test_twenty_drops_in_a_row_leave_nothing_behind(tmp_path):
            if x.faults and not x.starved_fault]
     assert bad == [], bad
     assert f["not_ok"] == f["faults"] and f["replay_not_exact"] == 0
-    assert all(x.compared and x.compared > 500 for x in r.drops)   # a real replay each time
+    # a real replay of each drop that ran (a starved one may have faulted before release)
+    assert all(x.compared and x.compared > 500 for x in r.drops if not x.faults)
     assert f["children_max"] == 0                                   # each plant process gone
     assert f["fds"] == [r.start["fds"]] and f["threads"] == [r.start["threads"]]
     assert abs(f["rss_drift_mb"]) < RSS_DRIFT_MAX_MB, [round(x.rss_mb, 1) for x in r.drops]
