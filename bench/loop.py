@@ -59,7 +59,6 @@ class LoopStats:
 
     def summary(self) -> dict:
         """The `loop` object of bench-run --json (microseconds)."""
-        pct = pct_us  # (short: many lines below)
         lat, comp = self.lateness_s, self.compute_s
         half = 0.5 / self.rate_hz
         return {
@@ -69,13 +68,13 @@ class LoopStats:
             "overruns": self.overruns,
             # woke half a period or more after the deadline (sample trigger: its watchdog)
             "late_cycles": int(np.count_nonzero(np.asarray(lat) >= half)) if lat else 0,
-            "lateness_p50_us": pct(lat, 50),
-            "lateness_p99_us": pct(lat, 99),
-            "lateness_p999_us": pct(lat, 99.9),
-            "lateness_p9999_us": pct(lat, 99.99),
+            "lateness_p50_us": pct_us(lat, 50),
+            "lateness_p99_us": pct_us(lat, 99),
+            "lateness_p999_us": pct_us(lat, 99.9),
+            "lateness_p9999_us": pct_us(lat, 99.99),
             "lateness_max_us": float(max(lat) * 1e6) if lat else None,
-            "compute_p50_us": pct(comp, 50),
-            "compute_p99_us": pct(comp, 99),
+            "compute_p50_us": pct_us(comp, 50),
+            "compute_p99_us": pct_us(comp, 99),
             "compute_max_us": float(max(comp) * 1e6) if comp else None,
         }
 

@@ -13,7 +13,6 @@ numba's cache knows only a function's own file.
 """
 from __future__ import annotations
 
-import hashlib
 import pathlib
 import threading
 
@@ -57,16 +56,6 @@ _loop = None  # the compiled loop once built, False once known to be unavailable
 _lock = threading.Lock()
 
 
-def _sources_hash() -> str:
-    h = hashlib.sha256()
-    here = pathlib.Path(__file__)
-    for d in ("sim_plant", "controller"):
-        for f in sorted((here.parent.parent / d).glob("*.py")):
-            h.update(f.name.encode() + b"\0" + f.read_bytes())
-    h.update(here.read_bytes())
-    return h.hexdigest()[:16]
-
-
 def compiled_loop(plant):
     """`_closed_loop` compiled on the plant's compiled functions (`plant`: the namespace
     run_drop passes to `run_ticks`) and the stack's, or None when the stack's run in Python."""
@@ -78,11 +67,14 @@ def compiled_loop(plant):
 
 
 def _compile(kp):
-    from controller.compiled import kernel, njit_twin
+    from controller.compiled import kernel, njit_twin, sources_hash
     kc = kernel()
     if kc is None:
         return None
     import numba
     env = dict(globals(), drop_tick=kp.drop_tick, valve_cmd=kp.valve_cmd,
                active_cmd=kp.active_cmd, stack_tick=kc.stack_tick)
-    return njit_twin(numba, _closed_loop, env, _sources_hash())
+    here = pathlib.Path(__file__)
+    files = [f for d in ("sim_plant", "controller")
+             for f in sorted((here.parent.parent / d).glob("*.py"))]
+    return njit_twin(numba, _closed_loop, env, sources_hash([*files, here]))

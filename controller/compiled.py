@@ -54,11 +54,16 @@ def _namespace() -> dict:
     return env
 
 
-def _sources_hash(root: pathlib.Path = pathlib.Path(__file__).parent) -> str:
+def sources_hash(files) -> str:
+    """A twin's tag: a hash of the files (names and contents) its machine code is made of."""
     h = hashlib.sha256()
-    for f in sorted(root.glob("*.py")):
+    for f in files:
         h.update(f.name.encode() + b"\0" + f.read_bytes())
     return h.hexdigest()[:16]
+
+
+def _sources_hash(root: pathlib.Path = pathlib.Path(__file__).parent) -> str:
+    return sources_hash(sorted(root.glob("*.py")))
 
 
 def njit_twin(numba, fn, env: dict, tag: str):
