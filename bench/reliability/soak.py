@@ -86,9 +86,14 @@ class DropFigure:
 
     @property
     def starved_fault(self) -> bool:
-        """Every fault of the drop is a silence the drop's own starvation figures explain."""
-        return bool(self.faults) and (self.plant_overruns > 0 or self.missed > 0) and all(
-            _silence(f) for f in self.faults)
+        """The drop's first fault is a silence its own starvation figures explain. Judged on
+        the faults of the first faulting cycle alone: the later ones follow from the safe state
+        it entered (failsafe forced, commands stopped, so the valve's and the rig's watchdogs
+        trip; a plant starved on its way down skips counters)."""
+        if not self.faults or not (self.plant_overruns > 0 or self.missed > 0):
+            return False
+        first = self.faults[0].get("cycle")
+        return all(_silence(f) for f in self.faults if f.get("cycle") == first)
 
 
 @dataclass
@@ -109,7 +114,7 @@ class SoakResult:
             "drops": len(d), "warmup": self.warmup,
             "controllers": {c: sum(x.controller == c for x in d) for c in CONTROLLERS},
             "faults": sum(bool(x.faults) for x in d),
-            # of those, silences the drop's measured starvation explains (DropFigure.starved_fault)
+            # of those, a first fault the drop's measured starvation explains (DropFigure.starved_fault)
             "faults_starved": sum(x.starved_fault for x in d),
             "fault_codes": sorted({f["code"] for x in d for f in x.faults}),
             "not_ok": sum(x.outcome != "ok" for x in d),
@@ -198,8 +203,9 @@ def soak_section(r: SoakResult, command: str) -> str:
         "| figure | value | requirement |", "|---|---|---|",
         f"| drops with a fault (none injected) | {f['faults']}"
         f"{' (' + ', '.join(f['fault_codes']) + ')' if f['fault_codes'] else ''} | 0 |",
-        f"| of those, silences with the plant's late ticks or the loop's missed deadlines "
-        f"measured in the same drop (the host's starvation) | {f['faults_starved']} | - |",
+        f"| of those, a first fault that is a silence (a channel, the plant, cycles over "
+        f"budget, the valve's watchdog) with the plant's late ticks or the loop's missed "
+        f"deadlines measured in the same drop (the host's starvation) | {f['faults_starved']} | - |",
         f"| outcome not ok | {f['not_ok']} | 0 |",
         f"| logs not replayed bit for bit (bench-replay), of the drops released | "
         f"{f['replay_not_exact']} ({f['not_released']} never released: nothing to replay) | 0 |",

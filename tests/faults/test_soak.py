@@ -21,8 +21,8 @@ def test_twenty_drops_in_a_row_leave_nothing_behind(tmp_path):
     f = r.figures()
     assert len(seen) == 20 and f["controllers"] == {"passive": 5, "pid-ms": 5, "pid-mq": 5,
                                                      "smc": 5}
-    # no fault but a silence the drop's own starvation figures explain (the plant's late ticks
-    # or the loop's missed deadlines: a shared 2-core host), and at most 2 of those in 20
+    # no fault but one that starts with a silence the drop's own starvation figures explain (the
+    # plant's late ticks or the loop's missed deadlines: a shared 2-core host), at most 2 in 20
     bad = [(x.i, x.faults, x.plant_overruns, x.missed) for x in r.drops
            if x.faults and not x.starved_fault]
     assert bad == [], bad
@@ -79,6 +79,17 @@ def test_a_silence_counts_as_the_hosts_only_with_starvation_measured_in_the_drop
     assert not fig([{"code": "VALVE_FAULT", "bits": 1 | 4}], 0, 40).starved_fault
     assert not fig([{"code": "VALVE_FAULT", "bits": 1}], 0, 0).starved_fault
     assert not fig([], 5, 5).starved_fault
+    # what follows the first faulting cycle is the safe state's (CI, drop 16 of a starved run):
+    # the failsafe forced on the valve, the rig's watchdog, counters skipped by the plant
+    after = [{"code": "SENSOR_SILENT", "cycle": 550}, {"code": "SENSOR_SILENT", "cycle": 550},
+             {"code": "RIG_FAULT", "cycle": 631}, {"code": "VALVE_FAULT", "bits": 33, "cycle": 701},
+             {"code": "SENSOR_COUNTER", "cycle": 864}]
+    assert fig(after, 4, 275).starved_fault and not fig(after, 0, 0).starved_fault
+    # a wrong frame in the first faulting cycle is never the host's, silence or not beside it
+    assert not fig([{"code": "SENSOR_SILENT", "cycle": 9}, {"code": "SENSOR_CRC", "cycle": 9}],
+                   4, 275).starved_fault
+    assert not fig([{"code": "SENSOR_CRC", "cycle": 9}, {"code": "SENSOR_SILENT", "cycle": 20}],
+                   4, 275).starved_fault
 
 
 def test_a_child_the_process_had_before_the_soak_is_not_counted_as_left_behind(tmp_path):
