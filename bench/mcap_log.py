@@ -16,7 +16,10 @@ alone for more than two `flush_s` (paused, or stopped); while paced, only what t
 left, and only while the loop sleeps: the loop, about to sleep with records left, `lend`s the
 time to its wake-up (one futex wake, only then), and the thread writes until just before it, so
 it never holds the GIL when the loop wakes. The thread then runs on the other CPU (the loop's is
-busy with the loop when it is woken), which keeps the loop's CPU below the RT throttle. Unpaced,
+busy with the loop when it is woken), which keeps the loop's CPU below the RT throttle. A loop
+that leaves the log too little of both for long (5 kHz on a slow host) does not lose it: past half
+the queue the thread writes unpaced, on the loop's time, down to a quarter (`behind` counts it; the
+loop's lateness shows the cost, and the run warns). Unpaced,
 a real-time writer rests 20 ms after every 80 ms written without a break (a long backlog at
 close, or a loop that paused, must not run it into the RT throttle either).
 
@@ -44,6 +47,7 @@ _SLICE_S = 5e-3  # unpaced writer: slices (a loop that paces again gets the log 
 # an unpaced real-time writer sleeps _REST_S after _BUSY_S written without a break (80 % of a CPU:
 # the RT throttle stops at 95 %); rarely (a rest timer ending in a loop's spin costs it the GIL)
 _BUSY_S, _REST_S = 80e-3, 20e-3
+_ROOM_WAIT_S = 30.0  # wait_for_room: a thread that makes none in this long is stuck
 
 
 class McapLog:
@@ -53,11 +57,13 @@ class McapLog:
                  queue_size: int = 50_000, flush_s: float = 0.05,
                  chunk_size: int = 256 * 1024, t0_ns: int | None = None,
                  thread_priority: int = 0, chunk_messages: int = 16,
-                 attachments=(), tee=None):
+                 attachments=(), tee=None, wait_for_room: bool = False):
         """`attachments`: `(name, path or bytes, media_type)` written beside the metadata (the
         files a reader needs years later: bench.log_schema.run_attachments). `tee`: a callable
         `tee(topic, log_time_ns, json_bytes)` given every record written, called by the writer
-        thread only (bench.live: the live view), None = none."""
+        thread only (bench.live: the live view), None = none. `wait_for_room`: a full queue
+        makes `log`/`log_many` wait for the thread (simulated time has no deadline to keep:
+        lockstep loses no record to a slow disk) instead of dropping."""
         self.path = os.fspath(path)
         self.t0_ns = time.time_ns() if t0_ns is None else int(t0_ns)
         self.flush_s = float(flush_s)
@@ -65,6 +71,7 @@ class McapLog:
         self.file = McapFile(self.path, metadata, attachments, self.t0_ns, chunk_size, self.flush_s)
         self.chunk_messages = int(chunk_messages)
         self.queue_size = int(queue_size)
+        self.wait_for_room = bool(wait_for_room)
         # items: one cycle's record list each (or a 1-tuple from log()); appended by the loop,
         # popped by whoever holds _lock (deque append/popleft are atomic under the GIL)
         self._q: collections.deque = collections.deque()
@@ -82,6 +89,13 @@ class McapLog:
         self._thr_cost = 20e-6  # one record written by the thread in lent time
         self._paced_at: float | None = None  # perf_counter of the loop's last drain()
         self._empty_at = time.perf_counter()  # when the queue was last written to the end
+        # back-pressure: a paced log whose queue passes half its size (the loop leaves it too
+        # little slack: 5 kHz on a slow host) is written by the thread unpaced, on the loop's
+        # time, down to a quarter: a late loop shows in its lateness, a lost log in nothing
+        self._high, self._low = max(1, self.queue_size // 2), self.queue_size // 4
+        self._catching_up = False
+        self.behind = 0  # times the backlog passed the mark
+        self.behind_t: float | None = None  # the log time (s) of the first
         # With a SCHED_FIFO loop the writer must be real-time too (just below it): a normal thread
         # preempted while it holds the GIL would stall the loop behind every other process.
         self.thread_priority = int(thread_priority)
@@ -104,7 +118,7 @@ class McapLog:
 
         `obj` is a dict, or a `(fn, arg)` pair turned into one (`fn(arg)`) only when written, so
         the loop does not pay for the conversion."""
-        if len(self._q) >= self.queue_size:
+        if len(self._q) >= self.queue_size and not self._room():
             self.dropped += 1
             return False
         self._q.append(((topic, t_s, obj),))
@@ -115,10 +129,22 @@ class McapLog:
         the log's from here on: the caller must not change it."""
         if not records:
             return True
-        if len(self._q) >= self.queue_size:
+        if len(self._q) >= self.queue_size and not self._room():
             self.dropped += len(records)
             return False
         self._q.append(records)
+        return True
+
+    def _room(self) -> bool:
+        """A full queue: with `wait_for_room`, wait for the thread to make room (True); it
+        always does unless it died, hence the bound."""
+        if not self.wait_for_room:
+            return False
+        t_end = time.monotonic() + _ROOM_WAIT_S
+        while len(self._q) >= self.queue_size:
+            if not self._thread.is_alive() or time.monotonic() > t_end:
+                return False
+            time.sleep(1e-3)
         return True
 
     def drain(self, until: float) -> None:
@@ -227,7 +253,9 @@ class McapLog:
             closing = self._closing
             paced = self._paced_at
             now = pc()
-            if closing or paced is None or now - paced > 2 * self.flush_s:
+            if paced is not None:
+                self._pressure()
+            if closing or paced is None or now - paced > 2 * self.flush_s or self._catching_up:
                 # nobody paces the log (or the loop left it alone, or closed it): write it all, in
                 # slices (the idle flush closes a chunk open for flush_s)
                 self._want = False
@@ -266,6 +294,19 @@ class McapLog:
                         self._lock.release()
                     if self._tee_q:
                         self._tee_q.out(until)
+
+    def _pressure(self) -> None:
+        q = self._q
+        if self._catching_up:
+            self._catching_up = len(q) > self._low
+        elif len(q) >= self._high:
+            self._catching_up = True
+            self.behind += 1
+            if self.behind_t is None:
+                try:
+                    self.behind_t = q[-1][-1][1]  # the newest record's log time
+                except IndexError:  # (written meanwhile)
+                    self.behind_t = 0.0
 
     def _flush_chunk(self) -> None:
         try:

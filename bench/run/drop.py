@@ -204,7 +204,8 @@ class DropRun:
                                queue_size=cfg["log"]["queue_size"],
                                flush_s=cfg["log"]["flush_ms"] * 1e-3,
                                thread_priority=0 if self.lockstep else
-                               max(0, cfg["realtime"]["priority"] - 1), **tee)
+                               max(0, cfg["realtime"]["priority"] - 1),
+                               wait_for_room=self.lockstep, **tee)
         except OSError as e:
             raise RunError(f"log path {self.out_dir}: not writable: "
                            f"{e.strerror or e}") from None
@@ -244,8 +245,17 @@ class DropRun:
             if self.log.error and not any("log writer failed" in w for w in self.warnings):
                 self.warnings.append(f"log writer failed mid-run ({self.log.error}); control "
                                      "continued, the log is incomplete")
+            log = self.log
+            if log.behind:
+                self.warnings.append(
+                    f"the log fell behind the loop (its queue passed half of log.queue_size "
+                    f"{log.queue_size} at log time {log.behind_t:.2f} s, {log.behind} time(s)): "
+                    "its writer took the loop's time to catch up (in the lateness after it)")
+            if log.dropped:
+                self.warnings.append(f"the log dropped {log.dropped} records (its queue full, "
+                                     f"log.queue_size {log.queue_size}): the log is incomplete")
             if res is not None:
-                res.log_records, res.log_dropped = self.log.written, self.log.dropped
+                res.log_records, res.log_dropped = log.written, log.dropped
 
     def _wait_plant(self, io, plant, timeout_s: float) -> None:
         """Until the plant/rig is heard (its heartbeat): a simulated plant that is not is a

@@ -195,6 +195,47 @@ def test_time_the_loop_lends_is_written_by_the_thread(tmp_path):
     assert log.close()["dropped"] == 0
 
 
+def test_a_paced_log_the_loop_gives_no_time_is_not_lost_past_half_its_queue(tmp_path):
+    # a loop that paces the log (drains with no slack, lends nothing) while its queue fills: the
+    # thread writes it anyway once half full, so nothing is dropped (without it: 200 slots into
+    # a queue of 100 that nobody writes drop 100), and it says so
+    import time
+    p = tmp_path / "behind.mcap"
+    log = McapLog(str(p), queue_size=100, flush_s=0.02)
+    recs = _records(200)
+    t_end = time.monotonic() + 20.0  # (a bound for a stuck thread, not a speed requirement)
+    for rec in recs:
+        log.drain(time.perf_counter() - 1.0)  # paced, no slack
+        while len(log._q) >= log.queue_size and time.monotonic() < t_end:
+            time.sleep(0.001)  # (the test's loop waits for room: the log must make it)
+        assert log.log_many(rec)
+    assert log.behind >= 1 and log.written > 0  # (the loop's drain had no slack: the thread)
+    assert 0.0 <= log.behind_t <= 0.2  # the log time of the newest record then (1 ms apart)
+    # caught up to a quarter, then paced again: the rest is the loop's (a slack over: no more)
+    while len(log._q) > log.queue_size // 4 and time.monotonic() < t_end:
+        log.drain(time.perf_counter() - 1.0)
+        time.sleep(0.001)
+    assert len(log._q) <= log.queue_size // 4
+    log.unpace()
+    assert log.close() == {"written": 400, "dropped": 0, "error": None}
+    assert log.thread_written == 400
+    assert [o["cycle"] for o in read_log(str(p)).topic("/sensors")] == list(range(200))
+
+
+def test_a_log_below_half_its_queue_stays_the_loops(tmp_path):
+    import time
+    log = McapLog(str(tmp_path / "below.mcap"), queue_size=100, flush_s=0.02)
+    for rec in _records(49):
+        log.drain(time.perf_counter() - 1.0)
+        log.log_many(rec)
+    for _ in range(20):  # the thread had time (paced all along): below the mark, not its
+        log.drain(time.perf_counter() - 1.0)
+        time.sleep(0.005)
+    assert log.written == 0 and log.behind == 0
+    log.unpace()
+    assert log.close()["written"] == 98
+
+
 def test_a_lent_window_that_is_over_writes_nothing(tmp_path):
     import time
     log = McapLog(str(tmp_path / "over.mcap"), flush_s=10.0)

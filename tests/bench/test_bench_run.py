@@ -541,6 +541,60 @@ def test_disk_full_mid_run_keeps_control_and_reports(tmp_path):
     assert part.truncated and "run" in part.metadata
 
 
+def test_a_lockstep_run_with_a_slow_disk_loses_no_record(tmp_path, monkeypatch):
+    # lockstep has no deadline: a full log queue waits for the writer instead of dropping
+    from bench.mcap_file import McapFile
+    add = McapFile.add
+
+    def slow(self, *a):
+        time.sleep(2e-4)  # ~5000 records/s: far behind a lockstep loop
+        return add(self, *a)
+    monkeypatch.setattr(McapFile, "add", slow)
+    res = _drop_run(tmp_path, text="log:\n  queue_size: 100\n").execute()
+    assert res.outcome == "ok" and res.log_dropped == 0 and res.log_records > 1000
+    assert not any("the log" in w for w in res.warnings)
+    d = read_log(str(res.log_path))
+    assert not d.truncated and len(d.topic("/timing")) == res.loop["cycles"]
+
+
+def test_a_run_that_dropped_log_records_says_so(tmp_path, monkeypatch):
+    from bench.mcap_log import McapLog
+    log_many = McapLog.log_many
+
+    def full_once(self, records):  # the queue full for one cycle
+        if not getattr(self, "_was_full", False) and records:
+            self._was_full = True
+            self.dropped += len(records)
+            return False
+        return log_many(self, records)
+    monkeypatch.setattr(McapLog, "log_many", full_once)
+    res = _drop_run(tmp_path).execute()
+    assert res.log_dropped > 0
+    assert f"the log dropped {res.log_dropped} records" in " ".join(res.warnings)
+
+
+@pytest.mark.realtime
+def test_a_real_time_log_the_loop_gives_no_time_is_still_complete(tmp_path, capsys,
+                                                                  monkeypatch):
+    # the loop paces the log but leaves it no slack and lends it no sleep (5 kHz on a slow
+    # host): past half its queue the writer takes the loop's time; the run says so, loses nothing
+    from bench.mcap_log import McapLog
+
+    def no_slack(self, until):
+        self._paced_at = time.perf_counter()
+    monkeypatch.setattr(McapLog, "drain", no_slack)
+    monkeypatch.setattr(McapLog, "lend", lambda self, wake_at: None)
+    cfg = _cfg(tmp_path, "log:\n  queue_size: 200\nfaults:\n  overrun_budget: 1000\n")
+    rc, run, err = _json_out(capsys, cli_run.main, ["--drop", "0.4", "--config", cfg, "--out",
+                                                    str(tmp_path / "r"), "--json"])
+    assert rc in (0, 1), err
+    assert run["log_dropped"] == 0
+    assert any("the log fell behind the loop" in w and "queue_size 200" in w
+               for w in run["warnings"]), run["warnings"]
+    d = read_log(run["log"])
+    assert not d.truncated and len(d.topic("/timing")) == run["loop"]["cycles"]
+
+
 def test_lockstep_runs_are_identical(tmp_path):
     import numpy as np
     a = _drop_run(tmp_path / "a", controller="smc").execute()
