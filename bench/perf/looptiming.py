@@ -30,6 +30,7 @@ from drivers import codec
 from drivers.bus import open_bus
 
 from ..loop import RealtimeSession, RealtimeSettings
+from ..sample_counter import max_timeout_cycles
 from .stats import late_per_hour, pcts, ratio
 
 _mono = time.monotonic_ns
@@ -224,8 +225,12 @@ def _cfg(bus: dict, rate_hz: float, seconds: float, priority: int, out_dir: str,
     cfg["realtime"]["priority"] = int(priority)
     # We measure timing, not fault handling: a plant stall or a burst of misses must not end
     # the run early (a fault before release stops it), so the thresholds are 100 ms of silence
-    # and no overrun budget. Faults are still reported in the results.
-    cfg["faults"]["sensor_timeout_cycles"] = min(1000, max(10, int(0.1 * rate_hz)))
+    # and no overrun budget. Faults are still reported in the results. The silence no longer
+    # than the 7-bit sample counter can span, by bench-run's own check (bench/sample_counter.py:
+    # sensors taken at the loop's rate or more; 12 ms at 5 kHz), else a stall's lost samples
+    # are miscounted.
+    cfg["faults"]["sensor_timeout_cycles"] = min(max_timeout_cycles(rate_hz, rate_hz),
+                                                 max(10, int(0.1 * rate_hz)))
     cfg["faults"]["stale_cycles"] = min(1000, max(10, int(0.1 * rate_hz)))
     cfg["faults"]["overrun_budget"] = 1_000_000
     cfg["run"]["out_dir"] = out_dir

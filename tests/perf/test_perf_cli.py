@@ -74,6 +74,23 @@ def test_cyclictest_floor_is_none_when_missing(monkeypatch):
     assert not looptiming.cyclictest_available()
 
 
+@pytest.mark.parametrize("kind,rate,spin,prio,trigger", looptiming.PLAN)
+def test_the_timed_runs_keep_the_silence_within_the_sample_counters_span(tmp_path, kind, rate,
+                                                                         spin, prio, trigger):
+    # bench-perf's runs tolerate long silences (timing, not fault handling), never beyond what
+    # the 7-bit counter spans: the lost samples it reports would be miscounted (the config
+    # check bench-run applies, bench/sample_counter.py, is the independent judge)
+    from bench import sample_counter
+    cfg = looptiming._cfg({"interface": "unixcan", "channel": "x"}, rate, 5.0, 0, str(tmp_path),
+                          spin, trigger, None)
+    fs = rate if trigger == "sample" else 1000.0
+    assert sample_counter.check(cfg, "bench-perf", fs) is None
+    # as long as it may be: 100 ms, or the counter's span
+    n = cfg["faults"]["sensor_timeout_cycles"]
+    assert n == int(0.1 * rate) or sample_counter.check(
+        {**cfg, "faults": {**cfg["faults"], "sensor_timeout_cycles": n + 1}}, "x", fs)
+
+
 def _fs(sample):
     return codec.Encoder().sensor(codec.SensorSample(sample, 9.8, 9.8, 9.8, 0.0, 0.0))[1][1]
 
