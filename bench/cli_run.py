@@ -146,6 +146,9 @@ def _out_dir(a, cfg, controller, rate) -> Path:
     out = Path(a.out) if a.out else Path(cfg["run"]["out_dir"]) / f"{stamp}-{controller}"
     if a.out is None and out.exists():
         out = out.with_name(f"{out.name}-{os.getpid()}")
+    if (out / "log.mcap").exists():  # a run's record is not overwritten by the next
+        raise UsageError(f"--out {out}: holds a run already (log.mcap): choose another folder "
+                         "or remove it")
     try:  # an unwritable run folder is bad input: refused before anything starts
         out.mkdir(parents=True, exist_ok=True)
         if not os.access(out, os.W_OK | os.X_OK):

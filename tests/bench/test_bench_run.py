@@ -508,6 +508,12 @@ def test_refusals_are_one_line(tmp_path, capsys):
     assert rc == 1 and "socketcan:can0 not available" in err and err.count("\n") == 1
     events = read_log(str(tmp_path / "lab" / "log.mcap")).topic("/events")
     assert events[-1]["kind"] == "refused"
+    # a folder that holds a run's log is not run into again: that log is kept as it was
+    before = (tmp_path / "lab" / "log.mcap").read_bytes()
+    rc = cli_run.main(["--drop", "0.4", "--lockstep", "--out", str(tmp_path / "lab")])
+    err = capsys.readouterr().err
+    assert rc == 2 and "holds a run already" in err and err.count("\n") == 1
+    assert (tmp_path / "lab" / "log.mcap").read_bytes() == before
 
 
 def test_disk_full_mid_run_keeps_control_and_reports(tmp_path):
