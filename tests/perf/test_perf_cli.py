@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -264,7 +265,15 @@ def test_load_merges_saved_sections(tmp_path, capsys):
 def test_load_bad_file_is_one_line(tmp_path, capsys):
     bad = tmp_path / "bad.json"
     bad.write_text("{not json")
-    for path in (str(bad), str(tmp_path / "missing.json")):
+    paths = [str(bad), str(tmp_path / "missing.json")]
+    # JSON that looks like an output but is not a complete one (hand-edited, cut)
+    for i, doc in enumerate(({"machine": {}}, {"machine": "x"},
+                             {"machine": {"date_utc": "d", "nproc": 2, "cpu": "c",
+                                          "kernel": "k", "python": "p", "loadavg": [0, 0, 0]},
+                              "loop": 5})):
+        paths.append(str(tmp_path / f"part{i}.json"))
+        Path(paths[-1]).write_text(json.dumps(doc))
+    for path in paths:
         assert cli_perf.main(["--load", path]) == 2
         err = capsys.readouterr().err.strip()
         assert len(err.splitlines()) == 1 and path in err
