@@ -183,6 +183,7 @@ def test_report_table_and_plot(lockstep_run, tmp_path, capsys):
     assert rc == 0 and png.stat().st_size > 10_000
     assert out["runs"][0]["first_peak_mq_mps2"] == pytest.approx(s["first_peak_mq_mps2"])
     assert out["runs"][1]["reduction_vs_first_pct"] == 0.0
+    assert out["runs"][0]["lockstep"] is True  # as bench-run --json has it, not the metadata's str
 
 
 def test_baseline_reduction(lockstep_run, tmp_path, capsys):
