@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import os
 import signal
 import sys
 from typing import Callable, Sequence
@@ -38,6 +39,10 @@ def run_cli(prog: str, body: Callable[[list], int], argv: Sequence[str] | None,
     `prog: error: <first line>` on stderr and exit 2, never a traceback."""
     try:
         return body(list(sys.argv[1:] if argv is None else argv))
+    except BrokenPipeError:
+        # the reader left (`| head`): nothing to report, and nothing more to write at exit
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 1
     except UsageError as e:
         print(f"{prog}: error: {e}", file=sys.stderr)
         return 2

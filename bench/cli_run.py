@@ -118,11 +118,16 @@ def _print_summary(s: dict) -> None:
               f"{_fmt(tm.get('bounce'), '', '')}, max stroke "
               f"{_fmt(tm.get('max_stroke_m'), ' m', '.4f')}")
     lp = s["loop"]
-    print(f"loop         {lp['rate_hz']:g} Hz, {lp['cycles']} cycles, {lp['missed']} missed; "
-          f"lateness p50/p99/max {_fmt(lp['lateness_p50_us'], '', '.0f')}/"
-          f"{_fmt(lp['lateness_p99_us'], '', '.0f')}/{_fmt(lp['lateness_max_us'], '', '.0f')} us; "
-          f"compute p50/p99 {_fmt(lp['compute_p50_us'], '', '.0f')}/"
-          f"{_fmt(lp['compute_p99_us'], '', '.0f')} us")
+    if s["lockstep"]:  # simulated time: no lateness, no compute time to speak of
+        print(f"loop         {lp['rate_hz']:g} Hz, {lp['cycles']} cycles (lockstep: simulated "
+              "time, no wall-clock timing)")
+    else:
+        print(f"loop         {lp['rate_hz']:g} Hz, {lp['cycles']} cycles, {lp['missed']} missed; "
+              f"lateness p50/p99/max {_fmt(lp['lateness_p50_us'], '', '.0f')}/"
+              f"{_fmt(lp['lateness_p99_us'], '', '.0f')}/"
+              f"{_fmt(lp['lateness_max_us'], '', '.0f')} us; "
+              f"compute p50/p99 {_fmt(lp['compute_p50_us'], '', '.0f')}/"
+              f"{_fmt(lp['compute_p99_us'], '', '.0f')} us")
     if lp.get("trigger") == "sample":
         drift = lp.get("rig_drift_ppm")
         print(f"             sample-locked: {lp['late_samples']} late, {lp['lost_samples']} "

@@ -125,12 +125,15 @@ def _run(argv) -> int:
     out.update({"rig": rig.source, "model": args.model, "controller": args.controller,
                 "actuator": actuator, "config": args.config, "integrator": args.integrator,
                 "rate_hz": args.rate, "ideal_state": args.ideal_state, "f_q_hz": rig.f_q})
-    if args.csv:
-        _write_csv(args.csv, res)
-    if args.plot:
-        _plot(args.plot, res, f"{args.drop:g} m drop, {args.model}, {args.controller} "
-                              f"({actuator}), {args.integrator}: first peak "
-                              f"{out['first_peak_mq_mps2']:.1f} m/s²")
+    title = (f"{args.drop:g} m drop, {args.model}, {args.controller} ({actuator}), "
+             f"{args.integrator}: first peak {out['first_peak_mq_mps2']:.1f} m/s²")
+    for opt, path, write in (("--csv", args.csv, lambda p: _write_csv(p, res)),
+                             ("--plot", args.plot, lambda p: _plot(p, res, title))):
+        if path:
+            try:
+                write(path)
+            except OSError as e:
+                raise _UsageError(f"{opt} {path}: cannot write: {e.strerror or e}") from None
     if args.json:
         print(json.dumps(out))
     else:

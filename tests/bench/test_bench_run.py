@@ -120,6 +120,15 @@ def test_lockstep_default_rig_summary_and_loop(lockstep_run, capsys):
     assert lp["rate_hz"] == 1000.0 and lp["missed"] == 0 and lp["cycles"] > 1500
 
 
+def test_lockstep_text_output_claims_no_wall_clock_timing(tmp_path, capsys):
+    rc = cli_run.main(["--drop", "0.4", "--lockstep", "--out", str(tmp_path / "r")])
+    out = capsys.readouterr().out
+    assert rc == 0
+    loop = next(x for x in out.splitlines() if x.startswith("loop "))
+    assert "simulated time" in loop and "lateness" not in loop and "compute" not in loop
+    assert "log " in out and "0 dropped" in out  # the lines after it still come
+
+
 def test_mcap_reads_back_with_summary_and_metadata(lockstep_run):
     d, s = lockstep_run
     with open(d / "log.mcap", "rb") as f:

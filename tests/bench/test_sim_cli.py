@@ -142,3 +142,24 @@ def test_console_script_no_traceback():
     r = subprocess.run([sys.executable, "-m", "bench.cli_sim", "--drop", "2"],
                        capture_output=True, text=True)
     assert r.returncode == 2 and "Traceback" not in r.stderr and "0.76" in r.stderr
+
+
+def test_plot_to_an_unwritable_place_names_the_option(capsys, tmp_path):
+    rc, _, err = _run(capsys, "--drop", "0.4", "--duration", "0.3",
+                      "--plot", str(tmp_path / "no" / "dir.png"))
+    assert rc == 2 and err.count("\n") == 1 and err.startswith("bench-sim: error: --plot ")
+
+
+def test_a_reader_that_left_is_no_error(tmp_path):
+    # `bench-sim ... | head -1`: the pipe closed before the tool writes: exit 1, nothing on stderr
+    import os
+    import subprocess
+    import sys
+    r, w = os.pipe()
+    os.close(r)
+    try:
+        p = subprocess.run([sys.executable, "-m", "bench.cli_sim", "--drop", "0.4", "--duration",
+                            "0.3"], stdout=w, stderr=subprocess.PIPE, text=True, timeout=120)
+    finally:
+        os.close(w)
+    assert p.returncode == 1 and p.stderr == ""
