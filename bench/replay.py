@@ -97,7 +97,7 @@ def load_run(path: str) -> LoggedRun:
     from sim_plant.metrics import drop_metrics
     if rest is not None and sel.sum() >= 2:
         metrics = frame_metrics(tr["t"][sel], tr["acc_mq"][sel], tr["acc_mns"][sel],
-                                tr["stroke"][sel], tr["force"][sel], rest, rig.f_q, h)
+                                tr["stroke"][sel], tr["force"][sel], rest, rig.f_q, h, rig.g)
     else:
         metrics = drop_metrics(np.zeros(0), np.zeros(0), np.zeros(0), f_q=rig.f_q, h=h)
     return LoggedRun(where, data, run, config, rig, None if cal.is_identity else cal, rest,

@@ -13,41 +13,22 @@ import numpy as np
 from scipy.optimize import curve_fit
 from scipy.signal import cont2discrete, find_peaks, lfilter, savgol_filter
 
+from ..run.metrics import contact
 from .logdata import DropLog, IdentifyError
 
-CONTACT_MPS2 = 3.0    # mns's accelerometer above -g + this: the tyre pushes (it leaves free fall)
 RING_DELAY_S = 0.15   # the ringing is read from this long after impact (the impact pulse is over)
 MIN_RING_CYCLES = 3.0  # fewer decaying cycles than this after the delay: no estimate
 SETTLE_TAIL_S = 0.2   # the static stroke is the mean over the log's last 0.2 s
 
 
 def impact(t: np.ndarray, acc_mns: np.ndarray, g: float, h: float, where: str = "") -> dict:
-    """First tyre contact from mns's accelerometer leaving free fall (kinematic acceleration
-    above -g + CONTACT_MPS2), located between the samples on the tyre force's ramp; speed = the
-    integral of that acceleration from release. Raises IdentifyError when the log shows no
-    impact."""
-    a = np.nan_to_num(acc_mns, nan=-g)
-    free = np.flatnonzero((a < -g + CONTACT_MPS2) & (t > 0.0))
-    hit = np.flatnonzero(a[free[0]:] > -g + CONTACT_MPS2) + free[0] if free.size else free
-    if not hit.size:
+    """First tyre contact and the speed then (bench.run.metrics.contact: what bench-run reports
+    too), against free fall. Raises IdentifyError when the log shows no impact."""
+    c = contact(t, acc_mns, g)
+    if c is None:
         raise IdentifyError(f"{where}: no impact: the unsprung mass's accelerometer never leaves "
                             f"free fall in the log's {t[-1]:.3f} s after release")
-    i = int(hit[0])
-    dt = float(t[i] - t[i - 1])
-    a_ff = float(np.mean(a[max(free[0], i - 20):i]))  # the free-fall reading just before
-    if i + 1 < a.size and a[i + 1] > a[i]:
-        # the tyre force ramps up from contact: back along the first two contact samples'
-        # slope to the free-fall level (a threshold crossing would read it up to a sample late
-        # or early: the ramp is steep, 50 m/s^2 per ms at 2.8 m/s)
-        ti = float(t[i] - (a[i] - a_ff) / (a[i + 1] - a[i]) * dt)
-    else:
-        ti = float(t[i] - dt * (a[i] - (-g + CONTACT_MPS2)) / (a[i] - a[i - 1]))
-    ti = min(max(ti, float(t[i - 1])), float(t[i]))
-    # speed: the acceleration integrated from release up to the contact instant (the sample at
-    # t = 0 is the hanging rig's; the fall starts right after it)
-    a0 = a[:i].copy()
-    a0[t[:i] <= 0.0] = a_ff
-    v = -float(np.trapezoid(a0, t[:i]) + a_ff * (ti - t[i - 1]))
+    i, ti, v = c
     t_ff, v_ff = math.sqrt(2.0 * h / g), math.sqrt(2.0 * g * h)
     return {"time_s": ti, "speed_mps": v, "index": i,
             "free_fall_time_s": t_ff, "free_fall_speed_mps": v_ff,

@@ -399,4 +399,4 @@ class DropRun:
         if rest is None or t.size < 2:
             return drop_metrics(np.zeros(0), np.zeros(0), np.zeros(0), f_q=self.rig.f_q, h=h)
         return frame_metrics(t, tr["acc_mq"][sel], tr["acc_mns"][sel], tr["stroke"][sel],
-                             tr["force"][sel], rest, self.rig.f_q, h)
+                             tr["force"][sel], rest, self.rig.f_q, h, self.rig.g)

@@ -6,43 +6,60 @@ import numpy as np
 from sim_plant.metrics import drop_metrics
 
 
+G = 9.80665
+CONTACT_MPS2 = 3.0  # mns's kinematic acceleration above -g + this: the tyre pushes (free fall over)
+
+
+def contact(t, acc_mns, g: float = G) -> tuple[int, float, float] | None:
+    """First tyre contact from the unsprung mass's accelerometer (kinematic: -g in free fall)
+    leaving free fall, located between the samples on the tyre force's ramp, and the speed then
+    (the acceleration integrated from release): (index of the first contact sample, time,
+    speed), or None when the trace shows no impact. bench-run's metrics and bench-identify's
+    model-free estimates both read the impact here."""
+    t = np.asarray(t, float)
+    a = np.nan_to_num(np.asarray(acc_mns, float), nan=-g)
+    free = np.flatnonzero((a < -g + CONTACT_MPS2) & (t > 0.0))
+    hit = np.flatnonzero(a[free[0]:] > -g + CONTACT_MPS2) + free[0] if free.size else free
+    if not hit.size:
+        return None
+    i = int(hit[0])
+    dt = float(t[i] - t[i - 1])
+    a_ff = float(np.mean(a[max(free[0], i - 20):i]))  # the free-fall reading just before
+    if i + 1 < a.size and a[i + 1] > a[i]:
+        # the tyre force ramps up from contact: back along the first two contact samples'
+        # slope to the free-fall level (a threshold crossing reads it up to a sample early: the
+        # ramp is steep, 50 m/s^2 per ms at 2.8 m/s)
+        ti = float(t[i] - (a[i] - a_ff) / (a[i + 1] - a[i]) * dt)
+    else:
+        ti = float(t[i] - dt * (a[i] - (-g + CONTACT_MPS2)) / (a[i] - a[i - 1]))
+    ti = min(max(ti, float(t[i - 1])), float(t[i]))
+    # speed: the acceleration integrated from release up to the contact instant (the sample at
+    # t = 0 is the hanging rig's; the fall starts right after it)
+    a0 = a[:i].copy()
+    a0[t[:i] <= 0.0] = a_ff
+    trapz = np.trapezoid if hasattr(np, "trapezoid") else np.trapz
+    v = -float(trapz(a0, t[:i]) + a_ff * (ti - t[i - 1]))
+    return i, ti, v
+
+
 def frame_metrics(t, acc_mq, acc_mns, stroke, force, rest: dict, f_q: float, h: float,
-                  contact_mps2: float = 3.0) -> dict:
+                  g: float = G) -> dict:
     """sim_plant.metrics from decoded sensor samples (what bench-run, replay and report use).
 
     Kinematic accelerations are the readings minus their mean at rest (tare: g + bias). The
-    impact is where the unsprung mass's accelerometer leaves free fall (reading above
-    `contact_mps2`): the tyre force appears at once there, while the stroke lags behind it; the
-    time is interpolated between the two samples around the crossing. Speed at impact: the
-    integral of the unsprung mass's kinematic acceleration from release (t = 0) to the impact.
-    Bounce cannot be told from these sensors (no tyre force): None.
+    impact and the speed then: `contact`. Bounce cannot be told from these sensors (no tyre
+    force): None.
     """
     t = np.asarray(t, float)
     a_q = np.asarray(acc_mq, float) - rest["acc_mq"]
-    a_n_meas = np.asarray(acc_mns, float)
-    a_n = a_n_meas - rest["acc_mns"]
+    # kinematic: the rest reading is g (+ bias) and reads -g in free fall
+    a_n = np.asarray(acc_mns, float) - rest["acc_mns"]
     s = np.asarray(stroke, float) - rest["stroke"]
     f = np.asarray(force, float)
-    # first contact after the free fall has begun (the hanging rig at t = 0 reads +g)
-    ff = np.flatnonzero((a_n_meas < contact_mps2) & (t > 0.0))
-    hit = np.flatnonzero(a_n_meas[ff[0]:] > contact_mps2) + ff[0] if ff.size else ff
-    ti = None
-    speed = None
-    if hit.size:
-        i = int(hit[0])
-        if i > 0:
-            y0, y1 = a_n_meas[i - 1], a_n_meas[i]
-            w = (contact_mps2 - y0) / (y1 - y0) if y1 != y0 else 1.0
-            ti = float(t[i - 1] + w * (t[i] - t[i - 1]))
-        else:
-            ti = float(t[0])
-        pre = t <= ti
-        if pre.sum() >= 2:
-            v = np.trapezoid(a_n[pre], t[pre]) if hasattr(np, "trapezoid") else \
-                np.trapz(a_n[pre], t[pre])
-            speed = float(abs(v))
-    contact = t >= ti if ti is not None else np.zeros(t.shape, bool)
-    m = drop_metrics(t, a_q, s, contact, f_q=f_q, h=h, suspension_force=f, impact_time=ti,
+    c = contact(t, a_n, g)
+    ti, speed = (None, None) if c is None else c[1:]
+    contact_mask = t >= ti if ti is not None else np.zeros(t.shape, bool)
+    m = drop_metrics(t, a_q, s, contact_mask, f_q=f_q, h=h, suspension_force=f, impact_time=ti,
                      impact_speed=speed)
     m["bounce"] = None
     return m

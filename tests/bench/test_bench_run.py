@@ -129,6 +129,18 @@ def test_lockstep_text_output_claims_no_wall_clock_timing(tmp_path, capsys):
     assert "log " in out and "0 dropped" in out  # the lines after it still come
 
 
+@pytest.mark.parametrize("h", [0.4, 0.76])
+def test_impact_from_the_frames_matches_the_plants_truth(tmp_path, capsys, h):
+    # the contact between two samples, read back along the tyre force's ramp (a threshold
+    # crossing read it up to a sample early: 0.4-0.5 ms, and the speed 0.3-0.5 % low)
+    cfg = _cfg(tmp_path, "plant:\n  perfect_sensors: true\n")
+    rc, s, _ = _json_out(capsys, cli_run.main, ["--drop", str(h), "--lockstep", "--config", cfg,
+                                                "--out", str(tmp_path / "r"), "--json"])
+    assert rc == 0
+    assert s["impact_time_s"] == pytest.approx(s["truth"]["impact_time_s"], abs=1e-4)
+    assert s["impact_speed_mps"] == pytest.approx(s["truth"]["impact_speed_mps"], rel=2e-3)
+
+
 def test_mcap_reads_back_with_summary_and_metadata(lockstep_run):
     d, s = lockstep_run
     with open(d / "log.mcap", "rb") as f:
