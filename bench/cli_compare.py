@@ -5,10 +5,13 @@
                   [--timing]
 
 The tables and what each row means: bench/compare.py. `--config` is a controller config over
-controller/defaults.yaml. Bad arguments or input files: one line on stderr, exit code 2.
+controller/defaults.yaml. `--sweep`: the same cases at each height (in (0, the rig's limit], as
+--drop), a compact table per actuator (both unless --actuator), titled with it.
+Bad arguments or input files: one line on stderr, exit code 2.
 """
 from __future__ import annotations
 
+import argparse
 import json
 import math
 import sys
@@ -30,38 +33,68 @@ def build_parser() -> Parser:
     p.add_argument("--ideal-state", action="store_true", help="laws on true states")
     add_json(p)
     p.add_argument("--markdown", action="store_true", help="markdown tables")
-    p.add_argument("--sweep", default=None, metavar="H1,H2,...",
-                   help="active laws at several drop heights: one compact table")
+    p.add_argument("--sweep", type=_heights, default=None, metavar="H1,H2,...",
+                   help="the laws at several drop heights: a compact table per actuator "
+                        "(--actuator: that one only)")
     p.add_argument("--timing", action="store_true",
                    help="also time each stack's step (p50/p99/max, microseconds)")
     return p
 
 
+def _heights(text: str) -> list[float]:
+    """argparse type of --sweep: comma-separated heights, each a number > 0 (the rig's limit is
+    checked once the rig is loaded, as for --drop); an empty or repeated item is refused."""
+    conv, hs = number(gt=0.0), []
+    for i, item in enumerate(text.split(","), 1):
+        if not item.strip():
+            raise argparse.ArgumentTypeError(f"item {i} is empty in {text!r}")
+        try:
+            h = conv(item.strip())
+        except argparse.ArgumentTypeError as e:
+            raise argparse.ArgumentTypeError(f"item {i}: {e}") from None
+        if h in hs:
+            raise argparse.ArgumentTypeError(f"item {i}: {item.strip()} m given twice")
+        hs.append(h)
+    return hs
+
+
+def _title(name: str, rig, cfg, drop: str) -> str:
+    return (f"{name}: {rig.name} rig, {drop}, 1 kHz, "
+            + (f"active force <= {cfg['active']['force_max_N']:.0f} N" if name == "active"
+               else "servo valve"))
+
+
 def _sweep(rig, a, cfg) -> int:
-    from .compare import LAWS, active_table
-    try:
-        hs = [float(x) for x in a.sweep.split(",") if x.strip()]
-    except ValueError:
-        raise UsageError(f"--sweep: expected comma-separated heights in m, got {a.sweep!r}") \
-            from None
-    if not hs or any(not (math.isfinite(h) and 0 < h <= rig.drop_max) for h in hs):
-        raise UsageError(f"--sweep: heights must be in (0, {rig.drop_max}] m, got {a.sweep!r}")
+    from .compare import active_table, semi_active_table
+    for h in a.sweep:
+        if h > rig.drop_max:
+            raise UsageError(f"--sweep: must be in (0, {rig.drop_max}] m, got {h!r}")
+    tables = {"active": active_table, "semi-active": semi_active_table}
     out = {}
-    for h in hs:
-        dur = max(a.duration, 0.3 + math.sqrt(2 * h / rig.g))
-        out[h] = active_table(rig, h, cfg, a.ideal_state, dur, with_bound=False)
+    for name in ([a.actuator] if a.actuator else list(tables)):  # as the tables: active first
+        out[name] = {}
+        for h in a.sweep:
+            dur = max(a.duration, 0.3 + math.sqrt(2 * h / rig.g))
+            out[name][h] = tables[name](rig, h, cfg, a.ideal_state, dur, with_bound=False)
     if a.json:
-        print(json.dumps({"sweep": {str(h): rows for h, rows in out.items()}}, indent=1))
+        print(json.dumps({"rig": rig.name, "ideal_state": a.ideal_state,
+                          "sweep": {name: {str(h): rows for h, rows in t.items()}
+                                    for name, t in out.items()}}, indent=1))
         return 0
-    print("| drop (m) | " + " | ".join(LAWS) + " |\n|---|" + "---|" * len(LAWS))
-    for h, rows in out.items():
-        cells = []
-        for r in rows:
-            red = r["reduction_pct"]
-            cells.append(f"{r['first_peak_mq_mps2']:.1f}" + ("" if r is rows[0] else
-                         f" ({red:+.0f} %)") + f" / {r['max_stroke_m']:.3f}"
-                         + (" B" if r["bounce"] else ""))
-        print(f"| {h:g} | " + " | ".join(cells) + " |")
+    for name, t in out.items():
+        title = _title(name, rig, cfg, "drops " + ", ".join(f"{h:g}" for h in t) + " m")
+        print(f"\n### {title}\n" if a.markdown else f"\n{title}")
+        cases = [r["case"] for r in next(iter(t.values()))]
+        print("| drop (m) | " + " | ".join(cases) + " |\n|---|" + "---|" * len(cases))
+        for h, rows in t.items():
+            cells = []
+            for r in rows:
+                red = r["reduction_pct"]
+                cells.append(f"{r['first_peak_mq_mps2']:.1f}" + ("" if r is rows[0] else
+                             f" ({red:+.0f} %)") + f" / {r['max_stroke_m']:.3f}"
+                             + (" B" if r["bounce"] else ""))
+            print(f"| {h:g} | " + " | ".join(cells) + " |")
+    print("\n(first peak mq in m/s^2 (vs passive) / max stroke in m; B: bounce)")
     return 0
 
 
@@ -101,9 +134,7 @@ def _run(argv) -> int:
 def _print_tables(a, rig, cfg, tables, timing) -> None:
     from .compare import markdown, plain
     for name, rows in tables.items():
-        title = (f"{name}: {rig.name} rig, {a.drop} m drop, 1 kHz, "
-                 + (f"active force <= {cfg['active']['force_max_N']:.0f} N"
-                    if name == "active" else "servo valve"))
+        title = _title(name, rig, cfg, f"{a.drop} m drop")
         print(f"\n### {title}\n" if a.markdown else f"\n{title}")
         print(markdown(rows) if a.markdown else plain(rows))
     if timing:

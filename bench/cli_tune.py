@@ -11,8 +11,11 @@
 TARGET: passive-law (a rig file), pid-ms / pid-mq / smc on --actuator (a controller config),
 semi-active (--law's gains and the valve's base damper: a controller config and a rig file).
 check: nothing tuned, a law with its config (or the passive rig) judged on the scenarios, the same
-rows and constraints (exit 1 if it misses one).
-Progress (a line per generation) goes to stderr; the result to stdout, the files to --out.
+rows and constraints (exit 1 if it misses one); --config needs --law.
+--budget: at least one generation (its candidates x the scenario drops each can cost: refused
+below, naming the minimum); --out (and FILE.rig.yaml beside it) checked writable before the run.
+Progress (a line per generation, the initial population as gen 0) goes to stderr; the result to
+stdout, the files to --out.
 Bad arguments or input files: one line on stderr, exit 2; no feasible candidate: exit 1.
 """
 from __future__ import annotations
@@ -31,8 +34,8 @@ from sim_plant.rig import default_rig_path, load_rig
 from .cli_common import Parser, UsageError, run_cli
 from .tune.bound import bound_scenarios
 from .tune.objective import (OBJECTIVES, STROKE_MARGIN_M, Spec, evaluate_candidate,
-                             evaluate_scenario, scenario_order)
-from .tune.optimise import optimise
+                             evaluate_scenario, max_drops, scenario_order)
+from .tune.optimise import min_budget, optimise, population_size
 from .tune.scenarios import Scenario, describe, load_scenarios
 from .tune.targets import TARGETS, config_mapping, make_target, rig_document
 
@@ -86,6 +89,11 @@ def _check(args) -> None:
     elif args.target == "check":
         if args.drop is not None or args.out is not None:
             raise UsageError("check: --drop and --out are for bound and the tuning targets")
+        # a controller config may hold several laws' gains (defaults.yaml holds all): which one
+        # is judged is not the file's to say, and without --law it would be passive
+        if args.config is not None and args.law is None:
+            raise UsageError("check: --config needs --law passive|pid-ms|pid-mq|smc (the law "
+                             "judged with the file)")
     else:
         if args.drop is not None or args.config is not None:
             raise UsageError(f"{args.target}: --drop and --config are for bound and check")
@@ -107,18 +115,26 @@ def _run(argv) -> int:
                 config_path=args.config)
     if args.target == "check":
         return _judge(args, spec, scenarios, rig)
+    per = max_drops(spec)
+    need = min_budget(target.bounds, per)
+    if args.budget < need:  # the initial population always runs whole: refused, not overspent
+        raise UsageError(f"--budget: must be >= {need} for {target.label} on {len(scenarios)} "
+                         f"drops (one generation: {population_size(target.bounds)} candidates x "
+                         f"up to {per} drops), got {args.budget}")
+    for p in _out_paths(args, target).values():  # before the run, not after it
+        _probe(p)
     say = (lambda line: print(line, file=sys.stderr, flush=True))
     say(f"bench-tune {target.label}: {describe(scenarios)}; objective {args.objective}; "
         f"budget {args.budget} drops, seed {args.seed}")
     with _engine(args) as eng:
         res = optimise(evaluate_candidate, lambda x: (spec, x), target.bounds,
                        budget=args.budget, seed=args.seed, workers=eng.map, progress=say,
-                       unit="m/s^2")
+                       unit="m/s^2", max_cost=per)
         best = res.outcome
         if best is None or not best["feasible"]:
             why = "" if best is None else f" (best: {best.get('why')})"
-            print(f"bench-tune: no feasible candidate within {res.drops} drops{why}; nothing "
-                  "written", file=sys.stderr)
+            print(f"bench-tune: no feasible candidate within {res.drops} drops (budget "
+                  f"{args.budget}){why}; nothing written", file=sys.stderr)
             return 1
         # every scenario with the values as written (6 digits), in the file's order
         rows = eng.map(evaluate_scenario, [(spec, res.x, spec.scenarios.index(sc))
@@ -195,8 +211,8 @@ def _header(args, s: dict, what: str) -> str:
         f"# result: worst {s['worst_first_peak_mq_mps2']:.2f} m/s^2 ({s['worst_scenario']}), "
         f"mean {s['mean_first_peak_mq_mps2']:.2f}, max stroke {s['max_stroke_m']:.3f} m, "
         f"feasible on all",
-        f"# date: {s['date']}; optimiser seed {s['seed']}, {s['drops']} drops in "
-        f"{s['generations']} generations, {s['elapsed_s']:.0f} s", ""])
+        f"# date: {s['date']}; optimiser seed {s['seed']}, {s['drops']} drops (budget "
+        f"{s['budget']}) in {s['generations']} generations, {s['elapsed_s']:.0f} s", ""])
 
 
 def _documents(args, target, x, s: dict, rig) -> dict[str, str]:
@@ -222,14 +238,41 @@ def _documents(args, target, x, s: dict, rig) -> dict[str, str]:
     return out
 
 
+def _out_paths(args, target) -> dict[str, Path]:
+    """document name -> the file it goes to: --out, and FILE.rig.yaml beside it when the target
+    writes a config and a rig file (none without --out)."""
+    if not args.out:
+        return {}
+    out = Path(args.out)
+    names = [n for n, yes in (("config", target.writes_config()), ("rig", target.writes_rig()))
+             if yes]
+    return {n: out if (n == "config" or len(names) == 1) else out.with_suffix(".rig.yaml")
+            for n in names}
+
+
+def _probe(p: Path) -> None:
+    """Refuse an output file that cannot be written (missing or read-only folder, a directory).
+    A file made for the check is removed again; an existing one is opened to append, not
+    changed."""
+    try:
+        try:
+            with open(p, "x"):
+                pass
+        except FileExistsError:
+            with open(p, "a"):
+                pass
+            return
+    except OSError as e:
+        raise UsageError(f"--out {p}: cannot write: {e.strerror or e}") from None
+    p.unlink()
+
+
 def _write(args, target, x, s: dict, rig) -> list[str]:
     docs = _documents(args, target, x, s, rig)
-    out = Path(args.out)
     paths = []
-    for name, text in docs.items():
-        p = out if (name == "config" or len(docs) == 1) else out.with_suffix(".rig.yaml")
+    for name, p in _out_paths(args, target).items():
         try:
-            p.write_text(text)
+            p.write_text(docs[name])
         except OSError as e:
             raise UsageError(f"--out {p}: cannot write: {e.strerror or e}") from None
         paths.append(str(p))
@@ -241,6 +284,11 @@ def _print(s: dict) -> None:
           f"{s['scenarios']} (worst {s['worst_first_peak_mq_mps2']:.2f} at {s['worst_scenario']})")
     if s.get("params"):
         print("params: " + ", ".join(f"{k} {v:g}" for k, v in s["params"].items()))
+    if "budget" in s:
+        d, b = s["drops"], s["budget"]
+        print(f"drops {d} of the budget {b}, {s['generations']} generations after the initial "
+              "population" + (f"; {d - b} over: the last generation cost more than the one "
+                              "before" if d > b else ""))
     print(f"{'scenario':<28} {'peak':>7} {'stroke':>7} {'after/peak':>10}  constraints")
     for r in s["rows"]:
         if r.get("first_peak_mq_mps2") is None:

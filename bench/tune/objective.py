@@ -165,6 +165,13 @@ def score(spec: Spec, rows: list[dict]) -> dict:
             "why": f"{rows[k]['why']} at {spec.scenarios[k].label}" if bad is not None else ""}
 
 
+def max_drops(spec: Spec) -> int:
+    """The most drops evaluate_candidate can spend on one candidate (none violated)."""
+    if spec.target.controller is None:  # as evaluate_candidate: one drop per (height, ms)
+        return len({(s.height_m, s.ms_scale) for s in spec.scenarios})
+    return len(spec.scenarios)
+
+
 def evaluate_candidate(task: tuple) -> dict:
     """task = (spec, x) -> {"energy", "value", "feasible", "drops", "rows"}: the scenarios in
     order, stopping at the first violation unless spec says otherwise."""

@@ -4,6 +4,8 @@ import json
 import pytest
 
 from bench.cli_compare import main
+from bench.compare import active_table, semi_active_table
+from sim_plant.rig import load_rig
 
 
 def test_json_table_is_consistent(capsys):
@@ -23,7 +25,12 @@ def test_json_table_is_consistent(capsys):
     (["--drop", "-1"], "--drop"),
     (["--drop", "5"], "--drop"),
     (["--duration", "0.1"], "--duration"),
-    (["--sweep", "0.2,abc"], "--sweep"),
+    (["--sweep", "0.2,abc"], "--sweep: item 2: expected a number, got 'abc'"),
+    (["--sweep", "0.2,,0.4"], "--sweep: item 2 is empty in '0.2,,0.4'"),
+    (["--sweep", "0.2,"], "--sweep: item 2 is empty"),
+    (["--sweep", "0.2,-0.4"], "--sweep: item 2: must be > 0, got '-0.4'"),
+    (["--sweep", "0.2,0.77"], "--sweep: must be in (0, 0.76] m, got 0.77"),  # as --drop
+    (["--sweep", "0.4,0.4"], "--sweep: item 2: 0.4 m given twice"),
     (["--config", "/nonexistent/c.yaml"], "c.yaml"),
     (["--rig", "/nonexistent/r.yaml"], "r.yaml"),
     (["--actuator", "hydraulic"], "--actuator"),
@@ -41,3 +48,23 @@ def test_bad_config_key_is_named(tmp_path, capsys):
     p.write_text("smc: {lamda: 3}\n")
     assert main(["--config", str(p), "--actuator", "active"]) == 2
     assert "smc.lamda: unknown key" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("actuator, table", [("semi-active", semi_active_table),
+                                             ("active", active_table)])
+def test_sweep_shows_the_actuator_asked_for(capsys, actuator, table):
+    assert main(["--actuator", actuator, "--sweep", "0.4", "--duration", "0.6", "--json"]) == 0
+    sweep = json.loads(capsys.readouterr().out)["sweep"]
+    assert list(sweep) == [actuator]
+    want = table(load_rig(), 0.4, duration=0.6, with_bound=False)
+    assert [(r["case"], r["first_peak_mq_mps2"]) for r in sweep[actuator]["0.4"]] == \
+        [(r["case"], r["first_peak_mq_mps2"]) for r in want]
+
+
+def test_sweep_tables_are_titled_with_their_actuator(capsys):
+    assert main(["--sweep", "0.2,0.4", "--duration", "0.6", "--markdown"]) == 0
+    out = capsys.readouterr().out
+    titles = [ln for ln in out.splitlines() if ln.startswith("### ")]
+    assert titles == ["### active: default rig, drops 0.2, 0.4 m, 1 kHz, active force <= 3000 N",
+                      "### semi-active: default rig, drops 0.2, 0.4 m, 1 kHz, servo valve"]
+    assert "| soft base 30/90 %, valve: nominal + smc |" in out

@@ -50,6 +50,15 @@ def test_bad_scenario_file(tmp_path, capsys, text, needle):
     (["smc", "--out", "gains.txt"], "expected a .yaml file name"),
     (["smc", "--workers", "2", "--scheduler", "tcp://127.0.0.1:1"], "not allowed with"),
     (["smc", "--rig", "/nonexistent.yaml"], "cannot read rig file"),
+    # one generation of smc on the 24 drops costs up to 42 x 24: refused, not overspent
+    (["smc", "--budget", "200", "--workers", "0"],
+     "--budget: must be >= 1008 for smc --actuator active on 24 drops (one generation: 42 "
+     "candidates x up to 24 drops), got 200"),
+    (["passive-law", "--budget", "10", "--workers", "0"], "--budget: must be >= 504"),
+    # a config holds several laws' gains: check does not guess (it judged passive)
+    (["check", "--actuator", "active", "--config", "smc.yaml", "--workers", "0"],
+     "check: --config needs --law"),
+    (["check", "--config", "smc.yaml", "--workers", "0"], "check: --config needs --law"),
 ])
 def test_bad_target_or_argument(capsys, argv, needle):
     _one_line_exit_2(capsys, argv, needle)
@@ -90,3 +99,50 @@ def test_written_files_are_accepted_by_the_tools(tmp_path, capsys):
 def yaml_doc(path):
     import yaml
     return yaml.safe_load(path.read_text())
+
+
+def _one_drop(tmp_path):
+    scen = tmp_path / "one.yaml"
+    scen.write_text("scenarios: [{height_m: 0.4}]\n")
+    return str(scen)
+
+
+def _no_run(*a, **k):
+    raise AssertionError("the optimisation ran before --out was checked")
+
+
+@pytest.mark.parametrize("out, needle", [
+    ("missing/x.yaml", "missing/x.yaml: cannot write: No such file or directory"),
+    ("file/x.yaml", "file/x.yaml: cannot write: Not a directory"),
+    ("dir.yaml", "dir.yaml: cannot write: Is a directory"),
+])
+def test_an_unwritable_out_is_refused_before_the_run(tmp_path, capsys, monkeypatch, out, needle):
+    (tmp_path / "file").write_text("")
+    (tmp_path / "dir.yaml").mkdir()
+    monkeypatch.setattr(cli_tune, "optimise", _no_run)
+    _one_line_exit_2(capsys, ["smc", "--scenarios", _one_drop(tmp_path), "--budget", "50",
+                              "--workers", "0", "--out", str(tmp_path / out)],
+                     f"--out {tmp_path}/{needle}")
+
+
+def test_the_rig_file_beside_out_is_checked_too_and_no_probe_file_stays(tmp_path, capsys,
+                                                                       monkeypatch):
+    # semi-active writes x.yaml and x.rig.yaml: the second unwritable, the first left absent
+    (tmp_path / "x.rig.yaml").mkdir()
+    monkeypatch.setattr(cli_tune, "optimise", _no_run)
+    _one_line_exit_2(capsys, ["semi-active", "--scenarios", _one_drop(tmp_path), "--budget",
+                              "50", "--workers", "0", "--out", str(tmp_path / "x.yaml")],
+                     "x.rig.yaml: cannot write: Is a directory")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["one.yaml", "x.rig.yaml"]
+
+
+def test_drops_spent_never_exceed_the_budget_and_are_reported(tmp_path, capsys):
+    # smc on one drop: 42 candidates a generation; 50 drops fit the initial population only
+    out = tmp_path / "smc.yaml"
+    assert cli_tune.main(["smc", "--scenarios", _one_drop(tmp_path), "--budget", "50",
+                          "--workers", "0", "--out", str(out)]) == 0
+    cap = capsys.readouterr()
+    gens = [ln for ln in cap.err.splitlines() if ln.startswith("gen ")]
+    assert gens and all(ln.split("drops ")[1].split(",")[0] == "42/50" for ln in gens), gens
+    assert "drops 42 of the budget 50, 0 generations after the initial population" in cap.out
+    assert "42 drops (budget 50) in 0 generations" in out.read_text()
