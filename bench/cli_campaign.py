@@ -11,7 +11,9 @@ campaign is complete (failed drops are results, counted in the summary), 3 when 
 (the operator declined a release; --resume continues), 130/143 on SIGINT/SIGTERM. report: the
 statistics and figures of bench/campaign/report.py; Markdown to REPORT.md (default
 DIR/report.md) and stdout, or one JSON object with --json. Bad arguments or campaign file: one
-line on stderr, exit 2.
+line on stderr, exit 2; so is an index that is not a SQLite database. A report on a read-only
+folder (a campaign copied to read-only media) needs --out elsewhere; drops.csv and figures are
+then skipped with a warning.
 """
 from __future__ import annotations
 
@@ -111,7 +113,8 @@ def _report(a) -> int:
     try:
         md_path.write_text(text)
     except OSError as e:
-        raise UsageError(f"--out {md_path}: not writable: {e.strerror or e}") from None
+        where = f"--out {md_path}" if a.out else f"{md_path} (--out REPORT.md writes elsewhere)"
+        raise UsageError(f"{where}: not writable: {e.strerror or e}") from None
     if a.json:
         print(json.dumps(jsonable(rep)))
     else:
@@ -129,10 +132,12 @@ def main(argv=None) -> int:
     from sim_plant.rig import RigError
 
     from .campaign.file import CampaignError
+    from .campaign.index import IndexFileError
     from .campaign.report import ReportError
     from .config import ConfigError
-    return run_cli("bench-campaign", _main, argv, (CampaignError, ReportError, ConfigError,
-                                                    LiveError, RigError, ControllerConfigError))
+    return run_cli("bench-campaign", _main, argv, (CampaignError, IndexFileError, ReportError,
+                                                    ConfigError, LiveError, RigError,
+                                                    ControllerConfigError))
 
 
 if __name__ == "__main__":

@@ -11,12 +11,20 @@ Table `drops`: primary key (configuration, height_m, repeat), so no drop can be 
 `outcome` is ok | fault | error, `reason` the one-line cause of a failure, one REAL/INTEGER column
 per metric (METRIC_COLUMNS), `row_json` the whole result row. Table `meta`: the campaign file's
 text and its plan (resume refuses a different plan).
+
+`Index(path, readonly=True)` (the report) never writes, and creates nothing beside the file:
+SQLite's `mode=ro` on a WAL database still creates the -wal and -shm files (and leaves them), and
+cannot open it at all on read-only media (unable to open database file) or in a read-only
+folder (attempt to write a readonly database) without them. Without a -wal file every commit is
+in the main file, so it is opened `immutable=1`: no journal, no locks, no side files. With one (a
+campaign running, or killed), `mode=ro` reads the commits still in it.
 """
 from __future__ import annotations
 
 import json
 import sqlite3
 import time
+from contextlib import contextmanager
 from pathlib import Path
 
 from bench.sweep.table import METRIC_COLUMNS
@@ -32,23 +40,67 @@ _TYPES = {"configuration": "TEXT NOT NULL", "height_m": "REAL NOT NULL",
 _QUOTED = ", ".join(f'"{c}"' for c in COLUMNS)
 
 
+class IndexFileError(RuntimeError):
+    """The index file is not a SQLite database, or cannot be opened or read (one line)."""
+
+
 class Index:
-    def __init__(self, path: str | Path):
+    def __init__(self, path: str | Path, readonly: bool = False):
         self.path = Path(path)
-        self.db = sqlite3.connect(str(self.path), isolation_level=None)  # explicit transactions
-        self.db.execute("PRAGMA journal_mode=WAL")
-        self.db.execute("PRAGMA synchronous=FULL")
+        with self._reading():
+            self.db = self._open_readonly() if readonly else self._open_for_writing()
+            # read-only, a file without our tables is no campaign (and gets none)
+            self.tables = {r[0] for r in self.db.execute(
+                "SELECT name FROM sqlite_master WHERE type = 'table'")}
+
+    def _open_for_writing(self) -> sqlite3.Connection:
+        db = sqlite3.connect(str(self.path), isolation_level=None)  # explicit transactions
+        db.execute("PRAGMA journal_mode=WAL")
+        db.execute("PRAGMA synchronous=FULL")
         cols = ", ".join(f'"{c}" {_TYPES.get(c, "REAL")}' for c in COLUMNS)
-        self.db.execute(f"CREATE TABLE IF NOT EXISTS drops ({cols}, row_json TEXT NOT NULL, "
-                        "PRIMARY KEY (configuration, height_m, repeat))")
-        self.db.execute("CREATE TABLE IF NOT EXISTS meta (key TEXT PRIMARY KEY, value TEXT)")
+        db.execute(f"CREATE TABLE IF NOT EXISTS drops ({cols}, row_json TEXT NOT NULL, "
+                   "PRIMARY KEY (configuration, height_m, repeat))")
+        db.execute("CREATE TABLE IF NOT EXISTS meta (key TEXT PRIMARY KEY, value TEXT)")
+        # an index from before a metric was added (a campaign resumed across an upgrade): the
+        # column added, its earlier drops NULL there (their row_json never had it)
+        have = {r[1] for r in db.execute("PRAGMA table_info(drops)")}
+        for c in COLUMNS:
+            if c not in have:
+                db.execute(f'ALTER TABLE drops ADD COLUMN "{c}" {_TYPES.get(c, "REAL")}')
+        return db
+
+    def _open_readonly(self) -> sqlite3.Connection:
+        wal = self.path.with_name(self.path.name + "-wal")
+        uri = self.path.resolve().as_uri()  # percent-encodes ?, # and spaces in the path
+        if not (wal.is_file() and wal.stat().st_size > 0):
+            return sqlite3.connect(uri + "?immutable=1", uri=True)
+        db = sqlite3.connect(uri + "?mode=ro", uri=True)
+        try:
+            db.execute("SELECT 1 FROM sqlite_master").fetchall()  # reads the -wal: may fail
+        except sqlite3.OperationalError as e:
+            db.close()
+            raise IndexFileError(f"{self.path}: cannot read the commits in {wal.name} here ({e}; "
+                                 f"SQLite needs to create {self.path.name}-shm): report on a "
+                                 "writable copy of the folder") from None
+        return db
+
+    @contextmanager
+    def _reading(self):
+        """sqlite3's errors on a bad file (a text file, a truncated copy) as one line."""
+        try:
+            yield
+        except sqlite3.DatabaseError as e:
+            raise IndexFileError(f"{self.path}: not a readable campaign index ({e})") from None
 
     def close(self) -> None:
         self.db.close()
 
     # ------------------------------------------------------------------ meta
     def meta(self, key: str) -> str | None:
-        r = self.db.execute("SELECT value FROM meta WHERE key = ?", (key,)).fetchone()
+        if "meta" not in self.tables:
+            return None
+        with self._reading():
+            r = self.db.execute("SELECT value FROM meta WHERE key = ?", (key,)).fetchone()
         return None if r is None else r[0]
 
     def set_meta(self, items: dict) -> None:
@@ -59,8 +111,9 @@ class Index:
     # ------------------------------------------------------------------ drops
     def done(self) -> set[tuple]:
         """Keys (configuration, height_m, repeat) of every recorded drop."""
-        return {tuple(r) for r in self.db.execute(
-            "SELECT configuration, height_m, repeat FROM drops")}
+        with self._reading():
+            return {tuple(r) for r in self.db.execute(
+                "SELECT configuration, height_m, repeat FROM drops")}
 
     def add(self, rows: list[dict]) -> None:
         """Record finished drops in one transaction (all or none after a crash)."""
@@ -78,8 +131,11 @@ class Index:
 
     def rows(self) -> list[dict]:
         """Every recorded drop as its result row, in key order."""
-        return [json.loads(r[0]) for r in self.db.execute(
-            "SELECT row_json FROM drops ORDER BY configuration, height_m, repeat")]
+        if "drops" not in self.tables:
+            return []
+        with self._reading():
+            return [json.loads(r[0]) for r in self.db.execute(
+                "SELECT row_json FROM drops ORDER BY configuration, height_m, repeat")]
 
 
 def _sql(v):

@@ -11,11 +11,16 @@ drops kept no traces, so they are re-simulated here from the plan and each drop'
 drop, bit for bit: the report checks the re-simulated first peak against the index and says so
 if a file changed since). At most figures.TRACE_CAP drops per configuration go into a band.
 The report also writes every recorded drop to DIR/drops.csv (bench.sweep.write_table).
+It opens the index read-only and changes nothing in it (bench/campaign/index.py); in a folder it
+cannot write (a campaign copied to read-only media) drops.csv and the figures are skipped with a
+warning, the statistics are reported all the same.
 """
 from __future__ import annotations
 
+import errno
 import json
 import math
+import os
 from pathlib import Path
 
 import numpy as np
@@ -40,7 +45,7 @@ def load(out_dir) -> tuple[dict, list[dict]]:
     if not path.is_file():
         raise ReportError(f"{out_dir}: no campaign index ({INDEX_NAME}); run bench-campaign run "
                           "first")
-    idx = Index(path)
+    idx = Index(path, readonly=True)
     try:
         plan = idx.meta("plan")
         if plan is None:
@@ -107,11 +112,24 @@ def comparisons(meta: dict, rows: list[dict]) -> list[dict]:
                         "reduction_pct": (None if w["difference"] is None or not np.mean(b)
                                           else -100.0 * w["difference"] / float(np.mean(b))),
                         "t": w["t"], "df": w["df"], "p": w["p"], "p_holm": None,
-                        "hedges_g": hedges_g(a, b)})
+                        "hedges_g": hedges_g(a, b), "note": _no_spread(conf["name"], a, base, b)})
     for c, p in zip(out, holm([c["p"] for c in out])):
         c["p_holm"] = p
         c["significant"] = None if p is None else p < ALPHA
     return out
+
+
+def _no_spread(name, a, base, b) -> str | None:
+    """Why the test reads as it does when a group's drops are all identical (offline drops
+    without noise): both, no t, p or g (no spread to measure a difference in); one, Welch's t on
+    the other group's spread alone (df = its n - 1), g on the pooled SD."""
+    flat = [n for n, x in ((name, a), (base, b)) if len(x) >= 2 and len(set(x)) == 1]
+    if len(flat) == 2:
+        return (f"every drop of {name} and of {base} identical: no spread, so no t-test and no "
+                "effect size")
+    if flat:
+        return f"every drop of {flat[0]} identical (SD 0): t and g from the other's spread alone"
+    return None
 
 
 def build(out_dir, figures: bool = True) -> dict:
@@ -127,6 +145,11 @@ def build(out_dir, figures: bool = True) -> dict:
            "metric": METRIC, "alpha": ALPHA,
            "cells": cells(meta, rows), "comparisons": comparisons(meta, rows),
            "figures": [], "warnings": []}
+    readonly = _not_writable(out_dir)
+    if readonly:
+        rep["warnings"].append(f"{out_dir}: not writable ({readonly}): {DROPS_CSV} and the "
+                               "figures not written")
+        return rep
     from bench.sweep import write_table
     first = ("configuration", "height_m", "repeat", "seed", "outcome", "reason")
     write_table([{**{k: r.get(k) for k in first}, **r} for r in rows],
@@ -142,8 +165,19 @@ def build(out_dir, figures: bool = True) -> dict:
     return rep
 
 
-def _f(v, spec=".2f"):
-    return "-" if v is None else f"{v:{spec}}"
+def _not_writable(folder) -> str | None:
+    """Why the report cannot write its files into `folder`, or None. access(2) answers EROFS on
+    read-only media even for root."""
+    return None if os.access(folder, os.W_OK | os.X_OK) else os.strerror(
+        errno.EROFS if _read_only_fs(folder) else errno.EACCES)
+
+
+def _read_only_fs(folder) -> bool:
+    return bool(os.statvfs(folder).f_flag & os.ST_RDONLY)
+
+
+def _f(v, spec=".2f", none="-"):
+    return none if v is None else f"{v:{spec}}"
 
 
 def _ci(ci):
@@ -177,11 +211,16 @@ def markdown(rep: dict) -> str:
               "| configuration | height (m) | difference (m/s²) | reduction | p | p (Holm) | "
               "Hedges' g | significant |", "|---|---|---|---|---|---|---|---|"]
     for x in rep["comparisons"]:
-        sig = "-" if x["significant"] is None else ("yes" if x["significant"] else "no")
+        na = "n/a" if x.get("note") else "-"  # undefined, said why below, not just missing
+        sig = na if x["significant"] is None else ("yes" if x["significant"] else "no")
         lines.append(f"| {x['configuration']} | {x['height_m']:g} | "
                      f"{_f(x['difference_mps2'])} | {_f(x['reduction_pct'], '.1f')}{'' if x['reduction_pct'] is None else ' %'} | "
-                     f"{_f(x['p'], '.3g')} | {_f(x['p_holm'], '.3g')} | "
-                     f"{_f(x['hedges_g'])} | {sig} |")
+                     f"{_f(x['p'], '.3g', na)} | {_f(x['p_holm'], '.3g', na)} | "
+                     f"{_f(x['hedges_g'], '.2f', na)} | {sig} |")
+    notes = [x for x in rep["comparisons"] if x.get("note")]
+    if notes:
+        lines += [""] + [f"- {x['configuration']} at {x['height_m']:g} m: {x['note']}"
+                         for x in notes]
     if rep["figures"]:
         lines += ["", "## Figures", ""] + [f"![{f}]({f})" for f in rep["figures"]]
     for w in rep["warnings"]:

@@ -3,12 +3,17 @@
 - `describe(x)`: n, mean, SD (n - 1), the 95 % Student t interval of the mean, and the BCa
   bootstrap interval of the mean (`scipy.stats.bootstrap`, 9999 resamples, a fixed seed: the
   same data give the same interval on every machine and every run).
-- `welch(a, b)`: Welch's unequal-variance t-test (`scipy.stats.ttest_ind(equal_var=False)`),
+- `welch(a, b)`: Welch's unequal-variance t-test (`scipy.stats.ttest_ind_from_stats(...,
+  equal_var=False)`, what `ttest_ind(equal_var=False)` computes, on the variances below),
   difference of means a - b and its Welch-Satterthwaite degrees of freedom.
 - `holm(p)`: Holm's step-down adjusted p-values over a family (all comparisons of a report).
 - `hedges_g(a, b)`: Cohen's d on the pooled SD with Hedges' small-sample correction
   J = 1 - 3 / (4 (n_a + n_b) - 9).
 Degenerate samples (n < 2, zero spread) give None where a figure is undefined, never a NaN.
+Zero spread is identical values (offline drops without noise repeat bit for bit), whose variance
+is exactly 0 here: numpy's comes out ~1e-28 from n = 5 (the mean is rounded), which made t and g
+of two constant groups ~1e15 instead of undefined. With one group constant, Welch's t (on the
+other group's variance alone, df = n - 1) and g (pooled SD) are defined and kept.
 """
 from __future__ import annotations
 
@@ -26,12 +31,17 @@ def _f(v) -> float | None:
     return None if v is None or not math.isfinite(float(v)) else float(v)
 
 
+def _var(x: np.ndarray) -> float:
+    """Sample variance (n - 1), exactly 0.0 for identical values."""
+    return 0.0 if float(np.ptp(x)) == 0.0 else float(x.var(ddof=1))
+
+
 def t_interval(x, level: float = LEVEL) -> list | None:
     x = np.asarray(x, float)
     n = x.size
     if n < 2:
         return None
-    m, s = float(x.mean()), float(x.std(ddof=1))
+    m, s = float(x.mean()), math.sqrt(_var(x))
     half = stats.t.ppf(0.5 + level / 2, n - 1) * s / math.sqrt(n)
     return [float(m - half), float(m + half)]
 
@@ -51,7 +61,7 @@ def describe(x, seed: int = BOOTSTRAP_SEED) -> dict:
     x = np.asarray([v for v in x if v is not None], float)
     n = int(x.size)
     return {"n": n, "mean": float(x.mean()) if n else None,
-            "sd": float(x.std(ddof=1)) if n >= 2 else None,
+            "sd": math.sqrt(_var(x)) if n >= 2 else None,
             "ci95_t": t_interval(x), "ci95_bca": bca_interval(x, seed=seed)}
 
 
@@ -62,10 +72,14 @@ def welch(a, b) -> dict:
            "t": None, "df": None, "p": None}
     if a.size < 2 or b.size < 2:
         return out
-    va, vb = a.var(ddof=1) / a.size, b.var(ddof=1) / b.size
+    sa, sb = _var(a), _var(b)
+    va, vb = sa / a.size, sb / b.size
     if va + vb == 0.0:
-        return out
-    r = stats.ttest_ind(a, b, equal_var=False)
+        return out  # no spread in either group: no standard error to test against
+    # on the exact variances: ttest_ind recomputes them (rounding noise for a constant group)
+    # and warns "precision loss" on stderr
+    r = stats.ttest_ind_from_stats(float(a.mean()), math.sqrt(sa), a.size,
+                                   float(b.mean()), math.sqrt(sb), b.size, equal_var=False)
     out["t"], out["p"] = _f(r.statistic), _f(r.pvalue)
     out["df"] = float((va + vb) ** 2 / (va ** 2 / (a.size - 1) + vb ** 2 / (b.size - 1)))
     return out
@@ -89,7 +103,7 @@ def hedges_g(a, b) -> float | None:
     na, nb = a.size, b.size
     if na < 2 or nb < 2:
         return None
-    sp = math.sqrt(((na - 1) * a.var(ddof=1) + (nb - 1) * b.var(ddof=1)) / (na + nb - 2))
+    sp = math.sqrt(((na - 1) * _var(a) + (nb - 1) * _var(b)) / (na + nb - 2))
     if sp == 0.0:
         return None
     return float((a.mean() - b.mean()) / sp * (1.0 - 3.0 / (4.0 * (na + nb) - 9.0)))

@@ -139,3 +139,22 @@ def test_resume_refuses_another_plan(tmp_path, capsys):
     capsys.readouterr()
     assert main(["run", str(f), "--out", out, "--workers", "0", "--quiet", "--resume"]) == 2
     assert "another campaign plan" in capsys.readouterr().err
+
+
+def test_an_index_from_before_a_metric_was_added_takes_it(tmp_path):
+    # a campaign resumed across an upgrade that added a metric column: its old drops keep NULL
+    # there, a new drop records it (the INSERT names every column of today)
+    from bench.campaign.index import COLUMNS, Index
+    db = tmp_path / "campaign.sqlite"
+    old = [c for c in COLUMNS if c != "peak_damper_force_N"]
+    with sqlite3.connect(db) as c:
+        c.execute(f"CREATE TABLE drops ({', '.join(repr(x) for x in old)}, row_json TEXT, "
+                  "PRIMARY KEY (configuration, height_m, repeat))")
+        c.execute("INSERT INTO drops (configuration, height_m, repeat, row_json) VALUES "
+                  "('a', 0.4, 0, '{}')")
+    ix = Index(db)
+    ix.add([{"configuration": "a", "height_m": 0.4, "repeat": 1, "peak_damper_force_N": 2713.75}])
+    ix.close()
+    with sqlite3.connect(db) as c:
+        got = c.execute('SELECT repeat, "peak_damper_force_N" FROM drops ORDER BY repeat')
+        assert got.fetchall() == [(0, None), (1, 2713.75)]

@@ -1,6 +1,7 @@
 """Campaign statistics against hand computations on fixed numbers (independent arithmetic: the
 t quantile from a table, the Welch p-value by integrating Student's density with Simpson)."""
 import math
+import warnings
 
 import pytest
 
@@ -70,3 +71,34 @@ def test_bca_interval_contains_the_mean_and_is_reproducible():
     lo, hi = t_interval(x)
     assert abs(ci[0] - lo) < 0.5 * (hi - lo) and abs(ci[1] - hi) < 0.5 * (hi - lo)
     assert bca_interval([5.0, 5.0, 5.0]) is None
+
+
+FLAT = [56.20186833803419] * 5  # identical drops; numpy's variance of them is 6e-29, not 0
+
+
+def test_identical_values_have_no_spread():
+    assert describe(FLAT)["sd"] == 0.0
+    assert describe(FLAT)["ci95_t"] == pytest.approx([FLAT[0], FLAT[0]], rel=1e-15)
+    w = welch([v - 12.0 for v in FLAT], FLAT)
+    assert w["difference"] == pytest.approx(-12.0)
+    assert (w["t"], w["df"], w["p"]) == (None, None, None)  # was t ~ -1e15
+    assert hedges_g([v - 12.0 for v in FLAT], FLAT) is None
+
+
+def test_welch_and_g_with_one_constant_group_by_hand():
+    """One group without spread: the standard error is the other's alone, df = n_a - 1 = 4;
+    g on the pooled SD. Defined, so kept, and no scipy warning on stderr."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # scipy's "Precision loss ... moment calculation"
+        w = welch(A, FLAT)
+        g = hedges_g(A, FLAT)
+    diff = 14.0 - FLAT[0]
+    t = diff / math.sqrt(10.0 / 5)
+    assert w["difference"] == pytest.approx(diff, rel=1e-12)
+    assert w["t"] == pytest.approx(t, rel=1e-12) and w["df"] == 4.0
+    # df 4 in closed form (Abramowitz & Stegun 26.7.4): p = 1 - sin th (1 + cos^2 th / 2),
+    # th = atan(|t| / 2); Simpson to 400 would miss the tail's 2e-10 of 7.5e-6
+    th = math.atan(abs(t) / 2)
+    assert w["p"] == pytest.approx(1 - math.sin(th) * (1 + math.cos(th) ** 2 / 2), rel=1e-6)
+    sp = math.sqrt(4 * 10.0 / 8)
+    assert g == pytest.approx(diff / sp * (1 - 3 / 31), rel=1e-12)
