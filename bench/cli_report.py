@@ -44,7 +44,7 @@ def _run(argv) -> int:
                      "impact_time_s": m.get("impact_time_s"),
                      "first_peak_mq_mps2": peak, "reduction_vs_first_pct": red,
                      "max_stroke_m": m.get("max_stroke_m"),
-                     "peak_suspension_force_N": m.get("peak_suspension_force_N"),
+                     "peak_damper_force_N": m.get("peak_damper_force_N"),
                      "truncated": lr.truncated})
     out = a.out or os.path.join(os.path.dirname(os.path.abspath(a.logs[0])), "report.png")
     if not out.lower().endswith(".png"):

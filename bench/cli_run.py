@@ -109,7 +109,7 @@ def _print_summary(s: dict) -> None:
     print(line)
     print(f"max stroke   {_fmt(m['max_stroke_m'], ' m', '.4f')}   bounce "
           f"{_fmt(m['bounce'], '', '')}   peak damper force "
-          f"{_fmt(m['peak_suspension_force_N'], ' N', '.0f')}")
+          f"{_fmt(m['peak_damper_force_N'], ' N', '.0f')}")
     tm = s.get("truth")
     if tm:
         print(f"plant truth  first peak {_fmt(tm.get('first_peak_mq_mps2'), ' m/s^2', '.2f')}, "

@@ -10,8 +10,8 @@ import math
 import numpy as np
 
 METRIC_KEYS = ("drop_height_m", "impact_time_s", "impact_speed_mps", "first_peak_mq_mps2",
-               "peak_suspension_force_N", "max_stroke_m", "bounce", "double_bump_s",
-               "energy_residual_J", "endstop_hit")
+               "peak_suspension_force_N", "peak_damper_force_N", "max_stroke_m", "bounce",
+               "double_bump_s", "energy_residual_J", "endstop_hit")
 
 
 def _impact_index(contact: np.ndarray) -> int | None:
@@ -74,7 +74,8 @@ def double_bump_duration(t: np.ndarray, force: np.ndarray, t_impact: float) -> f
 
 
 def drop_metrics(t, acc_mq_kinematic, stroke, contact_or_tyre_force=None, *, f_q: float,
-                 h: float, suspension_force=None, impact_time: float | None = None,
+                 h: float, suspension_force=None, damper_force=None,
+                 impact_time: float | None = None,
                  impact_speed: float | None = None, energy_residual_J: float | None = None,
                  endstop_hit: bool | None = None, bounced: bool | None = None) -> dict:
     """Metrics of one drop.
@@ -83,8 +84,10 @@ def drop_metrics(t, acc_mq_kinematic, stroke, contact_or_tyre_force=None, *, f_q
     stroke (m); contact_or_tyre_force: tyre force (N) or contact booleans; without it the impact
     is where the stroke first becomes positive (the rig's own detector) and bounce is None.
     impact_time / impact_speed: exact values when the source knows them (the plant does).
-    suspension_force: total force on ms (N) for the peak and the double bump; a force-transducer
-    trace (damper force) also works, the metric then describes that force.
+    suspension_force: total force on ms (spring + damper + end stop, N) for its peak and the
+    double bump; damper_force: the damper's (what the rig's force transducer measures) for its
+    peak. A source with only the transducer (bench-run's frames) gives the second alone: two
+    names for two forces, so that bench-run and bench-sim never differ under one name.
     """
     t = np.asarray(t, dtype=float)
     a = np.asarray(acc_mq_kinematic, dtype=float)
@@ -132,6 +135,12 @@ def drop_metrics(t, acc_mq_kinematic, stroke, contact_or_tyre_force=None, *, f_q
         out["bounce"] = bool(bounced) if bounced is not None else bool(np.any(lost))
     elif bounced is not None:
         out["bounce"] = bool(bounced)
+    if damper_force is not None:
+        fd = np.asarray(damper_force, dtype=float)
+        if fd.shape != t.shape:
+            raise ValueError("drop_metrics: damper force trace must match t")
+        after = t >= ti
+        out["peak_damper_force_N"] = float(fd[after].max()) if np.any(after) else None
     if suspension_force is not None:
         fs = np.asarray(suspension_force, dtype=float)
         if fs.shape != t.shape:

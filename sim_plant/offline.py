@@ -224,6 +224,7 @@ def run_drop(rig: Rig, drop_height: float, model: str = "linear", integrator: st
     final = plant.truth
     m = drop_metrics(traces["t"], traces["acc_mq"], traces["stroke"], traces["tyre_force"],
                      f_q=rig.f_q, h=drop_height, suspension_force=traces["suspension_force"],
+                     damper_force=traces["damper_force"],
                      impact_time=final.impact_time, impact_speed=final.impact_speed,
                      energy_residual_J=float(np.max(np.abs(traces["energy_residual_J"]))),
                      endstop_hit=final.endstop_hit, bounced=final.bounced)

@@ -48,7 +48,7 @@ def frame_metrics(t, acc_mq, acc_mns, stroke, force, rest: dict, f_q: float, h: 
 
     Kinematic accelerations are the readings minus their mean at rest (tare: g + bias). The
     impact and the speed then: `contact`. Bounce cannot be told from these sensors (no tyre
-    force): None.
+    force), nor the suspension force (the transducer measures the damper's): None.
     """
     t = np.asarray(t, float)
     a_q = np.asarray(acc_mq, float) - rest["acc_mq"]
@@ -59,7 +59,9 @@ def frame_metrics(t, acc_mq, acc_mns, stroke, force, rest: dict, f_q: float, h: 
     c = contact(t, a_n, g)
     ti, speed = (None, None) if c is None else c[1:]
     contact_mask = t >= ti if ti is not None else np.zeros(t.shape, bool)
-    m = drop_metrics(t, a_q, s, contact_mask, f_q=f_q, h=h, suspension_force=f, impact_time=ti,
+    # the transducer measures the damper: its peak, not the suspension force's (nor the double
+    # bump, which is the suspension force's pulse)
+    m = drop_metrics(t, a_q, s, contact_mask, f_q=f_q, h=h, damper_force=f, impact_time=ti,
                      impact_speed=speed)
     m["bounce"] = None
     return m

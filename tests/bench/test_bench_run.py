@@ -73,8 +73,13 @@ def test_lockstep_equals_bench_sim_within_quantisation(tmp_path, capsys, control
     # frames, bench-sim the exact readings: the closed loops differ by that much)
     assert run["truth"]["first_peak_mq_mps2"] == pytest.approx(sim["first_peak_mq_mps2"],
                                                                abs=LSB_ACC)
-    assert run["impact_time_s"] == pytest.approx(sim["impact_time_s"], abs=1e-3)
+    assert run["impact_time_s"] == pytest.approx(sim["impact_time_s"], abs=1e-4)
     assert run["max_stroke_m"] == pytest.approx(sim["max_stroke_m"], abs=5e-4)
+    # one name, one force: the damper's peak from the transducer's frames and from bench-sim's
+    # trace; the suspension force (and its double bump) is not in the frames
+    assert run["peak_damper_force_N"] == pytest.approx(sim["peak_damper_force_N"], rel=0.01)
+    assert run["peak_suspension_force_N"] is None and run["double_bump_s"] is None
+    assert sim["peak_suspension_force_N"] > 1.05 * sim["peak_damper_force_N"]  # + the spring
 
 
 def test_lockstep_active_actuator_close_to_bench_sim(tmp_path, capsys):
