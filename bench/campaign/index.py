@@ -44,6 +44,11 @@ class IndexFileError(RuntimeError):
     """The index file is not a SQLite database, or cannot be opened or read (one line)."""
 
 
+class IndexWriteError(RuntimeError):
+    """Finished drops could not be recorded (disk full, the file gone read-only): the campaign
+    stops there; what was committed before stays."""
+
+
 class Index:
     def __init__(self, path: str | Path, readonly: bool = False):
         self.path = Path(path)
@@ -125,9 +130,13 @@ class Index:
             r = {**r, "finished_utc": r.get("finished_utc") or stamp}
             vals.append([_sql(r.get(c)) for c in COLUMNS]
                         + [json.dumps(r, sort_keys=True, default=str)])
-        with self.db:
-            self.db.execute("BEGIN IMMEDIATE")
-            self.db.executemany(q, vals)
+        try:
+            with self.db:
+                self.db.execute("BEGIN IMMEDIATE")
+                self.db.executemany(q, vals)
+        except sqlite3.Error as e:  # (the transaction is rolled back: none of these rows)
+            raise IndexWriteError(f"{self.path}: {len(rows)} finished drop(s) not recorded: "
+                                  f"{e}") from None
 
     def rows(self) -> list[dict]:
         """Every recorded drop as its result row, in key order."""

@@ -19,7 +19,7 @@ import time
 from pathlib import Path
 
 from .file import Campaign, drop_seed
-from .index import INDEX_NAME, Index
+from .index import INDEX_NAME, Index, IndexWriteError
 
 CAMPAIGN_COPY = "campaign.yaml"
 # Offline drops per Dask task: one, so that kill -9 loses at most the drop each worker is computing
@@ -159,6 +159,8 @@ class Runner:
                         bar.update(len(rows))
         except KeyboardInterrupt:
             self.stopped = "interrupted (SIGINT)"
+        except IndexWriteError as e:
+            self.stopped = f"the index could not be written ({e})"
         return ran
 
     # ------------------------------------------------------------------ one drop at a time
@@ -183,7 +185,11 @@ class Runner:
                 if row is None:  # interrupted or declined: not a result
                     self.stopped = self.stopped or runner.stopped
                     break
-                idx.add([row])
+                try:
+                    idx.add([row])
+                except IndexWriteError as e:  # its log stays in its run folder; resume reruns it
+                    self.stopped = f"the index could not be written ({e})"
+                    break
                 ran += 1
                 if bar is not None:
                     bar.update(1)

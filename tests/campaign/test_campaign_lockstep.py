@@ -59,3 +59,51 @@ def test_declined_release_stops_unrecorded_and_resume_continues(tmp_path):
     assert s["stopped"] == "the operator declined the release"
     s = Runner(c, tmp_path / "out", resume=True, confirm=lambda p: True, progress=False).run()
     assert s["recorded_before"] == 1 and s["ran"] == 1 and s["remaining"] == 0
+
+
+def test_an_index_that_cannot_be_written_stops_the_campaign_keeping_what_it_has(
+        tmp_path, capsys, monkeypatch):
+    # disk full at the second drop's commit: one line, the stop's exit 3, the first drop kept,
+    # the second drop's log on disk; --resume (the disk freed) runs that one again
+    import sqlite3 as sq
+
+    from bench.campaign import index
+    f = tmp_path / "c.yaml"
+    f.write_text(CAMPAIGN.replace("repeats: 1", "repeats: 2").replace(
+        '  - {name: broken, controller: pid-mq, actuator: semi-active, '
+        'faults: ["nan:stroke@t=0.3"]}\n', ""))
+    out = tmp_path / "out"
+    add, calls = index.Index.add, []
+
+    def full(self, rows):
+        calls.append(rows)
+        if len(calls) == 2:
+            raise index.IndexWriteError(f"{self.path}: 1 finished drop(s) not recorded: "
+                                        f"{sq.OperationalError('database or disk is full')}")
+        return add(self, rows)
+    monkeypatch.setattr(index.Index, "add", full)
+    assert main(["run", str(f), "--out", str(out), "--quiet"]) == 3
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "database or disk is full" in err and "--resume" in err
+    with sqlite3.connect(out / "campaign.sqlite") as c:
+        assert c.execute("SELECT repeat FROM drops").fetchall() == [(0,)]
+    assert (out / "runs" / "passive" / "0.4m-002" / "log.mcap").is_file()
+    monkeypatch.setattr(index.Index, "add", add)
+    assert main(["run", str(f), "--out", str(out), "--quiet", "--resume"]) == 0
+    with sqlite3.connect(out / "campaign.sqlite") as c:
+        assert sorted(c.execute("SELECT repeat FROM drops").fetchall()) == [(0,), (1,)]
+
+
+def test_a_failing_commit_is_an_index_write_error_not_a_traceback(tmp_path):
+    from bench.campaign.index import Index, IndexWriteError
+    ix = Index(tmp_path / "campaign.sqlite")
+    row = {"configuration": "a", "height_m": 0.4, "repeat": 0, "seed": 1, "outcome": "ok"}
+    ix.add([row])
+    try:
+        ix.add([row])  # the key taken
+    except IndexWriteError as e:
+        assert "not recorded" in str(e) and "UNIQUE" in str(e)
+    else:
+        raise AssertionError("no IndexWriteError")
+    assert [r["repeat"] for r in ix.rows()] == [0]
+    ix.close()
