@@ -32,6 +32,20 @@ class Parser(argparse.ArgumentParser):
     def error(self, message):  # one line, no usage dump
         raise UsageError(message)
 
+    def parse_args(self, args=None, namespace=None):
+        # an unknown option is named before a missing required one: `--dorp 0.4` says so,
+        # not only that --drop is missing (argparse checks the required ones first)
+        argv = list(sys.argv[1:] if args is None else args)
+        if self._subparsers is None:
+            for a in argv:
+                if a == "--":
+                    break
+                name = a.split("=", 1)[0]
+                if name.startswith("--") and not any(
+                        o.startswith(name) for o in self._option_string_actions):
+                    self.error(f"unrecognized arguments: {a}")
+        return super().parse_args(argv, namespace)
+
 
 def run_cli(prog: str, body: Callable[[list], int], argv: Sequence[str] | None,
             input_errors: tuple[type[BaseException], ...] = ()) -> int:

@@ -453,6 +453,8 @@ def test_sigterm_to_the_process_closes_the_log(tmp_path):
     (["--drop", "0.4", "--controller", "lqr"], "--controller"),
     (["--drop", "0.4", "--config", "/nonexistent/x.yaml"], "cannot read config"),
     (["--drop", "0.4", "--baseline", "/nonexistent/log.mcap"], "--baseline"),
+    (["--dorp", "0.4"], "unrecognized arguments: --dorp"),  # named, not only --drop missing
+    (["--drop", "0.4", "--contoller=smc"], "unrecognized arguments: --contoller=smc"),
 ])
 def test_cli_errors_are_one_line_exit_2(capsys, argv, what):
     rc = cli_run.main(argv)
