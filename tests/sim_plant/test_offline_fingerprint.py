@@ -20,28 +20,29 @@ from bench.offline import make_control
 from sim_plant.offline import TRACE_KEYS, run_drop
 from sim_plant.rig import load_rig
 
-# (name, actuator, config, substeps, ideal_state) -> sha256, first peak of mq
+# (name, actuator, config, substeps, ideal_state) -> sha256, first peak of mq. Recorded anew when
+# the metrics gained peak_damper_force_N: each old digest came out again without that key
 CASES = [
     (("pid-mq", "semi-active", {"pid-mq": {"kp": 0.5}}, 2, False),
-     "465380949c84c4c89026dc281198a890dc69360db82f8666846bcf18109f9195", 65.42442928167576),
+     "33e1abdfc84cc884e5631422ce6bbe9bd6d9a9ff63cb0b6c6ddef353f545fc28", 65.42442928167576),
     (("pid-mq", "semi-active", None, 2, False),
-     "7e0f160c6684a5c7e7c6dd8f26f046c614061ea65b3e06df15943f5117207b74", 50.80252612540168),
+     "fbd4c713a502a2937dcdcebe8b60e3dd353c6bb65e8f39d47204c15dc798be68", 50.80252612540168),
     (("pid-mq", "semi-active", {"pid-mq": {"kp": 2.0}}, 10, False),
-     "0f7e322eb86be38002d93419ea382bc0b761bcb2dd88d7972da8c559e7d1955c", 64.6044623052988),
+     "b754ab307179fa7d353b6b27b9e17ecdc8c1c3d498acb780fb80e54d23a1a41b", 64.6044623052988),
     (("pid-ms", "semi-active", None, 2, False),
-     "7d393ed1da36538b8eaa1e145d4674b3f1a7dd03b0a7582a677d648bc5f38f34", 57.54692027768128),
+     "b7b9a0224746a454e5f2aa9d30a6b9ff5bde8636f040c18f498ed408cd927191", 57.54692027768128),
     (("smc", "semi-active", None, 2, False),
-     "405d6143c911a9b304f666aacfe5b365e2b3780d4bdd9dc29d56fb4529e42636", 47.958738634857724),
+     "9bf556511da71d76b01968562bc24377ac1d0bc46157b1b6132d93e2f3e8c83d", 47.958738634857724),
     (("smc", "active", None, 2, False),
-     "f7b3d2557c9fd5bb81302d8a076abf44254d6b37b22f5ae2868f659ae6be5faf", 62.026975650521635),
+     "038e579acb6bff2c5c01b40f2f2d1a14e4077df67055b395de6c7b3bcaf2b70f", 62.026975650521635),
     (("pid-mq", "active", None, 2, True),
-     "f8bf19d5b6705e8fe701d78a98a792cceb3508fca246e987b2e5fc6d24890998", 40.442245767568),
+     "06536e1a2080cd14a2d6654469480876416151801cb83977bc1213a53c0574bf", 40.442245767568),
     (("passive", "semi-active", None, 2, False),
-     "71ec002d34cc7fe7c4eb81e05df4c4ddfab7680610c5d67df6ae68f6ce1d83ac", 65.67527039950524),
+     "8f235da8fb334129a40f2a2c6f847031bfbe0d1251c5959f6545e658fe0828ea", 65.67527039950524),
     # the table valve's squares are products since the tick is compiled (pow differed from a
     # product in the last bit now and then): a new hash, the same first peak to the last digit
     (("pid-mq", "semi-active", {"semi_active": {"valve_model": "table"}}, 2, False),
-     "2df9b97694b419646000fdab913a092efa1007eff510de69f547451db7b063e2", 50.80305035279729),
+     "e0cd734aa5c98f52ae5ab8818303cb13a99a8dbcd47e44bed719c1bb97ec0b1f", 50.80305035279729),
 ]
 
 # bench-perf offline batch: gain index of the 1,000-point sweep -> (kp, first peak), 2 substeps
