@@ -73,6 +73,15 @@ def double_bump_duration(t: np.ndarray, force: np.ndarray, t_impact: float) -> f
     return float(ts[j - 1] + w * (ts[j] - ts[j - 1]) - t_impact)
 
 
+def _peak_after(t: np.ndarray, trace, ti: float, what: str) -> tuple[np.ndarray, float | None]:
+    """(the trace as an array, its maximum from the impact on, or None)."""
+    f = np.asarray(trace, dtype=float)
+    if f.shape != t.shape:
+        raise ValueError(f"drop_metrics: {what} trace must match t")
+    after = t >= ti
+    return f, float(f[after].max()) if np.any(after) else None
+
+
 def drop_metrics(t, acc_mq_kinematic, stroke, contact_or_tyre_force=None, *, f_q: float,
                  h: float, suspension_force=None, damper_force=None,
                  impact_time: float | None = None,
@@ -136,17 +145,10 @@ def drop_metrics(t, acc_mq_kinematic, stroke, contact_or_tyre_force=None, *, f_q
     elif bounced is not None:
         out["bounce"] = bool(bounced)
     if damper_force is not None:
-        fd = np.asarray(damper_force, dtype=float)
-        if fd.shape != t.shape:
-            raise ValueError("drop_metrics: damper force trace must match t")
-        after = t >= ti
-        out["peak_damper_force_N"] = float(fd[after].max()) if np.any(after) else None
+        out["peak_damper_force_N"] = _peak_after(t, damper_force, ti, "damper force")[1]
     if suspension_force is not None:
-        fs = np.asarray(suspension_force, dtype=float)
-        if fs.shape != t.shape:
-            raise ValueError("drop_metrics: suspension force trace must match t")
-        after = t >= ti
-        out["peak_suspension_force_N"] = float(fs[after].max()) if np.any(after) else None
+        fs, out["peak_suspension_force_N"] = _peak_after(t, suspension_force, ti,
+                                                         "suspension force")
         db = double_bump_duration(t, fs, ti)
         out["double_bump_s"] = None if db is None or not math.isfinite(db) else db
     return out
