@@ -62,6 +62,14 @@ def open_for_run(c: Campaign, out: Path, resume: bool, text: str) -> Index:
     """The index of `out`, checked: a new folder, or --resume of the same plan."""
     out.mkdir(parents=True, exist_ok=True)
     exists = (out / INDEX_NAME).exists()
+    if exists and (out / INDEX_NAME).stat().st_size:
+        # someone else's SQLite file there is not made into an index (tables added to it)
+        ro = Index(out / INDEX_NAME, readonly=True)
+        other = sorted(ro.tables - {"drops", "meta"})
+        ro.close()
+        if other:
+            raise CampaignStateError(f"{out / INDEX_NAME}: not a campaign index (tables "
+                                     f"{', '.join(other)}): use a new --out")
     idx = Index(out / INDEX_NAME)
     stored = idx.meta("plan")
     if stored is not None and stored != c.plan_json():

@@ -176,6 +176,22 @@ def test_junk_index_is_one_line_exit_2(tmp_path, capsys, args):
     assert (d / INDEX_NAME).read_text() == "junk\n"
 
 
+@pytest.mark.parametrize("resume", [False, True])
+def test_run_leaves_someone_elses_sqlite_file_alone(tmp_path, capsys, resume):
+    d = tmp_path / "c"
+    d.mkdir()
+    with sqlite3.connect(d / INDEX_NAME) as c:
+        c.execute("CREATE TABLE t (x)")
+    before = (d / INDEX_NAME).read_bytes()
+    f = tmp_path / "camp.yaml"
+    f.write_text(CAMPAIGN)
+    rc = main(["run", str(f), "--out", str(d), "--workers", "0", "--quiet"]
+              + (["--resume"] if resume else []))
+    err = capsys.readouterr().err
+    assert rc == 2 and err.count("\n") == 1 and "not a campaign index (tables t)" in err
+    assert (d / INDEX_NAME).read_bytes() == before
+
+
 def test_identical_drops_report_n_a_not_rounding_noise(tmp_path, capsys):
     d = tmp_path / "c"
     flat = {("passive", 0.4): [X] * 5, ("pid", 0.4): [X - 12.0] * 5}
