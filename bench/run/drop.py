@@ -79,12 +79,34 @@ class DropRun:
         self.sm = RunStateMachine(listener=self._on_event)
         self.log: McapLog | None = None
         self.warnings: list[str] = []
+        self.cfg = cfg = self._at_rate(cfg)
         self.interrupted: str | None = None  # the signal's name, set by interrupt()
         self.progress = Progress(confirm_pending=confirm is not None)
         self.rest: dict | None = None  # mean readings at rest, set by the preflight
         self._result: RunResult | None = None
         self._fault_keys: dict = {}
         self.sample_locked = False  # loop.trigger sample, in real time (execute decides)
+
+    def _at_rate(self, cfg: dict) -> dict:
+        """The config at this run's loop rate: a rate other than its own (--rate) keeps its
+        sensor silence timeout in time, not in cycles (10 cycles of a 1 kHz config are 50 at
+        5 kHz, not 2 ms), within what the 7-bit sample counter spans at the run's sensor rate
+        (bench/sample_counter.py; the config's own check ran at its own rate)."""
+        base = float(cfg["loop"]["rate_hz"])
+        if self.rate_hz == base:
+            return cfg
+        from .. import sample_counter
+        n0 = cfg["faults"]["sensor_timeout_cycles"]
+        fs = self.rate_hz if self.lockstep else self.rig.sensors.sample_rate_hz
+        n = max(1, round(n0 * self.rate_hz / base))
+        cap = sample_counter.max_timeout_cycles(self.rate_hz, fs)
+        if n > cap:
+            self.warnings.append(
+                f"faults.sensor_timeout_cycles: {n0} at {base:g} Hz is {n} at {self.rate_hz:g} "
+                f"Hz, more than the 7-bit sample counter spans ({fs:g} Hz sensors): {cap}")
+            n = cap
+        return {**cfg, "loop": {**cfg["loop"], "rate_hz": self.rate_hz},
+                "faults": {**cfg["faults"], "sensor_timeout_cycles": n}}
 
     # ------------------------------------------------------------------ events
     def _on_event(self, kind: str, payload: dict) -> None:

@@ -630,6 +630,33 @@ def test_a_real_time_log_the_loop_gives_no_time_is_still_complete(tmp_path, caps
     assert not d.truncated and len(d.topic("/timing")) == run["loop"]["cycles"]
 
 
+@pytest.mark.parametrize("text,rate,lockstep,want", [
+    ("", 5000.0, False, 50),     # the default's 10 ms at 5 kHz (not 2 ms: a 1 ms plant hiccup)
+    ("faults:\n  sensor_timeout_cycles: 3\n", 2000.0, False, 6),   # the lab's 3 ms
+    ("", 200.0, False, 2),
+    ("", 1000.0, False, 10),     # the config's own rate: as written
+])
+def test_another_rate_keeps_the_silence_timeout_in_time(tmp_path, text, rate, lockstep, want):
+    cfg = validate(__import__("yaml").safe_load(text) if text else {})
+    run = DropRun(cfg, 0.4, "passive", "semi-active", tmp_path / "r", lockstep=lockstep,
+                  rate_hz=rate)
+    assert run.cfg["faults"]["sensor_timeout_cycles"] == want
+    assert run.cfg["loop"]["rate_hz"] == rate and run.warnings == []
+    assert cfg["faults"]["sensor_timeout_cycles"] == (3 if text else 10)  # the caller's unchanged
+
+
+def test_another_rate_stays_within_the_sample_counters_span(tmp_path):
+    # lockstep samples at the loop's rate: 10 ms at 10 kHz would be 100 samples, past the 7-bit
+    # counter's 63 (bench/sample_counter.py is the judge): capped, and said
+    from bench import sample_counter
+    run = DropRun(validate({}), 0.4, "passive", "semi-active", tmp_path / "r", lockstep=True,
+                  rate_hz=10_000.0)
+    n = run.cfg["faults"]["sensor_timeout_cycles"]
+    assert n == sample_counter.max_timeout_cycles(10_000.0, 10_000.0) < 100
+    assert sample_counter.check(run.cfg, "x", 10_000.0) is None
+    assert any("more than the 7-bit sample counter spans" in w for w in run.warnings)
+
+
 def test_lockstep_runs_are_identical(tmp_path):
     import numpy as np
     a = _drop_run(tmp_path / "a", controller="smc").execute()
