@@ -25,6 +25,7 @@ def build_parser() -> Parser:
     p = Parser(prog="bench-compare", description="The control laws side by side on one rig, "
                                                  "offline.")
     add_drop(p, required=False, default=0.4)
+    p.set_defaults(drop=None)  # (0.4 unless given: --sweep refuses a --drop it would ignore)
     add_actuator(p, STACK_ACTUATORS, help="one table only (default: both)")
     add_rig(p)
     add_config(p, "controller")
@@ -105,6 +106,14 @@ def _run(argv) -> int:
 
     from .compare import active_table, semi_active_table, step_timing
     rig = load_rig(a.rig)
+    if a.sweep is not None:
+        for opt, given, why in (("--drop", a.drop is not None, "its heights are the drops"),
+                                ("--timing", a.timing, "it times nothing")):
+            if given:
+                raise UsageError(f"{opt}: not with --sweep ({why})")
+        cfg = load_config(a.config) if a.config else validate_config(None)
+        return _sweep(rig, a, cfg)
+    a.drop = 0.4 if a.drop is None else a.drop
     if a.drop > rig.drop_max:
         raise UsageError(f"--drop: must be in (0, {rig.drop_max}] m, got {a.drop!r}")
     need = 0.3 + math.sqrt(2 * a.drop / rig.g)
@@ -112,8 +121,6 @@ def _run(argv) -> int:
         raise UsageError("--duration: must cover the impact and its first period "
                          f"(>= {need:.2f} s), got {a.duration!r}")
     cfg = load_config(a.config) if a.config else validate_config(None)
-    if a.sweep is not None:
-        return _sweep(rig, a, cfg)
     tables = {}
     kw = dict(h=a.drop, config=cfg, ideal=a.ideal_state, duration=a.duration)
     if a.actuator in (None, "active"):

@@ -31,6 +31,8 @@ def test_json_table_is_consistent(capsys):
     (["--sweep", "0.2,-0.4"], "--sweep: item 2: must be > 0, got '-0.4'"),
     (["--sweep", "0.2,0.77"], "--sweep: must be in (0, 0.76] m, got 0.77"),  # as --drop
     (["--sweep", "0.4,0.4"], "--sweep: item 2: 0.4 m given twice"),
+    (["--sweep", "0.2,0.4", "--drop", "0.5"], "--drop: not with --sweep"),  # it would ignore it
+    (["--sweep", "0.2", "--timing"], "--timing: not with --sweep"),
     (["--config", "/nonexistent/c.yaml"], "c.yaml"),
     (["--rig", "/nonexistent/r.yaml"], "r.yaml"),
     (["--actuator", "hydraulic"], "--actuator"),
