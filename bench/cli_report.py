@@ -39,7 +39,8 @@ def _run(argv) -> int:
         peak = m.get("first_peak_mq_mps2")
         red = None if base in (None, 0) or peak is None else 100.0 * (1.0 - peak / base)
         rows.append({"log": lr.path, "controller": lr.run["controller"],
-                     "actuator": lr.run["actuator"], "lockstep": lr.run.get("lockstep", "").lower() == "true",
+                     "actuator": lr.run["actuator"],
+                     "lockstep": lr.run.get("lockstep", "").lower() == "true",
                      "drop_height_m": m.get("drop_height_m"),
                      "impact_time_s": m.get("impact_time_s"),
                      "first_peak_mq_mps2": peak, "reduction_vs_first_pct": red,

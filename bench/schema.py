@@ -251,6 +251,33 @@ def check(schema: Section, data: Any, where: str, err: type[SchemaError],
     return out
 
 
+class _Loader(yaml.SafeLoader):
+    """yaml's safe loader, for the files a user writes: a key given twice is an error (the
+    safe loader keeps the last one silently: `rate_hz` twice ran at the second), and a date
+    stays the text it is (the safe loader makes one, and 2026-13-45 raised a ValueError)."""
+
+    yaml_implicit_resolvers = {
+        k: [r for r in v if r[0] != "tag:yaml.org,2002:timestamp"]
+        for k, v in yaml.SafeLoader.yaml_implicit_resolvers.items()}
+
+    def construct_mapping(self, node, deep=False):
+        if isinstance(node, yaml.MappingNode):
+            seen = set()
+            for key_node, _ in node.value:  # its own keys: a merged one (`<<:`) may be overridden
+                if key_node.tag == "tag:yaml.org,2002:merge":
+                    continue
+                key = self.construct_object(key_node, deep=True)
+                try:
+                    dup = key in seen
+                except TypeError:  # an unhashable key: the constructor's own error below
+                    continue
+                if dup:
+                    raise yaml.constructor.ConstructorError(
+                        None, None, f"key {key!r} given twice", key_node.start_mark)
+                seen.add(key)
+        return super().construct_mapping(node, deep)
+
+
 def read_yaml(path: str | os.PathLike, err: type[SchemaError], what: str = "file") -> Any:
     """Parse a YAML file; a missing/unreadable file, non-UTF-8 bytes or a YAML error is one line
     naming the file (`what`: "config", "rig file", ... in the message)."""
@@ -266,7 +293,7 @@ def read_yaml(path: str | os.PathLike, err: type[SchemaError], what: str = "file
         fail(err, where, "", f"not UTF-8 text (byte 0x{raw[e.start]:02x} at offset {e.start}): "
                              f"is it a {what}?")
     try:
-        return yaml.safe_load(text)
+        return yaml.load(text, Loader=_Loader)
     except yaml.YAMLError as e:
         mark = getattr(e, "problem_mark", None)
         at = f"line {mark.line + 1}" if mark is not None else ""

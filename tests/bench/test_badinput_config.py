@@ -45,6 +45,12 @@ def _refused(rc, err, *what):
     ("faults:\n  inject: [nonsense@t=0.3]\n", "faults.inject[0]"),
     ("- a\n- b\n", "top level: expected a mapping"),
     ("loop: [\n", "invalid YAML"),
+    # the last one no longer wins silently: it ran at 500 Hz
+    ("loop:\n  rate_hz: 1000.0\n  rate_hz: 500.0\n",
+     "line 3: invalid YAML: key 'rate_hz' given twice"),
+    ("loop:\n  spin_us: 100.0\nloop:\n  spin_us: 150.0\n",
+     "line 3: invalid YAML: key 'loop' given twice"),
+    ("run:\n  controller: 2026-13-45\n", "run.controller: expected one of"),  # (was a traceback)
     ("loop:\n  spin_us: 2e2\n", "loop.spin_us: expected a number (YAML 1.1 reads 2e2 as a string: "
      "write 2.0e+2), got '2e2'"),
 ])
@@ -214,6 +220,26 @@ def test_every_loader_says_the_same_for_missing_and_broken_files(tmp_path, what)
     p.write_text("a: [1,\n")
     with pytest.raises(SchemaError, match=r"broken.yaml: line 2: invalid YAML: "):
         _loaders()[what](p)
+
+
+@pytest.mark.parametrize("what", ["bench config", "rig file", "calibration file",
+                                  "controller config"])
+def test_every_loader_refuses_a_key_given_twice(tmp_path, what):
+    from bench.schema import SchemaError
+    p = tmp_path / "twice.yaml"
+    p.write_text("a:\n  b: 1\n  c: 2\n  b: 3\n")
+    with pytest.raises(SchemaError, match=r"twice.yaml: line 4: invalid YAML: key 'b' given twice"):
+        _loaders()[what](p)
+
+
+def test_a_date_is_the_text_written_even_an_impossible_one(tmp_path):
+    # (yaml's safe loader made a date of it, and 2026-13-45 raised a ValueError: a traceback)
+    from drivers.calibration import load_calibration
+    p = tmp_path / "cal.yaml"
+    p.write_text(CAL_TEXT.replace("date: 2026-12-13", "date: 2026-13-45", 1))
+    cal = load_calibration(p)
+    dates = sorted(c.date for c in cal.channels.values())
+    assert dates[-1] == "2026-13-45" and dates[0] == "2026-12-13"
 
 
 def test_bench_run_names_a_config_that_is_not_utf8(tmp_path, capsys):
