@@ -54,6 +54,26 @@ def parse_address(text: str, what: str = "--live") -> tuple[str, int]:
     return host, p
 
 
+class Decimator:
+    """`keep(topic, log_ns)`: at most one record per topic per `period_ns` of log time, on a
+    grid (back on it after a gap of more than a period). A record more than a period older than
+    the grid's next slot is a new run's (a campaign's next drop: lockstep drops run faster than
+    their log time, so the next one's log starts before the last one's ended): the grid starts
+    again there, rather than dropping that run's records until its time catches up."""
+
+    def __init__(self, period_ns: int):
+        self.period = int(period_ns)
+        self._next: dict[str, int] = {}
+
+    def __call__(self, topic: str, log_ns: int) -> bool:
+        nxt, p = self._next.get(topic), self.period
+        if nxt is not None and nxt - p <= log_ns < nxt:
+            return False
+        self._next[topic] = log_ns + p if nxt is None or log_ns >= nxt + p or log_ns < nxt - p \
+            else nxt + p
+        return True
+
+
 class LiveView:
     """The server process and the decimating tee that feeds it (callable: McapLog's `tee`)."""
 
@@ -62,8 +82,7 @@ class LiveView:
         if not rate_hz > 0:
             raise LiveError(f"--live-rate {rate_hz!r}: must be > 0")
         self.host, self.rate_hz = host, float(rate_hz)
-        self._period = int(round(1e9 / self.rate_hz))
-        self._next: dict[str, int] = {}
+        self._keep = Decimator(int(round(1e9 / self.rate_hz)))
         self._index = {t: i for i, t in enumerate(TOPIC_LIST)}
         self._pending = bytearray()
         self.sent = self.dropped = self.skipped = self.unsent = 0
@@ -123,14 +142,9 @@ class LiveView:
 
     # --- the tee (McapLog's writer thread) ------------------------------------------------------
     def __call__(self, topic: str, log_ns: int, data: bytes) -> None:
-        if topic not in UNDECIMATED:
-            nxt = self._next.get(topic)
-            if nxt is not None and log_ns < nxt:
-                self.skipped += 1
-                return
-            # the next slot one period on (back on the grid after a gap of more than a period)
-            self._next[topic] = log_ns + self._period if nxt is None or \
-                log_ns >= nxt + self._period else nxt + self._period
+        if topic not in UNDECIMATED and not self._keep(topic, log_ns):
+            self.skipped += 1
+            return
         if self.error is not None:
             return
         if len(self._pending) > PENDING_MAX:

@@ -116,3 +116,19 @@ def test_no_tee_costs_nothing_and_says_nothing(tmp_path):
     assert log.close() == {"written": 2, "dropped": 0, "error": None}
     with pytest.raises(AttributeError):
         log._tee_q.append  # no queue at all
+
+
+def test_the_decimator_keeps_a_grid_and_starts_again_for_a_new_run():
+    from bench.live import Decimator
+    keep = Decimator(10_000_000)  # 100 Hz
+    ms = 1_000_000
+    # one run, a record a millisecond for 1.7 s: one in ten, on the grid
+    first = [t for t in range(0, 1700 * ms, ms) if keep("/timing", t)]
+    assert len(first) == 170 and first[:3] == [0, 10 * ms, 20 * ms]
+    # the next drop's log starts 0.5 s before the last one's ended (lockstep, faster than its
+    # log time): all of it decimated the same, not cut until its time passes the old grid
+    second = [t for t in range(1200 * ms, 2900 * ms, ms) if keep("/timing", t)]
+    assert len(second) == 170 and second[0] == 1200 * ms
+    # within a period behind the grid (jitter of one run): still decimated, not restarted
+    assert not keep("/timing", second[-1] + 5 * ms) and keep("/timing", second[-1] + 10 * ms)
+    assert keep("/state", 0)  # each topic has its own grid
