@@ -144,9 +144,9 @@ def _print_summary(s: dict) -> None:
         print(f"warning: {w}")
 
 
-def _out_dir(a, cfg, controller, rate) -> Path:
+def _out_dir(a, cfg, controller, rate) -> tuple[Path, bool]:
     """The run folder, made and checked writable with room for the log: refused (UsageError)
-    before anything starts."""
+    before anything starts; and whether it was made here."""
     stamp = time.strftime("%Y%m%dT%H%M%SZ", time.gmtime())
     out = Path(a.out) if a.out else Path(cfg["run"]["out_dir"]) / f"{stamp}-{controller}"
     if a.out is None and out.exists():
@@ -154,6 +154,7 @@ def _out_dir(a, cfg, controller, rate) -> Path:
     if (out / "log.mcap").exists():  # a run's record is not overwritten by the next
         raise UsageError(f"--out {out}: holds a run already (log.mcap): choose another folder "
                          "or remove it")
+    made = not out.exists()
     try:  # an unwritable run folder is bad input: refused before anything starts
         out.mkdir(parents=True, exist_ok=True)
         if not os.access(out, os.W_OK | os.X_OK):
@@ -164,9 +165,19 @@ def _out_dir(a, cfg, controller, rate) -> Path:
     need = 3e3 * rate * (cfg["preflight"]["window_s"] + cfg["loop"]["duration_s"] + 2.0)
     free = shutil.disk_usage(out).free
     if free < need:
+        _drop_if_empty(out, made)
         raise UsageError(f"--out {out}: {free / 1e6:.1f} MB free on its file system, a run "
                          f"logs up to {need / 1e6:.0f} MB")
-    return out
+    return out, made
+
+
+def _drop_if_empty(out: Path, made: bool) -> None:
+    """A refusal before the drop leaves no empty run folder behind (one it made)."""
+    if made:
+        try:
+            out.rmdir()  # (only if empty: a log written before the refusal stays)
+        except OSError:
+            pass
 
 
 def _confirm(cfg, yes: bool):
@@ -206,13 +217,17 @@ def _run(argv) -> int:
     if a.drop > rig.drop_max:
         raise UsageError(f"--drop {a.drop:g}: above the rig's limit of {rig.drop_max:g} m "
                          f"({rig.source}: limits.drop_max)")
-    out = _out_dir(a, cfg, controller, rate)
-    confirm = _confirm(cfg, a.yes)
-    from .live import open_live
-    live = open_live(a)  # a port taken: LiveError, exit 2, before the drop starts
+    out, made = _out_dir(a, cfg, controller, rate)
+    live = None
     try:
+        confirm = _confirm(cfg, a.yes)
+        from .live import open_live
+        live = open_live(a)  # a port taken: LiveError, exit 2, before the drop starts
         return _execute(a, cfg, out, controller, actuator, lockstep, rate, confirm, baseline,
                         live)
+    except BaseException:
+        _drop_if_empty(out, made)
+        raise
     finally:
         if live is not None:
             st = live.close()

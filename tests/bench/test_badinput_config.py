@@ -84,6 +84,7 @@ def test_calibration_missing_a_sensor(tmp_path, capsys, channel):
                              if not ln.strip().startswith(f"{channel}:")) + "\n")
     rc, err = _bench_run(tmp_path, capsys, config=f"calibration: {cal}\n")
     _refused(rc, err, str(cal), f"channels.{channel}: missing")
+    assert not (tmp_path / "run").exists()  # (read once the folder was made: not left empty)
 
 
 @pytest.mark.parametrize("text,what", [

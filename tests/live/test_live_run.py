@@ -175,7 +175,7 @@ def test_port_taken_is_one_line_exit_2_and_no_drop(tmp_path):
     lines = [ln for ln in p.stderr.splitlines() if ln.strip()]
     assert len(lines) == 1 and lines[0].startswith("bench-run: error: --live 127.0.0.1:")
     assert "in use" in lines[0]
-    assert not (tmp_path / "x" / "log.mcap").exists() and p.stdout == ""
+    assert not (tmp_path / "x").exists() and p.stdout == ""  # no drop, no empty run folder
 
 
 @pytest.mark.parametrize("arg", ["127.0.0.1:http", "127.0.0.1:70000"])
