@@ -25,9 +25,9 @@ def build_parser() -> Parser:
     p.add_argument("--out", metavar="FITTED.yaml", help="write the fitted rig file")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--plot", metavar="FILE.png", help="validation plot")
-    p.add_argument("--free", metavar="PARAM,...",
+    p.add_argument("--free", metavar="PARAM,...", action="append",
                    help="rig keys to fit (default: upper.f_q (or upper.kq), upper.xi, "
-                        "suspension.ks, the damper rates in effect, tire.kp)")
+                        "suspension.ks, the damper rates in effect, tire.kp); repeatable")
     return p
 
 
@@ -76,10 +76,13 @@ def _run(argv) -> int:
     from .identify import output, plot, procedure
     start = load_rig(a.rig)
     names = None
-    if a.free is not None:
-        names = [n.strip() for n in a.free.split(",") if n.strip()]
-        if not names:
-            raise UsageError("--free: no parameter named")
+    if a.free is not None:  # --free a,b --free c: all of them (the last alone dropped a, b)
+        names = [n.strip() for text in a.free for n in text.split(",")]
+        if not all(names):
+            raise UsageError(f"--free: an empty name in {','.join(a.free)!r}")
+        twice = sorted({n for n in names if names.count(n) > 1})
+        if twice:
+            raise UsageError(f"--free: {', '.join(twice)} named twice")
     idn = procedure.identify(a.logs, start, names, output.upper_key(start))
     rep = output.report(idn)
     if a.out:

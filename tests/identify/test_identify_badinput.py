@@ -74,6 +74,10 @@ def test_not_a_log_and_bad_arguments(bad_logs, tmp_path, capsys):
                         "same parameter"),
                        ([str(bad_logs["whole"]), "--rig", rig, "--free",
                          "suspension.xi_compression"], "no active log"),
+                       ([str(bad_logs["whole"]), "--rig", rig, "--free", "upper.f_q,,upper.xi"],
+                        "--free: an empty name"),
+                       ([str(bad_logs["whole"]), "--rig", rig, "--free", "upper.xi",
+                         "--free", "upper.f_q,upper.xi"], "--free: upper.xi named twice"),
                        ([str(bad_logs["whole"])], "--rig")):
         rc, err = _err(capsys, argv)
         assert rc == 2 and len(err) == 1 and what in err[0], (argv, err)

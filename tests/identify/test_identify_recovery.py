@@ -179,8 +179,10 @@ def test_free_subset_fits_only_those_and_copies_the_rest(logs, tmp_path, capsys)
     # the passive drop: the law's gains change a controlled drop, and with the other parameters
     # held at the start rig f_q carries that drop's misfit (0.6-1.2 % with pid-mq's gains)
     out = tmp_path / "f.yaml"
+    # (--free twice: both; the second used to replace the first)
     rc = cli_identify.main([str(logs["passive"]), "--rig", str(load_rig(START).source),
-                            "--free", "upper.f_q,upper.xi", "--json", "--out", str(out)])
+                            "--free", "upper.f_q", "--free", "upper.xi", "--json", "--out",
+                            str(out)])
     assert rc == 0
     rep = json.loads(capsys.readouterr().out)
     assert set(rep["parameters"]) == {"upper.f_q", "upper.xi"}
