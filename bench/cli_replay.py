@@ -110,8 +110,9 @@ def _run(argv) -> int:
         trunc = " (truncated log: replayed up to its last complete record)" if res.truncated \
             else ""
         print(f"log          {lr.path}{trunc}")
-        print(f"replayed     {res.cycles} cycles, {len(steps)} controller steps up to "
-              f"t={out['last_t_s'] if out['last_t_s'] is not None else float('nan'):.3f} s")
+        print(f"replayed     {res.cycles} cycles, {len(steps)} controller steps"
+              + (f" up to t={out['last_t_s']:.3f} s" if out["last_t_s"] is not None
+                 else " (the log ends before the release)"))
         if res.same:
             verdict = ("nothing to compare (the log holds no controller command)" if nothing
                        else "bit for bit" if res.bit_exact else "MISMATCH")
@@ -127,9 +128,10 @@ def _run(argv) -> int:
                   f"(counterfactual: the plant did not respond to these commands)")
             print(f"would have   max current {out['max_current_mA'] or 0.0:.1f} mA, first "
                   f"current at t={out['first_current_t_s'] if active else float('nan'):.4f} s")
-        fp = out["first_peak_mq_mps2"]
-        print(f"logged drop  first peak {fp if fp is not None else float('nan'):.2f} m/s^2 at "
-              f"impact t={out['impact_time_s'] if out['impact_time_s'] is not None else float('nan'):.4f} s")
+        fp, ti = out["first_peak_mq_mps2"], out["impact_time_s"]
+        print("logged drop  " + ("no impact in the log" if ti is None else
+                                 f"impact t={ti:.4f} s, first peak "
+                                 + ("n/a" if fp is None else f"{fp:.2f} m/s^2")))
     if res.same and not res.bit_exact and not nothing:
         return 1
     return 0

@@ -679,6 +679,9 @@ def test_replay_of_a_run_refused_before_release_has_nothing_to_compare(tmp_path,
     assert rc == 0, text
     assert "0 commands compared" in text and "nothing to compare" in text
     assert "MISMATCH" not in text
+    # said in words, not as nan
+    assert "the log ends before the release" in text and "no impact in the log" in text
+    assert "nan" not in text
 
 
 def test_each_logged_step_carries_the_internals_of_that_step(lockstep_run):
