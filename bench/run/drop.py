@@ -390,8 +390,11 @@ class DropRun:
             lsum.update(loop.trigger.summary(), **loop.trigger.jitter())
         else:
             lsum["trigger"] = "lockstep" if self.lockstep else "clock"
-        # between samples, after release
-        lsum["rx_max_gap_ms"] = self.progress.max_gap * loop.period * 1e3
+        # the longest wait for a sample after release: one still open at the end counts (a
+        # channel gone silent for good was reported as the gaps before it)
+        p = self.progress
+        open_gap = p.cycle - p.last_sample_k if p.last_sample_k is not None else 0
+        lsum["rx_max_gap_ms"] = max(p.max_gap, open_gap) * loop.period * 1e3
         self._result = RunResult(self.out_dir, log_path, metrics, lsum, outcome,
                                  [f.as_dict() for f in sm.faults], self.warnings, {},
                                  interrupted=self.interrupted, rig_io=io.stats, traces=tr,
