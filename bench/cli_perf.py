@@ -399,12 +399,11 @@ def run_sections(only: str | None, seconds: float, priority: int, drops: int) ->
     return res
 
 
-def _unreadable(doc: dict) -> str | None:
-    """Why a loaded output cannot be judged and printed (a hand-edited or cut file), or None:
-    tried on the file alone, so that the error names it."""
+def _unreadable(sub: dict) -> str | None:
+    """Why a loaded output's sections cannot be judged and printed (a hand-edited or cut file),
+    or None: tried on the file alone, so that the error names it."""
     import contextlib
     import io
-    sub = {k: v for k, v in doc.items() if k in SECTIONS or k == "machine"}
     try:
         with contextlib.redirect_stdout(io.StringIO()):
             _print(sub, judge(sub))
@@ -442,11 +441,12 @@ def _main(argv: list) -> int:
                 p.error(f"--load {path}: not JSON: {e}")
             if not isinstance(doc, dict) or "machine" not in doc:
                 p.error(f"--load {path}: not a bench-perf --json output (no 'machine')")
-            why = _unreadable(doc)
+            sub = {k: v for k, v in doc.items() if k in SECTIONS or k == "machine"}
+            why = _unreadable(sub)
             if why:
                 p.error(f"--load {path}: not a complete bench-perf --json output ({why})")
             commands = res.get("commands", []) + [doc.get("command", "")]
-            res.update({k: v for k, v in doc.items() if k in SECTIONS or k == "machine"})
+            res.update(sub)
             res["commands"] = commands
     else:
         from .perf.looptiming import config_priority

@@ -26,7 +26,7 @@ from pathlib import Path
 import numpy as np
 
 from .index import INDEX_NAME, Index
-from .stats import describe, hedges_g, holm, welch
+from .stats import describe, hedges_g, holm, identical, welch
 
 METRIC = "first_peak_mq_mps2"
 ALPHA = 0.05
@@ -123,7 +123,7 @@ def _no_spread(name, a, base, b) -> str | None:
     """Why the test reads as it does when a group's drops are all identical (offline drops
     without noise): both, no t, p or g (no spread to measure a difference in); one, Welch's t on
     the other group's spread alone (df = its n - 1), g on the pooled SD."""
-    flat = [n for n, x in ((name, a), (base, b)) if len(x) >= 2 and len(set(x)) == 1]
+    flat = [n for n, x in ((name, a), (base, b)) if len(x) >= 2 and identical(x)]
     if len(flat) == 2:
         return (f"every drop of {name} and of {base} identical: no spread, so no t-test and no "
                 "effect size")

@@ -31,9 +31,15 @@ def _f(v) -> float | None:
     return None if v is None or not math.isfinite(float(v)) else float(v)
 
 
+def identical(x) -> bool:
+    """Every value the same: no spread (the report says so beside its comparisons)."""
+    x = np.asarray(x, float)
+    return x.size > 0 and float(np.ptp(x)) == 0.0
+
+
 def _var(x: np.ndarray) -> float:
     """Sample variance (n - 1), exactly 0.0 for identical values."""
-    return 0.0 if float(np.ptp(x)) == 0.0 else float(x.var(ddof=1))
+    return 0.0 if identical(x) else float(x.var(ddof=1))
 
 
 def t_interval(x, level: float = LEVEL) -> list | None:
