@@ -159,7 +159,8 @@ def _counter(fid: int, data: bytes) -> int | None:
 
 def e2e(plant_tx, loop_rx, loop_tx, plant_rx) -> dict:
     """Sensor sample n sent by the plant -> the first valve command the loop sent after it had
-    received sample n -> that command taken in by the plant. Lists of (ns, data), in order."""
+    received sample n -> that command taken in by the plant. Lists of (ns, data), in order.
+    Samples the loop read before its first command are counted apart, not matched."""
     fs, cmd = codec.ID_SENSOR_FS, codec.ID_VALVE_CMD
     ltx_t = np.array([t for t, _ in loop_tx], dtype=np.int64)
     ltx_tick = [_counter(cmd, d) for _, d in loop_tx]
@@ -174,7 +175,7 @@ def e2e(plant_tx, loop_rx, loop_tx, plant_rx) -> dict:
                if len(sent_t) > 1 else float("inf"))
     total, up, compute, down, sent = [], [], [], [], []
     j = 0
-    unmatched = 0
+    unmatched = early = 0
     for t_p, d in plant_tx:
         c = _counter(fs, d)
         while j < len(lrx) and lrx[j][0] < t_p:
@@ -187,6 +188,11 @@ def e2e(plant_tx, loop_rx, loop_tx, plant_rx) -> dict:
             continue
         t_lr = lrx[hit][0]
         i = int(np.searchsorted(ltx_t, t_lr, side="right"))
+        if i == 0:
+            # read before the loop's cycle ran (its start-up looks at the bus, then builds the
+            # run for ~0.4 s): no command answers it
+            early += 1
+            continue
         if i >= len(ltx_t):
             unmatched += 1
             continue
@@ -202,7 +208,7 @@ def e2e(plant_tx, loop_rx, loop_tx, plant_rx) -> dict:
         compute.append(t_lt - t_lr)
         down.append(t_pr - t_lt)
     ns = 1e-9
-    return {"samples": len(total), "unmatched": unmatched,
+    return {"samples": len(total), "unmatched": unmatched, "before_first_command": early,
             "plant_to_plant": pcts([x * ns for x in total]),
             "sensor_to_loop": pcts([x * ns for x in up]),
             "loop_rx_to_tx": pcts([x * ns for x in compute]),

@@ -107,10 +107,10 @@ def test_e2e_matches_samples_to_the_commands_computed_from_them():
     us = 1000
     plant_tx = [(n * 1000 * us, _fs(n)) for n in range(6)]
     loop_rx = [(n * 1000 * us + 50 * us + (400 * us if n == 3 else 0), _fs(n)) for n in range(6)]
-    loop_tx = [(n * 1000 * us + 320 * us, _cmd(n)) for n in range(7)]
+    loop_tx = [(n * 1000 * us + 320 * us, _cmd(n % 256)) for n in range(-1, 7)]
     plant_rx = [(t + 700 * us, d) for t, d in loop_tx]
     e = looptiming.e2e(plant_tx, loop_rx, loop_tx, plant_rx)
-    assert e["samples"] == 6 and e["unmatched"] == 0
+    assert e["samples"] == 6 and e["unmatched"] == 0 and e["before_first_command"] == 0
     pp = e["plant_to_plant"]
     assert pp["p50"] == pytest.approx(1020.0)           # 320 + 700 us
     assert pp["max"] == pytest.approx(2020.0)           # sample 3: one cycle more
@@ -137,11 +137,28 @@ def test_e2e_does_not_match_a_sample_counter_past_half_its_wrap():
     us, mod = 1000, codec.SAMPLE_MODULO
     plant_tx = [(n * 1000 * us, _fs(n % mod)) for n in range(2000 + 10)]
     loop_rx = [(n * 1000 * us + 50 * us, _fs(n % mod)) for n in range(2000, 2010)]
-    loop_tx = [(n * 1000 * us + 320 * us, _cmd(n % 256)) for n in range(2000, 2010)]
+    loop_tx = [(n * 1000 * us + 320 * us, _cmd(n % 256)) for n in range(1999, 2010)]
     plant_rx = [(t + 70 * us, d) for t, d in loop_tx]
     e = looptiming.e2e(plant_tx, loop_rx, loop_tx, plant_rx)
     assert e["samples"] == 10 and e["unmatched"] == 2000
     assert e["plant_to_plant"]["max"] == pytest.approx(390.0)
+
+
+def test_e2e_leaves_out_samples_read_before_the_loop_sent_anything():
+    # the loop reads three samples as it starts, builds its run for 440 ms, then cycles: the
+    # first command 440 ms on answers none of those three (it did: e2e max 0.44 s)
+    us = 1000
+    plant_tx = [(n * 1000 * us, _fs(n % 128)) for n in range(500)]
+    loop_rx = [(t + 50 * us, d) for t, d in plant_tx[:3]] + \
+        [(t + 50 * us, d) for t, d in plant_tx[440:]]
+    loop_tx = [(n * 1000 * us + 320 * us, _cmd(n % 256)) for n in range(440, 500)]
+    plant_rx = [(t + 70 * us, d) for t, d in loop_tx]
+    e = looptiming.e2e(plant_tx, loop_rx, loop_tx, plant_rx)
+    # ... nor sample 440's, read 270 us before the first command
+    assert e["before_first_command"] == 4
+    assert e["samples"] == 59 and e["unmatched"] == 500 - 59 - 4
+    assert e["plant_to_plant"]["max"] == pytest.approx(390.0)
+    assert e["sample_to_sent"]["max"] == pytest.approx(320.0)
 
 
 def test_compare_ratios_and_judge():
