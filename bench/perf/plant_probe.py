@@ -11,6 +11,7 @@ CLOCK_MONOTONIC (shared by all processes of the machine). On SIGTERM or after S 
 from __future__ import annotations
 
 import argparse
+import gc
 import json
 import os
 import signal
@@ -76,6 +77,10 @@ def main(argv=None) -> int:
     done = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: done.set())
     freeze_startup_heap()
+    # Unlike sim-plant, the probe allocates two stamps a millisecond: its collector ran ~6 times
+    # a second, for up to 0.37 ms, in the plant's tick. The stamps hold no cycles and the run
+    # is --seconds long: the collector is off for it.
+    gc.disable()
     p.start()
     print("ready", flush=True)
     done.wait(a.seconds)
