@@ -97,6 +97,7 @@ SCHEMA = Section({
     "log": Section({
         "queue_size": Int(ge=100, le=10_000_000),
         "flush_ms": Num(ge=1.0, le=1000.0),
+        "priority": Int(ge=0, le=99),
         "raw_frames": Bool(),
     }),
     # Passed to controller.registry.make_stack(config=...): the controller's schema checks it.
@@ -154,6 +155,12 @@ def _cross_check(cfg: dict, where: str) -> None:
     err = sample_counter.check(cfg, where, sample_counter.rig_sample_rate(cfg, where))
     if err:
         raise ConfigError(err)
+    lp, rp = cfg["log"]["priority"], cfg["realtime"]["priority"]
+    plant_p = cfg["plant"]["priority"] if cfg["plant"] is not None and cfg["plant"]["process"] \
+        else 0
+    for what, p in (("realtime.priority", rp), ("plant.priority", plant_p)):
+        if rp and p and lp >= p:  # the writer would take the CPU from the loop or the rig
+            raise ConfigError(f"{where}: log.priority {lp}: must be under {what} {p}")
     if cfg["run"]["real_rig"] and cfg["plant"] is not None:
         raise ConfigError(f"{where}: plant: must be null when run.real_rig is true")
     if cfg["plant"] is not None and cfg["bus"]["interface"] == "socketcan" \

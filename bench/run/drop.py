@@ -225,8 +225,8 @@ class DropRun:
                                attachments=run_attachments(self.rig.source, cal.source),
                                queue_size=cfg["log"]["queue_size"],
                                flush_s=cfg["log"]["flush_ms"] * 1e-3,
-                               thread_priority=0 if self.lockstep else
-                               max(0, cfg["realtime"]["priority"] - 1),
+                               thread_priority=0 if self.lockstep or not
+                               cfg["realtime"]["priority"] else cfg["log"]["priority"],
                                wait_for_room=self.lockstep, **tee)
         except OSError as e:
             raise RunError(f"log path {self.out_dir}: not writable: "

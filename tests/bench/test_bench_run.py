@@ -313,6 +313,26 @@ def test_real_time_loop_follows_a_drifting_plant_clock(tmp_path, capsys):
         pytest.skip(f"host too busy: {tries}")
 
 
+@pytest.mark.parametrize("text,lockstep,want", [
+    ("", False, 30),                                      # log.priority, under the plant's 40
+    ("log:\n  priority: 12\n", False, 12),
+    ("realtime:\n  priority: 0\n", False, 0),             # no real-time loop: no FIFO writer
+    ("", True, 0),                                        # lockstep: simulated time
+])
+def test_the_log_writer_runs_at_log_priority_with_a_real_time_loop(tmp_path, text, lockstep,
+                                                                   want):
+    from drivers.calibration import load_calibration
+    cfg = validate(__import__("yaml").safe_load(text) if text else {})
+    cfg["_source"] = "test"
+    r = DropRun(cfg, 0.4, "passive", "semi-active", tmp_path / "r", lockstep=lockstep)
+    r.fs = 1000.0  # (as execute() sets it before the log opens)
+    r._open_log(load_calibration(cfg["calibration"]))
+    try:
+        assert r.log.thread_priority == want
+    finally:
+        r.log.close()
+
+
 # --- faults ----------------------------------------------------------------------------------
 
 def _drop_run(tmp_path, setup=None, text="", **kw):
