@@ -42,6 +42,15 @@ class Monitor:
         vs = (codec.LAYOUT["VALVE_STATUS"].cycle_time_ms or 10) * 1e-3
         self.valve_timeout_s = _VALVE_SILENT_PERIODS * vs
         self.last_seen: dict[int, float] = {}
+        self._period = period
+        self._prev_now: float | None = None
+        self.away_s = 0.0  # the loop's own absences (a stalled host), left out of the silences
+        self._unwatched: dict[int, float] = {}  # of it, since each channel was last seen
+        # ... but never past what the 7-bit sample counter spans (bench/sample_counter.py): a
+        # longer silence, watched or not, could hide a wrap
+        from .sample_counter import max_timeout_cycles
+        self._wall_limit_s = max(self.sensor_timeout_s, max_timeout_cycles(
+            loop_rate_hz, max(loop_rate_hz, sample_rate_hz)) * period)
         self.errors: dict[str, int] = {"crc": 0, "dlc": 0, "counter": 0, "unknown_id": 0,
                                        "range": 0}
         self.stale_run: dict[int, int] = {}
@@ -89,9 +98,20 @@ class Monitor:
             out.append(Fault(code, t_run, channel, detail, cycle, not released, **values))
 
         last_seen = self.last_seen
+        # Silence is what the loop watched: time it did not run itself (a host stall that froze
+        # it, ~12 ms here, and often the plant with it) was judged SENSOR_SILENT as it woke
+        # first. Its own absence is counted as missed cycles (the overrun budget's to judge).
+        prev, self._prev_now = self._prev_now, now
+        if prev is not None and now - prev > 2.0 * self._period:
+            away = now - prev - self._period
+            self.away_s += away
+            for fid in last_seen:
+                last_seen[fid] += away
+                self._unwatched[fid] = self._unwatched.get(fid, 0.0) + away
         for m in frames:
             if not m.is_error_frame:
                 last_seen[m.arbitration_id] = now
+                self._unwatched[m.arbitration_id] = 0.0
         # bus state
         if res.bus_state is CtrlState.BUS_OFF:
             fault(FaultCode.BUS_OFF, "bus")
@@ -143,13 +163,19 @@ class Monitor:
         """Channels silent too long (only once heard: preflight reports never-seen channels)."""
         for fid in _SENSOR_IDS:
             last = self.last_seen.get(fid)
-            if last is not None and now - last > self.sensor_timeout_s:
+            if last is not None and (now - last > self.sensor_timeout_s or now - last
+                                     + self._unwatched.get(fid, 0.0) > self._wall_limit_s):
                 fault(FaultCode.SENSOR_SILENT, _NAME[fid],
-                      f"no frame for {1e3 * (now - last):.1f} ms")
-        last = self.last_seen.get(codec.ID_VALVE_STATUS)
+                      f"no frame for {1e3 * (now - last):.1f} ms" + self._besides(fid))
+        fid = codec.ID_VALVE_STATUS
+        last = self.last_seen.get(fid)
         if last is not None and now - last > self.valve_timeout_s:
             fault(FaultCode.VALVE_SILENT, "VALVE_STATUS",
-                  f"no status for {1e3 * (now - last):.0f} ms")
+                  f"no status for {1e3 * (now - last):.0f} ms" + self._besides(fid))
+
+    def _besides(self, fid: int) -> str:
+        away = self._unwatched.get(fid, 0.0)
+        return f" watched, and {1e3 * away:.1f} ms the loop itself did not run" if away else ""
 
 
 def _non_finite(samples, fault) -> None:

@@ -1,5 +1,6 @@
 """The health monitor: what a poll saw -> named faults, with the configured thresholds."""
 import can
+import pytest
 
 from bench.config import validate
 from bench.loop import CycleInfo
@@ -77,10 +78,65 @@ def test_silence_after_the_timeout_only_for_a_channel_once_heard():
     m = _mon()
     assert m.check(0.0, 0, PollResult(), _frames(codec.ID_SENSOR_FS), 0, True) == []
     timeout = m.sensor_timeout_s
-    assert m.check(0.9 * timeout, 0, PollResult(), [], 1, True) == []
-    got = m.check(1.1 * timeout, 0.3, PollResult(), [], 2, True)
+    assert timeout == pytest.approx(0.010)
+    for k in range(1, 11):   # one check a period, as the loop runs
+        assert m.check(k * 1e-3, 0, PollResult(), [], k, True) == [], k
+    got = m.check(0.011, 0.3, PollResult(), [], 11, True)
     assert codes(got) == [(FaultCode.SENSOR_SILENT, "SENSOR_FS")]
     assert "no frame for" in got[0].message() and "t=+0.300 s" in got[0].message()
+    assert m.away_s == 0.0
+
+
+def _watch(m, t0, t1, frames=()):
+    """One check a 1 ms period over [t0, t1): the faults found."""
+    out = []
+    for k in range(round(t0 * 1e3), round(t1 * 1e3)):
+        out += m.check(k * 1e-3, k * 1e-3, PollResult(), _frames(*frames), k, False)
+    return out
+
+
+def test_a_stall_of_the_loop_itself_is_not_the_sensors_silence():
+    # sensors every ms to t = 0.1 s; then the host stops the loop (and the rig) for 12 ms, more
+    # than the 10 ms timeout: the loop wakes first, sees no frame yet
+    m = _mon()
+    assert _watch(m, 0.0, 0.1, [codec.ID_SENSOR_FS, codec.ID_SENSOR_ACC]) == []
+    assert m.check(0.112, 0.112, PollResult(), [], 112, False) == []
+    assert m.away_s == pytest.approx(0.012)  # 99 -> 112 ms: one period was the loop's
+    # the sensors back at the next cycle: nothing to report
+    assert _watch(m, 0.113, 0.2, [codec.ID_SENSOR_FS, codec.ID_SENSOR_ACC]) == []
+    # the same 12 ms without a frame while the loop watched is a silence, as before
+    m = _mon()
+    _watch(m, 0.0, 0.1, [codec.ID_SENSOR_FS, codec.ID_SENSOR_ACC])
+    got = _watch(m, 0.1, 0.112)
+    assert {(f.code, f.channel) for f in got} == {(FaultCode.SENSOR_SILENT, "SENSOR_FS"),
+                                                  (FaultCode.SENSOR_SILENT, "SENSOR_ACC")}
+    assert got[0].cycle == 110  # (the last frames at 99 ms: more than 10 ms at 110)
+
+
+def test_a_stall_longer_than_the_sample_counter_spans_is_a_silence_at_once():
+    # 1 kHz: a silence past 61 ms could hide the 7-bit counter's wrap, watched or not
+    from bench.sample_counter import max_timeout_cycles
+    span = max_timeout_cycles(1000.0, 1000.0) * 1e-3
+    m = _mon()
+    _watch(m, 0.0, 0.1, [codec.ID_SENSOR_FS, codec.ID_SENSOR_ACC])
+    assert m.check(0.099 + span - 5e-4, 0.1, PollResult(), [], 160, False) == []
+    m = _mon()
+    _watch(m, 0.0, 0.1, [codec.ID_SENSOR_FS, codec.ID_SENSOR_ACC])
+    got = m.check(0.1 + span, 0.1, PollResult(), [], 161, False)
+    assert {(f.code, f.channel) for f in got} == {(FaultCode.SENSOR_SILENT, "SENSOR_FS"),
+                                                  (FaultCode.SENSOR_SILENT, "SENSOR_ACC")}
+
+
+def test_a_silence_that_outlasts_the_loops_stall_is_still_found():
+    # the sensors die at 0.1 s and the loop stalls 12 ms: once back, it faults after the
+    # timeout it watched (not never, not at once)
+    m = _mon()
+    _watch(m, 0.0, 0.1, [codec.ID_SENSOR_FS, codec.ID_SENSOR_ACC])
+    assert m.check(0.112, 0.112, PollResult(), [], 112, False) == []
+    got = _watch(m, 0.113, 0.2)
+    assert got and got[0].code is FaultCode.SENSOR_SILENT
+    assert got[0].cycle == 122   # 99 ms + 1 ms watched before the stall, > 10 ms after it
+    assert "12.0 ms the loop itself did not run" in got[0].detail
 
 
 def test_valve_watchdog_and_rig_estop():
