@@ -10,9 +10,12 @@ live view (bench.live) advertises the same ones to Foxglove.
 Attachments: the files a reader needs without the repository (`run_attachments`): the DBC the
 frames were coded with, the rig file, the calibration file.
 
-Times: every record's `t` is the loop's time in s (0 = the loop's first cycle, the drop's release
-is the /state transition to RELEASED); the MCAP `log_time` of a record is the log's start (Unix
-ns) + the loop time of the cycle that queued it, so one clock for every channel.
+Times: a record's `t` is the loop's time in s (0 = the loop's first cycle, the drop's release
+is the /state transition to RELEASED), except where the operator reads time since the release:
+/state after the release and the `fault` events carry that run time (the `t=+0.333 s after
+release` of the fault's message), so DONE's `t` is not the `end` event's of the same cycle. The
+`cycle` of a record, and its MCAP `log_time` (the log's start, Unix ns, + the loop time of the
+cycle that queued it), are one clock for every channel.
 """
 from __future__ import annotations
 
