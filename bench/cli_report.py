@@ -10,6 +10,7 @@ import json
 import os
 import sys
 
+from drivers.calibration import G
 
 from .cli_common import Parser as _Parser, UsageError, add_json, run_cli
 
@@ -54,7 +55,7 @@ def _run(argv) -> int:
     for lr, r in zip(runs, rows):
         tr = lr.traces
         sel = tr["t"] >= 0.0
-        rest = lr.rest or {"acc_mq": 9.80665}
+        rest = lr.rest or {"acc_mq": G}
         series.append({"label": f"{r['controller']} ({r['actuator']})",
                        "t": tr["t"][sel], "acc_mq": tr["acc_mq"][sel] - rest["acc_mq"],
                        "stroke": tr["stroke"][sel], "force": tr["force"][sel],

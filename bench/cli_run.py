@@ -23,6 +23,8 @@ from pathlib import Path
 
 from .cli_common import (Parser as _Parser, UsageError, add_actuator, add_config, add_controller,
                          add_drop, add_json, ask_operator, number, run_cli)
+from drivers.calibration import G
+
 from .config import MAX_DROP_M, load_config
 
 
@@ -93,12 +95,11 @@ def _fmt(v, unit="", spec=".4g"):
 
 def _print_summary(s: dict) -> None:
     m = s
-    g = 9.80665
     h = m["drop_height_m"]
-    v_ff = math.sqrt(2 * g * h)
+    v_ff = math.sqrt(2 * G * h)
     print(f"run          {s['run_dir']}  ({s['controller']}, {s['actuator']}, "
           f"{'lockstep' if s['lockstep'] else 'real time'}, {s['outcome']})")
-    print(f"drop         {h:g} m: free fall to impact {math.sqrt(2 * h / g):.4f} s at "
+    print(f"drop         {h:g} m: free fall to impact {math.sqrt(2 * h / G):.4f} s at "
           f"{v_ff:.3f} m/s (sqrt(2gh))")
     print(f"impact       t = {_fmt(m['impact_time_s'], ' s', '.4f')}, speed "
           f"{_fmt(m['impact_speed_mps'], ' m/s', '.3f')}")
@@ -273,7 +274,7 @@ def _execute(a, cfg, out, controller, actuator, lockstep, rate, confirm, baselin
 
 
 def summary_trace(res) -> dict:
-    rest = res.rest or {"acc_mq": 9.80665}
+    rest = res.rest or {"acc_mq": G}
     tr = res.traces
     return {"label": f"{res.controller} ({res.actuator})", "t": tr["t"],
             "acc_mq": tr["acc_mq"] - rest["acc_mq"], "stroke": tr["stroke"],

@@ -7,6 +7,8 @@ from pathlib import Path
 
 import numpy as np
 
+from drivers.calibration import G
+
 FIRST_PEAK_PNG = "first_peak.png"
 TRACE_CAP = 100
 
@@ -85,7 +87,7 @@ def cell_traces(meta: dict, rows: list[dict], name: str, h: float):
             except Exception as e:  # noqa: BLE001 - a missing log must not sink the report
                 warn.append(f"{r['log']}: not read ({str(e).splitlines()[0]})")
                 continue
-            rest = (run.rest or {}).get("acc_mq", 9.80665)
+            rest = (run.rest or {}).get("acc_mq", G)
             sel = run.traces["t"] >= 0
             ts.append(run.traces["t"][sel])
             accs.append(run.traces["acc_mq"][sel] - rest)

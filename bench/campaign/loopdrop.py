@@ -15,6 +15,7 @@ import numpy as np
 import yaml
 
 from bench.sweep.cases import apply_rig_overrides, controller_config, window_figures
+from drivers.calibration import G
 
 from .file import Campaign
 
@@ -112,7 +113,7 @@ def _metrics(res, run) -> dict:
         t = np.asarray(tr["t"], float)
         rest = getattr(run, "rest", None) or {}
         pre = t < 0
-        base = {k: rest.get(k, float(np.mean(tr[k][pre])) if pre.any() else 9.80665)
+        base = {k: rest.get(k, float(np.mean(tr[k][pre])) if pre.any() else G)
                 for k in ("acc_mq", "acc_ms")}
         m.update(window_figures(t, np.asarray(tr["acc_mq"]) - base["acc_mq"],
                                 np.asarray(tr["acc_ms"]) - base["acc_ms"],

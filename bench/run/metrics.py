@@ -3,10 +3,9 @@ from __future__ import annotations
 
 import numpy as np
 
+from drivers.calibration import G  # (standard gravity: what an accelerometer reads at rest)
 from sim_plant.metrics import drop_metrics
 
-
-G = 9.80665
 CONTACT_MPS2 = 3.0  # mns's kinematic acceleration above -g + this: the tyre pushes (free fall over)
 
 
