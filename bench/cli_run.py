@@ -50,10 +50,17 @@ def build_parser() -> argparse.ArgumentParser:
 def _status_writer(enabled: bool):
     tty = sys.stderr.isatty()
     last = {"state": None}
+    on = [enabled]
 
     def status(line, final=False):
-        if not enabled:
+        if not on[0]:
             return
+        try:
+            _write(line, final)
+        except OSError:  # the reader left (`| head`, a closed terminal): the drop goes on
+            on[0] = False
+
+    def _write(line, final):
         if line is None:
             if tty:
                 sys.stderr.write("\n")

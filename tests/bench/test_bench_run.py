@@ -756,3 +756,35 @@ def test_log_tee_reaches_the_log_only_when_given(tmp_path, monkeypatch):
             log_tee=tee).execute()
     DropRun(cfg, 0.4, "passive", "semi-active", tmp_path / "b", lockstep=True).execute()
     assert seen == [tee, "absent"]  # today's McapLog never gets an unknown keyword
+
+
+def test_a_closed_status_pipe_does_not_stop_the_drop(tmp_path, monkeypatch, capsys):
+    # `bench-run ... 2>&1 | head -3`: the status line's stream closes after three lines. The
+    # drop went on being written from the loop's cycle, the BrokenPipeError left the loop, and
+    # the drop stopped at impact with a log that bench-report read as a 9.85 m/s^2 first peak.
+    class Closing:
+        def __init__(self):
+            self.lines = 0
+
+        def write(self, s):
+            self.lines += s.count("\n")
+            if self.lines > 3:
+                raise BrokenPipeError(32, "Broken pipe")
+            return len(s)
+
+        def flush(self):
+            pass
+
+        def isatty(self):
+            return False
+
+    monkeypatch.setattr(sys, "stderr", Closing())
+    rc = cli_run.main(["--drop", "0.4", "--lockstep", "--out", str(tmp_path / "r")])
+    assert rc == 0  # (the summary goes to stdout, still open)
+    log = read_log(str(tmp_path / "r" / "log.mcap"))
+    assert [s["to"] for s in log.topic("/state")][-2:] == ["SETTLED", "DONE"]
+    assert [e["kind"] for e in log.topic("/events")][-1] == "end"
+    monkeypatch.undo()
+    capsys.readouterr()
+    rc, rep, _ = _json_out(capsys, cli_report.main, [str(tmp_path / "r" / "log.mcap"), "--json"])
+    assert rep["runs"][0]["first_peak_mq_mps2"] > 60.0
