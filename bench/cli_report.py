@@ -47,7 +47,7 @@ def _run(argv) -> int:
                      "first_peak_mq_mps2": peak, "reduction_vs_first_pct": red,
                      "max_stroke_m": m.get("max_stroke_m"),
                      "peak_damper_force_N": m.get("peak_damper_force_N"),
-                     "truncated": lr.truncated})
+                     "truncated": lr.truncated, "ended": lr.ended})
     out = a.out or os.path.join(os.path.dirname(os.path.abspath(a.logs[0])), "report.png")
     if not out.lower().endswith(".png"):
         raise UsageError(f"--out {out}: expected a .png file name")
@@ -79,7 +79,8 @@ def _run(argv) -> int:
               f"{_f(r['first_peak_mq_mps2'], '.2f'):>11s} "
               f"{'n/a' if red is None else format(red, '+.1f') + ' %':>9s} "
               f"{_f(r['impact_time_s'], '.4f'):>8s} {_f(r['max_stroke_m'], '.4f'):>10s}  "
-              f"{r['log']}{' (truncated)' if r['truncated'] else ''}")
+              f"{r['log']}{' (truncated)' if r['truncated'] else ''}"
+              f"{'' if r['ended'] else ' (the run did not end)'}")
     print(f"plot         {out}")
     return 0
 

@@ -48,6 +48,11 @@ class LoggedRun:
     def truncated(self) -> bool:
         return self.data.truncated
 
+    @property
+    def ended(self) -> bool:
+        """The run got to its end (its `end` event): not cut short by a crash or a kill."""
+        return any(e.get("kind") == "end" for e in self.events)
+
 
 def _need(d: dict, key: str, where: str):
     if key not in d:

@@ -63,4 +63,10 @@ def frame_metrics(t, acc_mq, acc_mns, stroke, force, rest: dict, f_q: float, h: 
     m = drop_metrics(t, a_q, s, contact_mask, f_q=f_q, h=h, damper_force=f, impact_time=ti,
                      impact_speed=speed)
     m["bounce"] = None
+    # a log that ends inside the first peak's window (one upper period from the impact: a run
+    # cut short) has no first peak: its maximum so far is not it (9.85 m/s^2 of a drop stopped
+    # 7 ms after its impact)
+    step = float(t[-1] - t[-2]) if t.size > 1 else 0.0
+    if ti is not None and t[-1] + step < ti + 1.0 / f_q:
+        m["first_peak_mq_mps2"] = None
     return m

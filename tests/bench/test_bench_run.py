@@ -9,6 +9,7 @@ import textwrap
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 from mcap.reader import make_reader
 
@@ -17,6 +18,7 @@ from bench.config import validate
 from bench.mcap_read import read_log
 from bench.replay import load_run, replay
 from bench.run import DropRun
+from sim_plant.rig import load_rig
 
 LSB_ACC = 0.06  # SENSOR_ACC resolution (drivers/dropbench.dbc)
 TUNED = Path(__file__).resolve().parents[2] / "controller" / "tuned"
@@ -210,6 +212,33 @@ def test_report_table_and_plot(lockstep_run, tmp_path, capsys):
     assert out["runs"][0]["first_peak_mq_mps2"] == pytest.approx(s["first_peak_mq_mps2"])
     assert out["runs"][1]["reduction_vs_first_pct"] == 0.0
     assert out["runs"][0]["lockstep"] is True  # as bench-run --json has it, not the metadata's str
+    assert out["runs"][0]["ended"] is True and out["runs"][0]["truncated"] is False
+
+
+def test_report_of_a_cut_log_says_the_run_did_not_end(lockstep_run, tmp_path, capsys):
+    # a log cut short: a first peak only when its window (one upper period from the impact) is
+    # in the log, else n/a, not the maximum so far (9.85 m/s^2 for a drop stopped at impact)
+    d, s = lockstep_run
+    data = (d / "log.mcap").read_bytes()
+    window = (s["impact_time_s"], s["impact_time_s"] + 1.0 / load_rig(None).f_q)
+    cut = tmp_path / "cut.mcap"
+    seen = {}
+    for share in np.arange(0.15, 0.8, 0.01):
+        cut.write_bytes(data[: int(len(data) * share)])
+        rc, rep, _ = _json_out(capsys, cli_replay.main, [str(cut), "--json"])
+        last_t = rep["last_t_s"]
+        inside = window[0] + 5e-3 < last_t < window[1] - 5e-3
+        if not (inside or last_t > window[1] + 5e-3) or (inside in seen):
+            continue
+        rc, out, _ = _json_out(capsys, cli_report.main, [str(cut), "--json"])
+        r = out["runs"][0]
+        assert rc == 0 and r["truncated"] and r["ended"] is False
+        assert r["impact_time_s"] == pytest.approx(s["impact_time_s"])
+        seen[inside] = r["first_peak_mq_mps2"]
+    assert seen[True] is None
+    assert seen[False] == pytest.approx(s["first_peak_mq_mps2"])
+    assert cli_report.main([str(cut)]) == 0
+    assert "(the run did not end)" in capsys.readouterr().out
 
 
 def test_baseline_reduction(lockstep_run, tmp_path, capsys):
