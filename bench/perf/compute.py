@@ -31,32 +31,10 @@ from sim_plant.rig import load_rig
 from ..loop import RealtimeSession, RealtimeSettings
 from ..mcap_log import McapLog
 from ..offline import make_control, rig_stack, tare_samples
-from ..pipeline import Pipeline, TapBus
+from ..pipeline import ListBus, Pipeline, TapBus
 from .stats import pcts
 
 _ns = time.perf_counter_ns
-
-
-class _FeedBus:
-    """python-can-like bus: serves the frames queued for this cycle, records nothing it sends."""
-
-    def __init__(self):
-        self.frames: list = []
-        self.pos = 0
-        self.sent = 0
-
-    def recv(self, timeout=None):
-        if self.pos < len(self.frames):
-            m = self.frames[self.pos]
-            self.pos += 1
-            return m
-        return None
-
-    def send(self, msg, timeout=None):
-        self.sent += 1
-
-    def shutdown(self):
-        pass
 
 
 class _NullLog:
@@ -107,7 +85,7 @@ def _replay(rig, ticks, release, law: str, actuator: str, rate_hz: float, log,
     stack = rig_stack(law, actuator, rig)
     stack.tare(tare_samples(rig, _DROP))
     pipe = Pipeline(stack, rate_hz, (_DROP,) * 3)
-    feed = _FeedBus()
+    feed = ListBus()  # (serves each cycle's frames; the poll drains them)
     bus = TapBus(feed)
     io = RigIO(bus)
     t = {k: [] for k in _STAGES}
@@ -149,8 +127,7 @@ def _cycle_fn(ticks, release, feed, bus, io, pipe, log, t: dict, inner: bool, cl
 
     def cycle(k: int, wake: float, deadline: float) -> None:
         frames = ticks[k]
-        feed.frames = ([release] + frames) if k == 0 else frames
-        feed.pos = 0
+        feed.frames.extend(([release] + frames) if k == 0 else frames)
         t_loop = k * period
         c0 = _ns()
         res = io.poll()

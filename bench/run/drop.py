@@ -384,6 +384,12 @@ class DropRun:
         self.event("end", f"run ended in {sm.state.value}")
         tr = traces.arrays()
         metrics = self._metrics(tr)
+        ti = metrics.get("impact_time_s")
+        if ti is not None and metrics.get("first_peak_mq_mps2") is None and tr["t"].size:
+            self.warnings.append(
+                f"no first peak: the samples end {1e3 * (float(tr['t'][-1]) - ti):.0f} ms after "
+                f"the impact, inside the first peak's window (one upper period, "
+                f"{1e3 / self.rig.f_q:.0f} ms); a longer loop.duration_s logs it")
         outcome = "interrupted" if self.interrupted else "fault" if sm.faulted else "ok"
         lsum = loop.stats.summary()
         if loop.trigger is not None:

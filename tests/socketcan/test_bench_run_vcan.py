@@ -57,7 +57,7 @@ def write_config(path: Path, out_dir: Path, rig: Path) -> Path:
 bus: {{interface: socketcan, channel: vcan0}}
 plant: null
 rig: {rig}
-loop: {{rate_hz: {RATE_HZ}, lockstep: false, duration_s: 0.6, settle_s: 0.3}}
+loop: {{rate_hz: {RATE_HZ}, lockstep: false, duration_s: 1.0, settle_s: 0.3}}
 run: {{controller: passive, actuator: semi-active, out_dir: {out_dir}, confirm_arm: false, real_rig: false}}
 preflight: {{window_s: 0.5, min_rate_fraction: 0.5, valve_echo_timeout_s: 2.0}}
 faults: {{sensor_timeout_cycles: 50, stale_cycles: 50, overrun_budget: 100000}}
