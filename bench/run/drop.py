@@ -91,7 +91,9 @@ class DropRun:
         """The config at this run's loop rate: a rate other than its own (--rate) keeps its
         sensor silence timeout in time, not in cycles (10 cycles of a 1 kHz config are 50 at
         5 kHz, not 2 ms), within what the 7-bit sample counter spans at the run's sensor rate
-        (bench/sample_counter.py; the config's own check ran at its own rate)."""
+        (bench/sample_counter.py; the config's own check ran at its own rate), and its overrun
+        budget too (25 missed cycles of a 1 kHz config are 25 ms without control: 125 at 5 kHz,
+        a stalled host's missed cycles are judged on it)."""
         base = float(cfg["loop"]["rate_hz"])
         if self.rate_hz == base:
             return cfg
@@ -105,8 +107,11 @@ class DropRun:
                 f"faults.sensor_timeout_cycles: {n0} at {base:g} Hz is {n} at {self.rate_hz:g} "
                 f"Hz, more than the 7-bit sample counter spans ({fs:g} Hz sensors): {cap}")
             n = cap
+        b0 = cfg["faults"]["overrun_budget"]
+        budget = max(1, round(b0 * self.rate_hz / base)) if b0 else 0
         return {**cfg, "loop": {**cfg["loop"], "rate_hz": self.rate_hz},
-                "faults": {**cfg["faults"], "sensor_timeout_cycles": n}}
+                "faults": {**cfg["faults"], "sensor_timeout_cycles": n,
+                           "overrun_budget": budget}}
 
     # ------------------------------------------------------------------ events
     def _on_event(self, kind: str, payload: dict) -> None:

@@ -681,19 +681,23 @@ def test_a_real_time_log_the_loop_gives_no_time_is_still_complete(tmp_path, caps
     assert not d.truncated and len(d.topic("/timing")) == run["loop"]["cycles"]
 
 
-@pytest.mark.parametrize("text,rate,lockstep,want", [
-    ("", 5000.0, False, 50),     # the default's 10 ms at 5 kHz (not 2 ms: a 1 ms plant hiccup)
-    ("faults:\n  sensor_timeout_cycles: 3\n", 2000.0, False, 6),   # the lab's 3 ms
-    ("", 200.0, False, 2),
-    ("", 1000.0, False, 10),     # the config's own rate: as written
+@pytest.mark.parametrize("text,rate,lockstep,want,budget", [
+    ("", 5000.0, False, 50, 125),  # the default's 10 ms at 5 kHz (not 2 ms: a 1 ms plant hiccup)
+    ("faults:\n  sensor_timeout_cycles: 3\n  overrun_budget: 5\n", 2000.0, False, 6, 10),  # lab
+    ("", 200.0, False, 2, 5),
+    ("faults:\n  overrun_budget: 1\n", 200.0, False, 2, 1),   # never rounded down to none
+    ("faults:\n  overrun_budget: 0\n", 5000.0, False, 50, 0),  # none stays none
+    ("", 1000.0, False, 10, 25),     # the config's own rate: as written
 ])
-def test_another_rate_keeps_the_silence_timeout_in_time(tmp_path, text, rate, lockstep, want):
+def test_another_rate_keeps_the_silence_timeout_and_the_budget_in_time(tmp_path, text, rate,
+                                                                        lockstep, want, budget):
     cfg = validate(__import__("yaml").safe_load(text) if text else {})
     run = DropRun(cfg, 0.4, "passive", "semi-active", tmp_path / "r", lockstep=lockstep,
                   rate_hz=rate)
     assert run.cfg["faults"]["sensor_timeout_cycles"] == want
+    assert run.cfg["faults"]["overrun_budget"] == budget
     assert run.cfg["loop"]["rate_hz"] == rate and run.warnings == []
-    assert cfg["faults"]["sensor_timeout_cycles"] == (3 if text else 10)  # the caller's unchanged
+    assert cfg["faults"]["sensor_timeout_cycles"] == (3 if "timeout" in text else 10)  # unchanged
 
 
 def test_another_rate_stays_within_the_sample_counters_span(tmp_path):
