@@ -21,10 +21,10 @@ import sys
 import time
 from pathlib import Path
 
-from .cli_common import (Parser as _Parser, UsageError, add_actuator, add_config, add_controller,
-                         add_drop, add_json, ask_operator, number, run_cli)
 from drivers.calibration import G
 
+from .cli_common import (Parser as _Parser, UsageError, add_actuator, add_config, add_controller,
+                         add_drop, add_json, ask_operator, number, run_cli)
 from .config import MAX_DROP_M, load_config
 
 
