@@ -47,6 +47,8 @@ class Parser(argparse.ArgumentParser):
         return super().parse_args(argv, namespace)
 
 
+EXIT_READER_LEFT = 141
+
 def run_cli(prog: str, body: Callable[[list], int], argv: Sequence[str] | None,
             input_errors: tuple[type[BaseException], ...] = ()) -> int:
     """Run a CLI body; UsageError, every SchemaError and the given input-file errors become
@@ -54,9 +56,10 @@ def run_cli(prog: str, body: Callable[[list], int], argv: Sequence[str] | None,
     try:
         return body(list(sys.argv[1:] if argv is None else argv))
     except BrokenPipeError:
-        # the reader left (`| head`): nothing to report, and nothing more to write at exit
+        # the reader left (`| head`): nothing to report, and nothing more to write at exit;
+        # the status of a tool SIGPIPE ended (128 + 13), not 1: bench-run's 1 is a fault
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
-        return 1
+        return EXIT_READER_LEFT
     except UsageError as e:
         print(f"{prog}: error: {e}", file=sys.stderr)
         return 2

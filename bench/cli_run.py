@@ -143,8 +143,11 @@ def _print_summary(s: dict) -> None:
               + (f" ({drift:+.0f} ppm)" if drift is not None else ""))
     if lp.get("rx_max_gap_ms") is not None:
         po = lp.get("plant_overruns")
+        stall = lp.get("stall_max_ms") or 0.0
         print(f"             longest wait for a sample {lp['rx_max_gap_ms']:.0f} ms"
-              + (f", plant overruns {po}" if po is not None else ""))
+              + (f", plant overruns {po}" if po is not None else "")
+              + (f"; the loop itself stalled up to {stall:.1f} ms ({lp['missed_in_control']} "
+                 "cycles missed while controlling)" if stall else ""))
     print(f"log          {s['log']} ({s['log_records']} records, {s['log_dropped']} dropped)")
     for f in s["faults"]:
         print(f["message"])

@@ -155,18 +155,26 @@ def _cross_check(cfg: dict, where: str) -> None:
     err = sample_counter.check(cfg, where, sample_counter.rig_sample_rate(cfg, where))
     if err:
         raise ConfigError(err)
-    lp, rp = cfg["log"]["priority"], cfg["realtime"]["priority"]
-    plant_p = cfg["plant"]["priority"] if cfg["plant"] is not None and cfg["plant"]["process"] \
-        else 0
-    for what, p in (("realtime.priority", rp), ("plant.priority", plant_p)):
-        if rp and p and lp >= p:  # the writer would take the CPU from the loop or the rig
-            raise ConfigError(f"{where}: log.priority {lp}: must be under {what} {p}")
     if cfg["run"]["real_rig"] and cfg["plant"] is not None:
         raise ConfigError(f"{where}: plant: must be null when run.real_rig is true")
     if cfg["plant"] is not None and cfg["bus"]["interface"] == "socketcan" \
             and not cfg["plant"]["process"]:
         raise ConfigError(f"{where}: plant.process: an in-process plant needs bus.interface "
                           "virtual (socketcan plants run as a separate sim-plant process)")
+
+
+def log_priority(cfg: dict) -> int:
+    """The log writer thread's SCHED_FIFO priority with a real-time loop: `log.priority`, but
+    under the loop's and the plant process's (a writer over them takes the CPU from the loop or
+    from the plant, whose ticks stand for the rig's sampling; a plant at normal priority: the
+    writer too); 0 without a real-time loop."""
+    rp = cfg["realtime"]["priority"]
+    if not rp:
+        return 0
+    caps = [cfg["log"]["priority"], rp - 1]
+    if cfg["plant"] is not None and cfg["plant"]["process"]:
+        caps.append(cfg["plant"]["priority"] - 1)
+    return max(0, min(caps))
 
 
 def load_config(path: str | None = None) -> dict:

@@ -69,8 +69,9 @@ faults:
 log:
   queue_size: 50000
   flush_ms: 50
-  # SCHED_FIFO of the log's writer thread with a real-time loop: under the loop's and the plant
-  # process's, whose ticks stand for the rig's sampling (the queue is its slack); 0 = normal
+  # SCHED_FIFO of the log's writer thread with a real-time loop (0 = normal), kept under the
+  # loop's and the plant process's, whose ticks stand for the rig's sampling (the queue is its
+  # slack): one under the lower of them if it is not
   priority: 30
   raw_frames: true
 controller: {}         # over controller/defaults.yaml (validated by the controller's schema)

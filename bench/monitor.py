@@ -45,6 +45,7 @@ class Monitor:
         self._period = period
         self._prev_now: float | None = None
         self.away_s = 0.0  # the loop's own absences (a stalled host), left out of the silences
+        self.away_max_s = 0.0  # the longest of them
         self._unwatched: dict[int, float] = {}  # of it, since each channel was last seen
         # ... but never past what the 7-bit sample counter spans (bench/sample_counter.py): a
         # longer silence, watched or not, could hide a wrap
@@ -76,6 +77,13 @@ class Monitor:
                 out.append(dataclasses.replace(f, expected=True))
         return out
 
+    def resync(self) -> None:
+        """After a wait the loop chose (the operator's confirmation): no channel heard yet, no
+        absence of the loop's own."""
+        self.last_seen.clear()
+        self._unwatched.clear()
+        self._prev_now = None
+
     @staticmethod
     def confirms_abort(f: Fault) -> bool:
         """What the rig reports after an abort command: the fail-safe it was asked for."""
@@ -88,7 +96,7 @@ class Monitor:
 
     def check(self, now: float, t_run: float, res, frames, cycle: int, controlling: bool,
               info=None, released: bool = True) -> list[Fault]:
-        """The monitor's own checks (bus, frames, values, silence, valve, rig, overruns)."""
+        """The monitor's own checks (overruns, bus, frames, values, silence, valve, rig)."""
         c = self.cfg
         out: list[Fault] = []
         if self.started_at is None:
@@ -102,9 +110,11 @@ class Monitor:
         # it, ~12 ms here, and often the plant with it) was judged SENSOR_SILENT as it woke
         # first. Its own absence is counted as missed cycles (the overrun budget's to judge).
         prev, self._prev_now = self._prev_now, now
+        away = 0.0
         if prev is not None and now - prev > 2.0 * self._period:
             away = now - prev - self._period
             self.away_s += away
+            self.away_max_s = max(self.away_max_s, away)
             for fid in last_seen:
                 last_seen[fid] += away
                 self._unwatched[fid] = self._unwatched.get(fid, 0.0) + away
@@ -112,6 +122,17 @@ class Monitor:
             if not m.is_error_frame:
                 last_seen[m.arbitration_id] = now
                 self._unwatched[m.arbitration_id] = 0.0
+        # timing while controlling, first: a stalled loop is the cause of what it then finds
+        # (the valve's 20 ms command watchdog). The sample-locked loop skips no deadline when
+        # the rig stalls with it: its absence counts as the cycles it did not run.
+        if controlling:
+            missed = max(info.skipped if info is not None else 0,
+                         int(away / self._period + 0.5))
+            if missed:
+                self.late_in_control += missed
+                if self.late_in_control > c["overrun_budget"]:
+                    fault(FaultCode.OVERRUN_BUDGET, "loop",
+                          f"{self.late_in_control} missed cycles (budget {c['overrun_budget']})")
         # bus state
         if res.bus_state is CtrlState.BUS_OFF:
             fault(FaultCode.BUS_OFF, "bus")
@@ -122,12 +143,6 @@ class Monitor:
         self._silence(now, fault)
         _valve_and_rig(res, fault)
         _tx_refused(res, c, fault)
-        # timing while controlling
-        if controlling and info is not None and info.skipped:
-            self.late_in_control += info.skipped
-            if self.late_in_control > c["overrun_budget"]:
-                fault(FaultCode.OVERRUN_BUDGET, "loop",
-                      f"{self.late_in_control} missed cycles (budget {c['overrun_budget']})")
         return out
 
     def _frame_errors(self, errors: list, c: dict, fault) -> None:
@@ -175,7 +190,8 @@ class Monitor:
 
     def _besides(self, fid: int) -> str:
         away = self._unwatched.get(fid, 0.0)
-        return f" watched, and {1e3 * away:.1f} ms the loop itself did not run" if away else ""
+        return (f" while the loop watched, {1e3 * away:.1f} ms more while it did not run itself "
+                f"(the 7-bit sample counter spans {1e3 * self._wall_limit_s:.0f} ms)") if away else ""
 
 
 def _non_finite(samples, fault) -> None:

@@ -31,6 +31,7 @@ from sim_plant.metrics import drop_metrics
 from sim_plant.rig import load_rig
 
 from ..clock import LockstepClock
+from ..config import log_priority
 from ..degraded import fault_rules
 from ..faults import Injection
 from ..loop import FixedRateLoop, RealtimeSession, RealtimeSettings
@@ -230,8 +231,7 @@ class DropRun:
                                attachments=run_attachments(self.rig.source, cal.source),
                                queue_size=cfg["log"]["queue_size"],
                                flush_s=cfg["log"]["flush_ms"] * 1e-3,
-                               thread_priority=0 if self.lockstep or not
-                               cfg["realtime"]["priority"] else cfg["log"]["priority"],
+                               thread_priority=0 if self.lockstep else log_priority(cfg),
                                wait_for_room=self.lockstep, **tee)
         except OSError as e:
             raise RunError(f"log path {self.out_dir}: not writable: "
@@ -247,7 +247,7 @@ class DropRun:
                            f"{e}") from None
         if self.wrap_bus is not None:
             raw = self.wrap_bus(raw)
-        return TapBus(self.injection.wrap_bus(raw, self.rate_hz))
+        return TapBus(self.injection.wrap_bus(raw, self.fs))  # (it counts the sensors' frames)
 
     def _close(self, plant, bus) -> None:
         """Plant, bus and log closed whatever happened; the result completed with what they
@@ -329,7 +329,7 @@ class DropRun:
         cycle = Cycle(self, io, bus, plant, pipe, mon,
                       Procedure(self, pipe, stack, io, loop.period), loop, traces)
         self._loop(cycle)
-        return self._finish(pipe, loop, io, traces, log_path)
+        return self._finish(pipe, loop, io, traces, log_path, mon)
 
     def _loop(self, cycle: Cycle) -> None:
         """The cycles, in a real-time session, until the run ends; the operator's confirmation
@@ -368,7 +368,7 @@ class DropRun:
                     # frames piled up while waiting: the next cycle drains (and logs) them;
                     # counters restart (replay does the same at this event)
                     io.decoder.reset_counters()
-                    cycle.mon.last_seen.clear()
+                    cycle.mon.resync()
                     self.event("resync", "resumed after the operator's confirmation")
             finally:
                 self.log.unpace()
@@ -378,7 +378,7 @@ class DropRun:
                     io.send_valve(FAILSAFE)
                     cycle.pump()
 
-    def _finish(self, pipe, loop, io, traces, log_path) -> RunResult:
+    def _finish(self, pipe, loop, io, traces, log_path, mon) -> RunResult:
         sm = self.sm
         if self.status:
             self.status(None, final=True)
@@ -391,10 +391,12 @@ class DropRun:
         metrics = self._metrics(tr)
         ti = metrics.get("impact_time_s")
         if ti is not None and metrics.get("first_peak_mq_mps2") is None and tr["t"].size:
+            why = ("the run stopped at its fault" if sm.faulted else "the run was interrupted"
+                   if self.interrupted else "a longer loop.duration_s logs it")
             self.warnings.append(
                 f"no first peak: the samples end {1e3 * (float(tr['t'][-1]) - ti):.0f} ms after "
                 f"the impact, inside the first peak's window (one upper period, "
-                f"{1e3 / self.rig.f_q:.0f} ms); a longer loop.duration_s logs it")
+                f"{1e3 / self.rig.f_q:.0f} ms): {why}")
         outcome = "interrupted" if self.interrupted else "fault" if sm.faulted else "ok"
         lsum = loop.stats.summary()
         if loop.trigger is not None:
@@ -406,6 +408,10 @@ class DropRun:
         p = self.progress
         open_gap = p.cycle - p.last_sample_k if p.last_sample_k is not None else 0
         lsum["rx_max_gap_ms"] = max(p.max_gap, open_gap) * loop.period * 1e3
+        # the loop's own longest absence (a stalled host: the sample-locked loop skips no
+        # deadline when the rig stalls with it), and the cycles the overrun budget judged
+        lsum["stall_max_ms"] = 1e3 * mon.away_max_s
+        lsum["missed_in_control"] = mon.late_in_control
         self._result = RunResult(self.out_dir, log_path, metrics, lsum, outcome,
                                  [f.as_dict() for f in sm.faults], self.warnings, {},
                                  interrupted=self.interrupted, rig_io=io.stats, traces=tr,

@@ -51,9 +51,7 @@ def _refused(rc, err, *what):
     ("loop:\n  spin_us: 100.0\nloop:\n  spin_us: 150.0\n",
      "line 3: invalid YAML: key 'loop' given twice"),
     ("run:\n  controller: 2026-13-45\n", "run.controller: expected one of"),  # (was a traceback)
-    # the log's writer must not take the CPU from the loop, nor from the plant (the rig's ticks)
-    ("log:\n  priority: 50\n", "log.priority 50: must be under realtime.priority 50"),
-    ("log:\n  priority: 45\n", "log.priority 45: must be under plant.priority 40"),
+    ("log:\n  priority: 100\n", "log.priority: must be <= 99, got 100"),
     ("loop:\n  spin_us: 2e2\n", "loop.spin_us: expected a number (YAML 1.1 reads 2e2 as a string: "
      "write 2.0e+2), got '2e2'"),
 ])

@@ -113,6 +113,35 @@ def test_a_stall_of_the_loop_itself_is_not_the_sensors_silence():
     assert got[0].cycle == 110  # (the last frames at 99 ms: more than 10 ms at 110)
 
 
+def test_the_loops_own_stall_while_controlling_counts_against_the_overrun_budget():
+    # the sample-locked loop skips no deadline when the rig stalls with it (info.skipped 0):
+    # the cycles it did not run count; with the clock (skipped given) they are not counted twice
+    budget = FCFG["overrun_budget"]
+    for skipped in (0, 14):
+        m = _mon()
+        info = CycleInfo(k=114, deadline=0.114, wake=0.114, skipped=skipped, dt=0.015)
+        _watch(m, 0.0, 0.1, [codec.ID_SENSOR_FS, codec.ID_SENSOR_ACC])
+        m.check(0.1, 0.1, PollResult(), _frames(codec.ID_SENSOR_FS), 100, True)
+        assert m.check(0.115, 0.115, PollResult(), _frames(codec.ID_SENSOR_FS), 115, True,
+                       info) == []
+        assert m.late_in_control == 14
+    # a longer one: the loop's fault, first of the cycle's (what the valve's watchdog then
+    # reports is its consequence)
+    m = _mon()
+    _watch(m, 0.0, 0.1, [codec.ID_SENSOR_FS, codec.ID_SENSOR_ACC])
+    m.check(0.1, 0.1, PollResult(), _frames(codec.ID_SENSOR_FS), 100, True)
+    vs = ValveStatus(0.0, 0.0, 0, False, watchdog=True)
+    got = m.check(0.101 + 1e-3 * (budget + 1), 0.13, PollResult(valve_status=vs),
+                  _frames(codec.ID_SENSOR_FS), 130, True)
+    assert got[0].code is FaultCode.OVERRUN_BUDGET and f"{budget + 1} missed" in got[0].detail
+    assert FaultCode.VALVE_FAULT in [f.code for f in got[1:]]
+    # not controlling: not counted
+    m = _mon()
+    _watch(m, 0.0, 0.1, [codec.ID_SENSOR_FS])
+    assert m.check(0.2, 0.2, PollResult(), _frames(codec.ID_SENSOR_FS), 200, False) == []
+    assert m.late_in_control == 0
+
+
 def test_a_stall_longer_than_the_sample_counter_spans_is_a_silence_at_once():
     # 1 kHz: a silence past 61 ms could hide the 7-bit counter's wrap, watched or not
     from bench.sample_counter import max_timeout_cycles
@@ -136,7 +165,8 @@ def test_a_silence_that_outlasts_the_loops_stall_is_still_found():
     got = _watch(m, 0.113, 0.2)
     assert got and got[0].code is FaultCode.SENSOR_SILENT
     assert got[0].cycle == 122   # 99 ms + 1 ms watched before the stall, > 10 ms after it
-    assert "12.0 ms the loop itself did not run" in got[0].detail
+    assert got[0].detail == ("no frame for 11.0 ms while the loop watched, 12.0 ms more while it "
+                             "did not run itself (the 7-bit sample counter spans 61 ms)")
 
 
 def test_valve_watchdog_and_rig_estop():

@@ -345,6 +345,10 @@ def test_real_time_loop_follows_a_drifting_plant_clock(tmp_path, capsys):
 @pytest.mark.parametrize("text,lockstep,want", [
     ("", False, 30),                                      # log.priority, under the plant's 40
     ("log:\n  priority: 12\n", False, 12),
+    ("log:\n  priority: 45\n", False, 39),                # never over the plant process
+    ("realtime:\n  priority: 20\n", False, 19),           # nor the loop
+    ("plant:\n  priority: 0\n", False, 0),                # a normal plant: a normal writer
+    ("plant:\n  process: false\n  priority: 0\n", False, 30),  # (no plant process)
     ("realtime:\n  priority: 0\n", False, 0),             # no real-time loop: no FIFO writer
     ("", True, 0),                                        # lockstep: simulated time
 ])
@@ -821,3 +825,15 @@ def test_a_closed_status_pipe_does_not_stop_the_drop(tmp_path, monkeypatch, caps
     capsys.readouterr()
     rc, rep, _ = _json_out(capsys, cli_report.main, [str(tmp_path / "r" / "log.mcap"), "--json"])
     assert rep["runs"][0]["first_peak_mq_mps2"] > 60.0
+
+
+def test_loop_side_faults_are_timed_on_the_sensors_rate_at_any_loop_rate(tmp_path, capsys):
+    # FaultBus times a fault's @t on the sensor frames it sees: at --rate 200 against the 1 kHz
+    # plant it was given the loop's rate, and a 15 ms hog "@t=0.3" struck at +0.075 s
+    cfg = _cfg(tmp_path, 'faults:\n  inject: ["cpu-hog:15@t=0.3"]\n')
+    rc, run, err = _json_out(capsys, cli_run.main, ["--drop", "0.4", "--rate", "200", "--config",
+                                                    cfg, "--out", str(tmp_path / "r"), "--json"])
+    assert rc == 1, err
+    first = run["faults"][0]  # the loop's overrun, or the valve's 20 ms command watchdog
+    assert first["t"] >= 0.3 and first["code"] in ("OVERRUN_BUDGET", "VALVE_FAULT"), \
+        run["faults"]

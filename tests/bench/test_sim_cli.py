@@ -151,7 +151,8 @@ def test_plot_to_an_unwritable_place_names_the_option(capsys, tmp_path):
 
 
 def test_a_reader_that_left_is_no_error(tmp_path):
-    # `bench-sim ... | head -1`: the pipe closed before the tool writes: exit 1, nothing on stderr
+    # `bench-sim ... | head -1`: the pipe closed before the tool writes: exit 141 (as a tool
+    # SIGPIPE ends; not 1, a fault for bench-run), nothing on stderr
     import os
     import subprocess
     import sys
@@ -162,4 +163,4 @@ def test_a_reader_that_left_is_no_error(tmp_path):
                             "0.3"], stdout=w, stderr=subprocess.PIPE, text=True, timeout=120)
     finally:
         os.close(w)
-    assert p.returncode == 1 and p.stderr == ""
+    assert p.returncode == 141 and p.stderr == ""
