@@ -74,7 +74,8 @@ def _run(argv) -> int:
     out = {
         "log": lr.path, "controller": res.controller, "logged_controller": lr.run["controller"],
         "actuator": lr.run["actuator"], "same_controller": res.same,
-        "truncated": res.truncated, "cycles": res.cycles, "steps": len(steps),
+        "truncated": res.truncated, "ended": lr.ended, "cycles": res.cycles,
+        "steps": len(steps),
         "last_t_s": t[-1] if t else None,
         "compared": res.compared, "mismatches": res.mismatches,
         "first_mismatch": res.first_mismatch, "frames_compared": res.frames_compared,
@@ -109,6 +110,7 @@ def _run(argv) -> int:
     else:
         trunc = " (truncated log: replayed up to its last complete record)" if res.truncated \
             else ""
+        trunc += "" if lr.ended else " (the run did not end)"
         print(f"log          {lr.path}{trunc}")
         print(f"replayed     {res.cycles} cycles, {len(steps)} controller steps"
               + (f" up to t={out['last_t_s']:.3f} s" if out["last_t_s"] is not None

@@ -227,6 +227,7 @@ def test_report_of_a_cut_log_says_the_run_did_not_end(lockstep_run, tmp_path, ca
         cut.write_bytes(data[: int(len(data) * share)])
         rc, rep, _ = _json_out(capsys, cli_replay.main, [str(cut), "--json"])
         last_t = rep["last_t_s"]
+        assert rep["ended"] is False
         inside = window[0] + 5e-3 < last_t < window[1] - 5e-3
         if not (inside or last_t > window[1] + 5e-3) or (inside in seen):
             continue
@@ -239,6 +240,10 @@ def test_report_of_a_cut_log_says_the_run_did_not_end(lockstep_run, tmp_path, ca
     assert seen[False] == pytest.approx(s["first_peak_mq_mps2"])
     assert cli_report.main([str(cut)]) == 0
     assert "(the run did not end)" in capsys.readouterr().out
+    cli_replay.main([str(cut)])
+    assert "(the run did not end)" in capsys.readouterr().out
+    rc, rep, _ = _json_out(capsys, cli_replay.main, [str(d / "log.mcap"), "--json"])
+    assert rep["ended"] is True
 
 
 def test_baseline_reduction(lockstep_run, tmp_path, capsys):
