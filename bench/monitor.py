@@ -210,8 +210,10 @@ def _valve_and_rig(res, fault) -> None:
     """The faults the valve's and the rig's latest status report themselves."""
     vs = res.valve_status
     if vs is not None and (vs.faults or vs.watchdog):
+        names = [b.name.lower().replace("_", " ") for b in codec.ValveFaultBits if b & vs.faults]
         fault(FaultCode.VALVE_FAULT, "VALVE_STATUS",
-              f"fault bits 0x{vs.faults:02X}{' watchdog' if vs.watchdog else ''}",
+              f"fault bits 0x{vs.faults:02X}" + (f" ({', '.join(names)})" if names else "")
+              + (", watchdog tripped" if vs.watchdog else ""),
               bits=int(vs.faults | (codec.ValveFaultBits.WATCHDOG if vs.watchdog else 0)))
     rs = res.rig_status
     if rs is not None and (rs.state in _RIG_FAULT_STATES or rs.estop):

@@ -134,7 +134,8 @@ def test_the_loops_own_stall_while_controlling_counts_against_the_overrun_budget
     got = m.check(0.101 + 1e-3 * (budget + 1), 0.13, PollResult(valve_status=vs),
                   _frames(codec.ID_SENSOR_FS), 130, True)
     assert got[0].code is FaultCode.OVERRUN_BUDGET and f"{budget + 1} missed" in got[0].detail
-    assert FaultCode.VALVE_FAULT in [f.code for f in got[1:]]
+    valve = [f for f in got[1:] if f.code is FaultCode.VALVE_FAULT]
+    assert valve and valve[0].detail == "fault bits 0x00, watchdog tripped"
     # not controlling: not counted
     m = _mon()
     _watch(m, 0.0, 0.1, [codec.ID_SENSOR_FS])
