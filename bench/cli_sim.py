@@ -125,8 +125,9 @@ def _run(argv) -> int:
     out.update({"rig": rig.source, "model": args.model, "controller": args.controller,
                 "actuator": actuator, "config": args.config, "integrator": args.integrator,
                 "rate_hz": args.rate, "ideal_state": args.ideal_state, "f_q_hz": rig.f_q})
+    fp = out["first_peak_mq_mps2"]  # (None: no impact within --duration)
     title = (f"{args.drop:g} m drop, {args.model}, {args.controller} ({actuator}), "
-             f"{args.integrator}: first peak {out['first_peak_mq_mps2']:.1f} m/s²")
+             f"{args.integrator}: first peak " + ("n/a" if fp is None else f"{fp:.1f} m/s²"))
     for opt, path, write in (("--csv", args.csv, lambda p: _write_csv(p, res)),
                              ("--plot", args.plot, lambda p: _plot(p, res, title))):
         if path:

@@ -150,6 +150,15 @@ def test_plot_to_an_unwritable_place_names_the_option(capsys, tmp_path):
     assert rc == 2 and err.count("\n") == 1 and err.startswith("bench-sim: error: --plot ")
 
 
+def test_a_drop_too_short_for_its_impact_reports_no_first_peak(capsys, tmp_path):
+    # 0.2 s of a 0.4 m drop (impact at 0.286 s): no impact, no first peak; the plot's title
+    # said so with a traceback
+    png = tmp_path / "short.png"
+    rc, out, err = _run(capsys, "--drop", "0.4", "--duration", "0.2", "--json", "--plot", str(png))
+    assert rc == 0 and "Traceback" not in err, err
+    assert json.loads(out)["first_peak_mq_mps2"] is None and png.stat().st_size > 0
+
+
 def test_a_reader_that_left_is_no_error(tmp_path):
     # `bench-sim ... | head -1`: the pipe closed before the tool writes: exit 141 (as a tool
     # SIGPIPE ends; not 1, a fault for bench-run), nothing on stderr
