@@ -16,6 +16,7 @@ from drivers import codec
 from drivers.canerr import CtrlState
 
 from .faults import FaultRules
+from .sample_counter import max_timeout_cycles
 from .state import Fault, FaultCode
 
 _NAME = {codec.ID_SENSOR_ACC: "SENSOR_ACC", codec.ID_SENSOR_FS: "SENSOR_FS",
@@ -49,7 +50,6 @@ class Monitor:
         self._unwatched: dict[int, float] = {}  # of it, since each channel was last seen
         # ... but never past what the 7-bit sample counter spans (bench/sample_counter.py): a
         # longer silence, watched or not, could hide a wrap
-        from .sample_counter import max_timeout_cycles
         self._wall_limit_s = max(self.sensor_timeout_s, max_timeout_cycles(
             loop_rate_hz, max(loop_rate_hz, sample_rate_hz)) * period)
         self.errors: dict[str, int] = {"crc": 0, "dlc": 0, "counter": 0, "unknown_id": 0,

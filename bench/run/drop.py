@@ -77,6 +77,7 @@ class DropRun:
         plant_rig = (cfg["plant"] or {}).get("rig")
         self.rig_path = rig_file or cfg["rig"] or plant_rig
         self.rig = load_rig(self.rig_path)
+        self.fs = self.rate_hz if self.lockstep else self.rig.sensors.sample_rate_hz  # sensors
         self.sm = RunStateMachine(listener=self._on_event)
         self.log: McapLog | None = None
         self.warnings: list[str] = []
@@ -100,7 +101,7 @@ class DropRun:
             return cfg
         from .. import sample_counter
         n0 = cfg["faults"]["sensor_timeout_cycles"]
-        fs = self.rate_hz if self.lockstep else self.rig.sensors.sample_rate_hz
+        fs = self.fs
         n = max(1, round(n0 * self.rate_hz / base))
         cap = sample_counter.max_timeout_cycles(self.rate_hz, fs)
         if n > cap:
@@ -188,7 +189,6 @@ class DropRun:
         if not 0 < self.drop <= max_drop:
             raise RunError(f"drop height {self.drop:g} m outside (0, {max_drop:g}] m")
         simulated = cfg["plant"] is not None
-        self.fs = self.rate_hz if self.lockstep else self.rig.sensors.sample_rate_hz
         if self.lockstep and not simulated:
             raise RunError("--lockstep needs the simulated plant (config has plant: null)")
         self.sample_locked = cfg["loop"]["trigger"] == "sample" and not self.lockstep

@@ -363,7 +363,6 @@ def test_the_log_writer_runs_at_log_priority_with_a_real_time_loop(tmp_path, tex
     cfg = validate(__import__("yaml").safe_load(text) if text else {})
     cfg["_source"] = "test"
     r = DropRun(cfg, 0.4, "passive", "semi-active", tmp_path / "r", lockstep=lockstep)
-    r.fs = 1000.0  # (as execute() sets it before the log opens)
     r._open_log(load_calibration(cfg["calibration"]))
     try:
         assert r.log.thread_priority == want
