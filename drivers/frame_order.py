@@ -7,7 +7,7 @@ decoder alone:
 - **duplicate**: the frame just received, again (same bytes) in the same poll (a repeat alone in
   its poll is a frozen sender: the decoder's stale path, `SENSOR_STALE`);
 - **replay**: an older frame, intact, sent again (a counter rewind): its sample counter is not
-  after the last complete sample (RigIO also checks that for frames whose E2E counter happens to
+  after its channel's last frame used (RigIO also checks that for frames whose E2E counter happens to
   be in sequence, 16 frames back);
 - **out of order**: frame n after n+1: the decoder saw n+1 as a jump (frames lost); n then
   fills that gap. In one poll the jump's error is replaced by this one, so the fault is named
@@ -32,7 +32,7 @@ _HALF = SAMPLE_MODULO // 2  # a sample counter this far behind or less is old, n
 
 
 def behind(k: int, last_k: int | None) -> bool:
-    """Sample counter `k` is not after the last complete sample `last_k`."""
+    """Sample counter `k` is not after `last_k` (the channel's last frame used)."""
     return last_k is not None and (last_k - k) % SAMPLE_MODULO < _HALF
 
 

@@ -8,14 +8,14 @@
 
 A sample is complete when SENSOR_ACC and SENSOR_FS with the same sample counter have arrived;
 a half whose partner never comes is dropped (counted as `incomplete`). The sample counter
-(mod SAMPLE_MODULO: 128, from the DBC) is unwrapped into a monotonic `index`; a sample counter
-up to half the modulus behind the last sample is an old frame (a replay), so a gap of 64 or more
-lost samples is beyond it: the sensor-silence fault ends such a run first, and the config refuses
-a `faults.sensor_timeout_cycles` that would not (bench/sample_counter.py). A counter error after
-lost frames still delivers the (CRC-valid) frame; a repeated (stale) frame is dropped; duplicated,
-replayed and out-of-order sensor frames are reported and dropped (drivers/frame_order.py). A full
-transmit queue (ENOBUFS) is retried until the cycle's deadline (`set_deadline`,
-drivers/tx_retry.py).
+(mod SAMPLE_MODULO: 128, from the DBC) is unwrapped into a monotonic `index`; a frame whose sample
+counter is up to half the modulus behind its own channel's last frame is an old frame (a replay),
+so a gap of 64 or more lost samples is beyond it: the sensor-silence fault ends such a run
+first, and the config refuses a `faults.sensor_timeout_cycles` that would not
+(bench/sample_counter.py). A counter error after lost frames still delivers the (CRC-valid) frame;
+a repeated (stale) frame is dropped; duplicated, replayed and out-of-order sensor frames are
+reported and dropped (drivers/frame_order.py). A full transmit queue (ENOBUFS) is retried until
+the cycle's deadline (`set_deadline`, drivers/tx_retry.py).
 """
 from __future__ import annotations
 
@@ -77,7 +77,10 @@ class RigIO:
         self._fs: dict[int, tuple[SensorForceStroke, float]] = {}
         self._last_sample: int | None = None
         self.order = FrameOrder()  # duplicated / replayed / out-of-order sensor frames
-        self._anchored = False     # _last_sample is from the stream now on the bus
+        # sensor ID -> the sample counter of its last frame used, on the stream now on the bus: a
+        # frame not after its own channel's last is old (with the other channel silent, the
+        # last complete sample falls behind and a healthy channel's frames would read as old)
+        self._half_k: dict[int, int] = {}
         self._index = -1
         self.bus_state = CtrlState.ACTIVE
         self.latest_sample: SensorSample | None = None
@@ -112,6 +115,7 @@ class RigIO:
         order.new_poll()
         ordered, expect = order.ids, order.expect  # the sensor IDs, their next E2E counter
         o_last, o_poll, poll_no = order.last, order.last_poll, order.poll
+        half_k = self._half_k
         while n < max_frames:
             try:
                 msg = recv(timeout if n == 0 else 0.0)
@@ -144,9 +148,11 @@ class RigIO:
             # a sample is complete when both halves with its counter are in (either order)
             if t is SensorAcc or t is SensorForceStroke:
                 k = r.sample
-                if self._anchored and (self._last_sample - k) % SAMPLE_MODULO < _HALF:
-                    self._replayed(fid, k, jump, res)
+                own = half_k.get(fid)
+                if own is not None and (own - k) % SAMPLE_MODULO < _HALF:
+                    self._replayed(fid, k, own, jump, res)
                     continue
+                half_k[fid] = k
                 if jump is None:  # = order.accepted(fid, data), inline (every sensor frame)
                     expect[fid] = (data[1] + 1) & 15
                     o_last[fid], o_poll[fid] = data, poll_no
@@ -185,7 +191,6 @@ class RigIO:
         else:
             self._index += (k - self._last_sample) % SAMPLE_MODULO
         self._last_sample = k
-        self._anchored = True
         if self._acc or self._fs:
             self._evict_older(k)
         s = SensorSample(k, acc.acc_mq, acc.acc_ms, acc.acc_mns, fs.force, fs.stroke,
@@ -198,8 +203,7 @@ class RigIO:
 
     def _not_new(self, fid: int, data, res: PollResult) -> bool:
         """drivers/frame_order.py: True for a duplicate, replayed or late frame (reported)."""
-        e = self.order.check(fid, data, res.errors,
-                             self._last_sample if self._anchored else None, self.samples_received)
+        e = self.order.check(fid, data, res.errors, self._half_k.get(fid), self.samples_received)
         if e is None:
             return False
         self.decoder.count(e)
@@ -207,11 +211,11 @@ class RigIO:
             res.errors.append(e)
         return True
 
-    def _replayed(self, fid: int, k: int, jump: int | None, res: PollResult) -> None:
-        """A half of a sample already completed (or older): a replay the bytes did not show
-        (older than FrameOrder's history, or rebuilt)."""
+    def _replayed(self, fid: int, k: int, own: int, jump: int | None, res: PollResult) -> None:
+        """A frame not after its channel's last one used (sample counter `own`): a replay the
+        bytes did not show (older than FrameOrder's history, or rebuilt)."""
         e = self.decoder.count(FrameError(
-            "replay", fid, f"{_NAMES[fid]}: sample counter {k} not after {self._last_sample} "
+            "replay", fid, f"{_NAMES[fid]}: sample counter {k} not after {own} "
             "(counter rewound)"))
         if jump is None:
             res.errors.append(e)
@@ -222,7 +226,7 @@ class RigIO:
         """The decoder's counters restart (the loop paused, e.g. for the operator): what came
         before says nothing about the order of what comes now."""
         self.order.reset()
-        self._anchored = False
+        self._half_k.clear()
 
     def _not_data(self, msg: can.Message, res: PollResult) -> None:
         """An error frame (bus state), an extended or a remote frame: none carries our data."""

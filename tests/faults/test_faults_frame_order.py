@@ -88,6 +88,19 @@ def test_a_replay_older_than_the_history_shows_by_its_sample_counter():
     assert "sample counter 4 not after 35" in r.errors[0].detail
 
 
+def test_one_channel_silent_past_half_the_counter_range_leaves_the_other_new():
+    # SENSOR_ACC stops after sample 10; SENSOR_FS goes on for 100 more samples (its counters
+    # pass the last complete sample's by more than half of 128): its frames are new, not replays
+    s, bus = _stream(120), ListBus()
+    io = RigIO(bus)
+    for k in range(11):
+        _poll(io, bus, *s[k])
+    kinds = [e.kind for k in range(11, 111) for e in _poll(io, bus, s[k][1]).errors]
+    assert kinds == [] and io.samples_received == 11
+    for old in (s[100][1], s[7][0]):                 # old frames of either still read as old
+        assert [e.kind for e in _poll(io, bus, old).errors] == ["replay"]
+
+
 def test_frames_swapped_in_one_poll_are_out_of_order_not_frames_lost():
     s, bus = _stream(6), ListBus()
     io = RigIO(bus)
