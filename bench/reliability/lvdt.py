@@ -63,10 +63,11 @@ def lvdt_table(rows: list[dict]) -> str:
             f"t={r['impact_time']:.3f} s")
         fault = f"`{f['message']}` (detected +{a['detect_cycle'] - a['inject_cycle']}, "\
                 f"fail-safe +{a['failsafe_cycle'] - a['detect_cycle']} cycles)" if f else "none"
+        fp = r["result"].metrics.get("first_peak_mq_mps2")  # None: the log ends inside its window
         lines.append(f"| {r['controller']} | {str(r['degraded']).lower()} | "
                      f"{r['result'].outcome} | {fault} | {src} | "
                      f"{'yes' if r['law_on'] else 'no (fail-safe)'} | "
-                     f"{r['result'].metrics.get('first_peak_mq_mps2', float('nan')):.2f} | "
+                     f"{'n/a' if fp is None else f'{fp:.2f}'} | "
                      f"{r['warnings'][0] if r['warnings'] else '-'} | "
                      f"{'yes' if a['log_complete'] else 'NO'} | "
                      f"{'bit for bit' if r['replay_exact'] else 'exit %s' % r['replay_rc']} |")

@@ -8,7 +8,7 @@ import pytest
 
 from bench.mcap_read import read_log
 from bench.reliability import SAFE_CYCLES
-from bench.reliability.lvdt import run_lvdt
+from bench.reliability.lvdt import lvdt_table, run_lvdt
 from controller.registry import runs_without_lvdt
 
 
@@ -49,3 +49,6 @@ def test_otherwise_it_is_a_fault_and_fail_safe(tmp_path, controller, degraded):
     assert not r["warnings"] and not r["law_on"]
     # the log goes on to the end of the drop (fail-safe)
     assert max(x["t"] for x in read_log(str(r["result"].log_path)).topic("/sensors")) >= 0.398
+    # its row in docs/reliability.md: the fault, and no first peak (the log ends in its window)
+    row = lvdt_table([r]).splitlines()[-1]
+    assert f["message"] in row and "| n/a |" in row
