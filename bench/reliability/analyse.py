@@ -55,6 +55,8 @@ def analyse(log_path, t_at: float | None, rate_hz: float = RATE_HZ) -> dict:
             out["inject_cycle"] = None
     first = faults[0] if faults else None
     out["fault"] = first
+    # faults after the first: a consequence of the fault (or of the safe state) named as another
+    out["later_faults"] = [(f["code"], f["channel"]) for f in faults[1:]]
     out["detect_cycle"] = int(first["cycle"]) if first else None
     valve = [(rec["cycle"], codec.decode(fid, data)) for rec in tx for fid, data in frames(rec)
              if fid == codec.ID_VALVE_CMD]

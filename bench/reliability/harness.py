@@ -7,11 +7,16 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from ..config import validate
+from ..state import FaultCode
 from drivers import codec
 
 from .analyse import analyse, replay_check
 from .cases import BASE_CFG, CONTROLLER, DROP_M, RATE_HZ, SAFE_CYCLES, Case, t_of
 from .host import SILENCE_S, ChildExitWatch, PlantTrace, exit_bound
+
+
+ORDER_CODES = (FaultCode.SENSOR_DUPLICATE.name, FaultCode.SENSOR_REPLAY.name,
+               FaultCode.SENSOR_ORDER.name)
 
 
 @dataclass
@@ -51,6 +56,7 @@ class Row:
     alt_expected: bool = False         # another code is the right first fault, measured (why)
     watchdog_ok: bool | None = None    # host "watchdog" rows: the rig's own protection held
     watchdog: str = ""                 # ... and what was measured
+    later_faults: list = field(default_factory=list)  # (code, channel) after the first
 
 
 
@@ -150,6 +156,7 @@ def _fill(row: Row, a: dict) -> None:
     if f:
         row.code, row.channel, row.message = f["code"], f["channel"], f["message"]
         row.fault_t = f.get("t")
+    row.later_faults = a.get("later_faults", [])
     row.inject_cycle, row.detect_cycle = a["inject_cycle"], a["detect_cycle"]
     row.failsafe_cycle = a.get("failsafe_cycle")
     row.was_enabled = a.get("was_enabled", False)
@@ -194,6 +201,11 @@ def judge(row: Row, case: Case) -> None:
                 p.append("a VALVE_CMD after the fail-safe one is not fail-safe")
         if not row.abort_sent and not case.bus_off:
             p.append("no abort sent to the rig")
+    # the fault's consequences are silences and the rig's own faults; intact frames read as
+    # not new would be a false alarm (one silent channel once made the other's read as replays)
+    order = sorted({c for c, _ in row.later_faults} & set(ORDER_CODES) - {case.expect})
+    if order:
+        p.append(f"later fault {', '.join(order)}: frames read as not new")
     if not row.log_complete:
         p.append("log incomplete")
     if case.before_release:

@@ -29,7 +29,8 @@ def table(rows: list[Row]) -> str:
             det += f" (bound {r.detect_bound}: {r.why})"
         lines.append(
             f"| {r.name} | `{r.spec}` | {r.how} | {r.mode}"
-            f"{'' if r.attempts == 1 else f' ({r.attempts} attempts)'} | {r.code} [{r.channel}] | "
+            f"{'' if r.attempts == 1 else f' ({r.attempts} attempts)'} | {r.code} [{r.channel}]"
+            f"{_later(r.later_faults)} | "
             f"{det} | "
             f"{fsd if r.valve_cmd or not r.released else 'none (bus-off: nothing can be sent)'}"
             f" | {r.valve_cmd or '-'} | {fmt(r.rig_valve_failsafe_after)}"
@@ -38,6 +39,16 @@ def table(rows: list[Row]) -> str:
             f"{_replay_str(r)} | "
             f"{'ok' if r.ok else 'FAIL: ' + '; '.join(r.problems)} |")
     return "\n".join(lines)
+
+
+def _later(faults: list) -> str:
+    """', then CODE [a, b], CODE2 [c]': the faults after the first, by code in order."""
+    by: dict[str, list] = {}
+    for code, channel in faults:
+        if channel not in by.setdefault(code, []):
+            by[code].append(channel)
+    named = [f"{code} [{', '.join(channels)}]" for code, channels in by.items()]
+    return f", then {', '.join(named)}" if named else ""
 
 
 def _replay_str(r: Row) -> str:
