@@ -14,6 +14,18 @@ METRIC_KEYS = ("drop_height_m", "impact_time_s", "impact_speed_mps", "first_peak
                "double_bump_s", "energy_residual_J", "endstop_hit")
 
 
+def first_peak_end(impact_time: float, f_q: float) -> float:
+    """The first peak's window is one upper period from the impact: [ti, ti + 1/f_q]."""
+    return impact_time + 1.0 / f_q
+
+
+def first_peak_window(t, impact_time: float, f_q: float) -> tuple[np.ndarray, np.ndarray]:
+    """The first peak's window and what follows it, as masks over `t`."""
+    t = np.asarray(t, float)
+    end = first_peak_end(impact_time, f_q)
+    return (t >= impact_time) & (t <= end), t > end
+
+
 def _impact_index(contact: np.ndarray) -> int | None:
     idx = np.flatnonzero(contact)
     return int(idx[0]) if idx.size else None
@@ -136,7 +148,7 @@ def drop_metrics(t, acc_mq_kinematic, stroke, contact_or_tyre_force=None, *, f_q
     out["impact_time_s"] = ti
     out["impact_speed_mps"] = None if impact_speed is None else float(impact_speed)
 
-    win = (t >= ti) & (t <= ti + 1.0 / f_q)
+    win = first_peak_window(t, ti, f_q)[0]
     if np.any(win):
         out["first_peak_mq_mps2"] = float(np.max(np.abs(a[win])))
     if contact_or_tyre_force is not None:

@@ -18,6 +18,8 @@ from dataclasses import replace
 
 import numpy as np
 
+from sim_plant.metrics import first_peak_window
+
 CASE_DEFAULTS = {"height_m": None, "controller": "passive", "actuator": "semi-active",
                  "rig": None, "rig_overrides": None, "config": None, "config_overrides": None,
                  "seed": 0, "model": "linear", "substeps": 10, "duration_s": 1.5,
@@ -213,9 +215,7 @@ def window_figures(t, acc_mq, acc_ms, impact_time, f_q: float, first_peak) -> di
     out = dict.fromkeys(EXTRA_METRICS[:3])
     if impact_time is None or not len(t):
         return out
-    t = np.asarray(t, float)
-    end = impact_time + 1.0 / f_q
-    win, after = (t >= impact_time) & (t <= end), t > end
+    win, after = first_peak_window(t, impact_time, f_q)
     if win.any():
         out["first_peak_ms_mps2"] = float(np.max(np.abs(np.asarray(acc_ms)[win])))
     if after.any():

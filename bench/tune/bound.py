@@ -37,6 +37,7 @@ from scipy.linalg import expm
 from scipy.optimize import linprog
 
 from controller.registry import validate_config
+from sim_plant.metrics import first_peak_window
 from sim_plant.offline import run_drop
 from sim_plant.rig import Rig
 from sim_plant.sensors import SensorSuite
@@ -149,8 +150,7 @@ def _simulate(pb: "_Problem", h: float, duration: float, inputs: dict, k_after: 
 
 def _peaks(res, ti: float, f_q: float) -> tuple[float, float]:
     t, a = res.traces["t"], res.traces["acc_mq"]
-    win = (t >= ti) & (t <= ti + 1.0 / f_q)
-    after = t > ti + 1.0 / f_q
+    win, after = first_peak_window(t, ti, f_q)
     return float(np.max(np.abs(a[win]))), float(np.max(np.abs(a[after]))) if np.any(after) else 0.0
 
 
@@ -269,8 +269,8 @@ def _rows(pb: _Problem, X: np.ndarray, kappa0: dict, tight=(0.0, 0.0)):
     acc = np.array([-r.kq / r.mq, r.kq / r.mq, 0.0, -r.cq / r.mq, r.cq / r.mq, 0.0])
     t = (ks + np.arange(n_t)) * pb.dt
     a_P, a_G = P @ acc - r.g, np.einsum("j,tjw->tw", acc, G)
-    inwin = (t >= pb.ti) & (t <= pb.ti + 1.0 / pb.f_q)
-    after = (t > pb.ti + 1.0 / pb.f_q) & (pb.after_ratio is not None)
+    inwin, after = first_peak_window(t, pb.ti, pb.f_q)
+    after &= pb.after_ratio is not None
     sel = inwin | after
     bz = np.where(inwin, 1.0, (pb.after_ratio or 0.0) - 1e-4 - tight[1])[sel]
     zero = np.zeros((n_t, 1))
