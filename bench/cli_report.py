@@ -40,7 +40,8 @@ def _run(argv) -> int:
         peak = m.get("first_peak_mq_mps2")
         red = None if base in (None, 0) or peak is None else 100.0 * (1.0 - peak / base)
         rows.append({"log": lr.path, "controller": lr.run["controller"],
-                     "actuator": lr.run["actuator"],
+                     "actuator": lr.run["actuator"], "outcome": lr.outcome,
+                     "faults": lr.faults,
                      "lockstep": lr.run.get("lockstep", "").lower() == "true",
                      "drop_height_m": m.get("drop_height_m"),
                      "impact_time_s": m.get("impact_time_s"),
@@ -48,7 +49,7 @@ def _run(argv) -> int:
                      "max_stroke_m": m.get("max_stroke_m"),
                      "peak_damper_force_N": m.get("peak_damper_force_N"),
                      "truncated": lr.truncated, "ended": lr.ended})
-    out = a.out or os.path.join(os.path.dirname(os.path.abspath(a.logs[0])), "report.png")
+    out = a.out or os.path.join(os.path.dirname(os.path.abspath(runs[0].path)), "report.png")
     if not out.lower().endswith(".png"):
         raise UsageError(f"--out {out}: expected a .png file name")
     series = []
@@ -71,11 +72,12 @@ def _run(argv) -> int:
     if a.json:
         print(json.dumps({"plot": out, "runs": rows}))
         return 0
-    print(f"{'controller':12s} {'actuator':12s} {'first peak':>11s} {'vs first':>9s} "
-          f"{'impact':>8s} {'max stroke':>10s}  log")
+    w = max(7, *(len(r["outcome"]) for r in rows))
+    print(f"{'controller':12s} {'actuator':12s} {'outcome':{w}s} {'first peak':>11s} "
+          f"{'vs first':>9s} {'impact':>8s} {'max stroke':>10s}  log")
     for r in rows:
         red = r["reduction_vs_first_pct"]
-        print(f"{r['controller']:12s} {r['actuator']:12s} "
+        print(f"{r['controller']:12s} {r['actuator']:12s} {r['outcome']:{w}s} "
               f"{_f(r['first_peak_mq_mps2'], '.2f'):>11s} "
               f"{'n/a' if red is None else format(red, '+.1f') + ' %':>9s} "
               f"{_f(r['impact_time_s'], '.4f'):>8s} {_f(r['max_stroke_m'], '.4f'):>10s}  "

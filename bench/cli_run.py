@@ -26,6 +26,7 @@ from drivers.calibration import G
 from .cli_common import (Parser as _Parser, UsageError, add_actuator, add_config, add_controller,
                          add_drop, add_json, ask_operator, number, run_cli)
 from .config import MAX_DROP_M, load_config
+from .mcap_read import LOG_NAME
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -162,8 +163,8 @@ def _out_dir(a, cfg, controller, rate) -> tuple[Path, bool]:
     out = Path(a.out) if a.out else Path(cfg["run"]["out_dir"]) / f"{stamp}-{controller}"
     if a.out is None and out.exists():
         out = out.with_name(f"{out.name}-{os.getpid()}")
-    if (out / "log.mcap").exists():  # a run's record is not overwritten by the next
-        raise UsageError(f"--out {out}: holds a run already (log.mcap): choose another folder "
+    if (out / LOG_NAME).exists():  # a run's record is not overwritten by the next
+        raise UsageError(f"--out {out}: holds a run already ({LOG_NAME}): choose another folder "
                          "or remove it")
     made = not out.exists()
     try:  # an unwritable run folder is bad input: refused before anything starts

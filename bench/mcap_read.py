@@ -1,4 +1,5 @@
-"""Reading a run log back (bench.mcap_log writes it): `read_log(path) -> LogData`.
+"""Reading a run log back (bench.mcap_log writes it): `read_log(path) -> LogData`; `path` may be
+the run's folder (bench-run --out), which holds it as LOG_NAME.
 
 A truncated file (a crash, kill -9) is read up to its last complete record (`truncated=True`);
 hostile ones (bad magic, huge records, decompression bombs) are refused with a one-line
@@ -14,6 +15,9 @@ from dataclasses import dataclass, field
 from mcap.exceptions import McapError
 from mcap.records import Attachment, Channel, Chunk, Footer, Message, Metadata, Schema, Statistics
 from mcap.stream_reader import StreamReader, breakup_chunk
+
+
+LOG_NAME = "log.mcap"  # a run folder's log
 
 
 class LogError(ValueError):
@@ -39,6 +43,10 @@ def read_log(path: str, max_file_bytes: int = 1 << 30, max_record_bytes: int = 6
     """Read every message of `path` (or only `topics`). Truncated files: up to the last complete
     record, `truncated=True`. Anything else malformed: `LogError`."""
     where = os.fspath(path)
+    if os.path.isdir(where):
+        if not os.path.isfile(os.path.join(where, LOG_NAME)):
+            raise LogError(f"{where}: a folder without {LOG_NAME} (not a bench-run run folder)")
+        where = os.path.join(where, LOG_NAME)
     try:
         size = os.path.getsize(where)
         f = open(where, "rb")

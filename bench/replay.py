@@ -53,6 +53,17 @@ class LoggedRun:
         """The run got to its end (its `end` event): not cut short by a crash or a kill."""
         return any(e.get("kind") == "end" for e in self.events)
 
+    @property
+    def faults(self) -> list[str]:
+        """The codes of the run's fault events, first first."""
+        return [e.get("code", "") for e in self.events if e.get("kind") == "fault"]
+
+    @property
+    def outcome(self) -> str:
+        """"ok", the first fault's code, or "not ended" (a run cut short by a crash or a kill)."""
+        f = self.faults
+        return f[0] if f else "ok" if self.ended else "not ended"
+
 
 def _need(d: dict, key: str, where: str):
     if key not in d:

@@ -37,6 +37,7 @@ from ..faults import Injection
 from ..loop import FixedRateLoop, RealtimeSession, RealtimeSettings
 from ..log_schema import run_attachments
 from ..mcap_log import McapLog
+from ..mcap_read import LOG_NAME
 from ..monitor import Monitor
 from ..offline import rig_stack
 from ..pipeline import Pipeline, TapBus, tare_count
@@ -226,7 +227,7 @@ class DropRun:
         tee = {} if self.log_tee is None else {"tee": self.log_tee}
         try:
             self.out_dir.mkdir(parents=True, exist_ok=True)
-            log_path = self.out_dir / "log.mcap"
+            log_path = self.out_dir / LOG_NAME
             self.log = McapLog(str(log_path), metadata=self._metadata(cal),
                                attachments=run_attachments(self.rig.source, cal.source),
                                queue_size=cfg["log"]["queue_size"],

@@ -215,6 +215,35 @@ def test_report_table_and_plot(lockstep_run, tmp_path, capsys):
     assert out["runs"][0]["ended"] is True and out["runs"][0]["truncated"] is False
 
 
+def test_report_and_replay_take_a_run_folder_and_report_the_outcome(lockstep_run, tmp_path,
+                                                                    capsys):
+    d, _ = lockstep_run
+    rc, out, _ = _json_out(capsys, cli_report.main, [str(d), "--out", str(tmp_path / "a.png"),
+                                                     "--json"])
+    assert rc == 0 and out["runs"][0]["log"] == str(d / "log.mcap")
+    assert out["runs"][0]["outcome"] == "ok" and out["runs"][0]["faults"] == []
+    rc, rep, _ = _json_out(capsys, cli_replay.main, [str(d), "--json"])
+    assert rc == 0 and rep["bit_exact"]
+    (tmp_path / "empty").mkdir()
+    for fn in (cli_report.main, cli_replay.main):
+        assert fn([str(tmp_path / "empty")]) == 2
+        err = capsys.readouterr().err
+        assert "empty: a folder without log.mcap" in err and err.count("\n") == 1
+    # a faulted run is not shown as an ok one; one channel silent is one fault (the other
+    # channel's frames, going on past half the sample counter's range, are not replays)
+    cfg = _cfg(tmp_path, "faults: {sensor_timeout_cycles: 3, inject: [sensor-silent:acc@t=0.3]}\n")
+    assert cli_run.main(["--drop", "0.4", "--lockstep", "--config", cfg,
+                         "--out", str(tmp_path / "f"), "--json"]) == 1
+    capsys.readouterr()
+    rc, out, _ = _json_out(capsys, cli_report.main, [str(d), str(tmp_path / "f"), "--out",
+                                                     str(tmp_path / "c.png"), "--json"])
+    assert rc == 0 and [r["outcome"] for r in out["runs"]] == ["ok", "SENSOR_SILENT"]
+    assert out["runs"][1]["faults"] == ["SENSOR_SILENT"] and out["runs"][1]["ended"]
+    assert cli_report.main([str(tmp_path / "f"), "--out", str(tmp_path / "b.png")]) == 0
+    row = capsys.readouterr().out.splitlines()[1]
+    assert row.split()[2] == "SENSOR_SILENT"
+
+
 def test_report_of_a_cut_log_says_the_run_did_not_end(lockstep_run, tmp_path, capsys):
     # a log cut short: a first peak only when its window (one upper period from the impact) is
     # in the log, else n/a, not the maximum so far (9.85 m/s^2 for a drop stopped at impact)
