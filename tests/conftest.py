@@ -1,6 +1,7 @@
-"""Fixtures shared by the test folders: a pair of buses on one virtual channel, and a short
-unixcan directory of the test's own."""
+"""Fixtures shared by the test folders: a pair of buses on one virtual channel, a short
+unixcan directory of the test's own, and a stderr that closes like a pipe."""
 import shutil
+import sys
 import tempfile
 
 import can
@@ -26,3 +27,28 @@ def ucan_dir(monkeypatch):
     monkeypatch.setenv("DROPBENCH_UNIXCAN_DIR", d)
     yield d
     shutil.rmtree(d, ignore_errors=True)
+
+
+@pytest.fixture
+def closing_stderr(monkeypatch):
+    """`closing_stderr(n)`: sys.stderr raises BrokenPipeError once it has had more than n lines,
+    as `tool ... 2>&1 | head -n` does (the reader has left)."""
+    class Closing:
+        def __init__(self, n):
+            self.n, self.lines = n, 0
+
+        def write(self, s):
+            self.lines += s.count("\n")
+            if self.lines > self.n:
+                raise BrokenPipeError(32, "Broken pipe")
+            return len(s)
+
+        def flush(self):
+            pass
+
+        def isatty(self):
+            return False
+
+    def install(n):
+        monkeypatch.setattr(sys, "stderr", Closing(n))
+    return install

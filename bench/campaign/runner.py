@@ -118,7 +118,7 @@ class Runner:
             done = idx.done()
             todo = [d for d in drops if _key(d) not in done]
             before = len(drops) - len(todo)
-            bar = self._bar(len(drops), before)
+            bar = _Progress(self.progress, len(drops), before, self.c.name)
             t0 = time.perf_counter()
             try:
                 if self.c.mode == "offline":
@@ -126,8 +126,7 @@ class Runner:
                 else:
                     ran = self._loop(idx, todo, bar, before, len(drops))
             finally:
-                if bar is not None:
-                    bar.close()
+                bar.close()
             rows = idx.rows()
         finally:
             idx.close()
@@ -137,13 +136,6 @@ class Runner:
                 "recorded_before": before, "ran": ran, "recorded": len(rows), "failed": failed,
                 "remaining": len(drops) - len(rows), "wall_s": time.perf_counter() - t0,
                 "stopped": self.stopped}
-
-    def _bar(self, total: int, initial: int):
-        if not self.progress:
-            return None
-        from tqdm import tqdm
-        return tqdm(total=total, initial=initial, unit="drop", file=sys.stderr,
-                    desc=self.c.name, dynamic_ncols=True, disable=None)
 
     # ------------------------------------------------------------------ offline
     def _offline(self, idx: Index, todo: list, bar) -> int:
@@ -163,8 +155,7 @@ class Runner:
                                                    in_flight=max(1, eng.workers)):
                     idx.add([_offline_row(r) for r in rows])
                     ran += len(rows)
-                    if bar is not None:
-                        bar.update(len(rows))
+                    bar.update(len(rows))
         except KeyboardInterrupt:
             self.stopped = "interrupted (SIGINT)"
         except IndexWriteError as e:
@@ -188,7 +179,7 @@ class Runner:
                     break
                 line = (f"drop {before + i + 1}/{total}: {d['configuration']} at "
                         f"{d['height_m']:g} m, repeat {d['repeat'] + 1}/{self.c.repeats}")
-                _say(line, bar, self.progress)
+                bar.say(line)
                 row = runner.run(d, line)
                 if row is None:  # interrupted or declined: not a result
                     self.stopped = self.stopped or runner.stopped
@@ -199,24 +190,47 @@ class Runner:
                     self.stopped = f"the index could not be written ({e})"
                     break
                 ran += 1
-                if bar is not None:
-                    bar.update(1)
+                bar.update(1)
                 if row["outcome"] != "ok":
-                    _say(f"drop {before + i + 1}/{total} failed: {row['reason']}", bar,
-                         self.progress)
+                    bar.say(f"drop {before + i + 1}/{total} failed: {row['reason']}")
         finally:
             for s, h in old.items():
                 signal.signal(s, h)
         return ran
 
 
-def _say(line: str, bar, enabled: bool) -> None:
-    if not enabled:
-        return
-    if bar is not None and not bar.disable:
-        bar.write(line, file=sys.stderr)
-    else:
-        print(line, file=sys.stderr, flush=True)
+class _Progress:
+    """The tqdm bar and the drop lines on stderr (`enabled` False: neither). A stream that
+    closes (`bench-campaign run ... 2>&1 | head`) ends them, not the campaign."""
+
+    def __init__(self, enabled: bool, total: int, initial: int, desc: str):
+        self.on, self.bar = enabled, None
+        if enabled:
+            from tqdm import tqdm
+            self.bar = tqdm(total=total, initial=initial, unit="drop", file=sys.stderr,
+                            desc=desc, dynamic_ncols=True, disable=None)
+
+    def say(self, line: str) -> None:
+        if self.bar is not None and not self.bar.disable:
+            self._do(self.bar.write, line, file=sys.stderr)
+        else:
+            self._do(print, line, file=sys.stderr, flush=True)
+
+    def update(self, n: int) -> None:
+        if self.bar is not None:
+            self._do(self.bar.update, n)
+
+    def close(self) -> None:
+        if self.bar is not None:
+            self._do(self.bar.close)
+
+    def _do(self, fn, *args, **kw) -> None:
+        if not self.on:
+            return
+        try:
+            fn(*args, **kw)
+        except BrokenPipeError:
+            self.on = False
 
 
 def _offline_row(r: dict) -> dict:

@@ -828,27 +828,12 @@ def test_log_tee_reaches_the_log_only_when_given(tmp_path, monkeypatch):
     assert seen == [tee, "absent"]  # today's McapLog never gets an unknown keyword
 
 
-def test_a_closed_status_pipe_does_not_stop_the_drop(tmp_path, monkeypatch, capsys):
+def test_a_closed_status_pipe_does_not_stop_the_drop(tmp_path, monkeypatch, capsys,
+                                                     closing_stderr):
     # `bench-run ... 2>&1 | head -3`: the status line's stream closes after three lines. The
     # drop went on being written from the loop's cycle, the BrokenPipeError left the loop, and
     # the drop stopped at impact with a log that bench-report read as a 9.85 m/s^2 first peak.
-    class Closing:
-        def __init__(self):
-            self.lines = 0
-
-        def write(self, s):
-            self.lines += s.count("\n")
-            if self.lines > 3:
-                raise BrokenPipeError(32, "Broken pipe")
-            return len(s)
-
-        def flush(self):
-            pass
-
-        def isatty(self):
-            return False
-
-    monkeypatch.setattr(sys, "stderr", Closing())
+    closing_stderr(3)
     rc = cli_run.main(["--drop", "0.4", "--lockstep", "--out", str(tmp_path / "r")])
     assert rc == 0  # (the summary goes to stdout, still open)
     log = read_log(str(tmp_path / "r" / "log.mcap"))

@@ -107,3 +107,16 @@ def test_a_failing_commit_is_an_index_write_error_not_a_traceback(tmp_path):
         raise AssertionError("no IndexWriteError")
     assert [r["repeat"] for r in ix.rows()] == [0]
     ix.close()
+
+
+def test_a_closed_progress_stream_does_not_stop_the_campaign(tmp_path, closing_stderr, capsys):
+    # `bench-campaign run ... 2>&1 | head -1`: the drop lines' stream closes after the first;
+    # the campaign stopped there (exit 141, the rest unrun). Its drops go on, unannounced.
+    f = tmp_path / "c.yaml"
+    f.write_text(CAMPAIGN.replace("repeats: 1", "repeats: 3").replace(
+        '  - {name: broken, controller: pid-mq, actuator: semi-active, '
+        'faults: ["nan:stroke@t=0.3"]}\n', ""))
+    closing_stderr(1)
+    assert main(["run", str(f), "--out", str(tmp_path / "out"), "--json"]) == 0
+    s = json.loads(capsys.readouterr().out)
+    assert s["recorded"] == 3 and s["remaining"] == 0 and s["stopped"] is None
