@@ -6,7 +6,8 @@ instead of running them back to back: a control law fed stale data in a burst is
 fed fresh data late.
 
 Busy budget (`sleep_share`): the loop sleeps at least that share of each period on average, right
-after each cycle (before the idle work and the spin-wait, which get what is left); a late cycle
+after each cycle (asked for less by the sleeps' usual wake-up lag, at most half of it: a 50 us
+sleep at 5 kHz lasted 78 us here, and the extra 28 us came out of the next cycle's margin) (before the idle work and the spin-wait, which get what is left); a late cycle
 (one that left less than the share plus the share's recent wake-up overshoot before the next
 deadline) skips it only while earlier cycles slept more than their share (credit, at most
 SLEEP_CREDIT_S; else it sleeps it even past the deadline). The kernel stops SCHED_FIFO threads
@@ -28,6 +29,7 @@ import numpy as np
 
 SLEEP_CREDIT_S = 5e-3  # sleep beyond the share that late cycles may spend (per second: ~0.5 %)
 OVERSHOOT_DECAY = 0.999  # the share's overshoot estimate: the largest recent one, decaying
+LAG_GAIN = 0.05  # the sleeps' usual wake-up lag: a running mean (asked that much shorter)
 
 
 @dataclass
@@ -116,7 +118,7 @@ class FixedRateLoop:
         may write meanwhile)."""
         clock, period, st = self.clock, self.period, self.stats
         min_sleep = self.min_sleep
-        credit = over = 0.0
+        credit = over = lag = 0.0
         spin = getattr(clock, "spin_s", 0.0)
         self._stop = False
         k = k0
@@ -170,8 +172,11 @@ class FixedRateLoop:
                 else:
                     if lend is not None:
                         lend(done + min_sleep)
-                    clock.sleep(min_sleep)
-                    o = clock.now() - done - min_sleep
+                    ask = min_sleep - lag if lag < 0.5 * min_sleep else 0.5 * min_sleep
+                    clock.sleep(ask)
+                    slept = clock.now() - done
+                    lag = max(0.0, lag + LAG_GAIN * (slept - ask - lag))
+                    o = slept - min_sleep
                     over = o if o > over else over * OVERSHOOT_DECAY
             if idle is not None:
                 idle(nxt)

@@ -106,6 +106,17 @@ class _RecordingClock:
         return self.t
 
 
+class _Overshooting(_RecordingClock):
+    """Its sleeps wake `lag_s` late (a VM's)."""
+    def __init__(self, lag_s=30e-6):
+        super().__init__()
+        self.lag_s = lag_s
+
+    def sleep(self, dt):
+        super().sleep(dt)
+        self.t += self.lag_s
+
+
 def test_the_busy_budget_sleeps_a_share_of_every_period_even_when_late():
     clock = _RecordingClock()
     loop = FixedRateLoop(clock, 1000.0, sleep_share=0.25)
@@ -148,12 +159,7 @@ def test_a_cycle_that_leaves_less_than_the_share_and_its_overshoot_skips_it_on_c
     """Sleeps that wake 30 us late (a VM's): a cycle leaving 0.27 ms before the next deadline
     (more than the 0.25 ms share, less than share + overshoot) skips the share on credit rather
     than sleep past the deadline; one leaving 0.4 ms still sleeps it."""
-    class Overshooting(_RecordingClock):
-        def sleep(self, dt):
-            super().sleep(dt)
-            self.t += 30e-6
-
-    clock = Overshooting()
+    clock = _Overshooting()
     loop = FixedRateLoop(clock, 1000.0, sleep_share=0.25)
 
     def cycle(info):
@@ -165,6 +171,28 @@ def test_a_cycle_that_leaves_less_than_the_share_and_its_overshoot_skips_it_on_c
     ks = [k for k, _ in clock.sleeps]
     assert 20 not in ks and 25 not in ks and 22 in ks and 19 in ks
     assert st.missed == 0 and max(st.lateness_s) < 1e-9
+
+
+@pytest.mark.parametrize("lag_s,asked_s", [(30e-6, 0.22e-3), (0.2e-3, 0.125e-3)])
+def test_the_share_is_asked_shorter_by_the_sleeps_usual_lag(lag_s, asked_s):
+    """A 50 us share at 5 kHz slept 78 us on this VM, the 28 us out of the next cycle's margin.
+    Asked shorter by the sleeps' usual lag, the share lasts the share; never asked below half of
+    it, however late the sleeps wake (a sleep that is not asked for is no sleep at all)."""
+    clock = _Overshooting(lag_s)
+    loop = FixedRateLoop(clock, 1000.0, sleep_share=0.25)
+
+    def cycle(info):
+        clock.k = info.k
+        clock.t += 0.1e-3
+        return info.k < 300
+
+    loop.run(cycle)
+    asked = [dt for _, dt in clock.sleeps]
+    assert asked[0] == pytest.approx(0.25e-3)             # nothing learnt yet
+    assert asked[-1] == pytest.approx(asked_s, abs=0.5e-6)
+    assert min(asked) >= 0.125e-3 - 1e-12
+    if lag_s < 0.125e-3:                                  # slept: the share, to within 0.5 us
+        assert asked[-1] + lag_s == pytest.approx(0.25e-3, abs=0.5e-6)
 
 
 def test_no_busy_budget_by_default_and_a_bad_share_is_refused():
