@@ -39,7 +39,13 @@ import time
 from .log_tee import TeeQueue
 from .mcap_file import McapFile
 
-_FIN_PER_MSG_S = 1e-6  # closing a chunk: its share per message
+# closing a chunk costs about its messages times this (mcap's index and the write; measured here:
+# 16 messages ~33 us, 17-31 ~67 us, 64 ~226 us): the first estimate, then measured
+_FIN_MSG0_S = 2.5e-6
+# an overdue chunk's close refused decays its estimate by this: one that grew wrong (a few slow
+# closes) is tried, so re-measured, again; else nothing ever shows it wrong. (Not the records':
+# every slack ends refusing one, and a record cost decayed so made the lent thread overrun.)
+_REFUSED_DECAY = 0.99
 # the writer thread's lent time ends this long before the loop wakes (from its sleep share: an
 # overrun costs the loop's slack, not its deadline)
 LEND_MARGIN_S = 10e-6
@@ -85,7 +91,7 @@ class McapLog:
         # running costs (s) of one record and of closing a chunk: drain() starts one only if it
         # fits before its `until`
         self._rec_cost = 20e-6
-        self._fin_cost = 30e-6  # the fixed part
+        self._fin_msg = _FIN_MSG0_S  # per message of the chunk
         self._thr_cost = 20e-6  # one record written by the thread in lent time
         self._paced_at: float | None = None  # perf_counter of the loop's last drain()
         self._empty_at = time.perf_counter()  # when the queue was last written to the end
@@ -194,18 +200,19 @@ class McapLog:
             n = f.chunk_n
             if n and (n >= self.chunk_messages or f.chunk_due
                       or now - f.chunk_wall >= self.flush_s):
-                # closing costs a fixed part (estimated) + ~1 us per message (mcap's index):
-                # a chunk that grew while waiting for room is predicted dearer, not the next ones
-                if until is None or now + self._fin_cost + n * _FIN_PER_MSG_S <= until:
+                # No room to close it now: a few more records first, up to twice its size (at 5
+                # kHz one grew to four times, 64 messages, ~0.2 ms, and never fitted in a slack
+                # again: nothing was written for 5 s, until the queue passed half its size)
+                if until is None or now + n * self._fin_msg <= until:
                     self._flush_chunk()
                     t = pc()
                     if measure:  # clipped: one preempted call must not shut the slack for good
-                        c = t - now - n * _FIN_PER_MSG_S
-                        self._fin_cost += 0.1 * (min(c, 2 * self._fin_cost) - self._fin_cost)
+                        c = (t - now) / n
+                        self._fin_msg += 0.1 * (min(c, 2 * self._fin_msg) - self._fin_msg)
                     now = t
-                elif n >= 4 * self.chunk_messages or now - f.chunk_wall >= 2 * self.flush_s:
+                elif n >= 2 * self.chunk_messages or now - f.chunk_wall >= 2 * self.flush_s:
+                    self._fin_msg *= _REFUSED_DECAY
                     return False  # overdue: nothing more until a slack has room to close it
-                # else no room to close it now: a few more records first (it grows a little)
             cur = self._cur
             if self._pos >= len(cur):
                 if not q:

@@ -286,3 +286,37 @@ def test_the_log_is_complete_after_a_high_rate_run_with_a_slow_writer(tmp_path):
     d = read_log(str(p))
     assert not d.truncated and d.has_summary
     assert len(d.topic("/timing")) == 3 * n and len(d.topic("/sensors")) == 3 * n
+
+
+@pytest.mark.realtime
+def test_a_run_of_slow_chunk_closes_does_not_stop_the_paced_log(tmp_path):
+    """A few slow closes (a disk that stalled) made the estimate of closing a chunk larger than
+    any slack: at 5 kHz the chunk grew to four times its size, no slack fitted its close again
+    and nothing was written for 5 s, until the queue passed half its size. The chunk now stops
+    at twice its size, and a refused close's estimate decays until one is tried again: the log
+    catches up once closes are cheap again."""
+    import time
+    log = McapLog(str(tmp_path / "slow.mcap"), flush_s=0.05)
+    close, slow = log.file.close_chunk, [40]
+
+    def stalled_close():
+        if slow[0] > 0:  # the first 40 closes take 0.3 ms (the slack below is 0.1 ms)
+            slow[0] -= 1
+            t = time.perf_counter() + 300e-6
+            while time.perf_counter() < t:
+                pass
+        close()
+
+    log.file.close_chunk = stalled_close
+    biggest = backlog = 0
+    for k in range(4000):
+        log.log_many([("/timing", k * 2e-4, {"t": k * 2e-4, "cycle": k})] * 3)
+        log.drain(time.perf_counter() + 100e-6)
+        biggest = max(biggest, log.file.chunk_n)
+        if k >= 3000:
+            backlog = max(backlog, len(log._q))
+    assert biggest <= 2 * log.chunk_messages
+    assert backlog < 50                      # the last 1,000 cycles: written as they come
+    assert slow[0] == 0                      # (the slow closes happened, in the paced drain)
+    log.unpace()
+    assert log.close() == {"written": 12000, "dropped": 0, "error": None}
