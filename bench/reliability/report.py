@@ -77,7 +77,10 @@ at t = {tf} s after release (14 ms after impact, inside the control window) thro
 config's `faults.inject` (the same names as `sim-plant --fault NAME[:ARG][@t=T]`). The tests
 `tests/faults/test_faults_*.py` (`pytest -m faults`) run the same cases and assert the same verdicts.
 
-Columns, all read back from the run's MCAP log: *detected after*: control cycles from the
+Columns, all read back from the run's MCAP log: *code [channel]*: the first fault, then those
+that followed it in the run (the fault's consequences: the silences of a dead bus or node, the
+rig's own fault flags; a frame-order fault among them, intact frames read as not new, fails the
+case); *detected after*: control cycles from the
 injection (the cycle that receives the first faulty sample, or the loop's first cycle with the
 bus fault) to the fault event; *fail-safe after detection*: cycles from the fault event to the
 first VALVE_CMD frame on the bus in fail-safe (mode 0, enable 0, 0 mA; every later one too; the
