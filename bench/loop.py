@@ -6,13 +6,14 @@ instead of running them back to back: a control law fed stale data in a burst is
 fed fresh data late.
 
 Busy budget (`sleep_share`): the loop sleeps at least that share of each period on average, right
-after each cycle (asked for less by the sleeps' usual wake-up lag, at most half of it: a 50 us
-sleep at 5 kHz lasted 78 us here, and the extra 28 us came out of the next cycle's margin) (before the idle work and the spin-wait, which get what is left); a late cycle
-(one that left less than the share plus the share's recent wake-up overshoot before the next
-deadline) skips it only while earlier cycles slept more than their share (credit, at most
-SLEEP_CREDIT_S; else it sleeps it even past the deadline). The kernel stops SCHED_FIFO threads
-that use more than sched_rt_runtime_us of each second (950 ms of 1 s: 50 ms without a single
-deadline); a share of every period slept keeps the loop's thread well below that at any rate.
+after each cycle (before the idle work and the spin-wait, which get what is left). The sleep is
+asked shorter by the sleeps' usual wake-up lag, by at most half the share: a 50 us sleep at 5 kHz
+lasted 78 us here, the 28 us out of the next cycle's margin. A late cycle (one that left less
+than the share plus the share's recent wake-up overshoot before the next deadline) skips it only
+while earlier cycles slept more than their share (credit, at most SLEEP_CREDIT_S; else it sleeps
+it even past the deadline). The kernel stops SCHED_FIFO threads that use more than
+sched_rt_runtime_us of each second (950 ms of 1 s: 50 ms without a single deadline); a share of
+every period slept keeps the loop's thread well below that at any rate.
 """
 from __future__ import annotations
 

@@ -200,9 +200,10 @@ class McapLog:
             n = f.chunk_n
             if n and (n >= self.chunk_messages or f.chunk_due
                       or now - f.chunk_wall >= self.flush_s):
-                # No room to close it now: a few more records first, up to twice its size (at 5
-                # kHz one grew to four times, 64 messages, ~0.2 ms, and never fitted in a slack
-                # again: nothing was written for 5 s, until the queue passed half its size)
+                # Closed when it fits before `until`; else a few more records first, up to twice
+                # its size (at 5 kHz one grew to four times, 64 messages, ~0.2 ms, and never
+                # fitted in a slack again: nothing was written for 5 s, until the queue passed
+                # half its size)
                 if until is None or now + n * self._fin_msg <= until:
                     self._flush_chunk()
                     t = pc()
