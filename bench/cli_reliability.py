@@ -26,7 +26,8 @@ def _parser() -> Parser:
                description="Run the fault catalogue, write docs/reliability.md")
     p.add_argument("--out", help="folder for the runs (default: a temporary one)")
     p.add_argument("--doc", default="docs/reliability.md", help="where to write the table")
-    p.add_argument("--only", nargs="*", help="case specs or names to run (no document)")
+    p.add_argument("--only", nargs="+", metavar="CASE",
+                   help="case specs or names to run (no document)")
     p.add_argument("--no-process", action="store_true", help="skip the process faults")
     p.add_argument("--soak", type=int, metavar="N",
                    help="instead: N consecutive real-time drops, figures into --doc (## Soak)")
@@ -39,6 +40,11 @@ def _body(argv: list) -> int:
     a = _parser().parse_args(argv)
     if a.soak is not None and not (a.soak >= 1 and 0 <= a.warmup < a.soak):
         raise UsageError(f"--soak {a.soak} --warmup {a.warmup}: need N >= 1 and 0 <= warm-up < N")
+    known = {c.spec for c in CASES} | {c.name for c in CASES}
+    unknown = [x for x in a.only or () if x not in known]
+    if unknown:  # (else a typo runs nothing and says ok)
+        raise UsageError(f"--only {' '.join(unknown)}: not a catalogue case (specs: "
+                         f"{', '.join(c.spec for c in CASES)})")
     with tempfile.TemporaryDirectory(prefix="dropbench-reliability-") as tmp:
         out = Path(a.out) if a.out is not None else Path(tmp)
         return _soak(a, out) if a.soak is not None else _run(a, out)

@@ -11,6 +11,8 @@ from .analyse import analyse, replay_check
 from .cases import BASE_CFG, DROP_M, RATE_HZ
 
 T_LOST = 0.2   # s after release: before the impact (0.286 s), so the impact needs the fallback
+# the catalogue's 0.4 s drop ends inside the first peak's window (to 0.419 s): this one logs it
+DURATION_S = 0.6
 SPEC = f"nan:stroke@t={T_LOST:g}"
 RUNS = (("pid-mq", True), ("pid-ms", True), ("smc", True), ("pid-mq", False))
 
@@ -20,6 +22,7 @@ def run_lvdt(controller: str, degraded: bool, folder, spec: str | None = SPEC) -
     from ..run import DropRun
     data = json.loads(json.dumps(BASE_CFG))
     data["faults"].update(degraded_lvdt=degraded, inject=[spec] if spec else [])
+    data["loop"]["duration_s"] = DURATION_S
     cfg = validate(data, f"degraded-lvdt {controller}")
     res = DropRun(cfg, DROP_M, controller, "semi-active",
                   Path(folder) / f"{controller}-{'degraded' if degraded else 'strict'}",

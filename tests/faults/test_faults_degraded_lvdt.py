@@ -8,7 +8,7 @@ import pytest
 
 from bench.mcap_read import read_log
 from bench.reliability import SAFE_CYCLES
-from bench.reliability.lvdt import lvdt_table, run_lvdt
+from bench.reliability.lvdt import DURATION_S, lvdt_table, run_lvdt
 from controller.registry import runs_without_lvdt
 
 
@@ -33,6 +33,9 @@ def test_pid_goes_on_without_the_lvdt_and_detects_the_impact_on_the_acceleromete
     assert abs(r["impact_time"] - ref["impact_time"]) <= 0.006
     assert r["law_on"]                                    # the law keeps driving the valve
     assert a["log_complete"] and r["replay_rc"] == 0 and r["replay_exact"]
+    # its row in docs/reliability.md gives the first peak (the log holds its whole window)
+    fp = res.metrics["first_peak_mq_mps2"]
+    assert fp is not None and f"| {fp:.2f} |" in lvdt_table([r]).splitlines()[-1]
 
 
 @pytest.mark.faults
@@ -48,7 +51,9 @@ def test_otherwise_it_is_a_fault_and_fail_safe(tmp_path, controller, degraded):
     assert a["was_enabled"] and a["abort_sent"] and a["log_complete"]
     assert not r["warnings"] and not r["law_on"]
     # the log goes on to the end of the drop (fail-safe)
-    assert max(x["t"] for x in read_log(str(r["result"].log_path)).topic("/sensors")) >= 0.398
-    # its row in docs/reliability.md: the fault, and no first peak (the log ends in its window)
+    assert max(x["t"] for x in read_log(str(r["result"].log_path)).topic("/sensors")) >= \
+        DURATION_S - 0.002
+    # its row in docs/reliability.md: the fault, and the first peak the fail-safe valve gave
+    fp = r["result"].metrics["first_peak_mq_mps2"]
     row = lvdt_table([r]).splitlines()[-1]
-    assert f["message"] in row and "| n/a |" in row
+    assert f["message"] in row and fp is not None and f"| {fp:.2f} |" in row

@@ -8,7 +8,9 @@ import pytest
 from bench import cli_reliability
 
 
-@pytest.mark.parametrize("argv", [["--bogus"], ["--doc"], ["stray"]])
+# --only: a typo ran nothing and said ok (exit 0); no name at all ran the whole catalogue
+@pytest.mark.parametrize("argv", [["--bogus"], ["--doc"], ["stray"], ["--only", "nope"],
+                                  ["--only", "sensor-silent:acc@t=x"], ["--only"]])
 def test_bad_arguments_are_one_line_exit_2(argv, capsys):
     assert cli_reliability.main(argv) == 2
     err = capsys.readouterr().err
