@@ -19,7 +19,7 @@ from .cli_common import (Parser as _Parser, UsageError, add_controller, add_json
 
 def build_parser():
     p = _Parser(prog="bench-replay", description="Replay a bench-run log through a controller.")
-    p.add_argument("log", metavar="LOG", help="a bench-run log.mcap")
+    p.add_argument("log", metavar="LOG", help="a bench-run log (log.mcap, or its run folder)")
     add_controller(p, help="controller to replay (default: the logged one: bit-for-bit check)")
     add_json(p)
     p.add_argument("--csv", metavar="FILE", help="write every replayed step as CSV")
@@ -48,7 +48,7 @@ def _stream(a) -> int:
         st = play(log, view, speed)
     finally:
         vs = view.close()
-    print(json.dumps({"log": a.log, **st, "live": vs}) if a.json else
+    print(json.dumps({"log": log.path, **st, "live": vs}) if a.json else
           f"streamed     {st['messages']} messages ({st['log_s']:.3f} s of log) in "
           f"{st['wall_s']:.3f} s to {vs['url']}")
     return 0

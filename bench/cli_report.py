@@ -17,7 +17,7 @@ from .cli_common import Parser as _Parser, UsageError, add_json, run_cli
 
 def build_parser():
     p = _Parser(prog="bench-report", description="Compare bench-run logs.")
-    p.add_argument("logs", nargs="+", metavar="LOG", help="bench-run log.mcap files")
+    p.add_argument("logs", nargs="+", metavar="LOG", help="bench-run logs (log.mcap, or the run folders)")
     p.add_argument("--out", metavar="FILE.png",
                    help="plot file (default: report.png next to the first log)")
     add_json(p)
@@ -82,7 +82,7 @@ def _run(argv) -> int:
               f"{'n/a' if red is None else format(red, '+.1f') + ' %':>9s} "
               f"{_f(r['impact_time_s'], '.4f'):>8s} {_f(r['max_stroke_m'], '.4f'):>10s}  "
               f"{r['log']}{' (truncated)' if r['truncated'] else ''}"
-              f"{'' if r['ended'] else ' (the run did not end)'}")
+              f"{'' if r['ended'] or r['outcome'] == 'not ended' else ' (the run did not end)'}")
     print(f"plot         {out}")
     return 0
 

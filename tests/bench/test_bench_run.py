@@ -268,7 +268,7 @@ def test_report_of_a_cut_log_says_the_run_did_not_end(lockstep_run, tmp_path, ca
     assert seen[True] is None
     assert seen[False] == pytest.approx(s["first_peak_mq_mps2"])
     assert cli_report.main([str(cut)]) == 0
-    assert "(the run did not end)" in capsys.readouterr().out
+    assert capsys.readouterr().out.splitlines()[1].split()[2:4] == ["not", "ended"]
     cli_replay.main([str(cut)])
     assert "(the run did not end)" in capsys.readouterr().out
     rc, rep, _ = _json_out(capsys, cli_replay.main, [str(d / "log.mcap"), "--json"])
