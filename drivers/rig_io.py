@@ -33,6 +33,11 @@ from drivers.frame_order import FrameOrder
 from drivers.tx_retry import queue_full, retry_until
 
 _HALF = SAMPLE_MODULO // 2  # a sample counter this far behind or less is old, not new
+# A half waits for its partner while fewer than this many newer halves of its own channel came:
+# with the other channel silent, a half kept longer paired, 128 samples on, with the returning
+# channel's frame of the same 7-bit counter (a sample of two moments). (FrameOrder's late-frame
+# window is 8 samples too.)
+PAIR_WINDOW = 8
 _NAMES = {codec.ID_SENSOR_ACC: "SENSOR_ACC", codec.ID_SENSOR_FS: "SENSOR_FS"}
 _RIG_COMMANDS = {c.name.lower(): c for c in codec.RigCommandCode}  # "arm" -> ARM, ...
 
@@ -161,6 +166,8 @@ class RigIO:
             if t is SensorAcc:
                 other = fs_pending.pop(k, None)
                 if other is None:
+                    if acc_pending:  # (the healthy stream: empty, each half paired)
+                        self._evict_stale(acc_pending, k)
                     acc_pending[k] = (r, ts)
                     continue
                 acc, fs = r, other[0]
@@ -168,6 +175,8 @@ class RigIO:
                 k = r.sample
                 other = acc_pending.pop(k, None)
                 if other is None:
+                    if fs_pending:
+                        self._evict_stale(fs_pending, k)
                     fs_pending[k] = (r, ts)
                     continue
                 acc, fs = other[0], r
@@ -251,6 +260,13 @@ class RigIO:
             for j in [j for j in pending if 0 < (k - j) % SAMPLE_MODULO < half]:
                 del pending[j]
                 self.incomplete += 1
+
+    def _evict_stale(self, pending: dict, k: int) -> None:
+        """A half with counter k goes pending: its channel's halves PAIR_WINDOW or more samples
+        older (or of k's counter, 128 samples ago) have lost their partners."""
+        for j in [j for j in pending if j == k or (k - j) % SAMPLE_MODULO >= PAIR_WINDOW]:
+            del pending[j]
+            self.incomplete += 1
 
     def tare(self, samples, channels=("acc_mq", "acc_ms", "acc_mns", "force", "stroke"),
              g: float = 9.80665):

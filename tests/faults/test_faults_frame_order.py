@@ -14,7 +14,7 @@ from bench.state import FaultCode
 from drivers import codec
 from drivers.codec import Encoder, SensorSample
 from drivers.faultbus import FaultBus
-from drivers.rig_io import RigIO
+from drivers.rig_io import PAIR_WINDOW, RigIO
 from drivers.tx_retry import preflight_warnings, queue_full, retry_until, txqueuelen_warning
 from fakebus import ListBus
 
@@ -99,6 +99,26 @@ def test_one_channel_silent_past_half_the_counter_range_leaves_the_other_new():
     assert kinds == [] and io.samples_received == 11
     for old in (s[100][1], s[7][0]):                 # old frames of either still read as old
         assert [e.kind for e in _poll(io, bus, old).errors] == ["replay"]
+
+
+def test_a_channel_back_after_a_long_silence_pairs_with_its_own_moment():
+    # SENSOR_ACC silent for 139 samples: SENSOR_FS's halves waited for ever, and the returning
+    # ACC of sample 150 paired with the FS of sample 22 (the same 7-bit counter, 128 samples
+    # earlier): a sample of two moments. Each sample's force here is 5 N its index. (Past the
+    # silence fault, which a run has long raised: what the log holds after it.)
+    enc = Encoder()
+    s = [[can.Message(arbitration_id=fid, data=data, is_extended_id=False)
+          for fid, data in enc.sensor(SensorSample(k, 9.8, 9.8, 9.8, 5.0 * k, 0.0))]
+         for k in range(220)]
+    bus = ListBus()
+    io = RigIO(bus)
+    for k in range(11):
+        _poll(io, bus, *s[k])
+    for k in range(11, 150):
+        _poll(io, bus, s[k][1])
+    assert io.incomplete >= 139 - PAIR_WINDOW and len(io._fs) <= PAIR_WINDOW
+    got = [x for k in range(150, 153) for x in _poll(io, bus, *s[k]).samples]
+    assert [x.force for x in got] == [750.0, 755.0, 760.0]
 
 
 def test_frames_swapped_in_one_poll_are_out_of_order_not_frames_lost():
