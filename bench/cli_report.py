@@ -72,12 +72,15 @@ def _run(argv) -> int:
     if a.json:
         print(json.dumps({"plot": out, "runs": rows}))
         return 0
-    w = max(7, *(len(r["outcome"]) for r in rows))
+    def outcome(r):  # the first fault named: which one tells runs apart
+        f = r["faults"]
+        return f"{f[0]['code']} [{f[0]['channel']}]" if f else r["outcome"]
+    w = max(7, *(len(outcome(r)) for r in rows))
     print(f"{'controller':12s} {'actuator':12s} {'outcome':{w}s} {'first peak':>11s} "
           f"{'vs first':>9s} {'impact':>8s} {'max stroke':>10s}  log")
     for r in rows:
         red = r["reduction_vs_first_pct"]
-        print(f"{r['controller']:12s} {r['actuator']:12s} {r['outcome']:{w}s} "
+        print(f"{r['controller']:12s} {r['actuator']:12s} {outcome(r):{w}s} "
               f"{_f(r['first_peak_mq_mps2'], '.2f'):>11s} "
               f"{'n/a' if red is None else format(red, '+.1f') + ' %':>9s} "
               f"{_f(r['impact_time_s'], '.4f'):>8s} {_f(r['max_stroke_m'], '.4f'):>10s}  "

@@ -54,15 +54,15 @@ class LoggedRun:
         return any(e.get("kind") == "end" for e in self.events)
 
     @property
-    def faults(self) -> list[str]:
-        """The codes of the run's fault events, first first."""
-        return [e.get("code", "") for e in self.events if e.get("kind") == "fault"]
+    def faults(self) -> list[dict]:
+        """The run's fault events (code, channel, message, t, cycle), first first."""
+        return [{k: e.get(k) for k in ("code", "channel", "message", "t", "cycle")}
+                for e in self.events if e.get("kind") == "fault"]
 
     @property
     def outcome(self) -> str:
-        """"ok", the first fault's code, or "not ended" (a run cut short by a crash or a kill)."""
-        f = self.faults
-        return f[0] if f else "ok" if self.ended else "not ended"
+        """As bench-run's: "ok" or "fault"; "not ended" for a run cut short (a crash, a kill)."""
+        return "fault" if self.faults else "ok" if self.ended else "not ended"
 
 
 def _need(d: dict, key: str, where: str):

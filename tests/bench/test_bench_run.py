@@ -237,11 +237,13 @@ def test_report_and_replay_take_a_run_folder_and_report_the_outcome(lockstep_run
     capsys.readouterr()
     rc, out, _ = _json_out(capsys, cli_report.main, [str(d), str(tmp_path / "f"), "--out",
                                                      str(tmp_path / "c.png"), "--json"])
-    assert rc == 0 and [r["outcome"] for r in out["runs"]] == ["ok", "SENSOR_SILENT"]
-    assert out["runs"][1]["faults"] == ["SENSOR_SILENT"] and out["runs"][1]["ended"]
+    assert rc == 0 and [r["outcome"] for r in out["runs"]] == ["ok", "fault"]  # as bench-run's
+    f = out["runs"][1]["faults"]
+    assert [(x["code"], x["channel"]) for x in f] == [("SENSOR_SILENT", "SENSOR_ACC")]
+    assert f[0]["message"].startswith("FAULT SENSOR_SILENT [SENSOR_ACC]") and out["runs"][1]["ended"]
     assert cli_report.main([str(tmp_path / "f"), "--out", str(tmp_path / "b.png")]) == 0
     row = capsys.readouterr().out.splitlines()[1]
-    assert row.split()[2] == "SENSOR_SILENT"
+    assert row.split()[2:4] == ["SENSOR_SILENT", "[SENSOR_ACC]"]
 
 
 def test_report_of_a_cut_log_says_the_run_did_not_end(lockstep_run, tmp_path, capsys):
