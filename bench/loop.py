@@ -176,7 +176,9 @@ class FixedRateLoop:
                     ask = min_sleep - lag if lag < 0.5 * min_sleep else 0.5 * min_sleep
                     clock.sleep(ask)
                     slept = clock.now() - done
-                    lag = max(0.0, lag + LAG_GAIN * (slept - ask - lag))
+                    # (clipped: past half the share the ask is at its floor anyway, and one long
+                    # preemption would keep it there for tens of cycles)
+                    lag = max(0.0, lag + LAG_GAIN * (min(slept - ask, 0.5 * min_sleep) - lag))
                     o = slept - min_sleep
                     over = o if o > over else over * OVERSHOOT_DECAY
             if idle is not None:

@@ -42,10 +42,11 @@ from .mcap_file import McapFile
 # closing a chunk costs about its messages times this (mcap's index and the write; measured here:
 # 16 messages ~33 us, 17-31 ~67 us, 64 ~226 us): the first estimate, then measured
 _FIN_MSG0_S = 2.5e-6
-# an overdue chunk's close refused decays its estimate by this: one that grew wrong (a few slow
-# closes) is tried, so re-measured, again; else nothing ever shows it wrong. (Not the records':
+# an overdue chunk's close the loop's drain refused decays its estimate by this: one that grew
+# wrong (a few slow closes) is tried, so re-measured, again; else nothing ever shows it wrong.
+# (Not on the thread's refusals, in lent windows shorter than any slack; not the records':
 # every slack ends refusing one, and a record cost decayed so made the lent thread overrun.)
-_REFUSED_DECAY = 0.99
+_REFUSED_DECAY = 0.995
 # the writer thread's lent time ends this long before the loop wakes (from its sleep share: an
 # overrun costs the loop's slack, not its deadline)
 LEND_MARGIN_S = 10e-6
@@ -212,7 +213,8 @@ class McapLog:
                         self._fin_msg += 0.1 * (min(c, 2 * self._fin_msg) - self._fin_msg)
                     now = t
                 elif n >= 2 * self.chunk_messages or now - f.chunk_wall >= 2 * self.flush_s:
-                    self._fin_msg *= _REFUSED_DECAY
+                    if measure:
+                        self._fin_msg *= _REFUSED_DECAY
                     return False  # overdue: nothing more until a slack has room to close it
             cur = self._cur
             if self._pos >= len(cur):
