@@ -17,7 +17,7 @@ from pathlib import Path
 from .cli_common import Parser, UsageError, run_cli
 from .reliability import CASES, run_case, run_process_faults, write_doc
 from .reliability.lvdt import lvdt_rows
-from .reliability.report import write_soak
+from .reliability.report import later_faults, write_soak
 from .reliability.soak import as_json, run_soak, soak_section
 
 
@@ -73,7 +73,8 @@ def _run(a, out: Path) -> int:
     for c in cases:
         r = run_case(c, out)
         rows.append(r)
-        sys.stderr.write(f"{'ok  ' if r.ok else 'FAIL'} {c.name}: {r.code} detected after "
+        sys.stderr.write(f"{'ok  ' if r.ok else 'FAIL'} {c.name}: {r.code} [{r.channel}]"
+                         f"{later_faults(r.later_faults)} detected after "
                          f"{r.detected_after}, fail-safe +{r.failsafe_after_detection}"
                          f"{'' if r.ok else ' ' + '; '.join(r.problems)}\n")
     proc = {} if a.no_process or a.only else run_process_faults(out / "process")

@@ -30,7 +30,7 @@ def table(rows: list[Row]) -> str:
         lines.append(
             f"| {r.name} | `{r.spec}` | {r.how} | {r.mode}"
             f"{'' if r.attempts == 1 else f' ({r.attempts} attempts)'} | {r.code} [{r.channel}]"
-            f"{_later(r.later_faults)} | "
+            f"{later_faults(r.later_faults)} | "
             f"{det} | "
             f"{fsd if r.valve_cmd or not r.released else 'none (bus-off: nothing can be sent)'}"
             f" | {r.valve_cmd or '-'} | {fmt(r.rig_valve_failsafe_after)}"
@@ -41,7 +41,7 @@ def table(rows: list[Row]) -> str:
     return "\n".join(lines)
 
 
-def _later(faults: list) -> str:
+def later_faults(faults: list) -> str:
     """', then CODE [a, b], CODE2 [c]': the faults after the first, by code in order."""
     by: dict[str, list] = {}
     for code, channel in faults:
