@@ -19,7 +19,8 @@ from .cli_common import Parser, UsageError, run_cli
 def build_parser() -> Parser:
     p = Parser(prog="bench-identify",
                description="Fit the rig's linear model to bench-run drop logs.")
-    p.add_argument("logs", nargs="+", metavar="LOG", help="bench-run logs (log.mcap, or the run folders)")
+    p.add_argument("logs", nargs="+", metavar="LOG",
+                   help="bench-run logs (log.mcap, or the run folders)")
     p.add_argument("--rig", required=True, metavar="START.yaml",
                    help="start rig: masses and everything not fitted are taken from it")
     p.add_argument("--out", metavar="FITTED.yaml", help="write the fitted rig file")

@@ -17,7 +17,8 @@ from .cli_common import Parser as _Parser, UsageError, add_json, run_cli
 
 def build_parser():
     p = _Parser(prog="bench-report", description="Compare bench-run logs.")
-    p.add_argument("logs", nargs="+", metavar="LOG", help="bench-run logs (log.mcap, or the run folders)")
+    p.add_argument("logs", nargs="+", metavar="LOG",
+                   help="bench-run logs (log.mcap, or the run folders)")
     p.add_argument("--out", metavar="FILE.png",
                    help="plot file (default: report.png next to the first log)")
     add_json(p)
@@ -80,12 +81,12 @@ def _run(argv) -> int:
           f"{'vs first':>9s} {'impact':>8s} {'max stroke':>10s}  log")
     for r in rows:
         red = r["reduction_vs_first_pct"]
+        cut = "" if r["ended"] or r["outcome"] == "not ended" else " (the run did not end)"
         print(f"{r['controller']:12s} {r['actuator']:12s} {outcome(r):{w}s} "
               f"{_f(r['first_peak_mq_mps2'], '.2f'):>11s} "
               f"{'n/a' if red is None else format(red, '+.1f') + ' %':>9s} "
               f"{_f(r['impact_time_s'], '.4f'):>8s} {_f(r['max_stroke_m'], '.4f'):>10s}  "
-              f"{r['log']}{' (truncated)' if r['truncated'] else ''}"
-              f"{'' if r['ended'] or r['outcome'] == 'not ended' else ' (the run did not end)'}")
+              f"{r['log']}{' (truncated)' if r['truncated'] else ''}{cut}")
     print(f"plot         {out}")
     return 0
 

@@ -42,7 +42,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="run folder (default: <run.out_dir>/<UTC timestamp>-<controller>)")
     add_json(p)
     p.add_argument("--yes", action="store_true", help="do not ask before release (real rig)")
-    p.add_argument("--baseline", metavar="LOG", help="a previous run's log.mcap (or its run folder) to compare with")
+    p.add_argument("--baseline", metavar="LOG",
+                   help="a previous run's log.mcap (or its run folder) to compare with")
     from .live import add_arguments as add_live_arguments
     add_live_arguments(p)  # --live [HOST:PORT], --live-rate HZ (bench/live.py)
     return p
