@@ -173,11 +173,11 @@ class FixedRateLoop:
                 else:
                     if lend is not None:
                         lend(done + min_sleep)
-                    ask = min_sleep - lag if lag < 0.5 * min_sleep else 0.5 * min_sleep
+                    ask = min_sleep - lag  # (lag <= half the share: its samples are clipped)
                     clock.sleep(ask)
                     slept = clock.now() - done
-                    # (clipped: past half the share the ask is at its floor anyway, and one long
-                    # preemption would keep it there for tens of cycles)
+                    # clipped at half the share: the ask's floor, and one long preemption does
+                    # not hold the ask there for tens of cycles
                     lag = max(0.0, lag + LAG_GAIN * (min(slept - ask, 0.5 * min_sleep) - lag))
                     o = slept - min_sleep
                     over = o if o > over else over * OVERSHOOT_DECAY
