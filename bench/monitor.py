@@ -25,8 +25,8 @@ _SENSOR_IDS = (codec.ID_SENSOR_ACC, codec.ID_SENSOR_FS)
 _VALVE_SILENT_PERIODS = 5  # VALVE_STATUS cycle times without one -> silent
 _RIG_FAULT_STATES = (codec.RigState.FAULT, codec.RigState.ESTOP)
 # drivers/frame_order.py: intact frames that are not new (each a fault at once, like a jump)
-_ORDER_FAULTS = {"duplicate": FaultCode.SENSOR_DUPLICATE, "replay": FaultCode.SENSOR_REPLAY,
-                 "order": FaultCode.SENSOR_ORDER}
+ORDER_FAULTS = {"duplicate": FaultCode.SENSOR_DUPLICATE, "replay": FaultCode.SENSOR_REPLAY,
+                "order": FaultCode.SENSOR_ORDER}
 
 
 class Monitor:
@@ -159,8 +159,8 @@ class Monitor:
                 fault(FaultCode.SENSOR_RANGE, ch, e.detail)
             elif kind == "unknown_id" and self.errors["unknown_id"] > c["unknown_ids_max"]:
                 fault(FaultCode.UNKNOWN_IDS, ch, f"{self.errors['unknown_id']} unknown frames")
-            elif kind in _ORDER_FAULTS and e.frame_id in _SENSOR_IDS:
-                fault(_ORDER_FAULTS[kind], ch, e.detail)
+            elif kind in ORDER_FAULTS and e.frame_id in _SENSOR_IDS:
+                fault(ORDER_FAULTS[kind], ch, e.detail)
             elif kind == "counter" and e.frame_id in _SENSOR_IDS:
                 if e.frame is None:  # repeated counter: stale data
                     n = self.stale_run[e.frame_id] = self.stale_run.get(e.frame_id, 0) + 1

@@ -16,6 +16,10 @@ DROP_M = 0.4
 CONTROLLER = "pid-mq"
 SAFE_CYCLES = 3       # the requirement: fail-safe within 3 control cycles
 
+# A drop that logs the first peak's whole window (the impact at 0.286 s + one upper period: to
+# 0.419 s); BASE_CFG's 0.4 s drop ends inside it, so its runs have no first peak
+PEAK_DURATION_S = 0.6
+
 # Thresholds of the lab config (bench/lab.yaml), not the relaxed ones of the shared-host default.
 BASE_CFG = {"loop": {"duration_s": 0.4, "settle_s": 0.3}, "preflight": {"window_s": 0.1},
             "faults": {"sensor_timeout_cycles": 3, "overrun_budget": 5},

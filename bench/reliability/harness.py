@@ -7,7 +7,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from ..config import validate
-from ..state import FaultCode
+from ..monitor import ORDER_FAULTS
 from drivers import codec
 
 from .analyse import analyse, replay_check
@@ -15,8 +15,7 @@ from .cases import BASE_CFG, CONTROLLER, DROP_M, RATE_HZ, SAFE_CYCLES, Case, t_o
 from .host import SILENCE_S, ChildExitWatch, PlantTrace, exit_bound
 
 
-ORDER_CODES = (FaultCode.SENSOR_DUPLICATE.name, FaultCode.SENSOR_REPLAY.name,
-               FaultCode.SENSOR_ORDER.name)
+ORDER_CODES = tuple(c.name for c in ORDER_FAULTS.values())  # intact frames read as not new
 
 
 @dataclass

@@ -8,11 +8,10 @@ from pathlib import Path
 from ..config import validate
 from ..mcap_read import read_log
 from .analyse import analyse, replay_check
-from .cases import BASE_CFG, DROP_M, RATE_HZ
+from .cases import BASE_CFG, DROP_M, PEAK_DURATION_S, RATE_HZ
 
 T_LOST = 0.2   # s after release: before the impact (0.286 s), so the impact needs the fallback
-# the catalogue's 0.4 s drop ends inside the first peak's window (to 0.419 s): this one logs it
-DURATION_S = 0.6
+DURATION_S = PEAK_DURATION_S  # (the table gives each run's first peak)
 SPEC = f"nan:stroke@t={T_LOST:g}"
 RUNS = (("pid-mq", True), ("pid-ms", True), ("smc", True), ("pid-mq", False))
 

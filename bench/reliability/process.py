@@ -17,9 +17,9 @@ from drivers import codec
 
 from .. import mcap_file
 from ..config import validate
-from ..mcap_read import LogError, read_log
+from ..mcap_read import LOG_NAME, LogError, read_log
 from .analyse import analyse, frames, replay_check, valve_str
-from .cases import BASE_CFG, CONTROLLER, DROP_M, RATE_HZ, SAFE_CYCLES
+from .cases import BASE_CFG, CONTROLLER, DROP_M, PEAK_DURATION_S, RATE_HZ, SAFE_CYCLES
 from .report import fmt
 
 
@@ -125,7 +125,7 @@ def _signal_once(folder: Path, sig: int, at_t: float) -> dict:
         line, w1 = _wait_line(p, "RELEASED")
         m = re.search(r"t=([+-][0-9.]+) s", line)
         t_line = float(m.group(1)) if m else 0.1
-        grew = _sleep_watching(out / "log.mcap", w1 + max(0.0, at_t - t_line
+        grew = _sleep_watching(out / LOG_NAME, w1 + max(0.0, at_t - t_line
                                                           - (time.monotonic() - w1)))
         plants = _children(p.pid)  # the sim-plant process, in its own session
         t_kill, wall_kill = time.monotonic(), time.time()
@@ -139,7 +139,7 @@ def _signal_once(folder: Path, sig: int, at_t: float) -> dict:
         with contextlib.suppress(ProcessLookupError):
             os.kill(pid, signal.SIGTERM)  # bench-run could not stop it: we do
     t_run_at_kill = t_line + (t_kill - w1)
-    log = out / "log.mcap"
+    log = out / LOG_NAME
     res = {"returncode": p.returncode, "stderr": e, "stdout": o, "log": log,
            "t_run_at_signal": t_run_at_kill}
     if log.exists():
@@ -215,7 +215,8 @@ def full_disk_after(room: int):
 def disk_full_case(folder: Path, room: int = 300_000) -> dict:
     """The disk fills mid-run (lockstep): the loop must keep control and say so."""
     from ..run import DropRun
-    cfg = validate({**json.loads(json.dumps(BASE_CFG)), "loop": {"duration_s": 0.6}}, "disk-full")
+    cfg = validate({**json.loads(json.dumps(BASE_CFG)), "loop": {"duration_s": PEAK_DURATION_S}},
+                   "disk-full")
     ref = DropRun(cfg, DROP_M, CONTROLLER, "semi-active", folder / "ref", lockstep=True,
                   rate_hz=RATE_HZ).execute()
     with full_disk_after(room):
