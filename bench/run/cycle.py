@@ -61,8 +61,9 @@ class Cycle:
             p.vs_count += 1
             batch.append(("/valve_status", t_loop,
                           (records.valve_record, (t_loop, k, res.valve_status))))
-        if res.samples and p.released_at is not None:
-            # the longest wait for a sample after release: how steady the rig/plant was
+        if res.samples and p.released_at is not None and p.first_fault_cycle is None:
+            # the longest wait for a sample after release: how steady the rig/plant was (until
+            # a fault: a silence after it is the fault's, reported by it)
             if p.last_sample_k is not None:
                 p.max_gap = max(p.max_gap, k - p.last_sample_k)
             p.last_sample_k = k

@@ -404,10 +404,11 @@ class DropRun:
             lsum.update(loop.trigger.summary(), **loop.trigger.jitter())
         else:
             lsum["trigger"] = "lockstep" if self.lockstep else "clock"
-        # the longest wait for a sample after release: one still open at the end counts (a
-        # channel gone silent for good was reported as the gaps before it)
+        # the longest wait for a sample after release: one still open at the end (or at the
+        # first fault, which names a silence after it) counts
         p = self.progress
-        open_gap = p.cycle - p.last_sample_k if p.last_sample_k is not None else 0
+        end = p.cycle if p.first_fault_cycle is None else p.first_fault_cycle
+        open_gap = end - p.last_sample_k if p.last_sample_k is not None else 0
         lsum["rx_max_gap_ms"] = max(p.max_gap, open_gap) * loop.period * 1e3
         # the loop's own longest absence (a stalled host: the sample-locked loop skips no
         # deadline when the rig stalls with it), and the cycles the overrun budget judged

@@ -444,8 +444,10 @@ def test_sensor_silent_mid_drop_fails_safe_within_3_cycles(tmp_path):
     events = read_log(str(res.log_path)).topic("/events")
     assert any(e["kind"] == "fault" and e["code"] == "SENSOR_SILENT" for e in events)
     assert res.outcome == "fault"
-    # the wait for a sample that never came again counts (to the end of the 1.5 s log)
-    assert res.loop["rx_max_gap_ms"] > 1000.0
+    # the wait for a sample counts up to the fault (the silence the fault names: its 10-cycle
+    # timeout), not the silence after it to the end of the 1.5 s log, which is the fault's
+    timeout_ms = 1e3 * run.cfg["faults"]["sensor_timeout_cycles"] / run.cfg["loop"]["rate_hz"]
+    assert timeout_ms <= res.loop["rx_max_gap_ms"] <= timeout_ms + 1.0
     assert replay(load_run(str(res.log_path))).bit_exact  # a faulted log replays too
 
 
