@@ -13,6 +13,7 @@ import math
 import os
 import tempfile
 from dataclasses import dataclass, field
+from functools import cached_property
 
 import can
 import numpy as np
@@ -53,7 +54,7 @@ class LoggedRun:
         """The run got to its end (its `end` event): not cut short by a crash or a kill."""
         return any(e.get("kind") == "end" for e in self.events)
 
-    @property
+    @cached_property
     def faults(self) -> list[dict]:
         """The run's fault events (code, channel, message, t, cycle), first first."""
         return [{k: e.get(k) for k in ("code", "channel", "message", "t", "cycle")}
