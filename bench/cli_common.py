@@ -21,7 +21,8 @@ from typing import Callable, Sequence
 from .schema import CONTROLLERS, STACK_ACTUATORS, SchemaError
 
 __all__ = ["CONTROLLERS", "UsageError", "Parser", "run_cli", "number", "add_drop", "add_rig",
-           "add_config", "add_bus", "add_json", "add_controller", "add_actuator"]
+           "add_config", "add_bus", "add_json", "add_controller", "add_actuator",
+           "output_file", "PLOT_SUFFIXES", "YAML_SUFFIXES"]
 
 
 class UsageError(Exception):
@@ -127,6 +128,40 @@ def add_controller(p: argparse.ArgumentParser, default: str | None = None, help:
 def add_actuator(p: argparse.ArgumentParser, choices: Sequence[str] = STACK_ACTUATORS,
                  default: str | None = None, help: str = "") -> None:
     p.add_argument("--actuator", choices=tuple(choices), default=default, help=help or None)
+
+
+PLOT_SUFFIXES = (".png", ".pdf", ".svg")
+YAML_SUFFIXES = (".yaml", ".yml")
+
+
+def output_file(opt: str, path: str | os.PathLike, suffixes: Sequence[str],
+                inputs: Sequence[str | os.PathLike] = ()) -> None:
+    """Refuse, before any work, an output file the tool would fail on or should not write: a
+    name without one of `suffixes`, one of the tool's `inputs` (a log or rig it reads), a
+    folder, or a place that cannot be written. A file made for the check is removed again; an
+    existing one is opened to append, not changed."""
+    name = os.fspath(path)
+    if not name.lower().endswith(tuple(suffixes)):
+        kinds = ", ".join(suffixes[:-1]) + (" or " if len(suffixes) > 1 else "") + suffixes[-1]
+        raise UsageError(f"{opt} {name}: expected a {kinds} file name")
+    for src in inputs:
+        try:
+            if os.path.samefile(name, src):
+                raise UsageError(f"{opt} {name}: is an input of this run ({os.fspath(src)}): "
+                                 "it would be overwritten")
+        except OSError:  # either missing: not the same file
+            pass
+    try:
+        try:
+            with open(name, "x"):
+                pass
+        except FileExistsError:
+            with open(name, "a"):
+                pass
+            return
+    except OSError as e:
+        raise UsageError(f"{opt} {name}: cannot write: {e.strerror or e}") from None
+    os.unlink(name)
 
 
 def ask_operator(prompt: str) -> bool:

@@ -11,9 +11,11 @@ validation plot. Bad arguments, logs or rig files: one line on stderr, exit code
 from __future__ import annotations
 
 import json
+import math
+import os
 import sys
 
-from .cli_common import Parser, UsageError, run_cli
+from .cli_common import PLOT_SUFFIXES, YAML_SUFFIXES, Parser, UsageError, output_file, run_cli
 
 
 def build_parser() -> Parser:
@@ -32,6 +34,15 @@ def build_parser() -> Parser:
     return p
 
 
+def _pm(v: float, se: float | None, min_digits: int = 4) -> str:
+    """`v +/- se`, se to 2 significant digits and v to the same decimal place (at least
+    `min_digits` decimals: a tiny se is not printed as 0.0000)."""
+    if se is None or not math.isfinite(se) or se <= 0.0:
+        return f"{v:.{min_digits}g} +/- n/a"
+    d = max(0, 1 - math.floor(math.log10(se)))
+    return f"{v:.{d}f} +/- {se:.{d}f}"
+
+
 def _print(idn, rep: dict) -> None:
     f = idn.fit
     for path, m in rep["model_free"].items():
@@ -41,17 +52,24 @@ def _print(idn, rep: dict) -> None:
               f"free fall), {imp['speed_mps']:.3f} m/s ({imp['speed_error_pct']:+.2f} % vs "
               f"sqrt(2gh))")
         ld = ring["log_decrement_damping_ratio"]
-        print(f"  upper mode   {ring['frequency_hz']:.3f} +/- {ring['frequency_se_hz']:.3f} Hz, "
-              f"zeta {ring['damping_ratio']:.4f} +/- {ring['damping_ratio_se']:.4f} "
-              f"(log decrement: {'n/a' if ld is None else f'{ld:.4f}'}), as it rings on ms")
-        print(f"  upper system f_q {base['f_q_hz']:.4f} +/- {base['f_q_se_hz']:.4f} Hz, xi "
-              f"{base['xi']:.4f} +/- {base['xi_se']:.4f} (mq's response to ms)")
+        print(f"  upper mode   {_pm(ring['frequency_hz'], ring['frequency_se_hz'])} Hz, zeta "
+              f"{_pm(ring['damping_ratio'], ring['damping_ratio_se'])} (zeta from the log "
+              f"decrement: {'n/a' if ld is None else f'{ld:.4f}'}), as it rings on ms")
+        print(f"  upper system f_q {_pm(base['f_q_hz'], base['f_q_se_hz'])} Hz, xi "
+              f"{_pm(base['xi'], base['xi_se'])} (mq's response to ms)")
         ks = st["ks_static_N_per_m"]
         print(f"  static       stroke {st['static_stroke_m'] * 1e3:.2f} mm"
               f"{'' if st['settled'] else ' (not settled)'}"
               + (f" -> ks {ks:.0f} N/m" if ks else ""))
+        dm = m["damper"]
+        print("  damper       " + ", ".join(
+            f"{ph} " + ("n/a" if dm[f"c_{ph}_Ns_per_m"] is None
+                        else f"{dm[f'c_{ph}_Ns_per_m']:.0f} N s/m") + f" ({dm[f'{ph}_samples']} "
+            "samples)" for ph in ("compression", "extension")) + " (the valve fail-safe)")
     print(f"fit ({f.nfev} simulations, {f.seconds:.1f} s, reduced chi-square "
-          f"{f.reduced_chi2:.3g}):")
+          f"{f.reduced_chi2:.3g}; the standard errors are the residuals' scatter alone, as")
+    print("     white noise: the model's and the logs' own errors, e.g. the commands' timing in "
+          "real time, are not in them):")
     for k, v in f.values.items():
         se = "n/a" if f.stderr[k] is None else f"{f.stderr[k]:.3g}"
         print(f"  {k:28s} {v:12.6g} +/- {se}   (start {f.start[k]:.6g})")
@@ -84,6 +102,12 @@ def _run(argv) -> int:
         twice = sorted({n for n in names if names.count(n) > 1})
         if twice:
             raise UsageError(f"--free: {', '.join(twice)} named twice")
+    logs = _log_files(a.logs)
+    # before the fit: an output that would fail, or overwrite a log or the start rig, is refused
+    if a.out:
+        output_file("--out", a.out, YAML_SUFFIXES, inputs=[a.rig, *logs])
+    if a.plot:
+        output_file("--plot", a.plot, PLOT_SUFFIXES, inputs=[a.rig, *logs])
     idn = procedure.identify(a.logs, start, names, output.upper_key(start))
     rep = output.report(idn)
     if a.out:
@@ -105,6 +129,22 @@ def _run(argv) -> int:
     for w in idn.warnings if a.json else ():
         print(f"bench-identify: warning: {w}", file=sys.stderr)
     return 0
+
+
+def _log_files(paths: list[str]) -> list[str]:
+    """The logs' files (a run folder's log.mcap); one given twice is refused: it would count as
+    two independent drops and narrow the standard errors."""
+    from .mcap_read import LOG_NAME
+    seen: dict[str, str] = {}
+    out = []
+    for p in paths:
+        f = os.path.join(p, LOG_NAME) if os.path.isdir(p) else p
+        key = os.path.realpath(f)
+        if key in seen:
+            raise UsageError(f"{p}: the same log as {seen[key]}, given twice")
+        seen[key] = p
+        out.append(f)
+    return out
 
 
 def main(argv=None) -> int:

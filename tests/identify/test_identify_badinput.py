@@ -81,3 +81,41 @@ def test_not_a_log_and_bad_arguments(bad_logs, tmp_path, capsys):
                        ([str(bad_logs["whole"])], "--rig")):
         rc, err = _err(capsys, argv)
         assert rc == 2 and len(err) == 1 and what in err[0], (argv, err)
+
+
+def test_outputs_that_would_fail_or_overwrite_an_input_are_refused_before_the_fit(
+        bad_logs, tmp_path, capsys, monkeypatch):
+    from bench.identify import procedure
+
+    def no_fit(*a, **k):
+        raise AssertionError("the fit ran")
+    monkeypatch.setattr(procedure, "identify", no_fit)
+    rig = tmp_path / "start.yaml"
+    rig.write_text((bad_logs["root"] / "truth.yaml").read_text())
+    log = bad_logs["whole"]
+    before = (log.read_bytes(), rig.read_text())
+    folder = log.parent  # the run's folder and its log.mcap: one log
+    for argv, what in (
+            ([str(log), "--rig", str(rig), "--out", str(log)], "expected a .yaml or .yml"),
+            ([str(log), "--rig", str(rig), "--out", str(rig)], "is an input of this run"),
+            ([str(log), "--rig", str(rig), "--out", str(tmp_path / "no" / "f.yaml")],
+             "cannot write"),
+            ([str(log), "--rig", str(rig), "--plot", str(tmp_path / "f.txt")],
+             "expected a .png, .pdf or .svg"),
+            ([str(log), "--rig", str(rig), "--plot", str(tmp_path)], "expected a .png"),
+            ([str(folder), str(log), "--rig", str(rig)], "given twice")):
+        rc, err = _err(capsys, argv)
+        assert rc == 2 and len(err) == 1 and what in err[0], (argv, err)
+    assert (log.read_bytes(), rig.read_text()) == before
+    assert not (tmp_path / "f.txt").exists()
+
+
+@pytest.mark.parametrize("v,se,text", [
+    (0.0300127, 1.25e-05, "0.030013 +/- 0.000013"),
+    (7.4994, 0.0082, "7.4994 +/- 0.0082"),
+    (16004.6, 1.11, "16004.6 +/- 1.1"),
+    (249993.0, 16.3, "249993 +/- 16"),
+    (0.03, None, "0.03 +/- n/a"),
+])
+def test_values_print_to_their_standard_errors_decimal(v, se, text):
+    assert cli_identify._pm(v, se) == text
