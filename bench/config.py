@@ -120,6 +120,14 @@ def _defaults() -> dict:
 
 def validate(data: Any, where: str = "<config>") -> dict:
     """Resolve `data` (parsed YAML) over bench/default.yaml: types, ranges, cross-checks."""
+    if isinstance(data, dict):
+        # a controller config (bench-tune's output) given as the bench config: say where it goes
+        from controller.registry import SCHEMA as CONTROLLER_SCHEMA
+        stray = [k for k in data if k not in SCHEMA.fields and k in CONTROLLER_SCHEMA.fields]
+        if stray:
+            raise ConfigError(f"{where}: {stray[0]}: unknown key: a controller config's key "
+                              "(bench-tune writes those): give the file to bench-sim --config, "
+                              "or put its keys under `controller:` in a bench config")
     cfg = check(SCHEMA, {} if data is None else data, where, ConfigError, _defaults())
     _cross_check(cfg, where)
     return cfg

@@ -397,7 +397,8 @@ class DropRun:
             self.warnings.append(
                 f"no first peak: the samples end {1e3 * (float(tr['t'][-1]) - ti):.0f} ms after "
                 f"the impact, inside the first peak's window (one upper period, "
-                f"{1e3 / self.rig.f_q:.0f} ms): {why}")
+                f"{1e3 / self.rig.f_q:.0f} ms): {why}; max stroke and peak force are of the "
+                "samples before")
         outcome = "interrupted" if self.interrupted else "fault" if sm.faulted else "ok"
         lsum = loop.stats.summary()
         if loop.trigger is not None:

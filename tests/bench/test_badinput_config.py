@@ -35,6 +35,8 @@ def _refused(rc, err, *what):
 @pytest.mark.parametrize("text,what", [
     ("loop:\n  rate_hz: 1000\n  bogus: 1\n", "loop.bogus: unknown key"),
     ("lopp:\n  rate_hz: 1000\n", "lopp: unknown key"),
+    # bench-tune's output (a controller config) given as the bench config: where its keys go
+    ("pid-mq:\n  kp: 1.0\n", "pid-mq: unknown key: a controller config's key"),
     ("loop:\n  rate_hz: fast\n", "loop.rate_hz: expected a number"),
     ("loop:\n  rate_hz: 1000000.0\n", "loop.rate_hz: must be <= 10000, got 1000000.0"),
     ("loop:\n  duration_s: -1.0\n", "loop.duration_s"),

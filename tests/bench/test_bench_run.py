@@ -448,6 +448,15 @@ def test_sensor_silent_mid_drop_fails_safe_within_3_cycles(tmp_path):
     # timeout), not the silence after it to the end of the 1.5 s log, which is the fault's
     timeout_ms = 1e3 * run.cfg["faults"]["sensor_timeout_cycles"] / run.cfg["loop"]["rate_hz"]
     assert timeout_ms <= res.loop["rx_max_gap_ms"] <= timeout_ms + 1.0
+    # the samples stop 10 ms after the impact: no first peak, and the metrics say what they are of
+    assert res.metrics["first_peak_mq_mps2"] is None
+    assert any(w.startswith("no first peak") and "stopped at its fault" in w
+               and "max stroke and peak force are of the samples before" in w
+               for w in res.warnings), res.warnings
+    # as a baseline, the run is refused for what it is, not for a missing impact
+    with pytest.raises(cli_run.UsageError, match="ends inside the first peak's window, at its "
+                       "fault"):
+        cli_run._baseline_peak(str(res.log_path), 0.4)
     assert replay(load_run(str(res.log_path))).bit_exact  # a faulted log replays too
 
 
