@@ -97,7 +97,6 @@ class UnixCanBus(can.BusABC):
         self._dir = channel_dir(channel)
         if not _NAME_RE.match(node):
             raise ValueError(f"unixcan: node name {node!r} must be letters, digits, '_.-'")
-        os.makedirs(self._dir, mode=0o700, exist_ok=True)
         self.channel_info = f"unixcan {channel} ({self._dir})"
         self.channel = channel
         self.node = node
@@ -113,7 +112,14 @@ class UnixCanBus(can.BusABC):
         # socket that is not listening yet (it would take it for a dead node's and remove it)
         tmp = self._path[:-len(".sock")] + ".new"
         try:
-            self._listen.bind(tmp)
+            for attempt in range(3):
+                os.makedirs(self._dir, mode=0o700, exist_ok=True)
+                try:
+                    self._listen.bind(tmp)
+                    break
+                except FileNotFoundError:  # the last node to leave took the folder away
+                    if attempt == 2:
+                        raise
             self._listen.listen(64)
             os.rename(tmp, self._path)
         except OSError as e:
@@ -358,6 +364,9 @@ class UnixCanBus(can.BusABC):
         self._listen.close()
         try:
             os.unlink(self._path)
+            # the last node of a channel removes its folder (a campaign's drops each use their
+            # own channel: they would leave one empty folder each); not empty: another node's
+            os.rmdir(self._dir)
         except OSError:
             pass
 

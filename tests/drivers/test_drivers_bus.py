@@ -115,7 +115,26 @@ def test_unixcan_via_python_can_entry_point(ucan_dir):
     finally:
         for bus in (a, b, c):
             bus.shutdown()
-    assert os.listdir(os.path.join(ucan_dir, "ep")) == []    # sockets removed on shutdown
+    # sockets removed on shutdown, and the channel's folder with its last node (a campaign's
+    # drops each on a channel of their own would leave a folder each)
+    assert os.listdir(ucan_dir) == []
+
+
+def test_unixcan_channel_folder_kept_while_a_node_remains_and_remade(ucan_dir):
+    a = can.Bus(interface="unixcan", channel="keep")
+    b = can.Bus(interface="unixcan", channel="keep")
+    a.shutdown()
+    assert len(os.listdir(os.path.join(ucan_dir, "keep"))) == 1   # b's socket, b's folder
+    b.shutdown()
+    assert not os.path.exists(os.path.join(ucan_dir, "keep"))
+    c = can.Bus(interface="unixcan", channel="keep")  # a new node makes it again
+    d = can.Bus(interface="unixcan", channel="keep")
+    try:
+        c.send(can.Message(arbitration_id=0x123, data=b"\x01", is_extended_id=False))
+        assert _recv_all(d)[0].arbitration_id == 0x123
+    finally:
+        c.shutdown()
+        d.shutdown()
 
 
 def test_unixcan_filters_and_fd_frames(ucan_dir):
