@@ -17,7 +17,7 @@ from pathlib import Path
 from .cli_common import Parser, UsageError, run_cli
 from .reliability import CASES, run_case, run_process_faults, write_doc
 from .reliability.lvdt import lvdt_rows
-from .reliability.report import later_faults, write_soak
+from .reliability.report import failsafe_text, later_faults, write_soak
 from .reliability.soak import as_json, run_soak, soak_section
 
 
@@ -73,9 +73,10 @@ def _run(a, out: Path) -> int:
     for c in cases:
         r = run_case(c, out)
         rows.append(r)
+        fs = failsafe_text(r)
         sys.stderr.write(f"{'ok  ' if r.ok else 'FAIL'} {c.name}: {r.code} [{r.channel}]"
                          f"{later_faults(r.later_faults)} detected after "
-                         f"{r.detected_after}, fail-safe +{r.failsafe_after_detection}"
+                         f"{r.detected_after}, fail-safe {'+' + fs if fs.isdigit() else fs}"
                          f"{'' if r.ok else ' ' + '; '.join(r.problems)}\n")
     proc = {} if a.no_process or a.only else run_process_faults(out / "process")
     for name, r in proc.items():

@@ -24,7 +24,6 @@ def table(rows: list[Row]) -> str:
     lines = [head, "|" + "---|" * 12]
     for r in rows:
         det = fmt(r.detected_after) if r.released else "preflight (not released)"
-        fsd = fmt(r.failsafe_after_detection) if r.released else "- (never enabled after it)"
         if r.why and r.released:
             det += f" (bound {r.detect_bound}: {r.why})"
         lines.append(
@@ -32,13 +31,21 @@ def table(rows: list[Row]) -> str:
             f"{'' if r.attempts == 1 else f' ({r.attempts} attempts)'} | {r.code} [{r.channel}]"
             f"{later_faults(r.later_faults)} | "
             f"{det} | "
-            f"{fsd if r.valve_cmd or not r.released else 'none (bus-off: nothing can be sent)'}"
-            f" | {r.valve_cmd or '-'} | {fmt(r.rig_valve_failsafe_after)}"
+            f"{failsafe_text(r)} | {r.valve_cmd or '-'} | {fmt(r.rig_valve_failsafe_after)}"
             f"{f' ({r.watchdog})' if r.watchdog else ''} | "
             f"{'yes' if r.log_complete else 'NO'} | "
             f"{_replay_str(r)} | "
             f"{'ok' if r.ok else 'FAIL: ' + '; '.join(r.problems)} |")
     return "\n".join(lines)
+
+
+def failsafe_text(r: Row) -> str:
+    """The fail-safe VALVE_CMD's cycles after detection, or why there is none."""
+    if not r.released:
+        return "- (never enabled after it)"
+    if not r.valve_cmd:
+        return "none (bus-off: nothing can be sent)"
+    return fmt(r.failsafe_after_detection)
 
 
 def later_faults(faults: list) -> str:

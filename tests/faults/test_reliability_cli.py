@@ -22,3 +22,16 @@ def test_python_dash_m_runs_the_same_cli():
     p = subprocess.run([sys.executable, "-m", "bench.reliability", "--bogus"],
                        capture_output=True, text=True, timeout=60)
     assert p.returncode == 2 and p.stderr.count("\n") == 1 and "--bogus" in p.stderr
+
+
+def test_progress_lines_say_why_a_case_has_no_fail_safe_frame(tmp_path, capsys):
+    # bus-off: nothing can be sent, so no fail-safe VALVE_CMD: said as the document says it,
+    # not "+None"; a case with one gives its cycles after detection
+    rc = cli_reliability.main(["--only", "bus-off@t=0.3", "crc:fs@t=0.3", "--no-process",
+                               "--out", str(tmp_path)])
+    err = capsys.readouterr().err.splitlines()
+    assert rc == 0, err
+    bus_off = next(ln for ln in err if "BUS_OFF" in ln)
+    crc = next(ln for ln in err if "SENSOR_CRC" in ln)
+    assert "fail-safe none (bus-off: nothing can be sent)" in bus_off and "None" not in bus_off
+    assert crc.rstrip().endswith("fail-safe +0")
