@@ -140,11 +140,15 @@ def _print_summary(s: dict) -> None:
               f"{_fmt(lp['lateness_p99_us'], '', '.0f')}/"
               f"{_fmt(lp['lateness_max_us'], '', '.0f')} us; "
               f"compute p50/p99 {_fmt(lp['compute_p50_us'], '', '.0f')}/"
-              f"{_fmt(lp['compute_p99_us'], '', '.0f')} us")
+              f"{_fmt(lp['compute_p99_us'], '', '.0f')} us"
+              + (" (to the fault)" if lp.get("late_samples_after_fault") is not None else ""))
     if lp.get("trigger") == "sample":
         drift = lp.get("rig_drift_ppm")
+        after = ("" if lp.get("late_samples_after_fault") is None else
+                 f" ({lp['late_samples_after_fault']} late, {lp['lost_samples_after_fault']} "
+                 "lost after the fault)")
         print(f"             sample-locked: {lp['late_samples']} late, {lp['lost_samples']} "
-              f"lost samples; rig period {_fmt(lp.get('rig_period_us'), ' us', '.3f')}"
+              f"lost samples{after}; rig period {_fmt(lp.get('rig_period_us'), ' us', '.3f')}"
               + (f" ({drift:+.0f} ppm)" if drift is not None else ""))
     if lp.get("rx_max_gap_ms") is not None:
         po = lp.get("plant_overruns")

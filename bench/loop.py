@@ -60,9 +60,11 @@ class LoopStats:
     lateness_s: list = field(default_factory=list, repr=False)
     compute_s: list = field(default_factory=list, repr=False)
 
-    def summary(self) -> dict:
-        """The `loop` object of bench-run --json (microseconds)."""
-        lat, comp = self.lateness_s, self.compute_s
+    def summary(self, upto: int | None = None) -> dict:
+        """The `loop` object of bench-run --json (microseconds); lateness and compute over the
+        first `upto` cycles when given (a sample-locked loop after a fault: a silenced channel,
+        not the host, sets its pace there)."""
+        lat, comp = self.lateness_s[:upto], self.compute_s[:upto]
         half = 0.5 / self.rate_hz
         return {
             "rate_hz": self.rate_hz,

@@ -30,6 +30,7 @@ class Cycle:
         self.status_every = max(1, int(run.rate_hz / run.cfg["loop"]["status_hz"]))
         self.leave = None  # what the last cycle said: True go on, False over, "confirm"
         self.trigger = loop.trigger  # sample-locked: the wait read this cycle's frames
+        self.loop_stats = loop.stats
         self.lock_every = max(1, int(run.rate_hz))  # a phase-lock event a second
 
     def __call__(self, info) -> bool:
@@ -110,6 +111,9 @@ class Cycle:
             p.faults_shown = len(sm.faults)
             if p.first_fault_cycle is None:
                 p.first_fault_cycle = k
+                if self.trigger is not None:  # what follows is the fault's, not the host's
+                    p.samples_at_fault = (self.trigger.late, self.trigger.lost,
+                                          len(self.loop_stats.lateness_s))
                 send_rig = ("abort", 0.0)
                 self.mon.aborted = True  # what the rig reports of it is expected
         if send_rig is not None:

@@ -400,9 +400,17 @@ class DropRun:
                 f"{1e3 / self.rig.f_q:.0f} ms): {why}; max stroke and peak force are of the "
                 "samples before")
         outcome = "interrupted" if self.interrupted else "fault" if sm.faulted else "ok"
-        lsum = loop.stats.summary()
+        at_fault = self.progress.samples_at_fault
+        lsum = loop.stats.summary(None if at_fault is None else at_fault[2])
         if loop.trigger is not None:
             lsum.update(loop.trigger.summary(), **loop.trigger.jitter())
+            if at_fault is not None:
+                # after a fault the samples it silenced are all late: counted apart, and the
+                # lateness and compute are of the cycles up to it
+                late, lost, _ = at_fault
+                lsum["late_samples_after_fault"] = lsum["late_samples"] - late
+                lsum["lost_samples_after_fault"] = lsum["lost_samples"] - lost
+                lsum["late_samples"], lsum["lost_samples"] = late, lost
         else:
             lsum["trigger"] = "lockstep" if self.lockstep else "clock"
         # the longest wait for a sample after release: one still open at the end (or at the

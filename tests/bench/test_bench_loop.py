@@ -209,3 +209,15 @@ def test_wall_clock_sleep_is_a_real_sleep():
     t0 = c.now()
     c.sleep(2e-3)
     assert c.now() - t0 >= 2e-3
+
+
+def test_loop_summary_up_to_a_cycle():
+    from bench.loop import LoopStats
+    st = LoopStats(rate_hz=1000.0, cycles=4, lateness_s=[0.0, 1e-6, 6e-4, 7e-4],
+                   compute_s=[1e-4, 1e-4, 9e-4, 9e-4])
+    whole, first = st.summary(), st.summary(2)
+    assert whole["late_cycles"] == 2 and first["late_cycles"] == 0
+    assert first["lateness_max_us"] == pytest.approx(1.0)
+    assert first["compute_max_us"] == pytest.approx(100.0)
+    assert whole["compute_max_us"] == pytest.approx(900.0)
+    assert first["cycles"] == whole["cycles"] == 4  # the counts stay the run's

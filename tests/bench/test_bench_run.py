@@ -347,6 +347,23 @@ def test_real_time_and_lockstep_agree_within_half_a_percent(tmp_path, capsys, co
 
 
 @pytest.mark.realtime
+def test_a_silent_sensor_in_real_time_is_not_reported_as_a_late_host(tmp_path, capsys):
+    # sample-locked, the accelerometer frames stop at 0.3 s: every cycle after the fault waits
+    # for the watchdog (half a period late), which is the fault's, not the host's: counted
+    # apart, and the lateness is of the cycles up to the fault
+    cfg = _cfg(tmp_path, 'faults:\n  inject: ["sensor-silent:acc@t=0.3"]\n')
+    rc, run, err = _json_out(capsys, cli_run.main, ["--drop", "0.4", "--config", cfg, "--out",
+                                                    str(tmp_path / "r"), "--json"])
+    assert rc == 1 and run["faults"][0]["code"] == "SENSOR_SILENT", err
+    lp = run["loop"]
+    assert lp["trigger"] == "sample"
+    assert lp["late_samples_after_fault"] > 1000  # ~1.2 s of the 1.5 s log after the fault
+    assert lp["late_samples"] < 100  # before it: the 10 silent cycles and what the host added
+    assert lp["lateness_p50_us"] < 500.0  # (over the whole run: the watchdog's >= 500 us)
+    assert lp["rx_max_gap_ms"] < 20.0
+
+
+@pytest.mark.realtime
 def test_real_time_loop_follows_a_drifting_plant_clock(tmp_path, capsys):
     # the simulated rig samples 200 ppm slow: the loop measures it and misses no sample (a run
     # the host visibly starved is tried again, then skipped with the figures)
