@@ -1,22 +1,27 @@
 """bench-tune: tune a damper law or a control law over the operating envelope; the bound.
 
-    bench-tune TARGET [--actuator active|semi-active] [--law pid-ms|pid-mq|smc] [--rig FILE]
+    bench-tune TARGET [--actuator semi-active|active] [--law pid-ms|pid-mq|smc] [--rig FILE]
                [--scenarios FILE] [--objective worst|mean] [--budget N] [--seed S]
                [--workers N | --scheduler ADDRESS] [--out FILE.yaml] [--json]
-    bench-tune bound --actuator active|semi-active [--drop H | --scenarios FILE] [--rig FILE]
+    bench-tune bound [--actuator semi-active|active] [--drop H | --scenarios FILE] [--rig FILE]
                [--config FILE] [--workers N | --scheduler ADDRESS] [--json]
-    bench-tune check [--law passive|pid-ms|pid-mq|smc --actuator A] [--config FILE] [--rig FILE]
+    bench-tune check [--law passive|pid-ms|pid-mq|smc [--actuator A]] [--config FILE] [--rig FILE]
                [--scenarios FILE] [--json]
 
 TARGET: passive-law (a rig file), pid-ms / pid-mq / smc on --actuator (a controller config),
 semi-active (--law's gains and the valve's base damper: a controller config and a rig file).
+--actuator: semi-active by default (the rig's valve, as for bench-run and bench-sim; active is
+simulation only); check with no --actuator and no law (or --law passive) judges the passive rig.
 check: nothing tuned, a law with its config (or the passive rig) judged on the scenarios, the same
 rows and constraints (exit 1 if it misses one); --config needs --law.
 --budget: at least one generation (its candidates x the scenario drops each can cost: refused
-below, naming the minimum); --out (and FILE.rig.yaml beside it) checked writable before the run.
+below, naming the minimum); --out (and FILE.rig.yaml beside it) checked before the run: a
+writable .yaml file, not the rig or scenario file read.
 Progress (a line per generation, the initial population as gen 0) goes to stderr; the result to
-stdout, the files to --out.
-Bad arguments or input files: one line on stderr, exit 2; no feasible candidate: exit 1.
+stdout, the files to --out. --json: one JSON object; a value that is not a number (a drop
+without a first peak) is null.
+Bad arguments or input files (--config loaded before any drop): one line on stderr, exit 2, and
+so is a check whose every drop errors; no feasible candidate: exit 1.
 """
 from __future__ import annotations
 
@@ -29,15 +34,17 @@ from pathlib import Path
 
 import yaml
 
+from controller.registry import load_config
 from sim_plant.rig import default_rig_path, load_rig
 
-from .cli_common import Parser, UsageError, run_cli
+from .cli_common import YAML_SUFFIXES, Parser, UsageError, add_actuator, output_file, run_cli
 from .tune.bound import bound_scenarios
-from .tune.objective import (OBJECTIVES, STROKE_MARGIN_M, Spec, evaluate_candidate,
+from .tune.objective import (OBJECTIVES, STROKE_MARGIN_M, Spec, aggregate, evaluate_candidate,
                              evaluate_scenario, max_drops, scenario_order)
 from .tune.optimise import min_budget, optimise, population_size
 from .tune.scenarios import Scenario, describe, load_scenarios
-from .tune.targets import TARGETS, config_mapping, make_target, rig_document
+from .tune.targets import (ACTUATORS, DEFAULT_ACTUATOR, TARGETS, config_mapping, make_target,
+                           rig_document)
 
 DEFAULT_BUDGET = 10000
 
@@ -46,7 +53,11 @@ def build_parser() -> Parser:
     p = Parser(prog="bench-tune", description="Tune over the envelope; the open-loop bound.")
     p.add_argument("target", choices=TARGETS, metavar="TARGET",
                    help=f"one of {', '.join(TARGETS)}")
-    p.add_argument("--actuator", choices=("active", "semi-active"), default=None)
+    # default None, resolved by the target: check with neither --actuator nor a law is the
+    # passive rig, not the passive law on the valve
+    add_actuator(p, ACTUATORS, help=f"default {DEFAULT_ACTUATOR} (the rig's valve; active: "
+                                    "simulation only); check with neither it nor --law: the "
+                                    "passive rig")
     p.add_argument("--law", choices=("passive", "pid-ms", "pid-mq", "smc"), default=None,
                    help="semi-active: the law tuned with the base damper (default smc); "
                         "check: the law judged")
@@ -79,8 +90,6 @@ def _check(args) -> None:
     if args.workers is not None and args.workers < 0:
         raise UsageError(f"--workers: must be >= 0, got {args.workers}")
     if args.target == "bound":
-        if args.actuator is None:
-            raise UsageError("bound: --actuator active|semi-active is required")
         if args.drop is not None and args.scenarios:
             raise UsageError("bound: give --drop or --scenarios, not both")
         for opt in ("law", "out"):
@@ -99,16 +108,16 @@ def _check(args) -> None:
             raise UsageError(f"{args.target}: --drop and --config are for bound and check")
         if args.law == "passive":
             raise UsageError("--law passive: only for check")
-        if args.out is not None and not args.out.endswith((".yaml", ".yml")):
-            raise UsageError(f"--out: expected a .yaml file name, got {args.out!r}")
 
 
 def _run(argv) -> int:
     args = build_parser().parse_args(argv)
     _check(args)
     rig = load_rig(args.rig)
+    # the config refused here, in one line, not by every drop as an error row
+    cfg = load_config(args.config) if args.config is not None else None
     if args.target == "bound":
-        return _bound(args, rig)
+        return _bound(args, rig, cfg)
     target = make_target(args.target, args.actuator, args.law)
     scenarios = load_scenarios(args.scenarios, rig)
     spec = Spec(target, args.rig, tuple(scenario_order(scenarios)), args.objective,
@@ -121,8 +130,9 @@ def _run(argv) -> int:
         raise UsageError(f"--budget: must be >= {need} for {target.label} on {len(scenarios)} "
                          f"drops (one generation: {population_size(target.bounds)} candidates x "
                          f"up to {per} drops), got {args.budget}")
+    reads = [args.rig or default_rig_path()] + ([args.scenarios] if args.scenarios else [])
     for p in _out_paths(args, target).values():  # before the run, not after it
-        _probe(p)
+        output_file("--out", p, YAML_SUFFIXES, inputs=reads)
     say = (lambda line: print(line, file=sys.stderr, flush=True))
     say(f"bench-tune {target.label}: {describe(scenarios)}; objective {args.objective}; "
         f"budget {args.budget} drops, seed {args.seed}")
@@ -143,7 +153,7 @@ def _run(argv) -> int:
     if args.out:
         summary["out"] = _write(args, target, res.x, summary, rig)
     if args.json:
-        print(json.dumps(summary, indent=1))
+        print(_json(summary))
     else:
         _print(summary)
         if not args.out:
@@ -156,10 +166,13 @@ def _judge(args, spec, scenarios, rig) -> int:
     with _engine(args) as eng:
         rows = eng.map(evaluate_scenario, [(spec, (), spec.scenarios.index(sc))
                                            for sc in scenarios])
+    errors = [r["why"] for r in rows if r["why"].startswith("error:")]
+    if len(errors) == len(rows):  # nothing judged: not a law missing a constraint
+        raise UsageError(f"check: every drop failed: {errors[0].removeprefix('error: ')}")
     s = _table(spec.target, scenarios, rows, rig, args.objective)
     s.update(target="check", config=args.config)
     if args.json:
-        print(json.dumps(s, indent=1))
+        print(_json(s))
     else:
         _print(s)
         bad = [f"{_label(r)}: {r['why']}" for r in rows if not r["feasible"]]
@@ -170,14 +183,17 @@ def _judge(args, spec, scenarios, rig) -> int:
 
 
 def _table(target, scenarios, rows, rig, objective) -> dict:
-    peaks = [r.get("first_peak_mq_mps2") or math.inf for r in rows]
-    worst = max(range(len(rows)), key=lambda i: peaks[i])
+    # a drop without a first peak (no impact, an error) leaves the aggregates undefined (None),
+    # and is the worst scenario
+    peaks = [r.get("first_peak_mq_mps2") for r in rows]
+    lost = [i for i, p in enumerate(peaks) if p is None]
+    worst = lost[0] if lost else max(range(len(rows)), key=lambda i: peaks[i])
     return {"label": target.label, "actuator": target.actuator,
             "controller": target.controller, "scenarios": describe(scenarios),
             "objective": objective,
-            "value": max(peaks) if objective == "worst" else sum(peaks) / len(peaks),
+            "value": None if lost else aggregate(peaks, objective),
             "worst_first_peak_mq_mps2": peaks[worst], "worst_scenario": _label(rows[worst]),
-            "mean_first_peak_mq_mps2": sum(peaks) / len(peaks),
+            "mean_first_peak_mq_mps2": None if lost else aggregate(peaks, "mean"),
             "max_stroke_m": max(r.get("max_stroke_m") or 0.0 for r in rows),
             "stroke_limit_m": rig.stroke_max - STROKE_MARGIN_M,
             "feasible": all(r["feasible"] for r in rows), "rows": rows}
@@ -208,8 +224,8 @@ def _header(args, s: dict, what: str) -> str:
         f"# objective: {s['objective']} first peak of mq; hard constraints on every scenario: no "
         f"bounce, stroke <= {s['stroke_limit_m']:.2f} m,",
         "#   max |a_mq| after the window <= 1.005 x the first peak, actuator bounds",
-        f"# result: worst {s['worst_first_peak_mq_mps2']:.2f} m/s^2 ({s['worst_scenario']}), "
-        f"mean {s['mean_first_peak_mq_mps2']:.2f}, max stroke {s['max_stroke_m']:.3f} m, "
+        f"# result: worst {_num(s['worst_first_peak_mq_mps2'])} m/s^2 ({s['worst_scenario']}), "
+        f"mean {_num(s['mean_first_peak_mq_mps2'])}, max stroke {s['max_stroke_m']:.3f} m, "
         f"feasible on all",
         f"# date: {s['date']}; optimiser seed {s['seed']}, {s['drops']} drops (budget "
         f"{s['budget']}) in {s['generations']} generations, {s['elapsed_s']:.0f} s", ""])
@@ -250,23 +266,6 @@ def _out_paths(args, target) -> dict[str, Path]:
             for n in names}
 
 
-def _probe(p: Path) -> None:
-    """Refuse an output file that cannot be written (missing or read-only folder, a directory).
-    A file made for the check is removed again; an existing one is opened to append, not
-    changed."""
-    try:
-        try:
-            with open(p, "x"):
-                pass
-        except FileExistsError:
-            with open(p, "a"):
-                pass
-            return
-    except OSError as e:
-        raise UsageError(f"--out {p}: cannot write: {e.strerror or e}") from None
-    p.unlink()
-
-
 def _write(args, target, x, s: dict, rig) -> list[str]:
     docs = _documents(args, target, x, s, rig)
     paths = []
@@ -279,9 +278,30 @@ def _write(args, target, x, s: dict, rig) -> list[str]:
     return paths
 
 
+def _num(v, fmt: str = ".2f") -> str:
+    """A value for the text report: "n/a" where there is none (a drop without a first peak)."""
+    return "n/a" if v is None else format(v, fmt)
+
+
+def _finite(v):
+    """v with every float that is not finite as None: JSON has no inf or nan."""
+    if isinstance(v, float):
+        return v if math.isfinite(v) else None
+    if isinstance(v, dict):
+        return {k: _finite(x) for k, x in v.items()}
+    if isinstance(v, (list, tuple)):
+        return [_finite(x) for x in v]
+    return v
+
+
+def _json(obj) -> str:
+    return json.dumps(_finite(obj), indent=1, allow_nan=False)
+
+
 def _print(s: dict) -> None:
-    print(f"{s['label']}: {s['objective']} first peak {s['value']:.2f} m/s^2 over "
-          f"{s['scenarios']} (worst {s['worst_first_peak_mq_mps2']:.2f} at {s['worst_scenario']})")
+    print(f"{s['label']}: {s['objective']} first peak {_num(s['value'])} m/s^2 over "
+          f"{s['scenarios']} (worst {_num(s['worst_first_peak_mq_mps2'])} at "
+          f"{s['worst_scenario']})")
     if s.get("params"):
         print("params: " + ", ".join(f"{k} {v:g}" for k, v in s["params"].items()))
     if "budget" in s:
@@ -301,38 +321,40 @@ def _print(s: dict) -> None:
         print(f"wrote {p}")
 
 
-def _bound(args, rig) -> int:
+def _bound(args, rig, cfg) -> int:
     if args.drop is not None:
         if not (math.isfinite(args.drop) and 0 < args.drop <= rig.drop_max):
             raise UsageError(f"--drop: must be in (0, {rig.drop_max:g}] m, got {args.drop!r}")
         scenarios = [Scenario(args.drop)]
     else:
         scenarios = load_scenarios(args.scenarios, rig)
-    from controller.registry import load_config, validate_config
-    cfg = load_config(args.config) if args.config else validate_config(None)
     t0 = time.perf_counter()
-    with _engine(args) as eng:
-        results = bound_scenarios(rig, scenarios, args.actuator, cfg, eng.map)
-    worst = max(results, key=lambda r: (r.bound_first_peak_mq_mps2 or math.inf))
+    with _engine(args) as eng:  # cfg None: the defaults
+        results = bound_scenarios(rig, scenarios, args.actuator or DEFAULT_ACTUATOR, cfg,
+                                  eng.map)
+    # a scenario without a bound is the worst; named without a seed: the bound has none (it runs
+    # on the true state)
+    worst = max(results, key=lambda r: (r.bound_first_peak_mq_mps2 is None,
+                                        r.bound_first_peak_mq_mps2 or 0.0))
     out = worst.as_dict()
     out["elapsed_s"] = round(time.perf_counter() - t0, 2)
     if len(results) > 1:
-        out["worst_scenario"] = Scenario(worst.drop_height_m, worst.ms_scale).label
+        out["worst_scenario"] = Scenario(worst.drop_height_m, worst.ms_scale).drop_label
         out["passive_worst_first_peak_mq_mps2"] = max(r.passive_first_peak_mq_mps2
                                                       for r in results)
         out["scenarios"] = [r.as_dict() for r in results]
     if args.json:
-        print(json.dumps(out, indent=1))
+        print(_json(out))
     else:
         for r in results:
             b = r.bound_first_peak_mq_mps2
-            print(f"{Scenario(r.drop_height_m, r.ms_scale).label[:-8]:<22} passive "
+            print(f"{Scenario(r.drop_height_m, r.ms_scale).drop_label:<22} passive "
                   f"{r.passive_first_peak_mq_mps2:6.2f}  bound "
                   + (f"{b:6.2f} ({100 * r.reduction:+.1f} %)  stroke {r.max_stroke_m:.3f}"
                      if b is not None else "none found"))
         if len(results) > 1:
-            print(f"worst case: bound {worst.bound_first_peak_mq_mps2:.2f} at "
-                  f"{out['worst_scenario'][:-8]}, passive worst "
+            print(f"worst case: bound {_num(worst.bound_first_peak_mq_mps2)} at "
+                  f"{out['worst_scenario']}, passive worst "
                   f"{out['passive_worst_first_peak_mq_mps2']:.2f}")
     return 0 if all(r.feasible for r in results) else 1
 

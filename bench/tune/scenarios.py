@@ -48,10 +48,15 @@ class Scenario:
     after_impact_s: float = DEFAULT_AFTER_S
 
     @property
-    def label(self) -> str:
+    def drop_label(self) -> str:
+        """Height and ms only: what names a drop the sensor seed does not enter (the bound)."""
         pct = 100.0 * (self.ms_scale - 1.0)
         ms = "nominal" if abs(pct) < 1e-9 else f"{pct:+.0f} %"
-        return f"{self.height_m:g} m, ms {ms}, seed {self.seed}"
+        return f"{self.height_m:g} m, ms {ms}"
+
+    @property
+    def label(self) -> str:
+        return f"{self.drop_label}, seed {self.seed}"
 
     def rig(self, rig: Rig) -> Rig:
         """The plant of this scenario: the rig with ms scaled, the same damper hardware (its

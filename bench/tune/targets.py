@@ -9,7 +9,7 @@ the tuned drops exactly.
 Targets (issue 15):
 - `passive-law`: the rig's passive damper law: compression and extension rates and the stroke
   term `suspension.position_gain` (F = c(v) v max(0, 1 + gain stroke)); no controller.
-- `pid-ms`, `pid-mq`, `smc` on the active or semi-active actuator: the law's gains.
+- `pid-ms`, `pid-mq`, `smc` on the semi-active (default) or active actuator: the law's gains.
 - `semi-active`: the valve's base damper setting (rig), the spool preset before impact and one
   law's gains (config), with the rig's valve as it is; the law is given (`law=`).
 - `check`: nothing tuned; a law (or the passive rig) with its config judged on the scenarios.
@@ -27,6 +27,8 @@ from ..sweep.cases import apply_rig_overrides
 TARGETS = ("passive-law", "pid-ms", "pid-mq", "smc", "semi-active", "bound", "check")
 LAW_TARGETS = ("pid-ms", "pid-mq", "smc")
 ACTUATORS = ("active", "semi-active")
+# the rig's actuator, as bench-run and bench-sim default to (active is simulation only)
+DEFAULT_ACTUATOR = "semi-active"
 
 
 class TargetError(ValueError):
@@ -115,14 +117,14 @@ class Target:
 
 
 def make_target(name: str, actuator: str | None = None, law: str | None = None) -> Target:
-    """The target by name; actuator for the laws (default active), law for semi-active
-    (default smc)."""
+    """The target by name; actuator for the laws (default semi-active, DEFAULT_ACTUATOR), law
+    for semi-active (default smc)."""
     if name not in TARGETS or name == "bound":
         raise TargetError(f"unknown target {name!r} (known: {', '.join(TARGETS)})")
     if name == "check":  # nothing tuned: a law (or the passive rig) judged on the scenarios
         if law in (None, "passive") and actuator is None:
             return Target(name, None, "passive", ())
-        return Target(name, law or "passive", actuator or "active", ())
+        return Target(name, law or "passive", actuator or DEFAULT_ACTUATOR, ())
     if name == "passive-law":
         if actuator not in (None, "passive") or law is not None:
             raise TargetError("passive-law tunes the passive damper: no --actuator or --law")
@@ -136,7 +138,7 @@ def make_target(name: str, actuator: str | None = None, law: str | None = None) 
         return Target(name, law, "semi-active", _SEMI_BASE + _config_params(law))
     if law is not None:
         raise TargetError(f"--law is for the semi-active target, not {name}")
-    actuator = actuator or "active"
+    actuator = actuator or DEFAULT_ACTUATOR
     if actuator not in ACTUATORS:
         raise TargetError(f"--actuator: unknown {actuator!r} (known: {', '.join(ACTUATORS)})")
     return Target(name, name, actuator, _config_params(name))

@@ -1,8 +1,12 @@
 """bench-tune: bad scenario files, targets and arguments get one line and exit 2; the written
 files are accepted by the tools as they are."""
+import json
+import math
+
 import pytest
 
 from bench import cli_tune
+from bench.tune import objective
 from bench.tune.scenarios import ScenarioError, default_scenarios, load_scenarios
 from controller.registry import load_config
 from sim_plant.rig import load_rig
@@ -32,8 +36,7 @@ def test_bad_scenario_file(tmp_path, capsys, text, needle):
     f = tmp_path / "scen.yaml"
     f.write_text(text)
     _one_line_exit_2(capsys, ["pid-mq", "--scenarios", str(f), "--workers", "0"], needle)
-    _one_line_exit_2(capsys, ["bound", "--actuator", "active", "--scenarios", str(f),
-                              "--workers", "0"], needle)
+    _one_line_exit_2(capsys, ["bound", "--scenarios", str(f), "--workers", "0"], needle)
 
 
 @pytest.mark.parametrize("argv, needle", [
@@ -41,19 +44,20 @@ def test_bad_scenario_file(tmp_path, capsys, text, needle):
     (["passive-law", "--actuator", "active"], "passive-law tunes the passive damper"),
     (["semi-active", "--actuator", "active"], "semi-active: the actuator is the valve"),
     (["pid-mq", "--law", "smc"], "--law is for the semi-active target"),
-    (["bound"], "--actuator active|semi-active is required"),
-    (["bound", "--actuator", "active", "--drop", "0.9"], "--drop: must be in"),
-    (["bound", "--actuator", "active", "--drop", "0.4", "--scenarios", "x.yaml"],
-     "not both"),
+    (["bound", "--drop", "0.9"], "--drop: must be in"),
+    (["bound", "--drop", "0.4", "--scenarios", "x.yaml"], "not both"),
     (["pid-mq", "--drop", "0.4"], "--drop and --config are for bound"),
     (["smc", "--budget", "0"], "--budget: must be >= 1"),
-    (["smc", "--out", "gains.txt"], "expected a .yaml file name"),
+    (["smc", "--out", "gains.txt"], "--out gains.txt: expected a .yaml or .yml file name"),
     (["smc", "--workers", "2", "--scheduler", "tcp://127.0.0.1:1"], "not allowed with"),
     (["smc", "--rig", "/nonexistent.yaml"], "cannot read rig file"),
     # one generation of smc on the 24 drops costs up to 42 x 24: refused, not overspent
-    (["smc", "--budget", "200", "--workers", "0"],
+    (["smc", "--actuator", "active", "--budget", "200", "--workers", "0"],
      "--budget: must be >= 1008 for smc --actuator active on 24 drops (one generation: 42 "
      "candidates x up to 24 drops), got 200"),
+    # no --actuator: the rig's semi-active valve, as bench-run and bench-sim (was active)
+    (["pid-mq", "--budget", "1", "--workers", "0"],
+     "--budget: must be >= 960 for pid-mq --actuator semi-active on 24 drops"),
     (["passive-law", "--budget", "10", "--workers", "0"], "--budget: must be >= 504"),
     # a config holds several laws' gains: check does not guess (it judged passive)
     (["check", "--actuator", "active", "--config", "smc.yaml", "--workers", "0"],
@@ -146,3 +150,109 @@ def test_drops_spent_never_exceed_the_budget_and_are_reported(tmp_path, capsys):
     assert gens and all(ln.split("drops ")[1].split(",")[0] == "42/50" for ln in gens), gens
     assert "drops 42 of the budget 50, 0 generations after the initial population" in cap.out
     assert "42 drops (budget 50) in 0 generations" in out.read_text()
+
+
+def _no_drop(*a, **k):
+    raise AssertionError("a drop ran before the config was checked")
+
+
+@pytest.mark.parametrize("name, text, law, needle", [
+    ("folder", None, "pid-mq", "cannot read controller config: Is a directory"),
+    ("missing.yaml", "", "pid-mq", "cannot read controller config: No such file"),
+    ("bad.yaml", "smc: {lambda: 1\n", "pid-mq", "line 2: invalid YAML"),
+    ("rig.yaml", "name: a rig\nms: 20.0\n", "pid-mq", "name: unknown key"),
+    ("neg.yaml", "smc: {lambda: -1}\n", "smc", "smc.lambda: must be > 0"),
+])
+def test_a_bad_config_is_refused_before_any_drop(tmp_path, capsys, monkeypatch, name, text, law,
+                                                 needle):
+    # it was run as 24 error rows, "worst first peak inf", exit 1
+    f = tmp_path / name
+    if name == "folder":
+        f.mkdir()
+    elif name != "missing.yaml":
+        f.write_text(text)
+    monkeypatch.setattr(cli_tune, "_engine", _no_drop)
+    for target in (["check", "--law", law], ["bound"]):
+        _one_line_exit_2(capsys, target + ["--config", str(f), "--workers", "0"],
+                         f"{f}: {needle}")
+
+
+def _failing(heights):
+    def drop_row(rig, sc, *a, **k):
+        if sc.height_m in heights:
+            raise ValueError("the law cannot use this model")
+        return real_drop_row(rig, sc, *a, **k)
+    return drop_row
+
+
+real_drop_row = objective.drop_row
+
+
+def test_a_check_whose_every_drop_errors_is_an_error_not_a_miss(tmp_path, capsys, monkeypatch):
+    monkeypatch.setattr(objective, "drop_row", _failing({0.4}))
+    _one_line_exit_2(capsys, ["check", "--law", "pid-mq", "--scenarios", _one_drop(tmp_path),
+                              "--workers", "0", "--json"],
+                     "check: every drop failed: the law cannot use this model")
+    assert capsys.readouterr().out == ""
+
+
+def _strict_json(text):
+    def no_constant(name):
+        raise AssertionError(f"not JSON: {name}")
+    return json.loads(text, parse_constant=no_constant)
+
+
+def test_a_drop_without_a_peak_is_null_in_json_and_n_a_in_text(tmp_path, capsys, monkeypatch):
+    # was "value": Infinity (not JSON) and "worst first peak inf"
+    scen = tmp_path / "two.yaml"
+    scen.write_text("scenarios: [{height_m: 0.4}, {height_m: 0.3}]\n")
+    monkeypatch.setattr(objective, "drop_row", _failing({0.3}))
+    argv = ["check", "--law", "pid-mq", "--scenarios", str(scen), "--workers", "0"]
+    assert cli_tune.main(argv + ["--json"]) == 1
+    s = _strict_json(capsys.readouterr().out)
+    assert s["value"] is None and s["worst_first_peak_mq_mps2"] is None
+    assert s["mean_first_peak_mq_mps2"] is None
+    assert s["worst_scenario"] == "0.3 m, ms nominal, seed 0"
+    assert s["rows"][0]["first_peak_mq_mps2"] > 0 and s["actuator"] == "semi-active"
+    assert cli_tune.main(argv) == 1
+    out = capsys.readouterr().out
+    assert "worst first peak n/a m/s^2" in out and "(worst n/a at 0.3 m" in out, out
+    assert cli_tune._json({"a": math.inf, "b": [math.nan, 1.5]}) == \
+        '{\n "a": null,\n "b": [\n  null,\n  1.5\n ]\n}'
+
+
+def test_the_bound_names_its_worst_scenario_without_a_seed(tmp_path, capsys):
+    # the bound runs on the true state: a "seed 0" in its names would be a seed it never used
+    scen = tmp_path / "s.yaml"
+    scen.write_text("heights_m: [0.4, 0.682]\nms_scale: [1.0]\nseeds: [0, 1]\n")
+    argv = ["bound", "--scenarios", str(scen), "--workers", "0"]
+    assert cli_tune.main(argv + ["--json"]) == 0
+    out = _strict_json(capsys.readouterr().out)
+    assert out["worst_scenario"] == "0.682 m, ms nominal"
+    assert out["actuator"] == "semi-active" and len(out["scenarios"]) == 2  # one per (h, ms)
+    assert cli_tune.main(argv) == 0
+    text = capsys.readouterr().out
+    assert "seed" not in text and "worst case: bound" in text and "at 0.682 m, ms nominal," \
+        in text, text
+
+
+@pytest.mark.parametrize("target, reads, out", [
+    (["passive-law"], "--rig", "r.yaml"),
+    (["smc"], "--scenarios", "one.yaml"),
+    # semi-active writes the rig beside --out: x.rig.yaml is the rig read
+    (["semi-active"], "--rig", "x.rig.yaml"),
+])
+def test_an_out_that_is_an_input_is_refused_before_the_run(tmp_path, capsys, monkeypatch,
+                                                           target, reads, out):
+    from sim_plant.rig import default_rig_path
+    rig_text = default_rig_path().read_text()
+    for n in ("r.yaml", "x.rig.yaml"):
+        (tmp_path / n).write_text(rig_text)
+    argv = target + ["--scenarios", _one_drop(tmp_path), "--budget", "50", "--workers", "0"]
+    if reads == "--rig":
+        argv += ["--rig", str(tmp_path / out)]
+    monkeypatch.setattr(cli_tune, "optimise", _no_run)
+    _one_line_exit_2(capsys, argv + ["--out", str(tmp_path / out.replace(".rig", ""))],
+                     f"--out {tmp_path / out}: is an input of this run")
+    assert (tmp_path / out).read_text() == (rig_text if out != "one.yaml" else
+                                            "scenarios: [{height_m: 0.4}]\n")
