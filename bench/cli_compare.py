@@ -6,7 +6,8 @@
 
 The tables and what each row means: bench/compare.py. `--config` is a controller config over
 controller/defaults.yaml. `--sweep`: the same cases at each height (in (0, the rig's limit], as
---drop), a compact table per actuator (both unless --actuator), titled with it.
+--drop), a compact table per actuator (both unless --actuator), titled with it. Tables are plain
+text (a row per case), markdown with --markdown.
 Bad arguments or input files: one line on stderr, exit code 2.
 """
 from __future__ import annotations
@@ -33,7 +34,8 @@ def build_parser() -> Parser:
                    help="simulated time after release (s)")
     p.add_argument("--ideal-state", action="store_true", help="laws on true states")
     add_json(p)
-    p.add_argument("--markdown", action="store_true", help="markdown tables")
+    p.add_argument("--markdown", action="store_true",
+                   help="markdown tables (default: plain text, a row per case)")
     p.add_argument("--sweep", type=_heights, default=None, metavar="H1,H2,...",
                    help="the laws at several drop heights: a compact table per actuator "
                         "(--actuator: that one only)")
@@ -66,7 +68,7 @@ def _title(name: str, rig, cfg, drop: str) -> str:
 
 
 def _sweep(rig, a, cfg) -> int:
-    from .compare import active_table, semi_active_table
+    from .compare import SWEEP_LEGEND, active_table, semi_active_table, sweep_markdown, sweep_plain
     for h in a.sweep:
         if h > rig.drop_max:
             raise UsageError(f"--sweep: must be in (0, {rig.drop_max}] m, got {h!r}")
@@ -85,17 +87,8 @@ def _sweep(rig, a, cfg) -> int:
     for name, t in out.items():
         title = _title(name, rig, cfg, "drops " + ", ".join(f"{h:g}" for h in t) + " m")
         print(f"\n### {title}\n" if a.markdown else f"\n{title}")
-        cases = [r["case"] for r in next(iter(t.values()))]
-        print("| drop (m) | " + " | ".join(cases) + " |\n|---|" + "---|" * len(cases))
-        for h, rows in t.items():
-            cells = []
-            for r in rows:
-                red = r["reduction_pct"]
-                cells.append(f"{r['first_peak_mq_mps2']:.1f}" + ("" if r is rows[0] else
-                             f" ({red:+.0f} %)") + f" / {r['max_stroke_m']:.3f}"
-                             + (" B" if r["bounce"] else ""))
-            print(f"| {h:g} | " + " | ".join(cells) + " |")
-    print("\n(first peak mq in m/s^2 (vs passive) / max stroke in m; B: bounce)")
+        print(sweep_markdown(t) if a.markdown else sweep_plain(t))
+    print(f"\n{SWEEP_LEGEND}")
     return 0
 
 
@@ -118,8 +111,9 @@ def _run(argv) -> int:
         raise UsageError(f"--drop: must be in (0, {rig.drop_max}] m, got {a.drop!r}")
     need = 0.3 + math.sqrt(2 * a.drop / rig.g)
     if a.duration < need:
-        raise UsageError("--duration: must cover the impact and its first period "
-                         f"(>= {need:.2f} s), got {a.duration!r}")
+        # the first peak's window and the stroke's maximum after it (up to ~170 ms on)
+        raise UsageError("--duration: must cover the impact and 0.3 s after it, the first "
+                         f"peak and the largest stroke (>= {need:.2f} s), got {a.duration!r}")
     cfg = load_config(a.config) if a.config else validate_config(None)
     tables = {}
     kw = dict(h=a.drop, config=cfg, ideal=a.ideal_state, duration=a.duration)

@@ -2,26 +2,34 @@
 
     bench-sim --drop 0.4 [--rig FILE] [--model linear|nonlinear] [--controller NAME]
               [--actuator active|semi-active] [--config FILE] [--ideal-state]
-              [--integrator rk23|rk4] [--rate HZ] [--json] [--plot FILE.png] [--csv FILE]
+              [--integrator rk23|rk4] [--rate HZ] [--json] [--plot FILE.png] [--csv FILE.csv]
 
 --config: a controller config over controller/defaults.yaml (e.g. a file of controller/tuned/),
 as bench-compare reads it.
 
-Bad arguments or input files: one line on stderr, exit code 2.
+A run that ends before the impact, or inside the first peak's window (one upper period from the
+impact, as bench-run decides), has no first peak (null, "n/a" in the plot) and a warning on stderr
+saying why and which metrics cover the short run only.
+
+Bad arguments, input files or output names (--plot, --csv: checked before the drop runs):
+one line on stderr, exit code 2.
 """
 from __future__ import annotations
 
 import argparse
 import csv
 import json
+import math
 import sys
 
+from sim_plant.metrics import ends_in_first_peak, first_peak_end
 from sim_plant.offline import INTEGRATORS, TRACE_KEYS, run_drop
 from sim_plant.rig import load_rig
 from sim_plant.sensors import SensorSuite
 
-from .cli_common import (Parser as _Parser, UsageError as _UsageError, add_actuator, add_config,
-                         add_controller, add_drop, add_json, add_rig, number, run_cli)
+from .cli_common import (PLOT_SUFFIXES, Parser as _Parser, UsageError as _UsageError, add_actuator,
+                         add_config, add_controller, add_drop, add_json, add_rig, number,
+                         output_file, run_cli)
 from .schema import PLANT_MODELS, STACK_ACTUATORS, SUBSTEPS
 
 
@@ -45,8 +53,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0, help="sensor noise seed")
     p.add_argument("--perfect-sensors", action="store_true")
     add_json(p)
-    p.add_argument("--plot", metavar="FILE.png")
-    p.add_argument("--csv", metavar="FILE")
+    p.add_argument("--plot", metavar="FILE.png", help=f"plot ({', '.join(PLOT_SUFFIXES)})")
+    p.add_argument("--csv", metavar="FILE.csv", help="the traces, one row per sample")
     return p
 
 
@@ -87,8 +95,37 @@ def _write_csv(path: str, res) -> None:
             w.writerow([repr(float(v)) for v in row])
 
 
+def _short_run(res, duration: float) -> str | None:
+    """Why the run is too short for its metrics (None: it is not). As bench-run's frame_metrics,
+    samples that end inside the first peak's window (one upper period from the impact) have no
+    first peak: their maximum so far is not it (9.81 m/s^2 of free fall for a 0.4 m drop cut at
+    0.3 s), so res.metrics' first_peak_mq_mps2 is set to None."""
+    m, t = res.metrics, res.traces["t"]
+    ti = m["impact_time_s"]
+    if ti is None:
+        fall = math.sqrt(2.0 * m["drop_height_m"] / res.rig.g)
+        return (f"no impact: --duration {duration:g} s ends before the tyre meets the ground "
+                f"(the free fall takes {fall:.3f} s): no first peak, forces nor bounce; "
+                "max_stroke_m and endstop_hit are of the free fall only")
+    if ends_in_first_peak(t, ti, res.rig.f_q):
+        end = first_peak_end(ti, res.rig.f_q)
+        m["first_peak_mq_mps2"] = None
+        ms = f"{1e3 * (float(t[-1]) - ti):.0f} ms"
+        return (f"no first peak: the samples end {ms} after the impact, inside the first peak's "
+                f"window (one upper period, {1e3 / res.rig.f_q:.0f} ms): a --duration of at "
+                f"least {math.ceil(100 * end) / 100:g} s gives it; max_stroke_m, bounce, "
+                f"endstop_hit and the peak forces are of those {ms} only")
+    return None
+
+
 def _run(argv) -> int:
     args = build_parser().parse_args(argv)
+    # refused before the drop runs, not by matplotlib or open() once it has
+    inputs = [f for f in (args.rig, args.config) if f]
+    if args.plot:
+        output_file("--plot", args.plot, PLOT_SUFFIXES, inputs)
+    if args.csv:
+        output_file("--csv", args.csv, (".csv",), inputs)
     rig = load_rig(args.rig)
     if args.drop > rig.drop_max:
         raise _UsageError(f"--drop {args.drop:g}: above the rig's limit of {rig.drop_max:g} m "
@@ -121,11 +158,12 @@ def _run(argv) -> int:
     res = run_drop(rig, args.drop, model=args.model, integrator=args.integrator, control=control,
                    rate_hz=args.rate, substeps=args.substeps, duration=args.duration,
                    actuator=actuator, sensors=sensors)
+    warning = _short_run(res, args.duration)
     out = dict(res.metrics)
     out.update({"rig": rig.source, "model": args.model, "controller": args.controller,
                 "actuator": actuator, "config": args.config, "integrator": args.integrator,
                 "rate_hz": args.rate, "ideal_state": args.ideal_state, "f_q_hz": rig.f_q})
-    fp = out["first_peak_mq_mps2"]  # (None: no impact within --duration)
+    fp = out["first_peak_mq_mps2"]  # (None: see `warning`)
     title = (f"{args.drop:g} m drop, {args.model}, {args.controller} ({actuator}), "
              f"{args.integrator}: first peak " + ("n/a" if fp is None else f"{fp:.1f} m/s²"))
     for opt, path, write in (("--csv", args.csv, lambda p: _write_csv(p, res)),
@@ -140,6 +178,8 @@ def _run(argv) -> int:
     else:
         for k, v in out.items():
             print(f"{k:26s} {v:.6g}" if isinstance(v, float) else f"{k:26s} {v}")
+    if warning:
+        print(f"bench-sim: warning: {warning}", file=sys.stderr)
     return 0
 
 

@@ -7,9 +7,12 @@ models, through the controller's estimator (true states only with --ideal-state)
 
 Active table: passive, pid-ms, pid-mq, smc with the ideal force actuator bounded by
 `active.force_max_N` of the controller config (3 kN by default).
-Semi-active table: the servo valve (i) beside the stiff nominal damper (60/90 %: the rig's base
-setting replaced by the nominal one), where it can only add dissipation, and (ii) beside the
-softer base setting of the rig, tracking "nominal passive force + law target".
+Semi-active table: the servo valve (i) beside the nominal damper (the rig's base setting replaced
+by the nominal one), where it can only add dissipation, and (ii) beside the base setting of the
+rig, tracking "nominal passive force + law target". The labels give the rig's damping rates
+(`suspension.xi_*`, `valve.base_xi_*`, compression/extension in % of critical) and its stroke
+term (`suspension.position_gain`, on every row's damper); "stiff" / "soft base" only when the
+base setting is softer than the nominal one (the default rig: 30/90 % against 60/90 %).
 """
 from __future__ import annotations
 
@@ -17,6 +20,7 @@ from dataclasses import replace
 
 import numpy as np
 
+from sim_plant.metrics import first_peak_window
 from sim_plant.offline import run_drop
 
 from .offline import make_control
@@ -34,13 +38,30 @@ def _row(label, res, ref, extra=None):
            "endstop_hit": bool(res.info.get("endstop_hit")),
            "peak_suspension_force_N": m["peak_suspension_force_N"]}
     if ti is not None:
-        w = (tr["t"] >= ti) & (tr["t"] <= ti + 1.0 / res.rig.f_q)
+        w = first_peak_window(tr["t"], ti, res.rig.f_q)[0]
         row["first_peak_ms_mps2"] = float(np.max(np.abs(tr["acc_ms"][w])))
         row["peak_cmd_force_N"] = float(np.max(np.abs(tr["force_cmd_N"])))
         row["peak_current_mA"] = float(np.max(tr["current_mA"]))
     if extra:
         row.update(extra)
     return row
+
+
+def _rates(xc: float, xe: float) -> str:
+    return f"{round(100 * xc, 1):g}/{round(100 * xe, 1):g} %"
+
+
+def _labels(rig) -> dict[str, str]:
+    """The rows' labels from the rig's own damper: the nominal and base rates, and the words
+    "stiff" / "soft" only where they are true (a rig of `bench-tune passive-law` can have a
+    nominal damper softer than the base setting)."""
+    nom = (rig.xi_compression, rig.xi_extension)
+    base = (rig.valve.base_xi_compression, rig.valve.base_xi_extension)
+    soft = base != nom and all(b <= n for b, n in zip(base, nom))
+    term = f", stroke term {rig.position_gain:g}/m" if rig.position_gain else ""
+    return {"passive": f"passive (nominal {_rates(*nom)}{term})",
+            "nominal": f"stiff {_rates(*nom)}" if soft else f"nominal {_rates(*nom)} as base",
+            "base": ("soft base " if soft else "base ") + _rates(*base)}
 
 
 def _drop(rig, h, law, stack_actuator, plant_actuator, config, ideal, duration):
@@ -53,7 +74,7 @@ def active_table(rig, h=0.4, config=None, ideal=False, duration=1.5,
                  with_bound=True) -> list[dict]:
     ref = _drop(rig, h, None, "active", "passive", config, ideal, duration)
     fp0 = ref.metrics["first_peak_mq_mps2"]
-    rows = [_row("passive (nominal 60/90 %)", ref, fp0)]
+    rows = [_row(_labels(rig)["passive"], ref, fp0)]
     for law in LAWS[1:]:
         rows.append(_row(law, _drop(rig, h, law, "active", "active", config, ideal, duration), fp0))
     return _with_bound(rows, rig, h, "active", config, fp0) if with_bound else rows
@@ -78,22 +99,22 @@ def semi_active_table(rig, h=0.4, config=None, ideal=False, duration=1.5,
                       with_bound=True) -> list[dict]:
     ref = _drop(rig, h, None, "semi-active", "passive", config, ideal, duration)
     fp0 = ref.metrics["first_peak_mq_mps2"]
-    rows = [_row("passive (nominal 60/90 %)", ref, fp0)]
-    # (i) valve beside the stiff nominal damper: it can only add dissipation
-    stiff = replace(rig, valve=replace(rig.valve, base_xi_compression=rig.xi_compression,
-                                       base_xi_extension=rig.xi_extension))
+    label = _labels(rig)
+    rows = [_row(label["passive"], ref, fp0)]
+    # (i) valve beside the nominal damper: it can only add dissipation
+    on_nominal = replace(rig, valve=replace(rig.valve, base_xi_compression=rig.xi_compression,
+                                            base_xi_extension=rig.xi_extension))
     for law in ("pid-mq", "smc"):
-        res = _drop(stiff, h, law, "semi-active", "semi-active", config, ideal, duration)
-        rows.append(_row(f"stiff 60/90 % + valve adding dissipation, {law}", res, fp0))
-    # (ii) valve beside the softer base setting, tracking nominal + target
-    vb = rig.valve
-    base = f"{100 * vb.base_xi_compression:.0f}/{100 * vb.base_xi_extension:.0f} %"
+        res = _drop(on_nominal, h, law, "semi-active", "semi-active", config, ideal, duration)
+        rows.append(_row(f"{label['nominal']} + valve adding dissipation, {law}", res, fp0))
+    # (ii) valve beside the rig's base setting, tracking nominal + target
+    base = label["base"]
     res = _drop(rig, h, None, "semi-active", "semi-active", config, ideal, duration)
-    rows.append(_row(f"soft base {base}, valve off (fail-safe)", res, fp0))
+    rows.append(_row(f"{base}, valve off (fail-safe)", res, fp0))
     for law in LAWS:
         res = _drop(rig, h, law, "semi-active", "semi-active", config, ideal, duration)
         what = "valve emulating nominal" if law == "passive" else f"valve: nominal + {law}"
-        rows.append(_row(f"soft base {base}, {what}", res, fp0))
+        rows.append(_row(f"{base}, {what}", res, fp0))
     return _with_bound(rows, rig, h, "semi-active", config, fp0) if with_bound else rows
 
 
@@ -173,4 +194,37 @@ def plain(rows: list[dict]) -> str:
                    f"{'-' if red is None else f'{red:+.0f} %':>10}  "
                    f"{_share(r):>14}  {r['max_stroke_m']:6.3f}  "
                    f"{_fmt(r['bounce'], 0):>6}")
+    return "\n".join(out)
+
+
+SWEEP_LEGEND = "(first peak mq in m/s^2 (vs passive) / max stroke in m; B: bounce)"
+
+
+def _sweep_cell(r: dict, first: bool) -> str:
+    red = "" if first else f" ({r['reduction_pct']:+.0f} %)"
+    return (f"{r['first_peak_mq_mps2']:.1f}{red} / {r['max_stroke_m']:.3f}"
+            + (" B" if r["bounce"] else ""))
+
+
+def sweep_markdown(by_height: dict[float, list[dict]]) -> str:
+    """One actuator's sweep: a row per drop height, a column per case."""
+    cases = [r["case"] for r in next(iter(by_height.values()))]
+    out = ["| drop (m) | " + " | ".join(cases) + " |", "|---|" + "---|" * len(cases)]
+    for h, rows in by_height.items():
+        out.append(f"| {h:g} | " + " | ".join(_sweep_cell(r, i == 0) for i, r in enumerate(rows))
+                   + " |")
+    return "\n".join(out)
+
+
+def sweep_plain(by_height: dict[float, list[dict]]) -> str:
+    """The same as text, a row per case as `plain` (the case names are too long for columns)."""
+    hs = list(by_height)
+    cells = [[_sweep_cell(by_height[h][i], i == 0) for h in hs]
+             for i in range(len(by_height[hs[0]]))]
+    cases = [r["case"] for r in by_height[hs[0]]]
+    w = max(len(c) for c in ["case", *cases])
+    cw = [max(len(f"{h:g} m"), *(len(c[j]) for c in cells)) for j, h in enumerate(hs)]
+    out = [f"{'case':<{w}}" + "".join(f"  {f'{h:g} m':>{cw[j]}}" for j, h in enumerate(hs))]
+    for case, row in zip(cases, cells):
+        out.append(f"{case:<{w}}" + "".join(f"  {c:>{cw[j]}}" for j, c in enumerate(row)))
     return "\n".join(out)

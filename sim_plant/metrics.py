@@ -19,6 +19,15 @@ def first_peak_end(impact_time: float, f_q: float) -> float:
     return impact_time + 1.0 / f_q
 
 
+def ends_in_first_peak(t, impact_time: float | None, f_q: float) -> bool:
+    """Samples `t` (a uniform grid) that stop inside the first peak's window: their maximum so
+    far is not the first peak (9.8 m/s^2 of free fall for a drop cut just after its impact)."""
+    if impact_time is None or len(t) == 0:
+        return False
+    step = float(t[-1] - t[-2]) if len(t) > 1 else 0.0
+    return float(t[-1]) + step < first_peak_end(impact_time, f_q)
+
+
 def first_peak_window(t, impact_time: float, f_q: float) -> tuple[np.ndarray, np.ndarray]:
     """The first peak's window and what follows it, as masks over `t`."""
     t = np.asarray(t, float)

@@ -4,7 +4,7 @@ from __future__ import annotations
 import numpy as np
 
 from drivers.calibration import G  # (standard gravity: what an accelerometer reads at rest)
-from sim_plant.metrics import drop_metrics, first_peak_end
+from sim_plant.metrics import drop_metrics, ends_in_first_peak
 
 CONTACT_MPS2 = 3.0  # mns's kinematic acceleration above -g + this: the tyre pushes (free fall over)
 
@@ -66,7 +66,6 @@ def frame_metrics(t, acc_mq, acc_mns, stroke, force, rest: dict, f_q: float, h: 
     # a log that ends inside the first peak's window (one upper period from the impact: a run
     # cut short) has no first peak: its maximum so far is not it (9.85 m/s^2 of a drop stopped
     # 7 ms after its impact)
-    step = float(t[-1] - t[-2]) if t.size > 1 else 0.0
-    if ti is not None and t[-1] + step < first_peak_end(ti, f_q):
+    if ends_in_first_peak(t, ti, f_q):
         m["first_peak_mq_mps2"] = None
     return m

@@ -157,6 +157,44 @@ def test_a_drop_too_short_for_its_impact_reports_no_first_peak(capsys, tmp_path)
     rc, out, err = _run(capsys, "--drop", "0.4", "--duration", "0.2", "--json", "--plot", str(png))
     assert rc == 0 and "Traceback" not in err, err
     assert json.loads(out)["first_peak_mq_mps2"] is None and png.stat().st_size > 0
+    assert err.count("\n") == 1 and err.startswith("bench-sim: warning: no impact: "), err
+
+
+def test_a_run_that_ends_inside_the_first_peak_window_has_no_first_peak(capsys):
+    # 0.3 s of a 0.4 m drop ends 14 ms after the impact (the window: 133 ms): its maximum so far
+    # is free fall's 9.81 m/s^2, not the first peak (65.8), as bench-run decides
+    rc, out, err = _run(capsys, "--drop", "0.4", "--duration", "0.3", "--json")
+    assert rc == 0 and json.loads(out)["first_peak_mq_mps2"] is None
+    assert err.count("\n") == 1 and err.startswith(
+        "bench-sim: warning: no first peak: the samples end 14 ms after the impact, inside the "
+        "first peak's window (one upper period, 133 ms)"), err
+    assert "--duration of at least 0.42 s" in err and "max_stroke_m" in err
+    rc, out, err = _run(capsys, "--drop", "0.4", "--duration", "0.3")
+    assert rc == 0 and "first_peak_mq_mps2         None" in out and "no first peak" in err
+    # the duration it names is enough
+    rc, out, err = _run(capsys, "--drop", "0.4", "--duration", "0.42", "--json")
+    assert rc == 0 and err == "" and json.loads(out)["first_peak_mq_mps2"] == pytest.approx(
+        65.8, abs=0.05)
+
+
+@pytest.mark.parametrize("opt,name,msg", [
+    ("--plot", "drop.txt", "--plot {}: expected a .png, .pdf or .svg file name"),
+    ("--csv", "drop.txt", "--csv {}: expected a .csv file name"),
+    ("--plot", "no/dir.png", "--plot {}: cannot write: "),
+    ("--csv", "no/dir.csv", "--csv {}: cannot write: "),
+])
+def test_a_bad_output_file_is_refused_before_the_drop(capsys, tmp_path, monkeypatch, opt, name,
+                                                      msg):
+    # matplotlib's "Format 'txt' is not supported" named neither --plot nor the file, after
+    # the drop had run
+    def no_drop(*a, **k):
+        raise AssertionError("the drop ran")
+    monkeypatch.setattr("bench.cli_sim.run_drop", no_drop)
+    path = tmp_path / name
+    rc, out, err = _run(capsys, "--drop", "0.4", opt, str(path))
+    assert rc == 2 and out == "" and err.count("\n") == 1
+    assert err.startswith(f"bench-sim: error: {msg.format(path)}"), err
+    assert not path.exists()
 
 
 def test_a_reader_that_left_is_no_error(tmp_path):

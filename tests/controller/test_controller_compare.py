@@ -70,3 +70,52 @@ def test_sweep_tables_are_titled_with_their_actuator(capsys):
     assert titles == ["### active: default rig, drops 0.2, 0.4 m, 1 kHz, active force <= 3000 N",
                       "### semi-active: default rig, drops 0.2, 0.4 m, 1 kHz, servo valve"]
     assert "| soft base 30/90 %, valve: nominal + smc |" in out
+
+
+SEMI_CASES = ["passive (nominal 60/90 %)",
+              "stiff 60/90 % + valve adding dissipation, pid-mq",
+              "stiff 60/90 % + valve adding dissipation, smc",
+              "soft base 30/90 %, valve off (fail-safe)",
+              "soft base 30/90 %, valve emulating nominal",
+              "soft base 30/90 %, valve: nominal + pid-ms",
+              "soft base 30/90 %, valve: nominal + pid-mq",
+              "soft base 30/90 %, valve: nominal + smc"]
+
+
+def test_case_labels_are_the_default_rigs_damper():
+    rows = semi_active_table(load_rig(), 0.4, duration=0.6, with_bound=False)
+    assert [r["case"] for r in rows] == SEMI_CASES
+
+
+def test_case_labels_are_the_rigs_own_damper():
+    # a `bench-tune passive-law` rig: nominal 25.5/62.6 % with a stroke term, softer than the
+    # base 30/90 %; the labels said "nominal 60/90 %" and called the softer damper "stiff"
+    from dataclasses import replace
+    rig = replace(load_rig(), xi_compression=0.255, xi_extension=0.626, position_gain=12.5)
+    semi = [r["case"] for r in semi_active_table(rig, 0.4, duration=0.6, with_bound=False)]
+    active = [r["case"] for r in active_table(rig, 0.4, duration=0.6, with_bound=False)]
+    assert semi[0] == active[0] == "passive (nominal 25.5/62.6 %, stroke term 12.5/m)"
+    assert semi[1:4] == ["nominal 25.5/62.6 % as base + valve adding dissipation, pid-mq",
+                         "nominal 25.5/62.6 % as base + valve adding dissipation, smc",
+                         "base 30/90 %, valve off (fail-safe)"]
+    assert not any("stiff" in c or "soft" in c for c in semi)
+    # a rig stiffer than the default, its base still softer: stiff / soft base, its numbers
+    rig = replace(load_rig(), xi_compression=0.7, xi_extension=1.0)
+    semi = [r["case"] for r in semi_active_table(rig, 0.4, duration=0.6, with_bound=False)]
+    assert semi[1].startswith("stiff 70/100 % + ") and semi[3].startswith("soft base 30/90 %,")
+
+
+def test_sweep_plain_text_is_a_text_table(capsys):
+    # it printed the markdown table without --markdown
+    assert main(["--actuator", "active", "--sweep", "0.2,0.4", "--duration", "0.6"]) == 0
+    out = capsys.readouterr().out
+    assert "|" not in out and "###" not in out
+    lines = out.splitlines()
+    head = next(i for i, ln in enumerate(lines) if ln.startswith("case "))
+    assert lines[head].split() == ["case", "0.2", "m", "0.4", "m"]
+    rows = active_table(load_rig(), 0.4, duration=0.6, with_bound=False)
+    for ln, r in zip(lines[head + 1:head + 5], rows):
+        assert ln.startswith(r["case"] + " ")
+        assert ln.rstrip().endswith(f"{r['first_peak_mq_mps2']:.1f}"
+                                    + ("" if r is rows[0] else f" ({r['reduction_pct']:+.0f} %)")
+                                    + f" / {r['max_stroke_m']:.3f}")
