@@ -229,7 +229,20 @@ def open_live(args) -> LiveView | None:
     view = LiveView(host, port, args.live_rate)
     print(f"live view: {view.url} (Foxglove: Open connection, Foxglove WebSocket)",
           file=sys.stderr)
+    if not _loopback(host):  # asked for, so served; but the run's data now leave the machine
+        print(f"live view: warning: {host} is not a loopback address: anyone who can reach it "
+              "can watch the run (no authentication)", file=sys.stderr)
     return view
+
+
+def _loopback(host: str) -> bool:
+    import ipaddress
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:  # a host name: it may resolve anywhere
+        return False
 
 
 def play(log, view: LiveView, speed: float = 1.0, sleep=time.sleep,

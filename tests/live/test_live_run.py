@@ -278,3 +278,10 @@ def test_live_addresses():
     for bad in ("h:x", "h:-1", "h:", "h:65536"):
         with pytest.raises(LiveError, match="--live"):
             parse_address(bad)
+
+
+def test_a_live_view_on_a_non_loopback_address_is_warned_about():
+    # (judged without binding one: nothing leaves the machine in the tests)
+    from bench.live import _loopback
+    assert all(_loopback(h) for h in ("127.0.0.1", "127.0.0.2", "::1", "localhost"))
+    assert not any(_loopback(h) for h in ("0.0.0.0", "::", "192.168.1.5", "rig-pc.lab"))
