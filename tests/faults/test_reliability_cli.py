@@ -24,9 +24,19 @@ def test_python_dash_m_runs_the_same_cli():
     assert p.returncode == 2 and p.stderr.count("\n") == 1 and "--bogus" in p.stderr
 
 
-def test_progress_lines_say_why_a_case_has_no_fail_safe_frame(tmp_path, capsys):
+def test_progress_lines_say_why_a_case_has_no_fail_safe_frame(tmp_path, capsys, monkeypatch):
     # bus-off: nothing can be sent, so no fail-safe VALVE_CMD: said as the document says it,
-    # not "+None"; a case with one gives its cycles after detection
+    # not "+None"; a case with one gives its cycles after detection (the rows as run_case
+    # gives them: the runs themselves are the catalogue tests')
+    from bench.reliability.harness import Row
+    rows = {"bus-off@t=0.3": Row("bus-off", "bus-off@t=0.3", "bus", "lockstep", "BUS_OFF",
+                                 code="BUS_OFF", channel="bus", detected_after=0,
+                                 released=True, ok=True),
+            "crc:fs@t=0.3": Row("CRC errors", "crc:fs@t=0.3", "frames", "lockstep",
+                                "SENSOR_CRC", code="SENSOR_CRC", channel="SENSOR_FS",
+                                detected_after=2, failsafe_after_detection=0,
+                                valve_cmd="fail-safe", released=True, ok=True)}
+    monkeypatch.setattr(cli_reliability, "run_case", lambda c, out: rows[c.spec])
     rc = cli_reliability.main(["--only", "bus-off@t=0.3", "crc:fs@t=0.3", "--no-process",
                                "--out", str(tmp_path)])
     err = capsys.readouterr().err.splitlines()
