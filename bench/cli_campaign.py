@@ -7,8 +7,10 @@
 run: every drop of the campaign file (bench/campaign/file.py) not yet in DIR's index; offline on
 the sweep engine (a Dask LocalCluster of N workers, or the cluster at ADDRESS), the loop modes one
 drop at a time through DropRun (mode rig asks before each release unless --yes). Exit 0 when the
-campaign is complete (failed drops are results, counted in the summary), 3 when it stopped early
-(the operator declined a release; --resume continues), 130/143 on SIGINT/SIGTERM. report: the
+campaign is complete (failed drops are results, counted in the summary), 1 when it is but every
+recorded drop failed, 3 when it stopped early (the operator declined a release, the index could
+not be written, a drop could not run for a reason not its own: the bus, the plant process, the
+disk; that drop unrecorded, --resume continues), 130/143 on SIGINT/SIGTERM. report: the
 statistics and figures of bench/campaign/report.py; Markdown to REPORT.md (default
 DIR/report.md) and stdout, or one JSON object with --json. Bad arguments or campaign file: one
 line on stderr, exit 2; so is an index that is not a SQLite database. A report on a read-only
@@ -25,6 +27,9 @@ from pathlib import Path
 
 from .cli_common import Parser, UsageError, ask_operator, run_cli
 from .live import LiveError, add_arguments as add_live_arguments, open_live
+
+EXIT_ALL_FAILED = 1  # the campaign ran to its end and no recorded drop succeeded
+EXIT_STOPPED = 3     # stopped early (a declined release, the index or the drop's environment)
 
 
 def build_parser() -> Parser:
@@ -60,26 +65,23 @@ def _run(a) -> int:
                          f"{c.mode}: one drop at a time)")
     if a.workers is not None and a.workers < 0:
         raise UsageError(f"--workers: must be >= 0, got {a.workers}")
+    if a.live is not None and c.mode == "offline":
+        raise UsageError("--live: only for the loop modes (lockstep, realtime, rig); offline "
+                         "drops log nothing to stream")
     confirm = None
     if c.mode == "rig" and not a.yes:
         if not sys.stdin.isatty():
             raise UsageError("mode rig asks before each release: run it on a terminal or pass "
                              "--yes")
         confirm = ask_operator
-    out = Path(a.out)
+    runner = Runner(c, Path(a.out), resume=a.resume, workers=a.workers, scheduler=a.scheduler,
+                    progress=not a.quiet, confirm=confirm)
+    live = None
     try:
-        out.mkdir(parents=True, exist_ok=True)
-        if not os.access(out, os.W_OK | os.X_OK):
-            raise PermissionError(13, "Permission denied")
-    except OSError as e:
-        raise UsageError(f"--out {out}: not writable: {e.strerror or e}") from None
-    if a.live is not None and c.mode == "offline":
-        raise UsageError("--live: only for the loop modes (lockstep, realtime, rig); offline "
-                         "drops log nothing to stream")
-    live = open_live(a)  # port taken: LiveError, exit 2, before any drop
-    runner = Runner(c, out, resume=a.resume, workers=a.workers, scheduler=a.scheduler,
-                    progress=not a.quiet, confirm=confirm, live=live)
-    try:
+        # every check before anything is made: --out's state, --scheduler, the bench config,
+        # the --live port; the folder and its index come with the first drop's engine up
+        runner.prepare()
+        runner.live = live = open_live(a)  # port taken: LiveError, exit 2
         s = runner.run()
     except CampaignStateError as e:
         raise UsageError(str(e)) from None
@@ -98,7 +100,11 @@ def _run(a) -> int:
         if s["stopped"].startswith("interrupted"):
             name = s["stopped"].split("(")[-1].rstrip(")")
             return 128 + int(getattr(signal, name, signal.SIGINT))
-        return 3
+        return EXIT_STOPPED
+    if s["recorded"] and s["failed"] == s["recorded"]:
+        print(f"bench-campaign: every drop failed ({s['failed']} of {s['recorded']}): see the "
+              "reasons in the index or the report before drawing conclusions", file=sys.stderr)
+        return EXIT_ALL_FAILED
     return 0
 
 

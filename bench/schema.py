@@ -56,7 +56,7 @@ def _show(v: Any) -> str:
     return text if len(text) <= 60 else text[:57] + "..."
 
 
-def _hint(v: Any) -> str:
+def number_hint(v: Any) -> str:
     """What YAML 1.1 (PyYAML) did to a number the author wrote: an exponent without a dot in the
     mantissa or a sign of its own (`1e12`, `2.0e4`) is a string there, and so is `inf`."""
     word = v.strip().lower() if isinstance(v, str) else ""
@@ -72,7 +72,7 @@ def _hint(v: Any) -> str:
     return f" (YAML 1.1 reads {v.strip()} as a string: write {mant}e{exp})"
 
 
-def _text_hint(v: Any) -> str:
+def text_hint(v: Any) -> str:
     """... and to a word: yes/no/on/off are booleans."""
     return " (YAML 1.1 reads yes/no/on/off as true/false: quote it)" if isinstance(v, bool) else ""
 
@@ -105,7 +105,7 @@ class Field:
 
 def _number(f: Field, v, key, where, err):
     if isinstance(v, bool) or not isinstance(v, (int, float)):
-        fail(err, where, key, "expected a number" + _hint(v), v)
+        fail(err, where, key, "expected a number" + number_hint(v), v)
     x = float(v)
     if x != x or (f.finite and math.isinf(x)):
         fail(err, where, key, "must be finite", v)
@@ -121,7 +121,7 @@ def _number(f: Field, v, key, where, err):
 def _int(f: Field, v, key, where, err):
     if isinstance(v, bool) or not isinstance(v, (int, float)) or \
             (isinstance(v, float) and not (math.isfinite(v) and v == int(v))):
-        fail(err, where, key, "expected an integer" + _hint(v), v)
+        fail(err, where, key, "expected an integer" + number_hint(v), v)
     _number(f, v, key, where, err)
     return int(v)
 
@@ -134,7 +134,7 @@ def _bool(f: Field, v, key, where, err):
 
 def _str(f: Field, v, key, where, err):
     if not isinstance(v, str):
-        fail(err, where, key, "expected a string" + _text_hint(v), v)
+        fail(err, where, key, "expected a string" + text_hint(v), v)
     return v
 
 
@@ -217,7 +217,7 @@ def check(schema: Section, data: Any, where: str, err: type[SchemaError],
         fail(err, where, prefix[:-1] or "top level", "expected a mapping", data)
     for key in data:
         if not isinstance(key, str) or key not in schema.fields:
-            hint = _text_hint(key)
+            hint = text_hint(key)
             fail(err, where, f"{prefix}{key}",
                  f"unknown key{hint} (known: {', '.join(schema.fields)})")
     out = {}

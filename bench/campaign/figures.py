@@ -57,8 +57,9 @@ def first_peak_figure(meta: dict, rows: list[dict], fig_dir: Path) -> str:
     return f"figures/{FIRST_PEAK_PNG}"
 
 
-def cell_traces(meta: dict, rows: list[dict], name: str, h: float):
-    """([t arrays], [kinematic acc_mq arrays], [warnings]) of a cell's ok drops (<= TRACE_CAP)."""
+def cell_traces(meta: dict, rows: list[dict], name: str, h: float, folder="."):
+    """([t arrays], [kinematic acc_mq arrays], [warnings]) of a cell's ok drops (<= TRACE_CAP);
+    `folder`: the campaign's, the logs' paths in the index are relative to it."""
     plan = meta["plan"]
     cell = sorted((r for r in rows if r["configuration"] == name and r["height_m"] == h
                    and r["outcome"] == "ok"), key=lambda r: r["repeat"])[:TRACE_CAP]
@@ -81,11 +82,14 @@ def cell_traces(meta: dict, rows: list[dict], name: str, h: float):
             accs.append(res.traces["acc_mq"])
     else:
         from bench.replay import load_run
+
+        from .loopdrop import drop_path
         for r in cell:
+            log = drop_path(folder, r)
             try:
-                run = load_run(r["log"])
+                run = load_run(str(log))
             except Exception as e:  # noqa: BLE001 - a missing log must not sink the report
-                warn.append(f"{r['log']}: not read ({str(e).splitlines()[0]})")
+                warn.append(f"{log}: not read ({str(e).splitlines()[0]})")
                 continue
             rest = (run.rest or {}).get("acc_mq", G)
             sel = run.traces["t"] >= 0
@@ -94,14 +98,14 @@ def cell_traces(meta: dict, rows: list[dict], name: str, h: float):
     return ts, accs, warn
 
 
-def mean_trace_figure(meta: dict, rows: list[dict], fig_dir: Path):
-    """-> (figure path or None, warnings)."""
+def mean_trace_figure(meta: dict, rows: list[dict], fig_dir: Path, folder="."):
+    """-> (figure path or None, warnings); `folder`: the campaign's (cell_traces)."""
     plt = _plt()
     h = meta["report_height"]
     fig, ax = plt.subplots(figsize=(8, 4.5))
     warnings, drawn = [], 0
     for c in meta["plan"]["configurations"]:
-        ts, accs, warn = cell_traces(meta, rows, c["name"], h)
+        ts, accs, warn = cell_traces(meta, rows, c["name"], h, folder)
         warnings += warn
         if not ts:
             continue

@@ -21,9 +21,11 @@ import hashlib
 import json
 import math
 import os
+import re
 from dataclasses import dataclass
 
-from bench.schema import SchemaError, read_yaml
+# the YAML 1.1 hints bench-run's config checker gives (`1e3` is a string, `off` a bool)
+from bench.schema import SchemaError, number_hint, read_yaml, text_hint
 
 MODES = ("offline", "lockstep", "realtime", "rig")
 # 6, 9.2, 10 and 12 ft/s sink speeds (CS 25.473 / 25.723): h = v^2 / (2 g)
@@ -127,7 +129,7 @@ def _rule(v, rule, where, fail):
 
 def _number(v, where, fail):
     if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-        fail(where, "expected a finite number", v)
+        fail(where, "expected a finite number" + number_hint(v), v)
     return float(v)
 
 
@@ -137,7 +139,8 @@ def _check(doc, schema: dict, prefix: str, fail, base: str) -> dict:
         fail(prefix.rstrip(".") or "top level", "expected a mapping", doc)
     for k in doc:
         if k not in schema:
-            fail(f"{prefix}{k}", f"unknown key (known: {', '.join(schema)})", doc[k])
+            fail(f"{prefix}{k}", f"unknown key{text_hint(k)} (known: {', '.join(schema)})",
+                 doc[k])
     out = {}
     for k, (typ, default, rule) in schema.items():
         key = f"{prefix}{k}"
@@ -149,10 +152,10 @@ def _check(doc, schema: dict, prefix: str, fail, base: str) -> dict:
         v = doc[k]
         if typ is str:
             if not isinstance(v, str) or not v:
-                fail(key, "expected a non-empty string", v)
+                fail(key, "expected a non-empty string" + text_hint(v), v)
         elif typ is int:
             if isinstance(v, bool) or not isinstance(v, int):
-                fail(key, "expected an integer", v)
+                fail(key, "expected an integer" + number_hint(v), v)
         elif typ is float:
             if v is not None:
                 v = _number(v, key, fail)
@@ -209,6 +212,7 @@ def parse(doc, where: str, base: str = ".") -> Campaign:
         c = _check(c, CONFIG_SCHEMA, pre, fail, base)
         if c["name"] in names:
             fail(pre + "name", "duplicate configuration name", c["name"])
+        _folder_name(c["name"], pre + "name", fail)
         names.add(c["name"])
         c["rig"] = c["rig"] or top["rig"]
         _semantics(c, top["mode"], pre, fail, where, top["heights"])
@@ -229,6 +233,19 @@ def parse(doc, where: str, base: str = ".") -> Campaign:
         fail("bench_config", "mode rig needs the lab's bench config (e.g. bench/lab.yaml)", None)
     return Campaign(where, top["name"], top["mode"], top["repeats"], heights, baseline,
                     top["seed"], top["order"], rh, top["bench_config"], off, tuple(out))
+
+
+# not one plain path component: a separator, a control character (NUL...), a leading '.' ('..')
+_UNSAFE_NAME = re.compile(r"[/\\\x00-\x1f\x7f]|^\.")
+
+
+def _folder_name(name: str, key: str, fail) -> None:
+    """A configuration's name is its drops' folder (DIR/runs/<name>/), so that no name ('../x',
+    'a/b') puts a drop's files outside the campaign folder. Checked in every mode: a file stays
+    valid when its mode changes."""
+    if _UNSAFE_NAME.search(name):
+        fail(key, "not a plain folder name (no /, \\, control character or leading '.': it "
+             "names the drops' folder runs/<name>/)", name)
 
 
 def _semantics(c: dict, mode: str, pre: str, fail, where: str, heights=()) -> None:

@@ -9,7 +9,9 @@ campaign has hundreds to tens of thousands, which the report reads in millisecon
 
 Table `drops`: primary key (configuration, height_m, repeat), so no drop can be recorded twice;
 `outcome` is ok | fault | error, `reason` the one-line cause of a failure, one REAL/INTEGER column
-per metric (METRIC_COLUMNS), `row_json` the whole result row. Table `meta`: the campaign file's
+per metric (METRIC_COLUMNS), `row_json` the whole result row. `repeat` counts from 0 (run folders
+and drop lines from 1); `run_dir` / `log` are relative to the campaign folder (older indexes: as
+--out was typed; loopdrop.drop_path opens both). Table `meta`: the campaign file's
 text and its plan (resume refuses a different plan).
 
 `Index(path, readonly=True)` (the report) never writes, and creates nothing beside the file:

@@ -96,7 +96,7 @@ def cells(meta: dict, rows: list[dict]) -> list[dict]:
 
 
 def comparisons(meta: dict, rows: list[dict]) -> list[dict]:
-    """Each configuration against the baseline at each height; Holm over all of them."""
+    """Each configuration against the baseline at each height; Holm over those with a p-value."""
     plan, base = meta["plan"], meta["baseline"]
     out = []
     for conf in plan["configurations"]:
@@ -145,7 +145,7 @@ def build(out_dir, figures: bool = True) -> dict:
            "metric": METRIC, "alpha": ALPHA,
            "cells": cells(meta, rows), "comparisons": comparisons(meta, rows),
            "figures": [], "warnings": []}
-    readonly = _not_writable(out_dir)
+    readonly = not_writable(out_dir)
     if readonly:
         rep["warnings"].append(f"{out_dir}: not writable ({readonly}): {DROPS_CSV} and the "
                                "figures not written")
@@ -159,15 +159,15 @@ def build(out_dir, figures: bool = True) -> dict:
         fig_dir = Path(out_dir) / FIG_DIR
         fig_dir.mkdir(exist_ok=True)
         rep["figures"].append(first_peak_figure(meta, rows, fig_dir))
-        name, warnings = mean_trace_figure(meta, rows, fig_dir)
+        name, warnings = mean_trace_figure(meta, rows, fig_dir, out_dir)
         rep["figures"] += [name] if name else []
         rep["warnings"] += warnings
     return rep
 
 
-def _not_writable(folder) -> str | None:
-    """Why the report cannot write its files into `folder`, or None. access(2) answers EROFS on
-    read-only media even for root."""
+def not_writable(folder) -> str | None:
+    """Why files cannot be written into `folder` (the report's, a campaign's), or None.
+    access(2) answers EROFS on read-only media even for root."""
     return None if os.access(folder, os.W_OK | os.X_OK) else os.strerror(
         errno.EROFS if _read_only_fs(folder) else errno.EACCES)
 
@@ -177,11 +177,28 @@ def _read_only_fs(folder) -> bool:
 
 
 def _f(v, spec=".2f", none="-"):
-    return none if v is None else f"{v:{spec}}"
+    if v is None:
+        return none
+    text = f"{v:{spec}}"
+    # -0.004 is "-0.00": a zero, printed without a sign
+    return text[1:] if text.startswith("-") and float(text) == 0 else text
+
+
+def _pct(v):
+    return "-" if v is None else f"{_f(v, '.1f')} %"
 
 
 def _ci(ci):
-    return "-" if ci is None else f"[{ci[0]:.2f}, {ci[1]:.2f}]"
+    return "-" if ci is None else f"[{_f(ci[0])}, {_f(ci[1])}]"
+
+
+def _family(comps: list) -> str:
+    """Holm's m as stats.holm counts it: the comparisons with a p-value (not those without)."""
+    m, n = sum(x["p"] is not None for x in comps), len(comps)
+    if m == 0:
+        return "no comparison with a p-value" + (f" (of {n})" if n else "")
+    noun = "comparison" if m == 1 else "comparisons"
+    return f"Holm over the {m} {noun}" + ("" if m == n else f" with a p-value (of {n})")
 
 
 def markdown(rep: dict) -> str:
@@ -206,15 +223,15 @@ def markdown(rep: dict) -> str:
         lines += ["", "Failed drops:", ""]
         lines += [f"- {x['configuration']} at {x['height_m']:g} m: {k} x {r}"
                   for x, r, k in fails]
-    lines += ["", f"## Against `{c['baseline']}` (Welch's t-test, Holm over all "
-              f"{len(rep['comparisons'])} comparisons, alpha {rep['alpha']:g})", "",
+    lines += ["", f"## Against `{c['baseline']}` (Welch's t-test, {_family(rep['comparisons'])}, "
+              f"alpha {rep['alpha']:g})", "",
               "| configuration | height (m) | difference (m/s²) | reduction | p | p (Holm) | "
               "Hedges' g | significant |", "|---|---|---|---|---|---|---|---|"]
     for x in rep["comparisons"]:
         na = "n/a" if x.get("note") else "-"  # undefined, said why below, not just missing
         sig = na if x["significant"] is None else ("yes" if x["significant"] else "no")
         lines.append(f"| {x['configuration']} | {x['height_m']:g} | "
-                     f"{_f(x['difference_mps2'])} | {_f(x['reduction_pct'], '.1f')}{'' if x['reduction_pct'] is None else ' %'} | "
+                     f"{_f(x['difference_mps2'])} | {_pct(x['reduction_pct'])} | "
                      f"{_f(x['p'], '.3g', na)} | {_f(x['p_holm'], '.3g', na)} | "
                      f"{_f(x['hedges_g'], '.2f', na)} | {sig} |")
     notes = [x for x in rep["comparisons"] if x.get("note")]

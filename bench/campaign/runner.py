@@ -5,15 +5,19 @@ task per worker in flight: a drop is committed as it comes back, before the next
 submitted, so kill -9 loses at most the drop each worker is computing (rerun by --resume with
 the same seeds, so the same results). lockstep / realtime / rig: one drop at a time through
 bench.run.DropRun (as bench-run), a run folder per drop under DIR/runs/, one commit per drop; the
-rig mode asks the operator before each release. A drop that fails (a fault, the plant process
-died, a refused run) is recorded with its one-line reason and the campaign goes on; an
-interrupted drop (Ctrl-C, SIGTERM, the operator declining a release) is not recorded and the
-campaign stops there: `--resume` continues, another day if need be.
+rig mode asks the operator before each release. A drop that fails (a fault, a refused preflight,
+the plant process died mid-drop) is recorded with its one-line reason and the campaign goes on;
+an interrupted drop (Ctrl-C, SIGTERM, the operator declining a release) or one that could not run
+for a reason not its own (the bus, the plant process, the disk: loopdrop.py) is not recorded and
+the campaign stops there: `--resume` continues, another day if need be. Nothing is made before
+the checks (check_out, check_scheduler, the loop's bench config) and the engine are through.
 """
 from __future__ import annotations
 
+import json
 import random
 import signal
+import socket
 import sys
 import time
 from pathlib import Path
@@ -28,10 +32,12 @@ CAMPAIGN_COPY = "campaign.yaml"
 # 15-20 s in tasks of 8 (which lose up to 8 drops per worker) and 13-15 s in the sweep engine's
 # 0.5 s chunks. docs/campaigns.md.
 DROPS_PER_TASK = 1
+SCHEDULER_CONNECT_S = 5.0  # --scheduler: an address that does not answer within it is refused
 
 
 class CampaignStateError(RuntimeError):
-    """The output folder cannot be used as asked (one line)."""
+    """The output folder cannot be used as asked, or the scheduler / engine is not there (one
+    line, before the index is made)."""
 
 
 def plan(c: Campaign) -> list[dict]:
@@ -58,30 +64,98 @@ def _key(d: dict) -> tuple:
     return (d["configuration"], float(d["height_m"]), int(d["repeat"]))
 
 
-def open_for_run(c: Campaign, out: Path, resume: bool, text: str) -> Index:
-    """The index of `out`, checked: a new folder, or --resume of the same plan."""
-    out.mkdir(parents=True, exist_ok=True)
-    exists = (out / INDEX_NAME).exists()
-    if exists and (out / INDEX_NAME).stat().st_size:
-        # someone else's SQLite file there is not made into an index (tables added to it)
-        ro = Index(out / INDEX_NAME, readonly=True)
-        other = sorted(ro.tables - {"drops", "meta"})
-        ro.close()
-        if other:
-            raise CampaignStateError(f"{out / INDEX_NAME}: not a campaign index (tables "
-                                     f"{', '.join(other)}): use a new --out")
-    idx = Index(out / INDEX_NAME)
-    stored = idx.meta("plan")
-    if stored is not None and stored != c.plan_json():
-        idx.close()
-        raise CampaignStateError(f"{out}: its index holds another campaign plan (configurations, "
-                                 "heights, repeats, seed or files changed): use a new --out")
-    if exists and stored is not None and not resume:
-        n = len(idx.done())
-        idx.close()
-        raise CampaignStateError(f"{out}: a campaign index with {n} drops exists: --resume to "
-                                 "continue it, or a new --out")
+def check_out(c: Campaign, out: Path, resume: bool) -> set:
+    """`out` checked for this run, nothing made or changed in it: -> the keys of the drops
+    recorded there (none: a new campaign). CampaignStateError (one line) when it cannot be used
+    as asked: not writable, someone else's SQLite file, another plan, a campaign with drops and
+    no --resume, --resume where there is no campaign. An index of this plan without a drop (a
+    campaign stopped at its first drop) is taken with or without --resume: nothing to lose."""
+    _check_writable(out)
+    path, stored, done = out / INDEX_NAME, None, set()
+    if path.exists() and not path.is_file():
+        raise CampaignStateError(f"{path}: not a campaign index (not a file): use a new --out")
+    if path.is_file() and path.stat().st_size:
+        ro = Index(path, readonly=True)
+        try:
+            # someone else's SQLite file there is not made into an index (tables added to it)
+            other = sorted(ro.tables - {"drops", "meta"})
+            if other:
+                raise CampaignStateError(f"{path}: not a campaign index (tables "
+                                         f"{', '.join(other)}): use a new --out")
+            stored = ro.meta("plan")
+            done = ro.done() if "drops" in ro.tables else set()
+        finally:
+            ro.close()
     if stored is None:
+        if resume:
+            raise CampaignStateError(f"--resume: {out}: no campaign index to resume")
+        return set()
+    if stored != c.plan_json():
+        raise CampaignStateError(f"{out}: its index holds another campaign plan "
+                                 f"({_changes(json.loads(stored), json.loads(c.plan_json()))} "
+                                 "changed): use a new --out")
+    if done and not resume:
+        raise CampaignStateError(f"{out}: a campaign index with {len(done)} drops exists: "
+                                 "--resume to continue it, or a new --out")
+    return done
+
+
+def _check_writable(out: Path) -> None:
+    """The campaign folder can be made / written: its nearest existing ancestor checked, nothing
+    made (a refused run leaves no empty folder)."""
+    from .report import not_writable
+    p = out
+    while not p.exists() and p != p.parent:
+        p = p.parent
+    if not p.is_dir():
+        raise CampaignStateError(f"--out {out}: " + ("" if p == out else f"{p} is ")
+                                 + "not a folder")
+    why = not_writable(p)
+    if why:
+        raise CampaignStateError(f"--out {out}: not writable: {why}")
+
+
+def _changes(old: dict, new: dict) -> str:
+    """What differs between two plans, named: the keys, and the files whose content changed."""
+    keys = [k for k in sorted(set(old) | set(new))
+            if k != "file_sha256" and old.get(k) != new.get(k)]
+    fo, fn = old.get("file_sha256") or {}, new.get("file_sha256") or {}
+    files = [f"the content of {p}" for p in sorted(set(fo) & set(fn)) if fo[p] != fn[p]]
+    return ", ".join(keys + files) or "the plan"
+
+
+def check_scheduler(address: str, timeout_s: float = SCHEDULER_CONNECT_S) -> None:
+    """ADDRESS parsed and reachable, in seconds: Dask's Client waits 30 s for an address that
+    does not answer and raises (twice) for one without a port."""
+    try:
+        from distributed.comm import get_address_host_port
+    except ImportError:
+        raise CampaignStateError(f"--scheduler {address}: needs dask.distributed, which is not "
+                                 "installed") from None
+    try:
+        host, port = get_address_host_port(address)
+        if not host:
+            raise ValueError("no host")
+    except ValueError as e:
+        raise CampaignStateError(f"--scheduler {address}: not a scheduler address ({e}; e.g. "
+                                 "tcp://10.0.0.5:8786)") from None
+    try:
+        socket.create_connection((host, port), timeout=timeout_s).close()
+    except OSError as e:
+        why = e.strerror or str(e) or type(e).__name__
+        raise CampaignStateError(f"--scheduler {address}: no scheduler answers there within "
+                                 f"{timeout_s:g} s ({why})") from None
+
+
+def open_for_run(c: Campaign, out: Path, text: str) -> Index:
+    """The index of `out` to write, made with the plan for a new campaign (check_out first)."""
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise CampaignStateError(f"--out {out}: cannot make the folder: {e.strerror or e}") \
+            from None
+    idx = Index(out / INDEX_NAME)
+    if idx.meta("plan") is None:
         idx.set_meta({"plan": c.plan_json(), "name": c.name, "mode": c.mode,
                       "campaign_file": c.source, "campaign_yaml": text,
                       "baseline": c.baseline, "report_height": repr(c.report_height)})
@@ -96,7 +170,8 @@ class Runner:
     callable(prompt) -> bool asked before each release in the loop modes (bench-campaign passes
     one in mode rig unless --yes; a "no" stops the campaign, the drop unrecorded); workers /
     scheduler: the offline engine's; case_fn: what runs one offline drop's case on a worker
-    (default bench.sweep.run_case; a module-level function, so that the workers unpickle it)."""
+    (default bench.sweep.run_case; a module-level function, so that the workers unpickle it).
+    `prepare()` checks what it can before anything is made (run() does it if not done)."""
 
     def __init__(self, campaign: Campaign, out_dir, *, resume: bool = False,
                  workers: int | None = None, scheduler: str | None = None,
@@ -109,27 +184,53 @@ class Runner:
         self.progress, self.confirm = progress, confirm
         self.text = text if text is not None else Path(campaign.source).read_text()
         self.stopped: str | None = None
-        self._run = None  # the DropRun in flight (signals reach it)
+        self._drops = self._todo = self._loop_drop = None
+
+    def prepare(self) -> None:
+        """The folder's state, the scheduler's address, the loop's bench config: a bad one is a
+        one-line error before the index (or the folder) is made."""
+        if self._todo is not None:
+            return
+        done = check_out(self.c, self.out, self.resume)
+        self._drops = plan(self.c)
+        todo = [d for d in self._drops if _key(d) not in done]
+        if self.c.mode != "offline":
+            from .loopdrop import LoopDrop
+            self._loop_drop = LoopDrop(self.c, self.out, confirm=self.confirm)
+        elif todo and self.scheduler:
+            check_scheduler(self.scheduler)
+        self._todo = todo
 
     def run(self) -> dict:
-        idx = open_for_run(self.c, self.out, self.resume, self.text)
+        self.prepare()
+        drops, todo = self._drops, self._todo
+        t0 = time.perf_counter()
+        # the engine is up before the folder and its index are made: one that does not start
+        # leaves neither behind
+        eng = None
         try:
-            drops = plan(self.c)
-            done = idx.done()
-            todo = [d for d in drops if _key(d) not in done]
-            before = len(drops) - len(todo)
-            bar = _Progress(self.progress, len(drops), before, self.c.name)
-            t0 = time.perf_counter()
+            eng = self._engine() if self.c.mode == "offline" and todo else None
+        except KeyboardInterrupt:  # Ctrl-C while the cluster starts: stopped, as in a drop
+            self.stopped = "interrupted (SIGINT)"
+        try:
+            idx = open_for_run(self.c, self.out, self.text)
             try:
-                if self.c.mode == "offline":
-                    ran = self._offline(idx, todo, bar)
-                else:
-                    ran = self._loop(idx, todo, bar, before, len(drops))
+                before = len(drops) - len(todo)
+                bar = _Progress(self.progress, len(drops), before, self.c.name,
+                                lines=self.c.mode == "offline")
+                try:
+                    if self.c.mode == "offline":
+                        ran = self._offline(idx, todo, bar, eng)
+                    else:
+                        ran = self._loop(idx, todo, bar, before, len(drops))
+                finally:
+                    bar.close()
+                rows = idx.rows()
             finally:
-                bar.close()
-            rows = idx.rows()
+                idx.close()
         finally:
-            idx.close()
+            if eng is not None:
+                eng.close()
         failed = sum(r["outcome"] != "ok" for r in rows)
         return {"campaign": self.c.name, "mode": self.c.mode, "out": str(self.out),
                 "index": str(self.out / INDEX_NAME), "planned": len(drops),
@@ -138,24 +239,35 @@ class Runner:
                 "stopped": self.stopped}
 
     # ------------------------------------------------------------------ offline
-    def _offline(self, idx: Index, todo: list, bar) -> int:
-        from bench.sweep import Engine, run_case
+    def _engine(self):
+        from bench.sweep import Engine
+
+        from .loopdrop import _one_line
+        eng = Engine(workers=self.workers, scheduler=self.scheduler)
+        try:
+            eng.start()
+        except Exception as e:  # noqa: BLE001 - whatever Dask raises: one line, no index made
+            eng.close()
+            where = f"--scheduler {self.scheduler}" if self.scheduler else "the Dask engine"
+            raise CampaignStateError(f"{where}: did not start ({_one_line(e)})") from None
+        return eng
+
+    def _offline(self, idx: Index, todo: list, bar, eng) -> int:
+        from bench.sweep import run_case
         from bench.sweep.cases import error_row
         cases = [offline_case(self.c, d) for d in todo]
         ran = 0
-        if not cases:
+        if not cases or eng is None:
             return 0
-        eng = Engine(workers=self.workers, scheduler=self.scheduler)
         try:
-            with eng:
-                # a task per worker: the next one is submitted once the last one back is
-                # committed, so a kill loses at most the drops of the tasks being computed
-                for start, rows in eng.imap_chunks(self.case_fn or run_case, cases,
-                                                   chunk=DROPS_PER_TASK, on_error=error_row,
-                                                   in_flight=max(1, eng.workers)):
-                    idx.add([_offline_row(r) for r in rows])
-                    ran += len(rows)
-                    bar.update(len(rows))
+            # a task per worker: the next one is submitted once the last one back is
+            # committed, so a kill loses at most the drops of the tasks being computed
+            for start, rows in eng.imap_chunks(self.case_fn or run_case, cases,
+                                               chunk=DROPS_PER_TASK, on_error=error_row,
+                                               in_flight=max(1, eng.workers)):
+                idx.add([_offline_row(r) for r in rows])
+                ran += len(rows)
+                bar.update(len(rows))
         except KeyboardInterrupt:
             self.stopped = "interrupted (SIGINT)"
         except IndexWriteError as e:
@@ -164,8 +276,8 @@ class Runner:
 
     # ------------------------------------------------------------------ one drop at a time
     def _loop(self, idx: Index, todo: list, bar, before: int, total: int) -> int:
-        from .loopdrop import LoopDrop
-        runner = LoopDrop(self.c, self.out, confirm=self.confirm, live=self.live)
+        runner = self._loop_drop
+        runner.live = self.live
 
         def on_signal(signum, frame):
             self.stopped = f"interrupted ({signal.Signals(signum).name})"
@@ -200,11 +312,14 @@ class Runner:
 
 
 class _Progress:
-    """The tqdm bar and the drop lines on stderr (`enabled` False: neither). A stream that
-    closes (`bench-campaign run ... 2>&1 | head`) ends them, not the campaign."""
+    """The progress on stderr (`enabled` False: none): a tqdm bar on a terminal; elsewhere (`2>
+    file`, where tqdm draws nothing) with `lines`, a line per tenth of the campaign done (the
+    loop modes have their drop lines). A stream that closes (`bench-campaign run ... 2>&1 |
+    head`) ends them, not the campaign."""
 
-    def __init__(self, enabled: bool, total: int, initial: int, desc: str):
+    def __init__(self, enabled: bool, total: int, initial: int, desc: str, lines: bool = False):
         self.on, self.bar = enabled, None
+        self.desc, self.total, self.done, self.lines = desc, total, initial, lines
         if enabled:
             from tqdm import tqdm
             self.bar = tqdm(total=total, initial=initial, unit="drop", file=sys.stderr,
@@ -217,8 +332,12 @@ class _Progress:
             self._do(print, line, file=sys.stderr, flush=True)
 
     def update(self, n: int) -> None:
-        if self.bar is not None:
+        tenth = 10 * self.done // max(1, self.total)
+        self.done += n
+        if self.bar is not None and not self.bar.disable:
             self._do(self.bar.update, n)
+        elif self.lines and 10 * self.done // max(1, self.total) > tenth:
+            self.say(f"{self.desc}: {self.done}/{self.total} drops")
 
     def close(self) -> None:
         if self.bar is not None:

@@ -6,7 +6,8 @@
 - `welch(a, b)`: Welch's unequal-variance t-test (`scipy.stats.ttest_ind_from_stats(...,
   equal_var=False)`, what `ttest_ind(equal_var=False)` computes, on the variances below),
   difference of means a - b and its Welch-Satterthwaite degrees of freedom.
-- `holm(p)`: Holm's step-down adjusted p-values over a family (all comparisons of a report).
+- `holm(p)`: Holm's step-down adjusted p-values over a family (the comparisons of a report that
+  have a p-value: m counts those).
 - `hedges_g(a, b)`: Cohen's d on the pooled SD with Hedges' small-sample correction
   J = 1 - 3 / (4 (n_a + n_b) - 9).
 Degenerate samples (n < 2, zero spread) give None where a figure is undefined, never a NaN.

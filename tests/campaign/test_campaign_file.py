@@ -48,6 +48,12 @@ def _err(tmp_path, capsys, text, files=()):
     (("actuator: semi-active}\n", "actuator: semi-active, faults: [crc]}\n"),
      "configurations[0].faults: fault injection needs the loop (mode lockstep or realtime), "
      "got list ['crc']"),
+    # YAML 1.1's readings, named as bench-run's config checker names them
+    (("name: t\n", "name: off\n"), "name: expected a non-empty string (YAML 1.1 reads "
+                                    "yes/no/on/off as true/false: quote it), got bool False"),
+    (("repeats: 2", "repeats: 2\noffline: {rate_hz: 1e3}"),
+     "offline.rate_hz: expected a finite number (YAML 1.1 reads 1e3 as a string: write "
+     "1.0e+3), got str '1e3'"),
 ])
 def test_bad_campaign_file(tmp_path, capsys, edit, expect):
     text = GOOD.replace(*edit, 1)
@@ -89,6 +95,17 @@ def test_bad_overrides_and_files(tmp_path, capsys, conf, expect):
     assert expect in _err(tmp_path, capsys, text)
 
 
+@pytest.mark.parametrize("name", ["../../escaped", "a/b", "a\\\\b", "..", ".", ".hidden",
+                                  "a\\0b", "a\\nb"])
+def test_a_configuration_name_is_one_plain_folder_name(tmp_path, capsys, name):
+    # it names the drops' run folder (DIR/runs/<name>/): '../../x' wrote a drop outside --out
+    text = GOOD.replace("mode: offline", "mode: lockstep").replace("{name: passive,",
+                                                                   f'{{name: "{name}",')
+    err = _err(tmp_path, capsys, text)
+    assert "configurations[0].name: not a plain folder name" in err
+    assert not (tmp_path / "out").exists() and not (tmp_path.parent / "escaped").exists()
+
+
 def test_yaml_syntax_error_names_the_line(tmp_path, capsys):
     err = _err(tmp_path, capsys, GOOD.replace("heights: [0.3, 0.4]", "heights: [0.3, 0.4"))
     assert "line" in err and "invalid YAML" in err
@@ -110,3 +127,20 @@ def test_good_file_defaults_paths_and_seeds(tmp_path):
     # seeds: from the cell and the repeat only, distinct across cells and repeats
     seeds = {drop_seed(0, n, h, k) for n in ("a", "b") for h in c.heights for k in range(5)}
     assert len(seeds) == 40 and drop_seed(0, "a", 0.4, 1) == drop_seed(0, "a", 0.4, 1)
+
+
+@pytest.mark.parametrize("bench, expect", [
+    ("plant: null\n", "mode: lockstep needs the simulated plant; bench_config {b} has plant: null"),
+    ("preflight: {max_drop_m: 0.35}\n",
+     "heights[1]: above bench_config {b}'s preflight.max_drop_m, 0.35 m, got float 0.4"),
+])
+def test_the_loop_modes_bench_config_is_checked_before_any_drop(tmp_path, capsys, bench, expect):
+    # DropRun refused these at every drop: each recorded as an error, exit 0
+    b = tmp_path / "bench.yaml"
+    b.write_text(bench)
+    f = tmp_path / "camp.yaml"
+    f.write_text(GOOD.replace("mode: offline", "mode: lockstep\nbench_config: bench.yaml"))
+    assert main(["run", str(f), "--out", str(tmp_path / "out"), "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert err == f"bench-campaign: error: {f}: {expect.format(b=b)}\n"
+    assert not (tmp_path / "out").exists()

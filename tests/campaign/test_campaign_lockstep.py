@@ -1,5 +1,7 @@
 """A configuration that faults in lockstep (an injected NaN on the LVDT) is recorded as failed
-with its one-line reason, and the campaign goes on with the next drop."""
+with its one-line reason, and the campaign goes on with the next drop; a drop that cannot run
+for a reason not its own (the bus, the plant process) stops it unrecorded; the index's log paths
+are the campaign folder's, found from anywhere and after a move."""
 import json
 import sqlite3
 
@@ -120,3 +122,116 @@ def test_a_closed_progress_stream_does_not_stop_the_campaign(tmp_path, closing_s
     assert main(["run", str(f), "--out", str(tmp_path / "out"), "--json"]) == 0
     s = json.loads(capsys.readouterr().out)
     assert s["recorded"] == 3 and s["remaining"] == 0 and s["stopped"] is None
+
+
+PASSIVE = CAMPAIGN.replace('  - {name: broken, controller: pid-mq, actuator: semi-active, '
+                           'faults: ["nan:stroke@t=0.3"]}\n', "")
+
+
+def _logs(out):
+    with sqlite3.connect(out / "campaign.sqlite") as c:
+        return c.execute("SELECT run_dir, log, row_json FROM drops").fetchall()
+
+
+def _restore(out, run_dir, log):
+    """The index as an older bench-campaign wrote it: run_dir / log as --out was typed."""
+    with sqlite3.connect(out / "campaign.sqlite") as c:
+        [(row,)] = c.execute("SELECT row_json FROM drops").fetchall()
+        row = json.dumps({**json.loads(row), "run_dir": run_dir, "log": log})
+        c.execute("UPDATE drops SET run_dir = ?, log = ?, row_json = ?", (run_dir, log, row))
+
+
+def test_the_logs_are_found_from_anywhere_and_after_a_move(tmp_path, monkeypatch, capsys):
+    # the index kept the paths as --out was typed (relative to the run's cwd): a report from
+    # another directory, or of the folder moved (rig PC -> analysis machine), had no trace figure
+    rig_pc, analysis = tmp_path / "rig-pc", tmp_path / "analysis"
+    rig_pc.mkdir()
+    analysis.mkdir()
+    (rig_pc / "c.yaml").write_text(PASSIVE)
+    monkeypatch.chdir(rig_pc)
+    assert main(["run", "c.yaml", "--out", "camp", "--quiet"]) == 0
+    [(run_dir, log, _)] = _logs(rig_pc / "camp")
+    assert (run_dir, log) == ("runs/passive/0.4m-001", "runs/passive/0.4m-001/log.mcap")
+    (rig_pc / "camp").rename(analysis / "camp")
+    monkeypatch.chdir(tmp_path)
+    old = {"new": None, "cwd-relative": "camp/runs/passive/0.4m-001",
+           "absolute": str(rig_pc / "camp" / "runs" / "passive" / "0.4m-001")}
+    for kind, stored in old.items():
+        if stored is not None:  # older indexes: the same report
+            _restore(analysis / "camp", stored, stored + "/log.mcap")
+        capsys.readouterr()
+        assert main(["report", str(analysis / "camp"), "--json"]) == 0
+        rep = json.loads(capsys.readouterr().out)
+        assert rep["warnings"] == [], kind
+        assert "figures/mean_mq_0.4m.png" in rep["figures"], kind
+
+
+def _failing_drop(monkeypatch, at: int, exc: Exception):
+    """DropRun.execute raising `exc` at its `at`-th call (1-based), running otherwise."""
+    from bench.run import DropRun
+    execute, calls = DropRun.execute, []
+
+    def run(self):
+        calls.append(1)
+        if len(calls) == at:
+            raise exc
+        return execute(self)
+    monkeypatch.setattr(DropRun, "execute", run)
+
+
+def test_a_drop_that_cannot_run_stops_the_campaign_unrecorded(tmp_path, capsys, monkeypatch):
+    # the plant process cannot start at the second drop: not that drop's outcome; recording it
+    # (and every later one) as failed left --resume nothing to run
+    from bench.run import RunError
+    f = tmp_path / "c.yaml"
+    f.write_text(PASSIVE.replace("repeats: 1", "repeats: 3"))
+    out = tmp_path / "out"
+    with monkeypatch.context() as m:
+        _failing_drop(m, 2, RunError("cannot start the plant process: [Errno 24] Too many open "
+                                     "files"))
+        assert main(["run", str(f), "--out", str(out), "--quiet"]) == 3
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "drop 2/3: passive at 0.4 m, repeat 2/3: could not run " \
+        "(RunError: cannot start the plant process" in err and "--resume" in err, err
+    with sqlite3.connect(out / "campaign.sqlite") as c:
+        assert c.execute("SELECT repeat, outcome FROM drops").fetchall() == [(0, "ok")]
+    assert main(["run", str(f), "--out", str(out), "--quiet", "--resume"]) == 0
+    with sqlite3.connect(out / "campaign.sqlite") as c:
+        assert c.execute("SELECT count(*) FROM drops WHERE outcome = 'ok'").fetchone() == (3,)
+
+
+def test_the_drops_own_error_is_recorded_and_the_campaign_goes_on(tmp_path, capsys,
+                                                                   monkeypatch):
+    f = tmp_path / "c.yaml"
+    f.write_text(PASSIVE.replace("repeats: 1", "repeats: 2"))
+    out = tmp_path / "out"
+    _failing_drop(monkeypatch, 1, ValueError("rig override ks: file gives 1, the sweep 2"))
+    assert main(["run", str(f), "--out", str(out), "--quiet", "--json"]) == 0
+    s = json.loads(capsys.readouterr().out)
+    assert (s["recorded"], s["failed"], s["stopped"]) == (2, 1, None)
+
+
+def test_a_bus_that_is_not_there_stops_the_rig_campaign_at_its_first_drop(tmp_path, capsys):
+    # mode rig, no such CAN interface: every drop was an error row in a second, exit 0
+    (tmp_path / "lab.yaml").write_text("bus: {interface: socketcan, channel: nosuchcan9}\n"
+                                       "plant: null\n")
+    f = tmp_path / "c.yaml"
+    f.write_text(PASSIVE.replace("mode: lockstep", "mode: rig\nbench_config: lab.yaml")
+                 .replace("repeats: 1", "repeats: 5"))
+    out = tmp_path / "out"
+    for _ in range(2):  # the index of no drop does not refuse the rerun (no --resume)
+        assert main(["run", str(f), "--out", str(out), "--quiet", "--yes", "--json"]) == 3
+        s = json.loads(capsys.readouterr().out)
+        assert (s["recorded"], s["remaining"]) == (0, 5)
+    assert "RunError: bus socketcan:nosuchcan9 not available" in s["stopped"]
+
+
+def test_a_campaign_whose_every_drop_failed_does_not_exit_0(tmp_path, capsys):
+    f = tmp_path / "c.yaml"
+    f.write_text(CAMPAIGN.replace("  - {name: passive, controller: passive, actuator: "
+                                  "semi-active}\n", "").replace("baseline: passive\n", ""))
+    assert main(["run", str(f), "--out", str(tmp_path / "out"), "--quiet"]) == 1
+    out, err = capsys.readouterr()
+    assert "1/1 drops recorded (1 now, 1 failed)" in out
+    assert err == ("bench-campaign: every drop failed (1 of 1): see the reasons in the index "
+                   "or the report before drawing conclusions\n")

@@ -68,11 +68,12 @@ def test_realtime_campaign_rows_run_folders_logs_and_report(tmp_path, capsys):
         assert r["outcome"] == "ok", r["reason"]
         assert r["height_m"] == 0.4 and r["repeat"] == 0
         assert r["seed"] == drop_seed(0, r["configuration"], 0.4, 0)
-        run_dir = out / "runs" / r["configuration"] / "0.4m-001"
-        assert r["run_dir"] == str(run_dir) and r["log"] == str(run_dir / "log.mcap")
+        # relative to the campaign folder: the folder can be moved, reported from anywhere
+        run_dir = f"runs/{r['configuration']}/0.4m-001"
+        assert r["run_dir"] == run_dir and r["log"] == f"{run_dir}/log.mcap"
         # the log is the drop's: its metadata, the drop's seed given to the plant, and the
         # first peak the replay computes from the logged samples is the row's
-        logged = load_run(r["log"])
+        logged = load_run(str(out / r["log"]))
         controller = {"passive": "passive", "pid": "pid-mq"}[r["configuration"]]
         assert logged.run["controller"] == controller and logged.run["lockstep"] == "false"
         assert float(logged.run["drop_height_m"]) == 0.4
@@ -149,4 +150,4 @@ def test_rig_declined_release_stops_the_campaign_and_resume_finishes_it(tmp_path
     assert len({r["seed"] for r in rows}) == 3
     for r in rows:
         assert r["seed"] == drop_seed(0, "passive", 0.4, r["repeat"])
-        assert load_run(r["log"]).config["plant"]["seed"] == r["seed"]
+        assert load_run(str(out / r["log"])).config["plant"]["seed"] == r["seed"]

@@ -208,3 +208,22 @@ def test_identical_drops_report_n_a_not_rounding_noise(tmp_path, capsys):
     md = (d / "report.md").read_text()
     assert "| pid | 0.4 | -12.00 | 21.4 % | n/a | n/a | n/a | n/a |" in md
     assert f"- pid at 0.4 m: {c['note']}" in md
+
+
+@pytest.mark.parametrize("cells, family", [
+    # "one" has a single drop: no p-value, so not in Holm's family (stats.holm's m)
+    ({**CELLS, ("one", 0.4): [45.0]}, "Holm over the 1 comparison with a p-value (of 2)"),
+    ({**CELLS, ("one", 0.4): [45.0], ("up", 0.4): [50.001, 51.001, 53.001],
+      ("down", 0.4): [49.999, 50.999, 52.999]},
+     "Holm over the 3 comparisons with a p-value (of 4)"),
+    (CELLS, "Holm over the 1 comparison,"),
+])
+def test_the_report_states_the_holm_family_it_used(tmp_path, capsys, cells, family):
+    d = tmp_path / "c"
+    _index(d, cells)
+    assert main(["report", str(d), "--no-figures"]) == 0
+    md = capsys.readouterr().out
+    assert f"## Against `passive` (Welch's t-test, {family}" in md
+    if ("up", 0.4) in cells:  # differences of +-0.001: a zero, without a sign
+        assert "| up | 0.4 | 0.00 | 0.0 % |" in md and "| down | 0.4 | 0.00 | 0.0 % |" in md
+        assert "-0.0" not in md

@@ -1,15 +1,19 @@
 """kill -9 in the middle of an offline campaign on 2 Dask workers: the index holds every drop
 that finished computing (a side channel the workers write, tests/campaign/finished_drops.py) but
-at most one task's (DROPS_PER_TASK) per worker; then --resume: every cell exactly `repeats` rows, none twice, no recorded
-drop run again, and the same rows and report as an uninterrupted campaign with the same seeds."""
+at most one task's (DROPS_PER_TASK) per worker; then --resume: every cell exactly `repeats` rows,
+none twice, no recorded drop run again, and the same rows and report as an uninterrupted
+campaign with the same seeds. And what resume and run refuse before anything is made: another
+plan (named), a folder without an index, a scheduler that is not there."""
 import json
 import os
 import signal
+import socket
 import sqlite3
 import subprocess
 import sys
 import time
 
+import pytest
 from finished_drops import ENV, noted
 
 from bench.campaign.report import build
@@ -138,7 +142,7 @@ def test_resume_refuses_another_plan(tmp_path, capsys):
     f.write_text(CAMPAIGN.replace("repeats: 20", "repeats: 2").replace("[0.3, 0.45]", "[0.3]"))
     capsys.readouterr()
     assert main(["run", str(f), "--out", out, "--workers", "0", "--quiet", "--resume"]) == 2
-    assert "another campaign plan" in capsys.readouterr().err
+    assert "another campaign plan (repeats changed)" in capsys.readouterr().err
 
 
 def test_an_index_from_before_a_metric_was_added_takes_it(tmp_path):
@@ -158,3 +162,96 @@ def test_an_index_from_before_a_metric_was_added_takes_it(tmp_path):
     with sqlite3.connect(db) as c:
         got = c.execute('SELECT repeat, "peak_damper_force_N" FROM drops ORDER BY repeat')
         assert got.fetchall() == [(0, None), (1, 2713.75)]
+
+
+SMALL = CAMPAIGN.replace("repeats: 20", "repeats: 1").replace("[0.3, 0.45]", "[0.3]")
+
+
+def test_resume_names_what_changed_in_the_plan(tmp_path, capsys):
+    (tmp_path / "pid.yaml").write_text("pid-mq: {kp: 100.0}\n")
+    f = tmp_path / "c.yaml"
+    text = SMALL.replace("actuator: semi-active}\n  - {name: smc",
+                         "actuator: semi-active, config: pid.yaml}\n  - {name: smc")
+    f.write_text(text)
+    out = str(tmp_path / "out")
+    assert main(["run", str(f), "--out", out, "--workers", "0", "--quiet"]) == 0
+    (tmp_path / "pid.yaml").write_text("pid-mq: {kp: 120.0}\n")
+    capsys.readouterr()
+    assert main(["run", str(f), "--out", out, "--workers", "0", "--quiet", "--resume"]) == 2
+    assert (f"(the content of {tmp_path / 'pid.yaml'} changed)"
+            in capsys.readouterr().err)
+
+
+@pytest.mark.parametrize("kind", ["other files", "empty", "missing"])
+def test_resume_without_a_campaign_index_is_refused(tmp_path, capsys, kind):
+    # a mistyped folder after a crash started the whole campaign again, exit 0
+    f = tmp_path / "c.yaml"
+    f.write_text(SMALL)
+    out = tmp_path / "camp" / "out"
+    if kind != "missing":
+        out.mkdir(parents=True)
+    if kind == "other files":
+        (out / "notes.txt").write_text("rig PC, day 2\n")
+    rc = main(["run", str(f), "--out", str(out), "--workers", "0", "--quiet", "--resume"])
+    assert rc == 2
+    assert capsys.readouterr().err == (f"bench-campaign: error: --resume: {out}: no campaign "
+                                       "index to resume\n")
+    assert not (out / "campaign.sqlite").exists()
+    assert kind != "missing" or not (tmp_path / "camp").exists()
+
+
+def _closed_port() -> int:
+    s = socket.socket()
+    s.bind(("127.0.0.1", 0))
+    port = s.getsockname()[1]
+    s.close()  # nothing listens there now
+    return port
+
+
+@pytest.mark.parametrize("address, expect", [
+    ("tcp://127.0.0.1:{port}", "no scheduler answers there within 5 s (Connection refused)"),
+    ("notanaddress", "not a scheduler address (missing port number"),
+])
+def test_a_bad_scheduler_is_one_line_before_the_folder_is_made(tmp_path, capsys, address,
+                                                                expect):
+    # Dask waited 30 s, printed two tracebacks and left a 0-drop index refusing the rerun
+    f = tmp_path / "c.yaml"
+    f.write_text(SMALL)
+    out = tmp_path / "out"
+    address = address.format(port=_closed_port())
+    t0 = time.monotonic()
+    assert main(["run", str(f), "--out", str(out), "--scheduler", address, "--quiet"]) == 2
+    assert time.monotonic() - t0 < 10
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and f"--scheduler {address}: {expect}" in err, err
+    assert not out.exists()
+
+
+def test_an_engine_that_does_not_start_leaves_no_index(tmp_path, monkeypatch):
+    # the index is made once the engine is up: no 0-drop index that refuses the rerun
+    from bench.campaign.file import load_campaign
+    from bench.campaign.runner import CampaignStateError, Runner
+    from bench.sweep import Engine
+
+    def refused(self):
+        raise OSError("Timed out trying to connect to tcp://10.0.0.5:8786 after 30 s")
+    f = tmp_path / "c.yaml"
+    f.write_text(SMALL)
+    out = tmp_path / "out"
+    c = load_campaign(f)
+    with monkeypatch.context() as m:
+        m.setattr(Engine, "start", refused)
+        with pytest.raises(CampaignStateError, match="the Dask engine: did not start"):
+            Runner(c, out, workers=1, progress=False).run()
+    assert not (out / "campaign.sqlite").exists()
+    s = Runner(c, out, workers=0, progress=False).run()  # the rerun, no --resume
+    assert s["recorded"] == s["planned"] == 3
+
+
+def test_without_a_terminal_the_progress_is_lines(tmp_path, capsys):
+    # tqdm draws nothing when stderr is not a terminal (`2> file`): a line per tenth instead
+    f = tmp_path / "c.yaml"
+    f.write_text(SMALL)
+    assert main(["run", str(f), "--out", str(tmp_path / "out"), "--workers", "0"]) == 0
+    err = capsys.readouterr().err
+    assert err.splitlines() == ["kill: 1/3 drops", "kill: 2/3 drops", "kill: 3/3 drops"]

@@ -58,7 +58,7 @@ def test_port_taken_is_one_line_exit_2_and_no_drop(tmp_path):
         s.close()
     lines = [ln for ln in p.stderr.splitlines() if ln.strip()]
     assert p.returncode == 2 and len(lines) == 1 and "--live" in lines[0], p.stderr
-    assert not (tmp_path / "out" / "campaign.sqlite").exists()
+    assert not (tmp_path / "out").exists()  # refused before the folder is made
 
 
 def test_live_on_an_offline_campaign_is_refused(tmp_path):
@@ -67,3 +67,4 @@ def test_live_on_an_offline_campaign_is_refused(tmp_path):
                        timeout=120)
     lines = [ln for ln in p.stderr.splitlines() if ln.strip()]
     assert p.returncode == 2 and len(lines) == 1 and "--live" in lines[0], p.stderr
+    assert not (tmp_path / "out").exists()
