@@ -94,6 +94,14 @@ def _baseline_peak(path: str, drop: float) -> float:
                "its log ends inside the first peak's window" + (", at its fault" if run.faults
                                                                  else ""))
         raise UsageError(f"--baseline {path}: the run has no first peak ({why})")
+    from sim_plant.metrics import first_peak_end
+    ti = run.metrics.get("impact_time_s")
+    early = [f for f in run.faults if f.get("t") is not None
+             and (ti is None or f["t"] <= first_peak_end(ti, run.rig.f_q))]
+    if early:  # the valve fail-safe from there: the first peak is not the run's law's
+        f = early[0]
+        raise UsageError(f"--baseline {path}: the run faulted ({f['code']} at t={f['t']:+.3f} "
+                         "s, before its first peak's window ended): not a baseline")
     h = run.metrics.get("drop_height_m")
     if h is not None and abs(h - drop) > 1e-9:
         # a reduction against another height would mean nothing
@@ -141,12 +149,13 @@ def _print_summary(s: dict) -> None:
               f"{_fmt(lp['lateness_max_us'], '', '.0f')} us; "
               f"compute p50/p99 {_fmt(lp['compute_p50_us'], '', '.0f')}/"
               f"{_fmt(lp['compute_p99_us'], '', '.0f')} us"
-              + (" (to the fault)" if lp.get("late_samples_after_fault") is not None else ""))
+              + (" (to the fault)" if lp.get("late_samples_after_fault")
+                 is not None else ""))
     if lp.get("trigger") == "sample":
         drift = lp.get("rig_drift_ppm")
         after = ("" if lp.get("late_samples_after_fault") is None else
                  f" ({lp['late_samples_after_fault']} late, {lp['lost_samples_after_fault']} "
-                 "lost after the fault)")
+                 "lost from the fault on)")
         print(f"             sample-locked: {lp['late_samples']} late, {lp['lost_samples']} "
               f"lost samples{after}; rig period {_fmt(lp.get('rig_period_us'), ' us', '.3f')}"
               + (f" ({drift:+.0f} ppm)" if drift is not None else ""))

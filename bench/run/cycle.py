@@ -68,6 +68,9 @@ class Cycle:
             if p.last_sample_k is not None:
                 p.max_gap = max(p.max_gap, k - p.last_sample_k)
             p.last_sample_k = k
+            if self.trigger is not None:  # where the figures stop should a fault follow
+                p.samples_at_last = (self.trigger.late, self.trigger.lost,
+                                     len(self.loop_stats.lateness_s))
         if res.rig_status is not None:
             p.rs_count += 1
         return res, rx
@@ -111,9 +114,11 @@ class Cycle:
             p.faults_shown = len(sm.faults)
             if p.first_fault_cycle is None:
                 p.first_fault_cycle = k
-                if self.trigger is not None:  # what follows is the fault's, not the host's
-                    p.samples_at_fault = (self.trigger.late, self.trigger.lost,
-                                          len(self.loop_stats.lateness_s))
+                if self.trigger is not None:
+                    # what follows the last complete sample is the fault's, not the host's (a
+                    # silent sensor's cycles up to its timeout are late too)
+                    p.samples_at_fault = p.samples_at_last or (
+                        self.trigger.late, self.trigger.lost, len(self.loop_stats.lateness_s))
                 send_rig = ("abort", 0.0)
                 self.mon.aborted = True  # what the rig reports of it is expected
         if send_rig is not None:
