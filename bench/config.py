@@ -120,17 +120,28 @@ def _defaults() -> dict:
 
 def validate(data: Any, where: str = "<config>") -> dict:
     """Resolve `data` (parsed YAML) over bench/default.yaml: types, ranges, cross-checks."""
-    if isinstance(data, dict):
-        # a controller config (bench-tune's output) given as the bench config: say where it goes
-        from controller.registry import SCHEMA as CONTROLLER_SCHEMA
-        stray = [k for k in data if k not in SCHEMA.fields and k in CONTROLLER_SCHEMA.fields]
-        if stray:
-            raise ConfigError(f"{where}: {stray[0]}: unknown key: a controller config's key "
-                              "(bench-tune writes those): give the file to bench-sim --config, "
-                              "or put its keys under `controller:` in a bench config")
+    if isinstance(data, dict) and data and not set(data) & set(SCHEMA.fields):
+        _other_kind(data, where)
     cfg = check(SCHEMA, {} if data is None else data, where, ConfigError, _defaults())
     _cross_check(cfg, where)
     return cfg
+
+
+def _other_kind(data: dict, where: str) -> None:
+    """A file of another kind given as the bench config (no bench key in it): a controller
+    config (bench-tune's output) or a rig file, said so with where it goes."""
+    from controller.registry import SCHEMA as CONTROLLER_SCHEMA
+    from sim_plant.rig import SCHEMA as RIG_SCHEMA
+    first = next(iter(data))
+    for schema, what, goes in (
+            (CONTROLLER_SCHEMA, "a controller config (bench-tune writes those)",
+             "give it to bench-sim --config, or put its keys under `controller:` in a bench "
+             "config"),
+            (RIG_SCHEMA, "a rig file", "name it in a bench config as `rig:` (and `plant: {rig: "
+             "...}` for the simulated plant), or give it to the offline tools' --rig")):
+        if all(isinstance(k, str) and k in schema.fields for k in data):
+            raise ConfigError(f"{where}: {first}: unknown key: this is {what}, not a bench "
+                              f"config: {goes}")
 
 
 def _cross_check(cfg: dict, where: str) -> None:

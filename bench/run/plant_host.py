@@ -57,7 +57,9 @@ class PlantHost:
         if lockstep or not pc["process"]:
             # In-process: a virtual bus of our own (unique channel: parallel runs stay apart).
             bus = {"interface": "virtual", "channel": f"dropbench-{tag}"}
-        else:
+        elif bus["interface"] == "unixcan":
+            # a channel of its own (parallel runs stay apart); a socketcan channel is the
+            # interface the user named (vcan0), shared with the plant as it is
             bus["channel"] = f"{bus['channel']}-{tag}"
         self.bus_cfg = bus
         self.lockstep = lockstep

@@ -36,7 +36,10 @@ def _refused(rc, err, *what):
     ("loop:\n  rate_hz: 1000\n  bogus: 1\n", "loop.bogus: unknown key"),
     ("lopp:\n  rate_hz: 1000\n", "lopp: unknown key"),
     # bench-tune's output (a controller config) given as the bench config: where its keys go
-    ("pid-mq:\n  kp: 1.0\n", "pid-mq: unknown key: a controller config's key"),
+    ("pid-mq:\n  kp: 1.0\n", "pid-mq: unknown key: this is a controller config"),
+    ("masses:\n  mq: 1.0\nactive:\n  force_max_N: 1.0\n", "masses: unknown key: this is a rig "
+     "file"),
+    ("active: {}\nloop:\n  rate_hz: 1000\n", "active: unknown key (known: bus"),
     ("loop:\n  rate_hz: fast\n", "loop.rate_hz: expected a number"),
     ("loop:\n  rate_hz: 1000000.0\n", "loop.rate_hz: must be <= 10000, got 1000000.0"),
     ("loop:\n  duration_s: -1.0\n", "loop.duration_s"),

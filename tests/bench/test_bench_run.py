@@ -896,3 +896,14 @@ def test_loop_side_faults_are_timed_on_the_sensors_rate_at_any_loop_rate(tmp_pat
     first = run["faults"][0]  # the loop's overrun, or the valve's 20 ms command watchdog
     assert first["t"] >= 0.3 and first["code"] in ("OVERRUN_BUDGET", "VALVE_FAULT"), \
         run["faults"]
+
+
+@pytest.mark.parametrize("bus,same", [("unixcan", False), ("socketcan", True)])
+def test_the_plant_process_bus_channel(bus, same):
+    # unixcan: a channel of the run's own (parallel runs stay apart); socketcan: the interface
+    # the config names (vcan0), which "vcan0-PID-N" is not
+    from bench.run.plant_host import PlantHost
+    cfg = validate({"bus": {"interface": bus, "channel": "vcan0"}})
+    host = PlantHost(cfg, None, 0.4, "semi-active", 1000.0, lockstep=False)
+    assert (host.bus_cfg["channel"] == "vcan0") is same
+    assert host.bus_cfg["channel"].startswith("vcan0")
