@@ -71,8 +71,7 @@ def _print(idn, rep: dict) -> None:
     print("     white noise: the model's and the logs' own errors, e.g. the commands' timing in "
           "real time, are not in them):")
     for k, v in f.values.items():
-        se = "n/a" if f.stderr[k] is None else f"{f.stderr[k]:.3g}"
-        print(f"  {k:28s} {v:12.6g} +/- {se}   (start {f.start[k]:.6g})")
+        print(f"  {k:28s} {_pm(v, f.stderr[k], 6):>26}   (start {f.start[k]:.6g})")
     for c in rep["correlated"]:
         a, b = c["parameters"]
         print(f"  correlated: {a} / {b} ({c['correlation']:+.3f})")
@@ -135,11 +134,15 @@ def _log_files(paths: list[str]) -> list[str]:
     """The logs' files (a run folder's log.mcap); one given twice is refused: it would count as
     two independent drops and narrow the standard errors."""
     from .mcap_read import LOG_NAME
-    seen: dict[str, str] = {}
+    seen: dict = {}
     out = []
     for p in paths:
         f = os.path.join(p, LOG_NAME) if os.path.isdir(p) else p
-        key = os.path.realpath(f)
+        try:  # the file itself (a link, hard or symbolic, to the same log is the same log)
+            st = os.stat(f)
+            key = (st.st_dev, st.st_ino)
+        except OSError:  # missing: read_log names it
+            key = os.path.realpath(f)
         if key in seen:
             raise UsageError(f"{p}: the same log as {seen[key]}, given twice")
         seen[key] = p

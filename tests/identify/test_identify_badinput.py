@@ -1,5 +1,7 @@
 """bench-identify on data it cannot fit from: one line naming the file and what is missing,
 exit 2, never a traceback."""
+import os
+
 import pytest
 
 from bench import cli_identify
@@ -95,6 +97,8 @@ def test_outputs_that_would_fail_or_overwrite_an_input_are_refused_before_the_fi
     log = bad_logs["whole"]
     before = (log.read_bytes(), rig.read_text())
     folder = log.parent  # the run's folder and its log.mcap: one log
+    hard = tmp_path / "hard.mcap"  # and a hard link to it
+    os.link(log, hard)
     for argv, what in (
             ([str(log), "--rig", str(rig), "--out", str(log)], "expected a .yaml or .yml"),
             ([str(log), "--rig", str(rig), "--out", str(rig)], "is an input of this run"),
@@ -103,7 +107,8 @@ def test_outputs_that_would_fail_or_overwrite_an_input_are_refused_before_the_fi
             ([str(log), "--rig", str(rig), "--plot", str(tmp_path / "f.txt")],
              "expected a .png, .pdf or .svg"),
             ([str(log), "--rig", str(rig), "--plot", str(tmp_path)], "expected a .png"),
-            ([str(folder), str(log), "--rig", str(rig)], "given twice")):
+            ([str(folder), str(log), "--rig", str(rig)], "given twice"),
+            ([str(log), str(hard), "--rig", str(rig)], "given twice")):
         rc, err = _err(capsys, argv)
         assert rc == 2 and len(err) == 1 and what in err[0], (argv, err)
     assert (log.read_bytes(), rig.read_text()) == before
