@@ -68,13 +68,19 @@ def cell_traces(meta: dict, rows: list[dict], name: str, h: float, folder="."):
         from bench.sweep.cases import check_case, drop
         conf = next(c for c in plan["configurations"] if c["name"] == name)
         for r in cell:
-            case = check_case({"height_m": h, "controller": conf["controller"],
-                               "actuator": conf["actuator"], "rig": conf["rig"],
-                               "rig_overrides": conf["rig_overrides"] or None,
-                               "config": conf["config"],
-                               "config_overrides": conf["config_overrides"] or None,
-                               "seed": r["seed"], **plan["offline"]})
-            res = drop(case)
+            try:
+                case = check_case({"height_m": h, "controller": conf["controller"],
+                                   "actuator": conf["actuator"], "rig": conf["rig"],
+                                   "rig_overrides": conf["rig_overrides"] or None,
+                                   "config": conf["config"],
+                                   "config_overrides": conf["config_overrides"] or None,
+                                   "seed": r["seed"], **plan["offline"]})
+                res = drop(case)
+            except Exception as e:  # noqa: BLE001 - a rig or config file gone (the campaign
+                # folder moved without it) must not sink the report: the statistics need the
+                # index alone
+                warn.append(f"{name} at {h:g} m: not re-simulated ({str(e).splitlines()[0]})")
+                break
             if res.metrics["first_peak_mq_mps2"] != r["first_peak_mq_mps2"] and not warn:
                 warn.append(f"{name} at {h:g} m: the re-simulated drops differ from the index "
                             "(a rig or config file changed since the campaign ran?)")

@@ -227,3 +227,26 @@ def test_the_report_states_the_holm_family_it_used(tmp_path, capsys, cells, fami
     if ("up", 0.4) in cells:  # differences of +-0.001: a zero, without a sign
         assert "| up | 0.4 | 0.00 | 0.0 % |" in md and "| down | 0.4 | 0.00 | 0.0 % |" in md
         assert "-0.0" not in md
+
+
+def test_a_campaign_whose_rig_file_is_gone_still_reports(tmp_path, capsys, monkeypatch):
+    # the folder taken to another machine without the rig file its drops were simulated on:
+    # the statistics need the index alone; the mean-trace figure, which re-simulates, is
+    # skipped with a warning
+    from bench.sweep import cases
+    from sim_plant.rig import default_rig_path
+    rig = tmp_path / "rig.yaml"
+    rig.write_text(Path(default_rig_path()).read_text())
+    camp = tmp_path / "c.yaml"
+    camp.write_text(CAMPAIGN.replace("heights: [0.3]", "heights: [0.3]\nreport_height: 0.3")
+                    .replace("actuator: semi-active}", f"actuator: semi-active, rig: {rig}}}"))
+    d = tmp_path / "c"
+    assert main(["run", str(camp), "--out", str(d), "--workers", "0", "--quiet"]) == 0
+    rig.unlink()
+    monkeypatch.setattr(cases, "_RIGS", {})  # (as in a new process: the run's are cached)
+    capsys.readouterr()
+    assert main(["report", str(d), "--json"]) == 0
+    out, err = capsys.readouterr()
+    rep = json.loads(out)
+    assert rep["cells"][0]["n"] == 1 and rep["cells"][0]["mean_first_peak_mq_mps2"] > 40.0
+    assert any("not re-simulated" in w and "rig" in w for w in rep["warnings"]), rep["warnings"]
