@@ -37,14 +37,18 @@ class Parser(argparse.ArgumentParser):
         # an unknown option is named before a missing required one: `--dorp 0.4` says so,
         # not only that --drop is missing (argparse checks the required ones first)
         argv = list(sys.argv[1:] if args is None else args)
-        if self._subparsers is None:
-            for a in argv:
-                if a == "--":
-                    break
-                name = a.split("=", 1)[0]
-                if name.startswith("--") and not any(
-                        o.startswith(name) for o in self._option_string_actions):
-                    self.error(f"unrecognized arguments: {a}")
+        options = self._option_string_actions
+        subs = (self._subparsers._group_actions[0].choices if self._subparsers is not None
+                else {})
+        for a in argv:
+            if a == "--":
+                break
+            if a in subs:  # the subcommand: the options after it are its own
+                options, subs = subs[a]._option_string_actions, {}
+                continue
+            name = a.split("=", 1)[0]
+            if name.startswith("--") and not any(o.startswith(name) for o in options):
+                self.error(f"unrecognized arguments: {a}")
         return super().parse_args(argv, namespace)
 
 

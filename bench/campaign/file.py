@@ -239,6 +239,9 @@ def parse(doc, where: str, base: str = ".") -> Campaign:
 _UNSAFE_NAME = re.compile(r"[/\\\x00-\x1f\x7f]|^\.")
 
 
+NAME_MAX_BYTES = 100
+
+
 def _folder_name(name: str, key: str, fail) -> None:
     """A configuration's name is its drops' folder (DIR/runs/<name>/), so that no name ('../x',
     'a/b') puts a drop's files outside the campaign folder. Checked in every mode: a file stays
@@ -246,6 +249,9 @@ def _folder_name(name: str, key: str, fail) -> None:
     if _UNSAFE_NAME.search(name):
         fail(key, "not a plain folder name (no /, \\, control character or leading '.': it "
              "names the drops' folder runs/<name>/)", name)
+    if len(name.encode()) > NAME_MAX_BYTES:  # (a file name is at most 255 bytes)
+        fail(key, f"longer than {NAME_MAX_BYTES} bytes: it names the drops' folder "
+             "runs/<name>/", name)
 
 
 def _semantics(c: dict, mode: str, pre: str, fail, where: str, heights=()) -> None:

@@ -106,6 +106,24 @@ def test_a_configuration_name_is_one_plain_folder_name(tmp_path, capsys, name):
     assert not (tmp_path / "out").exists() and not (tmp_path.parent / "escaped").exists()
 
 
+def test_a_configuration_name_too_long_for_a_folder(tmp_path, capsys):
+    text = GOOD.replace("mode: offline", "mode: lockstep").replace("{name: passive,",
+                                                                   f'{{name: "{"x" * 300}",')
+    assert "configurations[0].name: longer than 100 bytes" in _err(tmp_path, capsys, text)
+    assert not (tmp_path / "out").exists()
+
+
+@pytest.mark.parametrize("argv, flag", [(["--no-such-flag"], "--no-such-flag"),
+                                        (["run", "--no-such-flag", "x"], "--no-such-flag"),
+                                        (["report", "x", "--jsn"], "--jsn")])
+def test_an_unknown_flag_is_named_before_what_is_missing(argv, flag, capsys):
+    # (the subcommand's required arguments were said missing, the flag itself not named)
+    from bench.cli_campaign import main
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and f"unrecognized arguments: {flag}" in err
+
+
 def test_yaml_syntax_error_names_the_line(tmp_path, capsys):
     err = _err(tmp_path, capsys, GOOD.replace("heights: [0.3, 0.4]", "heights: [0.3, 0.4"))
     assert "line" in err and "invalid YAML" in err
