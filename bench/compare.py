@@ -219,12 +219,15 @@ def sweep_markdown(by_height: dict[float, list[dict]]) -> str:
 def sweep_plain(by_height: dict[float, list[dict]]) -> str:
     """The same as text, a row per case as `plain` (the case names are too long for columns)."""
     hs = list(by_height)
-    cells = [[_sweep_cell(by_height[h][i], i == 0) for h in hs]
+    # the bounce mark in a column of its own: right-aligned with the figures it shifted them
+    cells = [[(_sweep_cell(by_height[h][i], i == 0).removesuffix(" B"),
+               bool(by_height[h][i]["bounce"])) for h in hs]
              for i in range(len(by_height[hs[0]]))]
     cases = [r["case"] for r in by_height[hs[0]]]
     w = max(len(c) for c in ["case", *cases])
-    cw = [max(len(f"{h:g} m"), *(len(c[j]) for c in cells)) for j, h in enumerate(hs)]
-    out = [f"{'case':<{w}}" + "".join(f"  {f'{h:g} m':>{cw[j]}}" for j, h in enumerate(hs))]
+    cw = [max(len(f"{h:g} m"), *(len(row[j][0]) for row in cells)) for j, h in enumerate(hs)]
+    out = [f"{'case':<{w}}" + "".join(f"  {f'{h:g} m':>{cw[j]}}  " for j, h in enumerate(hs))]
     for case, row in zip(cases, cells):
-        out.append(f"{case:<{w}}" + "".join(f"  {c:>{cw[j]}}" for j, c in enumerate(row)))
-    return "\n".join(out)
+        out.append(f"{case:<{w}}" + "".join(f"  {text:>{cw[j]}}{' B' if b else '  '}"
+                                            for j, (text, b) in enumerate(row)))
+    return "\n".join(line.rstrip() for line in out)

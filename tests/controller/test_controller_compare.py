@@ -119,3 +119,19 @@ def test_sweep_plain_text_is_a_text_table(capsys):
         assert ln.rstrip().endswith(f"{r['first_peak_mq_mps2']:.1f}"
                                     + ("" if r is rows[0] else f" ({r['reduction_pct']:+.0f} %)")
                                     + f" / {r['max_stroke_m']:.3f}")
+
+
+def test_sweep_plain_bounce_mark_keeps_the_columns():
+    # " B" right-aligned with the figures shifted a bounced cell two places left of the others
+    from bench.compare import sweep_plain
+
+    def row(case, fp, red, stroke, bounce):
+        return {"case": case, "first_peak_mq_mps2": fp, "reduction_pct": red,
+                "max_stroke_m": stroke, "bounce": bounce}
+    by_h = {0.2: [row("passive", 45.7, 0.0, 0.124, False), row("law", 40.0, -12.5, 0.2, True)],
+            0.4: [row("passive", 65.8, 0.0, 0.16, False), row("law", 50.0, -24.0, 0.25, False)]}
+    lines = sweep_plain(by_h).splitlines()
+    for col in (0, 1):  # each column's stroke at the same place in every row
+        at = [[i for i in range(len(ln)) if ln.startswith("/ 0.", i)][col] for ln in lines[1:]]
+        assert len(set(at)) == 1, lines
+    assert "0.200 B" in lines[2]
