@@ -67,9 +67,10 @@ def _key(d: dict) -> tuple:
 def check_out(c: Campaign, out: Path, resume: bool) -> set:
     """`out` checked for this run, nothing made or changed in it: -> the keys of the drops
     recorded there (none: a new campaign). CampaignStateError (one line) when it cannot be used
-    as asked: not writable, someone else's SQLite file, another plan, a campaign with drops and
-    no --resume, --resume where there is no campaign. An index of this plan without a drop (a
-    campaign stopped at its first drop) is taken with or without --resume: nothing to lose."""
+    as asked: not writable, someone else's SQLite file, another plan with drops recorded, a
+    campaign with drops and no --resume, --resume where there is no campaign. An index without a
+    drop (a campaign stopped at its first drop) is taken with or without --resume, and with its
+    plan changed (the bench config mended): nothing to lose."""
     _check_writable(out)
     path, stored, done = out / INDEX_NAME, None, set()
     if path.exists() and not path.is_file():
@@ -90,7 +91,7 @@ def check_out(c: Campaign, out: Path, resume: bool) -> set:
         if resume:
             raise CampaignStateError(f"--resume: {out}: no campaign index to resume")
         return set()
-    if stored != c.plan_json():
+    if stored != c.plan_json() and done:
         raise CampaignStateError(f"{out}: its index holds another campaign plan "
                                  f"({_changes(json.loads(stored), json.loads(c.plan_json()))} "
                                  "changed): use a new --out")
@@ -155,7 +156,9 @@ def open_for_run(c: Campaign, out: Path, text: str) -> Index:
         raise CampaignStateError(f"--out {out}: cannot make the folder: {e.strerror or e}") \
             from None
     idx = Index(out / INDEX_NAME)
-    if idx.meta("plan") is None:
+    # new, or a campaign that stopped before its first drop (the bus down, a wrong channel in
+    # its bench config): nothing recorded, so the plan as it is now is taken
+    if idx.meta("plan") != c.plan_json() and not idx.done():
         idx.set_meta({"plan": c.plan_json(), "name": c.name, "mode": c.mode,
                       "campaign_file": c.source, "campaign_yaml": text,
                       "baseline": c.baseline, "report_height": repr(c.report_height)})

@@ -224,6 +224,12 @@ def test_a_bus_that_is_not_there_stops_the_rig_campaign_at_its_first_drop(tmp_pa
         s = json.loads(capsys.readouterr().out)
         assert (s["recorded"], s["remaining"]) == (0, 5)
     assert "RunError: bus socketcan:nosuchcan9 not available" in s["stopped"]
+    # the operator mends the bench config (another channel): nothing was recorded, so the
+    # changed plan is taken, not refused as another campaign's
+    (tmp_path / "lab.yaml").write_text("bus: {interface: socketcan, channel: nosuchcan8}\n"
+                                       "plant: null\n")
+    assert main(["run", str(f), "--out", str(out), "--quiet", "--yes", "--json"]) == 3
+    assert "socketcan:nosuchcan8 not available" in json.loads(capsys.readouterr().out)["stopped"]
 
 
 def test_a_campaign_whose_every_drop_failed_does_not_exit_0(tmp_path, capsys):
