@@ -91,6 +91,13 @@ def default_config() -> dict:
 def load_config(path: str | Path) -> dict:
     """Read a YAML controller config (a subset of defaults.yaml) -> validated full config."""
     doc = read_yaml(path, ConfigError, "controller config")
+    if isinstance(doc, Mapping) and doc and not set(doc) & set(SCHEMA.fields):
+        # not one key of a controller config: a file of another kind (a bench config, a rig)
+        where = ("a bench config? its `controller:` section is the controller config; "
+                 if "controller" in doc else "")
+        fail(ConfigError, str(path), str(next(iter(doc))),
+             f"unknown key: not a controller config, none of its keys is one ({where}known: "
+             f"{', '.join(SCHEMA.fields)})")
     return validate_config(doc or {}, where=str(path))
 
 

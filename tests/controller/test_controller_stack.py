@@ -169,6 +169,18 @@ def test_config_file_errors_name_the_file(tmp_path):
         load_config(tmp_path / "missing.yaml")
 
 
+def test_a_bench_config_given_as_a_controller_config_is_named(tmp_path):
+    # bench-sim / bench-tune --config with bench-run's file: where its controller config is
+    p = tmp_path / "bench.yaml"
+    p.write_text("bus: {interface: unixcan}\ncontroller:\n  pid-mq: {kp: 1.0}\n")
+    with pytest.raises(ConfigError, match="bench.yaml: bus: unknown key: not a controller config, "
+                       "none of its keys is one \\(a bench config\\? its `controller:` section"):
+        load_config(p)
+    p.write_text("bus: {interface: unixcan}\nsmc: {k: 3.0}\n")  # one key of its own: a typo'd one
+    with pytest.raises(ConfigError, match="bench.yaml: bus: unknown key \\(known: impact"):
+        load_config(p)
+
+
 def test_make_stack_rejects_unknown_names_and_missing_parts():
     with pytest.raises(ConfigError, match="unknown name 'lqr'"):
         make_stack("lqr", "active", None, MODEL)
