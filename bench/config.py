@@ -123,8 +123,29 @@ def validate(data: Any, where: str = "<config>") -> dict:
     if isinstance(data, dict) and data and not set(data) & set(SCHEMA.fields):
         _other_kind(data, where)
     cfg = check(SCHEMA, {} if data is None else data, where, ConfigError, _defaults())
+    _defaults_keep_their_time(cfg, data)
     _cross_check(cfg, where)
     return cfg
+
+
+# the fault budgets counted in cycles of loop.rate_hz; their defaults are bench/default.yaml's
+# times (10 ms of silence, 25 ms without control), whatever rate a config sets
+_TIMED_DEFAULTS = ("sensor_timeout_cycles", "overrun_budget")
+
+
+def _defaults_keep_their_time(cfg: dict, data) -> None:
+    """A config that sets loop.rate_hz and leaves a fault budget to its default gets the
+    default's time, as --rate does: 10 cycles of the 1 kHz default are 50 at 5 kHz, not 2 ms,
+    which this host's plant stalls passed. A budget the config gives is its own, in cycles."""
+    base = _defaults()["loop"]["rate_hz"]
+    rate = cfg["loop"]["rate_hz"]
+    if rate == base:
+        return
+    given = (data or {}).get("faults") or {}
+    for key in _TIMED_DEFAULTS:
+        n0 = cfg["faults"][key]
+        if key not in given and n0:
+            cfg["faults"][key] = max(1, min(1000, round(n0 * rate / base)))
 
 
 def _other_kind(data: dict, where: str) -> None:

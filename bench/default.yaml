@@ -57,7 +57,8 @@ preflight:
 faults:
   # The simulated plant is a Python process sharing 2 cores with the loop (and whatever else runs):
   # it can stall for a few ms. 10 ms of silence is a fault here; the lab config keeps 3 cycles.
-  # Cycles of loop.rate_hz: a run at another rate (--rate) keeps the time (50 cycles at 5 kHz).
+  # Cycles of loop.rate_hz, these two at 1 kHz: a config at another rate that leaves them here,
+  # and a run at another rate (--rate), keep their time (50 and 125 cycles at 5 kHz).
   sensor_timeout_cycles: 10
   overrun_budget: 25   # missed cycles allowed while controlling (lab: 5), same reason
   stale_cycles: 3

@@ -74,9 +74,11 @@ def test_validate_of_nothing_is_the_packaged_default():
     assert validate({}) == validate(None) == cfg
     assert cfg["faults"]["sensor_timeout_cycles"] == 10 and cfg["faults"]["overrun_budget"] == 25
     assert cfg["realtime"]["priority"] == 50 and cfg["plant"]["priority"] == 40
-    # a partial config gets the packaged values for every key it does not set
+    # a partial config gets the packaged values for every key it does not set (the fault
+    # budgets counted in cycles: the packaged times, at the config's rate)
     part = validate({"loop": {"rate_hz": 2000}})
-    assert part["faults"] == cfg["faults"] and part["loop"]["rate_hz"] == 2000.0
+    assert part["loop"]["rate_hz"] == 2000.0
+    assert part["faults"] == {**cfg["faults"], "sensor_timeout_cycles": 20, "overrun_budget": 50}
 
 
 def test_every_schema_key_has_its_default_in_the_yaml():
@@ -102,3 +104,18 @@ def test_file_paths_are_relative_to_the_config_file(tmp_path):
     assert cfg["rig"] == str(sub / "rigs" / "bench1.yaml")
     assert cfg["calibration"] == "/abs/cal.yaml"
     assert cfg["plant"]["rig"] == str(sub / "r.yaml")
+
+
+def test_a_config_at_another_rate_keeps_the_default_budgets_time():
+    # 5 kHz with the 1 kHz default's 10 cycles was a 2 ms silence timeout, under this host's
+    # plant stalls (SENSOR_SILENT in 4 of 6 10 s runs); a budget the config gives is kept
+    from bench.config import validate
+    d = validate({})["faults"]
+    f = validate({"loop": {"rate_hz": 5000.0}})["faults"]
+    assert (f["sensor_timeout_cycles"], f["overrun_budget"]) == (
+        5 * d["sensor_timeout_cycles"], 5 * d["overrun_budget"])
+    own = validate({"loop": {"rate_hz": 5000.0}, "faults": {"sensor_timeout_cycles": 3}})
+    assert own["faults"]["sensor_timeout_cycles"] == 3
+    assert own["faults"]["overrun_budget"] == 5 * d["overrun_budget"]
+    assert validate({"loop": {"rate_hz": 200.0}})["faults"]["sensor_timeout_cycles"] == 2
+    assert validate({})["faults"] == d  # (the defaults themselves untouched)
