@@ -143,7 +143,9 @@ def _print_summary(s: dict) -> None:
         print(f"loop         {lp['rate_hz']:g} Hz, {lp['cycles']} cycles (lockstep: simulated "
               "time, no wall-clock timing)")
     else:
-        print(f"loop         {lp['rate_hz']:g} Hz, {lp['cycles']} cycles, {lp['missed']} missed; "
+        print(f"loop         {lp['rate_hz']:g} Hz, {lp['cycles']} cycles, {lp['missed']} missed"
+              + ("" if lp.get("missed_after_fault") is None else
+                 f" (+{lp['missed_after_fault']} after the fault)") + "; "
               f"lateness p50/p99/max {_fmt(lp['lateness_p50_us'], '', '.0f')}/"
               f"{_fmt(lp['lateness_p99_us'], '', '.0f')}/"
               f"{_fmt(lp['lateness_max_us'], '', '.0f')} us; "

@@ -69,11 +69,17 @@ class Cycle:
                 p.max_gap = max(p.max_gap, k - p.last_sample_k)
             p.last_sample_k = k
             if self.trigger is not None:  # where the figures stop should a fault follow
-                p.samples_at_last = (self.trigger.late, self.trigger.lost,
-                                     len(self.loop_stats.lateness_s))
+                p.samples_at_last = self._counts()
         if res.rig_status is not None:
             p.rs_count += 1
         return res, rx
+
+    def _counts(self) -> tuple:
+        """(late, lost samples, timed cycles, overruns, missed) so far: a sample-locked run's
+        figures up to a fault are cut there (Progress.samples_at_fault)."""
+        st = self.loop_stats
+        return (self.trigger.late, self.trigger.lost, len(st.lateness_s), st.overruns,
+                st.missed)
 
     def supervise(self, info, k, res, rx) -> None:
         run, sm = self.run, self.sm
@@ -117,8 +123,7 @@ class Cycle:
                 if self.trigger is not None:
                     # what follows the last complete sample is the fault's, not the host's (a
                     # silent sensor's cycles up to its timeout are late too)
-                    p.samples_at_fault = p.samples_at_last or (
-                        self.trigger.late, self.trigger.lost, len(self.loop_stats.lateness_s))
+                    p.samples_at_fault = p.samples_at_last or self._counts()
                 send_rig = ("abort", 0.0)
                 self.mon.aborted = True  # what the rig reports of it is expected
         if send_rig is not None:

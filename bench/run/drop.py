@@ -407,10 +407,11 @@ class DropRun:
             if at_fault is not None:
                 # after a fault the samples it silenced are all late: counted apart, and the
                 # lateness and compute are of the cycles up to it
-                late, lost, _ = at_fault
-                lsum["late_samples_after_fault"] = lsum["late_samples"] - late
-                lsum["lost_samples_after_fault"] = lsum["lost_samples"] - lost
-                lsum["late_samples"], lsum["lost_samples"] = late, lost
+                for key, n in zip(("late_samples", "lost_samples", None, "overruns", "missed"),
+                                  at_fault):
+                    if key is not None:
+                        lsum[f"{key}_after_fault"] = lsum[key] - n
+                        lsum[key] = n
         else:
             lsum["trigger"] = "lockstep" if self.lockstep else "clock"
         # the longest wait for a sample after release: one still open at the end (or at the

@@ -360,6 +360,9 @@ def test_a_silent_sensor_in_real_time_is_not_reported_as_a_late_host(tmp_path, c
     assert lp["late_samples_after_fault"] > 1000  # ~1.2 s of the 1.5 s log after the fault
     assert lp["late_samples"] < 100  # before it: the 10 silent cycles and what the host added
     assert lp["lateness_p50_us"] < 500.0  # (over the whole run: the watchdog's >= 500 us)
+    # the overruns (a cycle ended past the next deadline) too: ~1000 over the whole run
+    assert lp["overruns"] < 200 and lp["overruns_after_fault"] > 500
+    assert lp["missed_after_fault"] >= 0
     assert lp["rx_max_gap_ms"] < 20.0
 
 
