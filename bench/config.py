@@ -123,7 +123,7 @@ def validate(data: Any, where: str = "<config>") -> dict:
     if isinstance(data, dict) and data and not set(data) & set(SCHEMA.fields):
         _other_kind(data, where)
     cfg = check(SCHEMA, {} if data is None else data, where, ConfigError, _defaults())
-    _defaults_keep_their_time(cfg, data)
+    _defaults_keep_their_time(cfg, data, where)
     _cross_check(cfg, where)
     return cfg
 
@@ -133,10 +133,12 @@ def validate(data: Any, where: str = "<config>") -> dict:
 _TIMED_DEFAULTS = ("sensor_timeout_cycles", "overrun_budget")
 
 
-def _defaults_keep_their_time(cfg: dict, data) -> None:
+def _defaults_keep_their_time(cfg: dict, data, where: str) -> None:
     """A config that sets loop.rate_hz and leaves a fault budget to its default gets the
     default's time, as --rate does: 10 cycles of the 1 kHz default are 50 at 5 kHz, not 2 ms,
-    which this host's plant stalls passed. A budget the config gives is its own, in cycles."""
+    which this host's plant stalls passed; the silence timeout within what the 7-bit sample
+    counter spans (61 cycles at 10 kHz), as --rate caps it. A budget the config gives is its
+    own, in cycles (and checked as given)."""
     base = _defaults()["loop"]["rate_hz"]
     rate = cfg["loop"]["rate_hz"]
     if rate == base:
@@ -146,6 +148,11 @@ def _defaults_keep_their_time(cfg: dict, data) -> None:
         n0 = cfg["faults"][key]
         if key not in given and n0:
             cfg["faults"][key] = max(1, min(1000, round(n0 * rate / base)))
+    if "sensor_timeout_cycles" not in given:
+        from . import sample_counter
+        fs = max(rate, sample_counter.rig_sample_rate(cfg, where) or 0.0)
+        cfg["faults"]["sensor_timeout_cycles"] = min(cfg["faults"]["sensor_timeout_cycles"],
+                                                     sample_counter.max_timeout_cycles(rate, fs))
 
 
 def _other_kind(data: dict, where: str) -> None:

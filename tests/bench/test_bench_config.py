@@ -118,4 +118,11 @@ def test_a_config_at_another_rate_keeps_the_default_budgets_time():
     assert own["faults"]["sensor_timeout_cycles"] == 3
     assert own["faults"]["overrun_budget"] == 5 * d["overrun_budget"]
     assert validate({"loop": {"rate_hz": 200.0}})["faults"]["sensor_timeout_cycles"] == 2
+    # 10 kHz: 100 cycles would let the 7-bit sample counter wrap; capped as --rate caps it (a
+    # config that only set the rate was refused, naming a value not in it)
+    from bench import sample_counter
+    f10 = validate({"loop": {"rate_hz": 10000.0}})["faults"]
+    assert f10["sensor_timeout_cycles"] == sample_counter.max_timeout_cycles(10000.0, 10000.0)
+    with pytest.raises(ConfigError, match="sensor_timeout_cycles: 100 at loop.rate_hz 10000"):
+        validate({"loop": {"rate_hz": 10000.0}, "faults": {"sensor_timeout_cycles": 100}})
     assert validate({})["faults"] == d  # (the defaults themselves untouched)
