@@ -70,8 +70,15 @@ def _run(argv) -> int:
             if r["first_peak_mq_mps2"] is not None))
     except OSError as e:
         raise UsageError(f"--out {out}: {e.strerror or e}") from None
+    f = runs[0].fault_before_first_peak
+    warn = None if f is None else (
+        f"{runs[0].path}: the first run, which the others are compared with, faulted ({f['code']} "
+        f"at t={f['t']:+.3f} s) before its first peak's window ended: its first peak is not its "
+        "law's, nor the reductions against it")
+    if warn:
+        print(f"bench-report: warning: {warn}", file=sys.stderr)
     if a.json:
-        print(json.dumps({"plot": out, "runs": rows}))
+        print(json.dumps({"plot": out, "runs": rows, "warnings": [warn] if warn else []}))
         return 0
     def outcome(r):  # the first fault named: which one tells runs apart
         f = r["faults"]

@@ -94,12 +94,8 @@ def _baseline_peak(path: str, drop: float) -> float:
                "its log ends inside the first peak's window" + (", at its fault" if run.faults
                                                                  else ""))
         raise UsageError(f"--baseline {path}: the run has no first peak ({why})")
-    from sim_plant.metrics import first_peak_end
-    ti = run.metrics.get("impact_time_s")
-    early = [f for f in run.faults if f.get("t") is not None
-             and (ti is None or f["t"] <= first_peak_end(ti, run.rig.f_q))]
-    if early:  # the valve fail-safe from there: the first peak is not the run's law's
-        f = early[0]
+    f = run.fault_before_first_peak
+    if f is not None:
         raise UsageError(f"--baseline {path}: the run faulted ({f['code']} at t={f['t']:+.3f} "
                          "s, before its first peak's window ended): not a baseline")
     h = run.metrics.get("drop_height_m")

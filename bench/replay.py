@@ -61,6 +61,16 @@ class LoggedRun:
                 for e in self.events if e.get("kind") == "fault"]
 
     @property
+    def fault_before_first_peak(self) -> dict | None:
+        """The first fault before the first peak's window ended (the valve fail-safe from
+        there: the first peak is not the law's; a run to compare others with is not one), or
+        None."""
+        from sim_plant.metrics import first_peak_end
+        ti = self.metrics.get("impact_time_s")
+        return next((f for f in self.faults if f.get("t") is not None and (
+            ti is None or f["t"] <= first_peak_end(ti, self.rig.f_q))), None)
+
+    @property
     def outcome(self) -> str:
         """As bench-run's: "ok" or "fault"; "not ended" for a run cut short (a crash, a kill)."""
         return "fault" if self.faults else "ok" if self.ended else "not ended"

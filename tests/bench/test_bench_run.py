@@ -480,7 +480,7 @@ def test_sensor_silent_mid_drop_fails_safe_within_3_cycles(tmp_path):
     assert replay(load_run(str(res.log_path))).bit_exact  # a faulted log replays too
 
 
-def test_a_baseline_that_faulted_before_its_first_peak_is_refused(tmp_path):
+def test_a_baseline_that_faulted_before_its_first_peak_is_refused(tmp_path, capsys):
     # the valve fail-safe from 0.2 s: the passive run's first peak is the soft base damper's
     # (~46 m/s^2, not ~66): a law compared with it would read 27 % worse than it is
     run = _drop_run(tmp_path, text='faults: {inject: ["valve-fault@t=0.2"]}\n',
@@ -489,6 +489,13 @@ def test_a_baseline_that_faulted_before_its_first_peak_is_refused(tmp_path):
     assert res.outcome == "fault" and res.metrics["first_peak_mq_mps2"] is not None
     with pytest.raises(cli_run.UsageError, match="the run faulted \\(VALVE_FAULT at t=\\+0.2"):
         cli_run._baseline_peak(str(res.log_path), 0.4)
+    # bench-report compares with its first log as it is, and says what that one is
+    capsys.readouterr()
+    rc, rep, err = _json_out(capsys, cli_report.main, [str(res.log_path), str(res.log_path),
+                                                       "--out", str(tmp_path / "r.png"),
+                                                       "--json"])
+    assert rc == 0 and len(rep["warnings"]) == 1 and "faulted (VALVE_FAULT" in rep["warnings"][0]
+    assert "bench-report: warning:" in err
 
 
 def test_preflight_refuses_a_valve_that_does_not_echo(tmp_path):
