@@ -62,14 +62,15 @@ class Cycle:
             p.vs_count += 1
             batch.append(("/valve_status", t_loop,
                           (records.valve_record, (t_loop, k, res.valve_status))))
-        if res.samples and p.released_at is not None and p.first_fault_cycle is None:
-            # the longest wait for a sample after release: how steady the rig/plant was (until
-            # a fault: a silence after it is the fault's, reported by it)
-            if p.last_sample_k is not None:
-                p.max_gap = max(p.max_gap, k - p.last_sample_k)
-            p.last_sample_k = k
+        if res.samples and p.first_fault_cycle is None:
             if self.trigger is not None:  # where the figures stop should a fault follow
                 p.samples_at_last = self._counts()
+            if p.released_at is not None:
+                # the longest wait for a sample after release: how steady the rig/plant was
+                # (until a fault: the silence that raised it, and any after it, are its own)
+                if p.last_sample_k is not None:
+                    p.max_gap = max(p.max_gap, k - p.last_sample_k)
+                p.last_sample_k = k
         if res.rig_status is not None:
             p.rs_count += 1
         return res, rx

@@ -414,11 +414,11 @@ class DropRun:
                         lsum[key] = n
         else:
             lsum["trigger"] = "lockstep" if self.lockstep else "clock"
-        # the longest wait for a sample after release: one still open at the end (or at the
-        # first fault, which names a silence after it) counts
+        # the longest wait for a sample after release: one still open at the end counts, not
+        # one open at a fault (the fault's own silence: its message gives it)
         p = self.progress
-        end = p.cycle if p.first_fault_cycle is None else p.first_fault_cycle
-        open_gap = end - p.last_sample_k if p.last_sample_k is not None else 0
+        open_gap = (p.cycle - p.last_sample_k if p.last_sample_k is not None
+                    and p.first_fault_cycle is None else 0)
         lsum["rx_max_gap_ms"] = max(p.max_gap, open_gap) * loop.period * 1e3
         # the loop's own longest absence (a stalled host: the sample-locked loop skips no
         # deadline when the rig stalls with it), and the cycles the overrun budget judged

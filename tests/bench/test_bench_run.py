@@ -363,7 +363,7 @@ def test_a_silent_sensor_in_real_time_is_not_reported_as_a_late_host(tmp_path, c
     # the overruns (a cycle ended past the next deadline) too: ~1000 over the whole run
     assert lp["overruns"] < 200 and lp["overruns_after_fault"] > 500
     assert lp["missed_after_fault"] >= 0
-    assert lp["rx_max_gap_ms"] < 20.0
+    assert lp["rx_max_gap_ms"] < 10.0  # (the 10 ms silence up to the timeout is the fault's)
 
 
 @pytest.mark.realtime
@@ -464,10 +464,10 @@ def test_sensor_silent_mid_drop_fails_safe_within_3_cycles(tmp_path):
     events = read_log(str(res.log_path)).topic("/events")
     assert any(e["kind"] == "fault" and e["code"] == "SENSOR_SILENT" for e in events)
     assert res.outcome == "fault"
-    # the wait for a sample counts up to the fault (the silence the fault names: its 10-cycle
-    # timeout), not the silence after it to the end of the 1.5 s log, which is the fault's
+    # the wait for a sample counts up to the fault, without the silence that raised it (its
+    # 10-cycle timeout) or the one after it to the end of the 1.5 s log: both the fault's
     timeout_ms = 1e3 * run.cfg["faults"]["sensor_timeout_cycles"] / run.cfg["loop"]["rate_hz"]
-    assert timeout_ms <= res.loop["rx_max_gap_ms"] <= timeout_ms + 1.0
+    assert res.loop["rx_max_gap_ms"] < timeout_ms
     # the samples stop 10 ms after the impact: no first peak, and the metrics say what they are of
     assert res.metrics["first_peak_mq_mps2"] is None
     assert any(w.startswith("no first peak") and "stopped at its fault" in w
