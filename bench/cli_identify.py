@@ -39,7 +39,9 @@ def _pm(v: float, se: float | None, min_digits: int = 4) -> str:
     `min_digits` decimals: a tiny se is not printed as 0.0000)."""
     if se is None or not math.isfinite(se) or se <= 0.0:
         return f"{v:.{min_digits}g} +/- n/a"
-    d = max(0, 1 - math.floor(math.log10(se)))
+    d = 1 - math.floor(math.log10(se))  # the decimal of se's second significant digit
+    if d < 0:  # (an se of 100 or more: v and se to its tens, hundreds...)
+        return f"{round(v, d):.0f} +/- {round(se, d):.0f}"
     return f"{v:.{d}f} +/- {se:.{d}f}"
 
 
@@ -71,7 +73,8 @@ def _print(idn, rep: dict) -> None:
     print("     white noise: the model's and the logs' own errors, e.g. the commands' timing in "
           "real time, are not in them):")
     for k, v in f.values.items():
-        print(f"  {k:28s} {_pm(v, f.stderr[k], 6):>26}   (start {f.start[k]:.6g})")
+        val, se = _pm(v, f.stderr[k], 6).split(" +/- ")
+        print(f"  {k:28s} {val:>14} +/- {se:<10} (start {f.start[k]:.6g})")
     for c in rep["correlated"]:
         a, b = c["parameters"]
         print(f"  correlated: {a} / {b} ({c['correlation']:+.3f})")

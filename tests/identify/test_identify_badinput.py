@@ -121,6 +121,7 @@ def test_outputs_that_would_fail_or_overwrite_an_input_are_refused_before_the_fi
     (16004.6, 1.11, "16004.6 +/- 1.1"),
     (249993.0, 16.3, "249993 +/- 16"),
     (0.03, None, "0.03 +/- n/a"),
+    (249667.0, 123.4, "249670 +/- 120"),  # two significant digits of se, v to the same place
 ])
 def test_values_print_to_their_standard_errors_decimal(v, se, text):
     assert cli_identify._pm(v, se) == text
