@@ -12,8 +12,8 @@ class Progress:
     t_loop: float = 0.0  # its time, s since the loop started
     released_at: float | None = None  # t_loop of the release
     first_fault_cycle: int | None = None
-    # sample-locked: Cycle._counts() at the last complete sample after release, and at the
-    # first fault (the last sample before it)
+    # sample-locked: Cycle._counts() at the last complete sample (before any fault), and at the
+    # first fault (the last sample's)
     samples_at_last: tuple | None = None
     samples_at_fault: tuple | None = None
     faults_shown: int = 0  # faults already given to the status line
