@@ -368,13 +368,13 @@ def test_a_silent_sensor_in_real_time_is_not_reported_as_a_late_host(tmp_path, c
 
 @pytest.mark.realtime
 def test_real_time_loop_follows_a_drifting_plant_clock(tmp_path, capsys):
-    # the simulated rig samples 200 ppm slow: the loop measures it and misses no sample (a run
-    # the host visibly starved is tried again, then skipped with the figures)
+    # the simulated rig samples 200 ppm slow: the loop measures it and misses no sample (three
+    # runs, those the host left its deadlines judged: skipped with the figures if fewer than 2)
     # 5 s after release: the estimate (a 2 s window) is of the rig at rest, not of the change
     # in the plant's own send latency at the release (tens of us: tens of ppm in a 1.7 s run)
     cfg = _cfg(tmp_path, "plant:\n  clock_ppm: 200.0\nloop:\n  duration_s: 5.0\n"
                          "faults:\n  overrun_budget: 1000\n  sensor_timeout_cycles: 50\n")
-    tries = []
+    tries, good = [], []
     for attempt in range(3):
         rc, run, err = _json_out(capsys, cli_run.main, ["--drop", "0.4", "--config", cfg,
                                                         "--out", str(tmp_path / f"d{attempt}"),
@@ -384,18 +384,20 @@ def test_real_time_loop_follows_a_drifting_plant_clock(tmp_path, capsys):
         assert lp["trigger"] == "sample"
         tries.append({k: lp[k] for k in ("rig_drift_ppm", "late_samples", "lost_samples",
                                          "missed")} | {"host": _disturbed(lp) or "undisturbed"})
-        if _disturbed(lp) or lp["missed"]:  # a deadline the host took is tried again
-            continue
-        assert lp["rig_drift_ppm"] == pytest.approx(200.0, abs=20.0), tries
-        # not one sample missed; late ones (the watchdog's, half a period) only as a loaded
-        # host makes them: a phase that did not follow would be late on every sample after
-        # 2.5 s (200 ppm of 1 ms per sample: half a period)
-        if lp["lost_samples"] == 0 and lp["missed"] == 0 \
-                and lp["late_samples"] <= 0.005 * lp["cycles"]:
-            break
-        pytest.fail(f"samples missed on a host that gave real time: {tries}")
-    else:
+        if not (_disturbed(lp) or lp["missed"]):  # a deadline the host took: not judged
+            good.append(lp)
+    if len(good) < 2:
         pytest.skip(f"host too busy: {tries}")
+    # the median of the runs the host left alone: one stall of either process shifts the
+    # arrivals the estimate is fitted to (221.8 ppm in a CI run with 2 late samples; 198-205
+    # in the others of the day)
+    assert np.median([lp["rig_drift_ppm"] for lp in good]) == pytest.approx(200.0, abs=20.0), \
+        tries
+    # not one sample missed; late ones (the watchdog's, half a period) only as a loaded host
+    # makes them: a phase that did not follow would be late on every sample after 2.5 s (200
+    # ppm of 1 ms per sample: half a period)
+    for lp in good:
+        assert lp["lost_samples"] == 0 and lp["late_samples"] <= 0.005 * lp["cycles"], tries
 
 
 @pytest.mark.parametrize("text,lockstep,want", [
