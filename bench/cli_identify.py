@@ -136,11 +136,11 @@ def _run(argv) -> int:
 def _log_files(paths: list[str]) -> list[str]:
     """The logs' files (a run folder's log.mcap); one given twice is refused: it would count as
     two independent drops and narrow the standard errors."""
-    from .mcap_read import LOG_NAME
+    from .mcap_read import log_file
     seen: dict = {}
     out = []
     for p in paths:
-        f = os.path.join(p, LOG_NAME) if os.path.isdir(p) else p
+        f = log_file(p)
         try:  # the file itself (a link, hard or symbolic, to the same log is the same log)
             st = os.stat(f)
             key = (st.st_dev, st.st_ino)

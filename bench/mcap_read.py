@@ -38,15 +38,20 @@ class LogData:
         return [obj for _, obj in self.messages.get(name, [])]
 
 
+def log_file(path) -> str:
+    """The log a path names: a run folder's LOG_NAME, else the path itself."""
+    where = os.fspath(path)
+    return os.path.join(where, LOG_NAME) if os.path.isdir(where) else where
+
+
 def read_log(path: str, max_file_bytes: int = 1 << 30, max_record_bytes: int = 64 << 20,
              topics: set | None = None) -> LogData:
     """Read every message of `path` (or only `topics`). Truncated files: up to the last complete
     record, `truncated=True`. Anything else malformed: `LogError`."""
-    where = os.fspath(path)
-    if os.path.isdir(where):
-        if not os.path.isfile(os.path.join(where, LOG_NAME)):
-            raise LogError(f"{where}: a folder without {LOG_NAME} (not a bench-run run folder)")
-        where = os.path.join(where, LOG_NAME)
+    where = log_file(path)
+    if os.path.isdir(path) and not os.path.isfile(where):
+        raise LogError(f"{os.fspath(path)}: a folder without {LOG_NAME} (not a bench-run run "
+                       "folder)")
     try:
         size = os.path.getsize(where)
         f = open(where, "rb")
