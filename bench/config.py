@@ -130,29 +130,42 @@ def validate(data: Any, where: str = "<config>") -> dict:
 
 # the fault budgets counted in cycles of loop.rate_hz; their defaults are bench/default.yaml's
 # times (10 ms of silence, 25 ms without control), whatever rate a config sets
-_TIMED_DEFAULTS = ("sensor_timeout_cycles", "overrun_budget")
+TIMED_BUDGETS = ("sensor_timeout_cycles", "overrun_budget")
+
+
+def budgets_at_rate(faults: dict, base_hz: float, rate_hz: float, fs_hz: float,
+                    keys=TIMED_BUDGETS) -> tuple[dict, tuple | None]:
+    """`faults` with the budgets `keys` kept in time from `base_hz` to `rate_hz` (10 cycles at
+    1 kHz are 50 at 5 kHz), the silence timeout within what the 7-bit sample counter spans at
+    `fs_hz` sensors (bench/sample_counter.py) -> (faults, (scaled, cap) if it was capped)."""
+    from . import sample_counter
+    out, capped = dict(faults), None
+    for key in keys:
+        n0 = faults[key]
+        out[key] = max(1, round(n0 * rate_hz / base_hz)) if n0 else 0
+    if "sensor_timeout_cycles" in keys:
+        cap = sample_counter.max_timeout_cycles(rate_hz, fs_hz)
+        if out["sensor_timeout_cycles"] > cap:
+            capped = (out["sensor_timeout_cycles"], cap)
+            out["sensor_timeout_cycles"] = cap
+    return out, capped
 
 
 def _defaults_keep_their_time(cfg: dict, data, where: str) -> None:
     """A config that sets loop.rate_hz and leaves a fault budget to its default gets the
-    default's time, as --rate does: 10 cycles of the 1 kHz default are 50 at 5 kHz, not 2 ms,
-    which this host's plant stalls passed; the silence timeout within what the 7-bit sample
-    counter spans (61 cycles at 10 kHz), as --rate caps it. A budget the config gives is its
-    own, in cycles (and checked as given)."""
+    default's time, as --rate does (DropRun._at_rate): 10 cycles of the 1 kHz default are 50
+    at 5 kHz, not 2 ms, which this host's plant stalls passed; the silence timeout capped where
+    the sample counter wraps (61 cycles at 10 kHz). A budget the config gives is its own, in
+    cycles (and checked as given)."""
     base = _defaults()["loop"]["rate_hz"]
     rate = cfg["loop"]["rate_hz"]
-    if rate == base:
-        return
     given = (data or {}).get("faults") or {}
-    for key in _TIMED_DEFAULTS:
-        n0 = cfg["faults"][key]
-        if key not in given and n0:
-            cfg["faults"][key] = max(1, min(1000, round(n0 * rate / base)))
-    if "sensor_timeout_cycles" not in given:
-        from . import sample_counter
-        fs = max(rate, sample_counter.rig_sample_rate(cfg, where) or 0.0)
-        cfg["faults"]["sensor_timeout_cycles"] = min(cfg["faults"]["sensor_timeout_cycles"],
-                                                     sample_counter.max_timeout_cycles(rate, fs))
+    keys = tuple(k for k in TIMED_BUDGETS if k not in given)
+    if rate == base or not keys:
+        return
+    from . import sample_counter
+    fs = max(rate, sample_counter.rig_sample_rate(cfg, where) or 0.0)
+    cfg["faults"], _ = budgets_at_rate(cfg["faults"], base, rate, fs, keys)
 
 
 def _other_kind(data: dict, where: str) -> None:

@@ -31,7 +31,7 @@ from sim_plant.metrics import drop_metrics
 from sim_plant.rig import load_rig
 
 from ..clock import LockstepClock
-from ..config import log_priority
+from ..config import budgets_at_rate, log_priority
 from ..degraded import fault_rules
 from ..faults import Injection
 from ..loop import FixedRateLoop, RealtimeSession, RealtimeSettings
@@ -100,21 +100,13 @@ class DropRun:
         base = float(cfg["loop"]["rate_hz"])
         if self.rate_hz == base:
             return cfg
-        from .. import sample_counter
-        n0 = cfg["faults"]["sensor_timeout_cycles"]
-        fs = self.fs
-        n = max(1, round(n0 * self.rate_hz / base))
-        cap = sample_counter.max_timeout_cycles(self.rate_hz, fs)
-        if n > cap:
+        faults, capped = budgets_at_rate(cfg["faults"], base, self.rate_hz, self.fs)
+        if capped:
             self.warnings.append(
-                f"faults.sensor_timeout_cycles: {n0} at {base:g} Hz is {n} at {self.rate_hz:g} "
-                f"Hz, more than the 7-bit sample counter spans ({fs:g} Hz sensors): {cap}")
-            n = cap
-        b0 = cfg["faults"]["overrun_budget"]
-        budget = max(1, round(b0 * self.rate_hz / base)) if b0 else 0
-        return {**cfg, "loop": {**cfg["loop"], "rate_hz": self.rate_hz},
-                "faults": {**cfg["faults"], "sensor_timeout_cycles": n,
-                           "overrun_budget": budget}}
+                f"faults.sensor_timeout_cycles: {cfg['faults']['sensor_timeout_cycles']} at "
+                f"{base:g} Hz is {capped[0]} at {self.rate_hz:g} Hz, more than the 7-bit sample "
+                f"counter spans ({self.fs:g} Hz sensors): {capped[1]}")
+        return {**cfg, "loop": {**cfg["loop"], "rate_hz": self.rate_hz}, "faults": faults}
 
     # ------------------------------------------------------------------ events
     def _on_event(self, kind: str, payload: dict) -> None:
