@@ -75,12 +75,13 @@ class Cycle:
             p.rs_count += 1
         return res, rx
 
-    def _counts(self) -> tuple:
-        """(late, lost samples, timed cycles, overruns, missed) so far: a sample-locked run's
-        figures up to a fault are cut there (Progress.samples_at_fault)."""
+    def _counts(self) -> tuple[int, dict]:
+        """(timed cycles, {summary key: count}) so far: a sample-locked run's figures up to a
+        fault are cut there (Progress.samples_at_fault)."""
         st = self.loop_stats
-        return (self.trigger.late, self.trigger.lost, len(st.lateness_s), st.overruns,
-                st.missed)
+        return len(st.lateness_s), {"late_samples": self.trigger.late,
+                                    "lost_samples": self.trigger.lost,
+                                    "overruns": st.overruns, "missed": st.missed}
 
     def supervise(self, info, k, res, rx) -> None:
         run, sm = self.run, self.sm

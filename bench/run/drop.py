@@ -392,18 +392,15 @@ class DropRun:
                 f"{1e3 / self.rig.f_q:.0f} ms): {why}; max stroke and peak force are of the "
                 "samples before")
         outcome = "interrupted" if self.interrupted else "fault" if sm.faulted else "ok"
-        at_fault = self.progress.samples_at_fault
-        lsum = loop.stats.summary(None if at_fault is None else at_fault[2])
+        timed, counts = self.progress.samples_at_fault or (None, {})
+        lsum = loop.stats.summary(timed)
         if loop.trigger is not None:
             lsum.update(loop.trigger.summary(), **loop.trigger.jitter())
-            if at_fault is not None:
-                # after a fault the samples it silenced are all late: counted apart, and the
-                # lateness and compute are of the cycles up to it
-                for key, n in zip(("late_samples", "lost_samples", None, "overruns", "missed"),
-                                  at_fault):
-                    if key is not None:
-                        lsum[f"{key}_after_fault"] = lsum[key] - n
-                        lsum[key] = n
+            # after a fault the samples it silenced are all late: counted apart, and the
+            # lateness and compute are of the cycles up to it
+            for key, n in counts.items():
+                lsum[f"{key}_after_fault"] = lsum[key] - n
+                lsum[key] = n
         else:
             lsum["trigger"] = "lockstep" if self.lockstep else "clock"
         # the longest wait for a sample after release: one still open at the end counts, not
