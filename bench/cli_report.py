@@ -12,7 +12,7 @@ import sys
 
 from drivers.calibration import G
 
-from .cli_common import Parser as _Parser, UsageError, add_json, run_cli
+from .cli_common import Parser as _Parser, UsageError, add_json, output_file, run_cli
 
 
 def build_parser():
@@ -51,8 +51,7 @@ def _run(argv) -> int:
                      "peak_damper_force_N": m.get("peak_damper_force_N"),
                      "truncated": lr.truncated, "ended": lr.ended})
     out = a.out or os.path.join(os.path.dirname(os.path.abspath(runs[0].path)), "report.png")
-    if not out.lower().endswith(".png"):
-        raise UsageError(f"--out {out}: expected a .png file name")
+    output_file("--out", out, (".png",), inputs=[lr.path for lr in runs])
     series = []
     for lr, r in zip(runs, rows):
         tr = lr.traces
