@@ -17,7 +17,6 @@ server exits when that pipe closes, so a bench-run killed -9 leaves no server be
 from __future__ import annotations
 
 import heapq
-import json
 import os
 import select
 import struct
@@ -26,6 +25,7 @@ import sys
 import time
 
 from .log_schema import TOPICS
+from .mcap_file import encode
 
 DEFAULT_ADDRESS = "127.0.0.1:8765"
 DEFAULT_RATE_HZ = 100.0
@@ -263,7 +263,7 @@ def play(log, view: LiveView, speed: float = 1.0, sleep=time.sleep,
         wait = t0 + (ns - ns0) * 1e-9 / speed - clock()
         if wait > 0:
             sleep(wait)
-        view(topic, ns, json.dumps(obj).encode())
+        view(topic, ns, encode(obj))
         n += 1
     return {"messages": n, "wall_s": clock() - t0 if t0 is not None else 0.0,
             "log_s": (ns - ns0) * 1e-9 if n else 0.0, "speed": speed}

@@ -4,17 +4,34 @@ the metadata and attachments, then one JSON message at a time in chunks that the
 
 No compression: the log's writer shares the GIL with the loop, and a crash then loses only what
 was not yet flushed, never a chunk that cannot be decoded.
+
+Records are encoded by orjson: a tenth of the standard library's time (0.14-0.38 us against
+1.7-4.6 us a record here), a third of what a record costs the writer in all (docs/performance.md),
+and always strict JSON (a non-finite float is null, the log's convention for NaN: Foxglove's
+parser refuses the standard library's `NaN`). Its floats are the shortest that read back to the
+same double, as `repr`'s, so bench-replay's bit-exactness does not depend on the encoder.
 """
 from __future__ import annotations
 
 import json
 import os
 
+import orjson
 from mcap.writer import CompressionType, Writer
 
 from .log_schema import TOPICS, attachment
 
 PROFILE = ""  # plain JSON messages; no ROS profile
+_OPT = orjson.OPT_SERIALIZE_NUMPY  # numpy scalars (a law's internals) as the numbers they are
+
+
+def encode(obj) -> bytes:
+    """A record as the log's JSON message. What orjson refuses (a key that is not a string, an
+    int beyond 64 bits) is written as the standard library writes it, never lost."""
+    try:
+        return orjson.dumps(obj, option=_OPT)
+    except TypeError:
+        return json.dumps(obj).encode()
 
 
 class McapFile:
@@ -51,7 +68,7 @@ class McapFile:
     def add(self, topic: str, log_ns: int, obj: dict, now: float) -> bytes:
         """Write `obj` as JSON on `topic` at `log_ns` (`now`: perf_counter s); returns the bytes."""
         seq = self._seq[topic] = self._seq[topic] + 1
-        data = json.dumps(obj).encode()
+        data = encode(obj)
         self.writer.add_message(channel_id=self._channels[topic], log_time=log_ns, data=data,
                                 publish_time=log_ns, sequence=seq)
         if self.chunk_n == 0:

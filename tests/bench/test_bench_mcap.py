@@ -43,6 +43,46 @@ def test_mcap_library_reads_it_with_summary(tmp_path):
         assert meta["config"] == {"rate_hz": "1000"}
 
 
+def _strict(data: bytes):
+    """json.loads that refuses NaN / Infinity (not JSON: Foxglove's parser rejects them)."""
+    def refuse(c):
+        raise ValueError(f"non-JSON constant {c}")
+    return json.loads(data, parse_constant=refuse)
+
+
+def test_records_are_strict_json_and_read_back_as_written(tmp_path):
+    import math
+    import random
+
+    import numpy as np
+    rnd = random.Random(7)
+    # doubles over the whole exponent range, the shortest spellings' edge cases among them
+    xs = [rnd.uniform(-1, 1) * 10.0 ** rnd.randint(-300, 300) for _ in range(3000)]
+    xs += [0.1, 1e-5, 1e16, 1e22, 5e-324, -0.0, 2.0 ** 53 + 2, 1.7976931348623157e308]
+    p = tmp_path / "log.mcap"
+    log = McapLog(str(p))
+    for k, x in enumerate(xs):
+        log.log("/timing", k * 1e-3, {"t": k * 1e-3, "cycle": k, "lateness_us": x,
+                                      "compute_us": np.float64(x), "skipped": np.int64(k),
+                                      "log_dropped": 0})
+    n = len(xs)
+    log.log("/timing", n * 1e-3, {"t": n * 1e-3, "cycle": n, "lateness_us": math.nan,
+                                  "compute_us": math.inf, "skipped": 0, "log_dropped": 0})
+    log.log("/events", 1.0, {"t": 1.0, "kind": "x", "code": "", "channel": "", "message": "",
+                             3: "an int key"})  # orjson refuses it: written as json writes it
+    assert log.close() == {"written": n + 2, "dropped": 0, "error": None}
+    with open(p, "rb") as f:
+        msgs = [m for _, _, m in make_reader(f).iter_messages()]
+    recs = [_strict(m.data) for m in msgs]
+    timing = [r for r in recs if "lateness_us" in r]
+    for x, r in zip(xs, timing):   # every double bit for bit, numpy scalars as plain numbers
+        assert r["lateness_us"] == x and r["compute_us"] == x
+        assert math.copysign(1, r["lateness_us"]) == math.copysign(1, x)
+    assert [r["skipped"] for r in timing[:n]] == list(range(n))
+    assert timing[n]["lateness_us"] is None and timing[n]["compute_us"] is None
+    assert [r for r in recs if "kind" in r][0]["3"] == "an int key"
+
+
 def test_own_reader_and_cut_file(tmp_path):
     p = tmp_path / "log.mcap"
     _write(p)

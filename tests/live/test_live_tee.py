@@ -54,7 +54,7 @@ def test_unpaced_the_thread_tees_every_record_as_written(tmp_path):
     st = log.close()
     assert st["written"] == 600 and st["tee_dropped"] == 0 and st["tee_error"] is None
     assert tee.got == _file_records(p)  # same order, log times and bytes as the file
-    assert tee.got[2] == ("/sensors", 10**18 + 1_000_000, b'{"t": 0.001, "cycle": 1}')
+    assert tee.got[2] == ("/sensors", 10**18 + 1_000_000, b'{"t":0.001,"cycle":1}')
     assert threading.get_ident() not in tee.threads and len(tee.threads) == 1
 
 
