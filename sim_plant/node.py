@@ -134,7 +134,7 @@ class PlantNode(NodeFrames, NodeLoops):
         self.tx_errors = 0
         self.record = record
         self.truth_log: list = []          # Truth after each tick (record=True)
-        self._trace: list[tuple] = []      # (t, d2Zq, stroke, tyre force) since release
+        self._trace: list[tuple] = []      # (t, d2Zq, stroke, tyre, suspension, damper force) since release
         self.sent_samples: list[SensorSample] = []   # what went on the wire (record=True)
         self._lock = threading.RLock()
         self._thread: threading.Thread | None = None
@@ -309,7 +309,8 @@ class PlantNode(NodeFrames, NodeLoops):
             if self.record:
                 self.truth_log.append(tr)
             if not tr.held:
-                self._trace.append((tr.t, tr.acc[0], tr.stroke, tr.tyre_force))
+                self._trace.append((tr.t, tr.acc[0], tr.stroke, tr.tyre_force, tr.suspension_force,
+                                    tr.damper_force))
             self.publish_sensors()
             if self.state == codec.RIG_RELEASED and self.plant.t >= self.done_after_s:
                 self._set_state(codec.RIG_DONE)
@@ -322,9 +323,10 @@ class PlantNode(NodeFrames, NodeLoops):
         """sim_plant.metrics on the plant's own truth since release (None before release)."""
         if not self._trace:
             return None
-        t, a, st, ft = (np.array(c) for c in zip(*self._trace))
+        t, a, st, ft, fs, fd = (np.array(c) for c in zip(*self._trace))
         tr = self.plant.truth
-        return drop_metrics(t, a, st, ft, f_q=self.rig.f_q, h=self.h, impact_time=tr.impact_time,
+        return drop_metrics(t, a, st, ft, f_q=self.rig.f_q, h=self.h, suspension_force=fs,
+                            damper_force=fd, impact_time=tr.impact_time,
                             impact_speed=tr.impact_speed, endstop_hit=tr.endstop_hit,
                             bounced=tr.bounced, energy_residual_J=tr.energy_residual_J)
 

@@ -118,6 +118,10 @@ def test_lockstep_default_rig_summary_and_loop(lockstep_run, capsys):
     sigma = sp.accelerometer.noise_density * (sp.sample_rate_hz / 2) ** 0.5
     assert abs(s["first_peak_mq_mps2"] - sim["first_peak_mq_mps2"]) <= LSB_ACC + 2 * sigma
     assert abs(s["truth"]["first_peak_mq_mps2"] - sim["first_peak_mq_mps2"]) <= LSB_ACC
+    # the plant's own truth has the forces bench-sim reports (the suspension's was not traced)
+    for k in ("peak_suspension_force_N", "peak_damper_force_N"):
+        assert s["truth"][k] == pytest.approx(sim[k], rel=0.005), k
+    assert s["truth"]["double_bump_s"] == pytest.approx(sim["double_bump_s"], abs=1e-3)
     assert s["impact_speed_mps"] == pytest.approx(s["free_fall_speed_mps"], rel=0.01)
     assert s["max_stroke_m"] < 0.3 and s["faults"] == []
     lp = s["loop"]
