@@ -8,7 +8,7 @@ import time
 import can
 import numpy as np
 import pytest
-from hypothesis import given, settings, strategies as st
+from hypothesis import example, given, settings, strategies as st
 
 from drivers import codec
 from drivers.rig_io import RigIO
@@ -340,6 +340,8 @@ _ops = st.one_of(
 
 @settings(max_examples=60, deadline=None)
 @given(ops=st.lists(_ops, max_size=25))
+# an abort mid-fall, then release: the rig stays released, not released again
+@example(ops=[("arm", 0.0), ("release", 0.0), ("abort", 0.0), ("release", 0.0)])
 def test_property_rig_state_machine_is_safe(ops):
     bus = _SinkBus()
     node = PlantNode(bus, RIG, perfect_sensors=True, substeps=2)
@@ -349,12 +351,12 @@ def test_property_rig_state_machine_is_safe(ops):
             "abort": codec.CMD_ABORT, "disarm": codec.CMD_DISARM}
     armed = False
     for op, arg in ops:
-        before = node.state
+        was_released = node.released  # (a rig aborted in its fall stays released)
         if op in cmds:
             fid, data = enc.encode(codec.RigCommand(cmds[op], arg))
             node.handle(can.Message(arbitration_id=fid, data=data, is_extended_id=False))
-            if op == "release" and node.released and not armed and before != codec.RIG_RELEASED:
-                pytest.fail("released without being armed")
+            if node.released and not was_released and not (op == "release" and armed):
+                pytest.fail(f"released by {op} without being armed")
         elif op == "valve":
             fid, data = enc.encode(codec.ValveCommandFrame(*arg))
             node.handle(can.Message(arbitration_id=fid, data=data, is_extended_id=False))
