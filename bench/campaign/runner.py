@@ -137,6 +137,8 @@ def check_scheduler(address: str, timeout_s: float = SCHEDULER_CONNECT_S) -> Non
         host, port = get_address_host_port(address)
         if not host:
             raise ValueError("no host")
+        if not 0 < port < 65536:  # (else the connect says "Connection refused")
+            raise ValueError(f"port {port} is not 1-65535")
     except ValueError as e:
         raise CampaignStateError(f"--scheduler {address}: not a scheduler address ({e}; e.g. "
                                  "tcp://10.0.0.5:8786)") from None

@@ -211,6 +211,7 @@ def _closed_port() -> int:
 @pytest.mark.parametrize("address, expect", [
     ("tcp://127.0.0.1:{port}", "no scheduler answers there within 5 s (Connection refused)"),
     ("notanaddress", "not a scheduler address (missing port number"),
+    ("tcp://127.0.0.1:99999", "not a scheduler address (port 99999 is not 1-65535"),
 ])
 def test_a_bad_scheduler_is_one_line_before_the_folder_is_made(tmp_path, capsys, address,
                                                                 expect):
