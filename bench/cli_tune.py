@@ -89,6 +89,12 @@ def _check(args) -> None:
         raise UsageError(f"--budget: must be >= 1, got {args.budget}")
     if args.workers is not None and args.workers < 0:
         raise UsageError(f"--workers: must be >= 0, got {args.workers}")
+    if args.scheduler is not None:  # in seconds, before anything runs (Dask waits 30 s)
+        from .sweep import SchedulerError, check_scheduler
+        try:
+            check_scheduler(args.scheduler)
+        except SchedulerError as e:
+            raise UsageError(str(e)) from None
     if args.target == "bound":
         if args.drop is not None and args.scenarios:
             raise UsageError("bound: give --drop or --scenarios, not both")

@@ -17,7 +17,6 @@ from __future__ import annotations
 import json
 import random
 import signal
-import socket
 import sys
 import time
 from pathlib import Path
@@ -32,7 +31,6 @@ CAMPAIGN_COPY = "campaign.yaml"
 # 15-20 s in tasks of 8 (which lose up to 8 drops per worker) and 13-15 s in the sweep engine's
 # 0.5 s chunks. docs/campaigns.md.
 DROPS_PER_TASK = 1
-SCHEDULER_CONNECT_S = 5.0  # --scheduler: an address that does not answer within it is refused
 
 
 class CampaignStateError(RuntimeError):
@@ -125,29 +123,13 @@ def _changes(old: dict, new: dict) -> str:
     return ", ".join(keys + files) or "the plan"
 
 
-def check_scheduler(address: str, timeout_s: float = SCHEDULER_CONNECT_S) -> None:
-    """ADDRESS parsed and reachable, in seconds: Dask's Client waits 30 s for an address that
-    does not answer and raises (twice) for one without a port."""
+def check_scheduler(address: str) -> None:
+    """bench.sweep.check_scheduler, its refusal as this module's one-line error."""
+    from ..sweep import SchedulerError, check_scheduler as check
     try:
-        from distributed.comm import get_address_host_port
-    except ImportError:
-        raise CampaignStateError(f"--scheduler {address}: needs dask.distributed, which is not "
-                                 "installed") from None
-    try:
-        host, port = get_address_host_port(address)
-        if not host:
-            raise ValueError("no host")
-        if not 0 < port < 65536:  # (else the connect says "Connection refused")
-            raise ValueError(f"port {port} is not 1-65535")
-    except ValueError as e:
-        raise CampaignStateError(f"--scheduler {address}: not a scheduler address ({e}; e.g. "
-                                 "tcp://10.0.0.5:8786)") from None
-    try:
-        socket.create_connection((host, port), timeout=timeout_s).close()
-    except OSError as e:
-        why = e.strerror or str(e) or type(e).__name__
-        raise CampaignStateError(f"--scheduler {address}: no scheduler answers there within "
-                                 f"{timeout_s:g} s ({why})") from None
+        check(address)
+    except SchedulerError as e:
+        raise CampaignStateError(str(e)) from None
 
 
 def open_for_run(c: Campaign, out: Path, text: str) -> Index:

@@ -27,6 +27,8 @@
   each case checked first (`CaseError`, one line, before anything runs).
 - `run_case(case) -> dict`, `check_case(case)`: bench/sweep/cases.py lists the case keys.
   A drop that fails is a row with outcome "error" and its one-line reason; the sweep goes on.
+- `check_scheduler(address)`: the address parsed and answering within 5 s, else
+  `SchedulerError` (one line): bench-campaign and bench-tune check `--scheduler` before anything.
 - `write_table(rows, path)` (.csv, or .parquet with pyarrow), `read_csv(path)`, `to_csv(rows)`.
 
 Results depend only on the cases: the sensor-noise seed is the case's, never the worker's, so
@@ -34,7 +36,8 @@ Results depend only on the cases: the sensor-noise seed is the case's, never the
 """
 from .cases import CASE_DEFAULTS, CaseError, check_case, run_case
 from .engine import Engine
+from .scheduler import SchedulerError, check_scheduler
 from .table import METRIC_COLUMNS, columns, read_csv, to_csv, write_table
 
-__all__ = ["CASE_DEFAULTS", "CaseError", "Engine", "METRIC_COLUMNS", "check_case", "columns",
-           "read_csv", "run_case", "to_csv", "write_table"]
+__all__ = ["CASE_DEFAULTS", "CaseError", "Engine", "METRIC_COLUMNS", "SchedulerError", "check_case",
+           "check_scheduler", "columns", "read_csv", "run_case", "to_csv", "write_table"]

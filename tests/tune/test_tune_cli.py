@@ -21,6 +21,23 @@ def _one_line_exit_2(capsys, argv, needle):
     assert err.startswith("bench-tune: error:") and needle in err, err
 
 
+def test_a_bad_scheduler_is_one_line_in_seconds(capsys):
+    # Dask waited 30 s, then "Timed out trying to connect" (no --scheduler named, exit 1)
+    import socket
+    import time
+    s = socket.socket()
+    s.bind(("127.0.0.1", 0))
+    closed = s.getsockname()[1]
+    s.close()
+    t0 = time.monotonic()
+    for address, needle in ((f"tcp://127.0.0.1:{closed}", "no scheduler answers there"),
+                            ("tcp://127.0.0.1:99999", "not a scheduler address (port 99999 is not 1-65535"),
+                            ("nohost", "not a scheduler address")):
+        _one_line_exit_2(capsys, ["check", "--scheduler", address],
+                         f"--scheduler {address}: {needle}")
+    assert time.monotonic() - t0 < 10
+
+
 @pytest.mark.parametrize("text, needle", [
     ("heights_m: [0.4, 0.9]\n", "heights_m[1]: must be in"),
     ("heights_m: 0.4\n", "heights_m: expected a non-empty list"),
