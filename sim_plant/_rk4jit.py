@@ -121,17 +121,11 @@ def _drop_tick(rows, k, s, noise, n, i_eff, u, cur, force, p, tab, mode, ks):
     the next call) and the sensor reading returned. s: the run's state, x (9), then t,
     have_impact, impact time, impact speed, flags, the substep length, e0; noise: the drop's
     sensor noise, 5 a tick; ks: `_sense`'s channel constants. rows[k, R_T] is the tick's time."""
-    x = (s[0], s[1], s[2], s[3], s[4], s[5], s[6], s[7], s[8])
     if k > 0:
-        x, t, imp_t, imp_v, f = _substeps(x, s[9], s[14], n, i_eff, u, p, tab, mode, s[10] != 0.0)
-        for j in range(9):
-            s[j] = x[j]
-        s[9] = t
-        if f & FLAG_IMPACT:
-            s[10], s[11], s[12] = 1.0, imp_t, imp_v
-        s[13] = float(int(s[13]) | f)
+        _advance(s, n, i_eff, u, p, tab, mode)
         rows[k - 1, R_CURRENT] = cur
         rows[k - 1, R_FORCE_CMD] = force
+    x = (s[0], s[1], s[2], s[3], s[4], s[5], s[6], s[7], s[8])
     (acc, stroke, v_rel, fdamp, _fv, _fa, _fes, _es, fsus, ftyre, contact,
      _kin, _grav, _spring, total) = _observe(x, i_eff, u, p, tab, mode)
     i = 5 * k
@@ -140,6 +134,19 @@ def _drop_tick(rows, k, s, noise, n, i_eff, u, cur, force, p, tab, mode, ks):
     _fill_row(rows[k], rows[k, R_T], x, acc, stroke, v_rel, fdamp, fsus, ftyre, contact,
               _spool(x[6]), 0.0, 0.0, total - s[15], v[0], v[1], v[2], v[3], v[4])
     return v
+
+
+def _advance(s, n, i_eff, u, p, tab, mode):
+    """n substeps of an offline drop's state `s` (as `_drop_tick`'s) in place, input (i_eff, u)
+    held: a tick, or its part before a command that arrives within it takes over."""
+    x = (s[0], s[1], s[2], s[3], s[4], s[5], s[6], s[7], s[8])
+    x, t, imp_t, imp_v, f = _substeps(x, s[9], s[14], n, i_eff, u, p, tab, mode, s[10] != 0.0)
+    for j in range(9):
+        s[j] = x[j]
+    s[9] = t
+    if f & FLAG_IMPACT:
+        s[10], s[11], s[12] = 1.0, imp_t, imp_v
+    s[13] = float(int(s[13]) | f)
 
 
 def _valve_cmd(i, enable, play, imax, half):
@@ -427,15 +434,15 @@ def _sense(a0, a1, a2, fd, st, n0, n1, n2, n3, n4, k):
 
 _COMPILED = ("_segment", "_tire_nl", "_tire_energy_nl", "_position_term", "_damper_nl", "_damper",
              "_valve", "_spool_target", "_endstop", "_tyre", "_tyre_energy", "_deriv", "_observe",
-             "_substeps", "_tick", "_ticks", "_sense", "_spool", "_fill_row", "_drop_tick",
-             "_valve_cmd", "_active_cmd")
+             "_substeps", "_tick", "_ticks", "_sense", "_spool", "_fill_row", "_advance",
+             "_drop_tick", "_valve_cmd", "_active_cmd")
 
 
 # The functions a Plant calls, by the kernel's names: the Python ones (`kernel()` gives the
 # compiled ones under the same names).
 PURE = types.SimpleNamespace(tick=_tick, ticks=_ticks, substeps=_substeps, observe=_observe,
                              deriv=_deriv, sense=_sense, drop_tick=_drop_tick,
-                             valve_cmd=_valve_cmd, active_cmd=_active_cmd)
+                             advance=_advance, valve_cmd=_valve_cmd, active_cmd=_active_cmd)
 
 
 # The force laws: small, called 4 times a substep; numba inlines them into the right-hand side
@@ -479,7 +486,8 @@ def _compile():
         env[name] = jit(name)
     k = types.SimpleNamespace(tick=env["_tick"], ticks=env["_ticks"], substeps=env["_substeps"],
                               observe=env["_observe"], deriv=env["_deriv"], sense=env["_sense"],
-                              drop_tick=env["_drop_tick"], valve_cmd=env["_valve_cmd"],
+                              drop_tick=env["_drop_tick"], advance=env["_advance"],
+                              valve_cmd=env["_valve_cmd"],
                               active_cmd=env["_active_cmd"])
     # Compile (or load from the cache) the per-tick loops now, never at the first real step: a
     # 1 ms tick. `ticks` (offline, `Plant.advance`) compiles or loads at its first call.

@@ -10,6 +10,7 @@ results, bit for bit; about half the time of a drop).
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -163,14 +164,22 @@ Control = "Callable[[float, SensorReading, Truth], ActuatorCommand]"
 def run_drop(rig: Rig, drop_height: float, model: str = "linear", integrator: str = "rk4",
              control=None, rate_hz: float = 1000.0, substeps: int = 10, duration: float = 1.5,
              actuator: str = "passive", sensors: SensorSuite | None = None,
-             rtol: float = 1e-6, atol: float = 1e-9) -> DropResult:
-    """One drop from release (t = 0) for `duration` s. sensors: None = SensorSuite(rig, seed=0)."""
+             rtol: float = 1e-6, atol: float = 1e-9,
+             command_delay_s: float = 0.0) -> DropResult:
+    """One drop from release (t = 0) for `duration` s. sensors: None = SensorSuite(rig, seed=0).
+    `command_delay_s` (rk4, under one tick): the command computed from sample k takes over from
+    the substep that holds k / rate_hz + command_delay_s, as the plant node applies a command
+    when it arrives (the one before holds until then); 0 = from the tick's start."""
     if integrator not in INTEGRATORS:
         raise ValueError(f"integrator: unknown {integrator!r} (known: {', '.join(INTEGRATORS)})")
     if not drop_height > 0:
         raise ValueError(f"drop_height: must be > 0, got {drop_height!r}")
     if not rate_hz > 0 or not duration > 0:
         raise ValueError("rate_hz and duration must be > 0")
+    if not 0.0 <= command_delay_s < 1.0 / rate_hz:
+        raise ValueError(f"command_delay_s: must be in [0, one tick), got {command_delay_s!r}")
+    if command_delay_s and integrator != "rk4":
+        raise ValueError("command_delay_s: needs the fixed-step rk4 integrator")
     sensors = SensorSuite(rig, seed=0) if sensors is None else sensors
     dt = 1.0 / rate_hz
     n = int(round(duration * rate_hz)) + 1
@@ -182,6 +191,9 @@ def run_drop(rig: Rig, drop_height: float, model: str = "linear", integrator: st
         plant = AdaptivePlant(rig, drop_height, model=model, actuator=actuator,
                               rtol=rtol, atol=atol)
 
+    # the substep a delayed command takes over from (Arrivals.due's rule, the plant node's)
+    delay_j = (min(int(math.floor(command_delay_s * rate_hz * substeps + 1e-9)), substeps)
+               if command_delay_s else 0)
     tl = tgrid.tolist()  # the tick times as floats (the callback and the truths get these)
     sample = sensors.sample
 
@@ -208,17 +220,22 @@ def run_drop(rig: Rig, drop_height: float, model: str = "linear", integrator: st
     elif integrator == "rk4" and not sensors.perfect and not plant.held and (
             control is None or hasattr(control, "step_values")):
         _fast_drop(plant, sensors, None if control is None else control.step_values, tl, rows,
-                   dt, getattr(control, "run_ticks", None))
+                   dt, None if delay_j else getattr(control, "run_ticks", None), delay_j)
     else:
         truth, step = plant.truth_at, plant.step
         last = n - 1
+        before = FAILSAFE
         for k, tk in enumerate(tl):
             tr = truth(tk)  # pinned to the tick: summed substeps drift from k / rate
             rd = sample(tr)
             cmd = control(tk, rd, tr) if control is not None else FAILSAFE
             record(k, tr, rd, cmd)
             if k < last:
-                step(dt, cmd)
+                if delay_j:
+                    step(dt, before, ((delay_j, cmd),))
+                else:
+                    step(dt, cmd)
+                before = cmd
     traces = {key: rows[:, j] for j, key in enumerate(TRACE_KEYS)}
     traces["contact"] = traces["contact"].astype(bool)
     final = plant.truth
@@ -234,7 +251,7 @@ def run_drop(rig: Rig, drop_height: float, model: str = "linear", integrator: st
 
 
 def _fast_drop(plant: Plant, sensors: SensorSuite, values, tl: list, rows: np.ndarray,
-               dt: float, run_ticks=None) -> None:
+               dt: float, run_ticks=None, delay_j: int = 0) -> None:
     """run_drop's tick loop for a control that needs no Truth: `values(t, acc_mq, acc_ms, acc_mns,
     force, stroke)` -> a command (anything with current_mA, force_N, enable) from the sensor
     values alone; None: the fail-safe command (passive). The plant's substeps, the observation,
@@ -263,7 +280,7 @@ def _fast_drop(plant: Plant, sensors: SensorSuite, values, tl: list, rows: np.nd
                                        sv.i_eff)
     else:
         i_eff, u = _tick_loop(plant, values, fn, rows, st, noise, nsub, p, tab, mode, ks, tl,
-                              i_eff, u)
+                              i_eff, u, delay_j)
     st = [float(v) for v in st]
     plant.x, plant.t = tuple(st[:9]), st[9]
     plant.i_eff, plant.u = i_eff, u
@@ -272,14 +289,23 @@ def _fast_drop(plant: Plant, sensors: SensorSuite, values, tl: list, rows: np.nd
         plant._flags(int(st[13]), st[11], st[12])
 
 
-def _tick_loop(plant, values, fn, rows, st, noise, nsub, p, tab, mode, ks, tl, i_eff, u):
-    """_fast_drop's ticks with the control called from here each tick -> (i_eff, u)."""
+def _tick_loop(plant, values, fn, rows, st, noise, nsub, p, tab, mode, ks, tl, i_eff, u,
+               delay_j: int = 0):
+    """_fast_drop's ticks with the control called from here each tick -> (i_eff, u).
+    `delay_j`: each tick's first substeps with the input before its command (run_drop's
+    command_delay_s)."""
     valve, active = plant._laws()  # what the plant's `_apply` runs
+    adv = plant._fns.advance
     cur = force = 0.0
     last = len(tl) - 1
     cmd = FAILSAFE
+    i0, u0 = i_eff, u  # the input before the newest command
     for k, tk in enumerate(tl):
-        r = fn(rows, k, st, noise, nsub, i_eff, u, cur, force, p, tab, mode, ks)
+        if delay_j and k:
+            adv(st, delay_j, i0, u0, p, tab, mode)
+            r = fn(rows, k, st, noise, nsub - delay_j, i_eff, u, cur, force, p, tab, mode, ks)
+        else:
+            r = fn(rows, k, st, noise, nsub, i_eff, u, cur, force, p, tab, mode, ks)
         if values is not None:
             cmd = values(tk, *r)
         if cmd.enable:
@@ -287,6 +313,7 @@ def _tick_loop(plant, values, fn, rows, st, noise, nsub, p, tab, mode, ks, tl, i
         else:
             cur = force = 0.0
         if k < last:  # the plant's _apply: the command held over the coming tick
+            i0, u0 = i_eff, u
             if valve is not None:
                 i_eff = valve(cmd)
             elif active is not None:

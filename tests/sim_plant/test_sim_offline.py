@@ -109,17 +109,22 @@ def test_bad_arguments():
         run_drop(RIG, -0.1)
 
 
-@pytest.mark.parametrize("name,act,cfg,sub,model", [
-    ("pid-mq", "semi-active", None, 2, "linear"),
-    ("pid-mq", "semi-active", {"pid-mq": {"kp": 2.0}}, 10, "linear"),
-    ("smc", "active", None, 2, "linear"),
-    ("passive", "semi-active", None, 2, "linear"),
-    ("smc", "semi-active", None, 2, "nonlinear"),
+@pytest.mark.parametrize("name,act,cfg,sub,model,delay", [
+    ("pid-mq", "semi-active", None, 2, "linear", 0.0),
+    ("pid-mq", "semi-active", {"pid-mq": {"kp": 2.0}}, 10, "linear", 0.0),
+    ("smc", "active", None, 2, "linear", 0.0),
+    ("passive", "semi-active", None, 2, "linear", 0.0),
+    ("smc", "semi-active", None, 2, "nonlinear", 0.0),
+    # a command that takes over within its tick: substep 3 of 10, 1 of 2, 1 of 10
+    ("pid-mq", "semi-active", None, 10, "linear", 0.00035),
+    ("smc", "active", None, 2, "linear", 0.0006),
+    ("smc", "semi-active", None, 10, "nonlinear", 0.00015),
 ])
-def test_fast_loop_is_the_truth_loop_bit_for_bit(name, act, cfg, sub, model):
+def test_fast_loop_is_the_truth_loop_bit_for_bit(name, act, cfg, sub, model, delay):
     """A control carrying `step_values` (make_control without ideal_state) runs in run_drop's
     compiled-tick loop; wrapped in a plain callback it runs the Truth / SensorReading loop: every
-    trace, command, internals value, metric and the plant's and the sensors' end state agree."""
+    trace, command, internals value, metric and the plant's and the sensors' end state agree
+    (with a command delay too: the fast loop's split ticks against Plant.step's)."""
     from bench.offline import make_control
     from sim_plant import offline
 
@@ -148,7 +153,7 @@ def test_fast_loop_is_the_truth_loop_bit_for_bit(name, act, cfg, sub, model):
         offline.Plant = plant
         try:
             res = run_drop(RIG, 0.4, model=model, control=wrapped, actuator=act, substeps=sub,
-                           sensors=sens)
+                           sensors=sens, command_delay_s=delay)
         finally:
             offline.Plant = real
         p = plants[0]
@@ -159,6 +164,26 @@ def test_fast_loop_is_the_truth_loop_bit_for_bit(name, act, cfg, sub, model):
         assert a.traces[k].dtype == b.traces[k].dtype
         assert np.array_equal(a.traces[k], b.traces[k], equal_nan=True), k
     assert ra == rb
+
+
+def test_a_delayed_command_acts_from_its_substep():
+    from bench.offline import make_control
+    runs = {d: run_drop(RIG, 0.4, actuator="semi-active", control=make_control(
+        "smc", "semi-active", RIG, drop_height=0.4), command_delay_s=d)
+        for d in (0.0, 0.00005, 0.0001, 0.0005)}
+    # under one substep (0.1 ms of 1 ms / 10): the tick's start, as 0
+    a, b = runs[0.0].traces, runs[0.00005].traces
+    assert all(np.array_equal(a[k], b[k]) for k in a)
+    # later: the same drop until the law's first command matters, then apart, and the later the
+    # command the further (the valve's force, hence ms's acceleration, lags)
+    d1 = np.abs(runs[0.0001].traces["acc_ms"] - a["acc_ms"]).max()
+    d5 = np.abs(runs[0.0005].traces["acc_ms"] - a["acc_ms"]).max()
+    assert 0 < d1 < d5
+    for bad in (-1e-4, 0.001, 0.002):
+        with pytest.raises(ValueError, match="command_delay_s"):
+            run_drop(RIG, 0.4, command_delay_s=bad)
+    with pytest.raises(ValueError, match="rk4"):
+        run_drop(RIG, 0.4, integrator="rk23", command_delay_s=1e-4)
 
 
 def test_fast_loop_passive_without_control():
