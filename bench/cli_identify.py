@@ -1,7 +1,7 @@
 """bench-identify: fit the rig's linear model to its drop logs (docs/physics.md, "Identification").
 
     bench-identify LOG [LOG...] --rig START.yaml [--out FITTED.yaml] [--json] [--plot FILE.png]
-                   [--free PARAM,...]
+                   [--free PARAM,...] [--command-delay S]
 
 Reads only what the rig's sensors gave and the valve commands sent. Prints the model-free
 estimates per log, the fitted parameters with standard errors, the correlated pairs and the
@@ -10,6 +10,7 @@ validation plot. Bad arguments, logs or rig files: one line on stderr, exit code
 """
 from __future__ import annotations
 
+import argparse
 import json
 import math
 import os
@@ -31,7 +32,21 @@ def build_parser() -> Parser:
     p.add_argument("--free", metavar="PARAM,...", action="append",
                    help="rig keys to fit (default: upper.f_q (or upper.kq), upper.xi, "
                         "suspension.ks, the damper rates in effect, tire.kp); repeatable")
+    p.add_argument("--command-delay", type=_delay, metavar="S",
+                   help="real-time logs: a valve command acts this long after its sample, "
+                        "e.g. 0.0002 (default: fitted, to 1/10 of a sample period; a lockstep "
+                        "log has its own)")
     return p
+
+
+def _delay(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number of seconds: {text!r}") from None
+    if not (math.isfinite(v) and v >= 0.0):
+        raise argparse.ArgumentTypeError(f"must be >= 0 s, got {text}")
+    return v
 
 
 def _pm(v: float, se: float | None, min_digits: int = 4) -> str:
@@ -46,6 +61,7 @@ def _pm(v: float, se: float | None, min_digits: int = 4) -> str:
 
 
 def _print(idn, rep: dict) -> None:
+    from .identify import output
     f = idn.fit
     for path, m in rep["model_free"].items():
         imp, ring, base, st = m["impact"], m["upper_mode"], m["upper_on_base"], m["static"]
@@ -68,10 +84,11 @@ def _print(idn, rep: dict) -> None:
             f"{ph} " + ("n/a" if dm[f"c_{ph}_Ns_per_m"] is None
                         else f"{dm[f'c_{ph}_Ns_per_m']:.0f} N s/m") + f" ({dm[f'{ph}_samples']} "
             "samples)" for ph in ("compression", "extension")) + " (the valve fail-safe)")
+    print(output.delay_text(idn))
     print(f"fit ({f.nfev} simulations, {f.seconds:.1f} s, reduced chi-square "
           f"{f.reduced_chi2:.3g}; the standard errors are the residuals' scatter alone, as")
-    print("     white noise: the model's and the logs' own errors, e.g. the commands' timing in "
-          "real time, are not in them):")
+    print("     white noise: the model's and the logs' own errors, e.g. the commands' timing "
+          "jitter in real time, are not in them):")
     for k, v in f.values.items():
         val, se = _pm(v, f.stderr[k], 6).split(" +/- ")
         print(f"  {k:28s} {val:>14} +/- {se:<10} (start {f.start[k]:.6g})")
@@ -110,7 +127,7 @@ def _run(argv) -> int:
         output_file("--out", a.out, YAML_SUFFIXES, inputs=[a.rig, *logs])
     if a.plot:
         output_file("--plot", a.plot, PLOT_SUFFIXES, inputs=[a.rig, *logs])
-    idn = procedure.identify(a.logs, start, names, output.upper_key(start))
+    idn = procedure.identify(a.logs, start, names, output.upper_key(start), a.command_delay)
     rep = output.report(idn)
     if a.out:
         text = output.rig_yaml(idn)

@@ -33,6 +33,8 @@ SIM_CHANNEL = {"acc_mq": "acc_mq", "acc_ms": "acc_ms", "acc_mns": "acc_mns",
                "force": "damper_force", "stroke": "stroke"}
 PRE_IMPACT_S = 0.01      # the fit window starts this long before the impact
 CORRELATED = 0.95        # |correlation| above which a pair is named
+SUBSTEPS = 10            # the replay's RK4 substeps a tick (run_drop's, the plant node's default):
+#                          a command delay acts from one of them, so it is resolved to 1/10 tick
 
 
 def _set_valve(rig: Rig, **kw) -> Rig:
@@ -117,12 +119,14 @@ class _Replay:
         return self.step_values(t)
 
 
-def simulate(rig: Rig, log: DropLog, model: str = "linear") -> dict:
-    """The model's sensor channels for this log's drop and commands (tared, like the log's)."""
+def simulate(rig: Rig, log: DropLog, model: str = "linear", delay_s: float = 0.0) -> dict:
+    """The model's sensor channels for this log's drop and commands (tared, like the log's);
+    `delay_s`: each command acts that long after its sample (run_drop's command_delay_s)."""
     passive = not any(c.enable for c in log.commands)
     res = run_drop(rig, log.drop_height, model=model,
                    control=None if passive else _Replay(log.commands, log.rate_hz),
-                   rate_hz=log.rate_hz, duration=log.duration, actuator=log.actuator)
+                   rate_hz=log.rate_hz, duration=log.duration, actuator=log.actuator,
+                   substeps=SUBSTEPS, command_delay_s=0.0 if passive else delay_s)
     return {k: res.traces[SIM_CHANNEL[k]] for k in CHANNELS}
 
 
@@ -169,8 +173,10 @@ class FitResult:
 
 
 def fit(logs: list[DropLog], start: Rig, names: list[str], seed: dict, impacts: list[float],
-        max_nfev: int = 60) -> FitResult:
-    """Least squares of `names` (rig key paths) from `seed` over all logs."""
+        max_nfev: int = 60, delays: list[float] | None = None) -> FitResult:
+    """Least squares of `names` (rig key paths) from `seed` over all logs; `delays`: each log's
+    command delay (s; None: 0)."""
+    delays = delays or [0.0] * len(logs)
     t0 = time.perf_counter()
     targets = [target(lg, ti) for lg, ti in zip(logs, impacts)]
     scale = np.array([seed[n] for n in names], float)
@@ -182,8 +188,8 @@ def fit(logs: list[DropLog], start: Rig, names: list[str], seed: dict, impacts: 
         rig = with_values(start, dict(zip(names, (np.exp(u) * scale).tolist())))
         n_fev[0] += 1
         out = []
-        for tg in targets:
-            sim = simulate(rig, tg.log)
+        for tg, d in zip(targets, delays):
+            sim = simulate(rig, tg.log, delay_s=d)
             for k in CHANNELS:
                 out.append((sim[k][tg.sel] - tg.log.channels[k][tg.sel]) / tg.sigma[k])
         r = np.concatenate(out)

@@ -45,6 +45,9 @@ class DropLog:
     faults: list = field(default_factory=list)  # "CODE (channel) at t=..." of the run
     truncated: bool = False
     plant_model: str = ""   # the simulated plant's model, when the log says (information only)
+    # sample -> the valve command acting, when the log knows it (lockstep: its plant's
+    # command_delay_s); None: a real-time drop, where it is the loop's and the bus's own time
+    command_delay_s: float | None = None
 
     @property
     def n(self) -> int:
@@ -95,16 +98,22 @@ def load_drop_log(path: str, frames: bool = True, allow_faults: bool = False) ->
     rest = _rest(data, where)
     t, ch, cyc = _samples(data, where, fs, rest)
     cmds = _commands(data, cyc, where, actuator, frames)
-    plant_model = ""
+    plant_model, delay = "", None
     cfg = data.metadata.get("config", {}).get("json")
     if cfg:
         try:
             import json
-            plant_model = str((json.loads(cfg).get("plant") or {}).get("model", ""))
-        except (ValueError, AttributeError):
+            plant = json.loads(cfg).get("plant") or {}
+            plant_model = str(plant.get("model", ""))
+            if run.get("lockstep") == "true":
+                delay = float(plant.get("command_delay_s") or 0.0)
+        except (ValueError, AttributeError, TypeError):
             plant_model = ""
+    if delay is not None and not 0.0 <= delay < 1.0 / fs:
+        raise IdentifyError(f"{where}: its plant's command_delay_s ({delay:g} s) is not under "
+                            f"one sample period ({1e3 / fs:g} ms): the replay does not model it")
     return DropLog(where, h, fs, actuator, str(run.get("controller", "")), t, ch, cmds, rest,
-                   faults, data.truncated, plant_model)
+                   faults, data.truncated, plant_model, delay)
 
 
 def _rest(data, where: str) -> dict:

@@ -62,6 +62,7 @@ def header(idn: Identification) -> str:
              "fitted: " + ", ".join(f"{k} = {v:.5g} +/- " + (
                  f"{f.stderr[k]:.2g}" if f.stderr[k] is not None else "n/a")
                  for k, v in f.values.items()),
+             delay_text(idn),
              f"reduced chi-square {f.reduced_chi2:.3g}; NRMSE start -> fitted: "
              + ", ".join(f"{k} {idn.nrmse_start[k]:.4f} -> {idn.nrmse[k]:.4f}"
                          for k in idn.nrmse if idn.nrmse[k] is not None)]
@@ -71,6 +72,24 @@ def header(idn: Identification) -> str:
     lines += [f"warning: {w}" for w in idn.warnings]
     lines.append("Everything not fitted (masses, valve, sensors, ...) is the start rig's.")
     return "".join(f"# {ln}\n" for ln in lines)
+
+
+def delay_text(idn: Identification) -> str:
+    """The command delays the replay used, in one line."""
+    parts = []
+    fitted = [d for d, src in zip(idn.delays, idn.delay_source) if src == "fitted"]
+    if fitted:
+        parts.append(f"{fitted[0] * 1e3:.2g} ms for the real-time logs, fitted (reduced "
+                     "chi-square " + ", ".join(f"{c:.3g} at {d * 1e3:.2g}"
+                                               for d, c in idn.delay_trials) + " ms)")
+    given = [d for d, src in zip(idn.delays, idn.delay_source) if src == "given"]
+    if given:
+        parts.append(f"{given[0] * 1e3:.3g} ms for the real-time logs (--command-delay)")
+    own = sorted({d for d, src in zip(idn.delays, idn.delay_source) if src == "log"})
+    if own:
+        parts.append("the lockstep logs' own (" + ", ".join(f"{d * 1e3:.3g}" for d in own)
+                     + " ms)")
+    return "command delay (sample -> the valve command acting): " + "; ".join(parts)
 
 
 def report(idn: Identification) -> dict:
@@ -84,5 +103,9 @@ def report(idn: Identification) -> dict:
                 "nrmse_start": dict(idn.nrmse_start), "reduced_chi2": f.reduced_chi2,
                 "start": dict(f.start), "seed": dict(f.seed), "evaluations": f.nfev,
                 "seconds": f.seconds, "termination": f.status, "logs": idn.validation,
-                "warnings": list(idn.warnings)},
+                "warnings": list(idn.warnings),
+                "command_delays": [{"log": lg.path, "delay_s": d, "source": src} for lg, d, src
+                                   in zip(idn.logs, idn.delays, idn.delay_source)],
+                "command_delay_trials": [{"delay_s": d, "reduced_chi2": c}
+                                         for d, c in idn.delay_trials]},
     }

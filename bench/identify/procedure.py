@@ -15,6 +15,7 @@ from .logdata import CHANNELS, DropLog, load_drop_log
 from .modal import model_free
 
 CHI2_MISMATCH = 4.0  # reduced chi-square above this: the model does not explain the data
+MAX_DELAY_STEPS = 9  # the real-time logs' command delay is looked for up to 9/10 of a tick
 
 
 @dataclass
@@ -29,6 +30,12 @@ class Identification:
     first_peak_error: float | None
     warnings: list = field(default_factory=list)
     sims: dict = field(default_factory=dict)  # "start" / "fitted" -> [channels per log]
+    # sample -> command acting, per log (s), and how it was had: "log" (a lockstep log's own
+    # plant setting), "given" (--command-delay), "fitted" (the real-time logs' best); the fitted
+    # one's trials: [(delay s, reduced chi-square)]
+    delays: list = field(default_factory=list)
+    delay_source: list = field(default_factory=list)
+    delay_trials: list = field(default_factory=list)
 
 
 def read_logs(paths: list[str]) -> list[DropLog]:
@@ -63,7 +70,10 @@ def seed_values(names: list[str], start: Rig, mfs: list[dict], logs: list[DropLo
 
 
 def identify(paths: list[str], start: Rig, names: list[str] | None = None,
-             upper_key: str = "upper.f_q") -> Identification:
+             upper_key: str = "upper.f_q", command_delay_s: float | None = None
+             ) -> Identification:
+    """`command_delay_s`: the real-time logs' sample -> command acting (None: fitted, the best
+    of the replay's substeps); a lockstep log has its own."""
     logs = read_logs(paths)
     names = names or greybox.default_free(logs, upper_key)
     greybox.check_free(names, logs)
@@ -80,9 +90,9 @@ def identify(paths: list[str], start: Rig, names: list[str] | None = None,
                             f"{lg.duration:.3f} s after release")
     impacts = [m["impact"]["time_s"] for m in mfs]
     seed = seed_values(names, start, mfs, logs)
-    res = greybox.fit(logs, start, names, seed, impacts)
+    res, delays, source, trials = _fit_delays(logs, start, names, seed, impacts, command_delay_s)
     idn = Identification(logs, start, {lg.path: m for lg, m in zip(logs, mfs)}, res, [], {}, {},
-                         None, warnings)
+                         None, warnings, delays=delays, delay_source=source, delay_trials=trials)
     _validate(idn, impacts)
     if res.reduced_chi2 > CHI2_MISMATCH:
         models = sorted({lg.plant_model for lg in logs if lg.plant_model})
@@ -104,6 +114,36 @@ def identify(paths: list[str], start: Rig, names: list[str] | None = None,
     return idn
 
 
+def _fit_delays(logs, start, names, seed, impacts, given):
+    """The fit, with each log's command delay: a lockstep log's own, else `given`, else the
+    delay (in substeps of the replay, common to the real-time logs) whose fit has the lowest
+    reduced chi-square, tried upwards from 0 until it rises. -> (fit, delays, sources, trials)"""
+    own = [lg.command_delay_s for lg in logs]
+    if given is not None:
+        for lg in logs:
+            if lg.command_delay_s is None and not 0.0 <= given < 1.0 / lg.rate_hz:
+                raise greybox.IdentifyError(f"--command-delay {given:g} s: not under {lg.path}'s "
+                                            f"sample period ({1e3 / lg.rate_hz:g} ms)")
+    source = ["log" if d is not None else "given" if given is not None else "fitted"
+              for d in own]
+
+    def run(d):
+        delays = [o if o is not None else d for o in own]
+        return greybox.fit(logs, start, names, seed, impacts, delays=delays), delays
+    if given is not None or all(d is not None for d in own):
+        res, delays = run(0.0 if given is None else given)
+        return res, delays, source, []
+    step = min(1.0 / (lg.rate_hz * greybox.SUBSTEPS) for lg, d in zip(logs, own) if d is None)
+    best = trials = None
+    for j in range(MAX_DELAY_STEPS + 1):
+        res, delays = run(j * step)
+        trials = (trials or []) + [(j * step, res.reduced_chi2)]
+        if best is not None and res.reduced_chi2 >= best[0].reduced_chi2:
+            break
+        best = (res, delays)
+    return best[0], best[1], source, trials
+
+
 def _validate(idn: Identification, impacts: list[float]) -> None:
     """Start and fitted rig against every log; pooled NRMSE per channel (the range of each
     channel over all logs); the first peak of mq, measured vs predicted by the fitted rig."""
@@ -111,11 +151,11 @@ def _validate(idn: Identification, impacts: list[float]) -> None:
     pooled = {"start": {k: [] for k in CHANNELS}, "fitted": {k: [] for k in CHANNELS}}
     meas_all = {k: [] for k in CHANNELS}
     worst = None
-    for lg, ti in zip(idn.logs, impacts):
+    for lg, ti, delay in zip(idn.logs, impacts, idn.delays):
         sel = greybox.target(lg, ti).sel
         row = {"log": lg.path, "actuator": lg.actuator, "controller": lg.controller}
         for label, rig in (("start", idn.start), ("fitted", idn.fit.rig)):
-            sim = greybox.simulate(rig, lg)
+            sim = greybox.simulate(rig, lg, delay_s=delay)
             idn.sims.setdefault(label, []).append(sim)
             row[f"nrmse_{label}"] = greybox.nrmse(lg.channels, sim, sel)
             for k in CHANNELS:

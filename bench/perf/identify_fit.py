@@ -46,7 +46,8 @@ def truth_rig_doc() -> dict:
 
 
 def make_log(root: Path, name: str, controller: str, actuator: str, duration: float = 1.0,
-             model: str = "linear", inject: list | None = None) -> Path:
+             model: str = "linear", inject: list | None = None,
+             command_delay_s: float = 0.0) -> Path:
     """One lockstep drop from 0.4 m on the truth rig; returns its log.mcap."""
     root.mkdir(parents=True, exist_ok=True)
     rig = root / "truth.yaml"
@@ -54,7 +55,7 @@ def make_log(root: Path, name: str, controller: str, actuator: str, duration: fl
         rig.write_text(yaml.safe_dump(truth_rig_doc()))
     cfg_path = root / f"{name}.yaml"
     cfg_path.write_text(yaml.safe_dump({
-        "plant": {"rig": str(rig), "model": model},
+        "plant": {"rig": str(rig), "model": model, "command_delay_s": command_delay_s},
         "loop": {"duration_s": duration},
         "faults": {"inject": inject or []}}))
     from bench.config import load_config
