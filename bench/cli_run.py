@@ -88,16 +88,15 @@ def _baseline_peak(path: str, drop: float) -> float:
         run = load_run(path)
     except LogError as e:
         raise UsageError(f"--baseline: {e}") from None
-    peak = run.metrics.get("first_peak_mq_mps2")
-    if peak is None:
-        why = ("no impact logged" if run.metrics.get("impact_time_s") is None else
-               "its log ends inside the first peak's window" + (", at its fault" if run.faults
-                                                                 else ""))
-        raise UsageError(f"--baseline {path}: the run has no first peak ({why})")
     f = run.fault_before_first_peak
     if f is not None:
         raise UsageError(f"--baseline {path}: the run faulted ({f['code']} at t={f['t']:+.3f} "
                          "s, before its first peak's window ended): not a baseline")
+    peak = run.metrics.get("first_peak_mq_mps2")
+    if peak is None:
+        why = ("no impact logged" if run.metrics.get("impact_time_s") is None else
+               "its log ends inside the first peak's window")
+        raise UsageError(f"--baseline {path}: the run has no first peak ({why})")
     h = run.metrics.get("drop_height_m")
     if h is not None and abs(h - drop) > 1e-9:
         # a reduction against another height would mean nothing

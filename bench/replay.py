@@ -65,10 +65,10 @@ class LoggedRun:
         """The first fault before the first peak's window ended (the valve fail-safe from
         there: the first peak is not the law's; a run to compare others with is not one), or
         None."""
-        from sim_plant.metrics import first_peak_end
+        from .run.metrics import fault_in_first_peak
         ti = self.metrics.get("impact_time_s")
-        return next((f for f in self.faults if f.get("t") is not None and (
-            ti is None or f["t"] <= first_peak_end(ti, self.rig.f_q))), None)
+        return next((f for f in self.faults if f.get("t") is not None
+                     and fault_in_first_peak(f["t"], ti, self.rig.f_q)), None)
 
     @property
     def outcome(self) -> str:
@@ -123,8 +123,11 @@ def load_run(path: str) -> LoggedRun:
     sel = tr["t"] >= 0.0
     from sim_plant.metrics import drop_metrics
     if rest is not None and sel.sum() >= 2:
+        first = next((e for e in events if e.get("kind") == "fault"
+                      and isinstance(e.get("t"), (int, float))), {})
         metrics = frame_metrics(tr["t"][sel], tr["acc_mq"][sel], tr["acc_mns"][sel],
-                                tr["stroke"][sel], tr["force"][sel], rest, rig.f_q, h, rig.g)
+                                tr["stroke"][sel], tr["force"][sel], rest, rig.f_q, h, rig.g,
+                                fault_t=first.get("t"), fault_channel=first.get("channel", ""))
     else:
         metrics = drop_metrics(np.zeros(0), np.zeros(0), np.zeros(0), f_q=rig.f_q, h=h)
     return LoggedRun(where, data, run, config, rig, None if cal.is_identity else cal, rest,

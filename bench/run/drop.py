@@ -27,7 +27,7 @@ from drivers.bus import open_bus
 from drivers.calibration import load_calibration
 from drivers.rig_io import RigIO
 from drivers.tx_retry import preflight_warnings
-from sim_plant.metrics import drop_metrics
+from sim_plant.metrics import drop_metrics, ends_in_first_peak, first_peak_end
 from sim_plant.rig import load_rig
 
 from ..clock import LockstepClock
@@ -44,7 +44,7 @@ from ..pipeline import Pipeline, TapBus, tare_count
 from ..state import Fault, FaultCode, RunState, RunStateMachine
 from ..trigger import SampleTrigger
 from .cycle import Cycle
-from .metrics import frame_metrics
+from .metrics import fault_in_first_peak, frame_metrics
 from .plant_host import PlantHost, bus_for_open
 from .procedure import Procedure
 from .progress import Progress, Traces
@@ -383,14 +383,23 @@ class DropRun:
         tr = traces.arrays()
         metrics = self._metrics(tr)
         ti = metrics.get("impact_time_s")
-        if ti is not None and metrics.get("first_peak_mq_mps2") is None and tr["t"].size:
+        f = sm.first_fault
+        peak = metrics.get("first_peak_mq_mps2")
+        if ti is not None and peak is None and tr["t"].size and ends_in_first_peak(
+                tr["t"], ti, self.rig.f_q):
             why = ("the run stopped at its fault" if sm.faulted else "the run was interrupted"
                    if self.interrupted else "a longer loop.duration_s logs it")
             self.warnings.append(
-                f"no first peak: the samples end {1e3 * (float(tr['t'][-1]) - ti):.0f} ms after "
-                f"the impact, inside the first peak's window (one upper period, "
-                f"{1e3 / self.rig.f_q:.0f} ms): {why}; max stroke and peak force are of the "
-                "samples before")
+                f"no first peak: the samples end {1e3 * (float(tr['t'][-1]) - ti):.0f} ms "
+                f"after the impact, inside the first peak's window (one upper period, "
+                f"{1e3 / self.rig.f_q:.0f} ms): {why}; max stroke and peak force are of "
+                "the samples before")
+        elif ti is not None and peak is None and f is not None and fault_in_first_peak(
+                f.t, ti, self.rig.f_q):
+            self.warnings.append(
+                f"no first peak: mq's accelerometer faulted ({f.code.name} at t={f.t:+.3f} s) "
+                f"inside the first peak's window (to t={first_peak_end(ti, self.rig.f_q):+.3f} "
+                "s): its readings from there are not readings")
         outcome = "interrupted" if self.interrupted else "fault" if sm.faulted else "ok"
         timed, counts = self.progress.samples_at_fault or (None, {})
         lsum = loop.stats.summary(timed)
@@ -441,5 +450,8 @@ class DropRun:
         t = tr["t"][sel]
         if rest is None or t.size < 2:
             return drop_metrics(np.zeros(0), np.zeros(0), np.zeros(0), f_q=self.rig.f_q, h=h)
+        f = self.sm.first_fault
         return frame_metrics(t, tr["acc_mq"][sel], tr["acc_mns"][sel], tr["stroke"][sel],
-                             tr["force"][sel], rest, self.rig.f_q, h, self.rig.g)
+                             tr["force"][sel], rest, self.rig.f_q, h, self.rig.g,
+                             fault_t=None if f is None else f.t,
+                             fault_channel="" if f is None else f.channel)

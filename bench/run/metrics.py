@@ -4,7 +4,7 @@ from __future__ import annotations
 import numpy as np
 
 from drivers.calibration import G  # (standard gravity: what an accelerometer reads at rest)
-from sim_plant.metrics import drop_metrics, ends_in_first_peak
+from sim_plant.metrics import drop_metrics, ends_in_first_peak, first_peak_end
 
 CONTACT_MPS2 = 3.0  # mns's kinematic acceleration above -g + this: the tyre pushes (free fall over)
 
@@ -41,13 +41,23 @@ def contact(t, acc_mns, g: float = G) -> tuple[int, float, float] | None:
     return i, ti, v
 
 
+def fault_in_first_peak(fault_t: float | None, impact_time: float | None, f_q: float) -> bool:
+    """A fault at `fault_t` (s from release; None: none) before the first peak's window ended:
+    from there the valve is fail-safe, so the window's maximum is not the law's first peak."""
+    return fault_t is not None and (impact_time is None
+                                    or fault_t <= first_peak_end(impact_time, f_q))
+
+
 def frame_metrics(t, acc_mq, acc_mns, stroke, force, rest: dict, f_q: float, h: float,
-                  g: float = G) -> dict:
+                  g: float = G, fault_t: float | None = None, fault_channel: str = "") -> dict:
     """sim_plant.metrics from decoded sensor samples (what bench-run, replay and report use).
 
     Kinematic accelerations are the readings minus their mean at rest (tare: g + bias). The
     impact and the speed then: `contact`. Bounce cannot be told from these sensors (no tyre
-    force), nor the suspension force (the transducer measures the damper's): None.
+    force), nor the suspension force (the transducer measures the damper's): None. `fault_t`,
+    `fault_channel`: the run's first fault (s from release) and its channel: mq's accelerometer
+    faulted before the first peak's window ended leaves no first peak (its readings from the
+    fault on are not readings: a NaN is sent as 0, flagged, and read as free fall's g).
     """
     t = np.asarray(t, float)
     a_q = np.asarray(acc_mq, float) - rest["acc_mq"]
@@ -66,6 +76,7 @@ def frame_metrics(t, acc_mq, acc_mns, stroke, force, rest: dict, f_q: float, h: 
     # a log that ends inside the first peak's window (one upper period from the impact: a run
     # cut short) has no first peak: its maximum so far is not it (9.85 m/s^2 of a drop stopped
     # 7 ms after its impact)
-    if ends_in_first_peak(t, ti, f_q):
+    if ends_in_first_peak(t, ti, f_q) or (
+            fault_channel == "acc_mq" and fault_in_first_peak(fault_t, ti, f_q)):
         m["first_peak_mq_mps2"] = None
     return m

@@ -480,8 +480,7 @@ def test_sensor_silent_mid_drop_fails_safe_within_3_cycles(tmp_path):
                and "max stroke and peak force are of the samples before" in w
                for w in res.warnings), res.warnings
     # as a baseline, the run is refused for what it is, not for a missing impact
-    with pytest.raises(cli_run.UsageError, match="ends inside the first peak's window, at its "
-                       "fault"):
+    with pytest.raises(cli_run.UsageError, match="the run faulted \\(SENSOR_SILENT at t=\\+0.3"):
         cli_run._baseline_peak(str(res.log_path), 0.4)
     assert replay(load_run(str(res.log_path))).bit_exact  # a faulted log replays too
 
@@ -492,6 +491,7 @@ def test_a_baseline_that_faulted_before_its_first_peak_is_refused(tmp_path, caps
     run = _drop_run(tmp_path, text='faults: {inject: ["valve-fault@t=0.2"]}\n',
                     controller="passive")
     res = run.execute()
+    # its own first peak is the fail-safe valve's (mq's accelerometer is sound)
     assert res.outcome == "fault" and res.metrics["first_peak_mq_mps2"] is not None
     with pytest.raises(cli_run.UsageError, match="the run faulted \\(VALVE_FAULT at t=\\+0.2"):
         cli_run._baseline_peak(str(res.log_path), 0.4)
@@ -502,6 +502,27 @@ def test_a_baseline_that_faulted_before_its_first_peak_is_refused(tmp_path, caps
                                                        "--json"])
     assert rc == 0 and len(rep["warnings"]) == 1 and "faulted (VALVE_FAULT" in rep["warnings"][0]
     assert "bench-report: warning:" in err
+
+
+@pytest.mark.parametrize("at, inside", [(0.3, True), (0.6, False)])
+def test_a_fault_inside_the_first_peaks_window_leaves_no_first_peak(tmp_path, at, inside):
+    # a NaN on mq's accelerometer at 0.3 s (14 ms after the impact): sent as 0 and flagged, the
+    # loop faults and the window's maximum was 9.85 m/s^2 (free fall's g), reported as the first
+    # peak with no warning; after the window (ends at 0.419 s) the peak is the law's
+    run = _drop_run(tmp_path, text=f'faults: {{inject: ["nan:acc_mq@t={at}"]}}\n',
+                    controller="smc")
+    res = run.execute()
+    assert res.faults[0]["code"] == "SENSOR_RANGE" and res.faults[0]["t"] == pytest.approx(at)
+    peak = res.metrics["first_peak_mq_mps2"]
+    truth = res.truth["truth_metrics"]["first_peak_mq_mps2"]
+    logged = load_run(str(res.log_path)).metrics["first_peak_mq_mps2"]
+    if inside:
+        assert peak is None and logged is None  # bench-run's and the log's readers' alike
+        assert any(w.startswith("no first peak: mq's accelerometer faulted (SENSOR_RANGE at "
+                                "t=+0.300 s)") for w in res.warnings), res.warnings
+    else:  # the plant's own truth: the frames' peak is the law's, to the sensor noise
+        assert peak == logged == pytest.approx(truth, rel=0.01)
+        assert not any(w.startswith("no first peak") for w in res.warnings)
 
 
 def test_preflight_refuses_a_valve_that_does_not_echo(tmp_path):
