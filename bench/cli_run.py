@@ -232,14 +232,8 @@ def _run(argv) -> int:
         raise UsageError(f"--rate {rate:g}: outside 50..10000 Hz")
     baseline = _baseline_peak(a.baseline, a.drop) if a.baseline else None
     from sim_plant.rig import load_rig
+    # (its rig files checked by load_config: unit slips too, bench.faults.check_rig)
     rig = load_rig(cfg["rig"] or (cfg["plant"] or {}).get("rig"))
-    from .faults import check_rig
-    try:  # unit slips the rig loader lets through (mm for m, above the mechanical limit)
-        for r in {rig.source: rig, **({cfg["plant"]["rig"]: load_rig(cfg["plant"]["rig"])}
-                                      if cfg["plant"] and cfg["plant"]["rig"] else {})}.values():
-            check_rig(r)
-    except ValueError as e:
-        raise UsageError(str(e)) from None
     if a.drop > rig.drop_max:
         raise UsageError(f"--drop {a.drop:g}: above the rig's limit of {rig.drop_max:g} m "
                          f"({rig.source}: limits.drop_max)")

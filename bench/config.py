@@ -248,5 +248,25 @@ def load_config(path: str | None = None) -> dict:
         d = cfg if sec is None else cfg[sec]
         if d is not None and d.get(key) and not os.path.isabs(d[key]):
             d[key] = os.path.join(base, d[key])
+    _check_files(cfg, where)
     cfg["_source"] = where
     return cfg
+
+
+def _check_files(cfg: dict, where: str) -> None:
+    """The rig and calibration files the config names, read now: one that cannot serve (or a
+    rig value this bench cannot have: a unit slip, bench.faults.check_rig) is refused naming
+    this config and its key too (the loader's message names only the file)."""
+    from drivers.calibration import load_calibration
+    from sim_plant.rig import load_rig
+
+    from .faults import check_rig
+    plant = cfg["plant"] or {}
+    for key, path, load in (("rig", cfg["rig"], lambda p: check_rig(load_rig(p))),
+                            ("plant.rig", plant.get("rig"), lambda p: check_rig(load_rig(p))),
+                            ("calibration", cfg["calibration"], load_calibration)):
+        if path:
+            try:
+                load(path)
+            except ValueError as e:  # (RigError, CalibrationError: SchemaErrors, ValueErrors)
+                raise ConfigError(f"{where}: {key}: {str(e).splitlines()[0]}") from None

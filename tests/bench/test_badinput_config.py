@@ -80,7 +80,15 @@ def test_bad_rig_file(tmp_path, capsys, edit, what):
     assert edit[0] in RIG_TEXT
     rig.write_text(RIG_TEXT.replace(edit[0], edit[1], 1))
     rc, err = _bench_run(tmp_path, capsys, config=f"plant:\n  rig: {rig}\n")
-    _refused(rc, err, str(rig), what)
+    # the rig file named, and the config and its key that named it
+    _refused(rc, err, f"cfg.yaml: plant.rig: {rig}", what)
+
+
+@pytest.mark.parametrize("key", ["rig", "calibration"])
+def test_a_missing_file_the_config_names_is_named_with_its_key(tmp_path, capsys, key):
+    rc, err = _bench_run(tmp_path, capsys, config=f"{key}: nowhere.yaml\n")
+    _refused(rc, err, f"cfg.yaml: {key}: {tmp_path / 'nowhere.yaml'}: cannot read")
+    assert not (tmp_path / "run").exists()
 
 
 @pytest.mark.parametrize("channel", ["stroke", "acc_mq"])
@@ -89,7 +97,7 @@ def test_calibration_missing_a_sensor(tmp_path, capsys, channel):
     cal.write_text("\n".join(ln for ln in CAL_TEXT.splitlines()
                              if not ln.strip().startswith(f"{channel}:")) + "\n")
     rc, err = _bench_run(tmp_path, capsys, config=f"calibration: {cal}\n")
-    _refused(rc, err, str(cal), f"channels.{channel}: missing")
+    _refused(rc, err, f"cfg.yaml: calibration: {cal}", f"channels.{channel}: missing")
     assert not (tmp_path / "run").exists()  # (read once the folder was made: not left empty)
 
 

@@ -96,13 +96,22 @@ def test_every_schema_key_has_its_default_in_the_yaml():
 
 
 def test_file_paths_are_relative_to_the_config_file(tmp_path):
+    import shutil
+
+    from drivers.codec import DBC_PATH
+    from sim_plant.rig import default_rig_path
     sub = tmp_path / "lab"
-    sub.mkdir()
+    (sub / "rigs").mkdir(parents=True)
+    shutil.copy(default_rig_path(), sub / "rigs" / "bench1.yaml")
+    shutil.copy(default_rig_path(), sub / "r.yaml")
+    cal = tmp_path / "abs" / "cal.yaml"  # (read: the files a config names must exist)
+    cal.parent.mkdir()
+    shutil.copy(DBC_PATH.with_name("calibration.yaml"), cal)
     p = sub / "c.yaml"
-    p.write_text("rig: rigs/bench1.yaml\ncalibration: /abs/cal.yaml\nplant:\n  rig: r.yaml\n")
+    p.write_text(f"rig: rigs/bench1.yaml\ncalibration: {cal}\nplant:\n  rig: r.yaml\n")
     cfg = load_config(str(p))
     assert cfg["rig"] == str(sub / "rigs" / "bench1.yaml")
-    assert cfg["calibration"] == "/abs/cal.yaml"
+    assert cfg["calibration"] == str(cal)
     assert cfg["plant"]["rig"] == str(sub / "r.yaml")
 
 
