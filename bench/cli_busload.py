@@ -41,7 +41,7 @@ def _run(argv) -> int:
         for f in r.frames:
             print(f"{f.name:<14}{f.frame_id:>#6x}{f.timing:>8}{f.bits:>6}{f.per_s:>10.1f}"
                   f"{f.bits_per_s:>10.0f}")
-        print(f"total {r.bits_per_s:.0f} bit/s = {100 * r.load:.1f} % of {r.bitrate:g} bit/s at "
+        print(f"total {r.bits_per_s:.0f} bit/s = {100 * r.load:.1f} % of {r.bitrate:.0f} bit/s at "
               f"{r.rate_hz:g} Hz; max loop rate {r.max_rate_hz:.0f} Hz (100 %), "
               f"{r.max_rate_70_hz:.0f} Hz (70 %)")
     if r.warning:

@@ -339,7 +339,7 @@ def _print_compute(cp: dict) -> None:
 def _print_bus(bb: dict) -> None:
     print(f"\n[bus] {bb['frames_per_cycle']} frames per cycle ({', '.join(bb['tick_frames'])})"
           f" + {bb['fixed_frames_per_s']:.0f} fixed-rate frames/s; load "
-          f"{100 * bb['load']:.1f} % at {bb['rate_hz']:g} Hz, {bb['bitrate']:g} bit/s; "
+          f"{100 * bb['load']:.1f} % at {bb['rate_hz']:g} Hz, {bb['bitrate']:.0f} bit/s; "
           f"bus-limited loop rate {bb['max_rate_hz']:.0f} Hz")
     a = bb.get("achieved")
     if a:

@@ -155,7 +155,7 @@ def _print_summary(s: dict) -> None:
                  "lost from the fault on)")
         print(f"             sample-locked: {lp['late_samples']} late, {lp['lost_samples']} "
               f"lost samples{after}; rig period {_fmt(lp.get('rig_period_us'), ' us', '.3f')}"
-              + (f" ({drift:+.0f} ppm)" if drift is not None else ""))
+              + (f" ({round(drift) or 0:+d} ppm)" if drift is not None else ""))
     if lp.get("rx_max_gap_ms") is not None:
         po = lp.get("plant_overruns")
         stall = lp.get("stall_max_ms") or 0.0
@@ -180,6 +180,9 @@ def _out_dir(a, cfg, controller, rate) -> tuple[Path, bool]:
     if (out / LOG_NAME).exists():  # a run's record is not overwritten by the next
         raise UsageError(f"--out {out}: holds a run already ({LOG_NAME}): choose another folder "
                          "or remove it")
+    if out.exists() and not out.is_dir():
+        raise UsageError(f"--out {out}: a file, not a folder: a run folder holds the log and "
+                         "its summary")
     made = not out.exists()
     try:  # an unwritable run folder is bad input: refused before anything starts
         out.mkdir(parents=True, exist_ok=True)

@@ -82,9 +82,9 @@ def bus_load(rate_hz: float = 1000.0, bitrate: float = 1_000_000.0,
     max_70 = max(0.0, (WARN_LOAD * bitrate - fixed_bps) / tick_bits) if tick_bits else float("inf")
     warning = None
     if load > 1.0:
-        warning = (f"bus overloaded: {100 * load:.1f} % at {rate_hz:g} Hz, {bitrate:g} bit/s "
+        warning = (f"bus overloaded: {100 * load:.1f} % at {rate_hz:g} Hz, {bitrate:.0f} bit/s "
                    f"(max {max_rate:.0f} Hz)")
     elif load > WARN_LOAD:
         warning = (f"bus load {100 * load:.1f} % above {100 * WARN_LOAD:.0f} % at {rate_hz:g} Hz "
-                   f"(keep the loop below {max_70:.0f} Hz at {bitrate:g} bit/s)")
+                   f"(keep the loop below {max_70:.0f} Hz at {bitrate:.0f} bit/s)")
     return BusLoad(rate_hz, bitrate, frames, total, load, max_rate, max_70, warning)
