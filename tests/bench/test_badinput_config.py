@@ -179,6 +179,14 @@ def test_bad_command_line(tmp_path, capsys, args, what):
     assert not (tmp_path / "run").exists()
 
 
+def test_an_out_that_is_a_file_is_named_so(tmp_path, capsys):
+    f = tmp_path / "notes.txt"
+    f.write_text("the lab's notes\n")
+    rc = cli_run.main(["--drop", "0.4", "--lockstep", "--out", str(f)])
+    _refused(rc, capsys.readouterr().err, f"--out {f}: a file, not a folder")
+    assert f.read_text() == "the lab's notes\n"
+
+
 def test_drop_above_a_lower_rig_limit(tmp_path, capsys):
     rig = tmp_path / "rig.yaml"
     rig.write_text(RIG_TEXT.replace("drop_max: 0.76", "drop_max: 0.5", 1))
