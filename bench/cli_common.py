@@ -168,6 +168,22 @@ def output_file(opt: str, path: str | os.PathLike, suffixes: Sequence[str],
     os.unlink(name)
 
 
+def output_folder(opt: str, path: str | os.PathLike) -> bool:
+    """Make, before any work, the folder a tool writes its runs into, and refuse one it cannot
+    use (a file of that name, a place it cannot be made or written). -> True if it was made."""
+    p = os.fspath(path)
+    if os.path.exists(p) and not os.path.isdir(p):
+        raise UsageError(f"{opt} {p}: a file, not a folder")
+    made = not os.path.exists(p)
+    try:
+        os.makedirs(p, exist_ok=True)
+        if not os.access(p, os.W_OK | os.X_OK):
+            raise PermissionError(13, "Permission denied")
+    except OSError as e:
+        raise UsageError(f"{opt} {p}: folder not writable: {e.strerror or e}") from None
+    return made
+
+
 def ask_operator(prompt: str) -> bool:
     """y/yes on the terminal before a release (bench-run's lab config, bench-campaign's rig
     mode). Ctrl-C at the question means no: the run's handler only sets a flag, and input()

@@ -1,20 +1,27 @@
 """bench-reliability: run the fault catalogue (and bench-run's process faults), write
 docs/reliability.md.
 
-    bench-reliability [--out DIR] [--doc docs/reliability.md] [--only NAME ...] [--no-process]
+    bench-reliability [--out DIR] [--doc docs/reliability.md] [--only CASE ...] [--no-process]
                       [--json]
+    bench-reliability --soak N [--warmup W] [--out DIR] [--doc docs/reliability.md] [--json]
 
-Exit 1 if any row fails its bound, 2 on a bad argument (one line).
+A line per case on stderr as it finishes (progress); the summary (cases ok, the document
+written) on stdout, or on stderr with --json (stdout is then the one JSON object).
+
+Exit 1 if any row fails its bound, 2 on a bad argument (one line on stderr, before any case
+runs: an unknown --only case, a --doc that is not a writable .md file, an --out that is not a
+folder that can be made and written).
 """
 from __future__ import annotations
 
+import difflib
 import json
 import sys
 import tempfile
 from dataclasses import asdict
 from pathlib import Path
 
-from .cli_common import Parser, UsageError, run_cli
+from .cli_common import Parser, UsageError, output_file, output_folder, run_cli
 from .reliability import CASES, run_case, run_process_faults, write_doc
 from .reliability.lvdt import lvdt_rows
 from .reliability.report import failsafe_text, later_faults, write_soak
@@ -24,8 +31,11 @@ from .reliability.soak import as_json, run_soak, soak_section
 def _parser() -> Parser:
     p = Parser(prog="bench-reliability",
                description="Run the fault catalogue, write docs/reliability.md")
-    p.add_argument("--out", help="folder for the runs (default: a temporary one)")
-    p.add_argument("--doc", default="docs/reliability.md", help="where to write the table")
+    p.add_argument("--out", metavar="DIR",
+                   help="folder for the runs, made if need be (default: a temporary one)")
+    p.add_argument("--doc", default="docs/reliability.md", metavar="FILE.md",
+                   help="where to write the table (default: docs/reliability.md; not with "
+                        "--only)")
     p.add_argument("--only", nargs="+", metavar="CASE",
                    help="case specs or names to run (no document)")
     p.add_argument("--no-process", action="store_true", help="skip the process faults")
@@ -40,14 +50,44 @@ def _body(argv: list) -> int:
     a = _parser().parse_args(argv)
     if a.soak is not None and not (a.soak >= 1 and 0 <= a.warmup < a.soak):
         raise UsageError(f"--soak {a.soak} --warmup {a.warmup}: need N >= 1 and 0 <= warm-up < N")
-    known = {c.spec for c in CASES} | {c.name for c in CASES}
-    unknown = [x for x in a.only or () if x not in known]
-    if unknown:  # (else a typo runs nothing and says ok)
-        raise UsageError(f"--only {' '.join(unknown)}: not a catalogue case (specs: "
-                         f"{', '.join(c.spec for c in CASES)})")
+    _check_only(a.only)
+    # every output checked before the first case runs (not a failure after 20 s of runs)
+    if a.soak is not None or not a.only:  # --only writes no document
+        output_file("--doc", a.doc, (".md",))
+    if a.out is not None:  # (under a regular file the first case failed, with a traceback)
+        output_folder("--out", a.out)
     with tempfile.TemporaryDirectory(prefix="dropbench-reliability-") as tmp:
         out = Path(a.out) if a.out is not None else Path(tmp)
         return _soak(a, out) if a.soak is not None else _run(a, out)
+
+
+def _check_only(only) -> None:
+    """--only: every entry a case's spec or its name, matched exactly (else a typo runs nothing
+    and says ok); the error lists what can be given, one line: spec "name" per case."""
+    known = {c.spec for c in CASES} | {c.name for c in CASES}
+    unknown = [x for x in only or () if x not in known]
+    if not unknown:
+        return
+    lower = {k.lower(): k for k in known}  # the hint ignores case and takes a part of a spec
+    close = {lower[k] for x in unknown for k in
+             difflib.get_close_matches(x.lower(), lower, n=3, cutoff=0.6)
+             + [k for k in lower if len(x) >= 3 and x.lower() in k]}
+    hint = ("did you mean " + " or ".join(_quote(k) for k in sorted(close)[:4]) + "? "
+            if close else "")
+    raise UsageError(f"--only {' '.join(_quote(x) for x in unknown)}: not a catalogue case; "
+                     f"{hint}give a spec or a name: "
+                     + ", ".join(f"{c.spec} {_quote(c.name, always=True)}" for c in CASES))
+
+
+def _quote(x: str, always: bool = False) -> str:
+    """As the shell needs it given: a name with spaces or parentheses in quotes."""
+    return f'"{x}"' if always or any(ch in x for ch in " ()'") else x
+
+
+def _summary(line: str, json_out: bool) -> None:
+    """The run's result: stdout (what the tool produced; the per-case progress is stderr), or
+    stderr with --json, where stdout is the one JSON object."""
+    print(line, file=sys.stderr if json_out else sys.stdout)
 
 
 def _soak(a, out: Path) -> int:
@@ -61,7 +101,10 @@ def _soak(a, out: Path) -> int:
     r = run_soak(a.soak, out / "soak", warmup=a.warmup, progress=progress,
                  checkpoint=lambda part: write_soak(soak_section(part, cmd), a.doc))
     write_soak(soak_section(r, cmd), a.doc)
-    sys.stderr.write(f"wrote the soak figures into {a.doc}\n")
+    f = r.figures()
+    _summary(f"soak {f['drops']} drops: {'ok' if r.ok() else 'FAIL'} ({f['faults']} with a "
+             f"fault, {f['not_ok']} not ok, {f['replay_not_exact']} not replayed bit for bit); "
+             f"wrote the soak figures into {a.doc}", a.json)
     if a.json:
         print(json.dumps(as_json(r), default=str))
     return 0 if r.ok() else 1
@@ -84,7 +127,12 @@ def _run(a, out: Path) -> int:
     lvdt = [] if a.only else lvdt_rows(out / "lvdt")
     if not a.only:
         write_doc(rows, proc, a.doc, lvdt)
-        sys.stderr.write(f"wrote {a.doc}\n")
+    bad = [r.name for r in rows if not r.ok] + [n for n, r in proc.items() if not r["ok"]]
+    _summary(f"{sum(r.ok for r in rows)} of {len(rows)} cases ok"
+             + (f", {sum(r['ok'] for r in proc.values())} of {len(proc)} process faults ok"
+                if proc else "")
+             + (f" (FAIL: {', '.join(bad)})" if bad else "")
+             + ("" if a.only else f"; wrote {a.doc}"), a.json)
     if a.json:
         print(json.dumps({"rows": [asdict(r) for r in rows], "process": proc}, default=str))
     return 0 if all(r.ok for r in rows) and all(r["ok"] for r in proc.values()) else 1

@@ -24,7 +24,7 @@ from pathlib import Path
 from drivers.calibration import G
 
 from .cli_common import (Parser as _Parser, UsageError, add_actuator, add_config, add_controller,
-                         add_drop, add_json, ask_operator, number, run_cli)
+                         add_drop, add_json, ask_operator, number, output_folder, run_cli)
 from .config import MAX_DROP_M, load_config
 from .mcap_read import LOG_NAME
 
@@ -180,16 +180,7 @@ def _out_dir(a, cfg, controller, rate) -> tuple[Path, bool]:
     if (out / LOG_NAME).exists():  # a run's record is not overwritten by the next
         raise UsageError(f"--out {out}: holds a run already ({LOG_NAME}): choose another folder "
                          "or remove it")
-    if out.exists() and not out.is_dir():
-        raise UsageError(f"--out {out}: a file, not a folder: a run folder holds the log and "
-                         "its summary")
-    made = not out.exists()
-    try:  # an unwritable run folder is bad input: refused before anything starts
-        out.mkdir(parents=True, exist_ok=True)
-        if not os.access(out, os.W_OK | os.X_OK):
-            raise PermissionError(13, "Permission denied")
-    except OSError as e:
-        raise UsageError(f"--out {out}: log folder not writable: {e.strerror or e}") from None
+    made = output_folder("--out", out)  # (an unwritable one: refused before anything starts)
     # a full disk is refused before anything moves: ~1.5 kB of log per cycle, twice over
     need = 3e3 * rate * (cfg["preflight"]["window_s"] + cfg["loop"]["duration_s"] + 2.0)
     free = shutil.disk_usage(out).free
