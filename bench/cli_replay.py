@@ -36,9 +36,9 @@ def build_parser():
 def _stream(a) -> int:
     """--live: the log streamed to Foxglove at its pace (a recorded drop plays like a live one)."""
     from .live import open_live, play
-    from .mcap_read import read_log
+    from .mcap_read import RUN_METADATA, read_log
     speed = 1.0 if a.speed is None else a.speed
-    log = read_log(a.log)
+    log = read_log(a.log, require=RUN_METADATA)
     view = open_live(a)
     try:
         if a.wait is None or a.wait > 0:
@@ -48,10 +48,20 @@ def _stream(a) -> int:
         st = play(log, view, speed)
     finally:
         vs = view.close()
-    print(json.dumps({"log": log.path, **st, "live": vs}) if a.json else
-          f"streamed     {st['messages']} messages ({st['log_s']:.3f} s of log) in "
-          f"{st['wall_s']:.3f} s to {vs['url']}")
+    print(json.dumps({"log": log.path, **st, "live": vs}) if a.json else _played(st, vs, a))
     return 0
+
+
+def _played(st: dict, vs: dict, a) -> str:
+    """The --live summary: the log's messages played, and what of them the view sent (it keeps
+    one per topic every 1/--live-rate of log time, /state and /events all)."""
+    lost = "".join(f", {n} {what}" for n, what in (
+        (vs["dropped"], "dropped (the server fell behind)"),
+        (vs["unsent_bytes"], "bytes unsent at the end")) if n)
+    return (f"played       {st['messages']} log messages ({st['log_s']:.3f} s of log) in "
+            f"{st['wall_s']:.3f} s: {vs['sent']} sent to {vs['url']} (decimated to "
+            f"{a.live_rate:g} per topic and second; /state, /events: all){lost}"
+            + (f"; {vs['error']}" if vs["error"] else ""))
 
 
 def _num(v):
@@ -100,6 +110,8 @@ def _run(argv) -> int:
                                 repr(c.force_N), repr(c.target_force_N), int(c.enable), c.mode,
                                 "" if lg is None else repr(lg.get("current_mA")),
                                 "" if lg is None else repr(lg.get("target_force_N"))])
+        except BrokenPipeError:
+            raise  # (--csv /dev/stdout | head): the reader left, run_cli's exit 141
         except OSError as e:
             raise UsageError(f"--csv {a.csv}: {e.strerror or e}") from None
     # a run refused or cut before release logged no command: no mismatch, nothing to vouch for

@@ -249,7 +249,8 @@ def play(log, view: LiveView, speed: float = 1.0, sleep=time.sleep,
          clock=time.perf_counter) -> dict:
     """Stream a read log (bench.mcap_read.LogData) to `view` at its own pace (`speed` times it):
     every channel merged in log_time order, each message sent when its log time comes, with
-    its log time (so Foxglove shows the drop's own clock)."""
+    its log time (so Foxglove shows the drop's own clock). `messages`: the log's messages
+    handed to `view`, not what it sent on (a LiveView decimates: its `stats()["sent"]`)."""
     if not (speed > 0 and speed < float("inf")):
         raise LiveError(f"--speed {speed!r}: must be a positive number")
 

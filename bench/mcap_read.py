@@ -3,7 +3,9 @@ the run's folder (bench-run --out), which holds it as LOG_NAME.
 
 A truncated file (a crash, kill -9) is read up to its last complete record (`truncated=True`);
 hostile ones (bad magic, huge records, decompression bombs) are refused with a one-line
-`LogError`, in bounded memory.
+`LogError`, in bounded memory. `require=RUN_METADATA` (or `check_metadata(data)`) refuses a log
+without a bench-run's metadata, and says so when the file was cut before them (a run killed as
+it started).
 """
 from __future__ import annotations
 
@@ -13,11 +15,17 @@ import struct
 from dataclasses import dataclass, field
 
 from mcap.exceptions import McapError
-from mcap.records import Attachment, Channel, Chunk, Footer, Message, Metadata, Schema, Statistics
+from mcap.records import (Attachment, Channel, Chunk, Footer, Header, Message, Metadata, Schema,
+                          Statistics)
 from mcap.stream_reader import StreamReader, breakup_chunk
 
 
 LOG_NAME = "log.mcap"  # a run folder's log
+# the metadata bench-run writes before its first message (bench.run.drop), in that order, and
+# the keys of each a replay needs: {record name: keys}
+RUN_METADATA = {"run": ("drop_height_m", "sample_rate_hz", "controller", "actuator"),
+                "config": ("json",), "rig": (), "calibration": ("json",)}
+_HEAD = (Header, Schema, Channel, Metadata, Attachment)  # what comes before the first message
 
 
 class LogError(ValueError):
@@ -33,6 +41,8 @@ class LogData:
     has_summary: bool = False
     schemas: dict = field(default_factory=dict)  # topic -> schema name
     attachments: dict = field(default_factory=dict)  # name -> (media_type, bytes)
+    size: int = 0  # bytes in the file
+    head_read: bool = False  # a record past the header, metadata and attachments was read
 
     def topic(self, name: str) -> list:
         return [obj for _, obj in self.messages.get(name, [])]
@@ -45,9 +55,10 @@ def log_file(path) -> str:
 
 
 def read_log(path: str, max_file_bytes: int = 1 << 30, max_record_bytes: int = 64 << 20,
-             topics: set | None = None) -> LogData:
+             topics: set | None = None, require=()) -> LogData:
     """Read every message of `path` (or only `topics`). Truncated files: up to the last complete
-    record, `truncated=True`. Anything else malformed: `LogError`."""
+    record, `truncated=True`. Anything else malformed: `LogError`. `require`: the metadata the
+    caller needs (`check_metadata`; RUN_METADATA: a bench-run log's)."""
     where = log_file(path)
     if os.path.isdir(path) and not os.path.isfile(where):
         raise LogError(f"{os.fspath(path)}: a folder without {LOG_NAME} (not a bench-run run "
@@ -60,7 +71,7 @@ def read_log(path: str, max_file_bytes: int = 1 << 30, max_record_bytes: int = 6
     if size > max_file_bytes:
         f.close()
         raise LogError(f"{where}: log is {size} bytes, above the {max_file_bytes}-byte limit")
-    out = LogData(path=where)
+    out = LogData(path=where, size=size)
     channels: dict[int, Channel] = {}
     schemas: dict[int, Schema] = {}
     done = False
@@ -72,6 +83,8 @@ def read_log(path: str, max_file_bytes: int = 1 << 30, max_record_bytes: int = 6
                 raise LogError(f"{where}: not an MCAP file (bad magic)")
             reader = StreamReader(f, emit_chunks=True, record_size_limit=max_record_bytes)
             for rec in reader.records:
+                if not out.head_read and not isinstance(rec, _HEAD):
+                    out.head_read = True
                 if isinstance(rec, Chunk):
                     if rec.compression not in ("", "zstd", "lz4"):
                         raise LogError(f"{where}: unsupported chunk compression "
@@ -110,7 +123,25 @@ def read_log(path: str, max_file_bytes: int = 1 << 30, max_record_bytes: int = 6
                                f"{type(e).__name__}: {e}") from None
     if not done:
         out.truncated = True
+    check_metadata(out, require)
     return out
+
+
+def check_metadata(data: LogData, require=RUN_METADATA) -> None:
+    """`LogError` (one line, naming the file once) unless `data` holds each metadata record
+    `require` names ({name: keys}, or names) with those keys. A file cut before the end of its
+    metadata says so, and how many bytes it has: a run killed as it started, not a foreign log."""
+    for name in require:
+        rec = data.metadata.get(name)
+        if rec is None and data.truncated and not data.head_read:
+            where = "inside" if data.metadata else "before"
+            raise LogError(f"{data.path}: log cut {where} its metadata ({data.size} bytes, no "
+                           f"{name!r} record)")
+        if rec is None:
+            raise LogError(f"{data.path}: missing {name!r} (not a bench-run log?)")
+        for key in require[name] if isinstance(require, dict) else ():
+            if key not in rec:
+                raise LogError(f"{data.path}: {name}: missing {key!r} (not a bench-run log?)")
 
 
 def _add_message(out: LogData, r: Message, channels, schemas, topics, where) -> None:

@@ -23,7 +23,7 @@ from drivers.calibration import Calibration, from_mapping
 from drivers.rig_io import RigIO
 from sim_plant.rig import load_rig
 
-from .mcap_read import LogData, LogError, read_log
+from .mcap_read import RUN_METADATA, LogData, LogError, read_log
 from .offline import rig_stack
 from .pipeline import Pipeline, ListBus, tare_count
 from .run import frame_metrics
@@ -84,7 +84,7 @@ def _need(d: dict, key: str, where: str):
 
 def load_run(path: str) -> LoggedRun:
     """Read a bench-run log: metadata, events, sensor traces and the drop metrics."""
-    data = read_log(path)
+    data = read_log(path, require=RUN_METADATA)  # (a log cut before its metadata: said so)
     where = data.path
     meta = data.metadata
     run = _need(meta, "run", where)
@@ -95,6 +95,8 @@ def load_run(path: str) -> LoggedRun:
         float(_need(run, "sample_rate_hz", where + ": run"))
         _need(run, "controller", where + ": run")
         _need(run, "actuator", where + ": run")
+    except LogError:
+        raise
     except (KeyError, TypeError, ValueError) as e:
         raise LogError(f"{where}: bad run metadata: {e}") from None
     rig_meta = _need(meta, "rig", where)
