@@ -215,8 +215,10 @@ def test_kill_9_during_live_leaves_a_readable_log_and_no_process(tmp_path, mode)
     c = Client(port)
     c.start()
     extra = ["--lockstep"] if mode == "lockstep" else []
-    p = subprocess.Popen(_bench_run(port, out, *extra, "--config", cfg),
-                         stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    err = tmp_path / "stderr.txt"  # (what the run said, should the check below fail)
+    with open(err, "wb") as fe:
+        p = subprocess.Popen(_bench_run(port, out, *extra, "--config", cfg),
+                             stdout=subprocess.DEVNULL, stderr=fe)
     try:
         for _ in range(1200):
             if c.n > 300 and (out / "log.mcap").exists() \
@@ -224,7 +226,8 @@ def test_kill_9_during_live_leaves_a_readable_log_and_no_process(tmp_path, mode)
                 break
             time.sleep(0.05)
         kids = {k for _, k in _started_by(p.pid)}
-        assert c.n > 300 and kids == ({b"live"} if extra else {b"live", b"plant"})
+        assert c.n > 300 and kids == ({b"live"} if extra else {b"live", b"plant"}), \
+            (c.n, kids, p.poll(), err.read_text()[-2000:])
         p.kill()
         p.wait(timeout=10)
     finally:
