@@ -91,12 +91,17 @@ def default_config() -> dict:
 def load_config(path: str | Path) -> dict:
     """Read a YAML controller config (a subset of defaults.yaml) -> validated full config."""
     doc = read_yaml(path, ConfigError, "controller config")
-    if isinstance(doc, Mapping) and doc and not set(doc) & set(SCHEMA.fields):
-        # not one key of a controller config: a file of another kind (a bench config, a rig)
+    foreign = [k for k in doc if k not in SCHEMA.fields] if isinstance(doc, Mapping) else []
+    if foreign and 2 * len(foreign) > len(doc):
+        # most of its keys are none of a controller config's: a file of another kind (a bench
+        # config; a rig file, which shares `active:` with a controller config)
+        kind = ("none of its keys is one" if len(foreign) == len(doc) else
+                f"{len(foreign)} of its {len(doc)} keys are not a controller config's")
         where = ("a bench config? its `controller:` section is the controller config; "
-                 if "controller" in doc else "")
-        fail(ConfigError, str(path), str(next(iter(doc))),
-             f"unknown key: not a controller config, none of its keys is one ({where}known: "
+                 if "controller" in doc else "a rig file? give it as --rig; "
+                 if "masses" in doc else "")
+        fail(ConfigError, str(path), str(foreign[0]),
+             f"unknown key: not a controller config, {kind} ({where}known: "
              f"{', '.join(SCHEMA.fields)})")
     return validate_config(doc or {}, where=str(path))
 

@@ -181,6 +181,15 @@ def test_a_bench_config_given_as_a_controller_config_is_named(tmp_path):
         load_config(p)
 
 
+def test_a_rig_file_given_as_a_controller_config_is_named():
+    # it shares `active:` with a controller config: it got the generic "name: unknown key"
+    from sim_plant.rig import default_rig_path
+    with pytest.raises(ConfigError, match=r"default.yaml: name: unknown key: not a controller "
+                       r"config, \d+ of its \d+ keys are not a controller config's \(a rig "
+                       r"file\? give it as --rig"):
+        load_config(default_rig_path())
+
+
 def test_make_stack_rejects_unknown_names_and_missing_parts():
     with pytest.raises(ConfigError, match="unknown name 'lqr'"):
         make_stack("lqr", "active", None, MODEL)
