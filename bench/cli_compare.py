@@ -15,6 +15,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import sys
 
 from .cli_common import (Parser, UsageError, add_actuator, add_config, add_drop, add_json, add_rig,
@@ -62,7 +63,9 @@ def _heights(text: str) -> list[float]:
 
 
 def _title(name: str, rig, cfg, drop: str) -> str:
-    return (f"{name}: {rig.name} rig, {drop}, 1 kHz, "
+    # the rig's file too: a copied, edited rig keeps the `name:` it was copied with
+    src = f" ({os.path.basename(rig.source)})" if rig.source else ""
+    return (f"{name}: {rig.name} rig{src}, {drop}, 1 kHz, "
             + (f"active force <= {cfg['active']['force_max_N']:.0f} N" if name == "active"
                else "servo valve"))
 

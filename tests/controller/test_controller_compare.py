@@ -67,8 +67,11 @@ def test_sweep_tables_are_titled_with_their_actuator(capsys):
     assert main(["--sweep", "0.2,0.4", "--duration", "0.6", "--markdown"]) == 0
     out = capsys.readouterr().out
     titles = [ln for ln in out.splitlines() if ln.startswith("### ")]
-    assert titles == ["### active: default rig, drops 0.2, 0.4 m, 1 kHz, active force <= 3000 N",
-                      "### semi-active: default rig, drops 0.2, 0.4 m, 1 kHz, servo valve"]
+    # the rig's name and its file (a copied, edited rig keeps the name it was copied with)
+    assert titles == ["### active: default rig (default.yaml), drops 0.2, 0.4 m, 1 kHz, active "
+                      "force <= 3000 N",
+                      "### semi-active: default rig (default.yaml), drops 0.2, 0.4 m, 1 kHz, "
+                      "servo valve"]
     assert "| soft base 30/90 %, valve: nominal + smc |" in out
 
 
