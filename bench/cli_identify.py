@@ -45,23 +45,13 @@ def _delay(text: str) -> float:
     except ValueError:
         raise argparse.ArgumentTypeError(f"not a number of seconds: {text!r}") from None
     if not (math.isfinite(v) and v >= 0.0):
-        raise argparse.ArgumentTypeError(f"must be >= 0 s, got {text}")
+        raise argparse.ArgumentTypeError(f"must be a finite number of seconds >= 0, got {text}")
     return v
-
-
-def _pm(v: float, se: float | None, min_digits: int = 4) -> str:
-    """`v +/- se`, se to 2 significant digits and v to the same decimal place (at least
-    `min_digits` decimals: a tiny se is not printed as 0.0000)."""
-    if se is None or not math.isfinite(se) or se <= 0.0:
-        return f"{v:.{min_digits}g} +/- n/a"
-    d = 1 - math.floor(math.log10(se))  # the decimal of se's second significant digit
-    if d < 0:  # (an se of 100 or more: v and se to its tens, hundreds...)
-        return f"{round(v, d):.0f} +/- {round(se, d):.0f}"
-    return f"{v:.{d}f} +/- {se:.{d}f}"
 
 
 def _print(idn, rep: dict) -> None:
     from .identify import output
+    from .identify.output import pm
     f = idn.fit
     for path, m in rep["model_free"].items():
         imp, ring, base, st = m["impact"], m["upper_mode"], m["upper_on_base"], m["static"]
@@ -70,11 +60,11 @@ def _print(idn, rep: dict) -> None:
               f"free fall), {imp['speed_mps']:.3f} m/s ({imp['speed_error_pct']:+.2f} % vs "
               f"sqrt(2gh))")
         ld = ring["log_decrement_damping_ratio"]
-        print(f"  upper mode   {_pm(ring['frequency_hz'], ring['frequency_se_hz'])} Hz, zeta "
-              f"{_pm(ring['damping_ratio'], ring['damping_ratio_se'])} (zeta from the log "
+        print(f"  upper mode   {pm(ring['frequency_hz'], ring['frequency_se_hz'])} Hz, zeta "
+              f"{pm(ring['damping_ratio'], ring['damping_ratio_se'])} (zeta from the log "
               f"decrement: {'n/a' if ld is None else f'{ld:.4f}'}), as it rings on ms")
-        print(f"  upper system f_q {_pm(base['f_q_hz'], base['f_q_se_hz'])} Hz, xi "
-              f"{_pm(base['xi'], base['xi_se'])} (mq's response to ms)")
+        print(f"  upper system f_q {pm(base['f_q_hz'], base['f_q_se_hz'])} Hz, xi "
+              f"{pm(base['xi'], base['xi_se'])} (mq's response to ms)")
         ks = st["ks_static_N_per_m"]
         print(f"  static       stroke {st['static_stroke_m'] * 1e3:.2f} mm"
               f"{'' if st['settled'] else ' (not settled)'}"
@@ -85,12 +75,13 @@ def _print(idn, rep: dict) -> None:
                         else f"{dm[f'c_{ph}_Ns_per_m']:.0f} N s/m") + f" ({dm[f'{ph}_samples']} "
             "samples)" for ph in ("compression", "extension")) + " (the valve fail-safe)")
     print(output.delay_text(idn))
-    print(f"fit ({f.nfev} simulations, {f.seconds:.1f} s, reduced chi-square "
+    fits = f" in {f.fits} fits" if f.fits > 1 else ""
+    print(f"fit ({f.nfev} simulations{fits}, {f.seconds:.1f} s, reduced chi-square "
           f"{f.reduced_chi2:.3g}; the standard errors are the residuals' scatter alone, as")
     print("     white noise: the model's and the logs' own errors, e.g. the commands' timing "
           "jitter in real time, are not in them):")
     for k, v in f.values.items():
-        val, se = _pm(v, f.stderr[k], 6).split(" +/- ")
+        val, se = pm(v, f.stderr[k], 6).split(" +/- ")
         print(f"  {k:28s} {val:>14} +/- {se:<10} (start {f.start[k]:.6g})")
     for c in rep["correlated"]:
         a, b = c["parameters"]

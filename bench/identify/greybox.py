@@ -170,6 +170,7 @@ class FitResult:
     status: str
     blind: list = field(default_factory=list)  # parameters the residuals do not depend on
     converged: bool = True
+    fits: int = 1  # least-squares fits run for it (bench-identify's command delay search)
 
 
 def fit(logs: list[DropLog], start: Rig, names: list[str], seed: dict, impacts: list[float],

@@ -4,6 +4,7 @@ as any rig) and the JSON report."""
 from __future__ import annotations
 
 import dataclasses
+import math
 import os
 import time
 from pathlib import Path
@@ -12,6 +13,7 @@ import yaml
 
 from sim_plant.rig import Rig, default_rig_path
 
+from . import greybox
 from .procedure import Identification
 
 
@@ -25,6 +27,17 @@ def upper_key(start: Rig) -> str:
     """`upper.kq` if the start rig file gives kq, else `upper.f_q`."""
     up = _start_doc(start).get("upper")
     return "upper.kq" if isinstance(up, dict) and "kq" in up else "upper.f_q"
+
+
+def pm(v: float, se: float | None, min_digits: int = 4) -> str:
+    """`v +/- se`, se to 2 significant digits and v to the same decimal place (at least
+    `min_digits` decimals: a tiny se is not printed as 0.0000)."""
+    if se is None or not math.isfinite(se) or se <= 0.0:
+        return f"{v:.{min_digits}g} +/- n/a"
+    d = 1 - math.floor(math.log10(se))  # the decimal of se's second significant digit
+    if d < 0:  # (an se of 100 or more: v and se to its tens, hundreds...)
+        return f"{round(v, d):.0f} +/- {round(se, d):.0f}"
+    return f"{v:.{d}f} +/- {se:.{d}f}"
 
 
 def _sig(v: float) -> float:
@@ -59,9 +72,8 @@ def header(idn: Identification) -> str:
     lines = [f"Fitted by bench-identify, {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}, "
              f"from the start rig {idn.start.source or idn.start.name}",
              "logs: " + ", ".join(os.path.abspath(lg.path) for lg in idn.logs),
-             "fitted: " + ", ".join(f"{k} = {v:.5g} +/- " + (
-                 f"{f.stderr[k]:.2g}" if f.stderr[k] is not None else "n/a")
-                 for k, v in f.values.items()),
+             "fitted: " + ", ".join(f"{k} = {pm(v, f.stderr[k], 6)}"
+                                    for k, v in f.values.items()),
              delay_text(idn),
              f"reduced chi-square {f.reduced_chi2:.3g}; NRMSE start -> fitted: "
              + ", ".join(f"{k} {idn.nrmse_start[k]:.4f} -> {idn.nrmse[k]:.4f}"
@@ -75,21 +87,26 @@ def header(idn: Identification) -> str:
 
 
 def delay_text(idn: Identification) -> str:
-    """The command delays the replay used, in one line."""
+    """The command delays the replay used, in one line (a delay acts from a substep: it is
+    resolved to a tenth of a tick, 0.1 ms at 1 kHz)."""
     parts = []
+    grid = f"{1e3 / (min(lg.rate_hz for lg in idn.logs) * greybox.SUBSTEPS):g} ms"
     fitted = [d for d, src in zip(idn.delays, idn.delay_source) if src == "fitted"]
     if fitted:
-        parts.append(f"{fitted[0] * 1e3:.2g} ms for the real-time logs, fitted (reduced "
-                     "chi-square " + ", ".join(f"{c:.3g} at {d * 1e3:.2g}"
-                                               for d, c in idn.delay_trials) + " ms)")
+        parts.append(f"{fitted[0] * 1e3:.3g} ms for the real-time logs, fitted on a {grid} grid "
+                     "(reduced chi-square " + ", ".join(f"{c:.3g} at {d * 1e3:.3g}"
+                                                         for d, c in idn.delay_trials) + " ms)")
     given = [d for d, src in zip(idn.delays, idn.delay_source) if src == "given"]
     if given:
-        parts.append(f"{given[0] * 1e3:.3g} ms for the real-time logs (--command-delay)")
+        parts.append(f"{given[0] * 1e3:.3g} ms for the real-time logs (--command-delay, on the "
+                     f"replay's {grid} grid)")
     own = sorted({d for d, src in zip(idn.delays, idn.delay_source) if src == "log"})
     if own:
         parts.append("the lockstep logs' own (" + ", ".join(f"{d * 1e3:.3g}" for d in own)
                      + " ms)")
-    return "command delay (sample -> the valve command acting): " + "; ".join(parts)
+    if "none" in idn.delay_source:
+        parts.append("none for the logs without commands")
+    return "command delay (sample -> its command acting): " + "; ".join(parts)
 
 
 def report(idn: Identification) -> dict:
@@ -101,7 +118,7 @@ def report(idn: Identification) -> dict:
         "model_free": idn.model_free,
         "fit": {"nrmse": dict(idn.nrmse), "first_peak_error": idn.first_peak_error,
                 "nrmse_start": dict(idn.nrmse_start), "reduced_chi2": f.reduced_chi2,
-                "start": dict(f.start), "seed": dict(f.seed), "evaluations": f.nfev,
+                "start": dict(f.start), "seed": dict(f.seed), "evaluations": f.nfev, "fits": f.fits,
                 "seconds": f.seconds, "termination": f.status, "logs": idn.validation,
                 "warnings": list(idn.warnings),
                 "command_delays": [{"log": lg.path, "delay_s": d, "source": src} for lg, d, src

@@ -31,8 +31,8 @@ class Identification:
     warnings: list = field(default_factory=list)
     sims: dict = field(default_factory=dict)  # "start" / "fitted" -> [channels per log]
     # sample -> command acting, per log (s), and how it was had: "log" (a lockstep log's own
-    # plant setting), "given" (--command-delay), "fitted" (the real-time logs' best); the fitted
-    # one's trials: [(delay s, reduced chi-square)]
+    # plant setting), "given" (--command-delay), "fitted" (the real-time logs' best), "none" (a
+    # log without valve commands); the fitted one's trials: [(delay s, reduced chi-square)]
     delays: list = field(default_factory=list)
     delay_source: list = field(default_factory=list)
     delay_trials: list = field(default_factory=list)
@@ -90,7 +90,8 @@ def identify(paths: list[str], start: Rig, names: list[str] | None = None,
                             f"{lg.duration:.3f} s after release")
     impacts = [m["impact"]["time_s"] for m in mfs]
     seed = seed_values(names, start, mfs, logs)
-    res, delays, source, trials = _fit_delays(logs, start, names, seed, impacts, command_delay_s)
+    res, delays, source, trials = _fit_delays(logs, start, names, seed, impacts, command_delay_s,
+                                              warnings)
     idn = Identification(logs, start, {lg.path: m for lg, m in zip(logs, mfs)}, res, [], {}, {},
                          None, warnings, delays=delays, delay_source=source, delay_trials=trials)
     _validate(idn, impacts)
@@ -114,34 +115,52 @@ def identify(paths: list[str], start: Rig, names: list[str] | None = None,
     return idn
 
 
-def _fit_delays(logs, start, names, seed, impacts, given):
-    """The fit, with each log's command delay: a lockstep log's own, else `given`, else the
-    delay (in substeps of the replay, common to the real-time logs) whose fit has the lowest
-    reduced chi-square, tried upwards from 0 until it rises. -> (fit, delays, sources, trials)"""
-    own = [lg.command_delay_s for lg in logs]
+def _fit_delays(logs, start, names, seed, impacts, given, warnings):
+    """The fit, with each log's command delay: a lockstep log's own; for the real-time logs
+    with commands `given` (on the replay's grid: a tenth of a tick), else the delay on that
+    grid, common to them, whose fit has the lowest reduced chi-square, tried upwards from 0
+    until it rises; a log without commands has none. -> (fit, delays, sources, trials), the
+    fit's nfev and seconds those of all the fits run."""
+    step = min(1.0 / (lg.rate_hz * greybox.SUBSTEPS) for lg in logs)
     if given is not None:
-        for lg in logs:
-            if lg.command_delay_s is None and not 0.0 <= given < 1.0 / lg.rate_hz:
-                raise greybox.IdentifyError(f"--command-delay {given:g} s: not under {lg.path}'s "
-                                            f"sample period ({1e3 / lg.rate_hz:g} ms)")
-    source = ["log" if d is not None else "given" if given is not None else "fitted"
-              for d in own]
+        if given >= 1.0 / max(lg.rate_hz for lg in logs):
+            raise greybox.IdentifyError(f"--command-delay {given:g} s: not under the logs' "
+                                        f"sample period ({1e3 / max(lg.rate_hz for lg in logs):g}"
+                                        " ms)")
+        given = round(math.floor(given / step + 1e-9) * step, 9)  # as run_drop applies it
+    own = [lg.command_delay_s if lg.command_delay_s is not None
+           else 0.0 if not any(c.enable for c in lg.commands) else None for lg in logs]
+    source = ["log" if lg.command_delay_s is not None else "none" if d is not None else
+              "given" if given is not None else "fitted" for lg, d in zip(logs, own)]
+    if given is not None and "given" not in source:
+        warnings.append("--command-delay: no real-time log with valve commands among these: "
+                        "not used (a lockstep log has its own)")
+    fits = []
 
     def run(d):
         delays = [o if o is not None else d for o in own]
-        return greybox.fit(logs, start, names, seed, impacts, delays=delays), delays
-    if given is not None or all(d is not None for d in own):
+        fits.append(greybox.fit(logs, start, names, seed, impacts, delays=delays))
+        return fits[-1], delays
+    trials = []
+    if given is not None or "fitted" not in source:
         res, delays = run(0.0 if given is None else given)
-        return res, delays, source, []
-    step = min(1.0 / (lg.rate_hz * greybox.SUBSTEPS) for lg, d in zip(logs, own) if d is None)
-    best = trials = None
-    for j in range(MAX_DELAY_STEPS + 1):
-        res, delays = run(j * step)
-        trials = (trials or []) + [(j * step, res.reduced_chi2)]
-        if best is not None and res.reduced_chi2 >= best[0].reduced_chi2:
-            break
-        best = (res, delays)
-    return best[0], best[1], source, trials
+    else:
+        best = None
+        for j in range(MAX_DELAY_STEPS + 1):
+            res, delays = run(round(j * step, 9))
+            trials.append((delays[source.index("fitted")], res.reduced_chi2))
+            if best is not None and res.reduced_chi2 >= best[0].reduced_chi2:
+                break
+            best = (res, delays)
+        else:
+            warnings.append(f"the command delay is at the end of its search "
+                            f"({trials[-1][0] * 1e3:g} ms), its reduced chi-square still "
+                            "falling: the real-time logs' delay may be longer (--command-delay "
+                            "fixes one)")
+        res, delays = best
+    res.nfev, res.seconds = sum(f.nfev for f in fits), sum(f.seconds for f in fits)
+    res.fits = len(fits)
+    return res, delays, source, trials
 
 
 def _validate(idn: Identification, impacts: list[float]) -> None:

@@ -5,6 +5,7 @@ import os
 import pytest
 
 from bench import cli_identify
+from bench.identify import output
 from bench.mcap_read import read_log
 
 from identify_logs import make_log
@@ -124,4 +125,4 @@ def test_outputs_that_would_fail_or_overwrite_an_input_are_refused_before_the_fi
     (249667.0, 123.4, "249670 +/- 120"),  # two significant digits of se, v to the same place
 ])
 def test_values_print_to_their_standard_errors_decimal(v, se, text):
-    assert cli_identify._pm(v, se) == text
+    assert output.pm(v, se) == text

@@ -62,6 +62,20 @@ def test_a_hidden_delay_is_fitted_to_its_substep(delayed, monkeypatch):
     assert chi[0] > chi[1] > chi[2] > chi[3] < chi[4]
     assert idn.fit.reduced_chi2 == chi[3] < 1.3
     assert abs(idn.fit.values["upper.f_q"] / TRUTH["f_q"] - 1) < 0.002
+    assert idn.fit.fits == 5  # its simulations and seconds are the five fits'
+    # a delay given is applied on the replay's grid (run_drop: from the substep that holds it)
+    given = procedure.identify([path], load_rig(), command_delay_s=0.00039)
+    assert given.delay_source == ["given"] and given.delays == [pytest.approx(DELAY)]
+    assert given.fit.reduced_chi2 == pytest.approx(chi[3]) and given.fit.fits == 1
+
+
+def test_a_delay_is_given_only_to_real_time_logs_with_commands(delayed, tmp_path):
+    path, truth = delayed
+    # a lockstep log keeps its own, and the operator is told the given one went unused
+    idn = procedure.identify([path], load_rig(), command_delay_s=0.0001)
+    assert idn.delays == [DELAY] and idn.delay_source == ["log"]
+    assert any(w.startswith("--command-delay: no real-time log with valve commands")
+               for w in idn.warnings)
 
 
 def test_the_cli_reports_the_delay_it_used(delayed, capsys):
@@ -73,14 +87,14 @@ def test_the_cli_reports_the_delay_it_used(delayed, capsys):
     assert rep["fit"]["command_delay_trials"] == []
     assert cli_identify.main([path, "--rig", rig]) == 0
     out = capsys.readouterr().out
-    assert "command delay (sample -> the valve command acting): the lockstep logs' own (0.3 ms)" \
-        in out
+    assert "command delay (sample -> its command acting): the lockstep logs' own (0.3 ms)" in out
 
 
 @pytest.mark.parametrize("arg, needle", [
-    ("-0.1", "argument --command-delay: must be >= 0 s, got -0.1"),
+    ("-0.1", "argument --command-delay: must be a finite number of seconds >= 0, got -0.1"),
     ("x", "argument --command-delay: not a number of seconds: 'x'"),
-    ("nan", "argument --command-delay: must be >= 0 s, got nan"),
+    ("nan", "argument --command-delay: must be a finite number of seconds >= 0, got nan"),
+    ("0.005", "--command-delay 0.005 s: not under the logs' sample period (1 ms)"),
 ])
 def test_a_bad_command_delay_is_one_line(delayed, capsys, arg, needle):
     path, _ = delayed
@@ -88,3 +102,20 @@ def test_a_bad_command_delay_is_one_line(delayed, capsys, arg, needle):
                               "--command-delay", arg]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and needle in err, err
+
+
+def test_a_log_without_commands_has_no_delay_to_fit(tmp_path, monkeypatch):
+    # the passive law on the active actuator sends no command: two identical fits were run and
+    # a "fitted" delay reported for it
+    path = str(make_log(tmp_path, "pas", "passive", "active", duration=0.8))
+    real = procedure.read_logs
+
+    def as_real_time(paths):
+        logs = real(paths)
+        for lg in logs:
+            lg.command_delay_s = None
+        return logs
+    monkeypatch.setattr(procedure, "read_logs", as_real_time)
+    idn = procedure.identify([path], load_rig())
+    assert idn.delay_source == ["none"] and idn.delays == [0.0]
+    assert idn.delay_trials == [] and idn.fit.fits == 1
