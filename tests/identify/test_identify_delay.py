@@ -43,16 +43,21 @@ def truth_impact(lg, truth):
     return model_free(lg, truth)["impact"]["time_s"]
 
 
-def test_a_hidden_delay_is_fitted_to_its_substep(delayed, monkeypatch):
-    path, truth = delayed
+def _hide_delays(monkeypatch):
+    """The logs' own delays hidden: what a real-time log gives."""
     real = procedure.read_logs
 
-    def as_real_time(paths):  # the log's own delay hidden: what a real-time log gives
+    def as_real_time(paths):
         logs = real(paths)
         for lg in logs:
             lg.command_delay_s = None
         return logs
     monkeypatch.setattr(procedure, "read_logs", as_real_time)
+
+
+def test_a_hidden_delay_is_fitted_to_its_substep(delayed, monkeypatch):
+    path, truth = delayed
+    _hide_delays(monkeypatch)
     idn = procedure.identify([path], load_rig())
     assert idn.delay_source == ["fitted"]
     assert idn.delays[0] == pytest.approx(DELAY)
@@ -108,14 +113,7 @@ def test_a_log_without_commands_has_no_delay_to_fit(tmp_path, monkeypatch):
     # the passive law on the active actuator sends no command: two identical fits were run and
     # a "fitted" delay reported for it
     path = str(make_log(tmp_path, "pas", "passive", "active", duration=0.8))
-    real = procedure.read_logs
-
-    def as_real_time(paths):
-        logs = real(paths)
-        for lg in logs:
-            lg.command_delay_s = None
-        return logs
-    monkeypatch.setattr(procedure, "read_logs", as_real_time)
+    _hide_delays(monkeypatch)
     idn = procedure.identify([path], load_rig())
     assert idn.delay_source == ["none"] and idn.delays == [0.0]
     assert idn.delay_trials == [] and idn.fit.fits == 1
