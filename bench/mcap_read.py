@@ -55,7 +55,7 @@ def log_file(path) -> str:
 
 
 def read_log(path: str, max_file_bytes: int = 1 << 30, max_record_bytes: int = 64 << 20,
-             topics: set | None = None, require=()) -> LogData:
+             topics: set | None = None, require: dict | None = None) -> LogData:
     """Read every message of `path` (or only `topics`). Truncated files: up to the last complete
     record, `truncated=True`. Anything else malformed: `LogError`. `require`: the metadata the
     caller needs (`check_metadata`; RUN_METADATA: a bench-run log's)."""
@@ -123,13 +123,14 @@ def read_log(path: str, max_file_bytes: int = 1 << 30, max_record_bytes: int = 6
                                f"{type(e).__name__}: {e}") from None
     if not done:
         out.truncated = True
-    check_metadata(out, require)
+    if require:
+        check_metadata(out, require)
     return out
 
 
-def check_metadata(data: LogData, require=RUN_METADATA) -> None:
+def check_metadata(data: LogData, require: dict = RUN_METADATA) -> None:
     """`LogError` (one line, naming the file once) unless `data` holds each metadata record
-    `require` names ({name: keys}, or names) with those keys. A file cut before the end of its
+    `require` names ({name: keys}) with those keys. A file cut before the end of its
     metadata says so, and how many bytes it has: a run killed as it started, not a foreign log."""
     for name in require:
         rec = data.metadata.get(name)
@@ -139,7 +140,7 @@ def check_metadata(data: LogData, require=RUN_METADATA) -> None:
                            f"{name!r} record)")
         if rec is None:
             raise LogError(f"{data.path}: missing {name!r} (not a bench-run log?)")
-        for key in require[name] if isinstance(require, dict) else ():
+        for key in require[name]:
             if key not in rec:
                 raise LogError(f"{data.path}: {name}: missing {key!r} (not a bench-run log?)")
 

@@ -76,30 +76,22 @@ class LoggedRun:
         return "fault" if self.faults else "ok" if self.ended else "not ended"
 
 
-def _need(d: dict, key: str, where: str):
-    if key not in d:
-        raise LogError(f"{where}: missing {key!r} (not a bench-run log?)")
-    return d[key]
-
-
 def load_run(path: str) -> LoggedRun:
     """Read a bench-run log: metadata, events, sensor traces and the drop metrics."""
-    data = read_log(path, require=RUN_METADATA)  # (a log cut before its metadata: said so)
+    # every record and key a replay needs is there (mcap_read.check_metadata: one line if not,
+    # and a log cut before its metadata said so)
+    data = read_log(path, require=RUN_METADATA)
     where = data.path
     meta = data.metadata
-    run = _need(meta, "run", where)
+    run = meta["run"]
     try:
-        config = json.loads(_need(meta, "config", where)["json"])
-        cal_map = json.loads(_need(meta, "calibration", where)["json"])
-        h = float(_need(run, "drop_height_m", where + ": run"))
-        float(_need(run, "sample_rate_hz", where + ": run"))
-        _need(run, "controller", where + ": run")
-        _need(run, "actuator", where + ": run")
-    except LogError:
-        raise
-    except (KeyError, TypeError, ValueError) as e:
+        config = json.loads(meta["config"]["json"])
+        cal_map = json.loads(meta["calibration"]["json"])
+        h = float(run["drop_height_m"])
+        float(run["sample_rate_hz"])
+    except (TypeError, ValueError) as e:
         raise LogError(f"{where}: bad run metadata: {e}") from None
-    rig_meta = _need(meta, "rig", where)
+    rig_meta = meta["rig"]
     rig = _load_logged_rig(rig_meta, where)
     try:
         cal = from_mapping(cal_map, f"{where}: calibration")
