@@ -161,6 +161,14 @@ class DropResult:
 Control = "Callable[[float, SensorReading, Truth], ActuatorCommand]"
 
 
+def delay_substep(command_delay_s: float, rate_hz: float, substeps: int) -> int:
+    """The substep of its tick a command delayed this long takes over from (Arrivals.due's
+    rule, the plant node's: the one that holds the arrival)."""
+    if not command_delay_s:
+        return 0
+    return min(int(math.floor(command_delay_s * rate_hz * substeps + 1e-9)), substeps)
+
+
 def run_drop(rig: Rig, drop_height: float, model: str = "linear", integrator: str = "rk4",
              control=None, rate_hz: float = 1000.0, substeps: int = 10, duration: float = 1.5,
              actuator: str = "passive", sensors: SensorSuite | None = None,
@@ -191,9 +199,7 @@ def run_drop(rig: Rig, drop_height: float, model: str = "linear", integrator: st
         plant = AdaptivePlant(rig, drop_height, model=model, actuator=actuator,
                               rtol=rtol, atol=atol)
 
-    # the substep a delayed command takes over from (Arrivals.due's rule, the plant node's)
-    delay_j = (min(int(math.floor(command_delay_s * rate_hz * substeps + 1e-9)), substeps)
-               if command_delay_s else 0)
+    delay_j = delay_substep(command_delay_s, rate_hz, substeps)
     tl = tgrid.tolist()  # the tick times as floats (the callback and the truths get these)
     sample = sensors.sample
 

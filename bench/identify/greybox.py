@@ -122,7 +122,7 @@ class _Replay:
 def simulate(rig: Rig, log: DropLog, model: str = "linear", delay_s: float = 0.0) -> dict:
     """The model's sensor channels for this log's drop and commands (tared, like the log's);
     `delay_s`: each command acts that long after its sample (run_drop's command_delay_s)."""
-    passive = not any(c.enable for c in log.commands)
+    passive = not log.commanded
     res = run_drop(rig, log.drop_height, model=model,
                    control=None if passive else _Replay(log.commands, log.rate_hz),
                    rate_hz=log.rate_hz, duration=log.duration, actuator=log.actuator,

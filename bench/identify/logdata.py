@@ -57,6 +57,11 @@ class DropLog:
     def duration(self) -> float:
         return (self.n - 1) / self.rate_hz
 
+    @property
+    def commanded(self) -> bool:
+        """Any valve command enabled (else the drop was passive throughout: none to replay)."""
+        return any(c.enable for c in self.commands)
+
     def valve_open(self, deadband_mA: float) -> np.ndarray:
         """Per sample: the command leaves the passive damper alone (fail-safe, a current within
         the valve's dead band, or no active force)."""

@@ -8,6 +8,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from sim_plant.offline import delay_substep
 from sim_plant.rig import Rig
 
 from . import greybox
@@ -121,15 +122,15 @@ def _fit_delays(logs, start, names, seed, impacts, given, warnings):
     grid, common to them, whose fit has the lowest reduced chi-square, tried upwards from 0
     until it rises; a log without commands has none. -> (fit, delays, sources, trials), the
     fit's nfev and seconds those of all the fits run."""
-    step = min(1.0 / (lg.rate_hz * greybox.SUBSTEPS) for lg in logs)
+    rate = max(lg.rate_hz for lg in logs)  # (its tenth of a tick: the finest grid)
+    step = 1.0 / (rate * greybox.SUBSTEPS)
     if given is not None:
-        if given >= 1.0 / max(lg.rate_hz for lg in logs):
+        if given >= 1.0 / rate:
             raise greybox.IdentifyError(f"--command-delay {given:g} s: not under the logs' "
-                                        f"sample period ({1e3 / max(lg.rate_hz for lg in logs):g}"
-                                        " ms)")
-        given = round(math.floor(given / step + 1e-9) * step, 9)  # as run_drop applies it
+                                        f"sample period ({1e3 / rate:g} ms)")
+        given = round(delay_substep(given, rate, greybox.SUBSTEPS) * step, 9)  # as applied
     own = [lg.command_delay_s if lg.command_delay_s is not None
-           else 0.0 if not any(c.enable for c in lg.commands) else None for lg in logs]
+           else 0.0 if not lg.commanded else None for lg in logs]
     source = ["log" if lg.command_delay_s is not None else "none" if d is not None else
               "given" if given is not None else "fitted" for lg, d in zip(logs, own)]
     if given is not None and "given" not in source:
