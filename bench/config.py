@@ -261,9 +261,10 @@ def _check_files(cfg: dict, where: str) -> None:
     from sim_plant.rig import load_rig
 
     from .faults import check_rig
+    def rig(path):
+        check_rig(load_rig(path))
     plant = cfg["plant"] or {}
-    for key, path, load in (("rig", cfg["rig"], lambda p: check_rig(load_rig(p))),
-                            ("plant.rig", plant.get("rig"), lambda p: check_rig(load_rig(p))),
+    for key, path, load in (("rig", cfg["rig"], rig), ("plant.rig", plant.get("rig"), rig),
                             ("calibration", cfg["calibration"], load_calibration)):
         if path:
             try:

@@ -134,7 +134,8 @@ class PlantNode(NodeFrames, NodeLoops):
         self.tx_errors = 0
         self.record = record
         self.truth_log: list = []          # Truth after each tick (record=True)
-        self._trace: list[tuple] = []      # (t, d2Zq, stroke, tyre, suspension, damper force) since release
+        # since release: (t, d2Zq, stroke, tyre, suspension and damper force)
+        self._trace: list[tuple] = []
         self.sent_samples: list[SensorSample] = []   # what went on the wire (record=True)
         self._lock = threading.RLock()
         self._thread: threading.Thread | None = None
