@@ -47,6 +47,15 @@ class LogData:
     def topic(self, name: str) -> list:
         return [obj for _, obj in self.messages.get(name, [])]
 
+    def events(self, kind: str) -> list:
+        """The run's `/events` records of one kind ("fault", "tare", "end", ...), in order."""
+        return [e for e in self.topic("/events") if e.get("kind") == kind]
+
+    def rest(self) -> dict | None:
+        """The rig's readings at rest, from the last tare event (None: the run never tared)."""
+        return next((e["rest"] for e in reversed(self.events("tare"))
+                     if isinstance(e.get("rest"), dict)), None)
+
 
 def log_file(path) -> str:
     """The log a path names: a run folder's LOG_NAME, else the path itself."""

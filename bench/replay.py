@@ -52,13 +52,13 @@ class LoggedRun:
     @property
     def ended(self) -> bool:
         """The run got to its end (its `end` event): not cut short by a crash or a kill."""
-        return any(e.get("kind") == "end" for e in self.events)
+        return bool(self.data.events("end"))
 
     @cached_property
     def faults(self) -> list[dict]:
         """The run's fault events (code, channel, message, t, cycle), first first."""
         return [{k: e.get(k) for k in ("code", "channel", "message", "t", "cycle")}
-                for e in self.events if e.get("kind") == "fault"]
+                for e in self.data.events("fault")]
 
     @property
     def fault_before_first_peak(self) -> dict | None:
@@ -98,10 +98,7 @@ def load_run(path: str) -> LoggedRun:
     except ValueError as e:
         raise LogError(f"{where}: {str(e).splitlines()[0]}") from None
     events = data.topic("/events")
-    rest = None
-    for e in events:
-        if e.get("kind") == "tare" and isinstance(e.get("rest"), dict):
-            rest = e["rest"]
+    rest = data.rest()
     sensors = data.topic("/sensors")
     ctl = data.topic("/controller")
     try:
@@ -117,8 +114,8 @@ def load_run(path: str) -> LoggedRun:
     sel = tr["t"] >= 0.0
     from sim_plant.metrics import drop_metrics
     if rest is not None and sel.sum() >= 2:
-        first = next((e for e in events if e.get("kind") == "fault"
-                      and isinstance(e.get("t"), (int, float))), {})
+        first = next((e for e in data.events("fault") if isinstance(e.get("t"), (int, float))),
+                     {})
         metrics = frame_metrics(tr["t"][sel], tr["acc_mq"][sel], tr["acc_mns"][sel],
                                 tr["stroke"][sel], tr["force"][sel], rest, rig.f_q, h, rig.g,
                                 fault_t=first.get("t"), fault_channel=first.get("channel", ""))

@@ -26,8 +26,7 @@ def analyse(log_path, t_at: float | None, rate_hz: float = RATE_HZ) -> dict:
     d = read_log(str(log_path))
     out: dict = {"truncated": d.truncated, "has_summary": d.has_summary, "problems": []}
     tx = sorted(d.topic("/can/tx"), key=lambda r: r["cycle"])
-    events = d.topic("/events")
-    faults = [e for e in events if e.get("kind") == "fault"]
+    faults = d.events("fault")
     states = d.topic("/state")
     out["released"] = any(s.get("to") == "RELEASED" for s in states)
     # release cycle: the /can/tx record with the RIG_CMD release
@@ -88,7 +87,7 @@ def analyse(log_path, t_at: float | None, rate_hz: float = RATE_HZ) -> dict:
     out["last_rx_ts"] = max(rx_ts) if rx_ts else None  # sender's wall time of the last frame
     out["log_dropped"] = dropped
     out["log_complete"] = (not d.truncated and d.has_summary and dropped == 0
-                           and any(e.get("kind") == "end" for e in events))
+                           and bool(d.events("end")))
     return out
 
 

@@ -159,7 +159,7 @@ def _signal_once(folder: Path, sig: int, at_t: float) -> dict:
             res["writer_lag_s"] = None if grew is None or last is None else max(0.0, grew - last)
             res["starved_s"] = max(0.0, (res["writer_lag_s"] or 0.0) - WRITER_LAG_S)
             res["lost_bound_s"] = LOST_S + res["starved_s"]
-            faults = [x for x in d.topic("/events") if x.get("kind") == "fault"]
+            faults = d.events("fault")
             res["fault"] = faults[0] if faults else None
             a = analyse(log, None)
             res["analysis"] = a
