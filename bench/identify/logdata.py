@@ -13,6 +13,7 @@ Channels are returned tared, in the model's terms: accelerometers as kinematic a
 """
 from __future__ import annotations
 
+import json
 import math
 from dataclasses import dataclass, field
 
@@ -24,6 +25,7 @@ from sim_plant.valve import FAILSAFE, ActuatorCommand
 
 CHANNELS = ("acc_mq", "acc_ms", "acc_mns", "force", "stroke")
 _TOPICS = {"/sensors", "/controller", "/can/tx", "/state", "/events"}
+_METADATA = {"run": ("drop_height_m", "sample_rate_hz")}  # (mcap_read.check_metadata)
 _LAW_STATES = ("RELEASED", "IMPACT/CONTROL")  # the loop sends the law's command only then
 
 
@@ -85,16 +87,14 @@ def load_drop_log(path: str, frames: bool = True, allow_faults: bool = False) ->
     """Read one bench-run log for identification; IdentifyError / LogError (one line) if it
     cannot serve (a run that faulted, unless allow_faults). frames=False: the commands from
     `/controller` even when frames were logged."""
-    data = read_log(path, topics=_TOPICS)
+    data = read_log(path, topics=_TOPICS, require=_METADATA)
     where = data.path
     faults = _faults(data)
     if faults and not allow_faults:
         raise IdentifyError(f"{where}: the run faulted ({faults[0]}"
                             f"{' and more' if len(faults) > 1 else ''}): a drop with faults is "
                             "not identification data")
-    run = data.metadata.get("run")
-    if not isinstance(run, dict):
-        raise IdentifyError(f"{where}: no run metadata (not a bench-run log)")
+    run = data.metadata["run"]
     h = _num(run, "drop_height_m", f"{where}: run metadata")
     fs = _num(run, "sample_rate_hz", f"{where}: run metadata")
     actuator = run.get("actuator", "")
@@ -107,7 +107,6 @@ def load_drop_log(path: str, frames: bool = True, allow_faults: bool = False) ->
     cfg = data.metadata.get("config", {}).get("json")
     if cfg:
         try:
-            import json
             plant = json.loads(cfg).get("plant") or {}
             plant_model = str(plant.get("model", ""))
             if run.get("lockstep") == "true":
@@ -122,10 +121,7 @@ def load_drop_log(path: str, frames: bool = True, allow_faults: bool = False) ->
 
 
 def _rest(data, where: str) -> dict:
-    rest = None
-    for e in data.topic("/events"):
-        if e.get("kind") == "tare" and isinstance(e.get("rest"), dict):
-            rest = e["rest"]
+    rest = data.rest()
     if rest is None:
         raise IdentifyError(f"{where}: no tare event (the rig's readings at rest): the run "
                             "never reached release")
@@ -228,12 +224,11 @@ def _commands(data, cyc: np.ndarray, where: str, actuator: str, frames: bool = T
 
 def _faults(data) -> list:
     out = []
-    for e in data.topic("/events"):
-        if e.get("kind") == "fault":
-            t = e.get("t")
-            at = f" at t={t:.3f} s" if isinstance(t, (int, float)) else ""
-            ch = f" ({e['channel']})" if e.get("channel") else ""
-            out.append(f"{e.get('code') or 'fault'}{ch}{at}")
+    for e in data.events("fault"):
+        t = e.get("t")
+        at = f" at t={t:.3f} s" if isinstance(t, (int, float)) else ""
+        ch = f" ({e['channel']})" if e.get("channel") else ""
+        out.append(f"{e.get('code') or 'fault'}{ch}{at}")
     if not out and any(s.get("to") == "FAULT" for s in data.topic("/state")):
         out.append("FAULT state")
     return out

@@ -86,6 +86,19 @@ def test_not_a_log_and_bad_arguments(bad_logs, tmp_path, capsys):
         assert rc == 2 and len(err) == 1 and what in err[0], (argv, err)
 
 
+def test_an_mcap_that_is_no_run_and_a_run_cut_in_its_metadata(bad_logs, tmp_path, capsys):
+    from bench.mcap_log import McapLog
+    other = tmp_path / "other.mcap"
+    McapLog(str(other)).close()
+    head = tmp_path / "head.mcap"  # a run killed as it started: the header and a few bytes
+    head.write_bytes(bad_logs["whole"].read_bytes()[:200])
+    rig = str(bad_logs["root"] / "truth.yaml")
+    for p, what in ((other, "missing 'run' (not a bench-run log?)"),
+                    (head, "log cut inside its metadata (200 bytes, no 'run' record)")):
+        rc, err = _err(capsys, [str(p), "--rig", rig])
+        assert rc == 2 and len(err) == 1 and str(p) in err[0] and what in err[0], err
+
+
 def test_outputs_that_would_fail_or_overwrite_an_input_are_refused_before_the_fit(
         bad_logs, tmp_path, capsys, monkeypatch):
     from bench.identify import procedure
