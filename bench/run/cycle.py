@@ -75,13 +75,13 @@ class Cycle:
             p.rs_count += 1
         return res, rx
 
-    def _counts(self) -> tuple[int, dict]:
-        """(timed cycles, {summary key: count}) so far: a sample-locked run's figures up to a
-        fault are cut there (Progress.samples_at_fault)."""
+    def _counts(self) -> tuple:
+        """(timed cycles, *counts in progress.COUNTED's order) so far: a sample-locked run's
+        figures up to a fault are cut there (Progress.samples_at_fault). Plain ints: this is
+        taken at every sample."""
         st = self.loop_stats
-        return len(st.lateness_s), {"late_samples": self.trigger.late,
-                                    "lost_samples": self.trigger.lost,
-                                    "overruns": st.overruns, "missed": st.missed}
+        return (len(st.lateness_s), self.trigger.late, self.trigger.lost, st.overruns,
+                st.missed)
 
     def supervise(self, info, k, res, rx) -> None:
         run, sm = self.run, self.sm

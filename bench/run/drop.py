@@ -47,7 +47,7 @@ from .cycle import Cycle
 from .metrics import fault_in_first_peak, frame_metrics
 from .plant_host import PlantHost, bus_for_open
 from .procedure import Procedure
-from .progress import Progress, Traces
+from .progress import COUNTED, Progress, Traces
 from .realtime import log_pacing, realtime_loop
 from .result import RunError, RunResult
 
@@ -401,13 +401,13 @@ class DropRun:
                 f"inside the first peak's window (to t={first_peak_end(ti, self.rig.f_q):+.3f} "
                 "s): its readings from there are not readings")
         outcome = "interrupted" if self.interrupted else "fault" if sm.faulted else "ok"
-        timed, counts = self.progress.samples_at_fault or (None, {})
+        timed, *counts = self.progress.samples_at_fault or (None,)
         lsum = loop.stats.summary(timed)
         if loop.trigger is not None:
             lsum.update(loop.trigger.summary(), **loop.trigger.jitter())
             # after a fault the samples it silenced are all late: counted apart, and the
             # lateness and compute are of the cycles up to it
-            for key, n in counts.items():
+            for key, n in zip(COUNTED, counts):
                 lsum[f"{key}_after_fault"] = lsum[key] - n
                 lsum[key] = n
         else:

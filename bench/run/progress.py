@@ -13,7 +13,7 @@ class Progress:
     released_at: float | None = None  # t_loop of the release
     first_fault_cycle: int | None = None
     # sample-locked: Cycle._counts() at the last complete sample (before any fault), and at the
-    # first fault (the last sample's)
+    # first fault (the last sample's): (timed cycles, *counts of the COUNTED summary keys)
     samples_at_last: tuple | None = None
     samples_at_fault: tuple | None = None
     faults_shown: int = 0  # faults already given to the status line
@@ -36,6 +36,7 @@ class Progress:
     log_error_reported: bool = False
 
 
+COUNTED = ("late_samples", "lost_samples", "overruns", "missed")
 TRACE_KEYS = ("t", "acc_mq", "acc_ms", "acc_mns", "force", "stroke", "current", "cycle")
 
 
