@@ -45,10 +45,19 @@ def plot_validation(idn: Identification, path: str) -> None:
                    f"({100 * row['first_peak_error']:+.2f} %)", transform=a.transAxes,
                    ha="right", va="top", fontsize=7)
         ax[0][j].legend(fontsize=7, loc="lower right")
-        ax[-1][j].set_xlabel(f"time since release (s)\n{lg.path} ({lg.controller}, "
-                             f"{lg.actuator})", fontsize=7)
-    fig.suptitle("bench-identify: " + ", ".join(f"{k} {v:.4g}" for k, v in
-                                                 idn.fit.values.items()), fontsize=9)
+        ax[-1][j].set_xlabel("time since release (s)\n" + _wrap(
+            f"{lg.path} ({lg.controller}, {lg.actuator})", 5.5, 7), fontsize=7)
+    # wrapped to the figure's width (one log's column is narrower than six fitted values),
+    # a value never parted from its name (a no-break space)
+    fig.suptitle(_wrap("bench-identify: " + ", ".join(f"{k}\u00a0{v:.4g}" for k, v in
+                                                       idn.fit.values.items()), 5.5 * n, 9),
+                 fontsize=9)
     fig.tight_layout()
     fig.savefig(path, dpi=90)
     plt.close(fig)
+
+
+def _wrap(text: str, inches: float, points: float) -> str:
+    """`text` in lines that fit `inches` at `points` (a character ~0.55 em wide)."""
+    import textwrap
+    return "\n".join(textwrap.wrap(text, max(20, int(inches * 72 / (0.55 * points)))))
