@@ -1,7 +1,7 @@
 """bench-reliability: run the fault catalogue (and bench-run's process faults), write
 docs/reliability.md.
 
-    bench-reliability [--out DIR] [--doc docs/reliability.md] [--only CASE ...] [--no-process]
+    bench-reliability [--out DIR] [--doc docs/reliability.md | --only CASE ...] [--no-process]
                       [--json]
     bench-reliability --soak N [--warmup W] [--out DIR] [--doc docs/reliability.md] [--json]
 
@@ -10,7 +10,8 @@ written) on stdout, or on stderr with --json (stdout is then the one JSON object
 
 Exit 1 if any row fails its bound, 2 on a bad argument (one line on stderr, before any case
 runs: an unknown --only case, a --doc that is not a writable .md file, an --out that is not a
-folder that can be made and written).
+folder that can be made and written, an option that would do nothing: --doc or --soak with
+--only, --warmup without --soak).
 """
 from __future__ import annotations
 
@@ -28,12 +29,16 @@ from .reliability.report import failsafe_text, later_faults, write_soak
 from .reliability.soak import as_json, run_soak, soak_section
 
 
+DOC = "docs/reliability.md"
+WARMUP = 10  # soak drops before the RSS baseline
+
+
 def _parser() -> Parser:
     p = Parser(prog="bench-reliability",
                description="Run the fault catalogue, write docs/reliability.md")
     p.add_argument("--out", metavar="DIR",
                    help="folder for the runs, made if need be (default: a temporary one)")
-    p.add_argument("--doc", default="docs/reliability.md", metavar="FILE.md",
+    p.add_argument("--doc", metavar="FILE.md",
                    help="where to write the table (default: docs/reliability.md; not with "
                         "--only)")
     p.add_argument("--only", nargs="+", metavar="CASE",
@@ -41,16 +46,29 @@ def _parser() -> Parser:
     p.add_argument("--no-process", action="store_true", help="skip the process faults")
     p.add_argument("--soak", type=int, metavar="N",
                    help="instead: N consecutive real-time drops, figures into --doc (## Soak)")
-    p.add_argument("--warmup", type=int, default=10, help="soak drops before the RSS baseline")
+    p.add_argument("--warmup", type=int, metavar="W",
+                   help=f"soak drops before the RSS baseline (default {WARMUP}, at most N/2)")
     p.add_argument("--json", action="store_true")
     return p
 
 
 def _body(argv: list) -> int:
     a = _parser().parse_args(argv)
-    if a.soak is not None and not (a.soak >= 1 and 0 <= a.warmup < a.soak):
-        raise UsageError(f"--soak {a.soak} --warmup {a.warmup}: need N >= 1 and 0 <= warm-up < N")
+    # (an option that would do nothing is refused: its user expects what it names)
+    if a.only and a.soak is not None:
+        raise UsageError("--only: the soak runs drops, not catalogue cases (one or the other)")
+    if a.warmup is not None and a.soak is None:
+        raise UsageError(f"--warmup {a.warmup}: only with --soak")
+    if a.soak is not None:
+        if a.warmup is None:  # a short soak measures its second half
+            a.warmup = min(WARMUP, a.soak // 2)
+        if not (a.soak >= 1 and 0 <= a.warmup < a.soak):
+            raise UsageError(f"--soak {a.soak} --warmup {a.warmup}: need N >= 1 and 0 <= "
+                             "warm-up < N")
     _check_only(a.only)
+    if a.only and a.doc is not None:
+        raise UsageError(f"--doc {a.doc}: --only runs a subset, which writes no document")
+    a.doc = a.doc or DOC
     # every output checked before the first case runs (not a failure after 20 s of runs)
     if a.soak is not None or not a.only:  # --only writes no document
         output_file("--doc", a.doc, (".md",))
@@ -96,7 +114,7 @@ def _soak(a, out: Path) -> int:
                          f"{' ' + ','.join(x['code'] for x in f.faults) if f.faults else ''}, "
                          f"replay {'ok' if f.replay_ok else 'DIFFERS'}, rss {f.rss_mb:.1f} MB, "
                          f"fds {f.fds}, threads {f.threads}, children {f.children}\n")
-    cmd = f"bench-reliability --soak {a.soak}" + (f" --warmup {a.warmup}" if a.warmup != 10
+    cmd = f"bench-reliability --soak {a.soak}" + (f" --warmup {a.warmup}" if a.warmup != WARMUP
                                                   else "")
     r = run_soak(a.soak, out / "soak", warmup=a.warmup, progress=progress,
                  checkpoint=lambda part: write_soak(soak_section(part, cmd), a.doc))

@@ -86,11 +86,26 @@ def test_out_that_is_not_a_folder_is_refused_before_any_case(out, mode, tmp_path
                                                              ran):
     (tmp_path / "afile").write_text("")
     path = str(tmp_path / out)
-    rc = cli_reliability.main(["--out", path, "--doc", str(tmp_path / "rel.md"), *mode])
+    doc = [] if "--only" in mode else ["--doc", str(tmp_path / "rel.md")]
+    rc = cli_reliability.main(["--out", path, *doc, *mode])
     cap = capsys.readouterr()
     assert rc == 2 and ran == [] and cap.out == ""
     assert path in _one_line(cap.err, "--out")
     assert (tmp_path / "afile").read_text() == "" and not (tmp_path / "rel.md").exists()
+
+
+# --doc with --only, --soak with --only, --warmup without --soak were silently ignored
+@pytest.mark.parametrize("argv,opt,what", [
+    (["--only", "E-stop", "--doc", "x.md"], "--doc", "x.md: --only runs a subset"),
+    (["--only", "E-stop", "--soak", "3"], "--only:", "the soak runs drops"),
+    (["--warmup", "2"], "--warmup", "2: only with --soak"),
+    (["--only", "E-stop", "--warmup", "2"], "--warmup", "2: only with --soak")])
+def test_an_option_that_would_do_nothing_is_refused(argv, opt, what, tmp_path, capsys, ran):
+    rc = cli_reliability.main(argv + ["--out", str(tmp_path / "o")])
+    cap = capsys.readouterr()
+    assert rc == 2 and ran == [] and cap.out == ""
+    assert what in _one_line(cap.err, opt)
+    assert not (tmp_path / "o").exists() and not (tmp_path / "x.md").exists()
 
 
 def test_out_file_as_the_finding_gave_it_exits_2(tmp_path):
@@ -163,3 +178,21 @@ def test_json_stdout_is_the_json_object_alone(tmp_path, capsys, ran):
     d = json.loads(cap.out)
     assert [r["name"] for r in d["rows"]] == ["E-stop"] and d["process"] == {}
     assert cap.err.splitlines()[-1] == "1 of 1 cases ok"
+
+
+# --soak 3 alone was refused for the default warm-up of 10 the user had not given
+@pytest.mark.parametrize("n,warmup", [(3, 1), (1, 0), (40, 10)])
+def test_a_short_soak_gets_a_warm_up_it_can_have(n, warmup, tmp_path, monkeypatch):
+    got = {}
+
+    class Started(Exception):
+        pass
+
+    def soak(count, out, warmup, **k):
+        got.update(count=count, warmup=warmup)
+        raise Started
+    monkeypatch.setattr(cli_reliability, "run_soak", soak)
+    with pytest.raises(Started):
+        cli_reliability.main(["--soak", str(n), "--doc", str(tmp_path / "r.md"),
+                              "--out", str(tmp_path / "o")])
+    assert got == {"count": n, "warmup": warmup}
