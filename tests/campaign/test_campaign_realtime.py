@@ -129,7 +129,8 @@ def test_rig_declined_release_stops_the_campaign_and_resume_finishes_it(tmp_path
     assert "drop 3/3" not in said + err  # stopped at the "no"
     assert "drop 1/3: passive at 0.4 m, repeat 1/3" in err  # the progress lines
     assert "stopped: the operator declined the release" in err and "--resume" in err
-    assert "1/3 drops recorded (1 now, 0 failed), 2 remaining" in said
+    assert "1/3 drops recorded (1 now, 0 failed), 2 remaining" in said, \
+        [(r["repeat"], r["outcome"], r["reason"]) for r in _rows(out)]
     rows = _rows(out)
     assert [(r["repeat"], r["outcome"]) for r in rows] == [(0, "ok")]
     assert (out / "runs" / "passive" / "0.4m-001" / "log.mcap").is_file()
@@ -144,7 +145,9 @@ def test_rig_declined_release_stops_the_campaign_and_resume_finishes_it(tmp_path
     assert "drop 1/3" not in said + err  # the recorded drop is not repeated
     assert "drop 2/3: passive at 0.4 m, repeat 2/3: Release the rig" in said
     assert "drop 3/3: passive at 0.4 m, repeat 3/3: Release the rig" in said
-    assert "3/3 drops recorded (2 now, 0 failed), 0 remaining" in said
+    # a drop that faulted says which fault (it failed here once in three -m realtime runs)
+    assert "3/3 drops recorded (2 now, 0 failed), 0 remaining" in said, \
+        [(r["repeat"], r["outcome"], r["reason"]) for r in _rows(out)]
     rows = _rows(out)
     assert [(r["repeat"], r["outcome"]) for r in rows] == [(0, "ok"), (1, "ok"), (2, "ok")]
     assert len({r["seed"] for r in rows}) == 3
