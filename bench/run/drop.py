@@ -394,8 +394,8 @@ class DropRun:
                 f"after the impact, inside the first peak's window (one upper period, "
                 f"{1e3 / self.rig.f_q:.0f} ms): {why}; max stroke and peak force are of "
                 "the samples before")
-        elif ti is not None and peak is None and f is not None and fault_in_first_peak(
-                f.t, ti, self.rig.f_q):
+        elif (ti is not None and peak is None and f is not None and f.channel == "acc_mq"
+              and fault_in_first_peak(f.t, ti, self.rig.f_q)):  # (frame_metrics's rule)
             self.warnings.append(
                 f"no first peak: mq's accelerometer faulted ({f.code.name} at t={f.t:+.3f} s) "
                 f"inside the first peak's window (to t={first_peak_end(ti, self.rig.f_q):+.3f} "

@@ -504,12 +504,15 @@ def test_a_baseline_that_faulted_before_its_first_peak_is_refused(tmp_path, caps
     assert "bench-report: warning:" in err
 
 
-@pytest.mark.parametrize("at, inside", [(0.3, True), (0.6, False)])
-def test_a_fault_inside_the_first_peaks_window_leaves_no_first_peak(tmp_path, at, inside):
+@pytest.mark.parametrize("channel, at, inside", [("acc_mq", 0.3, True), ("acc_mq", 0.6, False),
+                                                 ("acc_ms", 0.3, False)])
+def test_a_fault_inside_the_first_peaks_window_leaves_no_first_peak(tmp_path, channel, at,
+                                                                    inside):
     # a NaN on mq's accelerometer at 0.3 s (14 ms after the impact): sent as 0 and flagged, the
     # loop faults and the window's maximum was 9.85 m/s^2 (free fall's g), reported as the first
-    # peak with no warning; after the window (ends at 0.419 s) the peak is the law's
-    run = _drop_run(tmp_path, text=f'faults: {{inject: ["nan:acc_mq@t={at}"]}}\n',
+    # peak with no warning; after the window (ends at 0.419 s) the peak is the law's, and so it
+    # is when another channel faulted (mq's readings are readings: the fail-safe valve's peak)
+    run = _drop_run(tmp_path, text=f'faults: {{inject: ["nan:{channel}@t={at}"]}}\n',
                     controller="smc")
     res = run.execute()
     assert res.faults[0]["code"] == "SENSOR_RANGE" and res.faults[0]["t"] == pytest.approx(at)
@@ -522,7 +525,7 @@ def test_a_fault_inside_the_first_peaks_window_leaves_no_first_peak(tmp_path, at
                                 "t=+0.300 s)") for w in res.warnings), res.warnings
     else:  # the plant's own truth: the frames' peak is the law's, to the sensor noise
         assert peak == logged == pytest.approx(truth, rel=0.01)
-        assert not any(w.startswith("no first peak") for w in res.warnings)
+        assert not any(w.startswith("no first peak") for w in res.warnings), res.warnings
 
 
 def test_preflight_refuses_a_valve_that_does_not_echo(tmp_path):
