@@ -28,7 +28,7 @@ from . import estimator, impact, pid, semi_active, smc, tick, valve_inverse
 # Every function the tick reaches, by module (each name unique across them: one namespace).
 _FUNCTIONS = {
     estimator: ("est_step", "est_x"),
-    impact: ("impact_step",),
+    impact: ("_contact_step", "impact_step"),
     pid: ("_pid_coeffs", "pid_start", "pid_step"),
     smc: ("_ramp", "_profile", "_stop_time", "_travel", "design_trajectory", "smc_start",
           "smc_desired", "smc_step"),
@@ -36,7 +36,8 @@ _FUNCTIONS = {
     valve_inverse: ("_orifice_force", "_orifice_current_for", "_bracket", "_table_f_at",
                     "_table_column", "_table_force", "_table_current_for", "valve_force",
                     "valve_f_closed", "valve_current_for", "shaper_reset", "shaper_step"),
-    tick: ("_failsafe", "stack_tick", "_estimate", "_pid_error", "_law_start", "_law",
+    tick: ("_failsafe", "stack_tick", "_estimate", "_anchor_step", "_pid_error", "_law_start",
+           "_smc_start", "_law",
            "_law_force", "_active_lo", "_semi_command"),
 }
 

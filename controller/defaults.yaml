@@ -60,3 +60,5 @@ smc:                           # bench-tune smc --actuator active --budget 6000 
   window_periods: 1.0
   handover_s: 0.0
   end_at_rest: true            # windowed: also hand over once x2d has come to rest
+  anchor: detection            # the trajectory from: detection (ms's state there) | contact
+  anchor_delay_s: 0.0          # contact: starts this long after the tyre's contact (passive until)

@@ -13,6 +13,14 @@ missed the sign change (stuck, invalid, offset) and the accelerometer run's firs
 With the LVDT known lost (`lvdt_ok=False`, the degraded mode) there is nothing to wait for: the
 accelerometer alone detects, on two consecutive samples above its threshold.
 
+The tyre's contact, a few ms before the stroke confirms: the unsprung accelerometer leaving free
+fall (CONTACT_MPS2 above its ~0 reading) on two consecutive valid samples, the instant found back
+along their slope to the free-fall level (the tyre force ramps up from contact, ~50 m/s^2 per ms
+at 2.8 m/s, so a threshold crossing would read it up to a sample late), never before the last
+free-fall sample. `D_T_CONTACT` (nan until then) lets a law time itself from the contact instead of
+from the detection, whose sample the LVDT's noise moves by one (the SMC's `anchor: contact`).
+bench.run.metrics.contact finds the same instant offline, from a whole trace.
+
 Armed only between `release()` and detection; latched once detected (a bounce on the stroke signal
 afterwards changes nothing) until `reset()`.
 
@@ -21,8 +29,12 @@ The logic is `impact_step` on a state block (`D_*` slots at offset `so`) and a p
 """
 from __future__ import annotations
 
-(D_ARMED, D_DETECTED, D_T_IMPACT, D_FALLBACK, D_N, D_T_FIRST, D_ACC_ON, D_ACC_T_FIRST) = range(8)
-D_SIZE = 8
+(D_ARMED, D_DETECTED, D_T_IMPACT, D_FALLBACK, D_N, D_T_FIRST, D_ACC_ON, D_ACC_T_FIRST,
+ D_C_N, D_C_T1, D_C_A1, D_T_CONTACT, D_T_FREE) = range(13)
+D_SIZE = 13
+# the unsprung mass's reading above free fall (~0) at which the tyre pushes: 40 sigma of the
+# accelerometer's noise at 1 kHz, a tenth of a ms of the tyre's force ramp
+CONTACT_MPS2 = 3.0
 DP_THRESHOLD, DP_LOWER, DP_DEBOUNCE, DP_ACC_THRESHOLD, DP_ACC_DELAY = range(5)
 DP_SIZE = 5
 
@@ -44,12 +56,15 @@ def impact_reset(s, so: int) -> None:
     for k in range(D_SIZE):
         s[so + k] = 0.0
     s[so + D_T_IMPACT] = float("nan")
+    s[so + D_T_CONTACT] = float("nan")
 
 
 def impact_step(s, so, p, po, t, stroke, acc_mns, stroke_valid, lvdt_ok):
     """Feed one sample; True once the impact is detected (latched)."""
     if s[so + D_DETECTED] != 0.0 or s[so + D_ARMED] == 0.0:
         return s[so + D_DETECTED] != 0.0
+    if stroke_valid and acc_mns == acc_mns:
+        _contact_step(s, so, t, acc_mns)
     if stroke_valid and stroke == stroke:  # NaN is an invalid sample: hold the run
         if stroke > p[po + DP_THRESHOLD]:
             if s[so + D_N] == 0.0:
@@ -73,6 +88,29 @@ def impact_step(s, so, p, po, t, stroke, acc_mns, stroke_valid, lvdt_ok):
     else:
         s[so + D_ACC_ON] = 0.0
     return False
+
+
+def _contact_step(s, so, t, a):
+    """The tyre's contact from the unsprung accelerometer (latched once two samples confirm)."""
+    n = s[so + D_C_N]
+    if n >= 2.0:
+        return
+    if a <= CONTACT_MPS2:
+        s[so + D_C_N] = 0.0
+        s[so + D_T_FREE] = t
+        return
+    if n == 0.0:
+        s[so + D_C_T1], s[so + D_C_A1] = t, a
+    else:
+        t1, a1 = s[so + D_C_T1], s[so + D_C_A1]
+        tc = t1
+        if a > a1:
+            tc = t1 - a1 * (t - t1) / (a - a1)
+        t0 = s[so + D_T_FREE]
+        if tc < t0:
+            tc = t0
+        s[so + D_T_CONTACT] = tc
+    s[so + D_C_N] = n + 1.0
 
 
 class ImpactDetector:
@@ -103,6 +141,7 @@ class ImpactDetector:
     detected = property(lambda self: self.s[D_DETECTED] != 0.0)
     fallback = property(lambda self: self.s[D_FALLBACK] != 0.0)
     t_impact = property(lambda self: self.s[D_T_IMPACT])
+    t_contact = property(lambda self: self.s[D_T_CONTACT], doc="the tyre's contact; nan before")
 
     @property
     def source(self) -> str:

@@ -32,7 +32,7 @@ from bench.schema import (CONTROLLERS, STACK_ACTUATORS, Bool, Choice, Int, Num, 
 from . import tick as _t
 from .compiled import kernel
 from .estimator import est_params, est_release, est_reset, est_tare
-from .impact import impact_params, impact_release, impact_reset
+from .impact import D_T_CONTACT, impact_params, impact_release, impact_reset
 from .model import PlantModel
 from .pid import pid_params, pid_reset
 from .smc import SS_TS, smc_params, smc_reset
@@ -62,7 +62,8 @@ SCHEMA = Section({
     "pid-mq": Section(_PID),
     "smc": Section({"lambda": _P, "k": _NN, "phi": _P, "ramp_s": _P, "travel_m": _P,
                     "use_f5": Bool(), "mode": Choice(("windowed", "always")),
-                    "window_periods": _P, "handover_s": _NN, "end_at_rest": Bool()}),
+                    "window_periods": _P, "handover_s": _NN, "end_at_rest": Bool(),
+                    "anchor": Choice(("contact", "detection")), "anchor_delay_s": _NN}),
 })
 
 
@@ -194,6 +195,8 @@ class ControlStack:
             if c["mode"] == "windowed":
                 p[_t.P_WINDOW0] = c["window_periods"] * model.period_q
             p[_t.P_END_AT_REST] = float(bool(c["end_at_rest"]))
+            p[_t.P_SMC_AT_CONTACT] = float(c["anchor"] == "contact")
+            p[_t.P_ANCHOR_DELAY] = float(c["anchor_delay_s"])
             p[_t.P_FADE] = float(c["handover_s"])
 
     # -- lifecycle -------------------------------------------------------------------------------
@@ -208,6 +211,7 @@ class ControlStack:
         shaper_reset(s, _t.SO_SH)
         s[_t.S_RELIEF_MAX] = math.inf
         s[_t.S_IMPACT_TIME] = math.nan
+        s[_t.S_ANCHOR] = math.nan
         s[_t.S_LAW_WINDOW] = self._p[_t.P_WINDOW0]
 
     def tare(self, samples) -> int:
@@ -269,6 +273,8 @@ class ControlStack:
     # internals["impact"] / ["impact_time"] without building the dict (the loop asks each cycle)
     impact = property(lambda self: bool(self._s[_t.S_IMPACT] != 0.0))
     impact_time = property(lambda self: float(self._s[_t.S_IMPACT_TIME]), doc="nan before it")
+    contact_time = property(lambda self: float(self._s[_t.SO_DET + D_T_CONTACT]),
+                            doc="the tyre's contact from the unsprung accelerometer; nan before")
 
     @property
     def x(self) -> tuple:
@@ -278,7 +284,7 @@ class ControlStack:
     @property
     def smc_stop_time(self) -> float:
         """SMC: when its desired trajectory comes to rest (s after the impact; 0 before it)."""
-        return float(self._s[_t.SO_SMC + SS_TS])
+        return float(self._s[_t.SO_SMC + SS_TS] - self._s[_t.S_SMC_TAU0])
 
 
 def _command(out: tuple) -> Command:

@@ -13,10 +13,11 @@ import math
 
 from .estimator import (E_AQ, E_AS, E_BIAS_N, E_R, E_SIZE, E_STROKE0, E_W, EP_SIZE, est_step,
                         est_x)
-from .impact import D_DETECTED, D_FALLBACK, D_SIZE, D_T_IMPACT, DP_SIZE, impact_step
+from .impact import (D_DETECTED, D_FALLBACK, D_SIZE, D_T_CONTACT, D_T_IMPACT, DP_SIZE,
+                     impact_step)
 from .pid import PP_SIZE, PS_SIZE, pid_start, pid_step
 from .semi_active import clip_active, clip_semi, semi_bounds
-from .smc import SP_SIZE, SS_S, SS_SIZE, SS_TS, SS_X2D, smc_start, smc_step
+from .smc import SP_SIZE, SS_S, SS_STARTED, SS_SIZE, SS_TS, SS_X2D, smc_start, smc_step
 from .types import MODE_ACTIVE, MODE_SEMI
 from .valve_inverse import (SH_SIZE, SHP_SIZE, VP_SIZE, shaper_reset, shaper_step,
                             valve_current_for, valve_f_closed, valve_force)
@@ -30,7 +31,10 @@ INTERNAL_KEYS = ("t", "released", "implausible", "impact", "impact_time", "impac
                  "target_force", "clipped_force", "current", "reachable", "x2d", "s")
 (S_T, S_RELEASED, S_IMPLAUSIBLE, S_IMPACT, S_IMPACT_TIME, S_IMPACT_FALLBACK, S_WINDOW,
  S_X1, S_X2, S_X3, S_X4, S_X5, S_X6, S_STROKE, S_V_REL, S_U_LAW, S_TARGET, S_CLIPPED, S_CURRENT,
- S_REACHABLE, S_X2D, S_SURFACE, S_LVDT_LOST, S_RELIEF_MAX, S_LAW_WINDOW, S_IDEAL) = range(26)
+ S_REACHABLE, S_X2D, S_SURFACE, S_LVDT_LOST, S_RELIEF_MAX, S_LAW_WINDOW, S_SMC_TAU0) = range(26)
+# (t, x2, x5, a_ms) at the last sample, the one before, and the SMC's anchor (t nan until found)
+S_H1, S_H2, S_ANCHOR = 26, 30, 34
+S_IDEAL = 38
 N_INTERNALS = len(INTERNAL_KEYS)
 if N_INTERNALS != S_SURFACE + 1:
     raise AssertionError("controller.tick: INTERNAL_KEYS and the S_* slots are one layout")
@@ -44,8 +48,8 @@ S_SIZE = SO_SH + SH_SIZE
 
 (P_SEMI, P_LAW, P_DEGRADES, P_FMAX, P_F_SUSP_MIN, P_RELIEF_FRACTION, P_STROKE_GUARD, P_M_UP,
  P_CSC, P_CSE, P_KS, P_DC, P_DE, P_PRESET_V, P_STROKE_LIM, P_SETPOINT, P_WINDOW0, P_FADE,
- P_END_AT_REST) = range(19)
-PO_EST = 19
+ P_END_AT_REST, P_SMC_AT_CONTACT, P_ANCHOR_DELAY) = range(21)
+PO_EST = 21
 PO_DET = PO_EST + EP_SIZE
 PO_PID = PO_DET + DP_SIZE
 PO_SMC = PO_PID + PP_SIZE
@@ -120,8 +124,8 @@ def stack_tick(s, p, tc, sp, tf, t, aq, as_, an, force, stroke, valid, lvdt_ok, 
 
 
 def _estimate(s, p, t, aq, as_, an, stroke, valid, dt, ideal):
-    """The state estimate (or the ideal state), and impact detection: the law starts at the
-    impact."""
+    """The state estimate (or the ideal state), the SMC's anchor, and impact detection: the law
+    starts at the impact."""
     est_step(s, SO_EST, p, PO_EST, valid, aq, as_, an, stroke, dt)
     if ideal:
         for j in range(N_IDEAL):
@@ -130,9 +134,12 @@ def _estimate(s, p, t, aq, as_, an, stroke, valid, dt, ideal):
         x1, x2, x3, x4, x5, x6 = est_x(s, SO_EST)
         s[S_X1], s[S_X2], s[S_X3], s[S_X4], s[S_X5], s[S_X6] = x1, x2, x3, x4, x5, x6
         s[S_STROKE], s[S_V_REL] = s[SO_EST + E_R], s[SO_EST + E_W]
+    if valid and p[P_SMC_AT_CONTACT] != 0.0 and s[S_ANCHOR] != s[S_ANCHOR]:
+        _anchor_step(s, p, t)
     if s[SO_DET + D_DETECTED] == 0.0:
-        if impact_step(s, SO_DET, p, PO_DET, t, stroke - s[SO_EST + E_STROKE0],
-                       an - s[SO_EST + E_BIAS_N], valid, s[S_LVDT_LOST] == 0.0):
+        hit = impact_step(s, SO_DET, p, PO_DET, t, stroke - s[SO_EST + E_STROKE0],
+                          an - s[SO_EST + E_BIAS_N], valid, s[S_LVDT_LOST] == 0.0)
+        if hit:
             x5 = s[S_X5]
             v_imp = -x5 if x5 < 0.0 else 0.0
             s[S_RELIEF_MAX] = p[P_RELIEF_FRACTION] * p[P_CSC] * v_imp
@@ -140,6 +147,30 @@ def _estimate(s, p, t, aq, as_, an, stroke, valid, dt, ideal):
             s[S_IMPACT] = 1.0
             s[S_IMPACT_TIME] = s[SO_DET + D_T_IMPACT]
             s[S_IMPACT_FALLBACK] = s[SO_DET + D_FALLBACK]
+
+
+def _anchor_step(s, p, t):
+    """ms's state (t, x2, x5, a_ms) at the contact + anchor_delay_s into S_ANCHOR, interpolated
+    between the samples around it once the contact is known (at its second sample: the instant is
+    up to two samples back, so the last two are kept)."""
+    x2, x5, a = s[S_X2], s[S_X5], s[SO_EST + E_AS]
+    tc = s[SO_DET + D_T_CONTACT]
+    if s[S_ANCHOR] != s[S_ANCHOR] and tc == tc and t >= tc + p[P_ANCHOR_DELAY]:
+        ta = tc + p[P_ANCHOR_DELAY]
+        h = S_H1 if ta >= s[S_H1] else S_H2  # the older sample of the pair around ta
+        t0, z0, v0, a0 = s[h], s[h + 1], s[h + 2], s[h + 3]
+        if h == S_H1:
+            t1, z1, v1, a1 = t, x2, x5, a
+        else:
+            t1, z1, v1, a1 = s[S_H1], s[S_H1 + 1], s[S_H1 + 2], s[S_H1 + 3]
+        w = (ta - t0) / (t1 - t0) if t1 > t0 else 1.0
+        w = 0.0 if w < 0.0 else (1.0 if w > 1.0 else w)
+        s[S_ANCHOR + 1] = z0 + w * (z1 - z0)
+        s[S_ANCHOR + 2] = v0 + w * (v1 - v0)
+        s[S_ANCHOR + 3] = a0 + w * (a1 - a0)
+        s[S_ANCHOR] = ta
+    s[S_H2], s[S_H2 + 1], s[S_H2 + 2], s[S_H2 + 3] = s[S_H1], s[S_H1 + 1], s[S_H1 + 2], s[S_H1 + 3]
+    s[S_H1], s[S_H1 + 1], s[S_H1 + 2], s[S_H1 + 3] = t, x2, x5, a
 
 
 def _pid_error(s, p):
@@ -153,20 +184,40 @@ def _law_start(s, p):
     if law == LAW_PID_MS or law == LAW_PID_MQ:
         pid_start(s, SO_PID, p, PO_PID, _pid_error(s, p), 0.0)
     elif law == LAW_SMC:
+        _smc_start(s, p)
+
+
+def _smc_start(s, p):
+    """The SMC's trajectory from ms's state at the detection, or (`anchor: contact`) at a fixed
+    time after the tyre's contact: the detection's sample is moved by one by the LVDT's noise,
+    and the first peak with it. Until that time comes the law waits (0: the passive damper)."""
+    ta = s[S_ANCHOR]
+    if (p[P_SMC_AT_CONTACT] != 0.0 and s[SO_DET + D_T_CONTACT] == s[SO_DET + D_T_CONTACT]
+            and s[SO_DET + D_FALLBACK] == 0.0):
+        if ta != ta:
+            return
+        smc_start(s, SO_SMC, p, PO_SMC, s[S_ANCHOR + 1], s[S_ANCHOR + 2], s[S_ANCHOR + 3])
+        s[S_SMC_TAU0] = s[SO_DET + D_T_IMPACT] - ta
+    else:
         smc_start(s, SO_SMC, p, PO_SMC, s[S_X2], s[S_X5], s[SO_EST + E_AS])
-        if p[P_END_AT_REST] != 0.0:
-            # ms at rest on x2d: holding it there would fight the compressed spring by pulling
-            # ms down and the wheel up (a hop); the passive damper takes over instead
-            ts = s[SO_SMC + SS_TS]
-            w0 = p[P_WINDOW0]
-            s[S_LAW_WINDOW] = w0 if w0 <= ts else ts
+        s[S_SMC_TAU0] = 0.0
+    if p[P_END_AT_REST] != 0.0:
+        # ms at rest on x2d: holding it there would fight the compressed spring by pulling
+        # ms down and the wheel up (a hop); the passive damper takes over instead
+        ts = s[SO_SMC + SS_TS] - s[S_SMC_TAU0]
+        w0 = p[P_WINDOW0]
+        s[S_LAW_WINDOW] = w0 if w0 <= ts else ts
 
 
 def _law(s, p, tau, dt, lo, hi):
     law = p[P_LAW]
     if law == LAW_SMC:
-        return smc_step(s, SO_SMC, p, PO_SMC, tau, s[S_X1], s[S_X2], s[S_X4], s[S_X5],
-                        s[S_STROKE], s[S_V_REL], lo, hi)
+        if s[SO_SMC + SS_STARTED] == 0.0:
+            _smc_start(s, p)
+            if s[SO_SMC + SS_STARTED] == 0.0:
+                return 0.0
+        return smc_step(s, SO_SMC, p, PO_SMC, tau + s[S_SMC_TAU0], s[S_X1], s[S_X2], s[S_X4],
+                        s[S_X5], s[S_STROKE], s[S_V_REL], lo, hi)
     if law == LAW_PASSIVE:
         return 0.0
     return pid_step(s, SO_PID, p, PO_PID, _pid_error(s, p), dt, lo, hi)

@@ -3,10 +3,11 @@ from __future__ import annotations
 
 import numpy as np
 
+# CONTACT_MPS2: the tyre pushes above -g + this (kinematic, mns): the controller's own rule
+from controller.impact import CONTACT_MPS2
 from drivers.calibration import G  # (standard gravity: what an accelerometer reads at rest)
 from sim_plant.metrics import drop_metrics, ends_in_first_peak, first_peak_end
 
-CONTACT_MPS2 = 3.0  # mns's kinematic acceleration above -g + this: the tyre pushes (free fall over)
 
 
 def contact(t, acc_mns, g: float = G) -> tuple[int, float, float] | None:
