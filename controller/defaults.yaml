@@ -49,16 +49,16 @@ pid-mq:                        # bench-tune pid-mq --actuator active (pid-mq-act
   setpoint_mps2: 0.0
   window_periods: 1.0
   handover_s: 0.00968828
-smc:                           # bench-tune smc --actuator active --budget 6000 (smc-active)
-  lambda: 5.81704              # 1/s, sliding surface s = de/dt + lambda e
-  k: 37.5141                   # m/s^2, reaching gain
-  phi: 0.136761                # m/s, boundary layer
-  ramp_s: 0.0796148            # desired deceleration ramps in over this time
-  travel_m: 0.16525            # ms travel from impact to rest in the desired trajectory
+smc:                           # bench-tune smc --actuator active --budget 40000 (smc-active)
+  lambda: 167.048              # 1/s, sliding surface s = de/dt + lambda e
+  k: 56.8907                   # m/s^2, reaching gain
+  phi: 0.0187379               # m/s, boundary layer
+  ramp_s: 0.091318             # desired deceleration ramps in over this time
+  travel_m: 0.172999           # ms travel from its start to rest in the desired trajectory
   use_f5: true                 # equivalent control's model term (eq. 17); false: eq. 19 as printed
   mode: windowed               # windowed (one proper period of mq from impact) | always
   window_periods: 1.0
-  handover_s: 0.0
+  handover_s: 0.0293592
   end_at_rest: true            # windowed: also hand over once x2d has come to rest
-  anchor: detection            # the trajectory from: detection (ms's state there) | contact
-  anchor_delay_s: 0.0          # contact: starts this long after the tyre's contact (passive until)
+  anchor: contact              # the trajectory starts anchor_delay_s after the tyre's contact
+  anchor_delay_s: 0.00855815   # (passive until then) | detection: from the detection's state

@@ -9,13 +9,18 @@ drops f5, which is the equivalent control's model term; `use_f5: false` reproduc
 The boundary layer sat(s/phi) (phi in m/s) replaces sign(s) against chattering; the output is
 clipped to the actuator's limits.
 
-Desired trajectory x2d (designed at impact from the estimated ms state z0, v0 < 0, a0): ms
+Desired trajectory x2d (designed from the estimated ms state z0, v0 < 0, a0 at its start): ms
 decelerates with an acceleration that ramps linearly from a0 to a constant a_c over `ramp_s`, holds
 a_c until the speed is zero, then stays put. A ramp rather than a step of force is what keeps the
 upper mass from being kicked (a step of base acceleration gives mq a 2x overshoot; a ramp of
 duration Tr gives 1 + |sin(w Tr/2)|/(w Tr/2)). a_c is solved (bisection, once, at impact) so that
-ms travels exactly `travel_m` from impact to rest: the available stroke is used to spread the
+ms travels exactly `travel_m` from the start to rest: the available stroke is used to spread the
 deceleration, the paper's passive-optimisation idea made explicit.
+
+The start (controller/tick.py): `anchor: contact` (the default), `anchor_delay_s` after the tyre's
+contact, the passive damper alone until then; `anchor: detection`, the impact's detection. The
+detection's sample moves by one with the LVDT's noise, and the first peak ~7 m/s^2 per ms of
+start with it (a bimodal law); the contact is found to a few us from the unsprung accelerometer.
 
 The arithmetic is `smc_*` on a state block (`SS_*` slots at offset `so`) and a parameter block
 (`SP_*` at `po`): `SlidingMode` runs it on its own vectors, the control stack on its own.

@@ -67,7 +67,8 @@ _PID = (Param("kp", 0.0, 1000.0), Param("ti", 0.01, 10.0, log=True), Param("td",
         Param("handover_s", 0.0, HANDOVER_MAX_S))
 _SMC = (Param("lambda", 5.0, 200.0, log=True), Param("k", 0.0, 60.0),
         Param("phi", 0.01, 1.0, log=True), Param("ramp_s", 0.01, 0.15),
-        Param("travel_m", 0.10, 0.28), Param("handover_s", 0.0, HANDOVER_MAX_S))
+        Param("travel_m", 0.10, 0.28), Param("handover_s", 0.0, HANDOVER_MAX_S),
+        Param("anchor_delay_s", 0.0, 0.02))
 _LAW_PARAMS = {"pid-ms": _PID, "pid-mq": _PID, "smc": _SMC}
 _PASSIVE = (Param("rig:suspension.xi_compression", 0.05, 1.2),
             Param("rig:suspension.xi_extension", 0.3, 1.5),

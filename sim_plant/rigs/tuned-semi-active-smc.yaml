@@ -1,11 +1,11 @@
-# Rig file, written by bench-tune (dropbench): bench-tune semi-active --law smc --workers 2 --out semi-smc.yaml --json
+# Rig file, written by bench-tune (dropbench): bench-tune semi-active --law smc --workers 2 --out semi-active-smc.yaml --json
 # shipped as sim_plant/rigs/tuned-semi-active-smc.yaml with the controller config controller/tuned/semi-active-smc.yaml
 # target: semi-active (smc) on rig sim_plant/rigs/default.yaml
 # scenarios: 24 drops: heights 0.171, 0.4, 0.474, 0.682 m x ms scale 0.9, 1, 1.1 x sensor seeds 0, 1
 # objective: worst first peak of mq; hard constraints on every scenario: no bounce, stroke <= 0.28 m,
 #   max |a_mq| after the window <= 1.005 x the first peak, actuator bounds
-# result: worst 60.32 m/s^2 (0.682 m, ms -10 %, seed 1), mean 42.79, max stroke 0.265 m, feasible on all
-# date: 2026-12-18 02:49 UTC; optimiser seed 0, 9939 drops in 15 generations, 579 s
+# result: worst 59.93 m/s^2 (0.682 m, ms -10 %, seed 1), mean 42.55, max stroke 0.278 m, feasible on all
+# date: 2026-12-24 19:32 UTC; optimiser seed 0, 9999 drops (budget 10000) in 12 generations, 24 s
 # use: --rig FILE (bench-sim, bench-run, bench-compare, bench-campaign)
 name: default, bench-tune semi-active (smc)
 gravity: 9.81
@@ -42,8 +42,8 @@ valve:
   area_min_m2: 4.0e-05
   rho_kg_m3: 870.0
   cd: 0.7
-  base_xi_compression: 0.244009
-  base_xi_extension: 0.944751
+  base_xi_compression: 0.238262
+  base_xi_extension: 0.453369
 sensors:
   sample_rate_hz: 1000.0
   accelerometer:

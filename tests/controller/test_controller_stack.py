@@ -81,7 +81,8 @@ def test_laws_act_only_after_impact_and_the_window_hands_over():
     assert 0.286 <= t_imp < 0.292 and not s.internals["impact_fallback"]
     assert all(c.force_N == 0.0 for c, m in zip(cmds, seq) if m.t < t_imp)
     assert any(c.force_N != 0.0 for c, m in zip(cmds, seq) if t_imp < m.t < t_imp + 0.1)
-    end = t_imp + MODEL.period_q
+    # one period of mq from the detection, then the hand-over's fade to passive
+    end = t_imp + MODEL.period_q + validate_config({})["smc"]["handover_s"]
     assert all(c.force_N == 0.0 and c.mode == MODE_ACTIVE for c, m in zip(cmds, seq)
                if m.t > end + 1e-9)
 
@@ -314,7 +315,9 @@ def test_smc_hands_over_once_the_desired_trajectory_is_at_rest(end_at_rest):
     cmds = [s.step(m, T) for m in seq]
     t_imp, ts = s.internals["impact_time"], s.smc_stop_time
     assert ts < MODEL.period_q
-    between = [c.force_N for c, m in zip(cmds, seq) if t_imp + ts + 2 * T < m.t < t_imp + 0.13]
+    fade = validate_config({})["smc"]["handover_s"]  # the hand-over's fade after the window
+    between = [c.force_N for c, m in zip(cmds, seq)
+               if t_imp + ts + fade + 2 * T < m.t < t_imp + 0.13]
     assert between
     if end_at_rest:
         assert all(f == 0.0 for f in between)

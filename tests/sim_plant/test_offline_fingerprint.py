@@ -31,10 +31,12 @@ CASES = [
      "b754ab307179fa7d353b6b27b9e17ecdc8c1c3d498acb780fb80e54d23a1a41b", 64.6044623052988),
     (("pid-ms", "semi-active", None, 2, False),
      "b7b9a0224746a454e5f2aa9d30a6b9ff5bde8636f040c18f498ed408cd927191", 57.54692027768128),
+    # the smc's recorded anew for its contact anchor and gains (2026-12-24); bench-tune check's
+    # 0.4 m seed-0 rows: 45.97519 (semi-active), 51.40167 (active)
     (("smc", "semi-active", None, 2, False),
-     "9bf556511da71d76b01968562bc24377ac1d0bc46157b1b6132d93e2f3e8c83d", 47.958738634857724),
+     "9ac06f16ae1903781a9d91b58b16566bd4ab80b515bc6bfc9472a1f734c26a23", 45.974994245004126),
     (("smc", "active", None, 2, False),
-     "038e579acb6bff2c5c01b40f2f2d1a14e4077df67055b395de6c7b3bcaf2b70f", 62.026975650521635),
+     "abefc96a5201da448d12f091c457da7445fe9d98cd3511baaed1c57e742e0aaa", 51.396793240132325),
     (("pid-mq", "active", None, 2, True),
      "06536e1a2080cd14a2d6654469480876416151801cb83977bc1213a53c0574bf", 40.442245767568),
     (("passive", "semi-active", None, 2, False),
