@@ -84,6 +84,7 @@ def _run(argv) -> int:
     out = {
         "log": lr.path, "controller": res.controller, "logged_controller": lr.run["controller"],
         "actuator": lr.run["actuator"], "same_controller": res.same,
+        "controller_config": "logged" if lr.controller_config_logged else "today's defaults",
         "truncated": res.truncated, "ended": lr.ended, "cycles": res.cycles,
         "steps": len(steps),
         "last_t_s": t[-1] if t else None,
@@ -124,6 +125,9 @@ def _run(argv) -> int:
             else ""
         trunc += "" if lr.ended else " (the run did not end)"
         print(f"log          {lr.path}{trunc}")
+        if not lr.controller_config_logged:
+            print("config       the log holds its controller section only (a log from before "
+                  "the effective config was recorded): replayed over today's defaults.yaml")
         print(f"replayed     {res.cycles} cycles, {len(steps)} controller steps"
               + (f" up to t={out['last_t_s']:.3f} s" if out["last_t_s"] is not None
                  else " (the log ends before the release)"))

@@ -44,6 +44,10 @@ class LoggedRun:
     events: list
     metrics: dict
     traces: dict = field(default_factory=dict)
+    # the controller config in effect for the run (its `controller` metadata); a log from before
+    # that record holds only the section as configured, over today's defaults.yaml
+    controller_config: dict = field(default_factory=dict)
+    controller_config_logged: bool = True
 
     @property
     def truncated(self) -> bool:
@@ -86,6 +90,11 @@ def load_run(path: str) -> LoggedRun:
     run = meta["run"]
     try:
         config = json.loads(meta["config"]["json"])
+        logged = "json" in meta.get("controller", {})
+        controller = json.loads(meta["controller"]["json"]) if logged else \
+            (config.get("controller") or {})
+        if not isinstance(controller, dict):
+            raise ValueError("controller config is not a mapping")
         cal_map = json.loads(meta["calibration"]["json"])
         h = float(run["drop_height_m"])
         float(run["sample_rate_hz"])
@@ -122,7 +131,7 @@ def load_run(path: str) -> LoggedRun:
     else:
         metrics = drop_metrics(np.zeros(0), np.zeros(0), np.zeros(0), f_q=rig.f_q, h=h)
     return LoggedRun(where, data, run, config, rig, None if cal.is_identity else cal, rest,
-                     events, metrics, tr)
+                     events, metrics, tr, controller, logged)
 
 
 def _load_logged_rig(rig_meta: dict, where: str):
@@ -223,7 +232,7 @@ def replay(lr: LoggedRun, controller: str | None = None) -> ReplayResult:
 def _stack(lr: LoggedRun, name: str):
     """The control stack `name` on the logged rig, actuator and controller config."""
     try:
-        return rig_stack(name, lr.run["actuator"], lr.rig, lr.config.get("controller") or {})
+        return rig_stack(name, lr.run["actuator"], lr.rig, lr.controller_config)
     except ValueError as e:
         raise LogError(f"{lr.path}: cannot build controller {name!r}: "
                        f"{str(e).splitlines()[0]}") from None

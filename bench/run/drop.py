@@ -22,6 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
+from controller.registry import validate_config
 from controller.types import FAILSAFE
 from drivers.bus import open_bus
 from drivers.calibration import load_calibration
@@ -170,6 +171,10 @@ class DropRun:
                     "config_file": self.cfg.get("_source", ""),
                     "started_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())},
             "config": {"json": json.dumps(cfg, sort_keys=True)},
+            # the controller config in effect, over the defaults.yaml of the day: a replay
+            # reproduces the run's commands after the defaults have changed
+            "controller": {"json": json.dumps(validate_config(cfg["controller"]),
+                                              sort_keys=True)},
             "rig": {"name": self.rig.name, "source": str(self.rig.source or ""),
                     "yaml": rig_text, "f_q_hz": repr(self.rig.f_q)},
             "calibration": {"source": cal.source, "json": json.dumps(cal.to_mapping())},

@@ -191,7 +191,7 @@ def test_replay_is_bit_for_bit_and_counterfactual_differs(lockstep_run, capsys):
 def test_replay_detects_a_changed_controller_config(lockstep_run, tmp_path):
     d, _ = lockstep_run
     lr = load_run(str(d / "log.mcap"))
-    lr.config["controller"] = {"pid-mq": {"kp": 0.5 * 1.0}}  # not the logged gains
+    lr.controller_config["pid-mq"]["kp"] *= 0.5  # not the logged gains
     res = replay(lr)
     assert res.mismatches > 0 and res.first_mismatch["cycle"] >= 0
 
