@@ -14,7 +14,8 @@ With the LVDT known lost (`lvdt_ok=False`, the degraded mode) there is nothing t
 accelerometer alone detects, on two consecutive samples above its threshold.
 
 The tyre's contact, a few ms before the stroke confirms: the unsprung accelerometer leaving free
-fall (CONTACT_MPS2 above its ~0 reading) on two consecutive valid samples, the instant found back
+fall (CONTACT_MPS2 above its ~0 reading) on two consecutive valid samples, and not back to free
+fall before the detection (a release's ringing is not the tyre), the instant found back
 along their slope to the free-fall level (the tyre force ramps up from contact, ~50 m/s^2 per ms
 at 2.8 m/s, so a threshold crossing would read it up to a sample late), never before the last
 free-fall sample. `D_T_CONTACT` (nan until then) lets a law time itself from the contact instead of
@@ -28,6 +29,8 @@ The logic is `impact_step` on a state block (`D_*` slots at offset `so`) and a p
 (`DP_*` at `po`): `ImpactDetector` runs it on its own vectors, the control stack on its own.
 """
 from __future__ import annotations
+
+import math
 
 (D_ARMED, D_DETECTED, D_T_IMPACT, D_FALLBACK, D_N, D_T_FIRST, D_ACC_ON, D_ACC_T_FIRST,
  D_C_N, D_C_T1, D_C_A1, D_T_CONTACT, D_T_FREE) = range(13)
@@ -91,13 +94,16 @@ def impact_step(s, so, p, po, t, stroke, acc_mns, stroke_valid, lvdt_ok):
 
 
 def _contact_step(s, so, t, a):
-    """The tyre's contact from the unsprung accelerometer (latched once two samples confirm)."""
+    """The tyre's contact from the unsprung accelerometer: two samples above the level confirm it;
+    a free-fall sample before the detection clears it (the tyre pushes from contact to well past
+    the detection, so what fell back was not the tyre: a release's ringing, a knock)."""
     n = s[so + D_C_N]
-    if n >= 2.0:
-        return
     if a <= CONTACT_MPS2:
         s[so + D_C_N] = 0.0
+        s[so + D_T_CONTACT] = math.nan
         s[so + D_T_FREE] = t
+        return
+    if n >= 2.0:
         return
     if n == 0.0:
         s[so + D_C_T1], s[so + D_C_A1] = t, a

@@ -134,28 +134,30 @@ def _estimate(s, p, t, aq, as_, an, stroke, valid, dt, ideal):
         x1, x2, x3, x4, x5, x6 = est_x(s, SO_EST)
         s[S_X1], s[S_X2], s[S_X3], s[S_X4], s[S_X5], s[S_X6] = x1, x2, x3, x4, x5, x6
         s[S_STROKE], s[S_V_REL] = s[SO_EST + E_R], s[SO_EST + E_W]
-    if valid and p[P_SMC_AT_CONTACT] != 0.0 and s[S_ANCHOR] != s[S_ANCHOR]:
+    before = s[SO_DET + D_DETECTED] == 0.0
+    hit = before and impact_step(s, SO_DET, p, PO_DET, t, stroke - s[SO_EST + E_STROKE0],
+                                 an - s[SO_EST + E_BIAS_N], valid, s[S_LVDT_LOST] == 0.0)
+    if valid and p[P_SMC_AT_CONTACT] != 0.0 and (before or s[S_ANCHOR] != s[S_ANCHOR]):
         _anchor_step(s, p, t)
-    if s[SO_DET + D_DETECTED] == 0.0:
-        hit = impact_step(s, SO_DET, p, PO_DET, t, stroke - s[SO_EST + E_STROKE0],
-                          an - s[SO_EST + E_BIAS_N], valid, s[S_LVDT_LOST] == 0.0)
-        if hit:
-            x5 = s[S_X5]
-            v_imp = -x5 if x5 < 0.0 else 0.0
-            s[S_RELIEF_MAX] = p[P_RELIEF_FRACTION] * p[P_CSC] * v_imp
-            _law_start(s, p)
-            s[S_IMPACT] = 1.0
-            s[S_IMPACT_TIME] = s[SO_DET + D_T_IMPACT]
-            s[S_IMPACT_FALLBACK] = s[SO_DET + D_FALLBACK]
+    if hit:
+        x5 = s[S_X5]
+        v_imp = -x5 if x5 < 0.0 else 0.0
+        s[S_RELIEF_MAX] = p[P_RELIEF_FRACTION] * p[P_CSC] * v_imp
+        _law_start(s, p)
+        s[S_IMPACT] = 1.0
+        s[S_IMPACT_TIME] = s[SO_DET + D_T_IMPACT]
+        s[S_IMPACT_FALLBACK] = s[SO_DET + D_FALLBACK]
 
 
 def _anchor_step(s, p, t):
     """ms's state (t, x2, x5, a_ms) at the contact + anchor_delay_s into S_ANCHOR, interpolated
     between the samples around it once the contact is known (at its second sample: the instant is
-    up to two samples back, so the last two are kept)."""
+    up to two samples back, so the last two are kept); cleared with the contact."""
     x2, x5, a = s[S_X2], s[S_X5], s[SO_EST + E_AS]
     tc = s[SO_DET + D_T_CONTACT]
-    if s[S_ANCHOR] != s[S_ANCHOR] and tc == tc and t >= tc + p[P_ANCHOR_DELAY]:
+    if tc != tc:
+        s[S_ANCHOR] = math.nan  # no contact (or one the detector cleared): no anchor from it
+    elif s[S_ANCHOR] != s[S_ANCHOR] and t >= tc + p[P_ANCHOR_DELAY]:
         ta = tc + p[P_ANCHOR_DELAY]
         h = S_H1 if ta >= s[S_H1] else S_H2  # the older sample of the pair around ta
         t0, z0, v0, a0 = s[h], s[h + 1], s[h + 2], s[h + 3]

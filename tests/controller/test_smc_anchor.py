@@ -79,3 +79,32 @@ def test_no_contact_seen_starts_at_the_detection():
 def test_bad_anchor_config_named(smc, says):
     with pytest.raises(ConfigError, match=says):
         validate_config({"smc": smc})
+
+
+def _synthetic(ring):
+    """A landing at 0.286 s as the stack sees it; `ring`: the unsprung accelerometer rings at
+    the release (m/s^2 above free fall on the first samples), as a hook's release can make it."""
+    out = []
+    for k in range(400):
+        t = k * 1e-3
+        tau = max(0.0, t - 0.286)
+        stroke = 2.8 * tau - 15.0 * tau * tau if tau > 0 else 0.0
+        a = 0.0 if tau == 0 else RIG.g + 30.0
+        an = 0.0 if tau == 0 else 50.0e3 * tau
+        if k < len(ring):
+            an = ring[k]
+        out.append(Measurement(t, a, a, an, 1000.0, stroke))
+    return out
+
+
+def test_a_release_that_rings_is_not_the_contact():
+    runs = []
+    for ring in ((), (0.0, 15.0, 12.0, 8.0, 4.0), (0.0, 15.0, 12.0, 8.0, 4.0) + (5.0,) * 20):
+        s = make_stack("smc", "active", {"smc": {"anchor_delay_s": 0.008}},
+                       plant_model_from_rig(RIG), valve_params_from_rig(RIG))
+        s.tare([Measurement(-k * 1e-3, RIG.g, RIG.g, RIG.g, 0.0, 0.0) for k in range(50)])
+        s.release(0.0)
+        runs.append([s.step(m, 1e-3) for m in _synthetic(ring)])
+        assert abs(s.contact_time - 0.286) < 1e-9  # the tyre's (its ramp from 0.286), not the ring
+    # the ringing (even one past the anchor's delay) changes no command
+    assert runs[1] == runs[0] and runs[2] == runs[0]
