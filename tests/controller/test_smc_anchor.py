@@ -53,58 +53,55 @@ def test_law_waits_for_its_start_then_tracks():
     assert first["x2d"] != 0.0 and first["u_law"] != 0.0
 
 
-def test_no_contact_seen_starts_at_the_detection():
-    # the unsprung accelerometer stuck at its free-fall reading: no contact, the stroke detects
-    # and the trajectory starts there, as with anchor: detection
-    runs = {}
-    for anchor in ("contact", "detection"):
-        s = make_stack("smc", "active", {"smc": {"anchor": anchor, "anchor_delay_s": 0.008}},
-                       plant_model_from_rig(RIG), valve_params_from_rig(RIG))
-        s.tare([Measurement(-k * 1e-3, RIG.g, RIG.g, RIG.g, 0.0, 0.0) for k in range(50)])
-        s.release(0.0)
-        cmds = []
-        for k in range(400):
-            t = k * 1e-3
-            tau = max(0.0, t - 0.286)
-            stroke = 2.8 * tau - 15.0 * tau * tau if tau > 0 else 0.0
-            a = 0.0 if tau == 0 else RIG.g + 30.0
-            cmds.append(s.step(Measurement(t, a, a, 0.0, 1000.0, stroke), 1e-3))
-        assert math.isnan(s.contact_time) and not math.isnan(s.impact_time)
-        runs[anchor] = cmds
-    assert runs["contact"] == runs["detection"]
-
-
-@pytest.mark.parametrize("smc, says", [({"anchor": "sideways"}, "smc.anchor: expected one of"),
-                                       ({"anchor_delay_s": -0.001}, "smc.anchor_delay_s: must be")])
-def test_bad_anchor_config_named(smc, says):
-    with pytest.raises(ConfigError, match=says):
-        validate_config({"smc": smc})
-
-
-def _synthetic(ring):
-    """A landing at 0.286 s as the stack sees it; `ring`: the unsprung accelerometer rings at
-    the release (m/s^2 above free fall on the first samples), as a hook's release can make it."""
+def _synthetic(ring=(), stuck=False):
+    """A landing at 0.286 s as the stack sees it. `ring`: the unsprung accelerometer rings at the
+    release (m/s^2 above free fall on the first samples), as a hook's release can make it;
+    `stuck`: it reads free fall throughout."""
     out = []
     for k in range(400):
         t = k * 1e-3
         tau = max(0.0, t - 0.286)
         stroke = 2.8 * tau - 15.0 * tau * tau if tau > 0 else 0.0
         a = 0.0 if tau == 0 else RIG.g + 30.0
-        an = 0.0 if tau == 0 else 50.0e3 * tau
+        an = 0.0 if tau == 0 or stuck else 50.0e3 * tau
         if k < len(ring):
             an = ring[k]
         out.append(Measurement(t, a, a, an, 1000.0, stroke))
     return out
 
 
+def _synthetic_run(smc, seq):
+    s = make_stack("smc", "active", {"smc": smc}, plant_model_from_rig(RIG),
+                   valve_params_from_rig(RIG))
+    s.tare([Measurement(-k * 1e-3, RIG.g, RIG.g, RIG.g, 0.0, 0.0) for k in range(50)])
+    s.release(0.0)
+    return s, [s.step(m, 1e-3) for m in seq]
+
+
+def test_no_contact_seen_starts_at_the_detection():
+    # the unsprung accelerometer stuck at its free-fall reading: no contact, the stroke detects
+    # and the trajectory starts there, as with anchor: detection
+    runs = {}
+    for anchor in ("contact", "detection"):
+        s, runs[anchor] = _synthetic_run({"anchor": anchor, "anchor_delay_s": 0.008},
+                                         _synthetic(stuck=True))
+        assert math.isnan(s.contact_time) and not math.isnan(s.impact_time)
+    assert runs["contact"] == runs["detection"]
+
+
 def test_a_release_that_rings_is_not_the_contact():
     runs = []
     for ring in ((), (0.0, 15.0, 12.0, 8.0, 4.0), (0.0, 15.0, 12.0, 8.0, 4.0) + (5.0,) * 20):
-        s = make_stack("smc", "active", {"smc": {"anchor_delay_s": 0.008}},
-                       plant_model_from_rig(RIG), valve_params_from_rig(RIG))
-        s.tare([Measurement(-k * 1e-3, RIG.g, RIG.g, RIG.g, 0.0, 0.0) for k in range(50)])
-        s.release(0.0)
-        runs.append([s.step(m, 1e-3) for m in _synthetic(ring)])
-        assert abs(s.contact_time - 0.286) < 1e-9  # the tyre's (its ramp from 0.286), not the ring
+        s, cmds = _synthetic_run({"anchor_delay_s": 0.008}, _synthetic(ring))
+        runs.append(cmds)
+        assert abs(s.contact_time - 0.286) < 1e-9  # the tyre's ramp from 0.286, not the ring
     # the ringing (even one past the anchor's delay) changes no command
     assert runs[1] == runs[0] and runs[2] == runs[0]
+
+
+@pytest.mark.parametrize("smc, says", [
+    ({"anchor": "sideways"}, "smc.anchor: expected one of"),
+    ({"anchor_delay_s": -0.001}, "smc.anchor_delay_s: must be")])
+def test_bad_anchor_config_named(smc, says):
+    with pytest.raises(ConfigError, match=says):
+        validate_config({"smc": smc})
