@@ -33,8 +33,10 @@ INTERNAL_KEYS = ("t", "released", "implausible", "impact", "impact_time", "impac
  S_X1, S_X2, S_X3, S_X4, S_X5, S_X6, S_STROKE, S_V_REL, S_U_LAW, S_TARGET, S_CLIPPED, S_CURRENT,
  S_REACHABLE, S_X2D, S_SURFACE, S_LVDT_LOST, S_RELIEF_MAX, S_LAW_WINDOW, S_SMC_TAU0) = range(26)
 # (t, x2, x5, a_ms) at the last sample, the one before, and the SMC's anchor (t nan until found)
-S_H1, S_H2, S_ANCHOR = 26, 30, 34
-S_IDEAL = 38
+S_H1 = S_SMC_TAU0 + 1
+S_H2 = S_H1 + 4
+S_ANCHOR = S_H2 + 4
+S_IDEAL = S_ANCHOR + 4
 N_INTERNALS = len(INTERNAL_KEYS)
 if N_INTERNALS != S_SURFACE + 1:
     raise AssertionError("controller.tick: INTERNAL_KEYS and the S_* slots are one layout")

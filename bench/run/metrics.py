@@ -9,7 +9,6 @@ from drivers.calibration import G  # (standard gravity: what an accelerometer re
 from sim_plant.metrics import drop_metrics, ends_in_first_peak, first_peak_end
 
 
-
 def contact(t, acc_mns, g: float = G) -> tuple[int, float, float] | None:
     """First tyre contact from the unsprung mass's accelerometer (kinematic: -g in free fall)
     leaving free fall, located between the samples on the tyre force's ramp, and the speed then
